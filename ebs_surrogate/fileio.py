@@ -1,0 +1,85 @@
+"""Atomic file writes: write to a temporary file next to the target, then rename."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+from .errors import DataError
+
+__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_open", "ensure_writable_dir"]
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[str] | IO[bytes]]:
+    """Open a temporary file beside ``path``; rename it onto ``path`` only if the block succeeds.
+
+    Parameters
+    ----------
+    path : path-like
+        Final file name.
+    mode : {"w", "wb"}
+        Text or binary mode.
+
+    Raises
+    ------
+    DataError
+        If the directory of ``path`` does not exist or is not writable.
+    """
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise DataError(f"cannot write {target}: {exc.strerror or exc}") from None
+    try:
+        encoding = None if "b" in mode else "utf-8"
+        newline = None if "b" in mode else "\n"
+        with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
+            yield fh
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    with atomic_open(path, "w") as fh:
+        fh.write(text)  # type: ignore[arg-type]
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_open(path, "wb") as fh:
+        fh.write(data)  # type: ignore[arg-type]
+
+
+def ensure_writable_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
+    """Create directory ``path`` if needed and check that it can be written.
+
+    Raises
+    ------
+    DataError
+        Naming ``option`` and the directory when it cannot be created or written.
+    """
+    directory = Path(path)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DataError(f"{option} {directory}: cannot create directory ({exc.strerror})") from None
+    if not directory.is_dir():
+        raise DataError(f"{option} {directory}: not a directory")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".write-test.", dir=directory)
+    except OSError as exc:
+        raise DataError(f"{option} {directory}: directory not writable ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
+    return directory
