@@ -7,7 +7,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, cast
 
 from .errors import DataError
 
@@ -52,13 +52,13 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     with atomic_open(path, "w") as fh:
-        fh.write(text)  # type: ignore[arg-type]
+        cast(IO[str], fh).write(text)
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_open(path, "wb") as fh:
-        fh.write(data)  # type: ignore[arg-type]
+        cast(IO[bytes], fh).write(data)
 
 
 def ensure_writable_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
