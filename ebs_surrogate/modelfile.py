@@ -1,0 +1,66 @@
+"""Save and load the versioned JSON model file (no pickle; atomic writes; byte-stable output)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from .errors import ModelFileError
+from .fileio import atomic_write_text
+from .narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
+
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "save_model", "load_model", "dumps_model"]
+
+
+def dumps_model(model: NarxModel) -> str:
+    """Serialise a model to the text of its model file.
+
+    The text is deterministic: keys keep the document order, floats use Python's shortest
+    round-tripping repr, so the same model always gives the same bytes.
+    """
+    return json.dumps(model.to_document(), indent=1, allow_nan=False, ensure_ascii=True) + "\n"
+
+
+def save_model(model: NarxModel, path: str | os.PathLike[str]) -> Path:
+    """Write ``model`` to ``path`` atomically and return the path.
+
+    Raises
+    ------
+    DataError
+        If the directory cannot be written.
+    """
+    target = Path(path)
+    atomic_write_text(target, dumps_model(model))
+    return target
+
+
+def load_model(path: str | os.PathLike[str]) -> NarxModel:
+    """Read and check a model file.
+
+    Raises
+    ------
+    ModelFileError
+        One line naming the file and what is wrong: missing, not JSON (with line and column),
+        another format or version, missing fields, inconsistent shapes.
+    """
+    source = Path(path)
+    try:
+        text = source.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ModelFileError(f"{source}: model file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{source}: cannot read model file ({exc})") from None
+    if not text.strip():
+        raise ModelFileError(f"{source}: model file is empty")
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(
+            f"{source}: not a valid model file (JSON error at line {exc.lineno} column "
+            f"{exc.colno}: {exc.msg}; truncated?)"
+        ) from None
+    try:
+        return NarxModel.from_document(doc)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{source}: {exc}") from None

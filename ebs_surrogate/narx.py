@@ -1,0 +1,409 @@
+"""NARX structure and free-run stepping of a CANFIS model (numpy only: the FMU ships this file).
+
+A model predicts the outputs at sample ``k`` from regressor terms ``signal(k - lag)``: inputs with
+``lag >= 1`` (the paper's one-sample output delay: ``O(k)`` is compared with ``R(k + 1)``) and
+fed-back outputs with ``lag >= 1``.  In free run the fed-back outputs are the model's own
+predictions.  Before the first sample, inputs are held at their first value and outputs at the
+initial outputs ``y0``.
+
+This module imports nothing of the package but :mod:`canfis`, so that an FMU can carry both files
+in its ``resources/`` folder and import them as top-level modules.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+try:  # inside the package
+    from . import canfis
+except ImportError:  # pragma: no cover - inside an FMU, canfis.py sits next to this file
+    import canfis  # type: ignore[no-redef]
+
+__all__ = [
+    "MODEL_FORMAT",
+    "MODEL_VERSION",
+    "Term",
+    "NarxStructure",
+    "NarxModel",
+    "FreeRun",
+    "simulate",
+]
+
+#: ``format`` field of every model document.
+MODEL_FORMAT = "ebs-surrogate-model"
+#: Version of the model document layout this code reads and writes.
+MODEL_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Term:
+    """One regressor: the value of ``signal`` ``lag`` samples before the predicted sample."""
+
+    signal: str
+    lag: int
+
+
+@dataclass(frozen=True)
+class NarxStructure:
+    """Which signals and lags feed the model.
+
+    Parameters
+    ----------
+    inputs : tuple of str
+        Exogenous input signals (FMU inputs), in order.
+    outputs : tuple of str
+        Predicted signals (FMU outputs), in order.
+    terms : tuple of Term
+        Regressors in model-input order; each names an input or an output and a lag ``>= 1``.
+    """
+
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    terms: tuple[Term, ...]
+
+    def __post_init__(self) -> None:
+        names = list(self.inputs) + list(self.outputs)
+        if len(set(names)) != len(names):
+            raise ValueError(f"signals appear twice among inputs and outputs: {names}")
+        if not self.outputs:
+            raise ValueError("a model needs at least one output")
+        if not self.terms:
+            raise ValueError("a model needs at least one regressor term")
+        for term in self.terms:
+            if term.signal not in names:
+                raise ValueError(f"term `{term.signal}` is neither an input nor an output")
+            if int(term.lag) != term.lag or term.lag < 1:
+                raise ValueError(f"term `{term.signal}` has lag {term.lag}; lags must be >= 1")
+        if len(set(self.terms)) != len(self.terms):
+            raise ValueError("a regressor term appears twice")
+
+    @property
+    def max_lag(self) -> int:
+        """Largest lag of any term."""
+        return max(t.lag for t in self.terms)
+
+    @property
+    def feeds_back(self) -> bool:
+        """True if any output is fed back (a dynamic NARX model, not a static map)."""
+        return any(t.signal in self.outputs for t in self.terms)
+
+    def term_names(self) -> list[str]:
+        """Readable names such as ``plunger_cmd(k-1)``."""
+        return [f"{t.signal}(k-{t.lag})" for t in self.terms]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able description."""
+        return {
+            "inputs": list(self.inputs),
+            "outputs": list(self.outputs),
+            "terms": [{"signal": t.signal, "lag": int(t.lag)} for t in self.terms],
+        }
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> NarxStructure:
+        """Inverse of :meth:`to_dict`; raises ``ValueError`` on a malformed description."""
+        try:
+            terms = tuple(Term(str(t["signal"]), int(t["lag"])) for t in doc["terms"])
+            return cls(tuple(map(str, doc["inputs"])), tuple(map(str, doc["outputs"])), terms)
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"malformed `structure`: {exc!r}") from None
+
+
+@dataclass(frozen=True)
+class NarxModel:
+    """A trained CANFIS model with its structure, ranges and metadata.
+
+    Parameters
+    ----------
+    name : str
+        Model name (also the FMU's model identifier stem).
+    structure : NarxStructure
+        Regressor structure.
+    params : canfis.CanfisParams
+        Fuzzy-system parameters; ``params.n_inputs == len(structure.terms)``.
+    sample_time : float
+        Sample time in seconds.
+    lower, upper : ndarray of shape (n_terms,)
+        Range of each regressor seen in training.
+    initial_outputs : ndarray of shape (n_outputs,)
+        Outputs before the first sample (free run and FMU start).
+    units : dict of str to str
+        Unit of every input and output signal.
+    metrics : dict
+        Training and validation metrics (free-form, JSON-able).
+    provenance : dict
+        Data hash, seed, package version, settings (free-form, JSON-able).
+    """
+
+    name: str
+    structure: NarxStructure
+    params: canfis.CanfisParams
+    sample_time: float
+    lower: np.ndarray
+    upper: np.ndarray
+    initial_outputs: np.ndarray
+    units: dict[str, str] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        n_terms = len(self.structure.terms)
+        if self.params.n_inputs != n_terms:
+            raise ValueError(
+                f"`params` has {self.params.n_inputs} inputs, structure has {n_terms} terms"
+            )
+        if self.params.n_outputs != len(self.structure.outputs):
+            raise ValueError(
+                f"`params` has {self.params.n_outputs} outputs, "
+                f"structure has {len(self.structure.outputs)}"
+            )
+        for key, size in (("lower", n_terms), ("upper", n_terms)):
+            arr = np.asarray(getattr(self, key), dtype=float)
+            if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+                raise ValueError(f"`{key}` has shape {arr.shape}, expected ({size},) finite")
+            object.__setattr__(self, key, arr)
+        y0 = np.asarray(self.initial_outputs, dtype=float)
+        if y0.shape != (len(self.structure.outputs),) or not np.all(np.isfinite(y0)):
+            raise ValueError(
+                f"`initial_outputs` has shape {y0.shape}, expected ({len(self.structure.outputs)},)"
+            )
+        object.__setattr__(self, "initial_outputs", y0)
+        if not (math.isfinite(self.sample_time) and self.sample_time > 0):
+            raise ValueError(f"`sample_time` must be a positive number, got {self.sample_time}")
+
+    def to_document(self) -> dict[str, Any]:
+        """The JSON-able model document (format and version first)."""
+        return {
+            "format": MODEL_FORMAT,
+            "version": MODEL_VERSION,
+            "name": self.name,
+            "description": self.description,
+            "sample_time": float(self.sample_time),
+            "structure": self.structure.to_dict(),
+            "units": {k: self.units.get(k, "") for k in self.structure.inputs + self.structure.outputs},
+            "canfis": canfis.params_to_dict(self.params),
+            "training_range": {
+                "lower": [float(v) for v in self.lower],
+                "upper": [float(v) for v in self.upper],
+            },
+            "initial_outputs": [float(v) for v in self.initial_outputs],
+            "metrics": self.metrics,
+            "provenance": self.provenance,
+        }
+
+    @classmethod
+    def from_document(cls, doc: Any) -> NarxModel:
+        """Build a model from a document, checking format, version and shapes.
+
+        Raises
+        ------
+        ValueError
+            With a message naming the field at fault.
+        """
+        if not isinstance(doc, dict):
+            raise ValueError("model document is not a JSON object")
+        if doc.get("format") != MODEL_FORMAT:
+            raise ValueError(f"`format` is {doc.get('format')!r}, expected {MODEL_FORMAT!r}")
+        if doc.get("version") != MODEL_VERSION:
+            raise ValueError(
+                f"`version` is {doc.get('version')!r}; this tool reads version {MODEL_VERSION}"
+            )
+        missing = [
+            k
+            for k in ("name", "sample_time", "structure", "canfis", "training_range",
+                      "initial_outputs")
+            if k not in doc
+        ]
+        if missing:
+            raise ValueError(f"missing field(s): {', '.join(missing)}")
+        rng = doc["training_range"]
+        if not isinstance(rng, dict) or "lower" not in rng or "upper" not in rng:
+            raise ValueError("`training_range` needs `lower` and `upper`")
+        try:
+            sample_time = float(doc["sample_time"])
+        except (TypeError, ValueError):
+            raise ValueError("`sample_time` is not a number") from None
+        return cls(
+            name=str(doc["name"]),
+            structure=NarxStructure.from_dict(doc["structure"]),
+            params=canfis.params_from_dict(doc["canfis"]),
+            sample_time=sample_time,
+            lower=np.asarray(rng["lower"], dtype=float),
+            upper=np.asarray(rng["upper"], dtype=float),
+            initial_outputs=np.asarray(doc["initial_outputs"], dtype=float),
+            units={str(k): str(v) for k, v in dict(doc.get("units", {})).items()},
+            metrics=dict(doc.get("metrics", {})),
+            provenance=dict(doc.get("provenance", {})),
+            description=str(doc.get("description", "")),
+        )
+
+
+class FreeRun:
+    """Step a model one sample at a time, feeding its own outputs back.
+
+    Parameters
+    ----------
+    model : NarxModel
+        The model to run.
+    clamp : bool
+        Clamp every regressor to the training range before evaluation.
+    y0 : array_like of shape (n_outputs,), optional
+        Initial outputs; defaults to ``model.initial_outputs``.
+
+    Notes
+    -----
+    The state is the history of inputs and outputs over ``max_lag`` samples.  :meth:`step` takes
+    the input held over the coming sample interval, ``u(k)``, and returns ``y(k + 1)``.  The first
+    call fills the input history with its argument (inputs held before the start).
+    """
+
+    def __init__(self, model: NarxModel, *, clamp: bool = False, y0: Any = None) -> None:
+        self.model = model
+        self.clamp = bool(clamp)
+        st = model.structure
+        self._n_u = len(st.inputs)
+        self._n_y = len(st.outputs)
+        self._lag = st.max_lag
+        # Index of each term into the concatenated history vector [u history | y history],
+        # where history slot j (0-based) holds the value j + 1 samples back.
+        idx = []
+        for term in st.terms:
+            if term.signal in st.inputs:
+                idx.append((term.lag - 1) * self._n_u + st.inputs.index(term.signal))
+            else:
+                idx.append(
+                    self._lag * self._n_u + (term.lag - 1) * self._n_y
+                    + st.outputs.index(term.signal)
+                )
+        self._idx = np.asarray(idx, dtype=np.intp)
+        self._eval = canfis.Evaluator(model.params)
+        self._lower = model.lower
+        self._upper = model.upper
+        self.reset(y0)
+
+    def reset(self, y0: Any = None) -> None:
+        """Return to the initial state (outputs ``y0``, inputs not yet seen)."""
+        y = self.model.initial_outputs if y0 is None else np.asarray(y0, dtype=float)
+        if y.shape != (self._n_y,):
+            raise ValueError(f"`y0` has shape {y.shape}, expected ({self._n_y},)")
+        self._y = y.copy()
+        self._hist = np.zeros(self._lag * (self._n_u + self._n_y))
+        self._hist[self._lag * self._n_u:] = np.tile(y, self._lag)
+        self._started = False
+        self.extrapolating = False
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """Current outputs, shape (n_outputs,)."""
+        return self._y
+
+    def step(self, u: Any) -> np.ndarray:
+        """Advance one sample holding input ``u`` (shape (n_inputs,)); return the new outputs.
+
+        Sets :attr:`extrapolating` to whether any regressor left the training range.
+        """
+        u = np.asarray(u, dtype=float)
+        n_u, n_y, lag = self._n_u, self._n_y, self._lag
+        hist = self._hist
+        uh = lag * n_u
+        if not self._started:
+            hist[:uh] = np.tile(u, lag)
+            self._started = True
+        else:
+            hist[n_u:uh] = hist[: uh - n_u]
+            hist[:n_u] = u
+        x = hist[self._idx]
+        outside = bool(np.any(x < self._lower) or np.any(x > self._upper))
+        if outside and self.clamp:
+            x = np.minimum(np.maximum(x, self._lower), self._upper)
+        y = self._eval(x)
+        hist[uh + n_y:] = hist[uh : uh + (lag - 1) * n_y]
+        hist[uh : uh + n_y] = y
+        self._y = y
+        self.extrapolating = outside
+        return y
+
+    def get_state(self) -> list[float]:
+        """The whole state as a list of floats (for FMU state save and serialisation)."""
+        return [float(v) for v in self._y] + [float(v) for v in self._hist] + [
+            1.0 if self._started else 0.0,
+            1.0 if self.extrapolating else 0.0,
+        ]
+
+    def set_state(self, state: Any) -> None:
+        """Restore a state produced by :meth:`get_state`."""
+        s = np.asarray(state, dtype=float)
+        n_h = self._hist.size
+        if s.shape != (self._n_y + n_h + 2,):
+            raise ValueError(f"state has shape {s.shape}, expected ({self._n_y + n_h + 2},)")
+        self._y = s[: self._n_y].copy()
+        self._hist = s[self._n_y : self._n_y + n_h].copy()
+        self._started = bool(s[-2])
+        self.extrapolating = bool(s[-1])
+
+
+def simulate(
+    model: NarxModel, U: Any, *, y0: Any = None, clamp: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Free-run simulation over a whole input record.
+
+    Parameters
+    ----------
+    model : NarxModel
+        The model.
+    U : array_like of shape (n_samples, n_inputs)
+        Inputs ``u(0) ... u(N-1)``.
+    y0 : array_like of shape (n_outputs,), optional
+        Outputs at sample 0; defaults to ``model.initial_outputs``.
+    clamp : bool
+        Clamp regressors to the training range.
+
+    Returns
+    -------
+    Y : ndarray of shape (n_samples, n_outputs)
+        ``Y[0] = y0``; ``Y[k]`` predicted from inputs up to ``k - 1``.
+    extrapolating : ndarray of bool, shape (n_samples,)
+        Whether a regressor was outside the training range when ``Y[k]`` was computed.
+    """
+    U = np.asarray(U, dtype=float)
+    n_u = len(model.structure.inputs)
+    if U.ndim != 2 or U.shape[1] != n_u:
+        raise ValueError(f"`U` has shape {U.shape}, expected (n_samples, {n_u})")
+    run = FreeRun(model, clamp=clamp, y0=y0)
+    n = U.shape[0]
+    Y = np.empty((n, len(model.structure.outputs)))
+    flags = np.zeros(n, dtype=bool)
+    if n == 0:
+        return Y, flags
+    Y[0] = run.outputs
+    if not model.structure.feeds_back:
+        # Static map: evaluate the whole record at once (same arithmetic row by row).
+        return _simulate_static(model, U, Y, flags, clamp)
+    for k in range(1, n):
+        Y[k] = run.step(U[k - 1])
+        flags[k] = run.extrapolating
+    return Y, flags
+
+
+def _simulate_static(
+    model: NarxModel, U: np.ndarray, Y: np.ndarray, flags: np.ndarray, clamp: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    st = model.structure
+    n = U.shape[0]
+    cols = []
+    for term in st.terms:
+        j = st.inputs.index(term.signal)
+        k = np.arange(1, n) - term.lag
+        cols.append(U[np.maximum(k, 0), j])
+    X = np.column_stack(cols)
+    outside = np.any((model.lower > X) | (model.upper < X), axis=1)
+    if clamp:
+        X = np.clip(X, model.lower, model.upper)
+    Y[1:] = canfis.forward(model.params, X)
+    flags[1:] = outside
+    return Y, flags
