@@ -1,0 +1,258 @@
+"""Simulation entry points that turn input profiles into Datasets, and the default data set."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..data import Dataset
+from ..errors import DataError
+from ..signals import SIGNAL_NAMES, unit_of
+from .actuator import ActuatorPlant
+from .controller import BoostController
+from .maneuvers import pedal_profile
+from .module import BrakeModule
+from .params import PlantParams
+
+__all__ = [
+    "simulate_module",
+    "simulate_actuator",
+    "simulate_pressure_demand",
+    "generate_default",
+    "DEFAULT_SETS",
+]
+
+#: Default data sets: key -> (maneuver kind, duration in s).
+DEFAULT_SETS: dict[str, tuple[str, float]] = {
+    "train": ("mixed", 60.0),
+    "val1": ("normal", 20.0),
+    "val2": ("panic", 20.0),
+    "val3": ("modulated", 20.0),
+}
+
+
+def _check_profile(values: np.ndarray, name: str, sample_time: float) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim != 1 or arr.shape[0] < 2:
+        raise DataError(f"`{name}` has shape {arr.shape}, expected (n_samples,) with n >= 2")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"`{name}` contains non-finite values")
+    if not (np.isfinite(sample_time) and sample_time > 0.0):
+        raise DataError(f"`sample_time` must be a positive finite time, got {sample_time!r}")
+    return arr
+
+
+def _noise(params: PlantParams, n: int, seed: int | None, noise: bool) -> np.ndarray:
+    """Sensor errors of shape (5, n): pedal mm, mc bar, pressure bar, position mm, current A."""
+    if not noise:
+        return np.zeros((5, n))
+    rng = np.random.default_rng(seed)
+    scale = np.array(
+        [
+            params.noise_pedal_mm,
+            params.noise_mc_bar,
+            params.noise_pressure_bar,
+            params.noise_position_mm,
+            params.noise_current_A,
+        ]
+    )
+    return rng.standard_normal((5, n)) * scale[:, None]
+
+
+def _dataset(time: np.ndarray, cols: dict[str, np.ndarray], name: str) -> Dataset:
+    return Dataset(time, cols, {k: unit_of(k) for k in cols}, name)
+
+
+def _actuator_columns(
+    params: PlantParams, pos: np.ndarray, pres: np.ndarray, cur: np.ndarray, err: np.ndarray
+) -> dict[str, np.ndarray]:
+    pos_meas = pos + err[3]
+    return {
+        "plunger_position": pos_meas,
+        "actuator_volume": params.area_m2 * 1e3 * pos_meas,  # mm * m2 * 1e3 = cm3
+        "actuator_pressure": pres + err[2],
+        "motor_current": cur + err[4],
+    }
+
+
+def simulate_module(
+    pedal_travel_mm: np.ndarray,
+    *,
+    sample_time: float = 1e-3,
+    params: PlantParams | None = None,
+    seed: int | None = 0,
+    noise: bool = True,
+    name: str = "",
+) -> Dataset:
+    """Simulate the whole brake module driven by a pedal-travel profile.
+
+    Parameters
+    ----------
+    pedal_travel_mm : ndarray of shape (n_samples,)
+        True pedal travel in mm at each sample.
+    sample_time : float
+        Sample time in s (the module's controller rate, default 1 kHz).
+    params : PlantParams, optional
+        Plant parameters (default ``PlantParams()``).
+    seed : int or None
+        Seed of ``numpy.random.default_rng`` for the sensor noise.
+    noise : bool
+        Add sensor noise (the controller then sees the noisy sensors, as in a real module).
+    name : str
+        Name of the returned dataset.
+
+    Returns
+    -------
+    Dataset
+        ``time`` (s) and the 8 signals of :data:`ebs_surrogate.signals.SIGNAL_NAMES`, units
+        from the signal table. ``pressure_demand`` and ``plunger_cmd`` are internal and
+        noise-free (computed from the noisy sensors); ``actuator_volume`` is derived from the
+        measured plunger position.
+    """
+    pedal = _check_profile(pedal_travel_mm, "pedal_travel_mm", sample_time)
+    p = params if params is not None else PlantParams()
+    n = pedal.shape[0]
+    err = _noise(p, n, seed, noise)
+    module = BrakeModule(p)
+    act = module.actuator
+    mc = np.empty(n)
+    dem = np.empty(n)
+    cmd = np.empty(n)
+    pos = np.empty(n)
+    pres = np.empty(n)
+    cur = np.empty(n)
+    e_ped, e_mc, e_p = err[0].tolist(), err[1].tolist(), err[2].tolist()
+    step = module.step
+    for k, travel in enumerate(pedal.tolist()):
+        x = act.get_state()
+        pos[k] = x[0]
+        pres[k] = x[4]
+        cur[k] = x[2]
+        step(travel, sample_time, e_ped[k], e_mc[k], e_p[k])
+        mc[k] = module.mc_pressure
+        dem[k] = module.pressure_demand
+        cmd[k] = module.plunger_cmd
+    cols = {
+        "pedal_travel": pedal + err[0],
+        "mc_pressure": mc + err[1],
+        "pressure_demand": dem,
+        "plunger_cmd": cmd,
+    }
+    cols.update(_actuator_columns(p, pos * 1e3, pres * 1e-5, cur, err))
+    cols = {k: cols[k] for k in SIGNAL_NAMES}
+    return _dataset(np.arange(n) * sample_time, cols, name)
+
+
+def simulate_actuator(
+    plunger_cmd_mm: np.ndarray,
+    *,
+    sample_time: float = 1e-3,
+    params: PlantParams | None = None,
+    seed: int | None = 0,
+    noise: bool = True,
+    name: str = "",
+) -> Dataset:
+    """Simulate the actuator alone, driven by a plunger-command profile.
+
+    Parameters
+    ----------
+    plunger_cmd_mm : ndarray of shape (n_samples,)
+        Plunger position command in mm, held over each sample.
+    sample_time, params, seed, noise, name
+        As for :func:`simulate_module`.
+
+    Returns
+    -------
+    Dataset
+        ``time`` and ``plunger_cmd``, ``plunger_position``, ``actuator_volume``,
+        ``actuator_pressure``, ``motor_current``.
+    """
+    u = _check_profile(plunger_cmd_mm, "plunger_cmd_mm", sample_time)
+    p = params if params is not None else PlantParams()
+    n = u.shape[0]
+    err = _noise(p, n, seed, noise)
+    act = ActuatorPlant(p)
+    pos = np.empty(n)
+    pres = np.empty(n)
+    cur = np.empty(n)
+    for k, c in enumerate(u.tolist()):
+        x = act.get_state()
+        pos[k] = x[0]
+        pres[k] = x[4]
+        cur[k] = x[2]
+        act.step(c, sample_time)
+    cols = {"plunger_cmd": u}
+    cols.update(_actuator_columns(p, pos * 1e3, pres * 1e-5, cur, err))
+    return _dataset(np.arange(n) * sample_time, cols, name)
+
+
+def simulate_pressure_demand(
+    demand_bar: np.ndarray,
+    *,
+    sample_time: float = 1e-3,
+    params: PlantParams | None = None,
+    seed: int | None = None,
+    noise: bool = False,
+    name: str = "",
+) -> Dataset:
+    """Simulate the production boost controller + actuator driven by a pressure demand.
+
+    Parameters
+    ----------
+    demand_bar : ndarray of shape (n_samples,)
+        Pressure demand in bar.
+    sample_time, params, seed, noise, name
+        As for :func:`simulate_module` (noise off by default).
+
+    Returns
+    -------
+    Dataset
+        ``time`` and ``pressure_demand``, ``plunger_cmd``, ``plunger_position``,
+        ``actuator_volume``, ``actuator_pressure``, ``motor_current``.
+    """
+    dem = _check_profile(demand_bar, "demand_bar", sample_time)
+    p = params if params is not None else PlantParams()
+    n = dem.shape[0]
+    err = _noise(p, n, seed, noise)
+    act = ActuatorPlant(p)
+    ctrl = BoostController(p)
+    e_p = err[2].tolist()
+    cmd = np.empty(n)
+    pos = np.empty(n)
+    pres = np.empty(n)
+    cur = np.empty(n)
+    for k, d in enumerate(dem.tolist()):
+        x = act.get_state()
+        pos[k] = x[0]
+        pres[k] = x[4]
+        cur[k] = x[2]
+        c = ctrl.update(d, x[4] * 1e-5 + e_p[k], sample_time)
+        cmd[k] = c
+        act.step(c, sample_time)
+    cols = {"pressure_demand": dem, "plunger_cmd": cmd}
+    cols.update(_actuator_columns(p, pos * 1e3, pres * 1e-5, cur, err))
+    return _dataset(np.arange(n) * sample_time, cols, name)
+
+
+def generate_default(seed: int = 0) -> dict[str, Dataset]:
+    """Generate the default training and validation sets (1 kHz, with sensor noise).
+
+    Parameters
+    ----------
+    seed : int
+        Root seed; each set gets its own child of ``numpy.random.SeedSequence(seed)`` for its
+        maneuver and its sensor noise.
+
+    Returns
+    -------
+    dict of str to Dataset
+        ``"train"`` (mixed, 60 s), ``"val1"`` (normal stops, 20 s), ``"val2"`` (panic stops and
+        hard releases, 20 s), ``"val3"`` (modulated braking, 20 s).
+    """
+    children = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS))
+    out: dict[str, Dataset] = {}
+    for (key, (kind, duration)), child in zip(DEFAULT_SETS.items(), children, strict=True):
+        ss_maneuver, ss_noise = child.spawn(2)
+        pedal = pedal_profile(kind, duration, np.random.default_rng(ss_maneuver))
+        noise_seed = int(ss_noise.generate_state(1)[0])
+        out[key] = simulate_module(pedal, seed=noise_seed, name=key)
+    return out
