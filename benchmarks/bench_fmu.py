@@ -1,0 +1,138 @@
+"""Cost per step of the surrogate FMUs through fmpy's FMU2Slave, next to a trivial pythonfmu FMU.
+
+Each step is ``setReal`` (inputs) + ``doStep(t, Ts)`` + ``getReal`` (outputs).  The trivial FMU
+copies one input to one output, so its cost is pythonfmu's own per-call overhead; the ratio
+shows what the CANFIS evaluation and the NARX bookkeeping add.
+
+Usage::
+
+    python benchmarks/bench_fmu.py [--steps 20000] [--actuator-mfs 1,3,1,1,1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from pythonfmu import FmuBuilder
+
+from ebs_surrogate import canfis, narx
+from ebs_surrogate.fmu_export import export_model_fmu
+from ebs_surrogate.modelfile import save_model
+
+TS = 1e-3
+
+TRIVIAL = textwrap.dedent(
+    '''
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+    class BenchTrivialCopy(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.u = 0.0
+            self.y = 0.0
+            self.register_variable(Real("u", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+        def do_step(self, current_time, step_size):
+            self.y = self.u
+            return True
+    '''
+)
+
+
+def _model(name: str, n_mfs: tuple[int, ...], inputs: tuple[str, ...], outputs: tuple[str, ...],
+           terms: list[tuple[str, int]], seed: int) -> narx.NarxModel:
+    rng = np.random.default_rng(seed)
+    d, m, r = len(n_mfs), len(outputs), math.prod(n_mfs)
+    params = canfis.CanfisParams(
+        n_mfs,
+        tuple(np.sort(rng.uniform(0.0, 1.0, n)) for n in n_mfs),
+        tuple(np.full(n, math.log(0.4)) for n in n_mfs),
+        rng.normal(size=(r, d + 1, m)) * 0.1,
+    )
+    st = narx.NarxStructure(inputs, outputs, tuple(narx.Term(s, lag) for s, lag in terms))
+    return narx.NarxModel(name, st, params, TS, np.full(d, -5.0), np.full(d, 5.0), np.zeros(m))
+
+
+def _actuator_terms(n_terms: int) -> list[tuple[str, int]]:
+    base = [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_pressure", 1),
+            ("actuator_pressure", 2), ("actuator_volume", 1), ("actuator_volume", 2)]
+    if n_terms > len(base):
+        raise SystemExit(f"--actuator-mfs: at most {len(base)} terms")
+    return base[:n_terms]
+
+
+def _time_fmu(fmu: Path, inputs: list[str], outputs: list[str], steps: int) -> float:
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    in_vrs = [vr[n] for n in inputs]
+    out_vrs = [vr[n] for n in outputs]
+    values = [[0.3 + 0.1 * math.sin(k * 1e-2)] * len(in_vrs) for k in range(steps)]
+    set_real, do_step, get_real = slave.setReal, slave.doStep, slave.getReal
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        t = 0.0
+        for k in range(steps):
+            set_real(in_vrs, values[k])
+            do_step(t, TS)
+            get_real(out_vrs)
+            t += TS
+        best = min(best, time.perf_counter() - t0)
+        slave.reset()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+    slave.terminate()
+    slave.freeInstance()
+    return best / steps * 1e6
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Build the three FMUs, time them and print µs per step and ratios."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--actuator-mfs", default="1,3,1,1,1",
+                    help="MFs per regressor of the actuator-like model (default 1,3,1,1,1)")
+    args = ap.parse_args(argv)
+    act_mfs = tuple(int(v) for v in args.actuator_mfs.split(","))
+    paper = _model("bench_paper", (4, 4), ("pedal_travel", "mc_pressure"),
+                   ("actuator_volume", "actuator_pressure"),
+                   [("pedal_travel", 1), ("mc_pressure", 1)], seed=0)
+    act = _model("bench_actuator", act_mfs, ("plunger_cmd",),
+                 ("actuator_pressure", "actuator_volume"), _actuator_terms(len(act_mfs)), seed=1)
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        script = tmp / "bench_trivial_copy.py"
+        script.write_text(TRIVIAL)
+        trivial = Path(FmuBuilder.build_FMU(script, dest=tmp / "trivial.fmu"))
+        rows = [("trivial (copy u->y)", trivial, ["u"], ["y"])]
+        for model in (paper, act):
+            fmu = export_model_fmu(save_model(model, tmp / f"{model.name}.json"),
+                                   tmp / f"{model.name}.fmu")
+            rows.append((f"{model.name} n={model.params.n_mfs}", fmu,
+                         list(model.structure.inputs), list(model.structure.outputs)))
+        results = [(label, _time_fmu(f, i, o, args.steps)) for label, f, i, o in rows]
+    base = results[0][1]
+    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, best of 3)")
+    for label, us in results:
+        print(f"{label:36s} {us:9.2f} {us / base:7.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,391 @@
+"""Build FMI 2.0 co-simulation FMUs with pythonfmu, post-process and validate them.
+
+Two kinds of FMU share one build path:
+
+* :func:`export_model_fmu` — a surrogate model file, with the package's own ``canfis.py`` and
+  ``narx.py`` (the very files, not a copy of the maths) in ``resources/``;
+* :func:`export_physics_fmu` — the physics actuator plant, which imports ``ebs_surrogate.plant``
+  from the environment of the host.
+
+pythonfmu's ``modelDescription.xml`` lacks units, ``InitialUnknowns`` and dependencies, so it is
+rewritten after the build (the binary does not check the GUID) and then checked with
+``fmpy.validation.validate_fmu``.  The FMU is built in a temporary directory beside the target and
+moved onto it atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+from . import __version__
+from .errors import DataError, FmuError
+from .fileio import ensure_writable_dir
+from .modelfile import load_model
+from .signals import unit_of
+
+__all__ = [
+    "DEFAULT_FMU_DIR",
+    "PHYSICS_INPUTS",
+    "PHYSICS_OUTPUTS",
+    "export_model_fmu",
+    "export_physics_fmu",
+    "model_identifier",
+]
+
+#: Where built FMUs go by default (relative to the working directory; gitignored).
+DEFAULT_FMU_DIR = Path("fmu") / "build"
+#: Inputs of the physics plant FMU (same names as the actuator surrogate).
+PHYSICS_INPUTS = ("plunger_cmd",)
+#: Outputs of the physics plant FMU.
+PHYSICS_OUTPUTS = ("actuator_pressure", "actuator_volume", "plunger_position", "motor_current")
+
+_SLAVES = Path(__file__).parent / "fmu_slaves"
+_HERE = Path(__file__).parent
+_RUNTIME_FILES = ("canfis.py", "narx.py")
+
+# SI base-unit exponents and factor of the units the signal table uses.
+_BASE_UNITS: dict[str, dict[str, str]] = {
+    "bar": {"kg": "1", "m": "-1", "s": "-2", "factor": "100000"},
+    "Pa": {"kg": "1", "m": "-1", "s": "-2"},
+    "mm": {"m": "1", "factor": "0.001"},
+    "m": {"m": "1"},
+    "cm3": {"m": "3", "factor": "1e-06"},
+    "A": {"A": "1"},
+    "s": {"s": "1"},
+}
+
+
+def model_identifier(name: str) -> str:
+    """Sanitise a model name into a C identifier usable as FMI ``modelIdentifier``.
+
+    Non-alphanumeric characters become ``_``; a leading digit (or an empty name) gets the prefix
+    ``m_``.  Example: ``"paper n=4"`` → ``"paper_n_4"``.
+    """
+    ident = re.sub(r"[^0-9A-Za-z_]", "_", name.encode("ascii", "replace").decode("ascii"))
+    if not ident or ident[0].isdigit():
+        ident = "m_" + ident
+    return ident
+
+
+def export_model_fmu(
+    model_path: str | os.PathLike[str],
+    out_path: str | os.PathLike[str],
+    *,
+    validate: bool = True,
+) -> Path:
+    """Export a surrogate model file as an FMI 2.0 co-simulation FMU.
+
+    Parameters
+    ----------
+    model_path : path-like
+        Model file written by :func:`ebs_surrogate.modelfile.save_model`.
+    out_path : path-like
+        Target ``.fmu`` file; its directory is created if needed.
+    validate : bool
+        Check the result with ``fmpy.validation.validate_fmu`` before moving it into place.
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+
+    Raises
+    ------
+    ModelFileError
+        If the model file is missing or invalid.
+    DataError
+        If ``out_path`` is not a writable ``.fmu`` path.
+    FmuError
+        If pythonfmu fails or the FMU does not validate.
+    """
+    source = Path(model_path)
+    model = load_model(source)  # raises ModelFileError with a one-line message
+    out = _check_out(out_path)
+    ident = model_identifier(model.name)
+    package, runtime = _runtime_package(
+        "ebs_surrogate_slave.py", "surrogate_slave.py", [_HERE / "canfis.py", _HERE / "narx.py"]
+    )
+    st = model.structure
+    description = model.description or (
+        f"CANFIS surrogate {model.name}: {', '.join(st.inputs)} -> {', '.join(st.outputs)}"
+    )
+    config = {
+        "kind": "surrogate",
+        "model_identifier": ident,
+        "model": "model.json",
+        "description": description,
+        "version": str(model.provenance.get("package_version", __version__)),
+    }
+    files = {
+        "ebs_fmu.json": json.dumps(config, indent=1).encode(),
+        "model.json": source.read_bytes(),
+        **runtime,
+    }
+    units = {name: model.units.get(name, "") or unit_of(name) for name in st.inputs + st.outputs}
+    units.update({f"{name}_initial": units[name] for name in st.outputs})
+    starts = {f"{n}_initial": float(v) for n, v in zip(st.outputs, model.initial_outputs,
+                                                      strict=True)}
+    fix = _xml_fixer(
+        model_name=model.name,
+        units=units,
+        starts=starts,
+        initial_deps={name: f"{name}_initial" for name in st.outputs},
+    )
+    return _build("ebs_surrogate_slave.py", package, files, out, fix, validate)
+
+
+def export_physics_fmu(
+    out_path: str | os.PathLike[str],
+    *,
+    params: Any = None,
+    sample_time: float = 1e-3,
+    validate: bool = True,
+) -> Path:
+    """Export the physics actuator plant as an FMI 2.0 co-simulation FMU.
+
+    The FMU has the actuator surrogate's interface (``plunger_cmd`` → ``actuator_pressure``,
+    ``actuator_volume``, plus ``plunger_position``, ``motor_current`` and an always-false
+    ``extrapolating``), so a harness drives both through the same fmpy path.
+
+    Parameters
+    ----------
+    out_path : path-like
+        Target ``.fmu`` file.
+    params : dataclass instance or object with ``to_dict``/``from_dict``, optional
+        Plant parameters, stored as JSON in ``resources/ebs_fmu.json``; default plant if None.
+    sample_time : float
+        Fixed plant step ``Ts`` in seconds (also ``DefaultExperiment stepSize``).
+    validate : bool
+        Check the result with ``fmpy.validation.validate_fmu``.
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+
+    Notes
+    -----
+    The plant code is *not* in the FMU: the host process must be able to
+    ``import ebs_surrogate.plant`` (ebs-surrogate installed in the host's Python).
+    """
+    if not (isinstance(sample_time, int | float) and sample_time > 0):
+        raise DataError(f"`sample_time` must be a positive number of seconds, got {sample_time!r}")
+    out = _check_out(out_path)
+    package, runtime = _runtime_package("ebs_physics_slave.py", "physics_slave.py", [])
+    config: dict[str, Any] = {
+        "kind": "physics",
+        "model_identifier": "ebs_physics_plant",
+        "description": "Physics reference actuator plant of ebs-surrogate (needs the package "
+        "installed in the host's Python)",
+        "version": __version__,
+        "sample_time": float(sample_time),
+        "inputs": list(PHYSICS_INPUTS),
+        "outputs": list(PHYSICS_OUTPUTS),
+        "units": {n: unit_of(n) for n in PHYSICS_INPUTS + PHYSICS_OUTPUTS},
+        "params": None if params is None else _params_document(params),
+    }
+    try:
+        text = json.dumps(config, indent=1, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"`params` cannot be stored as JSON: {exc}") from None
+    fix = _xml_fixer(
+        model_name="ebs_physics_plant", units=config["units"], starts={}, initial_deps={}
+    )
+    files = {"ebs_fmu.json": text.encode(), **runtime}
+    return _build("ebs_physics_slave.py", package, files, out, fix, validate)
+
+
+# -- helpers ------------------------------------------------------------------------------------
+
+
+def _runtime_package(
+    entry: str, slave_module: str, extra: list[Path]
+) -> tuple[str, dict[str, bytes]]:
+    """Name (content hash) and files of the FMU's private runtime package."""
+    sources = [_SLAVES / slave_module, *extra]
+    h = hashlib.sha256((_SLAVES / entry).read_bytes())
+    for path in sources:
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    package = f"ebs_runtime_{h.hexdigest()[:12]}"
+    files = {f"{package}/{p.name}": p.read_bytes() for p in sources}
+    files[f"{package}/__init__.py"] = b'"""Private runtime of one ebs-surrogate FMU."""\n'
+    return package, files
+
+
+def _check_out(out_path: str | os.PathLike[str]) -> Path:
+    out = Path(out_path)
+    if out.suffix != ".fmu":
+        raise DataError(f"--out {out}: an FMU file name must end in .fmu")
+    if out.is_dir():
+        raise DataError(f"--out {out}: is a directory")
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), option="--out")
+    return out
+
+
+def _params_document(params: Any) -> dict[str, Any]:
+    cls = type(params)
+    if hasattr(params, "to_dict"):
+        values = params.to_dict()
+    elif dataclasses.is_dataclass(params) and not isinstance(params, type):
+        values = dataclasses.asdict(params)
+    else:
+        raise DataError(
+            f"`params` must be a dataclass or have to_dict(), got {cls.__name__}"
+        )
+    return {"class": f"{cls.__module__}:{cls.__qualname__}", "values": values}
+
+
+def _build(
+    entry: str,
+    package: str,
+    files: Mapping[str, bytes],
+    out: Path,
+    fix_xml: Callable[[bytes], bytes],
+    validate: bool,
+) -> Path:
+    """Build with pythonfmu in a temp dir beside ``out``, fix the XML, validate, move."""
+    from pythonfmu import FmuBuilder  # heavy import, only when building
+
+    try:
+        tmp_ctx = tempfile.TemporaryDirectory(prefix=f".{out.name}.", dir=out.parent)
+    except OSError as exc:
+        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    with tmp_ctx as tmp_name:
+        tmp = Path(tmp_name)
+        src = tmp / "src"
+        src.mkdir()
+        # The entry script gets a unique module name too (pythonfmu imports it by name).
+        text = (_SLAVES / entry).read_text(encoding="utf-8")
+        line = 'RUNTIME = "ebs_runtime"'
+        if text.count(line) != 1:
+            raise FmuError(f"slave entry script {entry} has no `{line}` line")
+        slave = src / f"{Path(entry).stem}_{package.removeprefix('ebs_runtime_')}.py"
+        slave.write_text(text.replace(line, f'RUNTIME = "{package}"'), encoding="utf-8")
+        tops: set[Path] = set()
+        for rel, data in files.items():
+            target = src / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+            tops.add(src / Path(rel).parts[0])
+        built = tmp / "pythonfmu.fmu"
+        path_before = list(sys.path)
+        modules_before = set(sys.modules)
+        try:
+            FmuBuilder.build_FMU(
+                slave,
+                dest=built,
+                project_files=sorted(tops),
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
+        except Exception as exc:  # pythonfmu raises bare exceptions of many kinds
+            raise FmuError(f"pythonfmu could not build {out.name}: {exc!r}") from None
+        finally:
+            # pythonfmu leaves its temp dirs on sys.path and the slave in sys.modules.
+            sys.path[:] = path_before
+            for name in set(sys.modules) - modules_before:
+                if name.startswith(("ebs_surrogate_slave_", "ebs_physics_slave_", "ebs_runtime_")):
+                    del sys.modules[name]
+        final = tmp / "final.fmu"
+        _rewrite_zip(built, final, fix_xml)
+        if validate:
+            from fmpy.validation import validate_fmu
+
+            problems = validate_fmu(str(final))
+            if problems:
+                raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
+        try:
+            os.replace(final, out)
+        except OSError as exc:
+            raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    return out
+
+
+def _rewrite_zip(src: Path, dst: Path, fix_xml: Callable[[bytes], bytes]) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = fix_xml(data)
+            zout.writestr(info.filename, data)
+
+
+def _xml_fixer(
+    *,
+    model_name: str,
+    units: Mapping[str, str],
+    starts: Mapping[str, float],
+    initial_deps: Mapping[str, str],
+) -> Callable[[bytes], bytes]:
+    """Return a function completing pythonfmu's modelDescription.xml.
+
+    Adds ``UnitDefinitions`` and ``unit`` attributes, exact (repr) start values, the display
+    model name, and a complete ``ModelStructure``: every output with ``dependencies=""`` (no
+    direct feedthrough: all lags are >= 1) and ``InitialUnknowns`` for the calculated outputs,
+    depending on their initial-value parameter if any.
+    """
+
+    def fix(data: bytes) -> bytes:
+        root = ET.fromstring(data)
+        root.set("modelName", model_name)
+        variables = root.find("ModelVariables")
+        if variables is None:
+            raise FmuError("pythonfmu wrote a modelDescription.xml without ModelVariables")
+        svs = list(variables)
+        index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
+        used_units: list[str] = []
+        for sv in svs:
+            name = sv.get("name", "")
+            real = sv.find("Real")
+            if real is None:
+                continue
+            unit = units.get(name, "")
+            if unit:
+                real.set("unit", unit)
+                if unit not in used_units:
+                    used_units.append(unit)
+            if name in starts:
+                real.set("start", repr(float(starts[name])))
+        if used_units:
+            ud = ET.Element("UnitDefinitions")
+            for unit in used_units:
+                u = ET.SubElement(ud, "Unit", name=unit)
+                if unit in _BASE_UNITS:
+                    ET.SubElement(u, "BaseUnit", _BASE_UNITS[unit])
+            children = list(root)
+            pos = next(
+                (i + 1 for i, c in enumerate(children) if c.tag == "CoSimulation"), 0
+            )
+            root.insert(pos, ud)
+        old = root.find("ModelStructure")
+        if old is not None:
+            root.remove(old)
+        structure = ET.SubElement(root, "ModelStructure")
+        outputs = [sv for sv in svs if sv.get("causality") == "output"]
+        if outputs:
+            node = ET.SubElement(structure, "Outputs")
+            for sv in outputs:
+                ET.SubElement(node, "Unknown", index=str(index[sv.get("name")]), dependencies="")
+        initial = [sv for sv in outputs if sv.get("initial", "calculated") == "calculated"]
+        if initial:
+            node = ET.SubElement(structure, "InitialUnknowns")
+            for sv in initial:
+                name = sv.get("name", "")
+                dep = initial_deps.get(name)
+                deps = str(index[dep]) if dep in index else ""
+                ET.SubElement(node, "Unknown", index=str(index[name]), dependencies=deps)
+        ET.indent(root)
+        return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+    return fix

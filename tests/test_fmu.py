@@ -1,0 +1,554 @@
+"""Integration tests of the FMI 2.0 co-simulation FMUs (fmu_export + the pythonfmu slaves).
+
+The surrogate FMUs are built from small `NarxModel`s with seeded random CANFIS parameters (no
+training needed); the physics FMU is tested only when ``ebs_surrogate.plant`` is available.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import json
+import math
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.validation import validate_fmu
+
+from ebs_surrogate import canfis, narx
+from ebs_surrogate.errors import DataError, ModelFileError
+from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu, model_identifier
+from ebs_surrogate.modelfile import load_model, save_model
+
+TS = 1e-3
+PAPER_IN = ("pedal_travel", "mc_pressure")
+PAPER_OUT = ("actuator_volume", "actuator_pressure")
+ACT_IN = ("plunger_cmd",)
+ACT_OUT = ("actuator_pressure", "actuator_volume")
+UNITS = {
+    "pedal_travel": "mm", "mc_pressure": "bar", "plunger_cmd": "mm",
+    "actuator_pressure": "bar", "actuator_volume": "cm3",
+}
+
+
+def _random_model(
+    name: str, n_mfs: tuple[int, ...], inputs: tuple[str, ...], outputs: tuple[str, ...],
+    terms: list[tuple[str, int]], seed: int, lo: list[float], hi: list[float],
+) -> narx.NarxModel:
+    rng = np.random.default_rng(seed)
+    d, m, r = len(n_mfs), len(outputs), math.prod(n_mfs)
+    lo_a, hi_a = np.asarray(lo), np.asarray(hi)
+    params = canfis.CanfisParams(
+        n_mfs,
+        tuple(np.sort(rng.uniform(lo_a[i], hi_a[i], n)) for i, n in enumerate(n_mfs)),
+        tuple(np.log(np.full(n, 0.4 * (hi_a[i] - lo_a[i]))) for i, n in enumerate(n_mfs)),
+        rng.normal(size=(r, d + 1, m)) * 0.1,
+    )
+    st = narx.NarxStructure(inputs, outputs, tuple(narx.Term(s, lag) for s, lag in terms))
+    return narx.NarxModel(
+        name, st, params, TS, lo_a, hi_a, rng.uniform(0.1, 0.5, m), units=dict(UNITS)
+    )
+
+
+def paper_model() -> narx.NarxModel:
+    return _random_model(
+        "paper n=4", (4, 4), PAPER_IN, PAPER_OUT, [("pedal_travel", 1), ("mc_pressure", 1)],
+        seed=1, lo=[0.0, 0.0], hi=[10.0, 5.0],
+    )
+
+
+def actuator_model() -> narx.NarxModel:
+    # A contracting map (small consequents) keeps the free run bounded.
+    return _random_model(
+        "actuator", (1, 3, 1, 1, 1), ACT_IN, ACT_OUT,
+        [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_pressure", 1),
+         ("actuator_pressure", 2), ("actuator_volume", 1)],
+        seed=2, lo=[0.0, 0.0, -2.0, -2.0, -2.0], hi=[10.0, 10.0, 2.0, 2.0, 2.0],
+    )
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Model files and FMUs built once per session."""
+    root = tmp_path_factory.mktemp("fmu")
+    out: dict[str, Any] = {}
+    for key, model in (("paper", paper_model()), ("actuator", actuator_model())):
+        path = save_model(model, root / f"{key}.json")
+        out[key] = {
+            "model": load_model(path),
+            "json": path,
+            "fmu": export_model_fmu(path, root / "build" / f"{key}.fmu"),
+        }
+    return out
+
+
+@pytest.fixture(scope="session")
+def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    plant = pytest.importorskip("ebs_surrogate.plant", reason="physics plant not available")
+    if not hasattr(plant, "ActuatorPlant"):
+        pytest.skip("ebs_surrogate.plant has no ActuatorPlant yet")
+    return export_physics_fmu(tmp_path_factory.mktemp("phys") / "physics.fmu")
+
+
+class Slave:
+    """One FMU2Slave instance with a log-collecting logger."""
+
+    _unzipped: dict[Path, str] = {}
+
+    def __init__(self, fmu: Path, name: str = "inst", *, start: bool = True) -> None:
+        self.md = read_model_description(str(fmu))
+        if fmu not in Slave._unzipped:
+            Slave._unzipped[fmu] = extract(str(fmu))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+
+        def logger(env: Any, inst: Any, status: int, category: Any, msg: bytes) -> None:
+            self.messages.append((status, msg.decode()))
+
+        self.cb = fmi2CallbackFunctions()
+        self.cb.logger = fmi2CallbackLoggerTYPE(logger)
+        self.cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        self.cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(self.cb))
+        self.fmu = FMU2Slave(
+            guid=self.md.guid, unzipDirectory=Slave._unzipped[fmu],
+            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name,
+        )
+        self.fmu.instantiate(callbacks=self.cb, loggingOn=True)
+        if start:
+            self.start()
+
+    def start(self, **params: Any) -> None:
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for key, value in params.items():
+            if isinstance(value, bool):
+                self.fmu.setBoolean([self.vr[key]], [value])
+            else:
+                self.fmu.setReal([self.vr[key]], [float(value)])
+        self.fmu.exitInitializationMode()
+
+    def get(self, names: tuple[str, ...]) -> list[float]:
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def set(self, names: tuple[str, ...], values: Any) -> None:
+        self.fmu.setReal([self.vr[n] for n in names], [float(v) for v in values])
+
+    def extrapolating(self) -> bool:
+        return bool(self.fmu.getBoolean([self.vr["extrapolating"]])[0])
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+_libc = ctypes.CDLL(None)
+_libc.calloc.restype = ctypes.c_void_p
+_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_libc.free.argtypes = [ctypes.c_void_p]
+
+
+def _calloc(n: int, size: int) -> int:
+    return _libc.calloc(n, size)
+
+
+def _free(ptr: int) -> None:
+    _libc.free(ptr)
+
+
+@pytest.fixture()
+def slave_factory() -> Iterator[Any]:
+    made: list[Slave] = []
+
+    def make(fmu: Path, name: str = "inst", **kw: Any) -> Slave:
+        s = Slave(fmu, name, **kw)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def _inputs(model: narx.NarxModel, n: int, seed: int, spread: float = 1.0) -> np.ndarray:
+    """Piecewise-constant random inputs inside (spread=1) or beyond the training range."""
+    rng = np.random.default_rng(seed)
+    st = model.structure
+    lo = np.array([model.lower[[t.signal for t in st.terms].index(s)] for s in st.inputs])
+    hi = np.array([model.upper[[t.signal for t in st.terms].index(s)] for s in st.inputs])
+    mid, half = (lo + hi) / 2, spread * (hi - lo) / 2
+    levels = rng.uniform(mid - half, mid + half, size=(n // 10 + 1, len(st.inputs)))
+    return np.repeat(levels, 10, axis=0)[:n]
+
+
+def _run_fmpy(s: Slave, model: narx.NarxModel, U: np.ndarray, h: float = TS) -> np.ndarray:
+    st = model.structure
+    Y = np.empty((len(U), len(st.outputs)))
+    Y[0] = s.get(st.outputs)
+    for k in range(1, len(U)):
+        s.set(st.inputs, U[k - 1])
+        s.fmu.doStep((k - 1) * TS, h)
+        Y[k] = s.get(st.outputs)
+    return Y
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> None:
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-300)
+
+
+# -- build and model description ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key", ["paper", "actuator"])
+def test_surrogate_fmu_validates_with_complete_description(fmus: dict, key: str) -> None:
+    fmu, model = fmus[key]["fmu"], fmus[key]["model"]
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert md.fmiVersion == "2.0" and md.coSimulation is not None
+    assert md.coSimulation.modelIdentifier == model_identifier(model.name)
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.defaultExperiment.stepSize == repr(model.sample_time) or float(
+        md.defaultExperiment.stepSize) == model.sample_time
+    vars_ = {v.name: v for v in md.modelVariables}
+    for name in model.structure.inputs:
+        assert vars_[name].causality == "input" and vars_[name].unit == UNITS[name]
+    for name, y0 in zip(model.structure.outputs, model.initial_outputs, strict=True):
+        assert vars_[name].causality == "output" and vars_[name].unit == UNITS[name]
+        assert float(vars_[f"{name}_initial"].start) == y0  # exact round trip
+    assert vars_["extrapolating"].type == "Boolean" and vars_["extrapolating"].causality == "output"
+    assert vars_["clamp_inputs"].causality == "parameter"
+    assert {u.name for u in md.unitDefinitions} >= {UNITS[n] for n in model.structure.outputs}
+    assert all(u.dependencies == [] for u in md.outputs)
+    assert len(md.initialUnknowns) == len(model.structure.outputs)
+    assert [u.dependencies[0].name for u in md.initialUnknowns] == [
+        f"{n}_initial" for n in model.structure.outputs
+    ]
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+    runtime = {Path(n).name for n in names if "/ebs_runtime_" in n}
+    assert {"canfis.py", "narx.py"} <= runtime and "resources/model.json" in names
+    pkg = Path(narx.__file__).parent
+    with zipfile.ZipFile(fmu) as z:
+        shipped = next(n for n in names if n.endswith("/narx.py"))
+        assert z.read(shipped) == (pkg / "narx.py").read_bytes()
+
+
+def test_model_identifier_is_a_c_identifier() -> None:
+    assert model_identifier("paper n=4") == "paper_n_4"
+    assert model_identifier("4wheel") == "m_4wheel"
+    assert model_identifier("") == "m_"
+
+
+def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
+    with pytest.raises(ModelFileError, match="not found"):
+        export_model_fmu(tmp_path / "missing.json", tmp_path / "x.fmu")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ModelFileError, match="JSON error"):
+        export_model_fmu(bad, tmp_path / "x.fmu")
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(DataError, match="--out"):
+        export_model_fmu(fmus["paper"]["json"], blocker / "x.fmu")
+    with pytest.raises(DataError, match=r"\.fmu"):
+        export_model_fmu(fmus["paper"]["json"], tmp_path / "x.zip")
+    assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
+
+
+# -- numerical equivalence with narx.simulate -------------------------------------------------
+
+
+@pytest.mark.parametrize("key", ["paper", "actuator"])
+def test_fmpy_stepping_equals_simulate(fmus: dict, slave_factory: Any, key: str) -> None:
+    model = fmus[key]["model"]
+    U = _inputs(model, 400, seed=3)
+    Y_ref, flags = narx.simulate(model, U)
+    s = slave_factory(fmus[key]["fmu"])
+    _close(_run_fmpy(s, model, U), Y_ref)
+
+
+@pytest.mark.parametrize("key", ["paper", "actuator"])
+@pytest.mark.parametrize("clamp", [False, True])
+def test_clamp_parameter(fmus: dict, slave_factory: Any, key: str, clamp: bool) -> None:
+    model = fmus[key]["model"]
+    U = _inputs(model, 200, seed=4, spread=2.0)
+    Y_ref, flags = narx.simulate(model, U, clamp=clamp)
+    assert flags.any()
+    s = slave_factory(fmus[key]["fmu"], start=False)
+    s.start(clamp_inputs=clamp)
+    Y = np.empty_like(Y_ref)
+    ext = np.zeros(len(U), dtype=bool)
+    Y[0] = s.get(model.structure.outputs)
+    for k in range(1, len(U)):
+        s.set(model.structure.inputs, U[k - 1])
+        s.fmu.doStep((k - 1) * TS, TS)
+        Y[k] = s.get(model.structure.outputs)
+        ext[k] = s.extrapolating()
+    _close(Y, Y_ref)
+    np.testing.assert_array_equal(ext, flags)
+    # one warning per excursion, not per step
+    excursions = int(np.sum(flags[1:] & ~flags[:-1]))
+    warnings = [m for st, m in s.messages if st == 1 and "training range" in m]
+    assert len(warnings) == excursions > 0
+    assert ("clamped" if clamp else "extrapolating") in warnings[0]
+
+
+def test_initial_output_parameters(fmus: dict, slave_factory: Any) -> None:
+    model = fmus["actuator"]["model"]
+    y0 = np.array([1.25, -0.5])
+    s = slave_factory(fmus["actuator"]["fmu"], start=False)
+    s.start(**{f"{n}_initial": v for n, v in zip(ACT_OUT, y0, strict=True)})
+    assert s.get(ACT_OUT) == list(y0)
+    U = _inputs(model, 50, seed=5)
+    _close(_run_fmpy(s, model, U), narx.simulate(model, U, y0=y0)[0])
+
+
+def test_libcosimpy_equals_simulate(fmus: dict) -> None:
+    cosim = pytest.importorskip("libcosimpy.CosimExecution")
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    model = fmus["actuator"]["model"]
+    U = _inputs(model, 300, seed=6)
+    Y_ref, _ = narx.simulate(model, U)
+    md = read_model_description(str(fmus["actuator"]["fmu"]))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ex = cosim.CosimExecution.from_step_size(step_size=int(round(TS * 1e9)))
+    idx = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus["actuator"]["fmu"]),
+                                             instance_name="act"))
+    obs = CosimObserver.create_last_value()
+    man = CosimManipulator.create_override()
+    ex.add_observer(obs)
+    ex.add_manipulator(man)
+    out_vrs = [vr[n] for n in ACT_OUT]
+    Y = np.empty_like(Y_ref)
+    for k in range(1, len(U)):
+        man.slave_real_values(idx, [vr["plunger_cmd"]], [float(U[k - 1, 0])])
+        assert ex.step()
+        Y[k] = obs.last_real_values(idx, out_vrs)
+    _close(Y[1:], Y_ref[1:])
+
+
+@pytest.mark.parametrize("key", ["paper", "actuator"])
+def test_fmpy_simulate_fmu_with_input_table(fmus: dict, key: str) -> None:
+    model = fmus[key]["model"]
+    st = model.structure
+    U = _inputs(model, 300, seed=7)
+    Y_ref, _ = narx.simulate(model, U)
+    table = np.zeros(len(U), dtype=[("time", float)] + [(n, float) for n in st.inputs])
+    table["time"] = np.arange(len(U)) * TS
+    for j, n in enumerate(st.inputs):
+        table[n] = U[:, j]
+    res = simulate_fmu(
+        str(fmus[key]["fmu"]), start_time=0.0, stop_time=(len(U) - 1) * TS, step_size=TS,
+        output_interval=TS, input=table, output=list(st.outputs),
+    )
+    assert len(res) == len(U)
+    _close(np.column_stack([res[n] for n in st.outputs]), Y_ref)
+
+
+# -- timing -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("factor", [1, 10, 0.5, "variable", "ns-grid"])
+def test_any_communication_step_size(fmus: dict, slave_factory: Any, factor: Any) -> None:
+    """Inputs change every 10 samples; sample them at multiples of 10 Ts."""
+    model = fmus["actuator"]["model"]
+    U = _inputs(model, 400, seed=8)
+    Y_ref, _ = narx.simulate(model, U)
+    s = slave_factory(fmus["actuator"]["fmu"])
+    rng = np.random.default_rng(9)
+    got = {}
+    t_ns, k_ns = 0, 1_000_000  # nanosecond grid like libcosim / C masters
+    t = 0.0
+    for block in range(len(U) // 10 - 1):
+        s.set(ACT_IN, U[block * 10])
+        end = (block + 1) * 10 * TS
+        if factor == "ns-grid":
+            for _ in range(10):
+                s.fmu.doStep(t_ns * 1e-9, (t_ns + k_ns) * 1e-9 - t_ns * 1e-9)
+                t_ns += k_ns
+            t = t_ns * 1e-9
+        else:
+            while t < end - 1e-12:
+                if factor == "variable":
+                    h = min(float(rng.choice([0.3, 1.0, 2.5, 7.0])) * TS, end - t)
+                else:
+                    h = float(factor) * TS
+                s.fmu.doStep(t, h)
+                t += h
+        got[(block + 1) * 10] = s.get(ACT_OUT)
+    for k, y in got.items():
+        _close(np.asarray(y), Y_ref[k])
+
+
+def test_no_drift_over_long_runs_with_inexact_steps(fmus: dict, slave_factory: Any) -> None:
+    """0.1 s steps accumulated as floats (0.30000000000000004, 0.0999...98) still hit 100 Ts."""
+    model = fmus["paper"]["model"]
+    s = slave_factory(fmus["paper"]["fmu"])
+    U = np.tile([[5.0, 2.5]], (5001, 1))
+    Y_ref, _ = narx.simulate(model, U)
+    t = 0.0
+    s.set(PAPER_IN, U[0])
+    for _ in range(50):
+        s.fmu.doStep(t, 0.1)
+        t += 0.1
+    _close(np.asarray(s.get(PAPER_OUT)), Y_ref[5000])
+
+
+# -- state --------------------------------------------------------------------------------------
+
+
+def test_state_save_restore_and_serialize(fmus: dict, slave_factory: Any) -> None:
+    model = fmus["actuator"]["model"]
+    U = _inputs(model, 200, seed=10)
+    a = slave_factory(fmus["actuator"]["fmu"], "a")
+    _run_fmpy(a, model, U[:100])
+    state = a.fmu.getFMUstate()
+    blob = a.fmu.serializeFMUstate(state)
+
+    def cont(s: Slave) -> np.ndarray:
+        out = []
+        for k in range(100, 200):
+            s.set(ACT_IN, U[k])
+            s.fmu.doStep(k * TS, TS)
+            out.append(s.get(ACT_OUT))
+        return np.asarray(out)
+
+    first = cont(a)
+    a.fmu.setFMUstate(state)
+    again = cont(a)
+    np.testing.assert_array_equal(first, again)  # bit-identical
+    a.fmu.freeFMUstate(state)
+    b = slave_factory(fmus["actuator"]["fmu"], "b")
+    st_b = b.fmu.deSerializeFMUstate(blob)
+    b.fmu.setFMUstate(st_b)
+    b.fmu.freeFMUstate(st_b)
+    np.testing.assert_array_equal(cont(b), first)
+    assert json.loads(blob.decode())["k"] == 99
+
+
+# -- robustness ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_input_discards_and_names_variable(
+    fmus: dict, slave_factory: Any, bad: float
+) -> None:
+    s = slave_factory(fmus["paper"]["fmu"])
+    s.set(PAPER_IN, [1.0, 1.0])
+    s.fmu.doStep(0.0, TS)
+    before = s.get(PAPER_OUT)
+    s.set(PAPER_IN, [1.0, bad])
+    with pytest.raises(FMICallException) as info:
+        s.fmu.doStep(TS, TS)
+    assert "status 2" in str(info.value)  # fmi2Discard, not fatal
+    assert any(st == 3 and "mc_pressure" in m for st, m in s.messages)
+    assert s.get(PAPER_OUT) == before and all(math.isfinite(v) for v in before)
+    s.set(PAPER_IN, [1.0, 1.0])
+    s.fmu.doStep(TS, TS)  # usable again
+
+
+def test_reset_gives_fresh_instance(fmus: dict, slave_factory: Any) -> None:
+    model = fmus["actuator"]["model"]
+    U = _inputs(model, 100, seed=11)
+    s = slave_factory(fmus["actuator"]["fmu"])
+    Y1 = _run_fmpy(s, model, U)
+    s.fmu.reset()
+    s.start()
+    assert s.get(ACT_OUT) == list(model.initial_outputs)
+    np.testing.assert_array_equal(_run_fmpy(s, model, U), Y1)
+
+
+def test_instances_and_fmus_side_by_side(fmus: dict, slave_factory: Any) -> None:
+    pm, am = fmus["paper"]["model"], fmus["actuator"]["model"]
+    Up, Ua1, Ua2 = _inputs(pm, 150, 12), _inputs(am, 150, 13), _inputs(am, 150, 14)
+    p = slave_factory(fmus["paper"]["fmu"], "p")
+    a1 = slave_factory(fmus["actuator"]["fmu"], "a1")
+    a2 = slave_factory(fmus["actuator"]["fmu"], "a2")
+    Y = {id(x): [x.get(x_out)] for x, x_out in ((p, PAPER_OUT), (a1, ACT_OUT), (a2, ACT_OUT))}
+    for k in range(1, 150):  # interleaved stepping
+        for x, U, ins, outs in ((p, Up, PAPER_IN, PAPER_OUT), (a1, Ua1, ACT_IN, ACT_OUT),
+                                (a2, Ua2, ACT_IN, ACT_OUT)):
+            x.set(ins, U[k - 1])
+            x.fmu.doStep((k - 1) * TS, TS)
+            Y[id(x)].append(x.get(outs))
+    _close(np.asarray(Y[id(p)]), narx.simulate(pm, Up)[0])
+    _close(np.asarray(Y[id(a1)]), narx.simulate(am, Ua1)[0])
+    _close(np.asarray(Y[id(a2)]), narx.simulate(am, Ua2)[0])
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def test_instantiate_free_cycles_do_not_grow_memory(fmus: dict) -> None:
+    import sys
+
+    def cycle() -> None:
+        s = Slave(fmus["paper"]["fmu"], "cyc")
+        s.set(PAPER_IN, [1.0, 1.0])
+        s.fmu.doStep(0.0, TS)
+        s.close()
+
+    for _ in range(10):
+        cycle()
+    gc.collect()
+    rss0, path0 = _rss_kb(), len(sys.path)
+    for _ in range(100):
+        cycle()
+    gc.collect()
+    growth_kb = _rss_kb() - rss0
+    assert growth_kb < 2048, f"RSS grew by {growth_kb} kB over 100 cycles"
+    assert len(sys.path) <= path0 + 1
+
+
+# -- physics plant FMU --------------------------------------------------------------------------
+
+
+def test_physics_fmu_validates_and_matches_plant(physics_fmu: Path, slave_factory: Any) -> None:
+    from ebs_surrogate.plant import ActuatorPlant
+
+    assert validate_fmu(str(physics_fmu)) == []
+    md = read_model_description(str(physics_fmu))
+    vars_ = {v.name: v for v in md.modelVariables}
+    assert vars_["plunger_cmd"].unit == "mm" and vars_["actuator_pressure"].unit == "bar"
+    assert vars_["actuator_volume"].unit == "cm3"
+    plant = ActuatorPlant()
+    plant.reset()
+    s = slave_factory(physics_fmu)
+    cmd = np.concatenate([np.linspace(0, 8, 100), np.full(100, 8.0), np.linspace(8, 0, 100)])
+    for k, c in enumerate(cmd):
+        plant.step(float(c), dt_s=TS)
+        s.set(("plunger_cmd",), [c])
+        s.fmu.doStep(k * TS, TS)
+        ref = plant.outputs()
+        got = s.get(("actuator_pressure", "actuator_volume"))
+        assert got == [float(ref["actuator_pressure"]), float(ref["actuator_volume"])]
+    state = s.fmu.getFMUstate()
+    s.fmu.doStep(len(cmd) * TS, 10 * TS)
+    after = s.get(("actuator_pressure",))
+    s.fmu.setFMUstate(state)
+    s.fmu.doStep(len(cmd) * TS, 10 * TS)
+    assert s.get(("actuator_pressure",)) == after
+    s.fmu.freeFMUstate(state)
