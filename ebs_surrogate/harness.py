@@ -1,0 +1,447 @@
+"""Closed-loop co-simulation of a boost controller with a plant, one controller sample at a time.
+
+The loop (:func:`run_closed_loop`) is written once against the small :class:`Plant` protocol; at
+sample ``k`` (time ``k dt``) it reads the plant outputs, forms the measurement (delayed by
+``delay_samples`` and with seeded Gaussian noise), updates the controller, applies the command and
+advances the plant by ``dt``.  Plants:
+
+* :class:`FmuPlant` -- any FMI 2.0 co-simulation FMU with input ``plunger_cmd`` (mm) and outputs
+  ``actuator_pressure`` (bar), ``actuator_volume`` (cm3), stepped through fmpy ``FMU2Slave``;
+* :class:`PhysicsPlant` -- the in-process :class:`ebs_surrogate.plant.ActuatorPlant`;
+* :class:`NarxPlant` -- an in-process surrogate model (:class:`ebs_surrogate.narx.FreeRun`).
+
+A plant step that fails (an FMU returning Discard or Error) raises :class:`PlantStepError`; the
+loop stops, keeps the samples so far and reports the run as failed.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from .errors import FmuError, ScenarioError
+from .scenarios import Scenario
+
+__all__ = [
+    "Plant",
+    "Controller",
+    "PlantStepError",
+    "ClosedLoopResult",
+    "FmuPlant",
+    "PhysicsPlant",
+    "NarxPlant",
+    "run_closed_loop",
+    "INPUT",
+    "OUTPUTS",
+]
+
+#: Plant input every plant must accept.
+INPUT = "plunger_cmd"
+#: Plant outputs every plant must provide, in the order :meth:`Plant.step` returns them.
+OUTPUTS = ("actuator_pressure", "actuator_volume")
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class PlantStepError(RuntimeError):
+    """A plant could not complete a step; ``status`` is the FMI status code (2 = Discard)."""
+
+    def __init__(self, message: str, status: int = 3) -> None:
+        super().__init__(message)
+        self.status = int(status)
+
+
+class Plant(Protocol):
+    """What the loop needs of a plant (inputs in mm, outputs in bar and cm3)."""
+
+    def reset(self) -> tuple[float, float]:
+        """Return to the initial state; return ``(pressure, volume)`` at time 0."""
+        ...
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Hold the command over one sample; return ``(pressure, volume)`` at its end.
+
+        Raises :class:`PlantStepError` if the step fails.
+        """
+        ...
+
+
+class Controller(Protocol):
+    """What the loop needs of a controller (e.g. :class:`~.controllers.BoostController`)."""
+
+    @property
+    def sample_time(self) -> float: ...
+
+    def reset(self) -> None: ...
+
+    def update(self, reference_bar: float, measured_bar: float) -> float: ...
+
+
+@dataclass
+class ClosedLoopResult:
+    """Samples of one closed-loop run (one row per controller sample).
+
+    Attributes
+    ----------
+    time : ndarray of shape (n,)
+        Sample times (s).
+    reference : ndarray of shape (n,)
+        Pressure demand (bar).
+    command : ndarray of shape (n,)
+        Plunger command (mm) applied from each sample time on.
+    outputs : dict of str to ndarray of shape (n,)
+        True plant outputs at each sample time: ``actuator_pressure`` (bar),
+        ``actuator_volume`` (cm3).
+    measured : ndarray of shape (n,)
+        Pressure the controller saw (delayed, noisy; bar).
+    statuses : ndarray of int of shape (n,)
+        Status of the plant step started at each sample (0 ok, 1 warning, 2 discard, 3 error).
+    ok : bool
+        True if the run completed every sample.
+    message : str
+        Why it stopped, or ``"completed"``.
+    scenario : str
+        Scenario name.
+    plant : str
+        Plant description.
+    controller : str
+        Controller name.
+    """
+
+    time: np.ndarray
+    reference: np.ndarray
+    command: np.ndarray
+    outputs: dict[str, np.ndarray]
+    measured: np.ndarray
+    statuses: np.ndarray
+    ok: bool
+    message: str
+    scenario: str = ""
+    plant: str = ""
+    controller: str = ""
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """``outputs["actuator_pressure"]`` (bar)."""
+        return self.outputs["actuator_pressure"]
+
+    @property
+    def n_samples(self) -> int:
+        """Number of recorded samples."""
+        return int(self.time.size)
+
+
+def run_closed_loop(
+    controller: Controller,
+    plant: Plant,
+    scenario: Scenario,
+    *,
+    seed: int = 0,
+    plant_name: str = "",
+) -> ClosedLoopResult:
+    """Run ``scenario`` with ``controller`` closing the loop around ``plant``.
+
+    Parameters
+    ----------
+    controller : Controller
+        Reset before the run; its ``sample_time`` must equal ``scenario.sample_time``.
+    plant : Plant
+        Reset before the run; stepped once per controller sample.
+    scenario : Scenario
+        Reference, duration, noise and measurement delay.
+    seed : int
+        Seed of the measurement noise (``numpy.random.default_rng(seed)``).
+    plant_name : str
+        Label stored in the result.
+
+    Returns
+    -------
+    ClosedLoopResult
+        ``ok`` is False (and the samples up to the failure are kept) if the plant failed a step.
+
+    Raises
+    ------
+    ScenarioError
+        If the controller and scenario sample times differ.
+    """
+    dt = scenario.sample_time
+    if not math.isclose(controller.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
+        raise ScenarioError(
+            f"scenario `{scenario.name}` asks for sample_time {dt:g} s but the controller runs "
+            f"at {controller.sample_time:g} s"
+        )
+    n = scenario.n_samples
+    time = scenario.time()
+    ref = scenario.reference_signal(time)
+    noise = np.random.default_rng(seed).normal(0.0, 1.0, n) * scenario.noise_rms
+    cmd = np.zeros(n)
+    p_out = np.zeros(n)
+    v_out = np.zeros(n)
+    meas = np.zeros(n)
+    status = np.zeros(n, dtype=np.int8)
+
+    controller.reset()
+    p, v = plant.reset()
+    delay = scenario.delay_samples
+    history: collections.deque[float] = collections.deque([p] * (delay + 1), maxlen=delay + 1)
+    ok, message, last = True, "completed", n
+    update, step = controller.update, plant.step
+    for k in range(n):
+        p_out[k] = p
+        v_out[k] = v
+        history.append(p)
+        m = history[0] + noise[k]
+        meas[k] = m
+        u = update(ref[k], m)
+        cmd[k] = u
+        try:
+            p, v = step(u)
+        except PlantStepError as exc:
+            status[k] = exc.status
+            ok, last = False, k + 1
+            label = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
+            message = f"plant step at t = {time[k]:.3f} s failed ({label}): {exc}"
+            break
+    sl = slice(0, last)
+    return ClosedLoopResult(
+        time=time[sl].copy(),
+        reference=ref[sl].copy(),
+        command=cmd[sl].copy(),
+        outputs={OUTPUTS[0]: p_out[sl].copy(), OUTPUTS[1]: v_out[sl].copy()},
+        measured=meas[sl].copy(),
+        statuses=status[sl].copy(),
+        ok=ok,
+        message=message,
+        scenario=scenario.name,
+        plant=plant_name,
+        controller=str(getattr(controller, "name", type(controller).__name__)),
+    )
+
+
+class PhysicsPlant:
+    """In-process physics plant (:class:`ebs_surrogate.plant.ActuatorPlant`) as a :class:`Plant`.
+
+    Parameters
+    ----------
+    dt : float
+        Step (s).
+    params : PlantParams, optional
+        Plant parameters.
+    """
+
+    def __init__(self, dt: float = 1e-3, params: Any = None) -> None:
+        from .plant.actuator import ActuatorPlant
+
+        self.dt = float(dt)
+        self._plant = ActuatorPlant(params)
+
+    def _read(self) -> tuple[float, float]:
+        out = self._plant.outputs()
+        return float(out["actuator_pressure"]), float(out["actuator_volume"])
+
+    def reset(self) -> tuple[float, float]:
+        """Return to rest; outputs at time 0."""
+        self._plant.reset()
+        return self._read()
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Advance by ``dt`` holding the command (mm)."""
+        self._plant.step(plunger_cmd_mm, self.dt)
+        return self._read()
+
+
+class NarxPlant:
+    """In-process surrogate model (free run of a :class:`~ebs_surrogate.narx.NarxModel`).
+
+    The model must have the single input ``plunger_cmd`` and the outputs of :data:`OUTPUTS`
+    (in any order, others allowed).
+    """
+
+    def __init__(self, model: Any, *, clamp: bool = False) -> None:
+        from .narx import FreeRun
+
+        st = model.structure
+        missing = [s for s in OUTPUTS if s not in st.outputs]
+        if tuple(st.inputs) != (INPUT,) or missing:
+            raise FmuError(
+                f"model `{model.name}` maps {list(st.inputs)} -> {list(st.outputs)}; a plant "
+                f"needs input `{INPUT}` and outputs {list(OUTPUTS)}"
+            )
+        self.dt = float(model.sample_time)
+        self._run = FreeRun(model, clamp=clamp)
+        self._ip = st.outputs.index(OUTPUTS[0])
+        self._iv = st.outputs.index(OUTPUTS[1])
+        self._u = np.zeros(1)
+
+    def reset(self) -> tuple[float, float]:
+        """Back to the model's initial outputs."""
+        self._run.reset()
+        y = self._run.outputs
+        return float(y[self._ip]), float(y[self._iv])
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """One model sample."""
+        self._u[0] = plunger_cmd_mm
+        y = self._run.step(self._u)
+        return float(y[self._ip]), float(y[self._iv])
+
+
+class FmuPlant:
+    """An FMI 2.0 co-simulation FMU as a :class:`Plant`, stepped through fmpy ``FMU2Slave``.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    dt : float
+        Controller sample time (s).  If the FMU states a DefaultExperiment ``stepSize``, ``dt``
+        must be a whole multiple of it (the FMU is then stepped that many times per sample).
+
+    Raises
+    ------
+    FmuError
+        Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables (all
+        listed at once), or a step size that cannot work with ``dt``.
+
+    Notes
+    -----
+    Use as a context manager or call :meth:`close` to free the instance and the unpacked files.
+    """
+
+    def __init__(self, path: str | Path, *, dt: float = 1e-3) -> None:
+        from fmpy import extract, read_model_description
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FmuError(f"FMU {self.path} not found")
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:  # fmpy raises many types for a bad archive
+            raise FmuError(f"cannot read FMU {self.path}: {exc}") from None
+        problems = []
+        if md.fmiVersion != "2.0":
+            problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
+        if md.coSimulation is None:
+            problems.append("no co-simulation interface")
+        variables = {v.name: v for v in md.modelVariables}
+        wanted = [(INPUT, "input")] + [(name, "output") for name in OUTPUTS]
+        for name, causality in wanted:
+            var = variables.get(name)
+            if var is None:
+                problems.append(f"missing {causality} `{name}`")
+            elif var.causality != causality or var.type != "Real":
+                problems.append(
+                    f"`{name}` is a {var.type} {var.causality}, expected a Real {causality}"
+                )
+        if problems:
+            raise FmuError(f"FMU {self.path} cannot be a plant: " + "; ".join(problems))
+        self.dt = float(dt)
+        self.substeps = 1
+        step_size = md.defaultExperiment.stepSize if md.defaultExperiment else None
+        if step_size is not None:
+            h = float(step_size)
+            ratio = self.dt / h if h > 0 else math.nan
+            if not (ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
+                raise FmuError(
+                    f"FMU {self.path} has DefaultExperiment stepSize {h:g} s, which does not "
+                    f"divide the controller sample time {self.dt:g} s"
+                )
+            self.substeps = int(round(ratio))
+        self.model_description = md
+        self._vr_in = [variables[INPUT].valueReference]
+        self._vr_out = [variables[name].valueReference for name in OUTPUTS]
+        self._vr_extra = (
+            [variables["extrapolating"].valueReference]
+            if "extrapolating" in variables and variables["extrapolating"].type == "Boolean"
+            else []
+        )
+        self._tmp = tempfile.mkdtemp(prefix="ebs-fmu-")
+        self._fmu: Any = None
+        self._t = 0.0
+        self.extrapolated = False
+        try:
+            unzip = extract(str(self.path), unzipdir=self._tmp)
+            from fmpy.fmi2 import FMU2Slave
+
+            assert md.coSimulation is not None  # checked above; narrows the type for mypy
+            self._fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=unzip,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName="plant",
+            )
+            self._fmu.instantiate()
+        except Exception as exc:
+            self.close()
+            raise FmuError(f"cannot instantiate FMU {self.path}: {exc}") from None
+        self._initialised = False
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Terminate and free the FMU instance and delete the unpacked files."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                if self._initialised:
+                    fmu.terminate()
+            except Exception:  # noqa: S110 - best effort while tearing down a failed FMU
+                pass
+            try:
+                fmu.freeInstance()
+            except Exception:  # noqa: S110
+                pass
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def _outputs(self) -> tuple[float, float]:
+        p, v = self._fmu.getReal(self._vr_out)
+        if self._vr_extra and self._fmu.getBoolean(self._vr_extra)[0]:
+            self.extrapolated = True
+        return float(p), float(v)
+
+    def reset(self) -> tuple[float, float]:
+        """(Re-)initialise the FMU at time 0; outputs after initialisation."""
+        from fmpy.fmi1 import FMICallException
+
+        if self._fmu is None:
+            raise FmuError(f"FMU {self.path} is closed")
+        try:
+            if self._initialised:
+                self._fmu.reset()
+            self._fmu.setupExperiment(startTime=0.0)
+            self._fmu.enterInitializationMode()
+            self._fmu.exitInitializationMode()
+        except FMICallException as exc:
+            raise FmuError(f"FMU {self.path} failed to initialise: {exc}") from None
+        self._initialised = True
+        self._t = 0.0
+        self._k = 0
+        self.extrapolated = False
+        return self._outputs()
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Set ``plunger_cmd`` and call ``doStep`` (``substeps`` times); read the outputs."""
+        from fmpy.fmi1 import FMICallException
+
+        fmu = self._fmu
+        h = self.dt / self.substeps
+        try:
+            fmu.setReal(self._vr_in, [float(plunger_cmd_mm)])
+            for _ in range(self.substeps):
+                fmu.doStep(currentCommunicationPoint=self._t, communicationStepSize=h)
+                self._k += 1
+                self._t = self._k * h
+        except FMICallException as exc:
+            raise PlantStepError(str(exc), status=int(exc.status)) from None
+        return self._outputs()

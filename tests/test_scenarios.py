@@ -1,0 +1,150 @@
+"""Tests of scenario loading, reference profiles and every validation branch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.errors import ScenarioError
+from ebs_surrogate.scenarios import (
+    brake_demand,
+    known_scenarios,
+    load_scenario,
+    mc_pressure,
+    scenario_dir,
+)
+
+SHIPPED = [
+    "abs_modulation", "hold_50bar", "panic_brake", "ramp_1000barps", "release_100_to_10",
+    "sine_sweep", "step_100bar", "step_small",
+]
+GOOD = """\
+description = "test"
+duration = 0.2
+sample_time = 0.001
+
+[reference]
+kind = "step"
+initial = 0.0
+final = 10.0
+t_step = 0.05
+
+[limits]
+t90 = { max = 0.1 }
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "case.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_every_shipped_scenario_loads_with_limits():
+    assert known_scenarios() == SHIPPED
+    for name in SHIPPED:
+        sc = load_scenario(name)
+        assert sc.name == name and sc.limits and sc.sample_time == 0.001
+        r = sc.reference_signal()
+        assert r.shape == (sc.n_samples,) and np.all(np.isfinite(r)) and r.min() >= 0.0
+
+
+def test_sims_scenarios_points_to_package_files():
+    sims = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
+    assert sims.resolve() == scenario_dir().resolve()
+
+
+def test_reference_profiles():
+    sc = load_scenario("step_100bar")
+    t = sc.time()
+    r = sc.reference_signal()
+    assert r[t < 0.05].max() == 0.0 and r[t >= 0.05].min() == 100.0
+    ramp = load_scenario("ramp_1000barps").reference_signal()
+    assert np.diff(ramp).max() == pytest.approx(1.0)  # 1000 bar/s at 1 ms
+    assert ramp.max() == 150.0
+    tri = load_scenario("abs_modulation")
+    r = tri.reference_signal()
+    assert r.min() == pytest.approx(30.0) and r.max() == pytest.approx(80.0, abs=0.5)
+    sweep = load_scenario("sine_sweep").reference_signal()
+    assert sweep.min() >= 40.0 - 1e-9 and sweep.max() <= 60.0 + 1e-9
+    panic = load_scenario("panic_brake").reference_signal()
+    assert panic.max() == pytest.approx(178.0, abs=1.0)
+    assert np.argmax(panic >= panic.max() - 1e-9) == pytest.approx(150, abs=1)  # 50 + 100 ms
+
+
+def test_pedal_maps():
+    assert mc_pressure(40.0) == pytest.approx(6.3, abs=0.1)
+    assert mc_pressure(80.0) == pytest.approx(27.4, abs=0.1)
+    assert mc_pressure(0.0) == 0.0
+    s = np.linspace(0, 80, 161)
+    d = brake_demand(s, mc_pressure(s))
+    assert d[s <= 3].max() == 0.0 and np.all(np.diff(d) >= 0)
+
+
+def test_load_by_path(tmp_path):
+    sc = load_scenario(_write(tmp_path, GOOD))
+    assert sc.name == "case" and sc.step == (0.05, 0.0, 10.0)
+    assert sc.limits[0].check(0.05) and not sc.limits[0].check(0.2)
+
+
+def test_unknown_scenario_lists_known():
+    with pytest.raises(ScenarioError, match="unknown scenario `nope`; known: abs_modulation, "):
+        load_scenario("nope")
+
+
+def test_missing_file():
+    with pytest.raises(ScenarioError, match="not found"):
+        load_scenario("/no/such/file.toml")
+
+
+def test_malformed_toml_names_file_and_line(tmp_path):
+    path = _write(tmp_path, GOOD.replace("kind = \"step\"", "kind = step"))
+    with pytest.raises(ScenarioError, match=r"case\.toml: malformed TOML: .*line 6"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        ("duration = 0.2\n", "", "missing key `duration`"),
+        ("duration = 0.2", 'duration = "long"', "`duration` must be float, got str"),
+        ("duration = 0.2", "duration = true", "`duration` must be float, got bool"),
+        ("sample_time = 0.001", "sample_time = 1.0", "`sample_time` exceeds `duration`"),
+        ("duration = 0.2", "duration = -1.0", "must be positive"),
+        ('description = "test"', 'description = "test"\ncolour = "red"', "unknown key `colour`"),
+        ("t_step = 0.05\n", "", r"missing key `reference.t_step` \(kind 'step'\)"),
+        ("t_step = 0.05", 't_step = "soon"', "`t_step` must be float, got str"),
+        ("t_step = 0.05", "t_step = 0.05\nwidth = 1.0", "unknown key `reference.width`"),
+        ('kind = "step"', 'kind = "wobble"', "unknown `reference.kind` 'wobble'"),
+        ('kind = "step"\n', "", "missing key `reference.kind`"),
+        ("final = 10.0", "final = 0.0", "`reference.final` equals `reference.initial`"),
+        ("t90 = { max = 0.1 }", "t91 = { max = 0.1 }", "unknown limit metric `t91`"),
+        ("t90 = { max = 0.1 }", "t90 = 0.1", "`limits.t90` must be a table"),
+        ("t90 = { max = 0.1 }", 't90 = { max = "x" }', "`max` must be float, got str"),
+        ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\nnoise_rms = -1.0",
+         "must be >= 0"),
+        ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\ndelay_samples = 1.5",
+         "`delay_samples` must be int, got float"),
+        ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\njitter = 1",
+         "unknown key `options.jitter`"),
+    ],
+)
+def test_bad_scenarios(tmp_path, old, new, match):
+    assert old in GOOD
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(_write(tmp_path, GOOD.replace(old, new)))
+
+
+def test_missing_reference_table(tmp_path):
+    text = GOOD.split("[reference]")[0]
+    with pytest.raises(ScenarioError, match=r"missing table `\[reference\]`"):
+        load_scenario(_write(tmp_path, text))
+
+
+def test_step_metric_limits_refused_for_other_kinds(tmp_path):
+    text = GOOD.replace('kind = "step"\ninitial = 0.0\nfinal = 10.0\nt_step = 0.05',
+                        'kind = "ramp"\ninitial = 0.0\nfinal = 10.0\nrate = 100.0\nt_start = 0.0')
+    with pytest.raises(ScenarioError, match="unknown limit metric `t90` for kind 'ramp'"):
+        load_scenario(_write(tmp_path, text))
