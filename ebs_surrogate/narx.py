@@ -259,7 +259,9 @@ class FreeRun:
     -----
     The state is the history of inputs and outputs over ``max_lag`` samples.  :meth:`step` takes
     the input held over the coming sample interval, ``u(k)``, and returns ``y(k + 1)``.  The first
-    call fills the input history with its argument (inputs held before the start).
+    call fills the input history with its argument (inputs held before the start).  The history
+    is kept in plain Python lists: an FMU calls :meth:`step` once per sample, and per-call numpy
+    overhead on a handful of scalars would dominate its cost.
     """
 
     def __init__(self, model: NarxModel, *, clamp: bool = False, y0: Any = None) -> None:
@@ -269,21 +271,17 @@ class FreeRun:
         self._n_u = len(st.inputs)
         self._n_y = len(st.outputs)
         self._lag = st.max_lag
-        # Index of each term into the concatenated history vector [u history | y history],
-        # where history slot j (0-based) holds the value j + 1 samples back.
-        idx = []
-        for term in st.terms:
-            if term.signal in st.inputs:
-                idx.append((term.lag - 1) * self._n_u + st.inputs.index(term.signal))
-            else:
-                idx.append(
-                    self._lag * self._n_u + (term.lag - 1) * self._n_y
-                    + st.outputs.index(term.signal)
-                )
-        self._idx = np.asarray(idx, dtype=np.intp)
+        # Each term reads slot `lag - 1` of the input (True) or output (False) history.
+        self._plan = tuple(
+            (True, t.lag - 1, st.inputs.index(t.signal))
+            if t.signal in st.inputs
+            else (False, t.lag - 1, st.outputs.index(t.signal))
+            for t in st.terms
+        )
         self._eval = canfis.Evaluator(model.params)
-        self._lower = model.lower
-        self._upper = model.upper
+        self._bounds = tuple(
+            zip(model.lower.tolist(), model.upper.tolist(), strict=True)
+        )
         self.reset(y0)
 
     def reset(self, y0: Any = None) -> None:
@@ -292,8 +290,8 @@ class FreeRun:
         if y.shape != (self._n_y,):
             raise ValueError(f"`y0` has shape {y.shape}, expected ({self._n_y},)")
         self._y = y.copy()
-        self._hist = np.zeros(self._lag * (self._n_u + self._n_y))
-        self._hist[self._lag * self._n_u:] = np.tile(y, self._lag)
+        self._uh: list[list[float]] = [[0.0] * self._n_u for _ in range(self._lag)]
+        self._yh: list[list[float]] = [y.tolist() for _ in range(self._lag)]
         self._started = False
         self.extrapolating = False
 
@@ -307,42 +305,52 @@ class FreeRun:
 
         Sets :attr:`extrapolating` to whether any regressor left the training range.
         """
-        u = np.asarray(u, dtype=float)
-        n_u, n_y, lag = self._n_u, self._n_y, self._lag
-        hist = self._hist
-        uh = lag * n_u
+        uvals = [float(v) for v in u]
+        if len(uvals) != self._n_u:
+            raise ValueError(f"`u` has {len(uvals)} values, expected {self._n_u}")
+        uh, yh = self._uh, self._yh
         if not self._started:
-            hist[:uh] = np.tile(u, lag)
+            uh[:] = [uvals] * self._lag
             self._started = True
         else:
-            hist[n_u:uh] = hist[: uh - n_u]
-            hist[:n_u] = u
-        x = hist[self._idx]
-        outside = bool(np.any(x < self._lower) or np.any(x > self._upper))
+            uh.pop()
+            uh.insert(0, uvals)
+        x = [uh[slot][j] if is_u else yh[slot][j] for is_u, slot, j in self._plan]
+        outside = False
+        for v, (lo, hi) in zip(x, self._bounds, strict=True):
+            if v < lo or v > hi:
+                outside = True
+                break
         if outside and self.clamp:
-            x = np.minimum(np.maximum(x, self._lower), self._upper)
-        y = self._eval(x)
-        hist[uh + n_y:] = hist[uh : uh + (lag - 1) * n_y]
-        hist[uh : uh + n_y] = y
+            x = [min(max(v, lo), hi) for v, (lo, hi) in zip(x, self._bounds, strict=True)]
+        y = self._eval(np.array(x))
+        yh.pop()
+        yh.insert(0, y.tolist())
         self._y = y
         self.extrapolating = outside
         return y
 
     def get_state(self) -> list[float]:
         """The whole state as a list of floats (for FMU state save and serialisation)."""
-        return [float(v) for v in self._y] + [float(v) for v in self._hist] + [
-            1.0 if self._started else 0.0,
-            1.0 if self.extrapolating else 0.0,
-        ]
+        flat = [float(v) for v in self._y]
+        for row in self._uh:
+            flat.extend(row)
+        for row in self._yh:
+            flat.extend(row)
+        return flat + [1.0 if self._started else 0.0, 1.0 if self.extrapolating else 0.0]
 
     def set_state(self, state: Any) -> None:
         """Restore a state produced by :meth:`get_state`."""
-        s = np.asarray(state, dtype=float)
-        n_h = self._hist.size
-        if s.shape != (self._n_y + n_h + 2,):
-            raise ValueError(f"state has shape {s.shape}, expected ({self._n_y + n_h + 2},)")
-        self._y = s[: self._n_y].copy()
-        self._hist = s[self._n_y : self._n_y + n_h].copy()
+        s = [float(v) for v in state]
+        n_u, n_y, lag = self._n_u, self._n_y, self._lag
+        size = n_y + lag * (n_u + n_y) + 2
+        if len(s) != size:
+            raise ValueError(f"state has {len(s)} values, expected {size}")
+        self._y = np.array(s[:n_y])
+        pos = n_y
+        self._uh = [s[pos + k * n_u : pos + (k + 1) * n_u] for k in range(lag)]
+        pos += lag * n_u
+        self._yh = [s[pos + k * n_y : pos + (k + 1) * n_y] for k in range(lag)]
         self._started = bool(s[-2])
         self.extrapolating = bool(s[-1])
 
