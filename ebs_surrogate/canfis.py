@@ -1,0 +1,502 @@
+"""CANFIS model maths: Gaussian grid-partition premises, first-order TSK consequents, Jacobians.
+
+This module is shipped inside the FMU, so it imports only :mod:`numpy`, :mod:`math`,
+:mod:`dataclasses` and :mod:`typing`.
+
+Model
+-----
+``d`` inputs, ``n_i`` Gaussian membership functions (MFs) on input ``i``::
+
+    mu_ik(u) = exp(-0.5 ((u - c_ik) / s_ik)^2),      s_ik = exp(l_ik)
+
+Grid partition: one rule per combination ``(k_1, ..., k_d)``, ``R = prod(n_i)`` rules in C order
+(the last input varies fastest). Firing strength and normalised firing strength::
+
+    log W_r = sum_i log mu_{i, k_i(r)}(u_i),        wbar_r = W_r / sum_q W_q
+
+``wbar`` is computed as ``exp(log W_r - logsumexp(log W))``, so it is finite, sums to one and is
+never all-zero, however far ``u`` is from every centre. First-order Takagi-Sugeno consequents per
+rule *and per output* (CANFIS)::
+
+    C_rj = sum_i p_rij u_i + r_rj,         O_j = sum_r wbar_r C_rj
+
+In matrix form ``O = M theta`` with the design matrix ``M = [wbar_r * [u, 1]]_r`` of shape
+``(N, R (d + 1))`` (paper eq. 5-6) and ``theta = consequents.reshape(R (d + 1), m)``.
+
+Antecedent vector
+-----------------
+``V = (c_11, ..., c_1n_1, c_21, ..., c_dn_d, l_11, ..., l_dn_d)``: all centres, then all
+log-widths, ``P = 2 sum(n_i)`` values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Premises",
+    "CanfisParams",
+    "Evaluator",
+    "log_membership",
+    "normalized_firing",
+    "design_matrix",
+    "forward",
+    "output_jacobian",
+    "design_and_output_jacobian",
+    "premise_vector",
+    "premises_from_vector",
+    "params_to_dict",
+    "params_from_dict",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class HasPremises(Protocol):
+    """Anything carrying the antecedent part of a CANFIS model."""
+
+    @property
+    def n_mfs(self) -> tuple[int, ...]: ...
+
+    @property
+    def centers(self) -> tuple[FloatArray, ...]: ...
+
+    @property
+    def log_widths(self) -> tuple[FloatArray, ...]: ...
+
+
+def _as_vector(name: str, i: int, value: Any, n: int) -> FloatArray:
+    arr = np.array(value, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ValueError(f"`{name}[{i}]` has shape {arr.shape}, expected ({n},)")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"`{name}[{i}]` contains NaN or inf")
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_premises(obj: Any) -> None:
+    n_mfs = tuple(obj.n_mfs)
+    if len(n_mfs) == 0:
+        raise ValueError("`n_mfs` must name at least one input")
+    for i, n in enumerate(n_mfs):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"`n_mfs[{i}]` must be an integer >= 1, got {n!r}")
+    n_mfs = tuple(int(n) for n in n_mfs)
+    object.__setattr__(obj, "n_mfs", n_mfs)
+    for name in ("centers", "log_widths"):
+        seq = tuple(getattr(obj, name))
+        if len(seq) != len(n_mfs):
+            raise ValueError(
+                f"`{name}` has {len(seq)} arrays, expected {len(n_mfs)} (one per input)"
+            )
+        object.__setattr__(
+            obj, name, tuple(_as_vector(name, i, v, n) for i, (v, n) in enumerate(zip(
+                seq, n_mfs, strict=True)))
+        )
+
+
+@dataclass(frozen=True)
+class Premises:
+    """Antecedent (premise) part of a CANFIS model.
+
+    Parameters
+    ----------
+    n_mfs : tuple of int, length d
+        Number of Gaussian MFs on each input (each >= 1).
+    centers : tuple of d arrays, shapes (n_i,)
+        MF centres ``c_ik`` in input units.
+    log_widths : tuple of d arrays, shapes (n_i,)
+        Natural log of the MF widths ``s_ik`` (input units).
+    """
+
+    n_mfs: tuple[int, ...]
+    centers: tuple[FloatArray, ...]
+    log_widths: tuple[FloatArray, ...]
+
+    def __post_init__(self) -> None:
+        _check_premises(self)
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs ``d``."""
+        return len(self.n_mfs)
+
+    @property
+    def n_rules(self) -> int:
+        """Number of rules ``R = prod(n_i)``."""
+        return math.prod(self.n_mfs)
+
+
+@dataclass(frozen=True)
+class CanfisParams:
+    """All parameters of a CANFIS model.
+
+    Parameters
+    ----------
+    n_mfs : tuple of int, length d
+        Number of Gaussian MFs on each input (each >= 1).
+    centers : tuple of d arrays, shapes (n_i,)
+        MF centres in input units.
+    log_widths : tuple of d arrays, shapes (n_i,)
+        Natural log of the MF widths.
+    consequents : ndarray, shape (R, d + 1, m)
+        For each rule ``r`` and output ``j``: ``consequents[r, :d, j]`` are the input
+        coefficients ``p_rij`` and ``consequents[r, d, j]`` the constant ``r_rj``.
+    """
+
+    n_mfs: tuple[int, ...]
+    centers: tuple[FloatArray, ...]
+    log_widths: tuple[FloatArray, ...]
+    consequents: FloatArray
+
+    def __post_init__(self) -> None:
+        _check_premises(self)
+        cons = np.array(self.consequents, dtype=np.float64)
+        d = len(self.n_mfs)
+        r = math.prod(self.n_mfs)
+        if cons.ndim != 3 or cons.shape[:2] != (r, d + 1) or cons.shape[2] < 1:
+            m = cons.shape[2] if cons.ndim == 3 else "m"
+            raise ValueError(
+                f"`consequents` has shape {cons.shape}, expected ({r}, {d + 1}, {m})"
+            )
+        if not np.all(np.isfinite(cons)):
+            raise ValueError("`consequents` contains NaN or inf")
+        cons.setflags(write=False)
+        object.__setattr__(self, "consequents", cons)
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs ``d``."""
+        return len(self.n_mfs)
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of outputs ``m``."""
+        return int(self.consequents.shape[2])
+
+    @property
+    def n_rules(self) -> int:
+        """Number of rules ``R = prod(n_i)``."""
+        return math.prod(self.n_mfs)
+
+    @property
+    def premises(self) -> Premises:
+        """The antecedent part as a :class:`Premises`."""
+        return Premises(self.n_mfs, self.centers, self.log_widths)
+
+
+def _check_x(prem: HasPremises, X: Any) -> FloatArray:
+    X = np.asarray(X, dtype=np.float64)
+    d = len(prem.n_mfs)
+    if X.ndim != 2 or X.shape[1] != d:
+        raise ValueError(f"`X` has shape {X.shape}, expected (N, {d})")
+    return X
+
+
+def log_membership(prem: HasPremises, X: FloatArray) -> tuple[FloatArray, ...]:
+    """Log membership degrees ``log mu_ik(x_i) = -0.5 ((x_i - c_ik) / s_ik)^2``.
+
+    Parameters
+    ----------
+    prem : Premises or CanfisParams
+    X : ndarray, shape (N, d)
+
+    Returns
+    -------
+    tuple of d arrays, shapes (N, n_i)
+    """
+    X = _check_x(prem, X)
+    out = []
+    for i in range(len(prem.n_mfs)):
+        z = (X[:, i : i + 1] - prem.centers[i]) * np.exp(-prem.log_widths[i])
+        out.append(-0.5 * z * z)
+    return tuple(out)
+
+
+def _log_firing(prem: HasPremises, X: FloatArray) -> FloatArray:
+    """Unnormalised log firing ``log W`` of shape (N, R), built by broadcasting on the grid."""
+    logmu = log_membership(prem, X)
+    n = X.shape[0]
+    acc = logmu[0]
+    for lm in logmu[1:]:
+        acc = (acc[:, :, None] + lm[:, None, :]).reshape(n, -1)
+    return acc
+
+
+def normalized_firing(prem: HasPremises, X: FloatArray) -> FloatArray:
+    """Normalised firing strengths ``wbar_r = W_r / sum_q W_q``, via log-sum-exp.
+
+    Parameters
+    ----------
+    prem : Premises or CanfisParams
+    X : ndarray, shape (N, d)
+
+    Returns
+    -------
+    ndarray, shape (N, R)
+        Rows sum to one (to rounding); finite and never all-zero, even far from every centre.
+    """
+    logw = _log_firing(prem, X)
+    logw -= logw.max(axis=1, keepdims=True)
+    w = np.exp(logw)
+    w /= w.sum(axis=1, keepdims=True)
+    return w
+
+
+def design_matrix(prem: HasPremises, X: FloatArray) -> FloatArray:
+    """Design matrix ``M`` of the consequent least-squares problem (paper eq. 5-6).
+
+    ``M[n, r (d + 1) + k] = wbar_r(x_n) * [x_n, 1]_k``, so that ``forward = M @ theta`` with
+    ``theta = consequents.reshape(R (d + 1), m)``.
+
+    Parameters
+    ----------
+    prem : Premises or CanfisParams
+    X : ndarray, shape (N, d)
+
+    Returns
+    -------
+    ndarray, shape (N, R (d + 1))
+    """
+    X = _check_x(prem, X)
+    w = normalized_firing(prem, X)
+    n, d = X.shape
+    m = np.empty((n, w.shape[1], d + 1))
+    np.multiply(w[:, :, None], X[:, None, :], out=m[:, :, :d])
+    m[:, :, d] = w
+    return m.reshape(n, -1)
+
+
+def _rule_outputs(params: CanfisParams, X: FloatArray) -> FloatArray:
+    """Rule consequent values ``C[n, j, r]`` of shape (N, m, R)."""
+    d, m, r = params.n_inputs, params.n_outputs, params.n_rules
+    theta = params.consequents  # (R, d+1, m)
+    c = X @ theta[:, :d, :].transpose(1, 2, 0).reshape(d, m * r)
+    c = c.reshape(X.shape[0], m, r)
+    c += theta[:, d, :].T
+    return c
+
+
+def forward(params: CanfisParams, X: FloatArray) -> FloatArray:
+    """Model outputs ``O_j = sum_r wbar_r C_rj``.
+
+    Parameters
+    ----------
+    params : CanfisParams
+    X : ndarray, shape (N, d)
+
+    Returns
+    -------
+    ndarray, shape (N, m)
+    """
+    X = _check_x(params, X)
+    w = normalized_firing(params, X)
+    c = _rule_outputs(params, X)
+    return np.einsum("nr,njr->nj", w, c)
+
+
+def _rule_mf_indicator(n_mfs: tuple[int, ...]) -> FloatArray:
+    """``S[r, off_i + k] = 1`` if rule ``r`` uses MF ``k`` of input ``i``; shape (R, sum n_i)."""
+    grid = np.indices(n_mfs).reshape(len(n_mfs), -1)  # (d, R), C order
+    offsets = np.concatenate([[0], np.cumsum(n_mfs)[:-1]])
+    s = np.zeros((grid.shape[1], sum(n_mfs)))
+    rows = np.arange(grid.shape[1])
+    for i in range(len(n_mfs)):
+        s[rows, offsets[i] + grid[i]] = 1.0
+    return s
+
+
+def design_and_output_jacobian(
+    params: CanfisParams, X: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Design matrix and output Jacobian in one pass (shared firing strengths).
+
+    Returns
+    -------
+    M : ndarray, shape (N, R (d + 1))
+        As :func:`design_matrix`.
+    J : ndarray, shape (N, m, P)
+        As :func:`output_jacobian`.
+    """
+    X = _check_x(params, X)
+    n, d = X.shape
+    w = normalized_firing(params, X)
+    mm = np.empty((n, w.shape[1], d + 1))
+    np.multiply(w[:, :, None], X[:, None, :], out=mm[:, :, :d])
+    mm[:, :, d] = w
+    return mm.reshape(n, -1), _output_jacobian(params, X, w)
+
+
+def _output_jacobian(params: CanfisParams, X: FloatArray, w: FloatArray) -> FloatArray:
+    n = X.shape[0]
+    m, r = params.n_outputs, params.n_rules
+    sel = _rule_mf_indicator(params.n_mfs)
+    n_tot = sel.shape[1]
+    wc = _rule_outputs(params, X)
+    wc *= w[:, None, :]  # (N, m, R)
+    out = wc.sum(axis=2)  # (N, m)
+    s_ik = (wc.reshape(n * m, r) @ sel).reshape(n, m, n_tot)
+    s_ik -= out[:, :, None] * (w @ sel)[:, None, :]  # bracket, (N, m, sum n_i)
+    idx = np.repeat(np.arange(len(params.n_mfs)), params.n_mfs)
+    inv_s = np.exp(-np.concatenate(params.log_widths))
+    z = (X[:, idx] - np.concatenate(params.centers)) * inv_s  # (N, sum n_i)
+    jac = np.empty((n, m, 2 * n_tot))
+    np.multiply(s_ik, (z * inv_s)[:, None, :], out=jac[:, :, :n_tot])
+    np.multiply(s_ik, (z * z)[:, None, :], out=jac[:, :, n_tot:])
+    return jac
+
+
+def output_jacobian(params: CanfisParams, X: FloatArray) -> FloatArray:
+    """Analytic Jacobian of the outputs w.r.t. the antecedent vector, consequents fixed.
+
+    With ``g`` the derivative of ``log mu_ik(x_i)`` w.r.t. the parameter (``(x_i - c_ik) / s^2``
+    for a centre, ``((x_i - c_ik) / s)^2`` for a log-width) and ``Wbar_ik`` the total normalised
+    firing of the rules using MF ``(i, k)``::
+
+        d wbar_r / dv = wbar_r g ([k_i(r) = k] - Wbar_ik)
+        d O_j / dv   = g (S_ikj - Wbar_ik O_j),   S_ikj = sum_{r: k_i(r) = k} wbar_r C_rj
+
+    This equals ``(dM/dv) theta``, the quantity variable projection needs.
+
+    Parameters
+    ----------
+    params : CanfisParams
+    X : ndarray, shape (N, d)
+
+    Returns
+    -------
+    ndarray, shape (N, m, P)
+        ``P = 2 sum(n_i)``; columns ordered as :func:`premise_vector`.
+    """
+    X = _check_x(params, X)
+    return _output_jacobian(params, X, normalized_firing(params, X))
+
+
+def premise_vector(prem: HasPremises) -> FloatArray:
+    """Antecedent vector: all centres then all log-widths, shape (2 sum(n_i),)."""
+    return np.concatenate([*prem.centers, *prem.log_widths])
+
+
+def premises_from_vector(n_mfs: tuple[int, ...], v: FloatArray) -> Premises:
+    """Inverse of :func:`premise_vector` for the given ``n_mfs``."""
+    n_tot = sum(n_mfs)
+    v = np.asarray(v, dtype=np.float64)
+    if v.shape != (2 * n_tot,):
+        raise ValueError(f"`v` has shape {v.shape}, expected ({2 * n_tot},)")
+    cuts = np.cumsum(n_mfs)[:-1]
+    return Premises(
+        tuple(n_mfs), tuple(np.split(v[:n_tot], cuts)), tuple(np.split(v[n_tot:], cuts))
+    )
+
+
+class Evaluator:
+    """Fast single-sample CANFIS evaluation (for the FMU's per-step call).
+
+    All index bookkeeping is folded into precomputed matrices::
+
+        z    = x @ A - b                 (A = selection / s, b = c / s; shape (sum n_i,))
+        logW = (z * z) @ G               (G = -0.5 * rule-selection; shape (R,))
+        e    = exp(logW - max(logW))
+        T    = e @ Theta                 (Theta: consequents as (R, (d+1) m))
+        out  = (x @ T[:d] + T[d]) / sum(e)
+
+    Parameters
+    ----------
+    params : CanfisParams
+    """
+
+    __slots__ = ("_a", "_b", "_g", "_theta", "_d", "_m")
+
+    def __init__(self, params: CanfisParams) -> None:
+        d, m = params.n_inputs, params.n_outputs
+        n_tot = sum(params.n_mfs)
+        idx = np.repeat(np.arange(d), params.n_mfs)
+        a = np.zeros((d, n_tot))
+        a[idx, np.arange(n_tot)] = np.exp(-np.concatenate(params.log_widths))
+        g = -0.5 * _rule_mf_indicator(params.n_mfs).T
+        self._a = a
+        self._b = np.concatenate(params.centers) * a.sum(axis=0)
+        self._g = g
+        self._theta = params.consequents.reshape(params.n_rules, (d + 1) * m).copy()
+        self._d = d
+        self._m = m
+
+    def __call__(self, x: FloatArray) -> FloatArray:
+        """Evaluate one sample.
+
+        Parameters
+        ----------
+        x : ndarray, shape (d,)
+
+        Returns
+        -------
+        ndarray, shape (m,)
+        """
+        z = x @ self._a - self._b
+        logw = (z * z) @ self._g
+        e = np.exp(logw - logw.max())
+        t = (e @ self._theta).reshape(self._d + 1, self._m)
+        return (x @ t[:-1] + t[-1]) / e.sum()
+
+
+def _float_list(name: str, value: Any) -> list[float]:
+    if not isinstance(value, list):
+        raise ValueError(f"`{name}` must be a list of numbers, got {type(value).__name__}")
+    for k, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ValueError(f"`{name}[{k}]` must be a number, got {type(v).__name__}")
+    return [float(v) for v in value]
+
+
+def params_to_dict(params: CanfisParams) -> dict[str, Any]:
+    """JSON-able dict of plain Python lists/floats; inverse of :func:`params_from_dict`."""
+    return {
+        "n_mfs": list(params.n_mfs),
+        "centers": [[float(v) for v in c] for c in params.centers],
+        "log_widths": [[float(v) for v in s] for s in params.log_widths],
+        "consequents": params.consequents.tolist(),
+    }
+
+
+def params_from_dict(data: Any) -> CanfisParams:
+    """Build and validate :class:`CanfisParams` from :func:`params_to_dict` output.
+
+    Raises
+    ------
+    ValueError
+        On missing keys, wrong types or inconsistent shapes; the message names the field.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"CANFIS parameters must be a dict, got {type(data).__name__}")
+    keys = ("n_mfs", "centers", "log_widths", "consequents")
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise ValueError(f"CANFIS parameters miss keys {missing}; found {sorted(data)}")
+    extra = sorted(set(data) - set(keys))
+    if extra:
+        raise ValueError(f"CANFIS parameters have unknown keys {extra}")
+    n_mfs = data["n_mfs"]
+    if not isinstance(n_mfs, list) or not all(
+        isinstance(n, int) and not isinstance(n, bool) for n in n_mfs
+    ):
+        raise ValueError(f"`n_mfs` must be a list of integers, got {n_mfs!r}")
+    centers, widths = data["centers"], data["log_widths"]
+    for name, seq in (("centers", centers), ("log_widths", widths)):
+        if not isinstance(seq, list):
+            raise ValueError(f"`{name}` must be a list of lists, got {type(seq).__name__}")
+    cen = tuple(np.array(_float_list(f"centers[{i}]", c)) for i, c in enumerate(centers))
+    wid = tuple(np.array(_float_list(f"log_widths[{i}]", c)) for i, c in enumerate(widths))
+    try:
+        raw = np.array(data["consequents"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"`consequents` must be a nested (R, d+1, m) list: {exc}") from exc
+    if raw.dtype.kind not in "if":
+        raise ValueError(f"`consequents` must contain only numbers, got dtype {raw.dtype}")
+    cons = raw.astype(np.float64)
+    return CanfisParams(tuple(n_mfs), cen, wid, cons)

@@ -1,0 +1,520 @@
+"""Hybrid least-squares + Levenberg-Marquardt CANFIS training by variable projection.
+
+The problem
+-----------
+With the premises ``V`` (centres and log-widths, see :mod:`ebs_surrogate.canfis`) fixed, the
+outputs are linear in the consequents: ``O = M(V) theta`` (paper eq. 5-6). The training cost
+(paper: ``T = 0.5 sum_j e_j' e_j``) is therefore *separable*::
+
+    T(V, theta) = 0.5 || Y - M(V) theta ||_F^2   (+ 0.5 ridge || theta ||_F^2)
+
+Variable projection (Golub & Pereyra 1973) eliminates ``theta``: ``theta*(V) = M(V)^+ Y`` (solved
+by column-pivoted QR, never through ``(M'M)^-1``; ridge by appending ``sqrt(ridge) I`` rows) and
+minimises the projected functional ``0.5 ||r(V)||^2`` with ``r(V) = (I - P_M(V)) Y``, where
+``P_M = Q Q'`` is the orthogonal projector onto range(M). Kaufman's (1975) approximation of the
+Jacobian of ``r`` is used, separately for each output column ``j``::
+
+    J_j = -(I - P_M) (dM/dV) theta*_j
+
+``(dM/dv) theta*`` is the analytic output Jacobian with the consequents frozen
+(:func:`ebs_surrogate.canfis.output_jacobian`). The LSE and the LM step are thus one problem:
+every LM trial point is scored with its own optimal consequents, which avoids the stalls of the
+classic alternation "LSE, then premise update with consequents frozen".
+
+Levenberg-Marquardt (paper eq. 7)
+---------------------------------
+``V_new = V - (J'J + mu I)^-1 J'E``, computed stably and without any N-sized ``Q``: a blocked
+(TSQR) Householder QR of ``[M | A_1 .. A_m | Y]`` gives ``(I - P_M)[A | Y]`` up to an orthogonal
+factor, one more small QR gives ``R_J`` and ``Q_J' r``; each trial ``mu`` then solves
+``min || [R_J; sqrt(mu) I] delta + [Q_J' r; 0] ||`` with ``lstsq`` (P x P sized). ``mu`` starts
+at ``1e-3 max diag(J'J)``; after a successful step it is multiplied by
+``max(1/3, 1 - (2 rho - 1)^3)`` (``rho`` = actual / predicted reduction), after a failed one by
+``nu`` (2, doubling on consecutive failures) -- Nielsen's (1999) rule. The cost of each trial is
+evaluated exactly with its own optimal consequents (QR of ``[M | Y]``).
+
+Inputs are min-max scaled to [0, 1] internally (so that ``mu I`` treats centres and log-widths
+alike) and the parameters are mapped back exactly at the end. Widths are bounded below by
+``min_width_fraction`` times the input range by clipping the log-width after each step.
+
+Stopping (``FitResult.status``)
+-------------------------------
+0 ``max_iter`` reached; 1 gradient test ``max_k |J_k' r| / (||J_k|| ||r||) < gtol`` (MINPACK's
+scale-free cosine test); 2 relative cost reduction of an accepted step below ``tol``;
+3 ``mu`` blew up (no step reduces the cost: a minimum to working precision);
+4 the residual is exactly zero. With validation data, the parameters of the iteration with the
+lowest validation RMSE are returned (like MATLAB ``anfis`` checking data).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+
+from .canfis import (
+    CanfisParams,
+    FloatArray,
+    Premises,
+    design_and_output_jacobian,
+    design_matrix,
+    forward,
+    premise_vector,
+    premises_from_vector,
+)
+from .errors import ConvergenceWarning, DataError
+
+__all__ = ["FitResult", "fit_canfis", "initial_premises"]
+
+_MU_MAX_REL = 1e12
+_N1_SIGMA = 2.0  # width (in input ranges) of the single MF when n_i = 1
+
+Callback = Callable[[int, float, float | None], Any]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of :func:`fit_canfis`.
+
+    Attributes
+    ----------
+    params : CanfisParams
+        Fitted parameters (those of ``best_iter``), in original input units.
+    success : bool
+        True if a tolerance was met (status 1-4).
+    status : int
+        0 max_iter, 1 gtol, 2 tol, 3 mu blow-up, 4 zero residual.
+    message : str
+    n_iter : int
+        Number of LM iterations performed.
+    cost_history : list of float
+        ``T = 0.5 ||r||^2`` at the start and after every iteration.
+    val_history : list of float
+        Validation RMSE (all outputs pooled) at the same points; empty without validation data.
+    best_iter : int
+        Iteration whose parameters are returned.
+    """
+
+    params: CanfisParams
+    success: bool
+    status: int
+    message: str
+    n_iter: int
+    cost_history: list[float] = field(default_factory=list)
+    val_history: list[float] = field(default_factory=list)
+    best_iter: int = 0
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _check_array(name: str, a: Any) -> FloatArray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"`{name}` must be a numeric array: {exc}") from exc
+    if arr.ndim != 2:
+        raise DataError(f"`{name}` has shape {arr.shape}, expected a 2-D array (N, columns)")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        what = "NaN" if np.isnan(arr[row, col]) else "inf"
+        raise DataError(
+            f"`{name}` contains {what} at row {row}, column {col} "
+            f"({int(bad.sum())} non-finite values in total)"
+        )
+    return arr
+
+
+def _check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
+    seq = [n_mfs] * d if isinstance(n_mfs, int | np.integer) else list(n_mfs)
+    if len(seq) != d:
+        raise DataError(f"`n_mfs` has length {len(seq)}, expected {d} (one per input column)")
+    for i, n in enumerate(seq):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise DataError(f"`n_mfs[{i}]` must be an integer >= 1, got {n!r}")
+    return tuple(int(n) for n in seq)
+
+
+def _validate(
+    X: Any, Y: Any, n_mfs: int | Sequence[int], X_val: Any, Y_val: Any,
+    max_iter: int, tol: float, gtol: float, ridge: float, min_width_fraction: float,
+) -> tuple[FloatArray, FloatArray, tuple[int, ...], FloatArray | None, FloatArray | None]:
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
+        raise DataError(f"`max_iter` must be an integer >= 0, got {max_iter!r}")
+    for name, val in (("tol", tol), ("gtol", gtol), ("ridge", ridge)):
+        if not (math.isfinite(val) and val >= 0):
+            raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}")
+    if not (0 < min_width_fraction < 1):
+        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
+    Xa = _check_array("X", X)
+    Ya = _check_array("Y", Y)
+    n, d = Xa.shape
+    if Ya.shape[0] != n:
+        raise DataError(f"`Y` has shape {Ya.shape}, expected ({n}, {Ya.shape[1]})")
+    m = Ya.shape[1]
+    if d < 1 or m < 1:
+        raise DataError(f"`X` and `Y` need at least one column; got {Xa.shape} and {Ya.shape}")
+    nm = _check_n_mfs(n_mfs, d)
+    span = Xa.max(axis=0) - Xa.min(axis=0) if n else np.zeros(d)
+    for i in range(d):
+        if not span[i] > 0:
+            raise DataError(
+                f"`X` column {i} is constant (value {float(Xa[0, i])!r}); "
+                "drop it, it cannot be partitioned by membership functions"
+            )
+    r = math.prod(nm)
+    n_par = r * (d + 1) * m + 2 * sum(nm)
+    if n * m < n_par or n < r * (d + 1):
+        raise DataError(
+            f"`X` has {n} samples but the model with n_mfs={nm} has {n_par} parameters "
+            f"({r} rules x {d + 1} consequent terms x {m} outputs + {2 * sum(nm)} premise "
+            f"parameters); give at least {max(r * (d + 1), math.ceil(n_par / m))} samples "
+            "or use fewer membership functions"
+        )
+    if (X_val is None) != (Y_val is None):
+        raise DataError("`X_val` and `Y_val` must be given together")
+    Xv = Yv = None
+    if X_val is not None:
+        Xv = _check_array("X_val", X_val)
+        Yv = _check_array("Y_val", Y_val)
+        if Xv.shape[1] != d:
+            raise DataError(f"`X_val` has shape {Xv.shape}, expected ({Xv.shape[0]}, {d})")
+        if Yv.shape != (Xv.shape[0], m):
+            raise DataError(f"`Y_val` has shape {Yv.shape}, expected ({Xv.shape[0]}, {m})")
+        if Xv.shape[0] == 0:
+            raise DataError("`X_val` has no rows")
+    return Xa, Ya, nm, Xv, Yv
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def initial_premises(n_mfs: tuple[int, ...], lo: FloatArray, hi: FloatArray) -> Premises:
+    """``genfis1``-style grid: centres evenly spread over ``[lo_i, hi_i]``, neighbours cross at 0.5.
+
+    ``sigma = spacing / (2 sqrt(2 ln 2))``; with a single MF the centre is mid-range and
+    ``sigma = 2 (hi - lo)`` (the MF is then irrelevant: it cancels in the normalisation).
+
+    Parameters
+    ----------
+    n_mfs : tuple of int, length d
+    lo, hi : ndarray, shape (d,)
+        Input ranges.
+    """
+    centers, widths = [], []
+    for n, a, b in zip(n_mfs, lo, hi, strict=True):
+        if n == 1:
+            centers.append(np.array([0.5 * (a + b)]))
+            widths.append(np.array([math.log(_N1_SIGMA * (b - a))]))
+        else:
+            centers.append(np.linspace(a, b, n))
+            sigma = (b - a) / (n - 1) / (2.0 * math.sqrt(2.0 * math.log(2.0)))
+            widths.append(np.full(n, math.log(sigma)))
+    return Premises(tuple(n_mfs), tuple(centers), tuple(widths))
+
+
+_CHUNK = 16384  # rows per block of the blocked (TSQR) QR factorisations
+
+
+def _geqrf_r(a: FloatArray) -> FloatArray:
+    """Upper-triangular factor ``R`` (shape (min(rows, cols), cols)) of a Householder QR."""
+    qr, _tau, _work, info = sla.lapack.dgeqrf(a, overwrite_a=True)
+    if info != 0:  # pragma: no cover - LAPACK argument error
+        raise RuntimeError(f"dgeqrf failed with info={info}")
+    return np.triu(qr[: min(a.shape)])
+
+
+class _BlockedR:
+    """Accumulate the ``R`` factor of a tall matrix fed in row blocks (TSQR, no ``Q`` stored).
+
+    ``R`` of ``[B_1; B_2; ...]`` equals ``R`` of ``[R_1; R_2; ...]`` (up to row signs), so the
+    memory is one block plus a few small triangles, and every operation is orthogonal.
+    """
+
+    def __init__(self) -> None:
+        self._parts: list[FloatArray] = []
+        self._rows = 0
+
+    def add(self, block: FloatArray) -> None:
+        self._parts.append(np.asarray(block))
+        self._rows += len(block)
+        if self._rows > _CHUNK or len(self._parts) > 32:
+            self._parts = [_geqrf_r(np.vstack(self._parts).copy(order="F"))]
+            self._rows = len(self._parts[0])
+
+    def result(self) -> FloatArray:
+        r = _geqrf_r(np.vstack(self._parts).copy(order="F"))
+        cols = r.shape[1]
+        if r.shape[0] < cols:
+            r = np.vstack([r, np.zeros((cols - r.shape[0], cols))])
+        return r
+
+
+@dataclass(frozen=True)
+class _Point:
+    """Premises ``v``, their optimal consequents ``theta`` (K, m) and the VarPro cost."""
+
+    v: FloatArray
+    theta: FloatArray
+    cost: float
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """Scaled training data and structure shared by every evaluation."""
+
+    n_mfs: tuple[int, ...]
+    Xs: FloatArray
+    Y: FloatArray
+    ridge: float
+
+    @property
+    def n_cons(self) -> int:
+        return math.prod(self.n_mfs) * (len(self.n_mfs) + 1)
+
+    def chunks(self) -> range:
+        return range(0, self.Xs.shape[0], _CHUNK)
+
+
+def _solve_point(v: FloatArray, prob: _Problem) -> _Point:
+    """Optimal consequents for premises ``v``: blocked QR of ``[M | Y]``, then ``lstsq`` on R.
+
+    With ``[M | Y] = Q [[R11, R12], [0, R22]]``: ``theta = lstsq(R11, R12)`` (the same minimum-norm
+    solution as ``lstsq(M, Y)``) and ``2 T = ||R11 theta - R12||^2 + ||R22||^2``.
+    """
+    prem = premises_from_vector(prob.n_mfs, v)
+    k, m = prob.n_cons, prob.Y.shape[1]
+    acc = _BlockedR()
+    for i in prob.chunks():
+        xs = prob.Xs[i : i + _CHUNK]
+        acc.add(np.hstack([design_matrix(prem, xs), prob.Y[i : i + _CHUNK]]))
+    if prob.ridge > 0:
+        acc.add(np.hstack([math.sqrt(prob.ridge) * np.eye(k), np.zeros((k, m))]))
+    r = acc.result()
+    r11, r12, r22 = r[:k, :k], r[:k, k:], r[k:, k:]
+    rcond = max(prob.Xs.shape[0], k) * np.finfo(np.float64).eps
+    theta: FloatArray = np.linalg.lstsq(r11, r12, rcond=rcond)[0].astype(np.float64)
+    res = r11 @ theta - r12
+    return _Point(v, theta, 0.5 * float(np.sum(res * res) + np.sum(r22 * r22)))
+
+
+def _params(n_mfs: tuple[int, ...], v: FloatArray, theta: FloatArray) -> CanfisParams:
+    prem = premises_from_vector(n_mfs, v)
+    d = len(n_mfs)
+    cons = theta.reshape(prem.n_rules, d + 1, -1)
+    return CanfisParams(prem.n_mfs, prem.centers, prem.log_widths, cons)
+
+
+def _lm_factor(pt: _Point, prob: _Problem) -> tuple[FloatArray, FloatArray]:
+    """``R_J`` (P, P) and ``Q_J' r`` (P,) of Kaufman's projected Jacobian, never stored at size N.
+
+    Blocked QR of ``[M | A_1 .. A_m | Y]`` with ``A_j = (dM/dV) theta_j`` (N, P) gives the
+    trailing triangle ``R22``; ``Q2 R22 = (I - P_M) [A | Y]``. For each output ``j`` the columns
+    of ``R22`` belonging to ``[A_j, Y_j]`` represent ``[-J_j, r_j]`` up to an orthogonal factor,
+    so one more QR of those blocks stacked over ``j`` yields the ``R`` factor of ``[J | r]``.
+    """
+    params = _params(prob.n_mfs, pt.v, pt.theta)
+    k, m = prob.n_cons, prob.Y.shape[1]
+    p = 2 * sum(prob.n_mfs)
+    acc = _BlockedR()
+    for i in prob.chunks():
+        mm, a = design_and_output_jacobian(params, prob.Xs[i : i + _CHUNK])
+        acc.add(np.hstack([mm, a.reshape(a.shape[0], m * p), prob.Y[i : i + _CHUNK]]))
+    if prob.ridge > 0:
+        acc.add(np.hstack([math.sqrt(prob.ridge) * np.eye(k), np.zeros((k, m * p + m))]))
+    r22 = acc.result()[k:, k:]
+    stacked = np.vstack(
+        [np.column_stack([r22[:, j * p : (j + 1) * p], r22[:, m * p + j]]) for j in range(m)]
+    )
+    raug = _geqrf_r(stacked.copy(order="F"))
+    if raug.shape[0] < p + 1:
+        raug = np.vstack([raug, np.zeros((p + 1 - raug.shape[0], p + 1))])
+    return -raug[:p, :p], raug[:p, p]
+
+
+def _to_original(
+    n_mfs: tuple[int, ...], v: FloatArray, theta: FloatArray, lo: FloatArray, span: FloatArray
+) -> CanfisParams:
+    """Map parameters fitted on ``u' = (u - lo) / span`` back to original input units."""
+    sc = _params(n_mfs, v, theta)
+    d = len(n_mfs)
+    centers = tuple(lo[i] + span[i] * sc.centers[i] for i in range(d))
+    widths = tuple(sc.log_widths[i] + math.log(span[i]) for i in range(d))
+    cons = np.array(sc.consequents)
+    cons[:, :d, :] /= span[None, :, None]
+    cons[:, d, :] -= np.einsum("rij,i->rj", cons[:, :d, :], lo)
+    return CanfisParams(n_mfs, centers, widths, cons)
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+def fit_canfis(
+    X: Any,
+    Y: Any,
+    n_mfs: int | Sequence[int],
+    *,
+    max_iter: int = 100,
+    tol: float = 1e-7,
+    gtol: float = 1e-9,
+    ridge: float = 0.0,
+    X_val: Any = None,
+    Y_val: Any = None,
+    min_width_fraction: float = 1e-3,
+    callback: Callback | None = None,
+) -> FitResult:
+    """Fit a CANFIS model by variable-projection Levenberg-Marquardt (see module docstring).
+
+    Parameters
+    ----------
+    X : array_like, shape (N, d)
+        Inputs; every column must vary.
+    Y : array_like, shape (N, m)
+        Targets.
+    n_mfs : int or sequence of int (length d)
+        Gaussian MFs per input (>= 1).
+    max_iter : int
+        Maximum number of LM iterations.
+    tol : float
+        Stop when an accepted step reduces the cost by less than ``tol`` (relative).
+    gtol : float
+        Stop when the cosine gradient test falls below ``gtol``.
+    ridge : float
+        Ridge penalty ``0.5 ridge ||theta||^2`` on the consequents, expressed in the internally
+        [0, 1]-scaled inputs.
+    X_val, Y_val : array_like, shapes (N_val, d), (N_val, m), optional
+        Checking data; the iteration with the lowest validation RMSE is returned.
+    min_width_fraction : float
+        Lower bound on each MF width, as a fraction of its input's training range.
+    callback : callable, optional
+        ``callback(iteration, cost, val_rmse_or_None)`` after the start and each iteration.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    DataError
+        Invalid arrays or options (message names the argument).
+    """
+    Xa, Ya, nm, Xv, Yv = _validate(
+        X, Y, n_mfs, X_val, Y_val, max_iter, tol, gtol, ridge, min_width_fraction
+    )
+    n, d = Xa.shape
+    lo = Xa.min(axis=0)
+    span = Xa.max(axis=0) - lo
+    Xs = (Xa - lo) / span
+    Xvs = None if Xv is None else (Xv - lo) / span
+    n_tot = sum(nm)
+    lw_min = math.log(min_width_fraction)
+
+    def val_rmse(pt: _Point) -> float | None:
+        if Xvs is None or Yv is None:
+            return None
+        e = forward(_params(nm, pt.v, pt.theta), Xvs) - Yv
+        return math.sqrt(float(np.mean(e * e)))
+
+    prob = _Problem(nm, Xs, Ya, ridge)
+    v0 = premise_vector(initial_premises(nm, np.zeros(d), np.ones(d)))
+    v0[n_tot:] = np.maximum(v0[n_tot:], lw_min)
+    pt = _solve_point(v0, prob)
+    cost_hist = [pt.cost]
+    val0 = val_rmse(pt)
+    val_hist = [] if val0 is None else [val0]
+    best_pt, best_val, best_iter = pt, val0, 0
+    if callback is not None:
+        callback(0, pt.cost, val0)
+
+    p = 2 * n_tot
+    status, message, it, mu, nu = 0, "", 0, -1.0, 2.0
+    while it < max_iter:
+        if pt.cost == 0.0:
+            status, message = 4, "the residual is exactly zero"
+            break
+        r_j, qtr = _lm_factor(pt, prob)
+        grad = r_j.T @ qtr  # J' r
+        col_norm = np.sqrt(np.einsum("ij,ij->j", r_j, r_j))
+        free = grad.copy()
+        free[n_tot:][(pt.v[n_tot:] <= lw_min) & (grad[n_tot:] > 0)] = 0.0
+        r_norm = math.sqrt(2.0 * pt.cost)
+        cosines = np.abs(free) / np.where(col_norm > 0, col_norm * r_norm, np.inf)
+        if float(cosines.max()) < gtol:
+            status, message = 1, f"gradient test below gtol={gtol:g}"
+            break
+        scale = float(np.max(col_norm**2)) if np.any(col_norm > 0) else 1.0
+        if mu < 0:
+            mu = 1e-3 * scale
+        rhs = np.concatenate([-qtr, np.zeros(p)])
+        new_pt: _Point | None = None
+        rel = 0.0
+        while mu <= _MU_MAX_REL * scale:
+            step = np.linalg.lstsq(np.vstack([r_j, math.sqrt(mu) * np.eye(p)]), rhs,
+                                   rcond=None)[0]
+            v_try = pt.v + step
+            v_try[n_tot:] = np.maximum(v_try[n_tot:], lw_min)
+            step = v_try - pt.v
+            predicted = 0.5 * float(step @ (mu * step - grad))
+            if not np.any(step) or predicted <= 0:
+                mu, nu = mu * nu, 2.0 * nu
+                continue
+            trial = _solve_point(v_try, prob)
+            if trial.cost < pt.cost:
+                rho = (pt.cost - trial.cost) / predicted
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                mu, nu = max(mu, 1e-20 * scale), 2.0
+                rel = (pt.cost - trial.cost) / pt.cost
+                new_pt = trial
+                break
+            mu, nu = mu * nu, 2.0 * nu
+        it += 1
+        if new_pt is None:
+            status = 3
+            message = "mu blew up: no step reduces the cost (a minimum to working precision)"
+            cost_hist.append(pt.cost)
+            if val_hist:
+                val_hist.append(val_hist[-1])
+            if callback is not None:
+                callback(it, pt.cost, val_hist[-1] if val_hist else None)
+            break
+        pt = new_pt
+        cost_hist.append(pt.cost)
+        vv = val_rmse(pt)
+        if vv is not None:
+            val_hist.append(vv)
+            if best_val is None or vv < best_val:
+                best_pt, best_val, best_iter = pt, vv, it
+        if callback is not None:
+            callback(it, pt.cost, vv)
+        if rel < tol:
+            status, message = 2, f"relative cost reduction below tol={tol:g}"
+            break
+    if status == 0:
+        message = f"reached max_iter={max_iter} without meeting tol or gtol"
+        if Xvs is None:
+            warnings.warn(
+                f"CANFIS training stopped at max_iter={max_iter} without meeting tol={tol:g} "
+                f"or gtol={gtol:g}; increase `max_iter`, loosen `tol`, use fewer membership "
+                "functions, or pass validation data (`X_val`, `Y_val`) to pick the best "
+                "iteration",
+                ConvergenceWarning,
+                stacklevel=2,
+            )
+    if Xvs is None:
+        best_pt, best_iter = pt, it
+    params = _to_original(nm, best_pt.v, best_pt.theta, lo, span)
+    return FitResult(
+        params=params,
+        success=status > 0,
+        status=status,
+        message=message,
+        n_iter=it,
+        cost_history=cost_hist,
+        val_history=val_hist,
+        best_iter=best_iter,
+    )

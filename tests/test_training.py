@@ -1,0 +1,231 @@
+"""Tests of the variable-projection Levenberg-Marquardt CANFIS trainer."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from ebs_surrogate import canfis
+from ebs_surrogate.errors import ConvergenceWarning, DataError
+from ebs_surrogate.training import fit_canfis, initial_premises
+
+
+def _sinc2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """sin(x) sin(y) / (x y), with the removable singularity (value 1) at 0 (np.sinc does it)."""
+    return np.sinc(x / np.pi) * np.sinc(y / np.pi)
+
+
+def _grid(n: int) -> np.ndarray:
+    g = np.linspace(-10.0, 10.0, n)
+    a, b = np.meshgrid(g, g, indexing="ij")
+    return np.column_stack([a.ravel(), b.ravel()])
+
+
+def _log_mf_quadratic(prem: canfis.Premises, i: int) -> np.ndarray:
+    """Coefficients of log mu_ik(u) = A u^2 + B u + E, relative to MF 0 (shape (n_i - 1, 3)).
+
+    The normalised firing is invariant to adding the same quadratic in u_i to every
+    log mu_ik, so only these differences are identifiable from data.
+    """
+    inv = np.exp(-2.0 * prem.log_widths[i])
+    c = prem.centers[i]
+    q = np.column_stack([-0.5 * inv, c * inv, -0.5 * c * c * inv])
+    return q[1:] - q[0]
+
+
+@pytest.fixture(scope="module")
+def truth_data():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(0.0, 1.0, (400, 2))
+    init = initial_premises((2, 3), X.min(axis=0), X.max(axis=0))
+    true = canfis.CanfisParams(
+        (2, 3),
+        tuple(c + 0.08 * rng.normal(size=c.size) for c in init.centers),
+        tuple(s + 0.2 * rng.normal(size=s.size) for s in init.log_widths),
+        rng.normal(size=(6, 3, 2)),
+    )
+    return X, canfis.forward(true, X), true
+
+
+def test_recovers_known_model(truth_data):
+    X, Y, true = truth_data
+    res = fit_canfis(X, Y, (2, 3))
+    assert res.success, res.message
+    np.testing.assert_allclose(canfis.forward(res.params, X), Y, rtol=0, atol=1e-8)
+    Xt = np.random.default_rng(5).uniform(0.0, 1.0, (200, 2))
+    np.testing.assert_allclose(canfis.forward(res.params, Xt), canfis.forward(true, Xt),
+                               rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.params.consequents, true.consequents, rtol=0, atol=1e-7)
+    for i in range(2):
+        np.testing.assert_allclose(_log_mf_quadratic(res.params.premises, i),
+                                   _log_mf_quadratic(true.premises, i), rtol=1e-6, atol=1e-6)
+
+
+def test_deterministic(truth_data):
+    X, Y, _ = truth_data
+    a = fit_canfis(X, Y, (2, 3), max_iter=5, tol=0.0, X_val=X[:50], Y_val=Y[:50])
+    b = fit_canfis(X, Y, (2, 3), max_iter=5, tol=0.0, X_val=X[:50], Y_val=Y[:50])
+    np.testing.assert_array_equal(a.params.consequents, b.params.consequents)
+    for u, v in zip(a.params.centers + a.params.log_widths,
+                    b.params.centers + b.params.log_widths, strict=True):
+        np.testing.assert_array_equal(u, v)
+    assert a.cost_history == b.cost_history
+
+
+def test_sinc_benchmark_accuracy():
+    X = _grid(11)
+    Xt = _grid(41)
+    Y = _sinc2(X[:, 0], X[:, 1])[:, None]
+    Yt = _sinc2(Xt[:, 0], Xt[:, 1])[:, None]
+    res = fit_canfis(X, Y, 4, max_iter=200)
+    assert res.success, res.message
+    rmse = float(np.sqrt(np.mean((canfis.forward(res.params, Xt) - Yt) ** 2)))
+    # Reached: about 0.0066 (the published best is 0.0065; a popular Python ANFIS 0.053).
+    assert rmse < 0.0075, rmse
+
+
+def test_histories_callback_and_validation_choice():
+    rng = np.random.default_rng(2)
+    X = rng.uniform(-1, 1, (300, 2))
+    Y = np.column_stack([np.sin(3 * X[:, 0]) + X[:, 1], X[:, 0] * X[:, 1]])
+    Y += 0.05 * rng.normal(size=Y.shape)
+    Xv = rng.uniform(-1, 1, (100, 2))
+    Yv = np.column_stack([np.sin(3 * Xv[:, 0]) + Xv[:, 1], Xv[:, 0] * Xv[:, 1]])
+    calls = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)  # validation data: no warning
+        res = fit_canfis(X, Y, 3, max_iter=8, tol=0.0, gtol=0.0, X_val=Xv, Y_val=Yv,
+                         callback=lambda i, c, v: calls.append((i, c, v)))
+    assert res.status == 0 and not res.success
+    assert len(res.cost_history) == len(res.val_history) == res.n_iter + 1 == len(calls)
+    assert all(b <= a for a, b in zip(res.cost_history, res.cost_history[1:], strict=False))
+    assert res.best_iter == int(np.argmin(res.val_history))
+    err = canfis.forward(res.params, Xv) - Yv
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(min(res.val_history), rel=1e-10)
+
+
+def test_convergence_warning_at_max_iter():
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, (200, 2))
+    Y = np.sin(3 * X[:, :1]) * X[:, 1:] + 0.1 * rng.normal(size=(200, 1))
+    with pytest.warns(ConvergenceWarning, match="increase `max_iter`"):
+        res = fit_canfis(X, Y, 3, max_iter=2, tol=0.0, gtol=0.0)
+    assert res.n_iter == 2
+
+
+def test_single_mf_inputs_and_ridge():
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-1, 1, (500, 3))
+    Y = np.column_stack([np.tanh(2 * X[:, 1]) + 0.5 * X[:, 0], X[:, 2] - X[:, 1] ** 2])
+    res = fit_canfis(X, Y, (1, 3, 1), max_iter=50)
+    assert res.success, res.message
+    assert np.sqrt(np.mean((canfis.forward(res.params, X) - Y) ** 2)) < 0.05
+    ridged = fit_canfis(X, Y, (1, 3, 1), ridge=10.0, max_iter=300)
+    assert np.linalg.norm(ridged.params.consequents) < np.linalg.norm(res.params.consequents)
+
+
+def test_width_lower_bound():
+    rng = np.random.default_rng(6)
+    X = rng.uniform(0, 2, (200, 1))
+    Y = np.where(X > 1.0, 1.0, 0.0)  # a step pulls widths to zero
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = fit_canfis(X, Y, 3, max_iter=60, min_width_fraction=0.05)
+    span = X.max() - X.min()
+    assert np.all(np.exp(res.params.log_widths[0]) >= 0.05 * span * (1 - 1e-12))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+@pytest.fixture
+def xy():
+    rng = np.random.default_rng(9)
+    return rng.uniform(-1, 1, (100, 2)), rng.uniform(-1, 1, (100, 2))
+
+
+def test_rejects_nan_in_x(xy):
+    X, Y = xy
+    X[7, 1] = np.nan
+    with pytest.raises(DataError, match=r"`X` contains NaN at row 7, column 1"):
+        fit_canfis(X, Y, 2)
+
+
+def test_rejects_inf_in_y(xy):
+    X, Y = xy
+    Y[3, 0] = np.inf
+    with pytest.raises(DataError, match=r"`Y` contains inf at row 3, column 0"):
+        fit_canfis(X, Y, 2)
+
+
+def test_rejects_wrong_y_rows(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`Y` has shape \(90, 2\), expected \(100, 2\)"):
+        fit_canfis(X, Y[:90], 2)
+
+
+def test_rejects_1d_x(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`X` has shape \(100,\), expected a 2-D array"):
+        fit_canfis(X[:, 0], Y, 2)
+
+
+def test_rejects_wrong_y_val_shape(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`Y_val` has shape \(100, 3\), expected \(100, 2\)"):
+        fit_canfis(X, Y, 2, X_val=X, Y_val=np.zeros((100, 3)))
+
+
+def test_rejects_wrong_x_val_columns(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`X_val` has shape \(100, 3\), expected \(100, 2\)"):
+        fit_canfis(X, Y, 2, X_val=np.zeros((100, 3)), Y_val=Y)
+
+
+def test_rejects_x_val_without_y_val(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match="`X_val` and `Y_val` must be given together"):
+        fit_canfis(X, Y, 2, X_val=X)
+
+
+def test_rejects_too_few_samples(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`X` has 20 samples but the model .* 66 parameters"):
+        fit_canfis(X[:20], Y[:20], 3)
+
+
+def test_rejects_constant_column(xy):
+    X, Y = xy
+    X[:, 1] = 2.5
+    with pytest.raises(DataError, match=r"`X` column 1 is constant \(value 2.5\)"):
+        fit_canfis(X, Y, 2)
+
+
+def test_rejects_bad_n_mfs_value(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`n_mfs\[1\]` must be an integer >= 1, got 0"):
+        fit_canfis(X, Y, (2, 0))
+
+
+def test_rejects_bad_n_mfs_length(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match=r"`n_mfs` has length 3, expected 2"):
+        fit_canfis(X, Y, (2, 2, 2))
+
+
+def test_rejects_bad_options(xy):
+    X, Y = xy
+    with pytest.raises(DataError, match="`max_iter` must be an integer >= 0"):
+        fit_canfis(X, Y, 2, max_iter=-1)
+    with pytest.raises(DataError, match="`ridge` must be a finite number >= 0"):
+        fit_canfis(X, Y, 2, ridge=-1.0)
+    with pytest.raises(DataError, match=r"`min_width_fraction` must be in \(0, 1\)"):
+        fit_canfis(X, Y, 2, min_width_fraction=0.0)
+
+
+def test_rejects_unknown_keyword(xy):
+    X, Y = xy
+    with pytest.raises(TypeError):
+        fit_canfis(X, Y, 2, maxiter=3)  # type: ignore[call-arg]
