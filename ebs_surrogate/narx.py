@@ -41,10 +41,53 @@ MODEL_VERSION = 1
 
 @dataclass(frozen=True)
 class Term:
-    """One regressor: the value of ``signal`` ``lag`` samples before the predicted sample."""
+    """One regressor: ``signal(k - lag)``, optionally plus weighted other lagged signals.
+
+    Parameters
+    ----------
+    signal : str
+        Input or output signal.
+    lag : int
+        Samples before the predicted sample (``>= 1``).
+    plus : tuple of (str, int, float)
+        Further ``(signal, lag, gain)`` parts added to the value: ``x = signal(k - lag) +
+        sum gain * other(k - other_lag)``.  A combined regressor such as the servo error
+        ``plunger_cmd(k-1) - actuator_volume(k-1) / A_p`` lets a rule grid partition along a
+        direction the plain signals do not span.  Empty for the paper's plain regressors.
+    """
 
     signal: str
     lag: int
+    plus: tuple[tuple[str, int, float], ...] = ()
+
+    def parts(self) -> tuple[tuple[str, int, float], ...]:
+        """Every ``(signal, lag, gain)`` part, the main one (gain 1) first."""
+        return ((self.signal, self.lag, 1.0), *self.plus)
+
+    @property
+    def name(self) -> str:
+        """Readable name such as ``plunger_cmd(k-1)``."""
+        text = f"{self.signal}(k-{self.lag})"
+        for sig, lag, gain in self.plus:
+            text += f" {'-' if gain < 0 else '+'} {abs(gain):.4g}*{sig}(k-{lag})"
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (``plus`` only when present)."""
+        doc: dict[str, Any] = {"signal": self.signal, "lag": int(self.lag)}
+        if self.plus:
+            doc["plus"] = [
+                {"signal": sig, "lag": int(lag), "gain": float(gain)} for sig, lag, gain in self.plus
+            ]
+        return doc
+
+    @classmethod
+    def from_dict(cls, doc: Any) -> Term:
+        """Inverse of :meth:`to_dict`."""
+        plus = tuple(
+            (str(p["signal"]), int(p["lag"]), float(p["gain"])) for p in doc.get("plus", [])
+        )
+        return cls(str(doc["signal"]), int(doc["lag"]), plus)
 
 
 @dataclass(frozen=True)
@@ -74,40 +117,43 @@ class NarxStructure:
         if not self.terms:
             raise ValueError("a model needs at least one regressor term")
         for term in self.terms:
-            if term.signal not in names:
-                raise ValueError(f"term `{term.signal}` is neither an input nor an output")
-            if int(term.lag) != term.lag or term.lag < 1:
-                raise ValueError(f"term `{term.signal}` has lag {term.lag}; lags must be >= 1")
+            for sig, lag, gain in term.parts():
+                if sig not in names:
+                    raise ValueError(f"term `{sig}` is neither an input nor an output")
+                if int(lag) != lag or lag < 1:
+                    raise ValueError(f"term `{sig}` has lag {lag}; lags must be >= 1")
+                if not math.isfinite(gain):
+                    raise ValueError(f"term `{term.name}` has a non-finite gain")
         if len(set(self.terms)) != len(self.terms):
             raise ValueError("a regressor term appears twice")
 
     @property
     def max_lag(self) -> int:
         """Largest lag of any term."""
-        return max(t.lag for t in self.terms)
+        return max(lag for t in self.terms for _, lag, _ in t.parts())
 
     @property
     def feeds_back(self) -> bool:
         """True if any output is fed back (a dynamic NARX model, not a static map)."""
-        return any(t.signal in self.outputs for t in self.terms)
+        return any(sig in self.outputs for t in self.terms for sig, _, _ in t.parts())
 
     def term_names(self) -> list[str]:
         """Readable names such as ``plunger_cmd(k-1)``."""
-        return [f"{t.signal}(k-{t.lag})" for t in self.terms]
+        return [t.name for t in self.terms]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description."""
         return {
             "inputs": list(self.inputs),
             "outputs": list(self.outputs),
-            "terms": [{"signal": t.signal, "lag": int(t.lag)} for t in self.terms],
+            "terms": [t.to_dict() for t in self.terms],
         }
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> NarxStructure:
         """Inverse of :meth:`to_dict`; raises ``ValueError`` on a malformed description."""
         try:
-            terms = tuple(Term(str(t["signal"]), int(t["lag"])) for t in doc["terms"])
+            terms = tuple(Term.from_dict(t) for t in doc["terms"])
             return cls(tuple(map(str, doc["inputs"])), tuple(map(str, doc["outputs"])), terms)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"malformed `structure`: {exc!r}") from None
@@ -278,6 +324,13 @@ class FreeRun:
             else (False, t.lag - 1, st.outputs.index(t.signal))
             for t in st.terms
         )
+        # Combined terms: (term index, is_input, slot, column, gain) for every extra part.
+        self._extra = tuple(
+            (i, sig in st.inputs, lag - 1,
+             st.inputs.index(sig) if sig in st.inputs else st.outputs.index(sig), gain)
+            for i, t in enumerate(st.terms)
+            for sig, lag, gain in t.plus
+        )
         self._eval = canfis.Evaluator(model.params)
         self._bounds = tuple(
             zip(model.lower.tolist(), model.upper.tolist(), strict=True)
@@ -316,6 +369,8 @@ class FreeRun:
             uh.pop()
             uh.insert(0, uvals)
         x = [uh[slot][j] if is_u else yh[slot][j] for is_u, slot, j in self._plan]
+        for i, is_u, slot, j, gain in self._extra:
+            x[i] += gain * (uh[slot][j] if is_u else yh[slot][j])
         outside = False
         for v, (lo, hi) in zip(x, self._bounds, strict=True):
             if v < lo or v > hi:
@@ -405,9 +460,11 @@ def _simulate_static(
     n = U.shape[0]
     cols = []
     for term in st.terms:
-        j = st.inputs.index(term.signal)
-        k = np.arange(1, n) - term.lag
-        cols.append(U[np.maximum(k, 0), j])
+        col = np.zeros(n - 1)
+        for sig, lag, gain in term.parts():
+            k = np.arange(1, n) - lag
+            col = col + gain * U[np.maximum(k, 0), st.inputs.index(sig)]
+        cols.append(col)
     X = np.column_stack(cols)
     outside = np.any((model.lower > X) | (model.upper < X), axis=1)
     if clamp:

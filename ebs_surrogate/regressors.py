@@ -1,0 +1,157 @@
+"""Regressor structures: which signals and lags feed a model; training matrices; free-run runs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .data import Dataset, require_signals
+from .errors import DataError
+from .narx import NarxModel, NarxStructure, Term, simulate
+
+__all__ = [
+    "Preset",
+    "PRESETS",
+    "make_structure",
+    "build_matrices",
+    "stack_matrices",
+    "free_run",
+]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named model configuration.
+
+    Parameters
+    ----------
+    inputs, outputs : tuple of str
+        Exogenous inputs and predicted outputs.
+    input_lags, output_lags : tuple of int
+        Lags (``>= 1``) applied to every input and to every fed-back output.
+    n_mfs : tuple of int
+        Membership functions per regressor term, in term order (inputs' lags first, then the
+        outputs').
+    description : str
+        One line for help texts and reports.
+    """
+
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    input_lags: tuple[int, ...]
+    output_lags: tuple[int, ...]
+    n_mfs: tuple[int, ...]
+    description: str
+
+    def structure(self) -> NarxStructure:
+        """The regressor structure of this preset."""
+        return make_structure(self.inputs, self.outputs, self.input_lags, self.output_lags)
+
+
+#: ``--preset`` choices of ``ebs-surrogate train``.
+PRESETS: dict[str, Preset] = {
+    # Exactly the paper: U1, U2 -> R1, R2, n = 4 Gaussian MFs per input, one-sample output delay,
+    # no fed-back outputs (a static map from the driver's inputs to the actuator's state).
+    "paper": Preset(
+        inputs=("pedal_travel", "mc_pressure"),
+        outputs=("actuator_volume", "actuator_pressure"),
+        input_lags=(1,),
+        output_lags=(),
+        n_mfs=(4, 4),
+        description="paper: pedal_travel, mc_pressure -> actuator_volume, actuator_pressure",
+    ),
+    # Closed-loop plant: plunger command -> pressure and volume, with the outputs fed back.
+    # The volume follows the servo-driven plunger (first-order with a speed limit); the chamber
+    # pressure follows the volume through the nonlinear pressure-volume curve and the valves.
+    # Rules are partitioned on the command and the last volume, the pressure-volume curve's
+    # argument; the other terms enter the consequents linearly (one MF each).
+    "actuator": Preset(
+        inputs=("plunger_cmd",),
+        outputs=("actuator_pressure", "actuator_volume"),
+        input_lags=(1, 2),
+        output_lags=(1, 2),
+        n_mfs=(3, 1, 1, 1, 4, 1),
+        description="actuator: plunger_cmd -> actuator_pressure, actuator_volume (NARX)",
+    ),
+}
+
+
+def make_structure(
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    input_lags: Sequence[int] = (1,),
+    output_lags: Sequence[int] = (),
+) -> NarxStructure:
+    """Build a structure in which every input has ``input_lags`` and every output ``output_lags``.
+
+    Terms are ordered input by input (each with its lags), then output by output.
+    """
+    terms = [Term(s, int(lag)) for s in inputs for lag in input_lags]
+    terms += [Term(s, int(lag)) for s in outputs for lag in output_lags]
+    try:
+        return NarxStructure(tuple(inputs), tuple(outputs), tuple(terms))
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
+
+
+def build_matrices(dataset: Dataset, structure: NarxStructure) -> tuple[np.ndarray, np.ndarray]:
+    """Series-parallel training matrices from measured data.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        Must contain every input and output of ``structure``.
+    structure : NarxStructure
+        Regressor terms.
+
+    Returns
+    -------
+    X : ndarray of shape (n_samples - max_lag, n_terms)
+        ``X[i, t] = signal_t(k - lag_t)`` with ``k = max_lag + i``.
+    Y : ndarray of shape (n_samples - max_lag, n_outputs)
+        Measured outputs at ``k``.
+    """
+    require_signals(dataset, list(structure.inputs) + list(structure.outputs), option="signals")
+    lag = structure.max_lag
+    n = dataset.n_samples
+    if n <= lag:
+        raise DataError(f"{dataset.name or 'data'}: {n} samples, need more than {lag}")
+    cols = []
+    for term in structure.terms:
+        col = dataset[term.signal][lag - term.lag : n - term.lag]
+        for sig, tlag, gain in term.plus:
+            col = col + gain * dataset[sig][lag - tlag : n - tlag]
+        cols.append(col)
+    X = np.column_stack(cols)
+    Y = np.column_stack([dataset[s][lag:] for s in structure.outputs])
+    return X, Y
+
+
+def stack_matrices(
+    datasets: Sequence[Dataset], structure: NarxStructure
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`build_matrices` for several records, stacked (lags never cross records)."""
+    parts = [build_matrices(d, structure) for d in datasets]
+    return np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+
+
+def free_run(
+    model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Free-run prediction of ``model`` driven by the inputs of ``dataset``.
+
+    The initial outputs are ``y0`` if given, else the dataset's first output samples when it has
+    the output columns, else ``model.initial_outputs``.
+
+    Returns
+    -------
+    Y : ndarray of shape (n_samples, n_outputs)
+    extrapolating : ndarray of bool, shape (n_samples,)
+    """
+    st = model.structure
+    require_signals(dataset, st.inputs, option="inputs")
+    if y0 is None and all(s in dataset for s in st.outputs):
+        y0 = np.array([dataset[s][0] for s in st.outputs])
+    return simulate(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)
