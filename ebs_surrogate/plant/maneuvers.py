@@ -95,14 +95,16 @@ def _staircase(rng: np.random.Generator) -> Knots:
 
 
 _MIXES: dict[str, tuple[tuple[Event, float], ...]] = {
+    # The training mix must excite the actuator's saturations (speed limit on fast applies and
+    # hard releases) often enough for a model to learn them, not only the normal stops.
     "mixed": (
-        (_normal_stop, 0.3),
-        (lambda g: _panic_stop(g, g.random() < 0.5), 0.12),
-        (_hard_release, 0.05),
-        (_modulated, 0.13),
+        (_normal_stop, 0.22),
+        (lambda g: _panic_stop(g, g.random() < 0.5), 0.2),
+        (_hard_release, 0.14),
+        (_modulated, 0.12),
         (_pumping, 0.1),
-        (_creep, 0.15),
-        (_staircase, 0.15),
+        (_creep, 0.08),
+        (_staircase, 0.14),
     ),
     "normal": ((_normal_stop, 1.0),),
     "panic": ((lambda g: _panic_stop(g, True), 0.6), (_hard_release, 0.4)),
