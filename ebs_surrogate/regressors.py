@@ -14,6 +14,8 @@ from .narx import NarxModel, NarxStructure, Term, simulate
 __all__ = [
     "Preset",
     "PRESETS",
+    "plunger_gain",
+    "servo_error_structure",
     "make_structure",
     "build_matrices",
     "stack_matrices",
@@ -30,12 +32,16 @@ class Preset:
     inputs, outputs : tuple of str
         Exogenous inputs and predicted outputs.
     input_lags, output_lags : tuple of int
-        Lags (``>= 1``) applied to every input and to every fed-back output.
+        Lags (``>= 1``) applied to every input and to every fed-back output, for the plain
+        structure of :func:`make_structure`.
     n_mfs : tuple of int
-        Membership functions per regressor term, in term order (inputs' lags first, then the
-        outputs').
+        Membership functions per regressor term, in term order.
     description : str
         One line for help texts and reports.
+    servo_error : bool
+        Replace the plain input terms by the servo error ``plunger_cmd(k-l) -
+        actuator_volume(k-l) / a`` (``a``, cm3 per mm, the plunger area, fitted to the training
+        data) and feed back only the volume (see :func:`servo_error_structure`).
     """
 
     inputs: tuple[str, ...]
@@ -44,9 +50,12 @@ class Preset:
     output_lags: tuple[int, ...]
     n_mfs: tuple[int, ...]
     description: str
+    servo_error: bool = False
 
-    def structure(self) -> NarxStructure:
-        """The regressor structure of this preset."""
+    def structure(self, datasets: Sequence[Dataset] = ()) -> NarxStructure:
+        """The regressor structure of this preset (fitted gains come from ``datasets``)."""
+        if self.servo_error:
+            return servo_error_structure(datasets, lags=self.input_lags)
         return make_structure(self.inputs, self.outputs, self.input_lags, self.output_lags)
 
 
@@ -62,20 +71,54 @@ PRESETS: dict[str, Preset] = {
         n_mfs=(4, 4),
         description="paper: pedal_travel, mc_pressure -> actuator_volume, actuator_pressure",
     ),
-    # Closed-loop plant: plunger command -> pressure and volume, with the outputs fed back.
-    # The volume follows the servo-driven plunger (first-order with a speed limit); the chamber
-    # pressure follows the volume through the nonlinear pressure-volume curve and the valves.
-    # Rules are partitioned on the command and the last volume, the pressure-volume curve's
-    # argument; the other terms enter the consequents linearly (one MF each).
+    # Closed-loop plant: plunger command -> pressure and volume.  See servo_error_structure.
     "actuator": Preset(
         inputs=("plunger_cmd",),
         outputs=("actuator_pressure", "actuator_volume"),
         input_lags=(1, 2),
         output_lags=(1, 2),
-        n_mfs=(3, 1, 1, 1, 4, 1),
+        n_mfs=(3, 1, 4, 1),
         description="actuator: plunger_cmd -> actuator_pressure, actuator_volume (NARX)",
+        servo_error=True,
     ),
 }
+
+CMD, VOLUME, PRESSURE = "plunger_cmd", "actuator_volume", "actuator_pressure"
+
+
+def plunger_gain(datasets: Sequence[Dataset]) -> float:
+    """Least-squares slope ``a`` of ``actuator_volume ~ a * plunger_cmd`` (cm3 per mm).
+
+    The servo holds the plunger on its command except in transients, so the slope is the
+    plunger area; it scales the servo-error regressor.
+    """
+    num = den = 0.0
+    for ds in datasets:
+        require_signals(ds, [CMD, VOLUME], option="--preset actuator")
+        num += float(np.dot(ds[CMD], ds[VOLUME]))
+        den += float(np.dot(ds[CMD], ds[CMD]))
+    if not den > 0:
+        raise DataError("--preset actuator: `plunger_cmd` is zero throughout the training data")
+    return num / den
+
+
+def servo_error_structure(
+    datasets: Sequence[Dataset], *, lags: Sequence[int] = (1, 2)
+) -> NarxStructure:
+    """The actuator model's regressors: servo errors and past volumes.
+
+    Terms: ``e(k-l) = plunger_cmd(k-l) - actuator_volume(k-l) / a`` for each lag ``l``, then
+    ``actuator_volume(k-1)``, ``actuator_volume(k-2)``.  The servo error is the argument of the
+    actuator's strongest nonlinearity, the motor speed limit that caps the plunger speed on fast
+    applies and hard releases; the volume is the argument of the pressure-volume curve.  The
+    chamber pressure is not fed back: with the valves open it follows the volume (and its rate)
+    within a few ms, and leaving it out removes the feedback path that made free runs of the
+    plain NARX structure diverge on panic stops.
+    """
+    a = plunger_gain(datasets) if datasets else 0.38
+    terms = [Term(CMD, int(lag), ((VOLUME, int(lag), -1.0 / a),)) for lag in lags]
+    terms += [Term(VOLUME, 1), Term(VOLUME, 2)]
+    return NarxStructure((CMD,), (PRESSURE, VOLUME), tuple(terms))
 
 
 def make_structure(
