@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
-from .errors import EbsError
+from .errors import ConvergenceWarning, EbsError
 
 __all__ = ["main", "build_parser"]
 
@@ -140,13 +141,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
             post["val"] = f"{val_cost:.4g}"
         bar.set_postfix(post, refresh=False)
 
-    try:
-        model, result = train_model(
-            train, structure, settings, name=name, validation=val, callback=callback,
-            description=description,
-        )
-    finally:
-        bar.close()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        try:
+            model, result = train_model(
+                train, structure, settings, name=name, validation=val, callback=callback,
+                description=description,
+            )
+        finally:
+            bar.close()
+    for w in caught:
+        if issubclass(w.category, ConvergenceWarning):
+            print(f"{PROG} train: note: {w.message}", file=sys.stderr)
     save_model(model, args.out)
     print(f"{result.message} after {result.n_iter} iterations; wrote {args.out}")
     for rec in model.metrics["training"] + model.metrics["validation"]:

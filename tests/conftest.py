@@ -29,3 +29,24 @@ def write_text(tmp_path: Path) -> Callable[[str, str], Path]:
         return path
 
     return _write
+
+
+@pytest.fixture(scope="session")
+def reference_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default data set written by ``ebs-surrogate generate`` (seed 0), once per session."""
+    from ebs_surrogate.cli import main
+
+    out = tmp_path_factory.mktemp("reference")
+    assert main(["generate", "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def short_dir(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The first 8 s of the training set and 4 s of val1, for quick CLI runs."""
+    from ebs_surrogate.data import read_csv, write_csv
+
+    out = tmp_path_factory.mktemp("short")
+    write_csv(read_csv(reference_dir / "train.csv").slice(0, 8001), out / "train.csv")
+    write_csv(read_csv(reference_dir / "val1.csv").slice(0, 4001), out / "val1.csv")
+    return out

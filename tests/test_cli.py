@@ -1,0 +1,166 @@
+"""End-to-end tests of the ``ebs-surrogate`` command line: results and every bad-input path."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.data import read_csv
+from ebs_surrogate.modelfile import load_model
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def assert_one_line_error(code: int, err: str, *needles: str) -> None:
+    assert code == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def paper_model(short_dir: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("m") / "paper.json"
+    code = main(["train", "--data", str(short_dir / "train.csv"), "--preset", "paper",
+                 "--mfs", "2", "--max-iter", "5", "--out", str(out)])
+    assert code == 0
+    return out
+
+
+def test_generate_writes_the_default_set(reference_dir: Path):
+    names = sorted(p.name for p in reference_dir.iterdir())
+    assert names == ["manifest.json", "train.csv", "val1.csv", "val2.csv", "val3.csv"]
+    manifest = json.loads((reference_dir / "manifest.json").read_text())
+    assert manifest["signals"]["actuator_pressure"]["unit"] == "bar"
+    train = read_csv(reference_dir / "train.csv")
+    assert train.duration >= 60.0 and abs(train.sample_time - 1e-3) < 1e-12
+
+
+def test_generate_is_deterministic(tmp_path, capsys, reference_dir):
+    code, _, _ = run(capsys, "generate", "--out", str(tmp_path), "--seed", "0")
+    assert code == 0
+    for name in ("train.csv", "val2.csv", "manifest.json"):
+        assert (tmp_path / name).read_bytes() == (reference_dir / name).read_bytes()
+
+
+def test_generate_unwritable_out(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run(capsys, "generate", "--out", str(blocker / "sub"))
+    assert_one_line_error(code, err, "--out")
+
+
+def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, capsys):
+    model = load_model(paper_model)
+    assert model.structure.inputs == ("pedal_travel", "mc_pressure")
+    assert model.params.n_mfs == (2, 2)
+    pred = tmp_path / "pred.csv"
+    code, out, _ = run(capsys, "predict", str(paper_model), str(short_dir / "val1.csv"),
+                       "--out", str(pred))
+    assert code == 0 and "wrote" in out
+    ds = read_csv(pred)
+    assert ds.columns == ("actuator_volume", "actuator_pressure")
+    report = tmp_path / "m.json"
+    code, out, _ = run(capsys, "evaluate", str(paper_model), str(short_dir / "val1.csv"),
+                       "--json", str(report))
+    assert code == 0
+    metrics = json.loads(report.read_text())["outputs"]
+    assert set(metrics) == {"actuator_volume", "actuator_pressure"}
+    truth = read_csv(short_dir / "val1.csv")["actuator_pressure"]
+    err = truth - ds["actuator_pressure"]
+    rmse = float(np.sqrt(np.mean(err**2)))
+    assert metrics["actuator_pressure"]["rmse"] == pytest.approx(rmse, rel=1e-6)
+
+
+def test_train_same_settings_same_bytes(paper_model: Path, short_dir: Path, tmp_path):
+    again = tmp_path / "again.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "paper",
+                 "--mfs", "2", "--max-iter", "5", "--out", str(again)]) == 0
+    assert again.read_bytes() == paper_model.read_bytes()
+
+
+def test_train_unknown_signal(short_dir, tmp_path, capsys):
+    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                       "--inputs", "pedal_travel,brake_light", "--outputs", "actuator_pressure",
+                       "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "brake_light", "train.csv")
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_train_bad_mfs(short_dir, tmp_path, capsys):
+    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                       "--preset", "paper", "--mfs", "0", "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "--mfs")
+
+
+def test_train_preset_and_inputs_conflict(short_dir, tmp_path, capsys):
+    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                       "--preset", "paper", "--inputs", "pedal_travel",
+                       "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "--preset")
+
+
+def test_train_missing_file(tmp_path, capsys):
+    code, _, err = run(capsys, "train", "--data", str(tmp_path / "nope.csv"), "--preset",
+                       "paper", "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "nope.csv")
+
+
+def test_unknown_option_is_one_line(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", "x.csv", "--out", "m.json", "--bogus"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--bogus" in err
+
+
+def test_evaluate_tampered_model(paper_model: Path, short_dir, tmp_path, capsys):
+    doc = json.loads(paper_model.read_text())
+    doc["version"] = 7
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    code, _, err = run(capsys, "evaluate", str(bad), str(short_dir / "val1.csv"))
+    assert_one_line_error(code, err, "bad.json", "version")
+
+
+def test_predict_missing_input_column(paper_model: Path, tmp_path, capsys):
+    data = tmp_path / "d.csv"
+    data.write_text("time,pedal_travel\n0.000,1\n0.001,2\n0.002,3\n")
+    code, _, err = run(capsys, "predict", str(paper_model), str(data), "--out",
+                       str(tmp_path / "p.csv"))
+    assert_one_line_error(code, err, "mc_pressure")
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_export_missing_model(tmp_path, capsys):
+    code, _, err = run(capsys, "export", str(tmp_path / "none.json"), "--out",
+                       str(tmp_path / "x.fmu"))
+    assert_one_line_error(code, err, "none.json")
+
+
+def test_closed_loop_unknown_scenario(tmp_path, capsys):
+    code, _, err = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "nope",
+                       "--out", str(tmp_path / "o"))
+    assert_one_line_error(code, err, "nope")
+
+
+def test_console_script_exit_code(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "ebs_surrogate.cli", "evaluate", str(tmp_path / "m.json"),
+         str(tmp_path / "d.csv")],
+        capture_output=True, text=True, check=False,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "m.json" in proc.stderr
