@@ -378,6 +378,61 @@ def output_jacobian(params: CanfisParams, X: FloatArray) -> FloatArray:
     return _output_jacobian(params, X, normalized_firing(params, X))
 
 
+def _firing_t(prem: HasPremises, xt: FloatArray) -> FloatArray:
+    """Normalised firing in column-major layout: ``xt`` (d, N) -> ``wbar'`` (R, N).
+
+    The same log-sum-exp as :func:`normalized_firing`, with the samples on the fast axis so that
+    the trainer can fill LAPACK's column-major buffers without transposing copies.
+    """
+    def log_mu(i: int) -> FloatArray:
+        z = (xt[i] - prem.centers[i][:, None]) * np.exp(-prem.log_widths[i])[:, None]
+        return -0.5 * z * z  # (n_i, N)
+
+    acc = log_mu(0)
+    for i in range(1, xt.shape[0]):
+        acc = (acc[:, None, :] + log_mu(i)[None, :, :]).reshape(-1, xt.shape[1])
+    acc -= acc.max(axis=0)
+    np.exp(acc, out=acc)
+    acc /= acc.sum(axis=0)
+    return acc
+
+
+def _design_t(wt: FloatArray, xt: FloatArray, out: FloatArray) -> None:
+    """Fill ``out`` (R (d + 1), N) with ``M'`` from ``wbar'`` (R, N) and ``xt`` (d, N)."""
+    r, n = wt.shape
+    d = xt.shape[0]
+    o3 = out.reshape(r, d + 1, n)
+    np.multiply(wt[:, None, :], xt[None, :, :], out=o3[:, :d, :])
+    o3[:, d, :] = wt
+
+
+def _output_jacobian_t(params: CanfisParams, xt: FloatArray, wt: FloatArray) -> FloatArray:
+    """:func:`output_jacobian` in column-major layout: shape (m, P, N), i.e. ``J'`` of (N, m P).
+
+    ``result.reshape(m * P, N).T`` is the Fortran-ordered (N, m P) matrix with column
+    ``j P + p`` = d O_j / d v_p.
+    """
+    d, n = xt.shape
+    m, r = params.n_outputs, params.n_rules
+    sel_t = _rule_mf_indicator(params.n_mfs).T  # (sum n_i, R)
+    n_tot = sel_t.shape[0]
+    theta = params.consequents  # (R, d+1, m)
+    coef = theta[:, :d, :].transpose(2, 0, 1).reshape(m * r, d)
+    wc = (coef @ xt).reshape(m, r, n)
+    wc += theta[:, d, :].T[:, :, None]
+    wc *= wt[None, :, :]  # wbar_r C_rj, (m, R, N)
+    out = wc.sum(axis=1)  # (m, N)
+    s_ik = sel_t @ wc  # (m, sum n_i, N)
+    s_ik -= out[:, None, :] * (sel_t @ wt)[None, :, :]
+    idx = np.repeat(np.arange(d), params.n_mfs)
+    inv_s = np.exp(-np.concatenate(params.log_widths))[:, None]
+    z = (xt[idx] - np.concatenate(params.centers)[:, None]) * inv_s  # (sum n_i, N)
+    jac = np.empty((m, 2, n_tot, n))
+    np.multiply(s_ik, z * inv_s, out=jac[:, 0])
+    np.multiply(s_ik, z * z, out=jac[:, 1])
+    return jac.reshape(m, 2 * n_tot, n)
+
+
 def premise_vector(prem: HasPremises) -> FloatArray:
     """Antecedent vector: all centres then all log-widths, shape (2 sum(n_i),)."""
     return np.concatenate([*prem.centers, *prem.log_widths])

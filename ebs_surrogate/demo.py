@@ -105,6 +105,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from .fmu_export import export_model_fmu, export_physics_fmu
     from .identify import TrainingSettings, evaluate_model, train_model
     from .modelfile import save_model
+    from .narx import NarxModel
     from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
     from .paper_study import run_paper_study
     from .plant import generate_default
@@ -198,6 +199,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "physics": export_physics_fmu(fmus / "physics.fmu", validate=False),
     }
     fmu_summary: dict[str, Any] = {}
+    checked: dict[str, NarxModel] = {"paper_n4": study.models[4], "actuator": act}
     for key, path in fmu_files.items():
         problems = validate(path)
         entry: dict[str, Any] = {
@@ -206,9 +208,9 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
             "validate_fmu": problems,
             "valid": not problems,
         }
-        model = {"paper_n4": study.models.get(4), "actuator": act}.get(key)
-        if model is not None:
-            entry["identity"] = {name: compare_with_model(path, model, ds)
+        found = checked.get(key)
+        if found is not None:
+            entry["identity"] = {name: compare_with_model(path, found, ds)
                                  for name, ds in val.items()}
             entry["identical"] = all(v["max_rel_diff"] <= 1e-12
                                      for v in entry["identity"].values())

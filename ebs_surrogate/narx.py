@@ -77,7 +77,8 @@ class Term:
         doc: dict[str, Any] = {"signal": self.signal, "lag": int(self.lag)}
         if self.plus:
             doc["plus"] = [
-                {"signal": sig, "lag": int(lag), "gain": float(gain)} for sig, lag, gain in self.plus
+                {"signal": sig, "lag": int(lag), "gain": float(gain)}
+                for sig, lag, gain in self.plus
             ]
         return doc
 
@@ -231,7 +232,9 @@ class NarxModel:
             "description": self.description,
             "sample_time": float(self.sample_time),
             "structure": self.structure.to_dict(),
-            "units": {k: self.units.get(k, "") for k in self.structure.inputs + self.structure.outputs},
+            "units": {
+                k: self.units.get(k, "") for k in self.structure.inputs + self.structure.outputs
+            },
             "canfis": canfis.params_to_dict(self.params),
             "training_range": {
                 "lower": [float(v) for v in self.lower],

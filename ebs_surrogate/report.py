@@ -87,7 +87,7 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
     if verdict:
         ok = all(verdict.values())
         lines += [
-            f"n = 4 versus n = 2 on `actuator_pressure`: "
+            "n = 4 versus n = 2 on `actuator_pressure`: "
             + ", ".join(f"{k} {'not worse' if v else '**worse**'}" for k, v in verdict.items())
             + (" — the paper's choice of n = 4 holds." if ok else "."),
             "",
@@ -149,7 +149,7 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
 
 def _fmu_section(s: dict[str, Any]) -> list[str]:
     rows = []
-    for key, e in s["fmus"].items():
+    for e in s["fmus"].values():
         ident = e.get("identity")
         worst = max(v["max_rel_diff"] for v in ident.values()) if ident else None
         rows.append([f"`{e['file']}`", f"{e['size_bytes'] / 1024:.0f} KiB",

@@ -60,8 +60,9 @@ from .canfis import (
     CanfisParams,
     FloatArray,
     Premises,
-    design_and_output_jacobian,
-    design_matrix,
+    _design_t,
+    _firing_t,
+    _output_jacobian_t,
     forward,
     premise_vector,
     premises_from_vector,
@@ -218,41 +219,57 @@ def initial_premises(n_mfs: tuple[int, ...], lo: FloatArray, hi: FloatArray) -> 
     return Premises(tuple(n_mfs), tuple(centers), tuple(widths))
 
 
-_CHUNK = 16384  # rows per block of the blocked (TSQR) QR factorisations
+_CHUNK = 1 << 16  # rows per block of the blocked (TSQR) factorisations
+_NB = 32  # block size of LAPACK's dgeqrt (level-3 BLAS even for narrow panels)
 
 
-def _geqrf_r(a: FloatArray) -> FloatArray:
-    """Upper-triangular factor ``R`` (shape (min(rows, cols), cols)) of a Householder QR."""
-    qr, _tau, _work, info = sla.lapack.dgeqrf(a, overwrite_a=True)
+def _qrt(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Householder QR of a Fortran-ordered ``a`` in place (``dgeqrt``): reflectors ``V``, ``T``.
+
+    ``dgeqrf`` falls back to unblocked level-2 code below 128 columns; ``dgeqrt`` stays blocked
+    (recursive ``dgeqrt3``), about twice as fast here and insensitive to the BLAS thread count.
+    """
+    nb = max(1, min(_NB, *a.shape))
+    v, t, info = sla.lapack.dgeqrt(nb, a, overwrite_a=True)
     if info != 0:  # pragma: no cover - LAPACK argument error
-        raise RuntimeError(f"dgeqrf failed with info={info}")
-    return np.triu(qr[: min(a.shape)])
+        raise RuntimeError(f"dgeqrt failed with info={info}")
+    return v, t
 
 
-class _BlockedR:
-    """Accumulate the ``R`` factor of a tall matrix fed in row blocks (TSQR, no ``Q`` stored).
+def _apply_qt(vt: tuple[FloatArray, FloatArray], c: FloatArray) -> FloatArray:
+    """``Q' c`` for the ``Q`` of :func:`_qrt` (``dgemqrt``), ``c`` Fortran-ordered, in place."""
+    out, info = sla.lapack.dgemqrt(vt[0], vt[1], c, side="L", trans="T", overwrite_c=True)
+    if info != 0:  # pragma: no cover - LAPACK argument error
+        raise RuntimeError(f"dgemqrt failed with info={info}")
+    return out
 
-    ``R`` of ``[B_1; B_2; ...]`` equals ``R`` of ``[R_1; R_2; ...]`` (up to row signs), so the
-    memory is one block plus a few small triangles, and every operation is orthogonal.
+
+def _square_r(v: FloatArray) -> FloatArray:
+    """Upper triangle of the ``dgeqrt`` output, zero-padded to (cols, cols)."""
+    cols = v.shape[1]
+    r = np.zeros((cols, cols))
+    h = min(v.shape)
+    r[:h] = np.triu(v[:h])
+    return r
+
+
+def _r_factor(a: FloatArray) -> FloatArray:
+    """(cols, cols) ``R`` factor of any (rows, cols) matrix (copied to Fortran order)."""
+    return _square_r(_qrt(np.array(a, order="F"))[0])
+
+
+@dataclass
+class _Factor:
+    """QR of ``[M | Y]`` (plus ridge rows) in row blocks: ``R`` and the reflectors to apply Q'.
+
+    Blocks ``B_i = Q_i [R_i; 0]`` (one per data chunk, then the ridge rows); if there is more
+    than one block, ``[R_1; R_2; ...] = Q_0 R``. The reflectors are kept so that Kaufman's
+    projection of the Jacobian costs one ``dgemqrt`` instead of a second factorisation.
     """
 
-    def __init__(self) -> None:
-        self._parts: list[FloatArray] = []
-        self._rows = 0
-
-    def add(self, block: FloatArray) -> None:
-        self._parts.append(np.asarray(block))
-        self._rows += len(block)
-        if self._rows > _CHUNK or len(self._parts) > 32:
-            self._parts = [_geqrf_r(np.vstack(self._parts).copy(order="F"))]
-            self._rows = len(self._parts[0])
-
-    def result(self) -> FloatArray:
-        r = _geqrf_r(np.vstack(self._parts).copy(order="F"))
-        cols = r.shape[1]
-        if r.shape[0] < cols:
-            r = np.vstack([r, np.zeros((cols - r.shape[0], cols))])
-        return r
+    blocks: list[tuple[FloatArray, FloatArray]]
+    top: tuple[FloatArray, FloatArray] | None
+    r: FloatArray
 
 
 @dataclass(frozen=True)
@@ -266,41 +283,54 @@ class _Point:
 
 @dataclass(frozen=True)
 class _Problem:
-    """Scaled training data and structure shared by every evaluation."""
+    """Scaled training data (column-major: samples on the fast axis) and structure."""
 
     n_mfs: tuple[int, ...]
-    Xs: FloatArray
-    Y: FloatArray
+    Xt: FloatArray  # (d, N)
+    Yt: FloatArray  # (m, N)
     ridge: float
 
     @property
     def n_cons(self) -> int:
         return math.prod(self.n_mfs) * (len(self.n_mfs) + 1)
 
-    def chunks(self) -> range:
-        return range(0, self.Xs.shape[0], _CHUNK)
+    def chunks(self) -> list[slice]:
+        """Row blocks of nearly equal size, at most ``_CHUNK`` rows each."""
+        n = self.Xt.shape[1]
+        edges = np.linspace(0, n, max(1, -(-n // _CHUNK)) + 1).astype(int)
+        return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
-def _solve_point(v: FloatArray, prob: _Problem) -> _Point:
+def _solve_point(v: FloatArray, prob: _Problem) -> tuple[_Point, _Factor]:
     """Optimal consequents for premises ``v``: blocked QR of ``[M | Y]``, then ``lstsq`` on R.
 
     With ``[M | Y] = Q [[R11, R12], [0, R22]]``: ``theta = lstsq(R11, R12)`` (the same minimum-norm
     solution as ``lstsq(M, Y)``) and ``2 T = ||R11 theta - R12||^2 + ||R22||^2``.
     """
     prem = premises_from_vector(prob.n_mfs, v)
-    k, m = prob.n_cons, prob.Y.shape[1]
-    acc = _BlockedR()
-    for i in prob.chunks():
-        xs = prob.Xs[i : i + _CHUNK]
-        acc.add(np.hstack([design_matrix(prem, xs), prob.Y[i : i + _CHUNK]]))
+    k, m = prob.n_cons, prob.Yt.shape[0]
+    blocks = []
+    for sl in prob.chunks():
+        xt = prob.Xt[:, sl]
+        buf = np.empty((k + m, xt.shape[1]))  # C order: buf.T is the (rows, K + m) F matrix
+        _design_t(_firing_t(prem, xt), xt, buf[:k])
+        buf[k:] = prob.Yt[:, sl]
+        blocks.append(_qrt(buf.T))
     if prob.ridge > 0:
-        acc.add(np.hstack([math.sqrt(prob.ridge) * np.eye(k), np.zeros((k, m))]))
-    r = acc.result()
+        ridge_rows = np.zeros((k, k + m), order="F")
+        ridge_rows[:, :k] = math.sqrt(prob.ridge) * np.eye(k)
+        blocks.append(_qrt(ridge_rows))
+    top = None
+    r = _square_r(blocks[0][0])
+    if len(blocks) > 1:
+        top = _qrt(np.asfortranarray(np.vstack([_square_r(b[0]) for b in blocks])))
+        r = _square_r(top[0])
     r11, r12, r22 = r[:k, :k], r[:k, k:], r[k:, k:]
-    rcond = max(prob.Xs.shape[0], k) * np.finfo(np.float64).eps
+    rcond = max(prob.Xt.shape[1], k) * np.finfo(np.float64).eps
     theta: FloatArray = np.linalg.lstsq(r11, r12, rcond=rcond)[0].astype(np.float64)
     res = r11 @ theta - r12
-    return _Point(v, theta, 0.5 * float(np.sum(res * res) + np.sum(r22 * r22)))
+    cost = 0.5 * float(np.sum(res * res) + np.sum(r22 * r22))
+    return _Point(v, theta, cost), _Factor(blocks, top, r)
 
 
 def _params(n_mfs: tuple[int, ...], v: FloatArray, theta: FloatArray) -> CanfisParams:
@@ -310,30 +340,46 @@ def _params(n_mfs: tuple[int, ...], v: FloatArray, theta: FloatArray) -> CanfisP
     return CanfisParams(prem.n_mfs, prem.centers, prem.log_widths, cons)
 
 
-def _lm_factor(pt: _Point, prob: _Problem) -> tuple[FloatArray, FloatArray]:
+def _lm_factor(pt: _Point, fac: _Factor, prob: _Problem) -> tuple[FloatArray, FloatArray]:
     """``R_J`` (P, P) and ``Q_J' r`` (P,) of Kaufman's projected Jacobian, never stored at size N.
 
-    Blocked QR of ``[M | A_1 .. A_m | Y]`` with ``A_j = (dM/dV) theta_j`` (N, P) gives the
-    trailing triangle ``R22``; ``Q2 R22 = (I - P_M) [A | Y]``. For each output ``j`` the columns
-    of ``R22`` belonging to ``[A_j, Y_j]`` represent ``[-J_j, r_j]`` up to an orthogonal factor,
-    so one more QR of those blocks stacked over ``j`` yields the ``R`` factor of ``[J | r]``.
+    ``Q`` of ``[M | Y]`` (from :func:`_solve_point`) applied to ``A_j = (dM/dV) theta_j``
+    gives ``Q' A``; its rows from ``K`` on are ``(I - P_M) A`` in the orthonormal coordinates
+    of the complement of range(M), where ``(I - P_M) Y`` is ``[R22; 0]``. So ``[-J_j, r_j]`` is
+    represented by ``[(Q' A_j)[K:], [R22[:, j]; 0]]`` up to an orthogonal factor, and one more
+    (blocked) QR of those blocks stacked over ``j`` yields the ``R`` factor of ``[J | r]``.
     """
     params = _params(prob.n_mfs, pt.v, pt.theta)
-    k, m = prob.n_cons, prob.Y.shape[1]
+    k, m = prob.n_cons, prob.Yt.shape[0]
     p = 2 * sum(prob.n_mfs)
-    acc = _BlockedR()
-    for i in prob.chunks():
-        mm, a = design_and_output_jacobian(params, prob.Xs[i : i + _CHUNK])
-        acc.add(np.hstack([mm, a.reshape(a.shape[0], m * p), prob.Y[i : i + _CHUNK]]))
+    km = k + m
+    heads: list[FloatArray] = []
+    tails: list[list[FloatArray]] = [[] for _ in range(m)]
+    for sl, vt in zip(prob.chunks(), fac.blocks, strict=False):
+        xt = prob.Xt[:, sl]
+        jac = _output_jacobian_t(params, xt, _firing_t(params, xt))
+        qa = _apply_qt(vt, jac.reshape(m * p, xt.shape[1]).T)  # (rows, m P), F order
+        head = np.zeros((km, m * p))
+        h = min(km, qa.shape[0])
+        head[:h] = qa[:h]
+        heads.append(head)
+        if qa.shape[0] > km:
+            for j in range(m):
+                tails[j].append(_r_factor(qa[km:, j * p : (j + 1) * p]))
     if prob.ridge > 0:
-        acc.add(np.hstack([math.sqrt(prob.ridge) * np.eye(k), np.zeros((k, m * p + m))]))
-    r22 = acc.result()[k:, k:]
-    stacked = np.vstack(
-        [np.column_stack([r22[:, j * p : (j + 1) * p], r22[:, m * p + j]]) for j in range(m)]
-    )
-    raug = _geqrf_r(stacked.copy(order="F"))
-    if raug.shape[0] < p + 1:
-        raug = np.vstack([raug, np.zeros((p + 1 - raug.shape[0], p + 1))])
+        heads.append(np.zeros((km, m * p)))  # dM/dV vanishes on the ridge rows
+    if fac.top is None:
+        comp = heads[0][k:]
+    else:
+        comp = _apply_qt(fac.top, np.asfortranarray(np.vstack(heads)))[k:]
+    r22 = fac.r[k:, k:]
+    parts = []
+    for j in range(m):
+        y_comp = np.zeros((comp.shape[0], 1))
+        y_comp[:m, 0] = r22[:, j]
+        parts.append(np.hstack([comp[:, j * p : (j + 1) * p], y_comp]))
+        parts.extend(np.hstack([t, np.zeros((p, 1))]) for t in tails[j])
+    raug = _r_factor(np.vstack(parts))
     return -raug[:p, :p], raug[:p, p]
 
 
@@ -420,10 +466,11 @@ def fit_canfis(
         e = forward(_params(nm, pt.v, pt.theta), Xvs) - Yv
         return math.sqrt(float(np.mean(e * e)))
 
-    prob = _Problem(nm, Xs, Ya, ridge)
+    prob = _Problem(nm, np.ascontiguousarray(Xs.T), np.ascontiguousarray(Ya.T), ridge)
+    del Xs
     v0 = premise_vector(initial_premises(nm, np.zeros(d), np.ones(d)))
     v0[n_tot:] = np.maximum(v0[n_tot:], lw_min)
-    pt = _solve_point(v0, prob)
+    pt, fac = _solve_point(v0, prob)
     cost_hist = [pt.cost]
     val0 = val_rmse(pt)
     val_hist = [] if val0 is None else [val0]
@@ -437,7 +484,8 @@ def fit_canfis(
         if pt.cost == 0.0:
             status, message = 4, "the residual is exactly zero"
             break
-        r_j, qtr = _lm_factor(pt, prob)
+        r_j, qtr = _lm_factor(pt, fac, prob)
+        del fac  # N-sized; the accepted trial brings its own
         grad = r_j.T @ qtr  # J' r
         col_norm = np.sqrt(np.einsum("ij,ij->j", r_j, r_j))
         free = grad.copy()
@@ -463,14 +511,15 @@ def fit_canfis(
             if not np.any(step) or predicted <= 0:
                 mu, nu = mu * nu, 2.0 * nu
                 continue
-            trial = _solve_point(v_try, prob)
+            trial, trial_fac = _solve_point(v_try, prob)
             if trial.cost < pt.cost:
                 rho = (pt.cost - trial.cost) / predicted
                 mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 mu, nu = max(mu, 1e-20 * scale), 2.0
                 rel = (pt.cost - trial.cost) / pt.cost
-                new_pt = trial
+                new_pt, fac = trial, trial_fac
                 break
+            del trial_fac
             mu, nu = mu * nu, 2.0 * nu
         it += 1
         if new_pt is None:
