@@ -417,13 +417,11 @@ def _output_jacobian_t(params: CanfisParams, xt: FloatArray, wt: FloatArray) -> 
     sel_t = _rule_mf_indicator(params.n_mfs).T  # (sum n_i, R)
     n_tot = sel_t.shape[0]
     theta = params.consequents  # (R, d+1, m)
-    coef = theta[:, :d, :].transpose(2, 0, 1).reshape(m * r, d)
-    wc = (coef @ xt).reshape(m, r, n)
+    wc = (theta[:, :d, :].transpose(2, 0, 1).reshape(m * r, d) @ xt).reshape(m, r, n)
     wc += theta[:, d, :].T[:, :, None]
-    wc *= wt[None, :, :]  # wbar_r C_rj, (m, R, N)
-    out = wc.sum(axis=1)  # (m, N)
+    wc *= wt  # wbar_r C_rj, (m, R, N)
     s_ik = sel_t @ wc  # (m, sum n_i, N)
-    s_ik -= out[:, None, :] * (sel_t @ wt)[None, :, :]
+    s_ik -= wc.sum(axis=1)[:, None, :] * (sel_t @ wt)
     idx = np.repeat(np.arange(d), params.n_mfs)
     inv_s = np.exp(-np.concatenate(params.log_widths))[:, None]
     z = (xt[idx] - np.concatenate(params.centers)[:, None]) * inv_s  # (sum n_i, N)
@@ -453,33 +451,42 @@ def premises_from_vector(n_mfs: tuple[int, ...], v: FloatArray) -> Premises:
 class Evaluator:
     """Fast single-sample CANFIS evaluation (for the FMU's per-step call).
 
-    All index bookkeeping is folded into precomputed matrices::
+    All index bookkeeping is folded into precomputed matrices, with ``x1 = [x, 1]``::
 
-        z    = x @ A - b                 (A = selection / s, b = c / s; shape (sum n_i,))
+        z    = x1 @ A                    (A = [selection / s; -c / s]; shape (sum n_i,))
         logW = (z * z) @ G               (G = -0.5 * rule-selection; shape (R,))
-        e    = exp(logW - max(logW))
-        T    = e @ Theta                 (Theta: consequents as (R, (d+1) m))
-        out  = (x @ T[:d] + T[d]) / sum(e)
+        e    = exp(logW)                 (logW <= 0: never overflows)
+        T    = e @ Theta                 (Theta: (d + 1, R, m + 1), consequents + a ones column)
+        t    = x1 @ T                    (shape (m + 1,): numerators, then sum(e))
+        out  = t[:m] / t[m]
+
+    Folding ``sum(e)`` into the consequent product saves the max-shift and the separate sum of
+    :func:`normalized_firing`; when ``sum(e) < 1e-12`` (every rule nearly or completely
+    underflowed, e.g. far outside the data) the log-sum-exp shift is applied after all, so the
+    result stays finite and agrees with :func:`forward` to rounding.
 
     Parameters
     ----------
     params : CanfisParams
     """
 
-    __slots__ = ("_a", "_b", "_g", "_theta", "_d", "_m")
+    __slots__ = ("_a", "_g", "_theta", "_x1", "_m")
 
     def __init__(self, params: CanfisParams) -> None:
-        d, m = params.n_inputs, params.n_outputs
+        d, m, r = params.n_inputs, params.n_outputs, params.n_rules
         n_tot = sum(params.n_mfs)
         idx = np.repeat(np.arange(d), params.n_mfs)
-        a = np.zeros((d, n_tot))
-        a[idx, np.arange(n_tot)] = np.exp(-np.concatenate(params.log_widths))
-        g = -0.5 * _rule_mf_indicator(params.n_mfs).T
+        inv_s = np.exp(-np.concatenate(params.log_widths))
+        a = np.zeros((d + 1, n_tot))
+        a[idx, np.arange(n_tot)] = inv_s
+        a[d] = -np.concatenate(params.centers) * inv_s
+        theta = np.zeros((d + 1, r, m + 1))
+        theta[:, :, :m] = params.consequents.transpose(1, 0, 2)
+        theta[d, :, m] = 1.0
         self._a = a
-        self._b = np.concatenate(params.centers) * a.sum(axis=0)
-        self._g = g
-        self._theta = params.consequents.reshape(params.n_rules, (d + 1) * m).copy()
-        self._d = d
+        self._g = -0.5 * _rule_mf_indicator(params.n_mfs).T
+        self._theta = theta
+        self._x1 = np.ones(d + 1)
         self._m = m
 
     def __call__(self, x: FloatArray) -> FloatArray:
@@ -493,11 +500,15 @@ class Evaluator:
         -------
         ndarray, shape (m,)
         """
-        z = x @ self._a - self._b
-        logw = (z * z) @ self._g
-        e = np.exp(logw - logw.max())
-        t = (e @ self._theta).reshape(self._d + 1, self._m)
-        return (x @ t[:-1] + t[-1]) / e.sum()
+        x1 = self._x1
+        x1[:-1] = x
+        z = np.dot(x1, self._a)
+        logw = np.dot(z * z, self._g)
+        t = np.dot(x1, np.dot(np.exp(logw), self._theta))
+        m = self._m
+        if not t[m] >= 1e-12:  # near-total underflow: shift by max(logW) (log-sum-exp)
+            t = np.dot(x1, np.dot(np.exp(logw - logw.max()), self._theta))
+        return t[:m] / t[m]
 
 
 def _float_list(name: str, value: Any) -> list[float]:

@@ -23,14 +23,17 @@ classic alternation "LSE, then premise update with consequents frozen".
 
 Levenberg-Marquardt (paper eq. 7)
 ---------------------------------
-``V_new = V - (J'J + mu I)^-1 J'E``, computed stably and without any N-sized ``Q``: a blocked
-(TSQR) Householder QR of ``[M | A_1 .. A_m | Y]`` gives ``(I - P_M)[A | Y]`` up to an orthogonal
-factor, one more small QR gives ``R_J`` and ``Q_J' r``; each trial ``mu`` then solves
+``V_new = V - (J'J + mu I)^-1 J'E``, computed stably and without forming any N x N ``Q``: the
+blocked Householder QR of ``[M | Y]`` (LAPACK ``dgeqrt``, row blocks of ``_CHUNK`` combined
+TSQR-style), done anyway to score the point, keeps its compact reflectors; applying them to
+``A_j = (dM/dV) theta_j`` (``dgemqrt``) gives ``(I - P_M) A`` up to an orthogonal factor, and
+one more QR of those blocks gives ``R_J`` and ``Q_J' r``; each trial ``mu`` then solves
 ``min || [R_J; sqrt(mu) I] delta + [Q_J' r; 0] ||`` with ``lstsq`` (P x P sized). ``mu`` starts
 at ``1e-3 max diag(J'J)``; after a successful step it is multiplied by
 ``max(1/3, 1 - (2 rho - 1)^3)`` (``rho`` = actual / predicted reduction), after a failed one by
 ``nu`` (2, doubling on consecutive failures) -- Nielsen's (1999) rule. The cost of each trial is
-evaluated exactly with its own optimal consequents (QR of ``[M | Y]``).
+evaluated exactly with its own optimal consequents (QR of ``[M | Y]``). Working memory: one
+N x (K + m) factor (the size of ``[M | Y]``) plus one row block of the Jacobian.
 
 Inputs are min-max scaled to [0, 1] internally (so that ``mu I`` treats centres and log-widths
 alike) and the parameters are mapped back exactly at the end. Widths are bounded below by
@@ -55,6 +58,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+from threadpoolctl import threadpool_limits
 
 from .canfis import (
     CanfisParams,
@@ -449,6 +453,31 @@ def fit_canfis(
     DataError
         Invalid arrays or options (message names the argument).
     """
+    # One BLAS thread: the blocked QRs here are small enough that OpenBLAS threading costs
+    # more than it gains (about 2x slower with 2 threads on a 2-core machine), and the thread
+    # count must not change the result (determinism across machines with the same BLAS).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_canfis(
+            X, Y, n_mfs, max_iter=max_iter, tol=tol, gtol=gtol, ridge=ridge, X_val=X_val,
+            Y_val=Y_val, min_width_fraction=min_width_fraction, callback=callback,
+        )
+
+
+def _fit_canfis(
+    X: Any,
+    Y: Any,
+    n_mfs: int | Sequence[int],
+    *,
+    max_iter: int,
+    tol: float,
+    gtol: float,
+    ridge: float,
+    X_val: Any,
+    Y_val: Any,
+    min_width_fraction: float,
+    callback: Callback | None,
+) -> FitResult:
+    """:func:`fit_canfis` without the BLAS thread limit."""
     Xa, Ya, nm, Xv, Yv = _validate(
         X, Y, n_mfs, X_val, Y_val, max_iter, tol, gtol, ridge, min_width_fraction
     )
@@ -518,6 +547,7 @@ def fit_canfis(
                 mu, nu = max(mu, 1e-20 * scale), 2.0
                 rel = (pt.cost - trial.cost) / pt.cost
                 new_pt, fac = trial, trial_fac
+                del trial_fac  # one N-sized factor alive at a time
                 break
             del trial_fac
             mu, nu = mu * nu, 2.0 * nu

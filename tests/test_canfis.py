@@ -106,15 +106,22 @@ def test_forward_matches_naive_formula():
                                atol=1e-14)
 
 
-@pytest.mark.parametrize("n_mfs", [(4, 4), (1, 3, 1, 1, 1), (1,)])
+@pytest.mark.parametrize("n_mfs", [(4, 4), (1, 1, 4, 1), (3, 1, 4, 1), (1, 3, 1, 1, 1), (1,)])
 def test_evaluator_matches_forward(n_mfs):
     params = _random_params(7, n_mfs, 2)
     ev = canfis.Evaluator(params)
-    xs = np.random.default_rng(1).uniform(-2, 2, (20, len(n_mfs)))
+    xs = np.random.default_rng(1).uniform(-2, 2, (50, len(n_mfs)))
     got = np.array([ev(x) for x in xs])
-    np.testing.assert_allclose(got, canfis.forward(params, xs), rtol=1e-12, atol=1e-12)
-    far = np.full(len(n_mfs), 1e6)
-    assert np.all(np.isfinite(ev(far)))
+    want = canfis.forward(params, xs)
+    scale = np.abs(want).max(axis=0)
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13 * scale.max())
+    # Far away (every rule underflows without the log-sum-exp shift) and moderately far (the
+    # sum of exp(log W) just below the shift threshold) both take the shifted path.
+    for far in (np.full(len(n_mfs), 1e6), np.full(len(n_mfs), 6.0), np.full(len(n_mfs), -7.5)):
+        out = ev(far)
+        assert np.all(np.isfinite(out))
+        ref = canfis.forward(params, far[None, :])[0]
+        np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
 def test_params_shape_validation_message():

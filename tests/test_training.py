@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from ebs_surrogate import canfis
+from ebs_surrogate import canfis, training
 from ebs_surrogate.errors import ConvergenceWarning, DataError
 from ebs_surrogate.training import fit_canfis, initial_premises
 
@@ -82,8 +82,67 @@ def test_sinc_benchmark_accuracy():
     res = fit_canfis(X, Y, 4, max_iter=200)
     assert res.success, res.message
     rmse = float(np.sqrt(np.mean((canfis.forward(res.params, Xt) - Yt) ** 2)))
-    # Reached: about 0.0066 (the published best is 0.0065; a popular Python ANFIS 0.053).
+    # Reached: 0.0066 (the published best is 0.0065; a popular Python ANFIS 0.053). The training
+    # RMSE is ~1e-12: the 121 grid values are interpolated, and which interpolant LM lands on
+    # (hence the 3rd digit of the test RMSE) depends on rounding, not on convergence.
     assert rmse < 0.0075, rmse
+
+
+def _problem(seed: int, n: int, n_mfs: tuple[int, ...], m: int, ridge: float):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(0.0, 1.0, (n, len(n_mfs)))
+    Y = np.column_stack([np.sin(3 * X[:, 0] + j) * (1 + X[:, -1]) for j in range(m)])
+    Y += 0.01 * rng.normal(size=Y.shape)
+    prob = training._Problem(n_mfs, np.ascontiguousarray(X.T), np.ascontiguousarray(Y.T), ridge)
+    v = canfis.premise_vector(initial_premises(n_mfs, np.zeros(len(n_mfs)),
+                                               np.ones(len(n_mfs))))
+    v = v + 0.05 * rng.normal(size=v.size)
+    return X, Y, prob, v
+
+
+@pytest.mark.parametrize("chunk", [10**9, 97])
+@pytest.mark.parametrize("ridge", [0.0, 0.3])
+def test_lm_factor_matches_dense_kaufman_jacobian(monkeypatch, chunk, ridge):
+    """R_J, Q_J'r from the blocked QR equal the dense (I - P_M) construction (also multi-block)."""
+    monkeypatch.setattr(training, "_CHUNK", chunk)
+    n_mfs, m = (3, 2), 2
+    X, Y, prob, v = _problem(11, 400, n_mfs, m, ridge)
+    pt, fac = training._solve_point(v, prob)
+    r_j, qtr = training._lm_factor(pt, fac, prob)
+    params = training._params(n_mfs, v, pt.theta)
+    mm, a = canfis.design_and_output_jacobian(params, X)
+    k = mm.shape[1]
+    mr = np.vstack([mm, np.sqrt(ridge) * np.eye(k)]) if ridge else mm
+    yr = np.vstack([Y, np.zeros((k, m))]) if ridge else Y
+    theta = np.linalg.lstsq(mr, yr, rcond=None)[0]
+    np.testing.assert_allclose(pt.theta, theta, rtol=1e-9, atol=1e-9)
+    res = yr - mr @ theta
+    assert pt.cost == pytest.approx(0.5 * np.sum(res**2), rel=1e-10)
+    q = np.linalg.qr(mr)[0]
+    proj = np.eye(len(mr)) - q @ q.T
+    jac = np.vstack([-proj @ np.vstack([a[:, j], np.zeros((len(mr) - len(X), a.shape[2]))])
+                     for j in range(m)])
+    r = res.T.ravel()
+    np.testing.assert_allclose(r_j.T @ r_j, jac.T @ jac, rtol=1e-9, atol=1e-9 * np.abs(
+        jac.T @ jac).max())
+    np.testing.assert_allclose(r_j.T @ qtr, jac.T @ r, rtol=1e-8,
+                               atol=1e-9 * np.abs(jac.T @ r).max())
+
+
+def test_blocked_fit_matches_single_block(monkeypatch):
+    rng = np.random.default_rng(8)
+    X = rng.uniform(-1, 1, (900, 2))
+    Y = np.column_stack([np.sin(2 * X[:, 0]) * X[:, 1], np.cos(X[:, 1])])
+    Y += 0.01 * rng.normal(size=Y.shape)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        one = fit_canfis(X, Y, 3, max_iter=15)
+        monkeypatch.setattr(training, "_CHUNK", 128)
+        blocked = fit_canfis(X, Y, 3, max_iter=15)
+    assert blocked.n_iter == one.n_iter
+    np.testing.assert_allclose(blocked.cost_history, one.cost_history, rtol=1e-9)
+    np.testing.assert_allclose(canfis.forward(blocked.params, X), canfis.forward(one.params, X),
+                               rtol=0, atol=1e-8)
 
 
 def test_histories_callback_and_validation_choice():
