@@ -8,11 +8,12 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .errors import DataError
+from .errors import ConvergenceWarning, DataError
 
 __all__ = ["run_demo", "DEMO_STEPS"]
 
@@ -33,6 +34,8 @@ def _staging(out: Path) -> Iterator[Path]:
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
+        if not parent.is_dir():
+            raise NotADirectoryError(20, "not a directory")
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".new", dir=parent))
     except OSError as exc:
         raise DataError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
@@ -72,28 +75,35 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
     from . import report as report_mod
 
     out = Path(out_dir)
-    bar = tqdm(total=len(DEMO_STEPS), desc="demo", unit="step", file=sys.stderr,
-               disable=not progress, dynamic_ncols=True)
     times: dict[str, float] = {}
+    with _staging(out) as root:
+        bar = tqdm(total=len(DEMO_STEPS), desc="demo", unit="step", file=sys.stderr,
+                   disable=not progress, dynamic_ncols=True)
 
-    def stage(name: str) -> None:
-        bar.set_description(name)
+        def stage(name: str) -> None:
+            bar.set_description(name)
 
-    def done(name: str, t0: float) -> None:
-        times[name] = time.perf_counter() - t0
-        bar.write(f"  {name}: {times[name]:.1f} s")
-        bar.update(1)
+        def done(name: str, t0: float) -> None:
+            times[name] = time.perf_counter() - t0
+            bar.write(f"  {name}: {times[name]:.1f} s")
+            bar.update(1)
 
-    try:
-        with _staging(out) as root:
-            summary = _run(root, seed, stage, done)
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ConvergenceWarning)
+                summary = _run(root, seed, stage, done)
+            notes = sorted({str(w.message) for w in caught
+                            if issubclass(w.category, ConvergenceWarning)})
+            for note in notes:
+                bar.write(f"  note: {note}")
+            summary["notes"] = notes
             t0 = time.perf_counter()
             stage(DEMO_STEPS[-1])
             summary["timing_s"] = {**times, "total_before_report": sum(times.values())}
             report_mod.write_report(root, summary)
             done(DEMO_STEPS[-1], t0)
-    finally:
-        bar.close()
+        finally:
+            bar.close()
     print(f"report: {out / 'report.md'}  (summary: {out / 'summary.json'})")
     return 0 if summary["checks_passed"] else 1
 

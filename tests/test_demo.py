@@ -1,0 +1,68 @@
+"""The demo end to end, and its replace-the-folder-cleanly behaviour."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.demo import _staging
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "ebs-demo"
+    out.mkdir()
+    (out / "stale.txt").write_text("from an earlier run")
+    code = main(["demo", "--out", str(out)])
+    assert code in (0, 1)  # 1: a fidelity target was missed (reported, not hidden)
+    return out
+
+
+def test_demo_writes_report_and_summary(demo_dir: Path):
+    report = (demo_dir / "report.md").read_text()
+    summary = json.loads((demo_dir / "summary.json").read_text())
+    for section in ("## 1. Data", "## 2. Paper reproduction", "## 3. Actuator model",
+                    "## 4. FMUs", "## 5. Closed loop"):
+        assert section in report
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(images) >= 15
+    for rel in images:
+        assert (demo_dir / rel).is_file(), rel
+    assert set(summary["paper"]["fit_percent"]) == {"2", "3", "4", "5"}
+    assert set(summary["closed_loop"]["scenarios"]) >= {"step_100bar", "panic_brake"}
+    for key in ("paper_n4", "actuator", "physics"):
+        assert summary["fmus"][key]["validate_fmu"] == []
+    for key in ("paper_n4", "actuator"):
+        assert summary["fmus"][key]["identical"]
+    # Numbers in the report come from the summary.
+    fit = summary["actuator"]["fit"]["val2"]["actuator_pressure"]["fit_percent"]
+    assert f"{fit:.2f}" in report
+
+
+def test_demo_replaced_the_old_folder(demo_dir: Path):
+    assert not (demo_dir / "stale.txt").exists()
+    leftovers = [p.name for p in demo_dir.parent.iterdir() if p.name.startswith(".ebs-demo")]
+    assert leftovers == []
+
+
+def test_failed_run_keeps_the_previous_folder(tmp_path: Path):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "keep.txt").write_text("previous report")
+    with pytest.raises(RuntimeError), _staging(out) as stage:
+        (stage / "half.txt").write_text("half")
+        raise RuntimeError("boom")
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["d"]
+
+
+def test_demo_out_is_a_file(tmp_path: Path, capsys):
+    target = tmp_path / "file"
+    target.write_text("x")
+    assert main(["demo", "--out", str(target / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--out" in err
