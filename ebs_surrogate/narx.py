@@ -381,7 +381,7 @@ class FreeRun:
                 break
         if outside and self.clamp:
             x = [min(max(v, lo), hi) for v, (lo, hi) in zip(x, self._bounds, strict=True)]
-        y = self._eval(np.array(x))
+        y = self._eval(x)  # type: ignore[arg-type]  # a list fills the evaluator's buffer
         yh.pop()
         yh.insert(0, y.tolist())
         self._y = y
