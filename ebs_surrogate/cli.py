@@ -154,7 +154,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if issubclass(w.category, ConvergenceWarning):
             print(f"{PROG} train: note: {w.message}", file=sys.stderr)
     save_model(model, args.out)
-    print(f"{result.message} after {result.n_iter} iterations; wrote {args.out}")
+    kept = ""
+    if result.best_iter != result.n_iter:
+        kept = f", kept iteration {result.best_iter} (lowest free-run/validation error)"
+    print(f"{result.message} after {result.n_iter} iterations{kept}; wrote {args.out}")
     for rec in model.metrics["training"] + model.metrics["validation"]:
         fits = ", ".join(f"{k} {v['fit_percent']:.2f} %" for k, v in rec["outputs"].items())
         print(f"  free-run fit on {rec['data']}: {fits}")

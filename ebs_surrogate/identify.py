@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .canfis import CanfisParams
 from .data import Dataset, require_signals
 from .errors import DataError
 from .metrics import fit_percent, max_abs_error, nrmse, rmse
@@ -99,6 +101,38 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     }
 
 
+def _placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> CanfisParams:
+    """Zero parameters of the right shapes (the model shell the free-run selector fills in)."""
+    d, m = len(structure.terms), len(structure.outputs)
+    rules = int(np.prod(n_mfs))
+    return CanfisParams(
+        tuple(int(n) for n in n_mfs),
+        tuple(np.linspace(0.0, 1.0, int(n)) for n in n_mfs),
+        tuple(np.zeros(int(n)) for n in n_mfs),
+        np.zeros((rules, d + 1, m)),
+    )
+
+
+def _free_run_score(
+    shell: NarxModel, records: Sequence[Dataset]
+) -> Callable[[CanfisParams], float]:
+    """Score of an iterate: mean over records and outputs of ``1 - fit/100`` in free run."""
+    outputs = shell.structure.outputs
+    targets = [(ds, ds.matrix(outputs)) for ds in records]
+
+    def score(params: CanfisParams) -> float:
+        model = dataclasses.replace(shell, params=params)
+        losses: list[float] = []
+        with np.errstate(all="ignore"):
+            for ds, y in targets:
+                yhat, _ = free_run(model, ds)
+                losses.extend(1.0 - np.atleast_1d(fit_percent(y, yhat)) / 100.0)
+        value = float(np.mean(losses))
+        return value if np.isfinite(value) else math.inf
+
+    return score
+
+
 def train_model(
     datasets: Sequence[Dataset],
     structure: NarxStructure,
@@ -139,8 +173,27 @@ def train_model(
             f"terms ({', '.join(structure.term_names())})"
         )
     X, Y = stack_matrices(datasets, structure)
+    first = datasets[0]
+    head = min(100, first.n_samples)
+    y0 = np.array([float(np.mean(first[s][:head])) for s in structure.outputs])
+    units = {s: first.units.get(s, "") for s in names}
+    shell = NarxModel(
+        name=name,
+        structure=structure,
+        params=_placeholder_params(structure, settings.n_mfs),
+        sample_time=float(ts),
+        lower=X.min(axis=0),
+        upper=X.max(axis=0),
+        initial_outputs=y0,
+        units=units,
+    )
     X_val = Y_val = None
-    if validation:
+    select = None
+    if structure.feeds_back:
+        # A NARX model is used in free run, which the one-step cost does not measure: keep the
+        # iterate with the lowest free-run error (on the validation records if given).
+        select = _free_run_score(shell, list(validation) or list(datasets))
+    elif validation:
         X_val, Y_val = stack_matrices(validation, structure)
     result = fit_canfis(
         X,
@@ -151,20 +204,15 @@ def train_model(
         X_val=X_val,
         Y_val=Y_val,
         callback=callback,
+        select=select,
     )
-    first = datasets[0]
-    head = min(100, first.n_samples)
-    y0 = np.array([float(np.mean(first[s][:head])) for s in structure.outputs])
-    units = {}
-    for s in names:
-        units[s] = first.units.get(s, "")
     model = NarxModel(
         name=name,
         structure=structure,
         params=result.params,
         sample_time=float(ts),
-        lower=X.min(axis=0),
-        upper=X.max(axis=0),
+        lower=shell.lower,
+        upper=shell.upper,
         initial_outputs=y0,
         units=units,
         provenance={

@@ -417,6 +417,7 @@ def fit_canfis(
     Y_val: Any = None,
     min_width_fraction: float = 1e-3,
     callback: Callback | None = None,
+    select: Callable[[CanfisParams], float] | None = None,
 ) -> FitResult:
     """Fit a CANFIS model by variable-projection Levenberg-Marquardt (see module docstring).
 
@@ -443,6 +444,11 @@ def fit_canfis(
         Lower bound on each MF width, as a fraction of its input's training range.
     callback : callable, optional
         ``callback(iteration, cost, val_rmse_or_None)`` after the start and each iteration.
+    select : callable, optional
+        ``select(params) -> score`` of an iterate (lower is better; NaN counts as worst), used
+        instead of the validation RMSE to pick the returned iterate -- e.g. the free-run
+        (simulation) error of a NARX model, which the one-step cost does not see.  Not
+        together with ``X_val``.
 
     Returns
     -------
@@ -460,6 +466,7 @@ def fit_canfis(
         return _fit_canfis(
             X, Y, n_mfs, max_iter=max_iter, tol=tol, gtol=gtol, ridge=ridge, X_val=X_val,
             Y_val=Y_val, min_width_fraction=min_width_fraction, callback=callback,
+            select=select,
         )
 
 
@@ -476,8 +483,11 @@ def _fit_canfis(
     Y_val: Any,
     min_width_fraction: float,
     callback: Callback | None,
+    select: Callable[[CanfisParams], float] | None,
 ) -> FitResult:
     """:func:`fit_canfis` without the BLAS thread limit."""
+    if select is not None and X_val is not None:
+        raise DataError("`select` and `X_val` are exclusive: give one way to pick the iterate")
     Xa, Ya, nm, Xv, Yv = _validate(
         X, Y, n_mfs, X_val, Y_val, max_iter, tol, gtol, ridge, min_width_fraction
     )
@@ -489,7 +499,12 @@ def _fit_canfis(
     n_tot = sum(nm)
     lw_min = math.log(min_width_fraction)
 
+    selecting = Xvs is not None or select is not None
+
     def val_rmse(pt: _Point) -> float | None:
+        if select is not None:
+            score = float(select(_to_original(nm, pt.v, pt.theta, lo, span)))
+            return score if math.isfinite(score) else math.inf
         if Xvs is None or Yv is None:
             return None
         e = forward(_params(nm, pt.v, pt.theta), Xvs) - Yv
@@ -575,7 +590,7 @@ def _fit_canfis(
             break
     if status == 0:
         message = f"reached max_iter={max_iter} without meeting tol or gtol"
-        if Xvs is None:
+        if not selecting:
             warnings.warn(
                 f"CANFIS training stopped at max_iter={max_iter} without meeting tol={tol:g} "
                 f"or gtol={gtol:g}; increase `max_iter`, loosen `tol`, use fewer membership "
@@ -584,7 +599,7 @@ def _fit_canfis(
                 ConvergenceWarning,
                 stacklevel=2,
             )
-    if Xvs is None:
+    if not selecting:
         best_pt, best_iter = pt, it
     params = _to_original(nm, best_pt.v, best_pt.theta, lo, span)
     return FitResult(

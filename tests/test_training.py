@@ -288,3 +288,26 @@ def test_rejects_unknown_keyword(xy):
     X, Y = xy
     with pytest.raises(TypeError):
         fit_canfis(X, Y, 2, maxiter=3)  # type: ignore[call-arg]
+
+
+def test_select_picks_the_best_scoring_iterate():
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-1, 1, size=(400, 2))
+    Y = np.sin(2 * X[:, :1]) * np.cos(X[:, 1:])
+    seen: list[float] = []
+
+    def score(params):
+        value = float(np.mean((canfis.forward(params, X) - Y) ** 2)) + (0.5 if len(seen) > 3 else 0.0)
+        seen.append(value)
+        return value
+
+    res = fit_canfis(X, Y, 2, max_iter=8, select=score)
+    assert res.val_history == seen
+    assert res.best_iter == int(np.argmin(seen))
+    assert res.best_iter <= 3
+
+
+def test_select_and_validation_are_exclusive():
+    X = np.random.default_rng(0).uniform(size=(50, 1))
+    with pytest.raises(DataError, match="exclusive"):
+        fit_canfis(X, X, 2, X_val=X, Y_val=X, select=lambda p: 0.0)
