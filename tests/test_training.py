@@ -297,7 +297,8 @@ def test_select_picks_the_best_scoring_iterate():
     seen: list[float] = []
 
     def score(params):
-        value = float(np.mean((canfis.forward(params, X) - Y) ** 2)) + (0.5 if len(seen) > 3 else 0.0)
+        penalty = 0.5 if len(seen) > 3 else 0.0  # later iterates score worse on purpose
+        value = float(np.mean((canfis.forward(params, X) - Y) ** 2)) + penalty
         seen.append(value)
         return value
 
