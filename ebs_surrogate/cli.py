@@ -62,6 +62,10 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _pct(value: float | None) -> str:
+    return "diverged" if value is None else f"{value:.2f} %"
+
+
 def _progress(total: int, desc: str) -> Any:
     from tqdm import tqdm
 
@@ -159,7 +163,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         kept = f", kept iteration {result.best_iter} (lowest free-run/validation error)"
     print(f"{result.message} after {result.n_iter} iterations{kept}; wrote {args.out}")
     for rec in model.metrics["training"] + model.metrics["validation"]:
-        fits = ", ".join(f"{k} {v['fit_percent']:.2f} %" for k, v in rec["outputs"].items())
+        fits = ", ".join(f"{k} {_pct(v['fit_percent'])}" for k, v in rec["outputs"].items())
         print(f"  free-run fit on {rec['data']}: {fits}")
     return 0
 
@@ -186,7 +190,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .data import read_dataset
     from .fileio import atomic_write_text
-    from .identify import evaluate_model
+    from .identify import evaluate_model, json_safe
     from .modelfile import load_model
 
     model = load_model(args.model)
@@ -199,11 +203,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         unit = model.units.get(name, "")
         print(f"  {name:<20} {m['fit_percent']:8.2f} {m['rmse']:10.4g} {m['nrmse']:8.4f} "
               f"{m['max_abs_error']:10.4g}  {unit}")
+    if report["diverged"]:
+        print("  the free run diverged (non-finite outputs); try --clamp or another structure")
     if report["extrapolating_fraction"] > 0:
         print(f"  inputs outside the training range on "
               f"{100 * report['extrapolating_fraction']:.2f} % of samples")
     if args.json:
-        atomic_write_text(args.json, json.dumps(report, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(args.json, json.dumps(json_safe(report), indent=2, sort_keys=True) + "\n")
     return 0
 
 

@@ -181,6 +181,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "n_mfs": list(preset.n_mfs),
         "n_rules": act.params.n_rules,
         "n_iter": act_fit.n_iter,
+        "best_iter": act_fit.best_iter,
         "fit": {},
         "figures": {},
     }

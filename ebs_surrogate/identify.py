@@ -20,7 +20,18 @@ from .narx import NarxModel, NarxStructure
 from .regressors import free_run, stack_matrices
 from .training import FitResult, fit_canfis
 
-__all__ = ["TrainingSettings", "train_model", "evaluate_model", "output_metrics"]
+__all__ = ["TrainingSettings", "train_model", "evaluate_model", "output_metrics", "json_safe"]
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 @dataclass(frozen=True)
@@ -91,13 +102,16 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     """
     st = model.structure
     require_signals(dataset, st.outputs, option="outputs")
-    yhat, flags = free_run(model, dataset, clamp=clamp)
-    y = dataset.matrix(st.outputs)
+    with np.errstate(over="ignore", invalid="ignore"):
+        yhat, flags = free_run(model, dataset, clamp=clamp)
+        y = dataset.matrix(st.outputs)
+        metrics = output_metrics(y, yhat, st.outputs)
     return {
         "data": dataset.name,
         "n_samples": dataset.n_samples,
         "extrapolating_fraction": float(np.mean(flags)),
-        "outputs": output_metrics(y, yhat, st.outputs),
+        "diverged": bool(not np.all(np.isfinite(yhat))),
+        "outputs": metrics,
     }
 
 
@@ -232,9 +246,9 @@ def train_model(
         },
         description=description,
     )
-    metrics = {
+    metrics = json_safe({
         "training": [evaluate_model(model, d) for d in datasets],
         "validation": [evaluate_model(model, d) for d in validation],
-    }
+    })
     model = dataclasses.replace(model, metrics=metrics)
     return model, result

@@ -136,8 +136,10 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         "",
         "`plunger_cmd` → `actuator_pressure`, `actuator_volume`, a NARX CANFIS with regressors "
         + ", ".join(f"`{t}`" for t in a["terms"])
-        + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules), {a['n_iter']} LM "
-        "iterations. Free-run fit (outputs fed back from the model's own predictions):",
+        + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules); {a['n_iter']} LM "
+        f"iterations, of which iteration {a.get('best_iter', a['n_iter'])} had the lowest "
+        "free-run error on the training record and was kept. Free-run fit (outputs fed back "
+        "from the model's own predictions):",
         "",
         _table(["data", "output", "fit %", "RMSE", "NRMSE", "max abs error"], rows),
         "",
@@ -250,8 +252,10 @@ def render_report(summary: dict[str, Any]) -> str:
 
 def write_report(root: Path, summary: dict[str, Any]) -> Path:
     """Write ``root/report.md`` and ``root/summary.json``; return the report path."""
-    atomic_write_text(root / "summary.json",
-                      json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    from .identify import json_safe
+
+    atomic_write_text(root / "summary.json", json.dumps(json_safe(summary), indent=2,
+                                                        sort_keys=True, default=str) + "\n")
     path = root / "report.md"
     atomic_write_text(path, render_report(summary))
     return path
