@@ -68,7 +68,9 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
     Returns
     -------
     int
-        0 if every check passed, 1 if an FMU check or a closed-loop target failed.
+        0 if the run completed and the FMUs passed their checks (validation, FMU vs Python
+        identity); 1 if an FMU check failed.  Closed-loop fidelity targets are study results:
+        met or missed, they are reported in ``report.md``, not turned into an exit code.
     """
     from tqdm import tqdm
 
@@ -105,7 +107,7 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
         finally:
             bar.close()
     print(f"report: {out / 'report.md'}  (summary: {out / 'summary.json'})")
-    return 0 if summary["checks_passed"] else 1
+    return 0 if summary["fmu_checks_passed"] else 1
 
 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:

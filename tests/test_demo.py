@@ -18,7 +18,7 @@ def demo_dir(tmp_path_factory) -> Path:
     out.mkdir()
     (out / "stale.txt").write_text("from an earlier run")
     code = main(["demo", "--out", str(out)])
-    assert code in (0, 1)  # 1: a fidelity target was missed (reported, not hidden)
+    assert code == 0  # FMU checks passed; fidelity misses are reported, not an exit code
     return out
 
 
