@@ -224,7 +224,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_closed_loop(args: argparse.Namespace) -> int:
     from .closedloop import run_closed_loop_job
 
-    return int(
+    code = int(
         run_closed_loop_job(
             args.plant,
             args.scenario,
@@ -235,6 +235,28 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
     )
+    _print_closed_loop(Path(args.out) / "metrics.json")
+    return code
+
+
+def _print_closed_loop(path: Path) -> None:
+    """One line per verdict of a closed-loop run (from its metrics.json)."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    verdict = "PASS" if doc.get("passed") else "FAIL"
+    print(f"{doc.get('scenario')} with {doc.get('controller')} on {doc.get('plant')}: "
+          f"{verdict} ({doc.get('message')}); results in {path.parent}")
+    for name, lim in doc.get("limits", {}).items():
+        if not lim.get("pass"):
+            bounds = f"[{lim.get('min')}, {lim.get('max')}]"
+            print(f"  limit {name}: {lim.get('value')} outside {bounds}")
+    base = doc.get("baseline")
+    if isinstance(base, dict):
+        failed = [k for k, c in base.get("checks", {}).items() if not c.get("pass")]
+        state = "matches" if base.get("passed") else f"regressed in {', '.join(failed)}"
+        print(f"  baseline {base.get('file')}: {state}")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
