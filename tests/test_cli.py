@@ -164,3 +164,18 @@ def test_console_script_exit_code(tmp_path):
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "m.json" in proc.stderr
+
+
+def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(repo)  # --baseline defaults to sims/baselines
+    code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",
+                       "--out", str(tmp_path / "ok"), "--baseline")
+    assert code == 0 and "PASS" in out and "matches" in out
+    names = sorted(p.name for p in (tmp_path / "ok").iterdir())
+    assert names == ["metrics.json", "response.png", "result.csv"]
+    header = (tmp_path / "ok" / "result.csv").read_text().splitlines()[0]
+    assert header == "time,reference,plunger_cmd,actuator_pressure,actuator_volume"
+    code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",
+                       "--out", str(tmp_path / "bad"), "--baseline", "--controller", "detuned")
+    assert code == 1 and "regressed" in out
