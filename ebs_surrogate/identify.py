@@ -200,6 +200,8 @@ def train_model(
         upper=X.max(axis=0),
         initial_outputs=y0,
         units=units,
+        output_lower=Y.min(axis=0),
+        output_upper=Y.max(axis=0),
     )
     X_val = Y_val = None
     select = None
@@ -220,15 +222,9 @@ def train_model(
         callback=callback,
         select=select,
     )
-    model = NarxModel(
-        name=name,
-        structure=structure,
+    model = dataclasses.replace(
+        shell,
         params=result.params,
-        sample_time=float(ts),
-        lower=shell.lower,
-        upper=shell.upper,
-        initial_outputs=y0,
-        units=units,
         provenance={
             "package": "ebs-surrogate",
             "package_version": __version__,

@@ -6,6 +6,23 @@ fed-back outputs with ``lag >= 1``.  In free run the fed-back outputs are the mo
 predictions.  Before the first sample, inputs are held at their first value and outputs at the
 initial outputs ``y0``.
 
+The free-run guard
+------------------
+A first-order TSK model extrapolates linearly, and a free run feeds its own outputs back, so one
+excursion outside the training data can grow without bound.  Every free run here (``predict``,
+``evaluate``, :class:`ebs_surrogate.estimator.CanfisRegressor`, the closed loop, the FMU, and
+the simulation-focus training itself) applies the same guard at every sample, with ``margin``
+``= model.guard_margin`` (default :data:`GUARD_MARGIN`):
+
+1. each regressor is bounded to its training range widened by ``margin`` times its span on both
+   sides (with ``clamp``, to the training range itself, as before);
+2. each output is bounded to its training range widened by ``margin`` times its span; a
+   non-finite output (possible only with absurd parameters) holds the previous output.
+
+A sample where 1 or 2 changed a value is *guarded*: it is counted (:attr:`FreeRun.guard_count`,
+``guarded_samples`` in the metrics) and flagged as extrapolating.  Inside the widened ranges the
+guard never acts, so a model that stays near its data runs exactly as trained.
+
 This module imports nothing of the package but :mod:`canfis`, so that an FMU can carry both files
 in its ``resources/`` folder and import them as top-level modules.
 """
@@ -31,12 +48,17 @@ __all__ = [
     "NarxModel",
     "FreeRun",
     "simulate",
+    "simulate_guarded",
+    "GUARD_MARGIN",
 ]
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
-#: Version of the model document layout this code reads and writes.
-MODEL_VERSION = 1
+#: Version of the model document layout this code writes (it also reads version 1, whose models
+#: carry no output range: their free run is guarded on the regressors only).
+MODEL_VERSION = 2
+#: Default free-run guard margin, in spans of the training range (see the module docstring).
+GUARD_MARGIN = 0.5
 
 
 @dataclass(frozen=True)
@@ -178,6 +200,11 @@ class NarxModel:
         Range of each regressor seen in training.
     initial_outputs : ndarray of shape (n_outputs,)
         Outputs before the first sample (free run and FMU start).
+    output_lower, output_upper : ndarray of shape (n_outputs,), optional
+        Range of each output seen in training (the output guard); ``None`` leaves the outputs
+        unbounded (models of file version 1).
+    guard_margin : float
+        Free-run guard margin in spans of the training ranges (module docstring).
     units : dict of str to str
         Unit of every input and output signal.
     metrics : dict
@@ -197,6 +224,9 @@ class NarxModel:
     metrics: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    output_lower: np.ndarray | None = None
+    output_upper: np.ndarray | None = None
+    guard_margin: float = GUARD_MARGIN
 
     def __post_init__(self) -> None:
         n_terms = len(self.structure.terms)
@@ -220,11 +250,47 @@ class NarxModel:
                 f"`initial_outputs` has shape {y0.shape}, expected ({len(self.structure.outputs)},)"
             )
         object.__setattr__(self, "initial_outputs", y0)
+        n_y = len(self.structure.outputs)
+        if (self.output_lower is None) != (self.output_upper is None):
+            raise ValueError("`output_lower` and `output_upper` must be given together")
+        if self.output_lower is not None:
+            for key in ("output_lower", "output_upper"):
+                arr = np.asarray(getattr(self, key), dtype=float)
+                if arr.shape != (n_y,) or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"`{key}` has shape {arr.shape}, expected ({n_y},) finite")
+                object.__setattr__(self, key, arr)
+            if np.any(self.output_lower > self.output_upper):  # type: ignore[operator]
+                raise ValueError("`output_lower` exceeds `output_upper`")
+        if np.any(self.lower > self.upper):
+            raise ValueError("`training_range`: `lower` exceeds `upper`")
+        if not (math.isfinite(self.guard_margin) and self.guard_margin >= 0):
+            raise ValueError(f"`guard_margin` must be a number >= 0, got {self.guard_margin}")
         if not (math.isfinite(self.sample_time) and self.sample_time > 0):
             raise ValueError(f"`sample_time` must be a positive number, got {self.sample_time}")
 
+    def guard_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds of the free-run guard: regressor lower/upper, output lower/upper.
+
+        Training ranges widened by ``guard_margin`` spans on each side (outputs: infinite when
+        the model has no output range).
+        """
+        margin = self.guard_margin
+        span = self.upper - self.lower
+        xlo, xhi = self.lower - margin * span, self.upper + margin * span
+        if self.output_lower is None or self.output_upper is None:
+            inf = np.full(len(self.structure.outputs), np.inf)
+            return xlo, xhi, -inf, inf
+        yspan = self.output_upper - self.output_lower
+        return xlo, xhi, self.output_lower - margin * yspan, self.output_upper + margin * yspan
+
     def to_document(self) -> dict[str, Any]:
         """The JSON-able model document (format and version first)."""
+        out_range = None
+        if self.output_lower is not None and self.output_upper is not None:
+            out_range = {
+                "lower": [float(v) for v in self.output_lower],
+                "upper": [float(v) for v in self.output_upper],
+            }
         return {
             "format": MODEL_FORMAT,
             "version": MODEL_VERSION,
@@ -241,6 +307,8 @@ class NarxModel:
                 "upper": [float(v) for v in self.upper],
             },
             "initial_outputs": [float(v) for v in self.initial_outputs],
+            "output_range": out_range,
+            "guard_margin": float(self.guard_margin),
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
@@ -258,9 +326,10 @@ class NarxModel:
             raise ValueError("model document is not a JSON object")
         if doc.get("format") != MODEL_FORMAT:
             raise ValueError(f"`format` is {doc.get('format')!r}, expected {MODEL_FORMAT!r}")
-        if doc.get("version") != MODEL_VERSION:
+        version = doc.get("version")
+        if version not in (1, MODEL_VERSION) or isinstance(version, bool):
             raise ValueError(
-                f"`version` is {doc.get('version')!r}; this tool reads version {MODEL_VERSION}"
+                f"`version` is {version!r}; this tool reads versions 1 to {MODEL_VERSION}"
             )
         missing = [
             k
@@ -277,6 +346,18 @@ class NarxModel:
             sample_time = float(doc["sample_time"])
         except (TypeError, ValueError):
             raise ValueError("`sample_time` is not a number") from None
+        out_lo = out_hi = None
+        if version >= 2:
+            orng = doc.get("output_range")
+            if orng is not None:
+                if not isinstance(orng, dict) or "lower" not in orng or "upper" not in orng:
+                    raise ValueError("`output_range` needs `lower` and `upper`")
+                out_lo = np.asarray(orng["lower"], dtype=float)
+                out_hi = np.asarray(orng["upper"], dtype=float)
+        try:
+            margin = float(doc.get("guard_margin", GUARD_MARGIN))
+        except (TypeError, ValueError):
+            raise ValueError("`guard_margin` is not a number") from None
         return cls(
             name=str(doc["name"]),
             structure=NarxStructure.from_dict(doc["structure"]),
@@ -289,11 +370,14 @@ class NarxModel:
             metrics=dict(doc.get("metrics", {})),
             provenance=dict(doc.get("provenance", {})),
             description=str(doc.get("description", "")),
+            output_lower=out_lo,
+            output_upper=out_hi,
+            guard_margin=margin,
         )
 
 
 class FreeRun:
-    """Step a model one sample at a time, feeding its own outputs back.
+    """Step a model one sample at a time, feeding its own outputs back (guarded, see above).
 
     Parameters
     ----------
@@ -303,6 +387,16 @@ class FreeRun:
         Clamp every regressor to the training range before evaluation.
     y0 : array_like of shape (n_outputs,), optional
         Initial outputs; defaults to ``model.initial_outputs``.
+
+    Attributes
+    ----------
+    extrapolating : bool
+        Whether, in the last step, a regressor was outside the training range or the guard
+        acted.
+    guarded : bool
+        Whether the guard changed a regressor or an output in the last step.
+    guard_count : int
+        Number of guarded steps since the last :meth:`reset`.
 
     Notes
     -----
@@ -315,7 +409,6 @@ class FreeRun:
 
     def __init__(self, model: NarxModel, *, clamp: bool = False, y0: Any = None) -> None:
         self.model = model
-        self.clamp = bool(clamp)
         st = model.structure
         self._n_u = len(st.inputs)
         self._n_y = len(st.outputs)
@@ -335,10 +428,23 @@ class FreeRun:
             for sig, lag, gain in t.plus
         )
         self._eval = canfis.Evaluator(model.params)
-        self._bounds = tuple(
-            zip(model.lower.tolist(), model.upper.tolist(), strict=True)
-        )
+        self._yb = tuple(zip(*(b.tolist() for b in model.guard_bounds()[2:]), strict=True))
+        self.clamp = bool(clamp)
         self.reset(y0)
+
+    @property
+    def clamp(self) -> bool:
+        """Clamp regressors to the training range (else bound them by the guard)."""
+        return self._clamp
+
+    @clamp.setter
+    def clamp(self, value: bool) -> None:
+        self._clamp = bool(value)
+        m = self.model
+        xlo, xhi = (m.lower, m.upper) if self._clamp else m.guard_bounds()[:2]
+        # Per term: the training range, then the bound applied beyond it.
+        self._xb = tuple(zip(m.lower.tolist(), m.upper.tolist(), xlo.tolist(), xhi.tolist(),
+                             strict=True))
 
     def reset(self, y0: Any = None) -> None:
         """Return to the initial state (outputs ``y0``, inputs not yet seen)."""
@@ -350,6 +456,8 @@ class FreeRun:
         self._yh: list[list[float]] = [y.tolist() for _ in range(self._lag)]
         self._started = False
         self.extrapolating = False
+        self.guarded = False
+        self.guard_count = 0
 
     @property
     def outputs(self) -> np.ndarray:
@@ -359,7 +467,7 @@ class FreeRun:
     def step(self, u: Any) -> np.ndarray:
         """Advance one sample holding input ``u`` (shape (n_inputs,)); return the new outputs.
 
-        Sets :attr:`extrapolating` to whether any regressor left the training range.
+        Sets :attr:`extrapolating` and :attr:`guarded`, and counts guarded steps.
         """
         uvals = [float(v) for v in u]
         if len(uvals) != self._n_u:
@@ -374,18 +482,33 @@ class FreeRun:
         x = [uh[slot][j] if is_u else yh[slot][j] for is_u, slot, j in self._plan]
         for i, is_u, slot, j, gain in self._extra:
             x[i] += gain * (uh[slot][j] if is_u else yh[slot][j])
-        outside = False
-        for v, (lo, hi) in zip(x, self._bounds, strict=True):
+        outside = guarded = False
+        for i, (lo, hi, blo, bhi) in enumerate(self._xb):
+            v = x[i]
             if v < lo or v > hi:
                 outside = True
-                break
-        if outside and self.clamp:
-            x = [min(max(v, lo), hi) for v, (lo, hi) in zip(x, self._bounds, strict=True)]
+                if v < blo:
+                    x[i] = blo
+                    guarded = guarded or not self._clamp
+                elif v > bhi:
+                    x[i] = bhi
+                    guarded = guarded or not self._clamp
         y = self._eval(x)  # type: ignore[arg-type]  # a list fills the evaluator's buffer
+        yl = y.tolist()
+        prev = yh[0]
+        for j, (lo, hi) in enumerate(self._yb):
+            v = yl[j]
+            if not lo <= v <= hi:
+                guarded = True
+                yl[j] = prev[j] if v != v else (lo if v < lo else hi)
+        if guarded:
+            y = np.array(yl)
+            self.guard_count += 1
         yh.pop()
-        yh.insert(0, y.tolist())
+        yh.insert(0, yl)
         self._y = y
-        self.extrapolating = outside
+        self.guarded = guarded
+        self.extrapolating = outside or guarded
         return y
 
     def get_state(self) -> list[float]:
@@ -395,28 +518,33 @@ class FreeRun:
             flat.extend(row)
         for row in self._yh:
             flat.extend(row)
-        return flat + [1.0 if self._started else 0.0, 1.0 if self.extrapolating else 0.0]
+        return flat + [1.0 if self._started else 0.0, 1.0 if self.extrapolating else 0.0,
+                       1.0 if self.guarded else 0.0, float(self.guard_count)]
 
     def set_state(self, state: Any) -> None:
         """Restore a state produced by :meth:`get_state`."""
         s = [float(v) for v in state]
         n_u, n_y, lag = self._n_u, self._n_y, self._lag
-        size = n_y + lag * (n_u + n_y) + 2
+        size = n_y + lag * (n_u + n_y) + 4
         if len(s) != size:
             raise ValueError(f"state has {len(s)} values, expected {size}")
+        if not all(math.isfinite(v) for v in s):
+            raise ValueError("state contains NaN or inf")
         self._y = np.array(s[:n_y])
         pos = n_y
         self._uh = [s[pos + k * n_u : pos + (k + 1) * n_u] for k in range(lag)]
         pos += lag * n_u
         self._yh = [s[pos + k * n_y : pos + (k + 1) * n_y] for k in range(lag)]
-        self._started = bool(s[-2])
-        self.extrapolating = bool(s[-1])
+        self._started = bool(s[-4])
+        self.extrapolating = bool(s[-3])
+        self.guarded = bool(s[-2])
+        self.guard_count = int(s[-1])
 
 
 def simulate(
     model: NarxModel, U: Any, *, y0: Any = None, clamp: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Free-run simulation over a whole input record.
+    """Free-run simulation over a whole input record (guarded, see the module docstring).
 
     Parameters
     ----------
@@ -434,7 +562,23 @@ def simulate(
     Y : ndarray of shape (n_samples, n_outputs)
         ``Y[0] = y0``; ``Y[k]`` predicted from inputs up to ``k - 1``.
     extrapolating : ndarray of bool, shape (n_samples,)
-        Whether a regressor was outside the training range when ``Y[k]`` was computed.
+        Whether a regressor was outside the training range, or the guard acted, when ``Y[k]``
+        was computed.
+    """
+    Y, flags, _ = simulate_guarded(model, U, y0=y0, clamp=clamp)
+    return Y, flags
+
+
+def simulate_guarded(
+    model: NarxModel, U: Any, *, y0: Any = None, clamp: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`simulate` that also returns where the guard acted.
+
+    Returns
+    -------
+    Y, extrapolating : as :func:`simulate`
+    guarded : ndarray of bool, shape (n_samples,)
+        Whether the guard changed a regressor or an output when ``Y[k]`` was computed.
     """
     U = np.asarray(U, dtype=float)
     n_u = len(model.structure.inputs)
@@ -444,21 +588,25 @@ def simulate(
     n = U.shape[0]
     Y = np.empty((n, len(model.structure.outputs)))
     flags = np.zeros(n, dtype=bool)
+    guarded = np.zeros(n, dtype=bool)
     if n == 0:
-        return Y, flags
+        return Y, flags, guarded
     Y[0] = run.outputs
     if not model.structure.feeds_back:
         # Static map: evaluate the whole record at once (same arithmetic row by row).
-        return _simulate_static(model, U, Y, flags, clamp)
+        return _simulate_static(model, U, Y, flags, guarded, clamp)
+    ulist = U.tolist()
     for k in range(1, n):
-        Y[k] = run.step(U[k - 1])
+        Y[k] = run.step(ulist[k - 1])
         flags[k] = run.extrapolating
-    return Y, flags
+        guarded[k] = run.guarded
+    return Y, flags, guarded
 
 
 def _simulate_static(
-    model: NarxModel, U: np.ndarray, Y: np.ndarray, flags: np.ndarray, clamp: bool
-) -> tuple[np.ndarray, np.ndarray]:
+    model: NarxModel, U: np.ndarray, Y: np.ndarray, flags: np.ndarray, guarded: np.ndarray,
+    clamp: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     st = model.structure
     n = U.shape[0]
     cols = []
@@ -470,8 +618,21 @@ def _simulate_static(
         cols.append(col)
     X = np.column_stack(cols)
     outside = np.any((model.lower > X) | (model.upper < X), axis=1)
+    xlo, xhi, ylo, yhi = model.guard_bounds()
     if clamp:
         X = np.clip(X, model.lower, model.upper)
-    Y[1:] = canfis.forward(model.params, X)
-    flags[1:] = outside
-    return Y, flags
+        hit = np.zeros(n - 1, dtype=bool)
+    else:
+        Xg = np.clip(X, xlo, xhi)
+        hit = np.any(Xg != X, axis=1)
+        X = Xg
+    out = canfis.forward(model.params, X)
+    bad = ~np.isfinite(out)
+    Yg = np.clip(out, ylo, yhi)
+    hit |= np.any((Yg != out) & ~bad, axis=1) | bad.any(axis=1)
+    for k in np.flatnonzero(bad.any(axis=1)):  # hold the previous output, as FreeRun does
+        Yg[k] = np.where(bad[k], Y[0] if k == 0 else Yg[k - 1], Yg[k])
+    Y[1:] = Yg
+    flags[1:] = outside | hit
+    guarded[1:] = hit
+    return Y, flags, guarded
