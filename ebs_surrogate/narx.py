@@ -259,7 +259,7 @@ class NarxModel:
                 if arr.shape != (n_y,) or not np.all(np.isfinite(arr)):
                     raise ValueError(f"`{key}` has shape {arr.shape}, expected ({n_y},) finite")
                 object.__setattr__(self, key, arr)
-            if np.any(self.output_lower > self.output_upper):  # type: ignore[operator]
+            if np.any(self.output_lower > self.output_upper):
                 raise ValueError("`output_lower` exceeds `output_upper`")
         if np.any(self.lower > self.upper):
             raise ValueError("`training_range`: `lower` exceeds `upper`")
@@ -630,8 +630,8 @@ def _simulate_static(
     bad = ~np.isfinite(out)
     Yg = np.clip(out, ylo, yhi)
     hit |= np.any((Yg != out) & ~bad, axis=1) | bad.any(axis=1)
-    for k in np.flatnonzero(bad.any(axis=1)):  # hold the previous output, as FreeRun does
-        Yg[k] = np.where(bad[k], Y[0] if k == 0 else Yg[k - 1], Yg[k])
+    for row in np.flatnonzero(bad.any(axis=1)).tolist():  # hold the previous output (FreeRun)
+        Yg[row] = np.where(bad[row], Y[0] if row == 0 else Yg[row - 1], Yg[row])
     Y[1:] = Yg
     flags[1:] = outside | hit
     guarded[1:] = hit
