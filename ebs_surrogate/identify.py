@@ -12,15 +12,23 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .canfis import CanfisParams
+from .canfis import CanfisParams, forward
 from .data import Dataset, require_signals
 from .errors import DataError
 from .metrics import fit_percent, max_abs_error, nrmse, rmse
 from .narx import NarxModel, NarxStructure
-from .regressors import free_run, stack_matrices
-from .training import FitResult, fit_canfis
+from .regressors import build_matrices, free_run, free_run_guarded, stack_matrices
+from .simfocus import SimulationProblem
+from .training import FitResult, check_size, fit_canfis
 
-__all__ = ["TrainingSettings", "train_model", "evaluate_model", "output_metrics", "json_safe"]
+__all__ = [
+    "TrainingSettings",
+    "train_model",
+    "evaluate_model",
+    "output_metrics",
+    "json_safe",
+    "format_fit",
+]
 
 
 def json_safe(value: Any) -> Any:
@@ -43,18 +51,39 @@ class TrainingSettings:
     n_mfs : tuple of int
         Membership functions per regressor term.
     max_iter : int
-        Levenberg-Marquardt iterations at most.
-    ridge : float
-        Ridge penalty of the consequent least squares (0: plain least squares).
+        Levenberg-Marquardt iterations at most of the prediction-focus fit (the start of the
+        simulation focus).
+    ridge : float or "gcv"
+        Shrinkage of every rule towards the ARX (:func:`ebs_surrogate.training.fit_canfis`);
+        ``"gcv"`` chooses it by generalised cross-validation.
+    focus : {"simulation", "prediction"}, optional
+        What training minimises; default ``"simulation"`` for structures with fed-back outputs,
+        ``"prediction"`` (the only one there is) for static maps.
+    sim_max_iter : int
+        Output-error LM iterations at most (simulation focus).
+    window : int
+        Samples per free-run window of the simulation focus.
     """
 
     n_mfs: tuple[int, ...]
     max_iter: int = 60
-    ridge: float = 0.0
+    ridge: float | str = "gcv"
+    focus: str | None = None
+    sim_max_iter: int = 30
+    window: int = 1000
+
+    def resolved_focus(self, structure: NarxStructure) -> str:
+        """The focus used for ``structure`` (a static map has only the prediction focus)."""
+        if self.focus not in (None, "simulation", "prediction"):
+            raise DataError(f"`focus` must be 'simulation' or 'prediction', got {self.focus!r}")
+        if not structure.feeds_back:
+            return "prediction"
+        return self.focus or "simulation"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form, stored in the model file's provenance."""
-        return {"n_mfs": list(self.n_mfs), "max_iter": self.max_iter, "ridge": self.ridge}
+        return {"n_mfs": list(self.n_mfs), "max_iter": self.max_iter, "ridge": self.ridge,
+                "focus": self.focus, "sim_max_iter": self.sim_max_iter, "window": self.window}
 
 
 def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
@@ -92,27 +121,88 @@ def output_metrics(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> d
     }
 
 
+def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, Any]:
+    with np.errstate(over="ignore", invalid="ignore"):
+        return output_metrics(y, yhat, outputs)
+
+
+def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
+    """Free-run and one-step metrics of one model on one record."""
+    st = model.structure
+    y = dataset.matrix(st.outputs)
+    with np.errstate(over="ignore", invalid="ignore"):
+        yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
+    _, _, ylo, yhi = model.guard_bounds()
+    finite = bool(np.all(np.isfinite(yhat)))
+    at_bound = bool(np.any(guarded[:, None] & ((yhat <= ylo) | (yhat >= yhi))))
+    X, Yk = build_matrices(dataset, st)
+    with np.errstate(over="ignore", invalid="ignore"):
+        one = forward(model.params, X)
+    return {
+        "outputs": _fits(y, yhat, st.outputs),
+        "one_step": _fits(Yk, one, st.outputs),
+        "extrapolating_fraction": float(np.mean(flags)),
+        "guarded_samples": int(np.sum(guarded)),
+        "diverged": bool(not finite or at_bound),
+    }
+
+
 def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -> dict[str, Any]:
     """Free-run ``model`` over ``dataset`` and score every output against the measurement.
 
     Returns
     -------
     dict
-        ``{"data": name, "n_samples": N, "extrapolating_fraction": f, "outputs": {...}}``.
+        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
+        "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
+        "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
+        ``diverged`` means the free run became non-finite or was held at the output guard
+        bounds (it ran away from the training range); ``verdicts`` lists every reason not to
+        trust the fit (diverged, worse than the ARX, negative fit).
     """
     st = model.structure
     require_signals(dataset, st.outputs, option="outputs")
-    with np.errstate(over="ignore", invalid="ignore"):
-        yhat, flags = free_run(model, dataset, clamp=clamp)
-        y = dataset.matrix(st.outputs)
-        metrics = output_metrics(y, yhat, st.outputs)
-    return {
-        "data": dataset.name,
-        "n_samples": dataset.n_samples,
-        "extrapolating_fraction": float(np.mean(flags)),
-        "diverged": bool(not np.all(np.isfinite(yhat))),
-        "outputs": metrics,
-    }
+    rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
+    rep.update(_score(model, dataset, clamp))
+    rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
+    rep["verdicts"] = _verdicts(rep)
+    return rep
+
+
+def _verdicts(rep: dict[str, Any]) -> list[str]:
+    """Plain-language reasons not to trust a fit (empty when there are none)."""
+    lines = []
+    where = rep["data"] or "the data"
+    if rep["diverged"]:
+        lines.append(
+            f"the CANFIS free run on {where} DIVERGED (it ran away from the training range and "
+            f"was held by the guard on {rep['guarded_samples']} samples); do not use this model"
+        )
+    neg = [k for k, v in rep["outputs"].items() if not v["fit_percent"] >= 0]
+    if neg:
+        lines.append(f"the CANFIS free run on {where} has a negative fit for {', '.join(neg)}: "
+                     "it is worse than predicting the mean")
+    arx = rep.get("arx")
+    if arx is not None:
+        worse = [
+            f"{k} {format_fit(v['fit_percent']).strip()} vs ARX "
+            f"{format_fit(arx['outputs'][k]['fit_percent']).strip()}"
+            for k, v in rep["outputs"].items()
+            if not v["fit_percent"] >= arx["outputs"][k]["fit_percent"]
+        ]
+        if worse:
+            lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
+                         f"same regressors ({'; '.join(worse)})")
+    return lines
+
+
+def format_fit(value: float | None) -> str:
+    """A fit in percent in a fixed width of 9: ``' 97.36 %'``, ``'< -1e3 %'``, ``'diverged'``."""
+    if value is None or not math.isfinite(value):
+        return " diverged"
+    if value < -1000:
+        return " < -1e3 %"
+    return f"{value:7.2f} %"
 
 
 def _placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> CanfisParams:
@@ -147,6 +237,28 @@ def _free_run_score(
     return score
 
 
+def simulation_problem(
+    structure: NarxStructure,
+    datasets: Sequence[Dataset],
+    guard: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    window: int,
+) -> SimulationProblem:
+    """The output-error problem of ``structure`` on ``datasets`` (see :mod:`.simfocus`)."""
+    st = structure
+    terms = tuple(
+        tuple(
+            (sig in st.outputs,
+             st.outputs.index(sig) if sig in st.outputs else st.inputs.index(sig),
+             int(lag), float(gain))
+            for sig, lag, gain in t.parts()
+        )
+        for t in st.terms
+    )
+    records = tuple((ds.matrix(st.inputs), ds.matrix(st.outputs)) for ds in datasets)
+    return SimulationProblem(terms=terms, records=records, guard_x=(guard[0], guard[1]),
+                             guard_y=(guard[2], guard[3]), window=int(window))
+
+
 def train_model(
     datasets: Sequence[Dataset],
     structure: NarxStructure,
@@ -156,36 +268,45 @@ def train_model(
     validation: Sequence[Dataset] = (),
     callback: Callable[[int, float, float | None], None] | None = None,
     description: str = "",
+    sim_callback: Callable[[int, float, float | None], None] | None = None,
 ) -> tuple[NarxModel, FitResult]:
     """Identify a CANFIS model of ``structure`` from ``datasets``.
 
-    Consequents by least squares, antecedents by Levenberg-Marquardt (see
-    :func:`ebs_surrogate.training.fit_canfis`); with ``validation`` data the parameters of the
-    best one-step validation error are kept.  Free-run metrics on every training and validation
-    record go into the model's ``metrics``.
+    Consequents by least squares with shrinkage towards the ARX, antecedents by
+    Levenberg-Marquardt (:func:`ebs_surrogate.training.fit_canfis`).  With fed-back outputs
+    the default focus is the free run (simulation focus, started from the one-step solution);
+    ``validation`` records then pick the iterate with the lowest windowed free-run error.  A
+    static map is fitted for the one-step error (the paper's method), with ``validation``
+    picking the iterate of the best one-step validation error.  Free-run and one-step
+    metrics, beside those of the linear ARX of the same regressors, on every training and
+    validation record go into the model's ``metrics``, with plain-language ``verdicts``.
 
     Raises
     ------
     DataError
-        If the records lack a signal, differ in sample time, or ``n_mfs`` does not match.
+        If the records lack a signal, differ in sample time, ``n_mfs`` does not match, or the
+        model would be too large to train.
     """
     if not datasets:
-        raise DataError("--data: at least one training file is needed")
+        raise DataError("`datasets`: at least one training record is needed")
     names = list(structure.inputs) + list(structure.outputs)
     for ds in list(datasets) + list(validation):
-        require_signals(ds, names, option="--inputs/--outputs")
+        require_signals(ds, names, option="signals")
     ts = datasets[0].sample_time
     for ds in list(datasets[1:]) + list(validation):
         if abs(ds.sample_time - ts) > 1e-9 * ts:
             raise DataError(
                 f"{ds.name}: sample time {ds.sample_time:g} s differs from "
-                f"{datasets[0].name}'s {ts:g} s; resample with --resample"
+                f"{datasets[0].name}'s {ts:g} s; resample the records to one rate"
             )
     if len(settings.n_mfs) != len(structure.terms):
         raise DataError(
-            f"--mfs: {len(settings.n_mfs)} value(s) given for {len(structure.terms)} regressor "
-            f"terms ({', '.join(structure.term_names())})"
+            f"`n_mfs`: {len(settings.n_mfs)} value(s) given for {len(structure.terms)} "
+            f"regressor terms ({', '.join(structure.term_names())})"
         )
+    focus = settings.resolved_focus(structure)
+    n_total = sum(ds.n_samples for ds in datasets)
+    check_size(settings.n_mfs, len(structure.terms), len(structure.outputs), n_total)
     X, Y = stack_matrices(datasets, structure)
     first = datasets[0]
     head = min(100, first.n_samples)
@@ -202,12 +323,18 @@ def train_model(
         units=units,
         output_lower=Y.min(axis=0),
         output_upper=Y.max(axis=0),
+        description=description,
     )
     X_val = Y_val = None
     select = None
-    if structure.feeds_back:
-        # A NARX model is used in free run, which the one-step cost does not measure: keep the
-        # iterate with the lowest free-run error (on the validation records if given).
+    sim = None
+    sim_val: list[tuple[np.ndarray, np.ndarray]] = []
+    if focus == "simulation":
+        sim = simulation_problem(structure, datasets, shell.guard_bounds(), settings.window)
+        sim_val = [(ds.matrix(structure.inputs), ds.matrix(structure.outputs))
+                   for ds in validation]
+    elif structure.feeds_back:
+        # Prediction focus of a NARX model: keep the iterate with the lowest free-run error.
         select = _free_run_score(shell, list(validation) or list(datasets))
     elif validation:
         X_val, Y_val = stack_matrices(validation, structure)
@@ -221,10 +348,17 @@ def train_model(
         Y_val=Y_val,
         callback=callback,
         select=select,
+        focus=focus,
+        simulation=sim,
+        sim_max_iter=settings.sim_max_iter,
+        sim_validation=sim_val,
+        sim_callback=sim_callback,
     )
+    kept_start = result.kept_start
     model = dataclasses.replace(
         shell,
         params=result.params,
+        arx=result.arx,
         provenance={
             "package": "ebs-surrogate",
             "package_version": __version__,
@@ -233,18 +367,28 @@ def train_model(
             "validation_files": [d.name for d in validation],
             "settings": settings.to_dict(),
             "fit": {
+                "focus": focus,
+                "ridge": float(result.ridge),
                 "status": int(result.status),
                 "message": str(result.message),
                 "n_iter": int(result.n_iter),
                 "best_iter": int(result.best_iter),
                 "final_cost": float(result.cost_history[-1]) if result.cost_history else None,
+                "sim_n_iter": max(0, len(result.sim_cost_history) - 1),
+                "sim_message": result.sim_message,
+                "sim_final_cost": (float(result.sim_cost_history[-1])
+                                   if result.sim_cost_history else None),
+                "kept_start": bool(kept_start),
             },
         },
-        description=description,
     )
-    metrics = json_safe({
-        "training": [evaluate_model(model, d) for d in datasets],
-        "validation": [evaluate_model(model, d) for d in validation],
-    })
+    training = [evaluate_model(model, d) for d in datasets]
+    val = [evaluate_model(model, d) for d in validation]
+    verdicts = [v for rec in training + val for v in rec["verdicts"]]
+    if kept_start:
+        verdicts.insert(0, "training KEPT ITS UNTRAINED START (the grid partition with "
+                           "least-squares consequents): no iteration improved the cost it "
+                           "selects on")
+    metrics = json_safe({"training": training, "validation": val, "verdicts": verdicts})
     model = dataclasses.replace(model, metrics=metrics)
     return model, result

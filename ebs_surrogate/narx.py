@@ -29,6 +29,7 @@ in its ``resources/`` folder and import them as top-level modules.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -205,6 +206,9 @@ class NarxModel:
         unbounded (models of file version 1).
     guard_margin : float
         Free-run guard margin in spans of the training ranges (module docstring).
+    arx : canfis.CanfisParams, optional
+        The linear ARX of the same regressors (a one-rule model), the baseline every report
+        prints beside the model.
     units : dict of str to str
         Unit of every input and output signal.
     metrics : dict
@@ -227,6 +231,7 @@ class NarxModel:
     output_lower: np.ndarray | None = None
     output_upper: np.ndarray | None = None
     guard_margin: float = GUARD_MARGIN
+    arx: canfis.CanfisParams | None = None
 
     def __post_init__(self) -> None:
         n_terms = len(self.structure.terms)
@@ -263,6 +268,10 @@ class NarxModel:
                 raise ValueError("`output_lower` exceeds `output_upper`")
         if np.any(self.lower > self.upper):
             raise ValueError("`training_range`: `lower` exceeds `upper`")
+        if self.arx is not None and (
+            self.arx.n_inputs != n_terms or self.arx.n_outputs != n_y or self.arx.n_rules != 1
+        ):
+            raise ValueError("`arx` must be a one-rule model of the same terms and outputs")
         if not (math.isfinite(self.guard_margin) and self.guard_margin >= 0):
             raise ValueError(f"`guard_margin` must be a number >= 0, got {self.guard_margin}")
         if not (math.isfinite(self.sample_time) and self.sample_time > 0):
@@ -282,6 +291,18 @@ class NarxModel:
             return xlo, xhi, -inf, inf
         yspan = self.output_upper - self.output_lower
         return xlo, xhi, self.output_lower - margin * yspan, self.output_upper + margin * yspan
+
+    def arx_model(self) -> NarxModel:
+        """The ARX baseline as a model of its own (same structure, ranges and guard).
+
+        Raises
+        ------
+        ValueError
+            If the model carries no ARX.
+        """
+        if self.arx is None:
+            raise ValueError("the model carries no ARX baseline")
+        return dataclasses.replace(self, name=f"{self.name}-arx", params=self.arx, arx=None)
 
     def to_document(self) -> dict[str, Any]:
         """The JSON-able model document (format and version first)."""
@@ -309,6 +330,7 @@ class NarxModel:
             "initial_outputs": [float(v) for v in self.initial_outputs],
             "output_range": out_range,
             "guard_margin": float(self.guard_margin),
+            "arx": None if self.arx is None else canfis.params_to_dict(self.arx),
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
@@ -358,6 +380,8 @@ class NarxModel:
             margin = float(doc.get("guard_margin", GUARD_MARGIN))
         except (TypeError, ValueError):
             raise ValueError("`guard_margin` is not a number") from None
+        arx_doc = doc.get("arx")
+        arx = None if arx_doc is None else canfis.params_from_dict(arx_doc)
         return cls(
             name=str(doc["name"]),
             structure=NarxStructure.from_dict(doc["structure"]),
@@ -373,6 +397,7 @@ class NarxModel:
             output_lower=out_lo,
             output_upper=out_hi,
             guard_margin=margin,
+            arx=arx,
         )
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from .data import Dataset, require_signals
 from .errors import DataError
-from .narx import NarxModel, NarxStructure, Term, simulate
+from .narx import NarxModel, NarxStructure, Term, simulate_guarded
 
 __all__ = [
     "Preset",
@@ -20,6 +20,7 @@ __all__ = [
     "build_matrices",
     "stack_matrices",
     "free_run",
+    "free_run_guarded",
 ]
 
 
@@ -180,6 +181,17 @@ def stack_matrices(
     return np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
 
 
+def free_run_guarded(
+    model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`free_run` that also returns where the free-run guard acted (bool per sample)."""
+    st = model.structure
+    require_signals(dataset, st.inputs, option="inputs")
+    if y0 is None and all(s in dataset for s in st.outputs):
+        y0 = np.array([dataset[s][0] for s in st.outputs])
+    return simulate_guarded(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)
+
+
 def free_run(
     model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -193,8 +205,5 @@ def free_run(
     Y : ndarray of shape (n_samples, n_outputs)
     extrapolating : ndarray of bool, shape (n_samples,)
     """
-    st = model.structure
-    require_signals(dataset, st.inputs, option="inputs")
-    if y0 is None and all(s in dataset for s in st.outputs):
-        y0 = np.array([dataset[s][0] for s in st.outputs])
-    return simulate(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)
+    Y, flags, _ = free_run_guarded(model, dataset, clamp=clamp, y0=y0)
+    return Y, flags

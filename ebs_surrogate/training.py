@@ -39,6 +39,32 @@ Inputs are min-max scaled to [0, 1] internally (so that ``mu I`` treats centres 
 alike) and the parameters are mapped back exactly at the end. Widths are bounded below by
 ``min_width_fraction`` times the input range by clipping the log-width after each step.
 
+Regularisation (shrinkage towards the ARX)
+------------------------------------------
+Least squares constrains only the blend of the rules, never each rule: a rule that sees almost
+no data can take any consequents, and a free run that reaches it extrapolates with them.  The
+cost therefore carries ``0.5 lam sum_r ||theta_r - theta_ARX||^2``: every rule is pulled towards
+the linear ARX of the same regressors (``theta_ARX``, least squares on ``[x, 1]``; as the
+normalised firings sum to one, a model whose rules all equal it *is* that ARX).  The data term of
+rule ``r`` weighs its parameters by ``sum_n wbar_r(n)^2 [x_n, 1][x_n, 1]'``, so with one ``lam``
+the pull is strong exactly where a rule has little firing mass: a rule nobody fires becomes the
+ARX, a well-seen rule is left as the data say.
+
+``lam`` (``ridge="gcv"``, the default) minimises generalised cross-validation,
+``GCV(lam) = N ||r(lam)||^2 / (N - tr H(lam))^2`` (outputs scaled by their standard deviation
+and pooled), computed from the SVD of the design matrix at the initial grid partition, over a
+log grid from ``1`` (one sample's worth of evidence in the [0, 1]-scaled regressors: the floor, so
+the default is never zero) to ``max singular value^2``.  ``ridge=0`` is the paper's plain least
+squares; a number fixes ``lam``.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]`` enter
+the blocked QR of ``[M | Y]`` like data rows.
+
+Focus
+-----
+``focus="prediction"`` (the paper's; the only one for static maps) minimises the one-step error.
+``focus="simulation"`` (default when a :class:`~ebs_surrogate.simfocus.SimulationProblem` is
+given: a NARX structure with fed-back outputs) starts from the prediction solution and minimises
+the free-run error by output-error LM (:mod:`ebs_surrogate.simfocus`).
+
 Stopping (``FitResult.status``)
 -------------------------------
 0 ``max_iter`` reached; 1 gradient test ``max_k |J_k' r| / (||J_k|| ||r||) < gtol`` (MINPACK's
@@ -50,6 +76,7 @@ lowest validation RMSE are returned (like MATLAB ``anfis`` checking data).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -72,8 +99,9 @@ from .canfis import (
     premises_from_vector,
 )
 from .errors import ConvergenceWarning, DataError
+from .simfocus import SimulationProblem, fit_simulation
 
-__all__ = ["FitResult", "fit_canfis", "initial_premises"]
+__all__ = ["FitResult", "fit_canfis", "fit_arx", "initial_premises", "gcv_ridge"]
 
 _MU_MAX_REL = 1e12
 _N1_SIGMA = 2.0  # width (in input ranges) of the single MF when n_i = 1
@@ -101,7 +129,20 @@ class FitResult:
     val_history : list of float
         Validation RMSE (all outputs pooled) at the same points; empty without validation data.
     best_iter : int
-        Iteration whose parameters are returned.
+        Iteration whose parameters are returned (of the last stage run).
+    focus : str
+        ``"prediction"`` or ``"simulation"``.
+    ridge : float
+        The regularisation weight used (chosen by GCV unless fixed).
+    arx : CanfisParams or None
+        The linear ARX of the same regressors (one rule), in original units.
+    sim_cost_history : list of float
+        Free-run (simulation-focus) cost per iteration; empty for the prediction focus.
+    sim_message : str
+        Why the simulation-focus stage stopped.
+    kept_start : bool
+        Iterations ran, yet every stage kept its start (iteration 0): the returned model is
+        the untrained grid partition with (regularised) least-squares consequents.
     """
 
     params: CanfisParams
@@ -112,6 +153,12 @@ class FitResult:
     cost_history: list[float] = field(default_factory=list)
     val_history: list[float] = field(default_factory=list)
     best_iter: int = 0
+    focus: str = "prediction"
+    ridge: float = 0.0
+    arx: CanfisParams | None = None
+    sim_cost_history: list[float] = field(default_factory=list)
+    sim_message: str = ""
+    kept_start: bool = False
 
 
 # ----------------------------------------------------------------------------- validation
@@ -147,13 +194,18 @@ def _check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
 
 def _validate(
     X: Any, Y: Any, n_mfs: int | Sequence[int], X_val: Any, Y_val: Any,
-    max_iter: int, tol: float, gtol: float, ridge: float, min_width_fraction: float,
+    max_iter: int, tol: float, gtol: float, ridge: float | str, min_width_fraction: float,
 ) -> tuple[FloatArray, FloatArray, tuple[int, ...], FloatArray | None, FloatArray | None]:
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
         raise DataError(f"`max_iter` must be an integer >= 0, got {max_iter!r}")
-    for name, val in (("tol", tol), ("gtol", gtol), ("ridge", ridge)):
+    for name, val in (("tol", tol), ("gtol", gtol)):
         if not (math.isfinite(val) and val >= 0):
             raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}")
+    if ridge != "gcv" and (
+        isinstance(ridge, bool) or not isinstance(ridge, int | float)
+        or not (math.isfinite(ridge) and ridge >= 0)
+    ):
+        raise DataError(f"`ridge` must be 'gcv' or a finite number >= 0, got {ridge!r}")
     if not (0 < min_width_fraction < 1):
         raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
     Xa = _check_array("X", X)
@@ -172,14 +224,16 @@ def _validate(
                 f"`X` column {i} is constant (value {float(Xa[0, i])!r}); "
                 "drop it, it cannot be partitioned by membership functions"
             )
+    check_size(nm, d, m, n)
     r = math.prod(nm)
     n_par = r * (d + 1) * m + 2 * sum(nm)
-    if n * m < n_par or n < r * (d + 1):
+    if ridge == 0 and (n * m < n_par or n < r * (d + 1)):
         raise DataError(
             f"`X` has {n} samples but the model with n_mfs={nm} has {n_par} parameters "
             f"({r} rules x {d + 1} consequent terms x {m} outputs + {2 * sum(nm)} premise "
-            f"parameters); give at least {max(r * (d + 1), math.ceil(n_par / m))} samples "
-            "or use fewer membership functions"
+            f"parameters); with `ridge=0` give at least "
+            f"{max(r * (d + 1), math.ceil(n_par / m))} samples, use fewer membership "
+            "functions, or regularise (`ridge='gcv'`)"
         )
     if (X_val is None) != (Y_val is None):
         raise DataError("`X_val` and `Y_val` must be given together")
@@ -194,6 +248,39 @@ def _validate(
         if Xv.shape[0] == 0:
             raise DataError("`X_val` has no rows")
     return Xa, Ya, nm, Xv, Yv
+
+
+#: Largest number of rules a model may have (a grid of 4096 rules is already far beyond what
+#: any data set here can support; larger grids are refused before anything is allocated).
+MAX_RULES = 4096
+#: Working memory the training may plan for, in bytes.
+MEMORY_BUDGET = 4 * 1024**3
+
+
+def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
+    """Refuse, before allocating anything, a model too large to train.
+
+    Raises
+    ------
+    DataError
+        Naming ``n_mfs``, the number of rules and the memory the training would need.
+    """
+    rules = math.prod(int(v) for v in n_mfs)
+    if rules > MAX_RULES:
+        raise DataError(
+            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules (at most {MAX_RULES}); use fewer "
+            "membership functions per term, 1 on most terms"
+        )
+    k = rules * (d + 1)
+    p = k * m + 2 * sum(n_mfs)
+    # One QR block of [M | Y], the Jacobian block, the LM normal matrix, the sensitivities.
+    need = 8 * ((k + m) * min(n, _CHUNK) * 3 + p * p * 4 + 2 * m * p * min(n, _CHUNK))
+    if need > MEMORY_BUDGET:
+        raise DataError(
+            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules and {p} parameters; training would "
+            f"need about {need / 1024**3:.1f} GiB (at most {MEMORY_BUDGET / 1024**3:.0f} GiB); "
+            "use fewer membership functions"
+        )
 
 
 # ----------------------------------------------------------------------------- pieces
@@ -293,6 +380,7 @@ class _Problem:
     Xt: FloatArray  # (d, N)
     Yt: FloatArray  # (m, N)
     ridge: float
+    target: FloatArray | None = None  # (K, m) shrink target of the ridge rows (else zero)
 
     @property
     def n_cons(self) -> int:
@@ -323,6 +411,8 @@ def _solve_point(v: FloatArray, prob: _Problem) -> tuple[_Point, _Factor]:
     if prob.ridge > 0:
         ridge_rows = np.zeros((k, k + m), order="F")
         ridge_rows[:, :k] = math.sqrt(prob.ridge) * np.eye(k)
+        if prob.target is not None:
+            ridge_rows[:, k:] = math.sqrt(prob.ridge) * prob.target
         blocks.append(_qrt(ridge_rows))
     top = None
     r = _square_r(blocks[0][0])
@@ -401,6 +491,79 @@ def _to_original(
     return CanfisParams(n_mfs, centers, widths, cons)
 
 
+def _arx_scaled(Xs: FloatArray, Y: FloatArray) -> FloatArray:
+    """Least-squares ``[x, 1] -> y`` on scaled regressors: shape (d + 1, m)."""
+    a = np.hstack([Xs, np.ones((Xs.shape[0], 1))])
+    return np.asarray(np.linalg.lstsq(a, Y, rcond=None)[0], dtype=np.float64)
+
+
+def fit_arx(X: Any, Y: Any) -> CanfisParams:
+    """The linear ARX ``y = A x + b`` of the same regressors, by least squares.
+
+    Returned as a one-rule CANFIS model (one MF per input: the normalised firing is 1), so
+    that every free-run, guard and FMU code path runs it unchanged.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, d)
+    Y : array_like, shape (N, m)
+    """
+    Xa = _check_array("X", X)
+    Ya = _check_array("Y", Y)
+    lo = Xa.min(axis=0)
+    span = Xa.max(axis=0) - lo
+    span = np.where(span > 0, span, 1.0)
+    coef = _arx_scaled((Xa - lo) / span, Ya)
+    d = Xa.shape[1]
+    ones = (1,) * d
+    v = premise_vector(initial_premises(ones, np.zeros(d), np.ones(d)))
+    return _to_original(ones, v, coef, lo, span)
+
+
+def _gcv_grid(
+    s2: FloatArray, b2: FloatArray, r0: float, n: int, m: int
+) -> tuple[float, FloatArray, FloatArray]:
+    """GCV over the log grid: ``s2`` squared singular values, ``b2`` squared projections of the
+    target on the left singular vectors (summed over outputs), ``r0`` the residual outside
+    range(M), ``n`` samples, ``m`` outputs.  Returns the minimiser, the grid and the scores."""
+    hi = max(float(s2.max()), 1.0) if s2.size else 1.0
+    grid = np.logspace(0.0, math.log10(hi), 41) if hi > 1.0 else np.array([1.0])
+    scores = np.empty(grid.size)
+    for i, lam in enumerate(grid):
+        f = lam / (s2 + lam)
+        res = r0 + float(np.sum(f * f * b2))
+        dof = n * m - m * float(np.sum(s2 / (s2 + lam)))
+        scores[i] = n * m * res / dof**2 if dof > 0 else np.inf
+    return float(grid[int(np.argmin(scores))]), grid, scores
+
+
+def gcv_ridge(
+    v: FloatArray, n_mfs: tuple[int, ...], Xt: FloatArray, Z: FloatArray
+) -> float:
+    """GCV choice of the shrinkage weight for premises ``v`` (module docstring).
+
+    Parameters
+    ----------
+    v : ndarray
+        Premise vector on scaled regressors.
+    n_mfs : tuple of int
+    Xt : ndarray, shape (d, N)
+        Scaled regressors, samples on the fast axis.
+    Z : ndarray, shape (N, m)
+        Residuals of the ARX, each output divided by its standard deviation.
+    """
+    prob = _Problem(n_mfs, Xt, np.ascontiguousarray(Z.T), 0.0)
+    _, fac = _solve_point(v, prob)
+    k = prob.n_cons
+    r = fac.r
+    ur, s_vals, _ = np.linalg.svd(r[:k, :k])
+    b = ur.T @ r[:k, k:]
+    r22 = r[k:, k:]
+    lam, _, _ = _gcv_grid(s_vals**2, np.sum(b * b, axis=1), float(np.sum(r22 * r22)),
+                          Xt.shape[1], Z.shape[1])
+    return lam
+
+
 # ----------------------------------------------------------------------------- driver
 
 
@@ -412,12 +575,17 @@ def fit_canfis(
     max_iter: int = 100,
     tol: float = 1e-7,
     gtol: float = 1e-9,
-    ridge: float = 0.0,
+    ridge: float | str = "gcv",
     X_val: Any = None,
     Y_val: Any = None,
     min_width_fraction: float = 1e-3,
     callback: Callback | None = None,
     select: Callable[[CanfisParams], float] | None = None,
+    focus: str | None = None,
+    simulation: SimulationProblem | None = None,
+    sim_max_iter: int = 30,
+    sim_validation: Sequence[tuple[FloatArray, FloatArray]] = (),
+    sim_callback: Callback | None = None,
 ) -> FitResult:
     """Fit a CANFIS model by variable-projection Levenberg-Marquardt (see module docstring).
 
@@ -435,9 +603,11 @@ def fit_canfis(
         Stop when an accepted step reduces the cost by less than ``tol`` (relative).
     gtol : float
         Stop when the cosine gradient test falls below ``gtol``.
-    ridge : float
-        Ridge penalty ``0.5 ridge ||theta||^2`` on the consequents, expressed in the internally
-        [0, 1]-scaled inputs.
+    ridge : float or "gcv"
+        Weight ``lam`` of the shrinkage ``0.5 lam sum_r ||theta_r - theta_ARX||^2`` of every
+        rule's consequents towards the linear ARX (in the internally [0, 1]-scaled inputs);
+        ``"gcv"`` (default) chooses it by generalised cross-validation, ``0`` is plain least
+        squares (module docstring).
     X_val, Y_val : array_like, shapes (N_val, d), (N_val, m), optional
         Checking data; the iteration with the lowest validation RMSE is returned.
     min_width_fraction : float
@@ -449,6 +619,19 @@ def fit_canfis(
         instead of the validation RMSE to pick the returned iterate -- e.g. the free-run
         (simulation) error of a NARX model, which the one-step cost does not see.  Not
         together with ``X_val``.
+    focus : {"prediction", "simulation"}, optional
+        What the fit minimises: the one-step error, or the free-run error (needs
+        ``simulation``).  Default: ``"simulation"`` when ``simulation`` is given, else
+        ``"prediction"``.
+    simulation : SimulationProblem, optional
+        The NARX recursion and the training records (rows of ``X``/``Y`` must be their
+        series-parallel matrices); its ``x_lo``/``x_span`` are set here.
+    sim_max_iter : int
+        Output-error LM iterations at most.
+    sim_validation : sequence of (U, Y)
+        Records whose windowed free-run cost picks the returned simulation iterate.
+    sim_callback : callable, optional
+        ``callback(iteration, cost, val_cost_or_None)`` of the simulation stage.
 
     Returns
     -------
@@ -466,7 +649,8 @@ def fit_canfis(
         return _fit_canfis(
             X, Y, n_mfs, max_iter=max_iter, tol=tol, gtol=gtol, ridge=ridge, X_val=X_val,
             Y_val=Y_val, min_width_fraction=min_width_fraction, callback=callback,
-            select=select,
+            select=select, focus=focus, simulation=simulation, sim_max_iter=sim_max_iter,
+            sim_validation=sim_validation, sim_callback=sim_callback,
         )
 
 
@@ -478,16 +662,29 @@ def _fit_canfis(
     max_iter: int,
     tol: float,
     gtol: float,
-    ridge: float,
+    ridge: float | str,
     X_val: Any,
     Y_val: Any,
     min_width_fraction: float,
     callback: Callback | None,
     select: Callable[[CanfisParams], float] | None,
+    focus: str | None,
+    simulation: SimulationProblem | None,
+    sim_max_iter: int,
+    sim_validation: Sequence[tuple[FloatArray, FloatArray]],
+    sim_callback: Callback | None,
 ) -> FitResult:
     """:func:`fit_canfis` without the BLAS thread limit."""
     if select is not None and X_val is not None:
         raise DataError("`select` and `X_val` are exclusive: give one way to pick the iterate")
+    if focus is None:
+        focus = "simulation" if simulation is not None else "prediction"
+    if focus not in ("prediction", "simulation"):
+        raise DataError(f"`focus` must be 'prediction' or 'simulation', got {focus!r}")
+    if focus == "simulation" and simulation is None:
+        raise DataError("`focus='simulation'` needs `simulation` (the NARX recursion)")
+    if isinstance(sim_max_iter, bool) or not isinstance(sim_max_iter, int) or sim_max_iter < 0:
+        raise DataError(f"`sim_max_iter` must be an integer >= 0, got {sim_max_iter!r}")
     Xa, Ya, nm, Xv, Yv = _validate(
         X, Y, n_mfs, X_val, Y_val, max_iter, tol, gtol, ridge, min_width_fraction
     )
@@ -510,10 +707,20 @@ def _fit_canfis(
         e = forward(_params(nm, pt.v, pt.theta), Xvs) - Yv
         return math.sqrt(float(np.mean(e * e)))
 
-    prob = _Problem(nm, np.ascontiguousarray(Xs.T), np.ascontiguousarray(Ya.T), ridge)
-    del Xs
     v0 = premise_vector(initial_premises(nm, np.zeros(d), np.ones(d)))
     v0[n_tot:] = np.maximum(v0[n_tot:], lw_min)
+    arx = _arx_scaled(Xs, Ya)  # (d + 1, m)
+    target = np.tile(arx, (math.prod(nm), 1))  # every rule's consequents = the ARX
+    Xt = np.ascontiguousarray(Xs.T)
+    if ridge == "gcv":
+        sig = Ya.std(axis=0)
+        Z = (Ya - Xs @ arx[:d] - arx[d]) / np.where(sig > 0, sig, 1.0)
+        lam = gcv_ridge(v0, nm, Xt, Z)
+        del Z
+    else:
+        lam = float(ridge)
+    prob = _Problem(nm, Xt, np.ascontiguousarray(Ya.T), lam, target if lam > 0 else None)
+    del Xs
     pt, fac = _solve_point(v0, prob)
     cost_hist = [pt.cost]
     val0 = val_rmse(pt)
@@ -590,7 +797,7 @@ def _fit_canfis(
             break
     if status == 0:
         message = f"reached max_iter={max_iter} without meeting tol or gtol"
-        if not selecting:
+        if not selecting and focus == "prediction":
             warnings.warn(
                 f"CANFIS training stopped at max_iter={max_iter} without meeting tol={tol:g} "
                 f"or gtol={gtol:g}; increase `max_iter`, loosen `tol`, use fewer membership "
@@ -601,14 +808,24 @@ def _fit_canfis(
             )
     if not selecting:
         best_pt, best_iter = pt, it
-    params = _to_original(nm, best_pt.v, best_pt.theta, lo, span)
+    arx_params = _to_original((1,) * d, premise_vector(initial_premises(
+        (1,) * d, np.zeros(d), np.ones(d))), arx, lo, span)
+    if focus == "prediction" or simulation is None:
+        return FitResult(
+            params=_to_original(nm, best_pt.v, best_pt.theta, lo, span), success=status > 0,
+            status=status, message=message, n_iter=it, cost_history=cost_hist,
+            val_history=val_hist, best_iter=best_iter, focus=focus, ridge=lam, arx=arx_params,
+            kept_start=it > 0 and best_iter == 0,
+        )
+    sim = dataclasses.replace(simulation, x_lo=lo, x_span=span)
+    res = fit_simulation(
+        sim, nm, best_pt.v, best_pt.theta, shrink_target=target, lam=lam, lw_min=lw_min,
+        max_iter=sim_max_iter, tol=tol, validation=sim_validation, callback=sim_callback,
+    )
     return FitResult(
-        params=params,
-        success=status > 0,
-        status=status,
-        message=message,
-        n_iter=it,
-        cost_history=cost_hist,
-        val_history=val_hist,
-        best_iter=best_iter,
+        params=_to_original(nm, res.v, res.theta, lo, span), success=True, status=status,
+        message=message, n_iter=it, cost_history=cost_hist, val_history=res.val_history,
+        best_iter=res.best_iter, sim_cost_history=res.cost_history, sim_message=res.message,
+        focus=focus, ridge=lam, arx=arx_params,
+        kept_start=it + res.n_iter > 0 and best_iter == 0 and res.best_iter == 0,
     )
