@@ -100,43 +100,138 @@ def _read_all(paths: Sequence[str], option: str, rate: float | None) -> list[Any
     return [read_dataset(p, rate=rate) for p in paths]
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from .errors import DataError
-    from .identify import TrainingSettings, train_model
-    from .modelfile import save_model
-    from .regressors import PRESETS, make_structure
+def _mfs_arg(text: str) -> list[int] | str:
+    if text.strip() == "auto":
+        return "auto"
+    values = _int_list(text)
+    if any(n < 1 for n in values):
+        raise argparse.ArgumentTypeError(f"membership functions must be >= 1, got {text!r}")
+    return values
 
+
+def _ridge_arg(text: str) -> float | str:
+    if text.strip() == "gcv":
+        return "gcv"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}")
+    return value
+
+
+def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[Any, list[int] | None,
+                                                                            str, str]:
+    """Structure, preset MFs (or None), description and name of a ``train`` call."""
+    from .errors import DataError
+    from .regressors import PRESETS, add_terms, make_structure, parse_term
+
+    extra = []
+    for text in args.term or []:
+        try:
+            extra.append(parse_term(text))
+        except ValueError as exc:
+            raise DataError(f"--term: {exc}") from None
     if args.preset is not None:
         if args.inputs or args.outputs:
             raise DataError("--preset: give either --preset or --inputs/--outputs, not both")
         preset = PRESETS[args.preset]
-        structure = None  # needs the training data (fitted gains)
-        n_mfs = list(preset.n_mfs)
-        description = preset.description
-        name = args.name or args.preset
-    else:
-        if not args.inputs or not args.outputs:
-            raise DataError("--inputs/--outputs: both are needed when no --preset is given")
-        structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
-        n_mfs = [4] * len(structure.terms)
-        description = (
-            f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
-        )
-        name = args.name or Path(args.out).stem
-    if args.mfs is not None:
-        if any(n < 1 for n in args.mfs):
-            raise DataError(f"--mfs: membership functions per input must be >= 1, got {args.mfs}")
+        if preset.servo_error and not train:
+            raise DataError("--preset actuator: the term gains are fitted to the data; give --data")
+        structure = preset.structure(train)
+        n_mfs: list[int] | None = list(preset.n_mfs)
+        if extra:
+            structure = add_terms(structure, extra)
+            n_mfs = None if n_mfs is None else n_mfs + [1] * len(extra)
+        return structure, n_mfs, preset.description, args.name or args.preset
+    if not args.inputs or not args.outputs:
+        raise DataError("--inputs/--outputs: both are needed when no --preset is given")
+    structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
+    if extra:
+        structure = add_terms(structure, extra)
+    description = f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
+    return structure, None, description, args.name or Path(args.out or "model").stem
+
+
+def _fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
+    """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
+    from .identify import format_fit
+
+    head = (f"  {'data':<14} {'output':<20} {'free run':>9} {'ARX free':>9} "
+            f"{'one-step':>9} {'ARX 1-st':>9}  guard")
+    lines = [head]
+    for rec in records:
+        arx = rec.get("arx") or {}
+        for name, m in rec["outputs"].items():
+            a_free = arx.get("outputs", {}).get(name, {}).get("fit_percent") if arx else None
+            a_one = arx.get("one_step", {}).get(name, {}).get("fit_percent") if arx else None
+            one = rec.get("one_step", {}).get(name, {}).get("fit_percent")
+            lines.append(
+                f"  {str(rec['data'])[:14]:<14} {name[:20]:<20} {format_fit(m['fit_percent'])}"
+                f" {format_fit(a_free) if arx else '      n/a'} {format_fit(one)}"
+                f" {format_fit(a_one) if arx else '      n/a'}  {rec.get('guarded_samples', 0)}"
+            )
+    return lines
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .errors import DataError
+    from .identify import TrainingSettings, select_mfs, train_model
+    from .modelfile import save_model
+    from .regressors import RULE_BUDGET, default_mfs
+
+    if args.list_terms and not args.data and args.preset == "actuator":
+        raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")
+    if not args.list_terms and not args.data:
+        raise DataError("--data: at least one training file is needed")
+    if not args.list_terms and not args.out:
+        raise DataError("--out: the model file to write is needed")
+    if args.out:
+        _check_out_file(args.out, "--out")
+    train = _read_all(args.data or [], "--data", args.resample)
+    structure, n_mfs, description, name = _train_structure(args, train)
+    if args.list_terms:
+        print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
+              "number per term in this order):")
+        defaults = n_mfs or list(default_mfs(structure))
+        for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
+            print(f"  {i + 1:>3}  {term:<40} default MFs {n}")
+        return 0
+    val = _read_all(args.validation or [], "--validation", args.resample)
+    if args.mfs == "auto":
+        print(f"choosing MFs per term on {'validation' if val else 'training'} data "
+              f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)
+
+        def report(cand: tuple[int, ...], score: float) -> None:
+            print(f"  tried {list(cand)}: mean free-run fit {100 * (1 - score):.2f} %",
+                  file=sys.stderr)
+
+        n_mfs = list(select_mfs(train, structure, validation=val, callback=report))
+        print(f"--mfs auto chose {','.join(map(str, n_mfs))}", file=sys.stderr)
+    elif args.mfs is not None:
         if len(args.mfs) == 1:
             # One number: that many MFs on every term the preset partitions (or on all terms).
-            n_mfs = [args.mfs[0] if n > 1 or args.preset is None else 1 for n in n_mfs]
+            if n_mfs is not None:
+                n_mfs = [args.mfs[0] if n > 1 else 1 for n in n_mfs]
+            else:
+                n_mfs = [args.mfs[0]] * len(structure.terms)
         else:
             n_mfs = list(args.mfs)
-    train = _read_all(args.data, "--data", args.resample)
-    val = _read_all(args.validation or [], "--validation", args.resample)
-    if structure is None:
-        structure = preset.structure(train)
-    settings = TrainingSettings(n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge)
-    bar = _progress(args.max_iter, f"training {name}")
+            if len(n_mfs) != len(structure.terms):
+                raise DataError(
+                    f"--mfs: {len(n_mfs)} values for {len(structure.terms)} regressor terms "
+                    f"({', '.join(structure.term_names())}); see train --list-terms"
+                )
+    elif n_mfs is None:
+        n_mfs = list(default_mfs(structure))
+    settings = TrainingSettings(
+        n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge, focus=args.focus,
+        sim_max_iter=args.sim_max_iter, window=args.window,
+    )
+    focus = settings.resolved_focus(structure)
+    bar = _progress(settings.resolved_max_iter(structure), f"training {name} (one-step)")
+    sim_bar: list[Any] = []
 
     def callback(it: int, cost: float, val_cost: float | None) -> None:
         bar.update(1)
@@ -145,27 +240,65 @@ def _cmd_train(args: argparse.Namespace) -> int:
             post["val"] = f"{val_cost:.4g}"
         bar.set_postfix(post, refresh=False)
 
+    def sim_callback(it: int, cost: float, val_cost: float | None) -> None:
+        if not sim_bar:
+            bar.close()
+            sim_bar.append(_progress(args.sim_max_iter, f"training {name} (free run)"))
+        if it > 0:
+            sim_bar[0].update(1)
+        post = {"cost": f"{cost:.4g}"}
+        if val_cost is not None:
+            post["val"] = f"{val_cost:.4g}"
+        sim_bar[0].set_postfix(post, refresh=False)
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         try:
             model, result = train_model(
                 train, structure, settings, name=name, validation=val, callback=callback,
-                description=description,
+                description=description, sim_callback=sim_callback,
             )
         finally:
             bar.close()
+            for b in sim_bar:
+                b.close()
     for w in caught:
         if issubclass(w.category, ConvergenceWarning):
             print(f"{PROG} train: note: {w.message}", file=sys.stderr)
     save_model(model, args.out)
-    kept = ""
-    if result.best_iter != result.n_iter:
-        kept = f", kept iteration {result.best_iter} (lowest free-run/validation error)"
-    print(f"{result.message} after {result.n_iter} iterations{kept}; wrote {args.out}")
-    for rec in model.metrics["training"] + model.metrics["validation"]:
-        fits = ", ".join(f"{k} {_pct(v['fit_percent'])}" for k, v in rec["outputs"].items())
-        print(f"  free-run fit on {rec['data']}: {fits}")
+    fit = model.provenance["fit"]
+    how = " (GCV)" if args.ridge == "gcv" else ""
+    print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
+          f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
+    stage = f"one-step fit: {result.message} after {result.n_iter} iterations"
+    if focus == "simulation":
+        stage += (f"; free-run fit: {result.sim_message} after {fit['sim_n_iter']} iterations, "
+                  f"kept iteration {result.best_iter}")
+    elif result.best_iter != result.n_iter:
+        stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
+    print(stage)
+    print(f"wrote {args.out}")
+    for line in _fit_table(model.metrics["training"] + model.metrics["validation"], model.units):
+        print(line)
+    verdicts = model.metrics.get("verdicts", [])
+    for v in verdicts:
+        print(f"WARNING: {v}")
+    if verdicts and args.strict:
+        print(f"{PROG} train: --strict: the model has {len(verdicts)} warning(s); exit 1",
+              file=sys.stderr)
+        return 1
     return 0
+
+
+def _check_out_file(path: str, option: str) -> None:
+    """Refuse an output path whose folder does not exist, before any work is done."""
+    from .errors import DataError
+
+    parent = Path(path).expanduser().resolve().parent
+    if not parent.is_dir():
+        raise DataError(f"{option}: folder {parent} does not exist")
+    if Path(path).is_dir():
+        raise DataError(f"{option}: {path} is a folder, expected a file name")
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
@@ -193,21 +326,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .identify import evaluate_model, json_safe
     from .modelfile import load_model
 
+    if args.json:
+        _check_out_file(args.json, "--json")
     model = load_model(args.model)
     ds = read_dataset(args.data, rate=args.resample)
     report = evaluate_model(model, ds, clamp=args.clamp)
     report["model"] = model.name
-    print(f"{model.name} on {ds.name} (free run, {ds.n_samples} samples)")
-    print(f"  {'output':<20} {'fit %':>8} {'RMSE':>10} {'NRMSE':>8} {'max |e|':>10}")
+    print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
+          "|y - mean y|))")
+    for line in _fit_table([report], model.units):
+        print(line)
+    print(f"  {'output':<20} {'RMSE':>10} {'NRMSE':>8} {'max |e|':>10}  (free run)")
     for name, m in report["outputs"].items():
         unit = model.units.get(name, "")
-        print(f"  {name:<20} {m['fit_percent']:8.2f} {m['rmse']:10.4g} {m['nrmse']:8.4f} "
-              f"{m['max_abs_error']:10.4g}  {unit}")
-    if report["diverged"]:
-        print("  the free run diverged (non-finite outputs); try --clamp or another structure")
+        print(f"  {name:<20} {m['rmse']:10.4g} {m['nrmse']:8.4f} {m['max_abs_error']:10.4g}"
+              f"  {unit}")
     if report["extrapolating_fraction"] > 0:
-        print(f"  inputs outside the training range on "
-              f"{100 * report['extrapolating_fraction']:.2f} % of samples")
+        print(f"  regressors outside the training range on "
+              f"{100 * report['extrapolating_fraction']:.2f} % of samples; the guard acted on "
+              f"{report['guarded_samples']} samples")
+    for v in report["verdicts"]:
+        print(f"WARNING: {v}")
     if args.json:
         atomic_write_text(args.json, json.dumps(json_safe(report), indent=2, sort_keys=True) + "\n")
     return 0
@@ -288,7 +427,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
     p = add("train", _cmd_train, "identify a CANFIS model from data files")
-    p.add_argument("--data", action="append", required=True, metavar="FILE",
+    p.epilog = (
+        "Regressor terms, in order: every --inputs signal with each of --input-lags, then every "
+        "--outputs signal with each of --output-lags, then each --term in the order given "
+        "(a preset has its own order); --mfs lists one number per term in that order, and "
+        "--list-terms prints it. Default --mfs: 2 MFs on the lag-1 terms (outputs first), 1 "
+        "on the rest, at most 32 rules."
+    )
+    p.add_argument("--data", action="append", metavar="FILE",
                    help="training file (CSV or MDF4); repeat for several")
     p.add_argument("--preset", choices=sorted(PRESETS), help="model configuration")
     p.add_argument("--inputs", type=_csv_list, help="input signals, comma-separated")
@@ -296,16 +442,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input-lags", type=_lag_list, default=[1], help="input lags (default 1)")
     p.add_argument("--output-lags", type=_lag_list, default=[],
                    help="fed-back output lags (default none)")
-    p.add_argument("--mfs", type=_int_list,
-                   help="membership functions per input: one number, or one per regressor term")
+    p.add_argument("--term", action="append", metavar="EXPR",
+                   help="an extra (combined) regressor, e.g. 'y(k-1) - y(k-2)' or "
+                        "'u(k-1) - 2.6*y(k-1)'; repeat for several")
+    p.add_argument("--list-terms", action="store_true",
+                   help="print the regressor terms in order and exit")
+    p.add_argument("--mfs", type=_mfs_arg, metavar="N|N,N,...|auto",
+                   help="membership functions: one number for every partitioned term, one per "
+                        "term, or 'auto' (chosen on validation data within 32 rules)")
+    p.add_argument("--focus", choices=["simulation", "prediction"],
+                   help="minimise the free-run error (default with fed-back outputs) or the "
+                        "one-step error (the only focus of a static map)")
     p.add_argument("--validation", action="append", metavar="FILE",
                    help="validation file (keeps the best parameters); repeat for several")
-    p.add_argument("--max-iter", type=int, default=60, help="LM iterations (default 60)")
-    p.add_argument("--ridge", type=float, default=0.0, help="ridge penalty (default 0)")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="LM iterations of the one-step fit (default 60; 15 as the start of "
+                        "the simulation focus)")
+    p.add_argument("--sim-max-iter", type=int, default=20,
+                   help="LM iterations of the free-run fit (default 20)")
+    p.add_argument("--window", type=int, default=500,
+                   help="samples per free-run window of the simulation focus (default 500)")
+    p.add_argument("--ridge", type=_ridge_arg, default="gcv", metavar="gcv|X",
+                   help="shrinkage of every rule towards the ARX: 'gcv' (default) or a weight; "
+                        "0 is plain least squares")
     p.add_argument("--resample", type=_positive_float, metavar="HZ",
                    help="resample every file to this rate")
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
-    p.add_argument("--out", required=True, metavar="MODEL.json", help="model file to write")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 if the model diverges, is worse than the ARX, has a negative "
+                        "fit, or kept its untrained start")
+    p.add_argument("--out", metavar="MODEL.json", help="model file to write")
 
     p = add("predict", _cmd_predict, "free-run prediction of a model over a data file")
     p.add_argument("model", metavar="MODEL.json")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -14,10 +15,16 @@ import numpy as np
 from . import __version__
 from .canfis import CanfisParams, forward
 from .data import Dataset, require_signals
-from .errors import DataError
+from .errors import ConvergenceWarning, DataError
 from .metrics import fit_percent, max_abs_error, nrmse, rmse
 from .narx import NarxModel, NarxStructure
-from .regressors import build_matrices, free_run, free_run_guarded, stack_matrices
+from .regressors import (
+    RULE_BUDGET,
+    build_matrices,
+    free_run,
+    free_run_guarded,
+    stack_matrices,
+)
 from .simfocus import SimulationProblem
 from .training import FitResult, check_size, fit_canfis
 
@@ -28,6 +35,7 @@ __all__ = [
     "output_metrics",
     "json_safe",
     "format_fit",
+    "select_mfs",
 ]
 
 
@@ -50,9 +58,9 @@ class TrainingSettings:
     ----------
     n_mfs : tuple of int
         Membership functions per regressor term.
-    max_iter : int
-        Levenberg-Marquardt iterations at most of the prediction-focus fit (the start of the
-        simulation focus).
+    max_iter : int, optional
+        Levenberg-Marquardt iterations at most of the prediction-focus fit; default 60, or 15
+        when it is only the start of the simulation focus.
     ridge : float or "gcv"
         Shrinkage of every rule towards the ARX (:func:`ebs_surrogate.training.fit_canfis`);
         ``"gcv"`` chooses it by generalised cross-validation.
@@ -66,11 +74,17 @@ class TrainingSettings:
     """
 
     n_mfs: tuple[int, ...]
-    max_iter: int = 60
+    max_iter: int | None = None
     ridge: float | str = "gcv"
     focus: str | None = None
-    sim_max_iter: int = 30
-    window: int = 1000
+    sim_max_iter: int = 20
+    window: int = 500
+
+    def resolved_max_iter(self, structure: NarxStructure) -> int:
+        """LM iterations of the one-step fit for ``structure``."""
+        if self.max_iter is not None:
+            return self.max_iter
+        return 15 if self.resolved_focus(structure) == "simulation" else 60
 
     def resolved_focus(self, structure: NarxStructure) -> str:
         """The focus used for ``structure`` (a static map has only the prediction focus)."""
@@ -237,6 +251,66 @@ def _free_run_score(
     return score
 
 
+def select_mfs(
+    datasets: Sequence[Dataset],
+    structure: NarxStructure,
+    *,
+    validation: Sequence[Dataset] = (),
+    budget: int = RULE_BUDGET,
+    max_mfs: int = 4,
+    max_iter: int = 8,
+    callback: Callable[[tuple[int, ...], float], None] | None = None,
+) -> tuple[int, ...]:
+    """Choose the MFs per term greedily on free-run error, within a rule budget (``--mfs auto``).
+
+    Start from one MF on every term (the ARX).  Each round tries one more MF on each term in
+    turn (up to ``max_mfs``, keeping at most ``budget`` rules), fits every candidate for the
+    one-step error (``max_iter`` LM iterations, GCV shrinkage: a cheap proxy of the final fit)
+    and scores its guarded free run on ``validation`` (else the training records) as the mean
+    of ``1 - fit/100`` over records and outputs.  The best candidate is kept while it lowers
+    the score by more than 0.1 point of fit; otherwise the search stops.
+
+    Returns
+    -------
+    tuple of int
+        MFs per term, in term order.
+    """
+    d = len(structure.terms)
+    check_size((1,) * d, d, len(structure.outputs), sum(ds.n_samples for ds in datasets))
+    X, Y = stack_matrices(datasets, structure)
+    shell = NarxModel(
+        name="candidate", structure=structure, params=_placeholder_params(structure, (1,) * d),
+        sample_time=float(datasets[0].sample_time), lower=X.min(axis=0), upper=X.max(axis=0),
+        initial_outputs=Y[0], output_lower=Y.min(axis=0), output_upper=Y.max(axis=0),
+    )
+    score = _free_run_score(shell, list(validation) or list(datasets))
+
+    def fit_score(n_mfs: tuple[int, ...]) -> float:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            res = fit_canfis(X, Y, n_mfs, max_iter=max_iter, focus="prediction")
+        return score(res.params)
+
+    best = (1,) * d
+    best_score = fit_score(best)
+    if callback is not None:
+        callback(best, best_score)
+    while True:
+        round_best: tuple[tuple[int, ...], float] | None = None
+        for i in range(d):
+            cand = tuple(n + 1 if k == i else n for k, n in enumerate(best))
+            if cand[i] > max_mfs or math.prod(cand) > budget:
+                continue
+            sc = fit_score(cand)
+            if callback is not None:
+                callback(cand, sc)
+            if round_best is None or sc < round_best[1]:
+                round_best = (cand, sc)
+        if round_best is None or not round_best[1] < best_score - 1e-3:
+            return best
+        best, best_score = round_best
+
+
 def simulation_problem(
     structure: NarxStructure,
     datasets: Sequence[Dataset],
@@ -342,7 +416,7 @@ def train_model(
         X,
         Y,
         settings.n_mfs,
-        max_iter=settings.max_iter,
+        max_iter=settings.resolved_max_iter(structure),
         ridge=settings.ridge,
         X_val=X_val,
         Y_val=Y_val,

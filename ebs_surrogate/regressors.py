@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,7 +22,14 @@ __all__ = [
     "stack_matrices",
     "free_run",
     "free_run_guarded",
+    "RULE_BUDGET",
+    "default_mfs",
+    "parse_term",
+    "add_terms",
 ]
+
+#: Rules the default partition and ``--mfs auto`` may use at most.
+RULE_BUDGET = 32
 
 
 @dataclass(frozen=True)
@@ -207,3 +215,81 @@ def free_run(
     """
     Y, flags, _ = free_run_guarded(model, dataset, clamp=clamp, y0=y0)
     return Y, flags
+
+
+def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[int, ...]:
+    """The default partition: 2 MFs on lag-1 terms, 1 on the rest, at most ``budget`` rules.
+
+    Lag-1 terms of fed-back outputs come first (the state, where most plant nonlinearities
+    live), then lag-1 terms of inputs, each in term order; a term gets 2 MFs while the rule
+    count stays within ``budget``.  Every other term gets 1 MF (it enters the local linear
+    models only).  The partition thus grows with the number of signals, never with the lags.
+    """
+    terms = structure.terms
+    order = [i for i, t in enumerate(terms) if t.lag == 1 and t.signal in structure.outputs]
+    order += [i for i, t in enumerate(terms) if t.lag == 1 and t.signal in structure.inputs]
+    n = [1] * len(terms)
+    rules = 1
+    for i in order:
+        if rules * 2 <= budget:
+            n[i] = 2
+            rules *= 2
+    return tuple(n)
+
+
+_PART = re.compile(
+    r"\s*([+-])?\s*(?:(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?)\s*\*\s*)?"
+    r"([A-Za-z_][\w.]*)\s*\(\s*k\s*-\s*(\d+)\s*\)\s*"
+)
+
+
+def parse_term(text: str) -> Term:
+    """Parse a regressor expression such as ``y(k-1) - y(k-2)`` or ``u(k-1) - 2.6*y(k-1)``.
+
+    The first part must have gain 1 (it names the term's signal); further parts are added
+    with their signed gains.
+
+    Raises
+    ------
+    ValueError
+        With a message naming the expression and what is wrong with it.
+    """
+    pos = 0
+    parts: list[tuple[str, int, float]] = []
+    src = text.strip()
+    if not src:
+        raise ValueError("empty term expression")
+    while pos < len(src):
+        mt = _PART.match(src, pos)
+        if mt is None or mt.end() == pos:
+            raise ValueError(
+                f"term {text!r}: cannot read from {src[pos:]!r}; write parts like "
+                "`signal(k-1)`, `- 0.5*signal(k-2)`"
+            )
+        sign, gain_s, sig, lag_s = mt.groups()
+        if parts and sign is None:
+            raise ValueError(f"term {text!r}: parts must be joined by + or -")
+        gain = float(gain_s) if gain_s else 1.0
+        if sign == "-":
+            gain = -gain
+        parts.append((sig, int(lag_s), gain))
+        pos = mt.end()
+    sig0, lag0, gain0 = parts[0]
+    if gain0 != 1.0:
+        raise ValueError(f"term {text!r}: the first part must have gain +1 (it names the term)")
+    return Term(sig0, lag0, tuple(parts[1:]))
+
+
+def add_terms(structure: NarxStructure, terms: Sequence[Term]) -> NarxStructure:
+    """``structure`` with ``terms`` appended (checked like any structure).
+
+    Raises
+    ------
+    DataError
+        If a term names an unknown signal, has a lag below 1, or repeats a term.
+    """
+    try:
+        return NarxStructure(structure.inputs, structure.outputs,
+                             structure.terms + tuple(terms))
+    except ValueError as exc:
+        raise DataError(str(exc)) from None

@@ -337,8 +337,8 @@ def fit_simulation(
     shrink_target: FloatArray,
     lam: float,
     lw_min: float,
-    max_iter: int = 30,
-    tol: float = 1e-6,
+    max_iter: int = 20,
+    tol: float = 1e-4,
     validation: Sequence[tuple[FloatArray, FloatArray]] = (),
     callback: Callable[[int, float, float | None], object] | None = None,
 ) -> SimFitResult:
@@ -351,7 +351,9 @@ def fit_simulation(
     v0 : ndarray
         Premise vector on scaled regressors (the prediction-focus solution).
     theta0 : ndarray of shape (K, m)
-        Consequents for the scaled regressors and original outputs.
+        Consequents for the scaled regressors and original outputs.  The fit starts from
+        ``(v0, theta0)`` or from ``(v0, shrink_target)`` (the ARX), whichever has the lower
+        free-run cost.
     shrink_target : ndarray of shape (K, m)
         Consequent shrink target (the ARX repeated for every rule).
     lam : float
@@ -401,6 +403,12 @@ def fit_simulation(
         c, _, _, _ = _run(prob, mdl, unpack(ph), vwin, sigma, False)
         return c if math.isfinite(c) else math.inf
 
+    # Start from the better (in free run) of the one-step solution and the ARX embedded in the
+    # rule grid (every rule = the ARX: the same outputs as the ARX itself), so the fit never
+    # ends worse on the training windows than the linear model it is compared with.
+    phi_arx = np.concatenate([v0, target])
+    if total(phi_arx, False)[0] < total(phi, False)[0]:
+        phi = phi_arx
     cost, jtj, jte = total(phi, True)
     hist = [cost]
     vv = val_cost(phi)

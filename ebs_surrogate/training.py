@@ -52,10 +52,14 @@ ARX, a well-seen rule is left as the data say.
 
 ``lam`` (``ridge="gcv"``, the default) minimises generalised cross-validation,
 ``GCV(lam) = N ||r(lam)||^2 / (N - tr H(lam))^2`` (outputs scaled by their standard deviation
-and pooled), computed from the SVD of the design matrix at the initial grid partition, over a
-log grid from ``1`` (one sample's worth of evidence in the [0, 1]-scaled regressors: the floor, so
-the default is never zero) to ``max singular value^2``.  ``ridge=0`` is the paper's plain least
-squares; a number fixes ``lam``.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]`` enter
+and pooled), computed from the SVD of the design matrix at the premises the (unregularised)
+Levenberg-Marquardt fit reached, over a log grid from ``1e-10`` to ``1`` times the largest
+squared singular value ``s_max^2`` (so the default is never zero: any direction of the
+consequent space seen ten orders of magnitude less than the best-seen one is pulled to the ARX,
+whatever the data say); the consequents are then solved again with it.  On noise-free
+interpolation data GCV picks the floor and the result is the paper's; on noisy data it picks
+what generalises.  ``ridge=0`` is the paper's plain least squares; a number fixes ``lam`` for the
+whole fit.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]`` enter
 the blocked QR of ``[M | Y]`` like data rows.
 
 Focus
@@ -404,9 +408,13 @@ def _solve_point(v: FloatArray, prob: _Problem) -> tuple[_Point, _Factor]:
     blocks = []
     for sl in prob.chunks():
         xt = prob.Xt[:, sl]
-        buf = np.empty((k + m, xt.shape[1]))  # C order: buf.T is the (rows, K + m) F matrix
-        _design_t(_firing_t(prem, xt), xt, buf[:k])
-        buf[k:] = prob.Yt[:, sl]
+        rows = xt.shape[1]
+        # C order: buf.T is the (rows, K + m) F matrix; a block with fewer rows than columns
+        # is padded with zero rows (they change neither R nor the cost) so LAPACK's compact
+        # reflectors have the full K + m columns.
+        buf = np.zeros((k + m, max(rows, k + m)))
+        _design_t(_firing_t(prem, xt), xt, buf[:k, :rows])
+        buf[k:, :rows] = prob.Yt[:, sl]
         blocks.append(_qrt(buf.T))
     if prob.ridge > 0:
         ridge_rows = np.zeros((k, k + m), order="F")
@@ -452,7 +460,11 @@ def _lm_factor(pt: _Point, fac: _Factor, prob: _Problem) -> tuple[FloatArray, Fl
     for sl, vt in zip(prob.chunks(), fac.blocks, strict=False):
         xt = prob.Xt[:, sl]
         jac = _output_jacobian_t(params, xt, _firing_t(params, xt))
-        qa = _apply_qt(vt, jac.reshape(m * p, xt.shape[1]).T)  # (rows, m P), F order
+        rows = xt.shape[1]
+        jt = jac.reshape(m * p, rows).T
+        if rows < km:  # the zero rows _solve_point padded the block with
+            jt = np.vstack([jt, np.zeros((km - rows, m * p))])
+        qa = _apply_qt(vt, np.asfortranarray(jt))  # (rows, m P), F order
         head = np.zeros((km, m * p))
         h = min(km, qa.shape[0])
         head[:h] = qa[:h]
@@ -520,14 +532,17 @@ def fit_arx(X: Any, Y: Any) -> CanfisParams:
     return _to_original(ones, v, coef, lo, span)
 
 
+_GCV_DECADES = 14  # GCV searches lam in [1e-10, 1] times the largest squared singular value
+
+
 def _gcv_grid(
     s2: FloatArray, b2: FloatArray, r0: float, n: int, m: int
 ) -> tuple[float, FloatArray, FloatArray]:
     """GCV over the log grid: ``s2`` squared singular values, ``b2`` squared projections of the
     target on the left singular vectors (summed over outputs), ``r0`` the residual outside
     range(M), ``n`` samples, ``m`` outputs.  Returns the minimiser, the grid and the scores."""
-    hi = max(float(s2.max()), 1.0) if s2.size else 1.0
-    grid = np.logspace(0.0, math.log10(hi), 41) if hi > 1.0 else np.array([1.0])
+    hi = float(s2.max()) if s2.size and s2.max() > 0 else 1.0
+    grid = hi * np.logspace(-_GCV_DECADES, 0.0, 4 * _GCV_DECADES + 1)
     scores = np.empty(grid.size)
     for i, lam in enumerate(grid):
         f = lam / (s2 + lam)
@@ -583,7 +598,7 @@ def fit_canfis(
     select: Callable[[CanfisParams], float] | None = None,
     focus: str | None = None,
     simulation: SimulationProblem | None = None,
-    sim_max_iter: int = 30,
+    sim_max_iter: int = 20,
     sim_validation: Sequence[tuple[FloatArray, FloatArray]] = (),
     sim_callback: Callback | None = None,
 ) -> FitResult:
@@ -712,11 +727,11 @@ def _fit_canfis(
     arx = _arx_scaled(Xs, Ya)  # (d + 1, m)
     target = np.tile(arx, (math.prod(nm), 1))  # every rule's consequents = the ARX
     Xt = np.ascontiguousarray(Xs.T)
+    Z = None
     if ridge == "gcv":
         sig = Ya.std(axis=0)
         Z = (Ya - Xs @ arx[:d] - arx[d]) / np.where(sig > 0, sig, 1.0)
-        lam = gcv_ridge(v0, nm, Xt, Z)
-        del Z
+        lam = 0.0  # the premises are fitted unregularised; GCV picks lam at the result
     else:
         lam = float(ridge)
     prob = _Problem(nm, Xt, np.ascontiguousarray(Ya.T), lam, target if lam > 0 else None)
@@ -808,6 +823,12 @@ def _fit_canfis(
             )
     if not selecting:
         best_pt, best_iter = pt, it
+    if Z is not None:
+        # GCV at the fitted premises, then the consequents again with that shrinkage.
+        lam = gcv_ridge(best_pt.v, nm, Xt, Z)
+        del Z
+        prob = dataclasses.replace(prob, ridge=lam, target=target)
+        best_pt = _solve_point(best_pt.v, prob)[0]
     arx_params = _to_original((1,) * d, premise_vector(initial_premises(
         (1,) * d, np.zeros(d), np.ones(d))), arx, lo, span)
     if focus == "prediction" or simulation is None:
@@ -820,7 +841,7 @@ def _fit_canfis(
     sim = dataclasses.replace(simulation, x_lo=lo, x_span=span)
     res = fit_simulation(
         sim, nm, best_pt.v, best_pt.theta, shrink_target=target, lam=lam, lw_min=lw_min,
-        max_iter=sim_max_iter, tol=tol, validation=sim_validation, callback=sim_callback,
+        max_iter=sim_max_iter, validation=sim_validation, callback=sim_callback,
     )
     return FitResult(
         params=_to_original(nm, res.v, res.theta, lo, span), success=True, status=status,

@@ -50,8 +50,10 @@ def truth_data():
 
 
 def test_recovers_known_model(truth_data):
+    # Noise-free data of a CANFIS model: the unregularised problem (ridge=0) has it as its exact
+    # minimiser; the default shrinkage would (by design) bias it towards the ARX.
     X, Y, true = truth_data
-    res = fit_canfis(X, Y, (2, 3))
+    res = fit_canfis(X, Y, (2, 3), ridge=0.0)
     assert res.success, res.message
     np.testing.assert_allclose(canfis.forward(res.params, X), Y, rtol=0, atol=1e-8)
     Xt = np.random.default_rng(5).uniform(0.0, 1.0, (200, 2))
@@ -155,7 +157,7 @@ def test_histories_callback_and_validation_choice():
     calls = []
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)  # validation data: no warning
-        res = fit_canfis(X, Y, 3, max_iter=8, tol=0.0, gtol=0.0, X_val=Xv, Y_val=Yv,
+        res = fit_canfis(X, Y, 3, max_iter=8, tol=0.0, gtol=0.0, X_val=Xv, Y_val=Yv, ridge=0.0,
                          callback=lambda i, c, v: calls.append((i, c, v)))
     assert res.status == 0 and not res.success
     assert len(res.cost_history) == len(res.val_history) == res.n_iter + 1 == len(calls)
@@ -249,10 +251,20 @@ def test_rejects_x_val_without_y_val(xy):
         fit_canfis(X, Y, 2, X_val=X)
 
 
-def test_rejects_too_few_samples(xy):
+def test_rejects_too_few_samples_without_regularisation(xy):
     X, Y = xy
     with pytest.raises(DataError, match=r"`X` has 20 samples but the model .* 66 parameters"):
-        fit_canfis(X[:20], Y[:20], 3)
+        fit_canfis(X[:20], Y[:20], 3, ridge=0.0)
+
+
+def test_fewer_samples_than_parameters_with_shrinkage(xy):
+    """With the default shrinkage the problem is well posed: a finite model, no error."""
+    X, Y = xy
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = fit_canfis(X[:20], Y[:20], 3, max_iter=5)
+    assert res.ridge > 0
+    assert np.all(np.isfinite(canfis.forward(res.params, X)))
 
 
 def test_rejects_constant_column(xy):
@@ -278,7 +290,7 @@ def test_rejects_bad_options(xy):
     X, Y = xy
     with pytest.raises(DataError, match="`max_iter` must be an integer >= 0"):
         fit_canfis(X, Y, 2, max_iter=-1)
-    with pytest.raises(DataError, match="`ridge` must be a finite number >= 0"):
+    with pytest.raises(DataError, match="`ridge` must be 'gcv' or a finite number >= 0"):
         fit_canfis(X, Y, 2, ridge=-1.0)
     with pytest.raises(DataError, match=r"`min_width_fraction` must be in \(0, 1\)"):
         fit_canfis(X, Y, 2, min_width_fraction=0.0)
