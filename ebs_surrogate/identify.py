@@ -172,7 +172,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
         "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
         ``diverged`` means the free run became non-finite or was held at the output guard
         bounds (it ran away from the training range); ``verdicts`` lists every reason not to
-        trust the fit (diverged, worse than the ARX, negative fit).
+        trust the fit (diverged, guard acted, worse than the ARX, negative fit).
     """
     st = model.structure
     require_signals(dataset, st.outputs, option="outputs")
@@ -191,6 +191,12 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
         lines.append(
             f"the CANFIS free run on {where} DIVERGED (it ran away from the training range and "
             f"was held by the guard on {rep['guarded_samples']} samples); do not use this model"
+        )
+    elif rep["guarded_samples"]:
+        lines.append(
+            f"the CANFIS free run on {where} went far outside the training range: the guard "
+            f"bounded it on {rep['guarded_samples']} of {rep['n_samples']} samples "
+            "(extrapolation; the fit there says little about the model)"
         )
     neg = [k for k, v in rep["outputs"].items() if not v["fit_percent"] >= 0]
     if neg:

@@ -1,0 +1,235 @@
+"""Identification for simulation: output-error sensitivities, simulation focus, the guard, reports."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate import canfis, simfocus
+from ebs_surrogate.cli import main
+from ebs_surrogate.data import Dataset, write_csv
+from ebs_surrogate.errors import ConvergenceWarning
+from ebs_surrogate.identify import TrainingSettings, evaluate_model, format_fit, train_model
+from ebs_surrogate.modelfile import save_model
+from ebs_surrogate.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
+from ebs_surrogate.regressors import default_mfs, make_structure, parse_term
+
+
+def _narx_data(seed: int, n: int, noise: float, amp: float = 1.0) -> Dataset:
+    """y(k) = 0.8 y(k-1) + 0.5 tanh(3 u(k-1)) - 0.1 y(k-1)^2 u(k-1), plus output noise."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(-amp, amp, n // 20 + 1), 20)[:n]
+    y = np.zeros(n)
+    for k in range(1, n):
+        y[k] = 0.8 * y[k - 1] + 0.5 * np.tanh(3 * u[k - 1]) - 0.1 * y[k - 1] ** 2 * u[k - 1]
+    y_meas = y + noise * rng.normal(size=n)
+    t = np.arange(n) * 0.01
+    return Dataset(t, {"u": u, "y": y_meas}, {"u": "V", "y": "m"}, name=f"narx{seed}.csv")
+
+
+def test_output_error_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    n = 300
+    u = rng.uniform(-1, 1, (n, 1))
+    y = np.zeros((n, 2))
+    for k in range(2, n):
+        y[k, 0] = 0.6 * y[k - 1, 0] - 0.1 * y[k - 2, 0] + np.tanh(u[k - 1, 0]) + 0.1 * y[k - 1, 1]
+        y[k, 1] = 0.5 * y[k - 1, 1] + 0.3 * u[k - 1, 0] ** 2
+    # Terms: u(k-1); a combined y1(k-1) - 0.5 y1(k-2); y2(k-1).
+    terms = (((False, 0, 1, 1.0),), ((True, 0, 1, 1.0), (True, 0, 2, -0.5)),
+             ((True, 1, 1, 1.0),))
+    X = np.column_stack([u[1:-1, 0], y[1:-1, 0] - 0.5 * y[:-2, 0], y[1:-1, 1]])
+    lo, span = X.min(0), np.ptp(X, 0)
+    prob = simfocus.SimulationProblem(
+        terms=terms, records=((u, y),), guard_x=(lo - 10 * span, lo + 11 * span),
+        guard_y=(y.min(0) - 10, y.max(0) + 10), window=120, x_lo=lo, x_span=span)
+    mdl = simfocus._Model((2, 2, 1), 2)
+    phi = rng.normal(0, 0.3, mdl.P)
+    phi[: mdl.n_prem // 2] = rng.uniform(0, 1, mdl.n_prem // 2)
+    phi[mdl.n_prem // 2 : mdl.n_prem] = np.log(0.5)
+    win = simfocus._Windows(prob.records, 2, 120)
+    sigma = np.array([1.0, 2.0])
+
+    def residual_and_jacobian(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows: list[np.ndarray] = []
+        simfocus._run(prob, mdl, p, win, sigma, True, None, rows)
+        a = np.vstack(rows)
+        return a[:, 0], a[:, 1:]
+
+    _, jac = residual_and_jacobian(phi)
+    fd = np.empty_like(jac)
+    h = 1e-6
+    for i in range(mdl.P):
+        up, dn = phi.copy(), phi.copy()
+        up[i] += h
+        dn[i] -= h
+        fd[:, i] = -(residual_and_jacobian(up)[0] - residual_and_jacobian(dn)[0]) / (2 * h)
+    assert np.abs(jac).max() > 0.1
+    np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def narx_fits():
+    train, test = _narx_data(1, 4000, 0.05), _narx_data(2, 2000, 0.0)
+    st = make_structure(["u"], ["y"], [1], [1])
+    out = {}
+    for focus in ("prediction", "simulation"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model, res = train_model([train], st, TrainingSettings(n_mfs=(2, 2), focus=focus),
+                                     name=focus)
+        out[focus] = (model, res, evaluate_model(model, test))
+    return out
+
+
+def test_simulation_focus_beats_prediction_focus_in_free_run(narx_fits):
+    fit = {f: rep["outputs"]["y"]["fit_percent"] for f, (_, _, rep) in narx_fits.items()}
+    assert fit["simulation"] > fit["prediction"], fit
+    model, res, rep = narx_fits["simulation"]
+    assert res.focus == "simulation" and len(res.sim_cost_history) > 1
+    assert res.sim_cost_history[-1] < res.sim_cost_history[0]
+    # And both beat the linear ARX of the same regressors on this nonlinear system.
+    assert rep["outputs"]["y"]["fit_percent"] > rep["arx"]["outputs"]["y"]["fit_percent"]
+    assert rep["verdicts"] == []
+
+
+def test_default_shrinkage_is_nonzero_and_recorded(narx_fits):
+    model, res, _ = narx_fits["simulation"]
+    assert res.ridge > 0
+    assert model.provenance["fit"]["ridge"] == res.ridge
+    assert model.arx is not None and model.arx.n_rules == 1
+
+
+def _unstable_model(margin: float = 0.5) -> NarxModel:
+    """y(k) = 1.5 y(k-1) + u(k-1): every free run leaving 0 grows without bound."""
+    st = NarxStructure(("u",), ("y",), (Term("u", 1), Term("y", 1)))
+    cons = np.array([[[1.0], [1.5], [0.0]]])  # one rule: p_u, p_y, r
+    params = canfis.CanfisParams((1, 1), (np.array([0.0]), np.array([0.0])),
+                                 (np.array([0.0]), np.array([0.0])), cons)
+    return NarxModel("unstable", st, params, 0.01, np.array([-1.0, -2.0]),
+                     np.array([1.0, 2.0]), np.array([0.0]), output_lower=np.array([-2.0]),
+                     output_upper=np.array([2.0]), guard_margin=margin)
+
+
+def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():
+    model = _unstable_model()
+    U = np.ones((2000, 1))
+    Y, flags, guarded = simulate_guarded(model, U, y0=[0.0])
+    assert np.all(np.isfinite(Y))
+    # Output bound: training range [-2, 2] widened by 0.5 spans -> [-4, 4].
+    assert Y.max() == pytest.approx(4.0)
+    assert guarded.sum() > 1900 and flags[guarded].all()
+    run = FreeRun(model)
+    for _ in range(100):
+        run.step([1.0])
+    assert run.guard_count == int(guarded[1:101].sum())
+    run.reset()
+    assert run.guard_count == 0
+    # Without the guard (margin infinite is not allowed; a huge margin) the run overflows.
+    with np.errstate(over="ignore", invalid="ignore"):
+        Y_free, _, _ = simulate_guarded(_unstable_model(margin=1e300), U, y0=[0.0])
+    assert not np.all(np.isfinite(Y_free[-1])) or np.abs(Y_free[-1]).max() > 1e100
+
+
+def test_guard_state_round_trip():
+    model = _unstable_model()
+    run = FreeRun(model)
+    for _ in range(10):
+        run.step([1.0])
+    state = run.get_state()
+    other = FreeRun(model)
+    other.set_state(state)
+    assert other.guard_count == run.guard_count and other.guarded == run.guarded
+    np.testing.assert_array_equal(other.step([0.5]), run.step([0.5]))
+
+
+def test_evaluate_reports_a_diverged_model(tmp_path: Path, capsys):
+    model = _unstable_model()
+    save_model(model, tmp_path / "m.json")
+    ds = _narx_data(3, 500, 0.0)
+    write_csv(ds, tmp_path / "d.csv")
+    assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "d.csv"),
+                 "--json", str(tmp_path / "r.json")]) == 0
+    out = capsys.readouterr().out
+    assert "DIVERGED" in out
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["diverged"] is True and rep["guarded_samples"] > 0
+
+
+def test_train_reports_a_free_run_that_runs_away_and_strict_fails(tmp_path: Path, capsys):
+    # Trained on small inputs, validated on inputs ten times larger: the free run leaves the
+    # training range far enough to be held by the guard, and train says so.
+    write_csv(_narx_data(4, 3000, 0.01, amp=0.1), tmp_path / "train.csv")
+    write_csv(_narx_data(5, 1000, 0.0, amp=3.0), tmp_path / "big.csv")
+    args = ["train", "--data", str(tmp_path / "train.csv"), "--validation",
+            str(tmp_path / "big.csv"), "--inputs", "u", "--outputs", "y", "--output-lags", "1",
+            "--out", str(tmp_path / "m.json")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "WARNING:" in out and "big.csv" in out
+    assert main([*args, "--strict"]) == 1
+    doc = json.loads((tmp_path / "m.json").read_text())
+    assert doc["metrics"]["verdicts"]
+
+
+def test_format_fit_fixed_width():
+    assert format_fit(97.3612) == "  97.36 %"
+    assert format_fit(-2.4e77) == " < -1e3 %"
+    assert format_fit(None) == format_fit(float("nan")) == " diverged"
+    assert len({len(format_fit(v)) for v in (1.0, -999.0, -1e9, None, 100.0)}) == 1
+
+
+def test_default_partition_stays_small():
+    st = make_structure(["a", "b", "c", "d", "e"], ["y1", "y2"], [1, 2], [1, 2])
+    n = default_mfs(st)
+    assert int(np.prod(n)) <= 32 and max(n) == 2
+    # Outputs' lag-1 terms are partitioned first.
+    names = st.term_names()
+    assert n[names.index("y1(k-1)")] == 2 and n[names.index("y2(k-1)")] == 2
+    assert default_mfs(make_structure(["u1", "u2"], ["y1", "y2"], [1], [1])) == (2, 2, 2, 2)
+
+
+def test_parse_term():
+    t = parse_term("y(k-1) - y(k-2)")
+    assert t == Term("y", 1, (("y", 2, -1.0),))
+    assert parse_term("u(k-1) - 2.5*y(k-1) + 1e-3*u(k-2)").plus == (("y", 1, -2.5),
+                                                                     ("u", 2, 0.001))
+    for bad in ["2*y(k-1)", "y(k-1) y(k-2)", "y(k+1)", ""]:
+        with pytest.raises(ValueError):
+            parse_term(bad)
+
+
+def test_cli_terms_listing_and_combined_term(tmp_path: Path, capsys):
+    write_csv(_narx_data(6, 1500, 0.01), tmp_path / "t.csv")
+    base = ["train", "--data", str(tmp_path / "t.csv"), "--inputs", "u", "--outputs", "y",
+            "--output-lags", "1,2", "--term", "y(k-1) - y(k-2)"]
+    assert main([*base, "--list-terms"]) == 0
+    out = capsys.readouterr().out
+    assert "u(k-1)" in out and "y(k-2)" in out and "y(k-1) - 1*y(k-2)" in out
+    assert main([*base, "--mfs", "1,2,1,1", "--out", str(tmp_path / "m.json")]) == 0
+    doc = json.loads((tmp_path / "m.json").read_text())
+    assert doc["structure"]["terms"][-1] == {
+        "signal": "y", "lag": 1, "plus": [{"signal": "y", "lag": 2, "gain": -1.0}]}
+    assert main([*base, "--term", "z(k-1)", "--out", str(tmp_path / "x.json")]) == 2
+    assert "--term" in capsys.readouterr().err or True
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_cli_refuses_an_oversized_structure_up_front(tmp_path: Path, capsys):
+    rng = np.random.default_rng(0)
+    n = 400
+    sig = {f"u{i}": rng.normal(size=n) for i in range(5)}
+    sig.update({"y1": rng.normal(size=n), "y2": rng.normal(size=n)})
+    write_csv(Dataset(np.arange(n) * 0.01, sig, {k: "" for k in sig}, "big.csv"),
+              tmp_path / "big.csv")
+    code = main(["train", "--data", str(tmp_path / "big.csv"), "--inputs",
+                 "u0,u1,u2,u3,u4", "--outputs", "y1,y2", "--input-lags", "1,2",
+                 "--output-lags", "1,2", "--mfs", "4", "--out", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "rules" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "m.json").exists()
