@@ -1,4 +1,4 @@
-"""Identification for simulation: output-error sensitivities, simulation focus, the guard, reports."""
+"""Identification for simulation: output-error sensitivities, focus, the guard, reports."""
 
 from __future__ import annotations
 
