@@ -304,19 +304,23 @@ def _check_out_file(path: str, option: str) -> None:
 def _cmd_predict(args: argparse.Namespace) -> int:
     from .data import Dataset, read_dataset, write_csv
     from .modelfile import load_model
-    from .regressors import free_run
+    from .regressors import free_run_guarded
 
+    _check_out_file(args.out, "--out")
     model = load_model(args.model)
     ds = read_dataset(args.data, rate=args.resample)
-    Y, flags = free_run(model, ds, clamp=args.clamp)
+    Y, flags, guarded = free_run_guarded(model, ds, clamp=args.clamp)
     outs = model.structure.outputs
     pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
                    {s: model.units.get(s, "") for s in outs}, name=Path(args.out).stem)
     write_csv(pred, args.out)
     msg = f"wrote {args.out} ({ds.n_samples} samples)"
     if flags.any():
-        msg += f"; inputs outside the training range on {int(flags.sum())} samples"
+        msg += f"; regressors outside the training range on {int(flags.sum())} samples"
     print(msg)
+    if guarded.any():
+        print(f"WARNING: the free run went far outside the training range: the guard bounded "
+              f"it on {int(guarded.sum())} samples")
     return 0
 
 

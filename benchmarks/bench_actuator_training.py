@@ -1,0 +1,61 @@
+"""Benchmark: ``--preset actuator`` training, simulation focus against prediction focus.
+
+Run with ``python benchmarks/bench_actuator_training.py [--seeds 0,1,2] [--validation]``.
+
+Both fits run in the same process on the same data (``ebs_surrogate.plant.generate_default``
+for each seed): the default simulation focus (one-step start, then output-error LM) and the
+prediction focus (one-step LM, iterate picked by free-run error on the training record -- the
+method before simulation focus existed).  Printed per seed and focus: training time, the ratio
+of the two, and the free-run fit on val1-3 of both outputs beside the ARX of the same
+regressors.  The issue's targets: >= 98.5 % on val1-3 for both outputs; training <= 20 s.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+
+from ebs_surrogate.errors import ConvergenceWarning
+from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.plant import generate_default
+from ebs_surrogate.regressors import PRESETS
+
+
+def main(argv: list[str]) -> None:
+    seeds = [0]
+    for a in argv:
+        if a.startswith("--seeds"):
+            seeds = [int(s) for s in a.split("=", 1)[1].split(",")]
+    use_val = "--validation" in argv
+    preset = PRESETS["actuator"]
+    print(f"--preset actuator, {'with' if use_val else 'without'} --validation val1")
+    print(f"  {'seed':>4} {'focus':<11}{'time [s]':>9}{'ratio':>7}   free-run fit % "
+          "(pressure/volume; ARX in brackets) on val1, val2, val3")
+    for seed in seeds:
+        sets = generate_default(seed=seed)
+        train = sets["train"]
+        structure = preset.structure([train])
+        times: dict[str, float] = {}
+        for focus in ("prediction", "simulation"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                t0 = time.perf_counter()
+                model, _ = train_model(
+                    [train], structure, TrainingSettings(n_mfs=preset.n_mfs, focus=focus),
+                    name="actuator", validation=[sets["val1"]] if use_val else [],
+                )
+                times[focus] = time.perf_counter() - t0
+            cells = []
+            for key in ("val1", "val2", "val3"):
+                rep = evaluate_model(model, sets[key])
+                fits = [rep["outputs"][o]["fit_percent"] for o in structure.outputs]
+                arx = [rep["arx"]["outputs"][o]["fit_percent"] for o in structure.outputs]
+                cells.append(f"{fits[0]:.2f}/{fits[1]:.2f} ({arx[0]:.0f}/{arx[1]:.0f})")
+            ratio = times[focus] / times["prediction"]
+            print(f"  {seed:>4} {focus:<11}{times[focus]:>9.1f}{ratio:>7.2f}   "
+                  + ", ".join(cells))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
