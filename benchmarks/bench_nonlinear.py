@@ -1,0 +1,144 @@
+"""Benchmark: CANFIS (prediction and simulation focus) against the same-regressor ARX in free run.
+
+Run with ``python benchmarks/bench_nonlinear.py`` (options: ``--quick`` for 1/4-length records,
+``--seed N``, ``--systems a,b``, ``--partition out1|in1``, ``--validation`` to pass the
+validation record to training).  The systems are the simulated benchmarks of
+``benchmarks/systems.py`` (cascaded tanks with overflow, Silverbox-like Duffing oscillator,
+Wiener-Hammerstein, friction drive, two coupled tanks).
+
+Every system gets the same structure -- lags 1 and 2 on every input and output -- and a
+small partition from :func:`partition` (one function, so the package default can replace it).
+Printed per system and focus: the free-run fit on the test record of CANFIS and of the ARX
+(the baseline measured in the same run, from the same model file), the difference, the
+one-step fits, training time, whether the free run diverged, the samples where the guard
+acted, and the verdicts of :func:`ebs_surrogate.identify.evaluate_model`.  The targets of
+issue 9: no diverged free run; CANFIS >= ARX - 2 points everywhere, above it on the clearly
+nonlinear systems.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from systems import SYSTEMS, make_records  # noqa: E402
+
+from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model  # noqa: E402
+from ebs_surrogate.narx import NarxStructure  # noqa: E402
+from ebs_surrogate.regressors import make_structure  # noqa: E402
+
+LAGS = (1, 2)
+
+
+def structure_of(name: str) -> NarxStructure:
+    """Lags 1 and 2 on every input and output of system ``name``."""
+    s = SYSTEMS[name]
+    return make_structure(s.inputs, s.outputs, LAGS, LAGS)
+
+
+def partition(structure: NarxStructure, kind: str = "out1") -> tuple[int, ...]:
+    """MFs per regressor term.
+
+    ``"out1"``: 2 MFs on every output's lag-1 term, 1 elsewhere; ``"in1"``: 2 on every input's
+    and output's lag-1 term.  (Replace by the package's default partition once it exists.)
+    """
+    outs = set(structure.outputs)
+    two = outs if kind == "out1" else outs | set(structure.inputs)
+    if kind not in ("out1", "in1"):
+        raise ValueError(f"unknown partition {kind!r}")
+    return tuple(2 if (t.signal in two and t.lag == 1 and not t.plus) else 1
+                 for t in structure.terms)
+
+
+def run_one(
+    name: str, focus: str, records: tuple[Any, Any, Any], n_mfs: tuple[int, ...],
+    use_validation: bool,
+) -> dict[str, Any]:
+    """Train one model and score it on the test record; a flat row of the table."""
+    train, val, test = records
+    st = structure_of(name)
+    settings = TrainingSettings(n_mfs=n_mfs, focus=focus)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, result = train_model([train], st, settings, name=name,
+                                    validation=[val] if use_validation else [])
+    t_train = time.perf_counter() - t0
+    rep = evaluate_model(model, test)
+    rows = []
+    for out in st.outputs:
+        rows.append({
+            "fit": rep["outputs"][out]["fit_percent"],
+            "arx": rep["arx"]["outputs"][out]["fit_percent"],
+            "one": rep["one_step"][out]["fit_percent"],
+            "arx_one": rep["arx"]["one_step"][out]["fit_percent"],
+            "rmse": rep["outputs"][out]["rmse"],
+            "arx_rmse": rep["arx"]["outputs"][out]["rmse"],
+        })
+    return {"system": name, "focus": focus, "outputs": st.outputs, "rows": rows,
+            "time": t_train, "diverged": rep["diverged"], "guarded": rep["guarded_samples"],
+            "arx_diverged": rep["arx"]["diverged"], "verdicts": rep["verdicts"],
+            "kept_start": bool(result.kept_start), "ridge": float(result.ridge),
+            "n_rules": int(np.prod(n_mfs))}
+
+
+def _f(v: float) -> str:
+    if not np.isfinite(v):
+        return "     div"
+    return "  <-1e3 " if v < -1000 else f"{v:8.2f}"
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1/4-length records")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--systems", default=",".join(SYSTEMS))
+    ap.add_argument("--partition", default="out1", choices=("out1", "in1"))
+    ap.add_argument("--validation", action="store_true", help="pass the validation record")
+    args = ap.parse_args(argv)
+    scale = 0.25 if args.quick else 1.0
+    print(f"CANFIS vs same-regressor ARX, free run on the test record (seed {args.seed}, "
+          f"partition {args.partition}, lags {LAGS}, scale {scale}, "
+          f"validation {'yes' if args.validation else 'no'})")
+    print(f"  {'system':<19}{'output':<8}{'focus':<6}{'rules':>5}{'CANFIS':>8}{'ARX':>8}"
+          f"{'diff':>8}{'1-step':>8}{'ARX 1s':>8}{'t [s]':>7}  div  guard  verdicts")
+    misses: list[str] = []
+    for name in args.systems.split(","):
+        records = make_records(name, args.seed, scale=scale)
+        n_mfs = partition(structure_of(name), args.partition)
+        for focus in ("prediction", "simulation"):
+            r = run_one(name, focus, records, n_mfs, args.validation)
+            for out, row in zip(r["outputs"], r["rows"], strict=True):
+                diff = row["fit"] - row["arx"]
+                print(f"  {name:<19}{out:<8}{focus[:4]:<6}{r['n_rules']:>5}{_f(row['fit'])}"
+                      f"{_f(row['arx'])}{_f(diff)}{_f(row['one'])}{_f(row['arx_one'])}"
+                      f"{r['time']:>7.1f}  {'YES' if r['diverged'] else 'no ':<5}"
+                      f"{r['guarded']:>5}  {len(r['verdicts'])}"
+                      f"{' kept-start' if r['kept_start'] else ''}")
+                if focus == "simulation" and not diff >= -2.0:
+                    misses.append(f"{name}/{out}: CANFIS {row['fit']:.2f} < ARX "
+                                  f"{row['arx']:.2f} - 2")
+                if focus == "simulation" and SYSTEMS[name].nonlinear and not diff > 0:
+                    misses.append(f"{name}/{out}: nonlinear system, CANFIS not above ARX")
+            if r["diverged"] or r["arx_diverged"]:
+                misses.append(f"{name} {focus}: diverged (CANFIS {r['diverged']}, ARX "
+                              f"{r['arx_diverged']})")
+            for v in r["verdicts"]:
+                print(f"      verdict: {v}")
+    print("targets (simulation focus, the default): " + ("all met" if not misses else
+                                                          f"{len(misses)} missed"))
+    for m in misses:
+        print(f"  MISSED {m}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
