@@ -10,7 +10,8 @@ Every system gets the same structure -- lags 1 and 2 on every input and output -
 small partition from :func:`partition` (one function, so the package default can replace it).
 Printed per system and focus: the free-run fit on the test record of CANFIS and of the ARX
 (the baseline measured in the same run, from the same model file), the difference, the
-one-step fits, training time, whether the free run diverged, the samples where the guard
+fit of a linear output-error model (:func:`linear_oe_fits`), the one-step fits, training
+time (CANFIS), whether the free run diverged, the samples where the guard
 acted, and the verdicts of :func:`ebs_surrogate.identify.evaluate_model`.  The targets of
 issue 9: no diverged free run; CANFIS >= ARX - 2 points everywhere, above it on the clearly
 nonlinear systems.
@@ -58,6 +59,20 @@ def partition(structure: NarxStructure, kind: str = "out1") -> tuple[int, ...]:
                  for t in structure.terms)
 
 
+def linear_oe_fits(
+    name: str, records: tuple[Any, Any, Any], use_validation: bool
+) -> list[float]:
+    """Test free-run fits of a linear output-error model: one rule, simulation focus.
+
+    A second linear baseline: the ARX is fitted for the one-step error (equation error) and
+    its free run suffers from output noise; this one is fitted for the free run, like the
+    CANFIS simulation focus, so CANFIS minus this measures what the rules add.
+    """
+    n_mfs = (1,) * len(structure_of(name).terms)
+    return [row["fit"] for row in run_one(name, "simulation", records, n_mfs,
+                                          use_validation)["rows"]]
+
+
 def run_one(
     name: str, focus: str, records: tuple[Any, Any, Any], n_mfs: tuple[int, ...],
     use_validation: bool,
@@ -91,6 +106,8 @@ def run_one(
 
 
 def _f(v: float) -> str:
+    if np.isnan(v):
+        return "       -"
     if not np.isfinite(v):
         return "     div"
     return "  <-1e3 " if v < -1000 else f"{v:8.2f}"
@@ -103,23 +120,28 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--systems", default=",".join(SYSTEMS))
     ap.add_argument("--partition", default="out1", choices=("out1", "in1"))
     ap.add_argument("--validation", action="store_true", help="pass the validation record")
+    ap.add_argument("--no-oe", action="store_true", help="skip the linear output-error column")
     args = ap.parse_args(argv)
     scale = 0.25 if args.quick else 1.0
     print(f"CANFIS vs same-regressor ARX, free run on the test record (seed {args.seed}, "
           f"partition {args.partition}, lags {LAGS}, scale {scale}, "
           f"validation {'yes' if args.validation else 'no'})")
     print(f"  {'system':<19}{'output':<8}{'focus':<6}{'rules':>5}{'CANFIS':>8}{'ARX':>8}"
-          f"{'diff':>8}{'1-step':>8}{'ARX 1s':>8}{'t [s]':>7}  div  guard  verdicts")
+          f"{'diff':>8}{'linOE':>8}{'1-step':>8}{'ARX 1s':>8}{'t [s]':>7}  div  guard  verdicts")
     misses: list[str] = []
     for name in args.systems.split(","):
         records = make_records(name, args.seed, scale=scale)
         n_mfs = partition(structure_of(name), args.partition)
+        n_out = len(SYSTEMS[name].outputs)
+        oe = ([np.nan] * n_out if args.no_oe
+              else linear_oe_fits(name, records, args.validation))
         for focus in ("prediction", "simulation"):
             r = run_one(name, focus, records, n_mfs, args.validation)
-            for out, row in zip(r["outputs"], r["rows"], strict=True):
+            for out, row, oe_fit in zip(r["outputs"], r["rows"], oe, strict=True):
                 diff = row["fit"] - row["arx"]
                 print(f"  {name:<19}{out:<8}{focus[:4]:<6}{r['n_rules']:>5}{_f(row['fit'])}"
-                      f"{_f(row['arx'])}{_f(diff)}{_f(row['one'])}{_f(row['arx_one'])}"
+                      f"{_f(row['arx'])}{_f(diff)}{_f(oe_fit)}{_f(row['one'])}"
+                      f"{_f(row['arx_one'])}"
                       f"{r['time']:>7.1f}  {'YES' if r['diverged'] else 'no ':<5}"
                       f"{r['guarded']:>5}  {len(r['verdicts'])}"
                       f"{' kept-start' if r['kept_start'] else ''}")

@@ -29,10 +29,9 @@ Used by ``benchmarks/bench_nonlinear.py`` and ``tests/test_nonlinear_systems.py`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-
-import math
 
 import numpy as np
 
