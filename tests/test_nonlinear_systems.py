@@ -101,8 +101,6 @@ def test_a_bad_partition_is_reported_not_silent() -> None:
         assert any("WORSE than the linear ARX" in v for v in rep["verdicts"]), rep["verdicts"]
 
 
-@pytest.mark.xfail(strict=True, reason="more consequents than samples: LAPACK dgemqrt error "
-                   "escapes from training._lm_factor instead of a DataError or a fit")
 def test_more_consequents_than_samples_is_a_clear_error_or_a_fit() -> None:
     name = "cascaded_tanks"
     records = bench.make_records(name, seed=0, scale=0.25)  # 300 samples, 405 consequents
