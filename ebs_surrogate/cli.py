@@ -224,39 +224,66 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_closed_loop(args: argparse.Namespace) -> int:
     from .closedloop import run_closed_loop_job
 
-    code = int(
-        run_closed_loop_job(
-            args.plant,
-            args.scenario,
-            args.out,
-            controller=args.controller,
-            baseline=args.baseline,
-            update_baseline=args.update_baseline,
-            seed=args.seed,
-        )
+    run = run_closed_loop_job(
+        args.plant,
+        args.scenario,
+        args.out,
+        controller=args.controller,
+        controller_map=args.controller_map,
+        plant_map=args.plant_map,
+        baseline=args.baseline,
+        update_baseline=args.update_baseline,
+        seed=args.seed,
     )
-    _print_closed_loop(Path(args.out) / "metrics.json")
-    return code
-
-
-def _print_closed_loop(path: Path) -> None:
-    """One line per verdict of a closed-loop run (from its metrics.json)."""
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return
-    verdict = "PASS" if doc.get("passed") else "FAIL"
-    print(f"{doc.get('scenario')} with {doc.get('controller')} on {doc.get('plant')}: "
-          f"{verdict} ({doc.get('message')}); results in {path.parent}")
-    for name, lim in doc.get("limits", {}).items():
-        if not lim.get("pass"):
-            bounds = f"[{lim.get('min')}, {lim.get('max')}]"
-            print(f"  limit {name}: {lim.get('value')} outside {bounds}")
+    doc = run.document
+    verdict = "PASS" if run.passed else "FAIL"
+    print(f"{run.scenario} with {doc['controller']} on {doc['plant']}: {verdict} "
+          f"({doc['message']}); results in {run.out_dir}")
+    for line in run.failures():
+        print(f"  {line}")
     base = doc.get("baseline")
     if isinstance(base, dict):
-        failed = [k for k, c in base.get("checks", {}).items() if not c.get("pass")]
-        state = "matches" if base.get("passed") else f"regressed in {', '.join(failed)}"
+        state = "updated" if base.get("updated") else (
+            "matches" if base.get("passed") else "regressed")
         print(f"  baseline {base.get('file')}: {state}")
+    return run.exit_code
+
+
+def _suite_line(run: Any) -> str:
+    """``PASS|FAIL  scenario  ...``: one line per scenario of a suite (details in the reports)."""
+    doc = run.document
+    parts = []
+    if not doc["completed"]:
+        parts.append(f"did not complete: {doc['message']}")
+    failed = [k for k, v in doc["limits"].items() if not v["pass"]]
+    if failed and doc["completed"]:
+        parts.append(f"limits failed: {', '.join(failed)}")
+    base = doc.get("baseline")
+    if isinstance(base, dict) and "checks" in base:
+        off = [k for k, c in base["checks"].items() if not c["pass"]]
+        parts.append(f"baseline: {len(off)} metric(s) off ({', '.join(off)})" if off
+                     else "baseline matches")
+    return f"{'PASS' if run.passed else 'FAIL'}  {run.scenario:<20} {'; '.join(parts)}".rstrip()
+
+
+def _cmd_test(args: argparse.Namespace) -> int:
+    from .closedloop import ClosedLoopRun
+    from .suite import run_suite
+
+    def progress(run: ClosedLoopRun) -> None:
+        print(_suite_line(run), flush=True)
+
+    res = run_suite(
+        args.plant, args.controller, args.out,
+        scenarios=args.scenario or (), suite_dir=args.suite, baseline=args.baseline,
+        junit=args.junit, controller_map=args.controller_map, plant_map=args.plant_map,
+        seed=args.seed, plot=not args.no_plots, progress=progress,
+    )
+    n = len(res.runs)
+    print(f"{n} scenario(s) with {args.controller} on {args.plant}: {n - res.n_failed} passed, "
+          f"{res.n_failed} failed; summary in {res.out_dir / 'summary.json'}"
+          + (f"; JUnit report {res.junit}" if res.junit is not None else ""))
+    return res.exit_code
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -266,6 +293,24 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+
+
+def _closed_loop_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``closed-loop`` and ``test``."""
+    p.add_argument("--plant", required=True, metavar="PLANT.fmu|PLANT.toml|physics")
+    p.add_argument("--plant-map", metavar="ROLE=VAR,...",
+                   help="plant FMU variables: plunger_cmd=...,actuator_pressure=...,"
+                        "actuator_volume=... (units converted from the model description)")
+    p.add_argument("--controller", default="nominal",
+                   metavar="nominal|detuned|CTRL.fmu|CTRL.toml|module:function",
+                   help="controller under test (default nominal)")
+    p.add_argument("--controller-map", metavar="ROLE=VAR,...",
+                   help="controller FMU variables: ref=...,measured=...,command=... (defaults "
+                        "pressure_demand, actuator_pressure, plunger_cmd)")
+    p.add_argument("--baseline", nargs="?", const=True, default=None, metavar="DIR|FILE",
+                   help="compare with a baseline: alone, the shipped ones (nominal controller, "
+                        "physics plant); DIR/<scenario>.json overrides them")
+    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -327,16 +372,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("closed-loop", _cmd_closed_loop,
             "run a boost-controller scenario against a plant FMU or the physics plant")
-    p.add_argument("--plant", required=True, metavar="PLANT.fmu|physics")
+    _closed_loop_options(p)
     p.add_argument("--scenario", required=True, metavar="NAME|FILE.toml")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--controller", default="nominal", choices=["nominal", "detuned"])
-    p.add_argument("--baseline", nargs="?", const="sims/baselines", default=None,
-                   metavar="DIR|FILE",
-                   help="compare metrics with a baseline file, or DIR/<scenario>.json "
-                        "(default DIR: sims/baselines)")
-    p.add_argument("--update-baseline", action="store_true", help="rewrite the baseline")
-    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+    p.add_argument("--update-baseline", action="store_true",
+                   help="write this run's metrics as the baseline of --baseline DIR|FILE")
+
+    p = add("test", _cmd_test,
+            "run a scenario suite with one controller against one plant; JUnit report for CI")
+    _closed_loop_options(p)
+    p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
+                   help="scenario to run; repeat for several (default: all shipped ones)")
+    p.add_argument("--suite", metavar="DIR", help="also run every *.toml scenario in DIR")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="summary.json and one results folder per scenario")
+    p.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+    p.add_argument("--no-plots", action="store_true", help="skip response.png")
 
     p = add("demo", _cmd_demo, "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")

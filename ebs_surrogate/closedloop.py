@@ -1,41 +1,55 @@
 """The closed-loop job behind ``ebs-surrogate closed-loop``: run, score, compare, write files.
 
-:func:`run_closed_loop_job` runs one scenario against one plant FMU and writes
-``result.csv``, ``metrics.json`` and ``response.png``; :func:`fidelity` runs a set of scenarios
-against a surrogate and the physics plant side by side.  Scoring (:func:`evaluate`) is shared.
+:func:`run_closed_loop_job` runs one scenario with one controller against one plant and writes
+``result.csv``, ``metrics.json`` and ``response.png``; it returns a :class:`ClosedLoopRun` (the
+CLI prints it and picks the exit code).  :func:`run_scenario` is the step shared with the suite
+runner (:mod:`ebs_surrogate.suite`); :func:`fidelity` runs a set of scenarios against a
+surrogate and the physics plant side by side.  Scoring (:func:`evaluate`) is shared.
 
-Baseline files (``sims/baselines/<scenario>.json``)::
-
-    {"scenario": "step_100bar", "controller": "nominal",
-     "metrics": {"t90": 0.086, ...},
-     "tolerances": {"default": {"rel": 0.05, "abs": 0.0}, "t90": {"rel": 0.05, "abs": 0.003}}}
-
-A metric passes when ``|value - baseline| <= max(abs, rel * |baseline|)``; a metric that is
-``null`` (nan/inf) passes only if the baseline is ``null`` too.
+Controllers come from :func:`ebs_surrogate.controller_io.open_controller`, plants from
+:func:`ebs_surrogate.plant_io.open_plant`, baselines from :mod:`ebs_surrogate.baselines`.  The
+loop runs at the controller's sample time: a scenario written for another sample time is run
+at the controller's (its reference is a function of time; ``delay_samples`` counts controller
+samples).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import math
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .baselines import (
+    DEFAULT_TOLERANCES,
+    BaselineSpec,
+    compare_baseline,
+    load_baseline,
+    resolve_baseline,
+    write_baseline,
+)
+from .controller_io import ControllerSource, open_controller
 from .controllers import make_controller
-from .errors import DataError, EbsError, FmuError
+from .errors import DataError, FmuError
 from .fileio import atomic_write_text, ensure_writable_dir
 from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
 from .metrics import step_metrics, tracking_metrics
+from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .scenarios import Scenario, load_scenario
 
 __all__ = [
+    "ClosedLoopRun",
     "run_closed_loop_job",
+    "run_scenario",
+    "write_run",
+    "failure_lines",
     "evaluate",
     "compare_baseline",
     "write_result_csv",
@@ -44,22 +58,6 @@ __all__ = [
     "DEFAULT_TOLERANCES",
     "FIDELITY_TARGETS",
 ]
-
-#: Tolerances written into a new baseline file (``rel`` fraction, ``abs`` in the metric's unit).
-DEFAULT_TOLERANCES: dict[str, dict[str, float]] = {
-    "default": {"rel": 0.05, "abs": 0.0},
-    "dead_time": {"rel": 0.0, "abs": 0.003},
-    "rise_time": {"rel": 0.05, "abs": 0.003},
-    "t90": {"rel": 0.05, "abs": 0.003},
-    "settling_time": {"rel": 0.10, "abs": 0.005},
-    "overshoot": {"rel": 0.0, "abs": 1.0},
-    "steady_state_error": {"rel": 0.0, "abs": 0.3},
-    "iae": {"rel": 0.10, "abs": 0.05},
-    "rms_error": {"rel": 0.10, "abs": 0.2},
-    "max_error": {"rel": 0.10, "abs": 1.0},
-    "peak_command_rate": {"rel": 0.20, "abs": 5.0},
-    "min_pressure": {"rel": 0.0, "abs": 0.5},
-}
 
 #: Surrogate-vs-physics targets: ``(kind, bound)`` with kind ``rel`` (fraction), ``pp`` (points
 #: of a percentage) or ``rel_or_abs`` (fraction, or the absolute bound in bar if that is larger).
@@ -71,7 +69,6 @@ FIDELITY_TARGETS: dict[str, tuple[str, float] | tuple[str, float, float]] = {
 }
 
 _CSV_COLUMNS = ("time", "reference", "plunger_cmd", "actuator_pressure", "actuator_volume")
-
 
 def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
@@ -118,58 +115,6 @@ def evaluate(result: ClosedLoopResult, scenario: Scenario) -> dict[str, Any]:
     }
 
 
-def _load_json(path: Path, what: str) -> dict[str, Any]:
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{what} {path} not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{what} {path}: cannot read: {exc}") from None
-    if not isinstance(doc, dict):
-        raise DataError(f"{what} {path}: expected a JSON object")
-    return doc
-
-
-def compare_baseline(metrics: dict[str, float | None], baseline: dict[str, Any]) -> dict[str, Any]:
-    """Compare metrics with a baseline document (see the module docstring).
-
-    Returns
-    -------
-    dict
-        ``checks`` (metric → ``{"value", "baseline", "tolerance", "pass"}``) and ``passed``.
-
-    Raises
-    ------
-    DataError
-        If the baseline lacks ``metrics`` or has malformed tolerances.
-    """
-    ref = baseline.get("metrics")
-    if not isinstance(ref, dict):
-        raise DataError("baseline has no `metrics` object")
-    tols = baseline.get("tolerances", {})
-    if not isinstance(tols, dict):
-        raise DataError("baseline `tolerances` must be an object")
-    default = tols.get("default", DEFAULT_TOLERANCES["default"])
-    checks: dict[str, Any] = {}
-    for name, b in ref.items():
-        tol: Any = tols.get(name, default)
-        try:
-            rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
-        except (AttributeError, TypeError, ValueError):
-            raise DataError(
-                f"baseline tolerance of `{name}` must be {{'rel': x, 'abs': y}}"
-            ) from None
-        value = metrics.get(name)
-        if b is None or value is None:
-            ok = b is None and value is None
-            bound = None
-        else:
-            bound = max(abs_, rel * abs(float(b)))
-            ok = abs(float(value) - float(b)) <= bound + 1e-12
-        checks[name] = {"value": value, "baseline": b, "tolerance": bound, "pass": bool(ok)}
-    return {"checks": checks, "passed": all(c["pass"] for c in checks.values())}
-
-
 def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
     """Write ``time, reference, plunger_cmd, actuator_pressure, actuator_volume`` atomically."""
     data = np.column_stack(
@@ -182,19 +127,239 @@ def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-@contextlib.contextmanager
-def build_physics_fmu() -> Iterator[Path]:
-    """Build the physics plant FMU into a temporary directory; yield its path."""
-    from .fmu_export import export_physics_fmu
 
-    with tempfile.TemporaryDirectory(prefix="ebs-physics-") as tmp:
-        try:
-            path = export_physics_fmu(Path(tmp) / "ActuatorPhysics.fmu")
-        except EbsError:
-            raise
-        except Exception as exc:  # the exporter may surface pythonfmu/build errors
-            raise FmuError(f"cannot build the physics plant FMU: {exc}") from None
-        yield Path(path)
+@dataclass
+class ClosedLoopRun:
+    """One scored scenario run.
+
+    Attributes
+    ----------
+    document : dict
+        What ``metrics.json`` holds: scenario, plant, controller, seed, ``completed``,
+        ``message``, ``metrics``, ``limits``, ``baseline`` (``None``, or the file and its
+        ``checks``) and ``passed``.
+    result : ClosedLoopResult
+        The samples.
+    out_dir : Path or None
+        Where the files were written.
+    """
+
+    document: dict[str, Any]
+    result: ClosedLoopResult
+    out_dir: Path | None = None
+
+    @property
+    def scenario(self) -> str:
+        """Scenario name."""
+        return str(self.document["scenario"])
+
+    @property
+    def passed(self) -> bool:
+        """Every limit (and the baseline comparison, if any) passed and the run completed."""
+        return bool(self.document["passed"])
+
+    @property
+    def exit_code(self) -> int:
+        """0 if :attr:`passed`, else 1."""
+        return 0 if self.passed else 1
+
+    def failures(self) -> list[str]:
+        """One line per failed limit / baseline metric (see :func:`failure_lines`)."""
+        return failure_lines(self.document)
+
+
+def _fmt(value: Any) -> str:
+    return "null" if value is None else f"{float(value):.6g}"
+
+
+def limit_failures(doc: Mapping[str, Any]) -> list[str]:
+    """``"t90 = 0.213 (limit <= 0.15)"`` for every failed limit of a run document."""
+    out = []
+    for name, lim in doc.get("limits", {}).items():
+        if lim.get("pass"):
+            continue
+        band = " and ".join(
+            f"{op} {bound:g}" for op, bound in ((">=", lim.get("min")), ("<=", lim.get("max")))
+            if bound is not None
+        )
+        out.append(f"{name} = {_fmt(lim.get('value'))} (limit {band})")
+    if not doc.get("completed", True):
+        out.append(f"run did not complete: {doc.get('message')}")
+    return out
+
+
+def baseline_failures(doc: Mapping[str, Any]) -> list[str]:
+    """``"t90 = 0.213 (baseline 0.086 +- 0.0043)"`` for every metric off its baseline."""
+    base = doc.get("baseline")
+    if not isinstance(base, dict):
+        return []
+    out = []
+    for name, c in base.get("checks", {}).items():
+        if not c.get("pass"):
+            tol = "" if c.get("tolerance") is None else f" +- {c['tolerance']:.4g}"
+            out.append(f"{name} = {_fmt(c.get('value'))} (baseline {_fmt(c.get('baseline'))}"
+                       f"{tol})")
+    return out
+
+
+def failure_lines(doc: Mapping[str, Any]) -> list[str]:
+    """Failed limits, then metrics off the baseline (prefixed ``baseline``), of a run document."""
+    return limit_failures(doc) + [f"baseline {line}" for line in baseline_failures(doc)]
+
+
+def _check_sample_time(scenario: Scenario, dt: float) -> Scenario:
+    if math.isclose(scenario.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
+        return scenario
+    return dataclasses.replace(scenario, sample_time=float(dt))
+
+
+def run_scenario(
+    scenario: Scenario,
+    controller: ControllerSource,
+    plant: PlantSource,
+    *,
+    seed: int = 0,
+    baseline: Mapping[str, Any] | None = None,
+    baseline_file: str | None = None,
+) -> ClosedLoopRun:
+    """Run one scenario (at the controller's sample time) and score it; writes nothing.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    controller : ControllerSource
+        From :func:`~ebs_surrogate.controller_io.open_controller`; reset before the run.
+    plant : PlantSource
+        From :func:`~ebs_surrogate.plant_io.open_plant`; re-initialised before the run.
+    seed : int
+        Measurement-noise seed.
+    baseline : mapping, optional
+        Baseline document to compare the metrics with.
+    baseline_file : str, optional
+        Its file, recorded in the document.
+
+    Raises
+    ------
+    EbsError
+        If the plant's step size does not fit the controller's sample time.
+    """
+    ctrl = controller.controller(scenario.sample_time)
+    sc = _check_sample_time(scenario, ctrl.sample_time)
+    fmu = plant.plant(ctrl.sample_time)
+    result = run_closed_loop(ctrl, fmu, sc, seed=seed, plant_name=plant.label)
+    if fmu.extrapolated:
+        result.info["extrapolated"] = True
+    report = evaluate(result, sc)
+    doc: dict[str, Any] = {
+        "scenario": sc.name,
+        "description": sc.description,
+        "plant": plant.spec,
+        "controller": controller.spec,
+        "sample_time": sc.sample_time,
+        "seed": seed,
+        "completed": result.ok,
+        "message": result.message,
+        **report,
+        "baseline": None,
+    }
+    if result.info:
+        doc["info"] = result.info
+    passed = report["passed"]
+    if baseline is not None:
+        cmp = compare_baseline(report["metrics"], dict(baseline))
+        doc["baseline"] = {"file": baseline_file, **cmp}
+        passed = passed and cmp["passed"]
+    doc["passed"] = bool(passed)
+    return ClosedLoopRun(doc, result)
+
+
+def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> None:
+    """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    write_result_csv(run.result, out / "result.csv")
+    atomic_write_text(out / "metrics.json", json.dumps(run.document, indent=2) + "\n")
+    if plot:
+        from .plots import new_figure, plot_closed_loop, save_figure
+
+        fig, axes = new_figure(2)
+        plot_closed_loop(run.result, axes)
+        save_figure(fig, out / "response.png")
+    run.out_dir = out
+
+
+def _first_sample_time(controller: ControllerSource, scenario: Scenario) -> float:
+    return controller.controller(scenario.sample_time).sample_time
+
+
+def run_closed_loop_job(
+    plant: str,
+    scenario: str,
+    out_dir: str | Path,
+    *,
+    controller: str = "nominal",
+    controller_map: str | Mapping[str, str] | None = None,
+    plant_map: str | Mapping[str, str] | None = None,
+    baseline: BaselineSpec | None = None,
+    update_baseline: bool = False,
+    seed: int = 0,
+) -> ClosedLoopRun:
+    """Run one scenario against one plant; write ``result.csv``, ``metrics.json``, ``response.png``.
+
+    Parameters
+    ----------
+    plant : str
+        ``physics``, a plant FMU or a plant file (:func:`~ebs_surrogate.plant_io.open_plant`).
+    scenario : str
+        Shipped scenario name or path of a scenario TOML file.
+    out_dir : path-like
+        Output directory (created if needed).
+    controller : str
+        ``nominal``, ``detuned``, a controller FMU, a controller file or ``module:function``
+        (:func:`~ebs_surrogate.controller_io.open_controller`).
+    controller_map, plant_map : str or mapping, optional
+        Variable names of a controller / plant FMU (``role=variable,...``).
+    baseline : True, path-like, optional
+        ``True`` for the shipped baselines, a directory (``DIR/<scenario>.json``, else the
+        shipped one) or a file to compare the metrics with.
+    update_baseline : bool
+        Write the metrics of this run as the new baseline (keeping the file's tolerances) instead
+        of comparing.  Needs ``baseline`` (a directory or file).
+    seed : int
+        Seed of the measurement noise.
+
+    Returns
+    -------
+    ClosedLoopRun
+        ``passed`` / ``exit_code``: every limit (and the baseline comparison) passed.
+
+    Raises
+    ------
+    EbsError
+        Bad input (``ScenarioError``, ``FmuError``, ``DataError``) with a one-line message,
+        raised before any file is written.
+    """
+    if update_baseline and baseline is None:
+        raise DataError("--update-baseline needs --baseline DIR|FILE")
+    sc = load_scenario(scenario)
+    base_doc: dict[str, Any] | None = None
+    base_path = (resolve_baseline(baseline, sc.name, for_writing=update_baseline)
+                 if baseline is not None else None)
+    if base_path is not None and not update_baseline:
+        base_doc = load_baseline(base_path)
+    with contextlib.ExitStack() as stack:
+        ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
+        dt = _first_sample_time(ctrl, sc)
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=dt))
+        out = ensure_writable_dir(out_dir, option="--out")
+        run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
+                           baseline_file=None if base_path is None else str(base_path))
+    if base_path is not None and update_baseline:
+        write_baseline(base_path, scenario=sc.name, controller=str(controller),
+                       plant=str(plant), seed=seed, metrics=run.document["metrics"])
+        run.document["baseline"] = {"file": str(base_path), "updated": True}
+    write_run(run, out)
+    return run
 
 
 @contextlib.contextmanager
@@ -217,104 +382,6 @@ def _run(fmu_path: Path, scenario: Scenario, controller: str, seed: int, label: 
         if plant.extrapolated:
             result.info["extrapolated"] = True
     return result
-
-
-def _baseline_path(baseline: str | Path, scenario: Scenario) -> Path:
-    path = Path(baseline)
-    return path / f"{scenario.name}.json" if path.is_dir() or path.suffix != ".json" else path
-
-
-def run_closed_loop_job(
-    plant: str,
-    scenario: str,
-    out_dir: str | Path,
-    *,
-    controller: str = "nominal",
-    baseline: str | Path | None = None,
-    update_baseline: bool = False,
-    seed: int = 0,
-) -> int:
-    """Run one scenario against one plant; write ``result.csv``, ``metrics.json``, ``response.png``.
-
-    Parameters
-    ----------
-    plant : str
-        Path of a plant FMU, or ``"physics"`` to build the physics plant FMU on the fly.
-    scenario : str
-        Shipped scenario name or path of a scenario TOML file.
-    out_dir : path-like
-        Output directory (created if needed).
-    controller : {"nominal", "detuned"}
-        Controller under test.
-    baseline : path-like, optional
-        Baseline directory (``<dir>/<scenario>.json`` is used) or file to compare the metrics
-        with, e.g. ``sims/baselines``.
-    update_baseline : bool
-        Write the metrics of this run as the new baseline (keeping the file's tolerances) instead
-        of comparing.  Needs ``baseline``.
-    seed : int
-        Seed of the measurement noise.
-
-    Returns
-    -------
-    int
-        0 if every limit (and the baseline comparison) passed, 1 otherwise.
-
-    Raises
-    ------
-    EbsError
-        ``ScenarioError``, ``FmuError`` or ``DataError`` for bad input, with a one-line message.
-    """
-    if update_baseline and baseline is None:
-        raise DataError("--update-baseline needs --baseline DIR|FILE")
-    sc = load_scenario(scenario)
-    make_controller(controller, dt=sc.sample_time)  # fail on a bad name before any build
-    out = ensure_writable_dir(out_dir, option="--out")
-    base_doc: dict[str, Any] | None = None
-    base_path = _baseline_path(baseline, sc) if baseline is not None else None
-    if base_path is not None and not update_baseline:
-        base_doc = _load_json(base_path, "baseline")
-    with _plant_fmu(plant) as fmu_path:
-        label = "physics" if str(plant) == "physics" else Path(plant).name
-        result = _run(fmu_path, sc, controller, seed, label)
-    report = evaluate(result, sc)
-    doc: dict[str, Any] = {
-        "scenario": sc.name,
-        "description": sc.description,
-        "plant": str(plant),
-        "controller": controller,
-        "seed": seed,
-        "completed": result.ok,
-        "message": result.message,
-        **report,
-        "baseline": None,
-    }
-    if result.info:
-        doc["info"] = result.info
-    passed = report["passed"]
-    if base_path is not None and update_baseline:
-        tolerances = DEFAULT_TOLERANCES
-        if base_path.is_file():
-            old = _load_json(base_path, "baseline")
-            if isinstance(old.get("tolerances"), dict):
-                tolerances = old["tolerances"]
-        new = {"scenario": sc.name, "controller": controller, "plant": str(plant), "seed": seed,
-               "metrics": report["metrics"], "tolerances": tolerances}
-        atomic_write_text(base_path, json.dumps(new, indent=2) + "\n")
-        doc["baseline"] = {"file": str(base_path), "updated": True}
-    elif base_doc is not None:
-        cmp = compare_baseline(report["metrics"], base_doc)
-        doc["baseline"] = {"file": str(base_path), **cmp}
-        passed = passed and cmp["passed"]
-    doc["passed"] = bool(passed)
-    write_result_csv(result, out / "result.csv")
-    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2) + "\n")
-    from .plots import new_figure, plot_closed_loop, save_figure
-
-    fig, axes = new_figure(2)
-    plot_closed_loop(result, axes)
-    save_figure(fig, out / "response.png")
-    return 0 if passed else 1
 
 
 def _fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:

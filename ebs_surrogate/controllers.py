@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import control
 import numpy as np
@@ -62,6 +63,7 @@ import numpy as np
 from .errors import ScenarioError
 
 __all__ = [
+    "Feedforward",
     "NominalHydraulics",
     "ServoModel",
     "PIDesign",
@@ -76,6 +78,14 @@ __all__ = [
 
 #: Names accepted by :func:`make_controller`.
 CONTROLLERS: tuple[str, ...] = ("nominal", "detuned")
+
+
+class Feedforward(Protocol):
+    """A feed-forward map from pressure demand (bar) to plunger position (mm)."""
+
+    def plunger_position(self, p_bar: float) -> float:
+        """Plunger position (mm) that gives pressure ``p_bar`` (bar) at rest."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -276,8 +286,8 @@ class BoostController:
     command_rate_limit : float
         Slew limit of the command (mm/s); ``inf`` disables it.  It counts as a saturation for
         the anti-windup.
-    hydraulics : NominalHydraulics
-        The nominal P–V curve of the feed-forward.
+    hydraulics : Feedforward
+        The feed-forward map (default: the nominal P–V curve, :class:`NominalHydraulics`).
     name : str
         Label used in reports.
     """
@@ -291,7 +301,7 @@ class BoostController:
     integration_window: float = 10.0
     command_rate_limit: float = math.inf
     prefilter_tau: float = 0.010
-    hydraulics: NominalHydraulics = field(default_factory=NominalHydraulics)
+    hydraulics: Feedforward = field(default_factory=NominalHydraulics)
     name: str = "boost"
 
     def __post_init__(self) -> None:

@@ -6,20 +6,21 @@ sample ``k`` (time ``k dt``) it reads the plant outputs, forms the measurement (
 advances the plant by ``dt``.  Plants:
 
 * :class:`FmuPlant` -- any FMI 2.0 co-simulation FMU with input ``plunger_cmd`` (mm) and outputs
-  ``actuator_pressure`` (bar), ``actuator_volume`` (cm3), stepped through fmpy ``FMU2Slave``;
+  ``actuator_pressure`` (bar), ``actuator_volume`` (cm3) -- or other names and units, mapped
+  and converted exactly -- stepped through fmpy ``FMU2Slave`` (:mod:`ebs_surrogate.fmu_host`);
 * :class:`PhysicsPlant` -- the in-process :class:`ebs_surrogate.plant.ActuatorPlant`;
 * :class:`NarxPlant` -- an in-process surrogate model (:class:`ebs_surrogate.narx.FreeRun`).
 
-A plant step that fails (an FMU returning Discard or Error) raises :class:`PlantStepError`; the
-loop stops, keeps the samples so far and reports the run as failed.
+A plant step that fails (an FMU returning Discard or Error) raises :class:`PlantStepError`, a
+controller that cannot compute a command raises :class:`ControllerStepError`; either way the loop
+stops, keeps the samples so far and reports the run as failed.
 """
 
 from __future__ import annotations
 
 import collections
 import math
-import shutil
-import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -28,11 +29,13 @@ import numpy as np
 
 from .errors import FmuError, ScenarioError
 from .scenarios import Scenario
+from .signals import unit_of
 
 __all__ = [
     "Plant",
     "Controller",
     "PlantStepError",
+    "ControllerStepError",
     "ClosedLoopResult",
     "FmuPlant",
     "PhysicsPlant",
@@ -55,6 +58,10 @@ class PlantStepError(RuntimeError):
     def __init__(self, message: str, status: int = 3) -> None:
         super().__init__(message)
         self.status = int(status)
+
+
+class ControllerStepError(RuntimeError):
+    """A controller could not compute a command (an FMU step failed, a non-finite command...)."""
 
 
 class Plant(Protocol):
@@ -199,7 +206,13 @@ def run_closed_loop(
         history.append(p)
         m = history[0] + noise[k]
         meas[k] = m
-        u = update(ref[k], m)
+        try:
+            u = update(ref[k], m)
+        except ControllerStepError as exc:
+            status[k] = 3
+            ok, last = False, k + 1
+            message = f"controller step at t = {time[k]:.3f} s failed: {exc}"
+            break
         cmd[k] = u
         try:
             p, v = step(u)
@@ -303,85 +316,60 @@ class FmuPlant:
     dt : float
         Controller sample time (s).  If the FMU states a DefaultExperiment ``stepSize``, ``dt``
         must be a whole multiple of it (the FMU is then stepped that many times per sample).
+    names : mapping of str to str, optional
+        FMU variable of each harness signal (``plunger_cmd``, ``actuator_pressure``,
+        ``actuator_volume``); unmapped signals use their own name.  Units declared in the model
+        description are converted exactly to mm, bar and cm3 (:mod:`ebs_surrogate.units`).
+    what : str, optional
+        How the FMU is named in messages (default ``FMU <path>``).
 
     Raises
     ------
     FmuError
-        Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables (all
-        listed at once), or a step size that cannot work with ``dt``.
+        Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables, units
+        that cannot be converted (all listed at once), or a step size that cannot work with
+        ``dt``.
 
     Notes
     -----
     Use as a context manager or call :meth:`close` to free the instance and the unpacked files.
+    The FMU is instantiated once; :meth:`reset` re-initialises it (``fmi2Reset``) for the next run.
     """
 
-    def __init__(self, path: str | Path, *, dt: float = 1e-3) -> None:
-        from fmpy import extract, read_model_description
+    def __init__(self, path: str | Path, *, dt: float = 1e-3,
+                 names: Mapping[str, str] | None = None, what: str | None = None) -> None:
+        from .fmu_host import CoSimFmu, Port
 
         self.path = Path(path)
-        if not self.path.is_file():
-            raise FmuError(f"FMU {self.path} not found")
+        ports = [Port(INPUT, "input", unit_of(INPUT))]
+        ports += [Port(name, "output", unit_of(name)) for name in OUTPUTS]
+        host = CoSimFmu(path, ports, names or {}, what=what or f"FMU {self.path}",
+                        instance_name="plant")
+        self._host = host
         try:
-            md = read_model_description(str(self.path), validate=False)
-        except Exception as exc:  # fmpy raises many types for a bad archive
-            raise FmuError(f"cannot read FMU {self.path}: {exc}") from None
-        problems = []
-        if md.fmiVersion != "2.0":
-            problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
-        if md.coSimulation is None:
-            problems.append("no co-simulation interface")
-        variables = {v.name: v for v in md.modelVariables}
-        wanted = [(INPUT, "input")] + [(name, "output") for name in OUTPUTS]
-        for name, causality in wanted:
-            var = variables.get(name)
-            if var is None:
-                problems.append(f"missing {causality} `{name}`")
-            elif var.causality != causality or var.type != "Real":
-                problems.append(
-                    f"`{name}` is a {var.type} {var.causality}, expected a Real {causality}"
-                )
-        if problems:
-            raise FmuError(f"FMU {self.path} cannot be a plant: " + "; ".join(problems))
-        self.dt = float(dt)
-        self.substeps = 1
-        step_size = md.defaultExperiment.stepSize if md.defaultExperiment else None
-        if step_size is not None:
-            h = float(step_size)
-            ratio = self.dt / h if h > 0 else math.nan
-            if not (ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
-                raise FmuError(
-                    f"FMU {self.path} has DefaultExperiment stepSize {h:g} s, which does not "
-                    f"divide the controller sample time {self.dt:g} s"
-                )
-            self.substeps = int(round(ratio))
-        self.model_description = md
-        self._vr_in = [variables[INPUT].valueReference]
-        self._vr_out = [variables[name].valueReference for name in OUTPUTS]
+            self.dt = float(dt)
+            self.substeps = host.substeps(self.dt)
+        except FmuError:
+            host.close()
+            raise
+        self.model_description = host.model_description
+        self.names = {role: names.get(role, role) if names else role
+                      for role in (INPUT, *OUTPUTS)}
+        self._fmu: Any = host.fmu
+        self._vr_in = [host.refs[INPUT]]
+        self._vr_out = [host.refs[name] for name in OUTPUTS]
+        self._cin = host.conversions[INPUT]
+        self._cout = [host.conversions[name] for name in OUTPUTS]
+        self._scaled = not all(c.identity for c in (self._cin, *self._cout))
+        variables = host.variables
         self._vr_extra = (
             [variables["extrapolating"].valueReference]
             if "extrapolating" in variables and variables["extrapolating"].type == "Boolean"
             else []
         )
-        self._tmp = tempfile.mkdtemp(prefix="ebs-fmu-")
-        self._fmu: Any = None
         self._t = 0.0
+        self._k = 0
         self.extrapolated = False
-        try:
-            unzip = extract(str(self.path), unzipdir=self._tmp)
-            from fmpy.fmi2 import FMU2Slave
-
-            assert md.coSimulation is not None  # checked above; narrows the type for mypy
-            self._fmu = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=unzip,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName="plant",
-            )
-            self._fmu.instantiate()
-        except Exception as exc:
-            self.close()
-            raise FmuError(f"cannot instantiate FMU {self.path}: {exc}") from None
-        self._initialised = False
 
     def __enter__(self) -> FmuPlant:
         return self
@@ -391,40 +379,21 @@ class FmuPlant:
 
     def close(self) -> None:
         """Terminate and free the FMU instance and delete the unpacked files."""
-        fmu, self._fmu = self._fmu, None
-        if fmu is not None:
-            try:
-                if self._initialised:
-                    fmu.terminate()
-            except Exception:  # noqa: S110 - best effort while tearing down a failed FMU
-                pass
-            try:
-                fmu.freeInstance()
-            except Exception:  # noqa: S110
-                pass
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        self._fmu = None
+        self._host.close()
 
     def _outputs(self) -> tuple[float, float]:
         p, v = self._fmu.getReal(self._vr_out)
         if self._vr_extra and self._fmu.getBoolean(self._vr_extra)[0]:
             self.extrapolated = True
+        if self._scaled:
+            return self._cout[0].forward(float(p)), self._cout[1].forward(float(v))
         return float(p), float(v)
 
     def reset(self) -> tuple[float, float]:
         """(Re-)initialise the FMU at time 0; outputs after initialisation."""
-        from fmpy.fmi1 import FMICallException
-
-        if self._fmu is None:
-            raise FmuError(f"FMU {self.path} is closed")
-        try:
-            if self._initialised:
-                self._fmu.reset()
-            self._fmu.setupExperiment(startTime=0.0)
-            self._fmu.enterInitializationMode()
-            self._fmu.exitInitializationMode()
-        except FMICallException as exc:
-            raise FmuError(f"FMU {self.path} failed to initialise: {exc}") from None
-        self._initialised = True
+        self._host.initialise()
+        self._fmu = self._host.fmu
         self._t = 0.0
         self._k = 0
         self.extrapolated = False
@@ -436,8 +405,9 @@ class FmuPlant:
 
         fmu = self._fmu
         h = self.dt / self.substeps
+        u = self._cin.backward(float(plunger_cmd_mm)) if self._scaled else float(plunger_cmd_mm)
         try:
-            fmu.setReal(self._vr_in, [float(plunger_cmd_mm)])
+            fmu.setReal(self._vr_in, [u])
             for _ in range(self.substeps):
                 fmu.doStep(currentCommunicationPoint=self._t, communicationStepSize=h)
                 self._k += 1
