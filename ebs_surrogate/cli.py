@@ -277,7 +277,7 @@ def _cmd_test(args: argparse.Namespace) -> int:
         args.plant, args.controller, args.out,
         scenarios=args.scenario or (), suite_dir=args.suite, baseline=args.baseline,
         junit=args.junit, controller_map=args.controller_map, plant_map=args.plant_map,
-        seed=args.seed, plot=not args.no_plots, progress=progress,
+        seed=args.seed, plot=args.plots, progress=progress,
     )
     n = len(res.runs)
     print(f"{n} scenario(s) with {args.controller} on {args.plant}: {n - res.n_failed} passed, "
@@ -387,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="summary.json and one results folder per scenario")
     p.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
-    p.add_argument("--no-plots", action="store_true", help="skip response.png")
+    p.add_argument("--plots", action="store_true",
+                   help="also write response.png per scenario (about 1 s each)")
 
     p = add("demo", _cmd_demo, "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")

@@ -86,8 +86,13 @@ class FmuController:
                               instance_name="controller")
         host = self._host
         self.sample_time = host.step_size if host.step_size is not None else float(sample_time)
-        self._vr_in = [host.refs["ref"], host.refs["measured"]]
-        self._vr_out = [host.refs["command"]]
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        # buffers allocated once (fmpy's setReal/getReal build ctypes arrays on every call)
+        self._vr_in = (fmi2ValueReference * 2)(host.refs["ref"], host.refs["measured"])
+        self._vr_out = (fmi2ValueReference * 1)(host.refs["command"])
+        self._in_buf = (fmi2Real * 2)()
+        self._out_buf = (fmi2Real * 1)()
         self._c_ref, self._c_meas = host.conversions["ref"], host.conversions["measured"]
         self._c_cmd = host.conversions["command"]
         self._t, self._k = 0.0, 0
@@ -105,12 +110,14 @@ class FmuController:
         from fmpy.fmi1 import FMICallException
 
         fmu = self._host.fmu
-        values = [self._c_ref.backward(float(reference_bar)),
-                  self._c_meas.backward(float(measured_bar))]
+        buf = self._in_buf
+        buf[0] = self._c_ref.backward(float(reference_bar))
+        buf[1] = self._c_meas.backward(float(measured_bar))
         try:
-            fmu.setReal(self._vr_in, values)
-            fmu.doStep(currentCommunicationPoint=self._t, communicationStepSize=self.sample_time)
-            (u,) = fmu.getReal(self._vr_out)
+            fmu.fmi2SetReal(fmu.component, self._vr_in, 2, buf)
+            fmu.fmi2DoStep(fmu.component, self._t, self.sample_time, 1)
+            fmu.fmi2GetReal(fmu.component, self._vr_out, 1, self._out_buf)
+            u = self._out_buf[0]
         except FMICallException as exc:
             raise ControllerStepError(f"{self._host.what}: {exc}") from None
         self._k += 1

@@ -356,17 +356,22 @@ class FmuPlant:
         self.names = {role: names.get(role, role) if names else role
                       for role in (INPUT, *OUTPUTS)}
         self._fmu: Any = host.fmu
-        self._vr_in = [host.refs[INPUT]]
-        self._vr_out = [host.refs[name] for name in OUTPUTS]
         self._cin = host.conversions[INPUT]
         self._cout = [host.conversions[name] for name in OUTPUTS]
         self._scaled = not all(c.identity for c in (self._cin, *self._cout))
         variables = host.variables
-        self._vr_extra = (
-            [variables["extrapolating"].valueReference]
-            if "extrapolating" in variables and variables["extrapolating"].type == "Boolean"
-            else []
-        )
+        extra = variables.get("extrapolating")
+        # Value-reference and value buffers allocated once: fmpy's setReal/getReal build new
+        # ctypes arrays on every call, which costs as much as a surrogate step.
+        from fmpy.fmi2 import fmi2Boolean, fmi2Real, fmi2ValueReference
+
+        self._vr_in = (fmi2ValueReference * 1)(host.refs[INPUT])
+        self._vr_out = (fmi2ValueReference * 2)(*(host.refs[name] for name in OUTPUTS))
+        self._u_buf = (fmi2Real * 1)()
+        self._y_buf = (fmi2Real * 2)()
+        self._vr_extra = (fmi2ValueReference * 1)(extra.valueReference) if (
+            extra is not None and extra.type == "Boolean") else None
+        self._x_buf = (fmi2Boolean * 1)()
         self._t = 0.0
         self._k = 0
         self.extrapolated = False
@@ -383,12 +388,15 @@ class FmuPlant:
         self._host.close()
 
     def _outputs(self) -> tuple[float, float]:
-        p, v = self._fmu.getReal(self._vr_out)
-        if self._vr_extra and self._fmu.getBoolean(self._vr_extra)[0]:
-            self.extrapolated = True
+        fmu, y = self._fmu, self._y_buf
+        fmu.fmi2GetReal(fmu.component, self._vr_out, 2, y)
+        if self._vr_extra is not None:
+            fmu.fmi2GetBoolean(fmu.component, self._vr_extra, 1, self._x_buf)
+            if self._x_buf[0]:
+                self.extrapolated = True
         if self._scaled:
-            return self._cout[0].forward(float(p)), self._cout[1].forward(float(v))
-        return float(p), float(v)
+            return self._cout[0].forward(y[0]), self._cout[1].forward(y[1])
+        return y[0], y[1]
 
     def reset(self) -> tuple[float, float]:
         """(Re-)initialise the FMU at time 0; outputs after initialisation."""
@@ -406,10 +414,11 @@ class FmuPlant:
         fmu = self._fmu
         h = self.dt / self.substeps
         u = self._cin.backward(float(plunger_cmd_mm)) if self._scaled else float(plunger_cmd_mm)
+        self._u_buf[0] = u
         try:
-            fmu.setReal(self._vr_in, [u])
+            fmu.fmi2SetReal(fmu.component, self._vr_in, 1, self._u_buf)
             for _ in range(self.substeps):
-                fmu.doStep(currentCommunicationPoint=self._t, communicationStepSize=h)
+                fmu.fmi2DoStep(fmu.component, self._t, h, 1)
                 self._k += 1
                 self._t = self._k * h
         except FMICallException as exc:

@@ -4,8 +4,8 @@
 paths), then runs the scenarios one after the other with the plant FMU (and a controller FMU)
 instantiated once and re-initialised between scenarios, and writes
 
-* ``OUT/<scenario>/result.csv``, ``metrics.json``, ``response.png`` per scenario (as
-  ``closed-loop`` does);
+* ``OUT/<scenario>/result.csv`` and ``metrics.json`` per scenario (as ``closed-loop`` does;
+  ``response.png`` too with ``plot=True``);
 * ``OUT/summary.json`` -- the verdict of every scenario with its failed limits and baseline
   metrics, and the totals;
 * a JUnit XML report (:mod:`ebs_surrogate.junit`) if asked for.
@@ -133,7 +133,7 @@ def run_suite(
     controller_map: str | Mapping[str, str] | None = None,
     plant_map: str | Mapping[str, str] | None = None,
     seed: int = 0,
-    plot: bool = True,
+    plot: bool = False,
     progress: Callable[[ClosedLoopRun], None] | None = None,
 ) -> SuiteResult:
     """Run a scenario suite (see the module docstring).
@@ -160,7 +160,7 @@ def run_suite(
     seed : int
         Measurement-noise seed (the same for every scenario).
     plot : bool
-        Write ``response.png`` per scenario.
+        Also write ``response.png`` per scenario (about as costly as the run itself).
     progress : callable, optional
         Called with each :class:`~ebs_surrogate.closedloop.ClosedLoopRun` as it finishes.
 

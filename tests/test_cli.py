@@ -167,8 +167,7 @@ def test_console_script_exit_code(tmp_path):
 
 
 def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
-    repo = Path(__file__).resolve().parents[1]
-    monkeypatch.chdir(repo)  # --baseline defaults to sims/baselines
+    monkeypatch.chdir(tmp_path)  # --baseline alone: the shipped baselines, from anywhere
     code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",
                        "--out", str(tmp_path / "ok"), "--baseline")
     assert code == 0 and "PASS" in out and "matches" in out

@@ -17,7 +17,7 @@ from ebs_surrogate.errors import DataError, FmuError, ScenarioError
 from ebs_surrogate.harness import FmuPlant, PhysicsPlant, PlantStepError, run_closed_loop
 from ebs_surrogate.scenarios import known_scenarios, load_scenario
 
-BASELINES = Path(__file__).resolve().parents[1] / "sims" / "baselines"
+BASELINES = Path(__file__).resolve().parents[1] / "ebs_surrogate" / "baselines"
 
 SLAVE = '''
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
@@ -124,8 +124,8 @@ def test_sample_time_mismatch_is_refused():
 
 
 def test_job_through_physics_fmu(physics_fmu, tmp_path):
-    rc = run_closed_loop_job(str(physics_fmu), "step_100bar", tmp_path / "out")
-    assert rc == 0
+    run = run_closed_loop_job(str(physics_fmu), "step_100bar", tmp_path / "out")
+    assert run.exit_code == 0 and run.passed and run.out_dir == tmp_path / "out"
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert doc["passed"] and doc["limits"]["t90"]["pass"]
     header = (tmp_path / "out" / "result.csv").read_text().splitlines()[0]
@@ -141,10 +141,12 @@ def test_job_through_physics_fmu(physics_fmu, tmp_path):
 @pytest.mark.parametrize("scenario", known_scenarios())
 def test_regression_suite_against_baselines(physics_fmu, tmp_path, scenario):
     """Nominal controller reproduces the baselines; the detuned one is caught (exit 1)."""
-    assert run_closed_loop_job(str(physics_fmu), scenario, tmp_path / "n", baseline=BASELINES) == 0
-    rc = run_closed_loop_job(str(physics_fmu), scenario, tmp_path / "d", controller="detuned",
-                             baseline=BASELINES)
-    assert rc == 1
+    run = run_closed_loop_job(str(physics_fmu), scenario, tmp_path / "n", baseline=True)
+    assert run.exit_code == 0, run.failures()
+    assert run.document["baseline"]["file"] == str(BASELINES / f"{scenario}.json")
+    run = run_closed_loop_job(str(physics_fmu), scenario, tmp_path / "d", controller="detuned",
+                              baseline=BASELINES)
+    assert run.exit_code == 1 and run.failures()
     doc = json.loads((tmp_path / "d" / "metrics.json").read_text())
     assert not doc["passed"] and not doc["baseline"]["passed"]
 
@@ -153,10 +155,17 @@ def test_update_baseline_round_trip(physics_fmu, tmp_path):
     base = tmp_path / "baselines"
     base.mkdir()
     assert run_closed_loop_job(str(physics_fmu), "step_small", tmp_path / "o", baseline=base,
-                               update_baseline=True) == 0
+                               update_baseline=True).exit_code == 0
     doc = json.loads((base / "step_small.json").read_text())
     assert doc["tolerances"]["t90"]["abs"] > 0
-    assert run_closed_loop_job(str(physics_fmu), "step_small", tmp_path / "o", baseline=base) == 0
+    doc["metrics"]["t90"] += 0.05  # the user's override directory wins over the shipped file
+    (base / "step_small.json").write_text(json.dumps(doc))
+    run = run_closed_loop_job(str(physics_fmu), "step_small", tmp_path / "o", baseline=base)
+    assert run.exit_code == 1 and run.document["baseline"]["file"] == str(base / "step_small.json")
+    assert any(line.startswith("baseline t90 = ") for line in run.failures())
+    with pytest.raises(DataError, match="shipped baselines are read-only"):
+        run_closed_loop_job(str(physics_fmu), "step_small", tmp_path / "o", baseline=True,
+                            update_baseline=True)
 
 
 def test_compare_baseline_tolerances():
@@ -178,8 +187,12 @@ def test_job_bad_inputs(physics_fmu, tmp_path):
         run_closed_loop_job(str(physics_fmu), "nope", tmp_path)
     with pytest.raises(DataError, match="--update-baseline needs --baseline"):
         run_closed_loop_job(str(physics_fmu), "step_small", tmp_path, update_baseline=True)
-    with pytest.raises(DataError, match="baseline .* not found"):
-        run_closed_loop_job(str(physics_fmu), "step_small", tmp_path, baseline=tmp_path)
+    own = tmp_path / "my_step.toml"
+    own.write_text((BASELINES.parent / "scenarios" / "step_small.toml").read_text())
+    with pytest.raises(DataError, match="no baseline for scenario `my_step`"):
+        run_closed_loop_job(str(physics_fmu), str(own), tmp_path, baseline=tmp_path)
+    with pytest.raises(DataError, match="no shipped baseline for scenario `my_step`"):
+        run_closed_loop_job(str(physics_fmu), str(own), tmp_path, baseline=True)
 
 
 def test_fmu_discard_stops_run_cleanly(tmp_path):
@@ -190,8 +203,8 @@ def test_fmu_discard_stops_run_cleanly(tmp_path):
     assert not res.ok and res.n_samples == 101
     assert res.statuses[-1] in (2, 3)
     assert "plant step at t = 0.100 s failed" in res.message
-    rc = run_closed_loop_job(str(fmu), "step_100bar", tmp_path / "out")
-    assert rc == 1
+    run = run_closed_loop_job(str(fmu), "step_100bar", tmp_path / "out")
+    assert run.exit_code == 1
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert not doc["completed"]
     assert len((tmp_path / "out" / "result.csv").read_text().splitlines()) == 102

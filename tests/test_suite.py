@@ -1,0 +1,208 @@
+"""``ebs-surrogate test``: suites, summary.json, the JUnit report, controller FMUs end to end."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.scenarios import known_scenarios, scenario_dir
+from ebs_surrogate.suite import collect_scenarios, run_suite
+
+from .slaves import EXAMPLES, SI_PLANT, build_fmu, set_units
+
+SCHEMA = Path(__file__).parent / "data" / "junit-10.xsd"
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory) -> dict[str, Path]:
+    """The example controller FMU (the README's) and the physics plant FMU."""
+    from ebs_surrogate.fmu_export import export_physics_fmu
+
+    root = tmp_path_factory.mktemp("suite")
+    return {
+        "controller": build_fmu(EXAMPLES / "nominal_controller_fmu.py", root),
+        "physics": export_physics_fmu(root / "physics.fmu"),
+    }
+
+
+@pytest.fixture(scope="module")
+def surrogate_fmu(tmp_path_factory, short_dir) -> Path:
+    """A briefly trained actuator surrogate as an FMU."""
+    root = tmp_path_factory.mktemp("surrogate")
+    model = root / "actuator.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
+                 "--max-iter", "3", "--out", str(model)]) == 0
+    assert main(["export", str(model), "--out", str(root / "surrogate.fmu")]) == 0
+    return root / "surrogate.fmu"
+
+
+def _max_rel_diff(a, b) -> float:
+    worst = 0.0
+    for x, y in ((a.pressure, b.pressure), (a.command, b.command),
+                 (a.outputs["actuator_volume"], b.outputs["actuator_volume"])):
+        assert x.shape == y.shape
+        span = float(x.max() - x.min()) or 1.0
+        worst = max(worst, float(np.max(np.abs(x - y))) / span)
+    return worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", ["physics", "surrogate"])
+def test_controller_fmu_equals_in_process_nominal_on_every_scenario(fmus, request, tmp_path,
+                                                                    plant):
+    """Target: the pythonfmu nominal controller gives the in-process result to <= 1e-12."""
+    path = fmus["physics"] if plant == "physics" else request.getfixturevalue("surrogate_fmu")
+    fmu_runs = run_suite(str(path), str(fmus["controller"]), tmp_path / "f", plot=False).runs
+    ref_runs = run_suite(str(path), "nominal", tmp_path / "n", plot=False).runs
+    assert [r.scenario for r in fmu_runs] == known_scenarios()
+    for a, b in zip(fmu_runs, ref_runs, strict=True):
+        assert a.result.ok == b.result.ok
+        assert _max_rel_diff(a.result, b.result) <= 1e-12, a.scenario
+        assert a.document["limits"] == b.document["limits"]
+
+
+def _validate(path: Path) -> None:
+    import xmlschema
+
+    xmlschema.XMLSchema(str(SCHEMA)).validate(str(path))
+
+
+def test_junit_report_names_the_detuned_failures(fmus, tmp_path):
+    report = tmp_path / "junit.xml"
+    res = run_suite(str(fmus["physics"]), "detuned", tmp_path / "out",
+                    scenarios=["step_100bar", "step_small"], baseline=True, junit=report,
+                    plot=False)
+    assert res.exit_code == 1 and res.n_failed == 2
+    _validate(report)
+    root = ET.parse(report).getroot()
+    suite = root.find("testsuite")
+    assert suite is not None and suite.get("tests") == "4" and suite.get("failures") == "4"
+    cases = {c.get("name"): c for c in suite.iter("testcase")}
+    assert set(cases) == {"step_100bar", "step_100bar [baseline]", "step_small",
+                          "step_small [baseline]"}
+    fail = cases["step_100bar"].find("failure")
+    assert fail is not None and fail.get("type") == "limits"
+    msg = fail.get("message", "")
+    t90 = res.runs[0].document["limits"]["t90"]["value"]
+    assert f"t90 = {t90:.6g} (limit <= 0.15)" in msg and "rise_time = " in msg
+    bfail = cases["step_100bar [baseline]"].find("failure")
+    assert bfail is not None and "t90 = " in bfail.get("message", "")
+    assert "step_100bar.json" in bfail.get("message", "")
+    props = {p.get("name"): p.get("value") for p in suite.iter("property")}
+    assert props["controller"] == "detuned" and props["baseline"] == "shipped"
+    # summary.json and one folder per scenario
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["n_failed"] == 2 and not summary["passed"]
+    row = summary["scenarios"][0]
+    assert row["scenario"] == "step_100bar" and not row["limits_passed"]
+    assert any(line.startswith("t90 = ") for line in row["failed_limits"])
+    assert sorted(p.name for p in (tmp_path / "out" / "step_100bar").iterdir()) == [
+        "metrics.json", "result.csv"]
+    # identical settings give an identical summary
+    run_suite(str(fmus["physics"]), "detuned", tmp_path / "again",
+              scenarios=["step_100bar", "step_small"], baseline=True, plot=False)
+    assert (tmp_path / "again" / "summary.json").read_bytes() == \
+        (tmp_path / "out" / "summary.json").read_bytes()
+
+
+def test_schema_check_can_fail(tmp_path):
+    import xmlschema
+
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<testsuites><testsuite tests="1" failures="0" errors="0">'
+                   '<testcase name="a"/></testsuite></testsuites>')  # no suite name
+    with pytest.raises(xmlschema.XMLSchemaValidationError):
+        _validate(bad)
+
+
+def test_plant_is_reset_between_scenarios(fmus, tmp_path):
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    text = (scenario_dir() / "step_small.toml").read_text()
+    for name in ("a_first", "b_again"):
+        (suite / f"{name}.toml").write_text(text)
+    res = run_suite(str(fmus["physics"]), str(fmus["controller"]), tmp_path / "out",
+                    suite_dir=suite, plot=False)
+    a, b = (tmp_path / "out" / n / "result.csv" for n in ("a_first", "b_again"))
+    assert a.read_bytes() == b.read_bytes()
+    assert res.runs[0].result.ok
+
+
+def test_cli_suite_with_scenarios_and_suite_dir(fmus, tmp_path, capsys):
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    (suite / "my_step.toml").write_text((scenario_dir() / "step_small.toml").read_text())
+    code, out, err = run(capsys, "test", "--plant", str(fmus["physics"]),
+                         "--controller", str(EXAMPLES / "pi_controller.toml"),
+                         "--scenario", "step_100bar", "--suite", str(suite),
+                         "--out", str(tmp_path / "out"), "--junit", str(tmp_path / "r.xml"))
+    assert code == 0, out + err
+    lines = out.strip().splitlines()
+    assert len(lines) == 3
+    assert lines[0].startswith("PASS  step_100bar") and lines[1].startswith("PASS  my_step")
+    assert "2 scenario(s)" in lines[2] and "2 passed, 0 failed" in lines[2]
+    _validate(tmp_path / "r.xml")
+
+
+def test_collect_scenarios_defaults_and_duplicates(tmp_path):
+    assert [s.name for s in collect_scenarios()] == known_scenarios()
+    with pytest.raises(Exception, match="two scenarios are named `step_small`"):
+        collect_scenarios(["step_small", str(scenario_dir() / "step_small.toml")])
+    with pytest.raises(Exception, match="no \\*.toml scenario files"):
+        collect_scenarios(suite_dir=tmp_path)
+
+
+def _assert_bad(code: int, err: str, out_dir: Path, *needles: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    assert not out_dir.exists()
+
+
+def test_cli_bad_inputs_one_line_nothing_written(fmus, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    junit = ["--junit", str(tmp_path / "r.xml")]
+    base = ["test", "--plant", str(fmus["physics"]), "--scenario", "step_small", "--out",
+            str(out), *junit]
+    # a controller FMU without the mapped variables
+    code, _, err = run(capsys, *base, "--controller", str(fmus["controller"]),
+                       "--controller-map", "ref=p_ref")
+    _assert_bad(code, err, out, "missing input `p_ref` (for ref)")
+    # a plant unit that cannot be converted
+    si = build_fmu(SI_PLANT, tmp_path, cls="PsiPlant")
+    set_units(si, {"x_cmd": "m", "p_sys": "psi", "v_disp": "m3"})
+    code, _, err = run(capsys, "test", "--plant", str(si), "--plant-map",
+                       "plunger_cmd=x_cmd,actuator_pressure=p_sys,actuator_volume=v_disp",
+                       "--scenario", "step_small", "--out", str(out), *junit)
+    _assert_bad(code, err, out, "`p_sys`", "`psi`", "`bar`")
+    # a controller file with a missing gain
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[pid]\nkp = 0.02\n")
+    code, _, err = run(capsys, *base, "--controller", str(cfg))
+    _assert_bad(code, err, out, "c.toml", "missing key `pid.ki`")
+    # a factory that cannot be imported
+    code, _, err = run(capsys, *base, "--controller", "nowhere.ctrl:make")
+    _assert_bad(code, err, out, "cannot import module `nowhere.ctrl`")
+    # the same checks through closed-loop
+    code, _, err = run(capsys, "closed-loop", "--plant", str(fmus["physics"]), "--scenario",
+                       "step_small", "--out", str(out), "--controller", str(cfg))
+    _assert_bad(code, err, out, "missing key `pid.ki`")
+    # a missing baseline, and a JUnit path in a missing directory
+    code, _, err = run(capsys, *base[:-2], "--baseline", str(tmp_path / "nobase"))
+    _assert_bad(code, err, out, "nobase")
+    code, _, err = run(capsys, *base[:-2], "--junit", str(tmp_path / "no" / "r.xml"))
+    _assert_bad(code, err, out, "--junit")
+    assert not (tmp_path / "r.xml").exists()
