@@ -348,9 +348,10 @@ def run_closed_loop_job(
     if base_path is not None and not update_baseline:
         base_doc = load_baseline(base_path)
     with contextlib.ExitStack() as stack:
+        # the plant first: see the notes of open_plant
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-        dt = _first_sample_time(ctrl, sc)
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=dt))
+        source.plant(_first_sample_time(ctrl, sc))
         out = ensure_writable_dir(out_dir, option="--out")
         run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
                            baseline_file=None if base_path is None else str(base_path))

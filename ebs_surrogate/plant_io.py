@@ -117,7 +117,7 @@ def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
 
 
 def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = None,
-               check_dt: float = 1e-3) -> PlantSource:
+               check_dt: float | None = 1e-3) -> PlantSource:
     """Open ``--plant`` (see the module docstring) and check its variables and units.
 
     Parameters
@@ -126,8 +126,15 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
         ``physics``, ``PLANT.fmu`` or ``PLANT.toml``.
     plant_map : str or mapping, optional
         ``plunger_cmd=...,actuator_pressure=...,actuator_volume=...``.
-    check_dt : float
-        Sample time the plant is first instantiated and checked with (s).
+    check_dt : float or None
+        Sample time the plant is first instantiated and checked with (s); ``None`` checks
+        nothing yet (the first :meth:`PlantSource.plant` call does).
+
+    Notes
+    -----
+    Open the plant before a controller FMU: an instantiated pythonfmu FMU puts its
+    ``resources/`` (with its own copy of pythonfmu, without the build binaries) first on
+    ``sys.path``, after which building the ``physics`` FMU in the same process would fail.
 
     Raises
     ------
@@ -156,8 +163,10 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
         if not path.is_file():
             raise FmuError(f"{what}: FMU not found")
         source = PlantSource(text, path, names, what, stack)
-        source.plant(check_dt)
+        if check_dt is not None:
+            source.plant(check_dt)
         return source
     except BaseException:
         stack.close()
         raise
+

@@ -186,9 +186,10 @@ def run_suite(
     runs: list[ClosedLoopRun] = []
     times: list[float] = []
     with contextlib.ExitStack() as stack:
+        # the plant first: see the notes of open_plant
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-        dt = ctrl.controller(scs[0].sample_time).sample_time
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=dt))
+        source.plant(ctrl.controller(scs[0].sample_time).sample_time)
         out = ensure_writable_dir(out_dir, option="--out")
         for sc, base in zip(scs, bases, strict=True):
             t0 = time.perf_counter()

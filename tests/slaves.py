@@ -46,8 +46,9 @@ class {cls}(Fmi2Slave):
 '''
 
 
-def build_fmu(source: str | Path, dest: Path, *, cls: str | None = None) -> Path:
-    """Build a pythonfmu FMU from a script file or source text (``{cls}`` filled in)."""
+def build_fmu(source: str | Path, dest: Path, *, cls: str | None = None, **fields: object
+              ) -> Path:
+    """Build a pythonfmu FMU from a script file or source text (``{cls}``, ``fields`` filled in)."""
     from pythonfmu import FmuBuilder
 
     if isinstance(source, Path):
@@ -55,7 +56,7 @@ def build_fmu(source: str | Path, dest: Path, *, cls: str | None = None) -> Path
     else:
         assert cls is not None
         script = dest / f"{cls.lower()}.py"
-        script.write_text(textwrap.dedent(source.format(cls=cls)), encoding="utf-8")
+        script.write_text(textwrap.dedent(source.format(cls=cls, **fields)), encoding="utf-8")
     path_before, modules_before = list(sys.path), set(sys.modules)
     try:
         return Path(FmuBuilder.build_FMU(script, dest=dest))

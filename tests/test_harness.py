@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,8 @@ from ebs_surrogate.controllers import nominal_controller
 from ebs_surrogate.errors import DataError, FmuError, ScenarioError
 from ebs_surrogate.harness import FmuPlant, PhysicsPlant, PlantStepError, run_closed_loop
 from ebs_surrogate.scenarios import known_scenarios, load_scenario
+
+from .slaves import build_fmu
 
 BASELINES = Path(__file__).resolve().parents[1] / "ebs_surrogate" / "baselines"
 
@@ -48,18 +48,7 @@ class {cls}(Fmi2Slave):
 def build_test_fmu(tmp_path: Path, cls: str, *, step: float = 0.001, fail_at: float = 1e9,
                    inp: str = "plunger_cmd") -> Path:
     """Tiny pythonfmu plant FMU (first-order lag); do_step returns False from ``fail_at`` on."""
-    from pythonfmu import FmuBuilder
-
-    src = tmp_path / f"{cls.lower()}.py"
-    src.write_text(textwrap.dedent(SLAVE.format(cls=cls, step=step, fail_at=fail_at, inp=inp)))
-    path_before, modules_before = list(sys.path), set(sys.modules)
-    try:
-        return Path(FmuBuilder.build_FMU(src, dest=tmp_path))
-    finally:
-        sys.path[:] = path_before
-        for name in set(sys.modules) - modules_before:
-            if name == cls.lower():
-                del sys.modules[name]
+    return build_fmu(SLAVE, tmp_path, cls=cls, step=step, fail_at=fail_at, inp=inp)
 
 
 @pytest.fixture(scope="module")

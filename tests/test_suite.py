@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -206,3 +208,17 @@ def test_cli_bad_inputs_one_line_nothing_written(fmus, tmp_path, capsys, monkeyp
     code, _, err = run(capsys, *base[:-2], "--junit", str(tmp_path / "no" / "r.xml"))
     _assert_bad(code, err, out, "--junit")
     assert not (tmp_path / "r.xml").exists()
+
+
+def test_readme_example_physics_with_controller_fmu_in_a_fresh_process(fmus, tmp_path):
+    """``test --plant physics --controller CTRL.fmu``: the physics FMU is built before the
+    controller FMU is loaded (a loaded pythonfmu FMU would shadow pythonfmu's build files)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "ebs_surrogate.cli", "test", "--plant", "physics",
+         "--controller", str(fmus["controller"]), "--scenario", "step_small", "--baseline",
+         "--out", str(tmp_path / "out"), "--junit", str(tmp_path / "r.xml")],
+        capture_output=True, text=True, check=False, cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.startswith("PASS  step_small") and "baseline matches" in proc.stdout
+    _validate(tmp_path / "r.xml")
