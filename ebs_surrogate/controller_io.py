@@ -33,7 +33,7 @@ from typing import Any
 
 from .controller_file import build_controller, read_controller_file
 from .controllers import CONTROLLERS, make_controller
-from .errors import FmuError, ScenarioError
+from .errors import ScenarioError
 from .fmu_host import CoSimFmu, Port, parse_map
 from .harness import Controller, ControllerStepError
 
@@ -98,11 +98,14 @@ class FmuController:
         self._t, self._k = 0.0, 0
 
     def reset(self) -> None:
-        """(Re-)initialise the FMU at time 0 (``fmi2Reset`` after the first run)."""
-        try:
-            self._host.initialise()
-        except FmuError as exc:
-            raise ControllerStepError(str(exc)) from None
+        """(Re-)initialise the FMU at time 0 (``fmi2Reset`` after the first run).
+
+        Raises
+        ------
+        FmuError
+            If the FMU refuses to initialise.
+        """
+        self._host.initialise()
         self._t, self._k = 0.0, 0
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
@@ -142,11 +145,17 @@ class CheckedController:
         self.sample_time = _sample_time(inner, label)
 
     def reset(self) -> None:
-        """Reset the wrapped controller."""
+        """Reset the wrapped controller.
+
+        Raises
+        ------
+        ScenarioError
+            If its ``reset()`` raises.
+        """
         try:
             self.inner.reset()
         except Exception as exc:
-            raise ControllerStepError(f"{self._label}: reset() raised {exc!r}") from None
+            raise ScenarioError(f"{self._label}: reset() raised {exc!r}") from None
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """The wrapped controller's command (mm), checked to be a finite number."""

@@ -136,6 +136,10 @@ def test_factory_errors(tmp_path, monkeypatch):
             def reset(self): pass
             def update(self, r, m):
                 raise ValueError("boom")
+        class ResetRaises(Raises):
+            def reset(self):
+                raise OSError("no reset")
+        def reset_raises(): return ResetRaises()
         def no_update(): return NoUpdate()
         def no_ts(): return NoTs()
         def raises(): return Raises()
@@ -153,6 +157,9 @@ def test_factory_errors(tmp_path, monkeypatch):
     res = run_closed_loop(ctrl, PhysicsPlant(), load_scenario("step_small"))
     assert not res.ok and res.n_samples == 1
     assert "controller step at t = 0.000 s failed" in res.message and "boom" in res.message
+    ctrl = open_controller("ctrl_bad:reset_raises").controller(1e-3)
+    with pytest.raises(ScenarioError, match="reset\\(\\) raised OSError"):
+        run_closed_loop(ctrl, PhysicsPlant(), load_scenario("step_small"))
     sys.modules.pop("ctrl_bad", None)
 
 
