@@ -18,8 +18,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .closedloop import baseline_failures, limit_failures
 from .fileio import atomic_write_bytes
+from .runresult import baseline_failures, limit_failures
 
 __all__ = ["junit_report", "write_junit"]
 

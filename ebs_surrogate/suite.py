@@ -26,18 +26,13 @@ from pathlib import Path
 from typing import Any
 
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
-from .closedloop import (
-    ClosedLoopRun,
-    baseline_failures,
-    limit_failures,
-    run_scenario,
-    write_run,
-)
+from .closedloop import run_scenario, write_run
 from .controller_io import open_controller
 from .errors import DataError, ScenarioError
 from .fileio import atomic_write_text, ensure_writable_dir
 from .junit import write_junit
 from .plant_io import open_plant
+from .runresult import ClosedLoopRun, baseline_failures, limit_failures
 from .scenarios import Scenario, known_scenarios, load_scenario
 
 __all__ = ["SuiteResult", "collect_scenarios", "run_suite"]
