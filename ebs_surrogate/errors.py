@@ -6,7 +6,6 @@ __all__ = [
     "EbsError",
     "DataError",
     "ModelFileError",
-    "NotFittedError",
     "ScenarioError",
     "FmuError",
     "ConvergenceWarning",
@@ -27,10 +26,6 @@ class DataError(EbsError, ValueError):
 
 class ModelFileError(EbsError, ValueError):
     """A model file is missing, truncated, tampered with or of another version."""
-
-
-class NotFittedError(EbsError, AttributeError):
-    """An estimator was used before ``fit`` was called."""
 
 
 class ScenarioError(EbsError, ValueError):

@@ -1,39 +1,100 @@
-"""Scikit-learn style CANFIS regressor, a thin layer over the training module's ``fit_canfis``."""
+"""CANFIS as a scikit-learn regressor, a thin layer over the training module's ``fit_canfis``.
+
+:class:`CanfisRegressor` is a :class:`sklearn.base.BaseEstimator` with
+:class:`sklearn.base.RegressorMixin`, so it works in :class:`~sklearn.pipeline.Pipeline`,
+:func:`~sklearn.model_selection.cross_val_score` and
+:class:`~sklearn.model_selection.GridSearchCV` (e.g. over ``n_mfs``). scikit-learn is imported
+here only, so ``import ebs_surrogate`` and the command line stay fast (the package exposes this
+class lazily).
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils import check_array
+from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
-from .canfis import CanfisParams, FloatArray, forward
-from .errors import DataError, NotFittedError
-from .training import Callback, FitResult, fit_canfis
+from .canfis import (
+    CanfisParams,
+    FloatArray,
+    design_matrix,
+    forward,
+    premise_vector,
+    premises_from_vector,
+)
+from .errors import DataError
+from .training import Callback, FitResult, _check_n_mfs, _to_original, fit_canfis, initial_premises
 
-__all__ = ["CanfisRegressor"]
+__all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]
 
-_PARAM_NAMES = ("n_mfs", "max_iter", "tol", "gtol", "ridge", "min_width_fraction")
+#: Constructor parameters passed unchanged, under the same name, to
+#: :func:`ebs_surrogate.training.fit_canfis` (``n_mfs`` is passed positionally). A new training
+#: option becomes an estimator parameter by adding it to ``__init__`` and to this tuple.
+FIT_CANFIS_PARAMS: tuple[str, ...] = ("max_iter", "tol", "gtol", "ridge", "min_width_fraction")
+
+#: Checks of :func:`sklearn.utils.estimator_checks.check_estimator` that are expected to fail,
+#: with the reason (pass as ``expected_failed_checks``). See the class docstring.
+EXPECTED_FAILED_CHECKS: dict[str, str] = {}
 
 
-class CanfisRegressor:
-    """CANFIS regressor trained by variable-projection Levenberg-Marquardt.
+class CanfisRegressor(RegressorMixin, BaseEstimator):
+    """CANFIS (multi-output ANFIS) regressor trained by variable-projection Levenberg-Marquardt.
+
+    A first-order Takagi-Sugeno fuzzy model on a grid partition: ``n_mfs[i]`` Gaussian
+    membership functions on input ``i``, one rule per combination (``prod(n_mfs)`` rules), and
+    per rule and output an affine consequent. See :mod:`ebs_surrogate.training`.
 
     Parameters
     ----------
     n_mfs : int or sequence of int
-        Gaussian membership functions per input.
-    max_iter, tol, gtol, ridge, min_width_fraction
-        Passed to :func:`ebs_surrogate.training.fit_canfis`.
+        Gaussian membership functions per input (one int for every input, or one per input).
+        The number of rules grows as the product, so keep it small with many inputs.
+    max_iter : int
+        Maximum number of Levenberg-Marquardt iterations.
+    tol : float
+        Stop when an accepted step reduces the cost by less than ``tol`` (relative).
+    gtol : float
+        Stop when the cosine gradient test falls below ``gtol``.
+    ridge : float
+        Ridge penalty on the consequents (in the internally [0, 1]-scaled inputs).
+    min_width_fraction : float
+        Lower bound of each membership-function width, as a fraction of the input's range.
 
     Attributes
     ----------
     params_ : CanfisParams
-        Fitted parameters.
+        Fitted parameters, in the units of ``X``.
     result_ : FitResult
-        Training outcome (status, message, histories).
+        Training outcome (status, message, cost and validation histories).
+    n_iter_ : int
+        Levenberg-Marquardt iterations performed (0 on the minimum-norm path, see Notes).
     n_features_in_ : int
+        Number of input columns seen in :meth:`fit`.
+    feature_names_in_ : ndarray of str
+        Column names, when ``X`` was a data frame with string column names.
     n_outputs_ : int
+        Number of outputs.
+
+    Notes
+    -----
+    With fewer samples than parameters (``len(X) < prod(n_mfs) (d + 1)`` or
+    ``len(X) m`` below the parameter count) the Levenberg-Marquardt problem is
+    underdetermined. The estimator then keeps the membership functions at their initial
+    grid (centres spread evenly over each input's range, neighbours crossing at 0.5) and
+    solves the consequents in closed form: the minimum-norm least-squares solution, or with
+    ``ridge > 0`` the ridge solution, both in the [0, 1]-scaled inputs. ``result_.status``
+    is then 5 and ``n_iter_`` is 0.
+
+    Every check of :func:`sklearn.utils.estimator_checks.check_estimator` passes (tested
+    with ``n_mfs=2``: scikit-learn's check data sets have up to 10 columns, and the grid
+    partition of 10 inputs with 4 MFs each would have a million rules); no check is listed as
+    an expected failure (:data:`EXPECTED_FAILED_CHECKS` is empty).
     """
 
     def __init__(
@@ -53,28 +114,21 @@ class CanfisRegressor:
         self.ridge = ridge
         self.min_width_fraction = min_width_fraction
 
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Hyper-parameters as a dict (``deep`` is accepted for sklearn compatibility)."""
-        return {name: getattr(self, name) for name in _PARAM_NAMES}
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn tags: a regressor with one or several outputs, dense finite input."""
+        tags = super().__sklearn_tags__()
+        tags.target_tags.multi_output = True
+        tags.target_tags.single_output = True
+        return tags
 
-    def set_params(self, **params: Any) -> CanfisRegressor:
-        """Set hyper-parameters; unknown names raise ``ValueError``. Returns ``self``."""
-        for name, value in params.items():
-            if name not in _PARAM_NAMES:
-                raise ValueError(
-                    f"invalid parameter `{name}` for CanfisRegressor; valid: {list(_PARAM_NAMES)}"
-                )
-            setattr(self, name, value)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"CanfisRegressor({args})"
+    def _fit_canfis_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`fit_canfis` taken from the constructor parameters."""
+        return {name: getattr(self, name) for name in FIT_CANFIS_PARAMS}
 
     def fit(
         self,
         X: Any,
-        Y: Any,
+        y: Any,
         *,
         X_val: Any = None,
         Y_val: Any = None,
@@ -84,92 +138,139 @@ class CanfisRegressor:
 
         Parameters
         ----------
-        X : array_like, shape (N, d)
-        Y : array_like, shape (N,) or (N, m)
-            With 1-D ``Y``, :meth:`predict` returns 1-D predictions.
+        X : array_like, shape (n_samples, n_features)
+        y : array_like, shape (n_samples,) or (n_samples, n_outputs)
+            With 1-D ``y``, :meth:`predict` returns 1-D predictions.
         X_val, Y_val : array_like, optional
             Checking data; the iteration with the best validation RMSE is kept.
         callback : callable, optional
-            ``callback(iteration, cost, val_rmse_or_None)``.
+            ``callback(iteration, cost, val_rmse_or_None)`` after each iteration.
 
         Returns
         -------
-        self
+        CanfisRegressor
+            ``self``, fitted.
+
+        Raises
+        ------
+        ValueError
+            Invalid data or parameters (:class:`~ebs_surrogate.errors.DataError` names the
+            argument at fault).
         """
-        y = np.asarray(Y)
-        single = y.ndim == 1
-        y2 = y[:, None] if single else y
-        yv = None
-        if Y_val is not None:
-            yv = np.asarray(Y_val, dtype=np.float64)
-            if single and yv.ndim == 1:
-                yv = yv[:, None]
-        result = fit_canfis(
-            X,
-            y2,
-            self.n_mfs,
-            max_iter=self.max_iter,
-            tol=self.tol,
-            gtol=self.gtol,
-            ridge=self.ridge,
-            X_val=X_val,
-            Y_val=yv,
-            min_width_fraction=self.min_width_fraction,
-            callback=callback,
+        Xa, ya = validate_data(
+            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64,
+            ensure_min_samples=2,
         )
+        single = ya.ndim == 1
+        y2 = ya[:, None] if single else ya
+        xv = yv = None
+        if X_val is not None or Y_val is not None:
+            if X_val is None or Y_val is None:
+                raise DataError("`X_val` and `Y_val` must be given together")
+            xv = check_array(X_val, dtype=np.float64, input_name="X_val")
+            yv = check_array(Y_val, dtype=np.float64, ensure_2d=False, input_name="Y_val")
+            yv = yv[:, None] if yv.ndim == 1 else yv
+        kwargs = self._fit_canfis_kwargs()
+        if _underdetermined(self.n_mfs, Xa.shape[1], y2.shape):
+            if xv is not None:
+                raise DataError(
+                    f"`X` has {Xa.shape[0]} samples, fewer than the model's parameters: "
+                    "the minimum-norm fit has no iterations to choose from `X_val`"
+                )
+            result = _fit_min_norm(
+                Xa, y2, self.n_mfs, ridge=kwargs["ridge"],
+                min_width_fraction=kwargs["min_width_fraction"],
+            )
+        else:
+            result = fit_canfis(
+                Xa, y2, self.n_mfs, X_val=xv, Y_val=yv, callback=callback, **kwargs
+            )
         self.result_: FitResult = result
         self.params_: CanfisParams = result.params
-        self.n_features_in_: int = result.params.n_inputs
         self.n_outputs_: int = result.params.n_outputs
-        self._single_output = single
+        self.n_iter_: int = result.n_iter
+        self._y_1d = single
         return self
-
-    def _check_fitted(self) -> CanfisParams:
-        params = getattr(self, "params_", None)
-        if params is None:
-            raise NotFittedError(
-                "this CanfisRegressor is not fitted yet; call `fit(X, Y)` before `predict`"
-            )
-        return params
 
     def predict(self, X: Any) -> FloatArray:
         """Predict outputs.
 
         Parameters
         ----------
-        X : array_like, shape (N, d)
+        X : array_like, shape (n_samples, n_features)
 
         Returns
         -------
-        ndarray, shape (N,) if fitted on 1-D ``Y``, else (N, m)
-        """
-        params = self._check_fitted()
-        Xa = np.asarray(X, dtype=np.float64)
-        if Xa.ndim != 2 or Xa.shape[1] != self.n_features_in_:
-            raise DataError(
-                f"`X` has shape {Xa.shape}, expected (N, {self.n_features_in_}) "
-                f"(the model was fitted on {self.n_features_in_} features)"
-            )
-        if not np.all(np.isfinite(Xa)):
-            row, col = (int(v) for v in np.argwhere(~np.isfinite(Xa))[0])
-            raise DataError(f"`X` contains NaN or inf at row {row}, column {col}")
-        out = forward(params, Xa)
-        return out[:, 0] if self._single_output else out
+        ndarray, shape (n_samples,) if fitted on 1-D ``y``, else (n_samples, n_outputs)
 
-    def score(self, X: Any, Y: Any) -> float:
-        """Coefficient of determination R^2, uniformly averaged over outputs (as sklearn).
-
-        ``R^2 = 1 - sum (y - yhat)^2 / sum (y - mean y)^2`` per output; a constant output scores
-        1.0 if predicted exactly, else 0.0.
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit`.
         """
-        pred = self.predict(X)
-        y = np.asarray(Y, dtype=np.float64)
-        if y.shape != pred.shape:
-            raise DataError(f"`Y` has shape {y.shape}, expected {pred.shape}")
-        y2 = y.reshape(len(y), -1)
-        p2 = pred.reshape(len(pred), -1)
-        ss_res = np.sum((y2 - p2) ** 2, axis=0)
-        ss_tot = np.sum((y2 - y2.mean(axis=0)) ** 2, axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r2 = np.where(ss_tot > 0, 1.0 - ss_res / ss_tot, np.where(ss_res == 0, 1.0, 0.0))
-        return float(np.mean(r2))
+        check_is_fitted(self, "params_")
+        Xa = validate_data(self, X, reset=False, dtype=np.float64)
+        out = forward(self.params_, Xa)
+        return out[:, 0] if self._y_1d else out
+
+
+def _underdetermined(n_mfs: int | Sequence[int], d: int, y_shape: tuple[int, ...]) -> bool:
+    """True when ``fit_canfis`` would have fewer samples than parameters to fit."""
+    nm = _check_n_mfs(n_mfs, d)
+    n, m = y_shape
+    rules = math.prod(nm)
+    n_par = rules * (d + 1) * m + 2 * sum(nm)
+    return n * m < n_par or n < rules * (d + 1)
+
+
+def _fit_min_norm(
+    X: FloatArray,
+    Y: FloatArray,
+    n_mfs: int | Sequence[int],
+    *,
+    ridge: float,
+    min_width_fraction: float,
+) -> FitResult:
+    """Consequents in closed form on the initial grid of membership functions.
+
+    Minimum-norm least squares (``ridge = 0``) or ridge regression in the dual form
+    ``theta = M' (M M' + ridge I)^-1 Y`` (an ``N x N`` system, ``N`` below the number of
+    consequents), with the inputs scaled to [0, 1] as in :func:`fit_canfis`.
+    """
+    n, d = X.shape
+    nm = _check_n_mfs(n_mfs, d)
+    if not (math.isfinite(ridge) and ridge >= 0):
+        raise DataError(f"`ridge` must be a finite number >= 0, got {ridge!r}")
+    if not (0 < min_width_fraction < 1):
+        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
+    lo = X.min(axis=0)
+    span = X.max(axis=0) - lo
+    const = np.flatnonzero(~(span > 0))
+    if const.size:
+        i = int(const[0])
+        raise DataError(
+            f"`X` column {i} is constant (value {float(X[0, i])!r}); "
+            "drop it, it cannot be partitioned by membership functions"
+        )
+    Xs = (X - lo) / span
+    prem = initial_premises(nm, np.zeros(d), np.ones(d))
+    v = premise_vector(prem)
+    n_tot = sum(nm)
+    v[n_tot:] = np.maximum(v[n_tot:], math.log(min_width_fraction))  # as fit_canfis does
+    M = design_matrix(premises_from_vector(nm, v), Xs)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if ridge > 0:
+            theta = M.T @ np.linalg.solve(M @ M.T + ridge * np.eye(n), Y)
+        else:
+            theta = np.linalg.lstsq(M, Y, rcond=None)[0]
+    params = _to_original(nm, v, theta, lo, span)
+    r = Y - forward(params, X)
+    cost = 0.5 * float(np.sum(r * r))
+    return FitResult(
+        params=params,
+        success=True,
+        status=5,
+        message="fewer samples than parameters: minimum-norm consequents on the initial grid",
+        n_iter=0,
+        cost_history=[cost],
+    )

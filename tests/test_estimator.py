@@ -1,12 +1,22 @@
-"""Tests of the scikit-learn style CanfisRegressor."""
+"""Tests of CanfisRegressor as a scikit-learn estimator."""
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
+from sklearn.model_selection import GridSearchCV, KFold, cross_val_score
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from ebs_surrogate.errors import DataError, NotFittedError
-from ebs_surrogate.estimator import CanfisRegressor
+import ebs_surrogate
+from ebs_surrogate.errors import DataError
+from ebs_surrogate.estimator import EXPECTED_FAILED_CHECKS, FIT_CANFIS_PARAMS, CanfisRegressor
+from ebs_surrogate.training import fit_canfis
 
 
 @pytest.fixture(scope="module")
@@ -17,9 +27,42 @@ def data():
     return X, Y
 
 
-def test_predict_before_fit_raises():
+# n_mfs=2: scikit-learn's check data sets have up to 10 columns (2**10 rules).
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::ebs_surrogate.errors.ConvergenceWarning")
+@parametrize_with_checks(
+    [CanfisRegressor(n_mfs=2)], expected_failed_checks=lambda est: EXPECTED_FAILED_CHECKS
+)
+def test_sklearn_estimator_checks(estimator, check):
+    check(estimator)
+
+
+def test_at_most_five_expected_failures_each_with_reason():
+    assert len(EXPECTED_FAILED_CHECKS) <= 5
+    assert all(reason.strip() for reason in EXPECTED_FAILED_CHECKS.values())
+
+
+def test_predict_before_fit_raises_sklearns_not_fitted_error():
     with pytest.raises(NotFittedError, match="not fitted yet"):
         CanfisRegressor().predict(np.zeros((3, 2)))
+    assert ebs_surrogate.NotFittedError is NotFittedError
+
+
+def test_package_exposes_the_estimator_lazily():
+    assert ebs_surrogate.CanfisRegressor is CanfisRegressor
+    with pytest.raises(AttributeError, match="no attribute `nope`"):
+        _ = ebs_surrogate.nope  # type: ignore[attr-defined]
+
+
+def test_parameters_map_onto_fit_canfis_keywords():
+    init = set(inspect.signature(CanfisRegressor.__init__).parameters) - {"self"}
+    fit_kw = set(inspect.signature(fit_canfis).parameters)
+    assert init == {"n_mfs", *FIT_CANFIS_PARAMS}
+    assert set(FIT_CANFIS_PARAMS) <= fit_kw
+    est = CanfisRegressor(3, max_iter=7, ridge=0.5)
+    assert {k: est.get_params()[k] for k in FIT_CANFIS_PARAMS} == {
+        "max_iter": 7, "tol": 1e-7, "gtol": 1e-9, "ridge": 0.5, "min_width_fraction": 1e-3,
+    }
 
 
 def test_init_only_stores_and_get_set_params():
@@ -27,11 +70,12 @@ def test_init_only_stores_and_get_set_params():
     assert est.get_params() == {"n_mfs": 3, "max_iter": 7, "tol": 1e-7, "gtol": 1e-9,
                                 "ridge": 0.0, "min_width_fraction": 1e-3}
     assert est.set_params(n_mfs=(2, 3)) is est and est.n_mfs == (2, 3)
-    with pytest.raises(ValueError, match="invalid parameter `nmfs`"):
+    with pytest.raises(ValueError, match="nmfs"):
         est.set_params(nmfs=2)
     with pytest.raises(TypeError):
         CanfisRegressor(3, maxiter=2)  # type: ignore[call-arg]
     assert not hasattr(est, "params_")
+    assert repr(clone(est)) == "CanfisRegressor(max_iter=7, n_mfs=(2, 3))"
 
 
 def test_fit_predict_score_multi_output(data):
@@ -39,6 +83,7 @@ def test_fit_predict_score_multi_output(data):
     est = CanfisRegressor(3, max_iter=500, tol=1e-6).fit(X, Y)
     assert est.n_features_in_ == 2 and est.n_outputs_ == 2
     assert est.result_.success
+    assert est.n_iter_ == est.result_.n_iter >= 1
     assert est.predict(X).shape == (300, 2)
     assert est.score(X, Y) > 0.999
 
@@ -56,13 +101,73 @@ def test_one_dimensional_y_gives_one_dimensional_predictions(data):
 def test_predict_rejects_wrong_feature_count(data):
     X, Y = data
     est = CanfisRegressor(2).fit(X, Y)
-    with pytest.raises(DataError, match=r"`X` has shape \(5, 3\), expected \(N, 2\)"):
+    with pytest.raises(ValueError, match="X has 3 features, but CanfisRegressor is expecting 2"):
         est.predict(np.zeros((5, 3)))
 
 
-def test_fit_validates_through_trainer(data):
+def test_fit_validates_inputs(data):
     X, Y = data
-    with pytest.raises(DataError, match="`Y` has shape"):
+    with pytest.raises(ValueError, match="inconsistent numbers of samples"):
         CanfisRegressor(2).fit(X, Y[:10])
+    with pytest.raises(DataError, match="`X_val` and `Y_val` must be given together"):
+        CanfisRegressor(2).fit(X, Y, X_val=X)
+    with pytest.raises(DataError, match=r"`n_mfs\[1\]` must be an integer >= 1"):
+        CanfisRegressor((2, 0)).fit(X, Y)
     with pytest.raises(TypeError):
         CanfisRegressor(2).fit(X, Y, Xval=X)  # type: ignore[call-arg]
+
+
+@pytest.mark.filterwarnings("ignore::ebs_surrogate.errors.ConvergenceWarning")
+def test_pipeline_cross_val_score_and_grid_search_over_n_mfs(data):
+    X, Y = data
+    y = Y[:, 1]  # x0 * x1
+    pipe = make_pipeline(StandardScaler(), CanfisRegressor(2, max_iter=30, tol=1e-5))
+    scores = cross_val_score(pipe, X, y, cv=KFold(3, shuffle=True, random_state=0))
+    assert scores.shape == (3,) and np.all(scores > 0.9)
+    search = GridSearchCV(
+        CanfisRegressor(max_iter=30, tol=1e-5), {"n_mfs": [1, 3]}, cv=3
+    ).fit(X, y)
+    # one MF per input is a single rule, i.e. an affine model: it cannot fit x0 * x1
+    assert search.best_params_ == {"n_mfs": 3}
+    assert search.cv_results_["mean_test_score"][0] < 0.1
+    assert search.best_score_ > 0.95
+
+
+def test_fewer_samples_than_parameters_gives_minimum_norm_interpolation():
+    rng = np.random.default_rng(1)
+    X = rng.uniform(0, 2, (12, 2))
+    y = np.sin(3 * X[:, 0]) * X[:, 1]
+    est = CanfisRegressor(4).fit(X, y)  # 16 rules x 3 terms = 48 consequents, 12 samples
+    assert est.result_.status == 5 and est.n_iter_ == 0
+    np.testing.assert_allclose(est.predict(X), y, atol=1e-9)
+    # ridge: the dual solution equals the primal ridge problem solved independently
+    lam = 0.1
+    est_r = CanfisRegressor(4, ridge=lam).fit(X, y)
+    lo, span = X.min(axis=0), X.max(axis=0) - X.min(axis=0)
+    from ebs_surrogate.canfis import design_matrix
+
+    M = design_matrix(est_r.params_, X)  # same firing as on the scaled inputs
+    Ms = design_matrix(est.params_, X)
+    np.testing.assert_allclose(M, Ms)
+    Xs = (X - lo) / span
+    w = M[:, 2::3]  # normalised firing strengths (last column of every rule block)
+    Mscaled = np.concatenate([w[:, :, None] * Xs[:, None, :], w[:, :, None]], axis=2)
+    Mscaled = Mscaled.reshape(12, -1)
+    k = Mscaled.shape[1]
+    aug = np.vstack([Mscaled, np.sqrt(lam) * np.eye(k)])
+    theta = np.linalg.lstsq(aug, np.concatenate([y, np.zeros(k)]), rcond=None)[0]
+    np.testing.assert_allclose(est_r.predict(X), Mscaled @ theta, atol=1e-9)
+    assert np.max(np.abs(est_r.predict(X) - y)) > 1e-3  # ridge no longer interpolates
+
+
+def test_underdetermined_fit_refuses_validation_data():
+    X = np.random.default_rng(2).uniform(size=(10, 2))
+    with pytest.raises(DataError, match="minimum-norm fit has no iterations"):
+        CanfisRegressor(4).fit(X, X[:, 0], X_val=X, Y_val=X[:, 0])
+
+
+def test_same_data_same_model(data):
+    X, Y = data
+    a = CanfisRegressor(2, max_iter=20, tol=1e-5).fit(X, Y).params_
+    b = CanfisRegressor(2, max_iter=20, tol=1e-5).fit(X, Y).params_
+    assert np.array_equal(a.consequents, b.consequents)
