@@ -11,9 +11,11 @@ Design (:func:`design_pi`).  Around an operating pressure ``p_op`` the plant fro
 
     G(s) = K_h(p_op) · 1 / ((s/ω_pos + 1)(s/ω_in + 1)) · e^(−s T_d)
 
-* ``K_h = dp/dx = A_p / V'_total(p)`` (bar/mm), the local hydraulic stiffness from the nominal
-  caliper pressure–volume curves of PLANT.md plus the fluid compressibility of the chamber
-  (1.07 bar/mm at 2 bar, 4.4 at 10 bar, 11.1 at 50 bar, 17.4 at 100 bar, 28.8 at 200 bar);
+* ``K_h = dp/dx = A_p / V'_total(p)`` (bar/mm), the local hydraulic stiffness of the reference
+  plant's steady-state volume demand (:func:`ebs_surrogate.plant.params.volume_demand_m3`:
+  caliper pressure–volume curves plus the compressed chamber fluid, see
+  ``docs/reference_plant.md``): 1.07 bar/mm at 2 bar, 4.4 at 10 bar, 11.2 at 50 bar, 17.9 at
+  100 bar, 30.5 at 200 bar;
 * the servo-closed actuator as a second-order lag: position loop ω_pos = 250 1/s and the inner
   speed/current loops lumped into ω_in = 1000 1/s;
 * ``T_d`` = 1.5 ms (half a sample of zero-order hold plus one sample of computation), as a
@@ -24,13 +26,13 @@ integral term.  The PI zero is put at ``ω_z = K_i/K_p = 2 ω_c`` (integral-domi
 phase lead near crossover) and ``K_p`` is solved for ``|C(jω_c) G(jω_c)| = 1``.  The nominal design
 uses ``p_op`` = 100 bar and ``ω_c`` = 40 rad/s (6.4 Hz), which gives
 
-* ``K_p`` = 0.0261 mm/bar, ``K_i`` = 2.09 mm/(bar·s);
+* ``K_p`` = 0.0254 mm/bar, ``K_i`` = 2.03 mm/(bar·s);
 * at 100 bar: crossover 40 rad/s, phase margin 102°, gain margin 18.9 dB;
-* at 200 bar (stiffest): crossover 81 rad/s, phase margin 106°, gain margin 14.5 dB;
-* at 50 bar: crossover 24 rad/s, phase margin 98°; at 5 bar: crossover 4.5 rad/s, phase margin
+* at 200 bar (stiffest): crossover 85 rad/s, phase margin 106°, gain margin 14.2 dB;
+* at 50 bar: crossover 24 rad/s, phase margin 98°; at 5 bar: crossover 4.4 rad/s, phase margin
   92° (the feed-forward does the work at low pressure, where the plant is soft).
 
-ω_c = 80 rad/s (K_i = 4.3) looks fine on the linear model (phase margin 87°) but limit-cycles on
+ω_c = 80 rad/s (K_i = 4.2) looks fine on the linear model (phase margin 87°) but limit-cycles on
 the physics plant (servo overshoot, seal friction, chamber pressure leading the calipers), so the
 design keeps a factor 2 in reserve.
 
@@ -60,6 +62,7 @@ import control
 import numpy as np
 
 from .errors import ScenarioError
+from .plant.params import PlantParams, volume_demand_compliance_m3_per_Pa, volume_demand_m3
 
 __all__ = [
     "NominalHydraulics",
@@ -80,56 +83,39 @@ CONTROLLERS: tuple[str, ...] = ("nominal", "detuned")
 
 @dataclass(frozen=True)
 class NominalHydraulics:
-    """Nominal hydraulic volume demand of the brake system (PLANT.md estimates).
+    """Nominal hydraulic volume demand of the brake system, from the reference plant's parameters.
 
-    Caliper pressure–volume curve ``V_k(p) = V_g (1 - exp(-p/p_g)) + V_s ln(1 + p/p_s)`` in cm³
-    for ``p`` in bar; the chamber adds ``p V_ch / beta``.
+    The steady-state volume the plunger displaces to reach a pressure is
+    :func:`ebs_surrogate.plant.params.volume_demand_m3` (four calipers on their
+    pressure-volume curves plus the compressed chamber fluid); this class gives it in the
+    controller's units (bar, cm³, mm).
 
     Parameters
     ----------
-    bore_mm : float
-        Plunger bore (mm); the piston area is ``pi bore² / 4``.
-    stroke_mm : float
-        Plunger stroke (mm).
-    front, rear : tuple of 4 floats
-        ``(V_g cm³, p_g bar, V_s cm³, p_s bar)`` of one front / rear caliper.
-    n_front, n_rear : int
-        Number of front / rear calipers.
-    chamber_volume_cm3 : float
-        Fluid volume of the plunger chamber with the plunger retracted (dead volume + stroke).
-    bulk_modulus_bar : float
-        Fluid bulk modulus (bar); 1.2 GPa = 12000 bar.
+    params : PlantParams
+        Reference-plant parameters (default ``PlantParams()``); a user with better data for
+        the brake system passes their own.
     """
 
-    bore_mm: float = 22.0
-    stroke_mm: float = 40.0
-    front: tuple[float, float, float, float] = (0.5, 3.0, 0.887, 30.0)
-    rear: tuple[float, float, float, float] = (0.3, 3.0, 0.41, 30.0)
-    n_front: int = 2
-    n_rear: int = 2
-    chamber_volume_cm3: float = 8.0 + 15.2
-    bulk_modulus_bar: float = 12000.0
+    params: PlantParams = field(default_factory=PlantParams)
 
     @property
     def piston_area_cm2(self) -> float:
         """Plunger area in cm²."""
-        return math.pi * (0.1 * self.bore_mm) ** 2 / 4.0
+        return self.params.area_m2 * 1e4
+
+    @property
+    def stroke_mm(self) -> float:
+        """Plunger stroke in mm."""
+        return self.params.stroke_m * 1e3
 
     def volume(self, p_bar: float) -> float:
         """Fluid volume (cm³) the plunger must displace to reach pressure ``p_bar`` (bar)."""
-        p = max(float(p_bar), 0.0)
-        total = p * self.chamber_volume_cm3 / self.bulk_modulus_bar
-        for (vg, pg, vs, ps), n in ((self.front, self.n_front), (self.rear, self.n_rear)):
-            total += n * (vg * (1.0 - math.exp(-p / pg)) + vs * math.log1p(p / ps))
-        return total
+        return volume_demand_m3(self.params, max(float(p_bar), 0.0) * 1e5) * 1e6
 
     def compliance(self, p_bar: float) -> float:
         """``dV/dp`` in cm³/bar at pressure ``p_bar``."""
-        p = max(float(p_bar), 0.0)
-        total = self.chamber_volume_cm3 / self.bulk_modulus_bar
-        for (vg, pg, vs, ps), n in ((self.front, self.n_front), (self.rear, self.n_rear)):
-            total += n * (vg / pg * math.exp(-p / pg) + vs / (ps + p))
-        return total
+        return volume_demand_compliance_m3_per_Pa(self.params, float(p_bar) * 1e5) * 1e11
 
     def plunger_position(self, p_bar: float) -> float:
         """Nominal plunger position (mm) for pressure ``p_bar``: ``V_total(p) / A_p``."""
@@ -224,7 +210,7 @@ def design_pi(
     Parameters
     ----------
     hydraulics : NominalHydraulics, optional
-        Nominal P–V data (defaults to PLANT.md).
+        Nominal P–V data (defaults to the reference plant's).
     p_op : float
         Operating pressure of the linearisation (bar).
     crossover : float
@@ -306,14 +292,12 @@ class BoostController:
         if self.prefilter_tau > 0:
             pre = control.tf([1.0], [self.prefilter_tau**2, 2 * self.prefilter_tau, 1.0])
             fd = control.c2d(control.ss(pre), self.dt, method="zoh")
-            self.prefilter = fd
             self._fa = np.asarray(fd.A, dtype=float)
             self._fb = np.asarray(fd.B, dtype=float)[:, 0]
             self._fc = np.asarray(fd.C, dtype=float)[0, :]
             self._fd = float(np.asarray(fd.D, dtype=float)[0, 0])
             self._f_dc = np.linalg.solve(np.eye(self._fa.shape[0]) - self._fa, self._fb)
         sysd = control.c2d(control.ss(self.design.transfer_function()), self.dt, method="tustin")
-        self.discrete = sysd
         self._a = np.asarray(sysd.A, dtype=float)
         self._b = np.asarray(sysd.B, dtype=float)[:, 0]
         self._c = np.asarray(sysd.C, dtype=float)[0, :]

@@ -47,6 +47,8 @@ import numpy as np
 
 from .errors import ScenarioError
 from .metrics import STEP_METRICS, TRACKING_METRICS
+from .plant.params import PlantParams
+from .plant.pedal import BrakeCharacteristic, mc_pressure_nominal_bar
 
 __all__ = [
     "Scenario",
@@ -86,15 +88,6 @@ class Limit:
         if self.min is not None and value < self.min:
             return False
         return not (self.max is not None and value > self.max)
-
-    def describe(self) -> str:
-        """Readable band such as ``<= 0.15``."""
-        parts = []
-        if self.min is not None:
-            parts.append(f">= {self.min:g}")
-        if self.max is not None:
-            parts.append(f"<= {self.max:g}")
-        return " and ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -160,32 +153,28 @@ class Scenario:
         return _profile(self.kind, self.reference, t)
 
 
-def mc_pressure(travel_mm: Any) -> np.ndarray:
-    """Pedal-simulator pressure (bar) for pedal travel (mm), PLANT.md pedal model, no hysteresis.
+def mc_pressure(travel_mm: Any, params: PlantParams | None = None) -> np.ndarray:
+    """Pedal-simulator pressure (bar) for pedal travel (mm), without hysteresis.
 
-    ``F = 8 + 0.5 s + 0.048 max(s - 15, 0)^2`` N (0 at rest), ``p = 3.6 F / 3.3 cm²``.
+    The reference plant's pedal simulator on its mean branch
+    (:func:`ebs_surrogate.plant.pedal.mc_pressure_nominal_bar`), element-wise.
     """
+    p = params if params is not None else PlantParams()
     s = np.asarray(travel_mm, dtype=float)
-    force = 8.0 + 0.5 * s + 0.048 * np.maximum(s - 15.0, 0.0) ** 2
-    return np.where(s > 0.0, 0.1 * 3.6 * force / 3.3, 0.0)
+    return np.vectorize(lambda v: mc_pressure_nominal_bar(p, v), otypes=[float])(s)
 
 
-def brake_demand(travel_mm: Any, mc_bar: Any) -> np.ndarray:
-    """Brake characteristic used by the ``pedal`` scenarios (bar), an equivalent documented map.
+def brake_demand(travel_mm: Any, mc_bar: Any, params: PlantParams | None = None) -> np.ndarray:
+    """Pressure demand (bar) of the ``pedal`` scenarios: the plant's brake characteristic.
 
-    Travel dominates at low demand, pedal-simulator pressure at high demand::
-
-        p_travel = 2.0 bar/mm * max(s - 3 mm, 0)          (3 mm dead zone)
-        p_mc     = 6.5 * mc_pressure
-        w        = clip((s - 20 mm) / 40 mm, 0, 1)
-        demand   = (1 - w) p_travel + w p_mc               (≈ 178 bar at 80 mm)
-
-    No rate limit: the ``pedal`` scenarios model emergency applications, which bypass it.
+    :meth:`ebs_surrogate.plant.pedal.BrakeCharacteristic.raw`, element-wise: travel dominates
+    at low demand, pedal-simulator pressure at high demand, 180 bar at full travel. No rate
+    limit: the ``pedal`` scenarios model emergency applications, which bypass it.
     """
-    s = np.asarray(travel_mm, dtype=float)
-    p_mc = np.asarray(mc_bar, dtype=float)
-    w = np.clip((s - 20.0) / 40.0, 0.0, 1.0)
-    return (1.0 - w) * 2.0 * np.maximum(s - 3.0, 0.0) + w * 6.5 * p_mc
+    raw = BrakeCharacteristic(params if params is not None else PlantParams()).raw
+    return np.vectorize(raw, otypes=[float])(
+        np.asarray(travel_mm, dtype=float), np.asarray(mc_bar, dtype=float)
+    )
 
 
 def _profile(kind: str, ref: Mapping[str, float], t: np.ndarray) -> np.ndarray:

@@ -21,10 +21,14 @@ from ebs_surrogate.controllers import (
 from ebs_surrogate.errors import ScenarioError
 
 
-def test_nominal_hydraulics_matches_plant_md():
+def test_nominal_hydraulics_is_the_plants_volume_demand():
+    from ebs_surrogate.plant import PlantParams, volume_demand_m3
+
     hyd = NominalHydraulics()
-    assert hyd.volume(100.0) == pytest.approx(5.6, abs=0.1)
-    assert hyd.volume(200.0) == pytest.approx(7.3, abs=0.15)
+    assert hyd.volume(100.0) == pytest.approx(5.55, abs=0.01)
+    assert hyd.volume(200.0) == pytest.approx(7.16, abs=0.01)
+    other = PlantParams(front_v_s_m3=1.2e-6, beta_Pa=0.9e9)
+    assert NominalHydraulics(other).volume(80.0) == volume_demand_m3(other, 80e5) * 1e6
     p, h = 50.0, 1e-4
     fd = (hyd.volume(p + h) - hyd.volume(p - h)) / (2 * h)
     assert hyd.compliance(p) == pytest.approx(fd, rel=1e-6)
@@ -37,31 +41,47 @@ def test_design_reaches_requested_crossover_with_margins():
     assert d.crossover == pytest.approx(40.0, rel=1e-6)
     assert d.phase_margin > 60.0
     assert d.gain_margin_db > 10.0
-    assert d.kp == pytest.approx(0.0261, abs=5e-4)
-    assert d.ki == pytest.approx(2.09, abs=0.02)
+    assert d.kp == pytest.approx(0.0254, abs=5e-4)
+    assert d.ki == pytest.approx(2.03, abs=0.02)
 
 
-def test_c2d_at_1ms_tustin_matrices():
-    c = nominal_controller()
-    sysd = c.discrete
-    assert sysd.dt == pytest.approx(1e-3)
-    d = c.design
-    np.testing.assert_allclose(sysd.A, [[1.0]])
-    assert float(sysd.C[0, 0] * sysd.B[0, 0]) == pytest.approx(d.ki * 1e-3)
-    assert float(sysd.D[0, 0]) == pytest.approx(d.kp + d.ki * 1e-3 / 2)
+def _bare(design: PIDesign, **kw) -> BoostController:
+    """The controller with only its PI (or prefilter) path: no feed-forward, limits or clamp."""
+    opts = dict(feedforward=False, rate_limit=math.inf, prefilter_tau=0.0,
+                integration_window=math.inf, u_min=-1e9, u_max=1e9)
+    opts.update(kw)
+    return BoostController(design, **opts)
 
 
-def test_discrete_poles_inside_or_on_unit_circle():
-    c = nominal_controller()
-    assert np.all(np.abs(c.discrete.poles()) <= 1.0 + 1e-12)  # PI: integrator on the circle
-    assert np.all(np.abs(c.prefilter.poles()) < 1.0)
+def test_pi_runs_the_c2d_tustin_discretisation_at_1ms():
+    d = nominal_controller().design
+    c = _bare(d)
+    e = np.random.default_rng(0).normal(size=50)
+    u = np.array([c.update(float(v), 0.0) for v in e])
+    sysd = control.c2d(control.ss(d.transfer_function()), 1e-3, method="tustin")
+    expected = control.forced_response(sysd, U=e).outputs
+    np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12)
+    # Tustin PI: u_k = u_{k-1} + (kp + ki dt/2) e_k - (kp - ki dt/2) e_{k-1}
+    np.testing.assert_allclose(np.diff(u), (d.kp + d.ki * 5e-4) * e[1:] - (d.kp - d.ki * 5e-4)
+                               * e[:-1], rtol=1e-9, atol=1e-12)
+
+
+def test_prefilter_is_the_critically_damped_zoh_lag():
+    tau = 0.010
+    c = _bare(PIDesign(1.0, 0.0), prefilter_tau=tau)  # u = shaped reference - measurement
+    u = np.array([c.update(10.0, 0.0) for _ in range(200)])
+    pre = control.c2d(control.ss(control.tf([1.0], [tau**2, 2 * tau, 1.0])), 1e-3, method="zoh")
+    expected = control.forced_response(pre, U=np.full(200, 10.0)).outputs
+    np.testing.assert_allclose(u, expected, rtol=1e-9, atol=1e-12)
+    assert np.all(np.diff(u) >= -1e-12) and u[-1] == pytest.approx(10.0, rel=1e-6)
 
 
 @pytest.mark.parametrize("p_op", [5.0, 20.0, 50.0, 100.0, 200.0])
 def test_closed_loop_stable_on_linearised_plant(p_op):
     c = nominal_controller()
     plant_d = control.c2d(linearised_plant(NominalHydraulics(), p_op), 1e-3, method="zoh")
-    loop = control.feedback(control.tf(c.discrete) * plant_d, 1)
+    pi_d = control.c2d(control.ss(c.design.transfer_function()), c.dt, method="tustin")
+    loop = control.feedback(control.tf(pi_d) * plant_d, 1)
     assert np.all(np.abs(loop.poles()) < 1.0)
 
 

@@ -70,7 +70,7 @@ def test_reference_profiles():
     sweep = load_scenario("sine_sweep").reference_signal()
     assert sweep.min() >= 40.0 - 1e-9 and sweep.max() <= 60.0 + 1e-9
     panic = load_scenario("panic_brake").reference_signal()
-    assert panic.max() == pytest.approx(178.0, abs=1.0)
+    assert panic.max() == pytest.approx(180.0, abs=1e-9)  # the characteristic at full travel
     assert np.argmax(panic >= panic.max() - 1e-9) == pytest.approx(150, abs=1)  # 50 + 100 ms
 
 
@@ -81,6 +81,20 @@ def test_pedal_maps():
     s = np.linspace(0, 80, 161)
     d = brake_demand(s, mc_pressure(s))
     assert d[s <= 3].max() == 0.0 and np.all(np.diff(d) >= 0)
+
+
+def test_pedal_maps_are_the_plants():
+    from ebs_surrogate.plant import BrakeCharacteristic, PlantParams
+    from ebs_surrogate.plant.pedal import mc_pressure_nominal_bar
+
+    params = PlantParams(pedal_ratio=4.0, char_full_bar=150.0)
+    char = BrakeCharacteristic(params)
+    s = np.array([0.0, 2.0, 10.0, 35.0, 62.0, 80.0])
+    mc = mc_pressure(s, params)
+    assert mc.tolist() == [mc_pressure_nominal_bar(params, v) for v in s]
+    expected = [char.raw(a, b) for a, b in zip(s, mc, strict=True)]
+    assert brake_demand(s, mc, params).tolist() == expected
+    assert brake_demand(80.0, mc_pressure(80.0, params), params) == pytest.approx(150.0)
 
 
 def test_load_by_path(tmp_path):

@@ -3,8 +3,9 @@
 All physical parameters are SI with the unit in the name (``_V``, ``_A``, ``_s``, ``_m``, ``_Pa``,
 ``_m3``...). The pedal, brake-characteristic and boost-controller parameters act on the module's
 signals and therefore use the signal units (mm, bar) -- again named in the field.
-Values are the engineering estimates of ``PLANT.md``; the servo and controller gains are tuned
-estimates (see the field docstrings).
+Values are engineering estimates for a mid-size car (``docs/reference_plant.md`` gives each
+value's unit and origin); the servo and controller gains are tuned estimates (see the field
+docstrings).
 """
 
 from __future__ import annotations
@@ -14,12 +15,20 @@ from dataclasses import dataclass, fields
 
 from ..errors import DataError
 
-__all__ = ["PlantParams", "caliper_volume_m3", "caliper_compliance_m3_per_Pa", "volume_demand_m3"]
+__all__ = [
+    "PlantParams",
+    "caliper_volume_m3",
+    "caliper_compliance_m3_per_Pa",
+    "volume_demand_m3",
+    "volume_demand_compliance_m3_per_Pa",
+]
 
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Every parameter of the reference brake module (``PLANT.md``), SI units unless named.
+    """Every parameter of the reference brake module, SI units unless named.
+
+    ``docs/reference_plant.md`` lists each value with its unit and where it comes from.
 
     Use :func:`dataclasses.replace` to change values; all fields are checked to be finite.
     """
@@ -233,10 +242,42 @@ def volume_demand_m3(params: PlantParams, p_Pa: float) -> float:
     if p_Pa <= 0.0:
         return 0.0
     q = params
-    v_cal = 2.0 * caliper_volume_m3(p_Pa, q.front_v_g_m3, q.front_p_g_Pa, q.front_v_s_m3,
-                                    q.front_p_s_Pa)
-    v_cal += 2.0 * caliper_volume_m3(p_Pa, q.rear_v_g_m3, q.rear_p_g_Pa, q.rear_v_s_m3,
-                                     q.rear_p_s_Pa)
+    v_cal = sum(2.0 * caliper_volume_m3(p_Pa, *c) for c in _calipers(q))
     s = min(v_cal / q.area_m2, q.stroke_m)
     v_ch = (q.v_dead_m3 + q.area_m2 * (q.stroke_m - s)) / q.beta_Pa * p_Pa
     return v_cal + v_ch
+
+
+def _calipers(params: PlantParams) -> tuple[tuple[float, float, float, float], ...]:
+    """P-V parameters ``(V_g, p_g, V_s, p_s)`` of one front and one rear caliper."""
+    q = params
+    return (
+        (q.front_v_g_m3, q.front_p_g_Pa, q.front_v_s_m3, q.front_p_s_Pa),
+        (q.rear_v_g_m3, q.rear_p_g_Pa, q.rear_v_s_m3, q.rear_p_s_Pa),
+    )
+
+
+def volume_demand_compliance_m3_per_Pa(params: PlantParams, p_Pa: float) -> float:
+    """``dV/dp`` of :func:`volume_demand_m3`: the steady-state compliance of the whole system.
+
+    Parameters
+    ----------
+    params : PlantParams
+    p_Pa : float
+        System pressure in Pa (values below 0 are taken as 0).
+
+    Returns
+    -------
+    float
+        Compliance in m3/Pa: the four calipers plus the chamber fluid, whose volume shrinks
+        as the plunger advances.
+    """
+    q = params
+    p = max(float(p_Pa), 0.0)
+    v_cal = sum(2.0 * caliper_volume_m3(p, *c) for c in _calipers(q))
+    c_cal = sum(2.0 * caliper_compliance_m3_per_Pa(p, *c) for c in _calipers(q))
+    s = v_cal / q.area_m2
+    inside = s < q.stroke_m
+    s = min(s, q.stroke_m)
+    c_ch = (q.v_dead_m3 + q.area_m2 * (q.stroke_m - s)) / q.beta_Pa
+    return c_cal * (1.0 - p / q.beta_Pa if inside else 1.0) + c_ch
