@@ -92,7 +92,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_all(paths: Sequence[str], option: str, rate: float | None) -> list[Any]:
+def _read_all(paths: Sequence[str], rate: float | None) -> list[Any]:
     from .data import read_dataset
 
     if not paths:
@@ -131,8 +131,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             n_mfs = [args.mfs[0] if n > 1 or args.preset is None else 1 for n in n_mfs]
         else:
             n_mfs = list(args.mfs)
-    train = _read_all(args.data, "--data", args.resample)
-    val = _read_all(args.validation or [], "--validation", args.resample)
+    train = _read_all(args.data, args.resample)
+    val = _read_all(args.validation or [], args.resample)
     if structure is None:
         structure = preset.structure(train)
     settings = TrainingSettings(n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge)

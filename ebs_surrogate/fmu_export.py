@@ -35,7 +35,6 @@ from .modelfile import load_model
 from .signals import unit_of
 
 __all__ = [
-    "DEFAULT_FMU_DIR",
     "PHYSICS_INPUTS",
     "PHYSICS_OUTPUTS",
     "export_model_fmu",
@@ -43,8 +42,6 @@ __all__ = [
     "model_identifier",
 ]
 
-#: Where built FMUs go by default (relative to the working directory; gitignored).
-DEFAULT_FMU_DIR = Path("fmu") / "build"
 #: Inputs of the physics plant FMU (same names as the actuator surrogate).
 PHYSICS_INPUTS = ("plunger_cmd",)
 #: Outputs of the physics plant FMU.

@@ -32,7 +32,8 @@ class PaperStudy:
     train : Dataset
     validation : dict of str to Dataset
     figures : dict of str to Path
-        Figure files written (empty until :func:`write_figures` ran).
+        Figure files written (empty until
+        :func:`ebs_surrogate.paper_plots.write_paper_figures` ran).
     """
 
     models: dict[int, NarxModel]

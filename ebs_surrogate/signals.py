@@ -37,7 +37,8 @@ _TABLE = (
     Signal("motor_current", "A", "motor current"),
 )
 
-#: Signals by name, in the order of the table in PLANT.md (``time`` is not a signal).
+#: Signals by name, in the order of the signal table in ``docs/reference_plant.md``
+#: (``time`` is not a signal).
 SIGNALS: dict[str, Signal] = {s.name: s for s in _TABLE}
 #: Signal names in table order.
 SIGNAL_NAMES: tuple[str, ...] = tuple(SIGNALS)
