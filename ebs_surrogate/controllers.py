@@ -40,7 +40,7 @@ Reference path (2-DOF): the demand is rate limited (3000 bar/s) and then shaped 
 damped prefilter ``1/(τ s + 1)²`` with τ = 10 ms (discretised with ``c2d``, ZOH).  Feed-forward and
 PI both use the shaped reference, so the PI error stays small during transients.  Without the
 prefilter a demand step makes the speed-saturated servo overshoot (≈ 10 % at 100 bar, ≈ 75 % on a
-20 → 30 bar step); with it the physics plant shows 1.3 % and 3.4 %.  The price is a lag of about
+20 → 30 bar step); with it the physics plant shows 0.6 % and 3.0 %.  The price is a lag of about
 2τ on fast ramps (≈ 8 bar rms on the 4 Hz ABS triangle).
 
 The PI is discretised with ``control.c2d(..., dt, method="tustin")``;

@@ -97,9 +97,6 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.fixture(scope="session")
 def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    plant = pytest.importorskip("ebs_surrogate.plant", reason="physics plant not available")
-    if not hasattr(plant, "ActuatorPlant"):
-        pytest.skip("ebs_surrogate.plant has no ActuatorPlant yet")
     return export_physics_fmu(tmp_path_factory.mktemp("phys") / "physics.fmu")
 
 
