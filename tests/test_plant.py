@@ -214,3 +214,13 @@ def test_fast_integrator_matches_solve_ivp():
     assert np.abs(dp).max() < 3.0
     assert np.sqrt(np.mean(dp**2)) < 0.5
     assert np.abs(ds).max() < 0.1
+
+
+def test_volume_demand_compliance_is_the_derivative():
+    from ebs_surrogate.plant.params import volume_demand_compliance_m3_per_Pa
+
+    for params in (PlantParams(), PlantParams(stroke_m=0.015)):  # second: stroke runs out
+        for p in (1e5, 20e5, 100e5, 190e5):
+            h = 1.0
+            fd = (volume_demand_m3(params, p + h) - volume_demand_m3(params, p - h)) / (2 * h)
+            assert volume_demand_compliance_m3_per_Pa(params, p) == pytest.approx(fd, rel=1e-5)
