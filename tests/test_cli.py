@@ -166,6 +166,7 @@ def test_console_script_exit_code(tmp_path):
     assert "Traceback" not in proc.stderr and "m.json" in proc.stderr
 
 
+@pytest.mark.slow
 def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
     repo = Path(__file__).resolve().parents[1]
     monkeypatch.chdir(repo)  # --baseline defaults to sims/baselines

@@ -22,6 +22,7 @@ def demo_dir(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_demo_writes_report_and_summary(demo_dir: Path):
     report = (demo_dir / "report.md").read_text()
     summary = json.loads((demo_dir / "summary.json").read_text())
@@ -43,6 +44,7 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     assert f"{fit:.2f}" in report
 
 
+@pytest.mark.slow
 def test_demo_replaced_the_old_folder(demo_dir: Path):
     assert not (demo_dir / "stale.txt").exists()
     leftovers = [p.name for p in demo_dir.parent.iterdir() if p.name.startswith(".ebs-demo")]

@@ -33,6 +33,9 @@ from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu, model_identifier
 from ebs_surrogate.modelfile import load_model, save_model
 
+# Every test here builds or runs FMUs.
+pytestmark = pytest.mark.slow
+
 TS = 1e-3
 PAPER_IN = ("pedal_travel", "mc_pressure")
 PAPER_OUT = ("actuator_volume", "actuator_pressure")

@@ -123,6 +123,7 @@ def test_sample_time_mismatch_is_refused():
         run_closed_loop(nominal_controller(), FakePlant(), sc)
 
 
+@pytest.mark.slow
 def test_job_through_physics_fmu(physics_fmu, tmp_path):
     rc = run_closed_loop_job(str(physics_fmu), "step_100bar", tmp_path / "out")
     assert rc == 0
@@ -149,6 +150,7 @@ def test_regression_suite_against_baselines(physics_fmu, tmp_path, scenario):
     assert not doc["passed"] and not doc["baseline"]["passed"]
 
 
+@pytest.mark.slow
 def test_update_baseline_round_trip(physics_fmu, tmp_path):
     base = tmp_path / "baselines"
     base.mkdir()
@@ -169,6 +171,7 @@ def test_compare_baseline_tolerances():
         compare_baseline({}, {})
 
 
+@pytest.mark.slow
 def test_job_bad_inputs(physics_fmu, tmp_path):
     with pytest.raises(FmuError, match="FMU not found"):
         run_closed_loop_job(str(tmp_path / "none.fmu"), "step_small", tmp_path)
@@ -182,6 +185,7 @@ def test_job_bad_inputs(physics_fmu, tmp_path):
         run_closed_loop_job(str(physics_fmu), "step_small", tmp_path, baseline=tmp_path)
 
 
+@pytest.mark.slow
 def test_fmu_discard_stops_run_cleanly(tmp_path):
     fmu = build_test_fmu(tmp_path, "DiscardPlant", fail_at=0.1)
     sc = load_scenario("step_100bar")
@@ -197,6 +201,7 @@ def test_fmu_discard_stops_run_cleanly(tmp_path):
     assert len((tmp_path / "out" / "result.csv").read_text().splitlines()) == 102
 
 
+@pytest.mark.slow
 def test_fmu_variable_and_step_size_checks(tmp_path):
     wrong = build_test_fmu(tmp_path, "WrongNames", inp="motor_cmd")
     with pytest.raises(FmuError, match="missing input `plunger_cmd`"):
