@@ -48,6 +48,7 @@ def test_generate_writes_the_default_set(reference_dir: Path):
     assert train.duration >= 60.0 and abs(train.sample_time - 1e-3) < 1e-12
 
 
+@pytest.mark.slow
 def test_generate_is_deterministic(tmp_path, capsys, reference_dir):
     code, _, _ = run(capsys, "generate", "--out", str(tmp_path), "--seed", "0")
     assert code == 0

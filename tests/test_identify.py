@@ -29,6 +29,7 @@ def actuator_model(sets):
     return model
 
 
+@pytest.mark.slow  # trains the full actuator model
 @pytest.mark.parametrize("name", ["val1", "val2", "val3"])
 def test_actuator_preset_free_run_fit_at_least_97(actuator_model, sets, name):
     rep = evaluate_model(actuator_model, sets[name])
@@ -36,6 +37,7 @@ def test_actuator_preset_free_run_fit_at_least_97(actuator_model, sets, name):
         assert m["fit_percent"] >= 97.0, (name, output, m["fit_percent"])
 
 
+@pytest.mark.slow
 def test_actuator_model_metrics_stored(actuator_model):
     val = actuator_model.metrics["training"][0]["outputs"]
     assert set(val) == {"actuator_pressure", "actuator_volume"}

@@ -7,8 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ebs_surrogate.data import read_csv
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.plant import (
+    DEFAULT_SETS,
     MANEUVER_KINDS,
     ActuatorPlant,
     PlantParams,
@@ -26,8 +28,9 @@ TS = 1e-3
 
 
 @pytest.fixture(scope="module")
-def default_sets():
-    return generate_default(0)
+def default_sets(reference_dir):
+    """The default sets as ``ebs-surrogate generate`` wrote them (generated once per session)."""
+    return {key: read_csv(reference_dir / f"{key}.csv") for key in DEFAULT_SETS}
 
 
 def _step(p0: float, p1: float, n_before: int = 200, n_after: int = 800) -> np.ndarray:
@@ -127,13 +130,15 @@ def test_default_sets_signals_units_lengths(default_sets):
     assert abs(train["pedal_travel"][:200]).max() < 0.5  # at rest at the start
 
 
-def test_generate_default_deterministic(default_sets):
+@pytest.mark.slow
+def test_generate_default_deterministic():
+    first = generate_default(0)
     again = generate_default(0)
     other = generate_default(1)
-    for key in default_sets:
+    for key in first:
         for name in SIGNAL_NAMES:
-            np.testing.assert_array_equal(default_sets[key][name], again[key][name])
-        assert not np.array_equal(default_sets[key]["pedal_travel"], other[key]["pedal_travel"])
+            np.testing.assert_array_equal(first[key][name], again[key][name])
+        assert not np.array_equal(first[key]["pedal_travel"], other[key]["pedal_travel"])
 
 
 def test_pedal_profile_shape_and_rest():
@@ -146,7 +151,7 @@ def test_pedal_profile_shape_and_rest():
         pedal_profile("drift", 8.0, np.random.default_rng(1))
 
 
-def test_noise_level(default_sets):
+def test_noise_level():
     d = simulate_module(np.zeros(3000), seed=4)
     assert np.std(d["actuator_pressure"]) == pytest.approx(0.3, rel=0.15)
     assert np.std(d["pedal_travel"]) == pytest.approx(0.05, rel=0.15)
