@@ -92,7 +92,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_all(paths: Sequence[str], option: str, rate: float | None) -> list[Any]:
+def _read_all(paths: Sequence[str], rate: float | None) -> list[Any]:
     from .data import read_dataset
 
     if not paths:
@@ -189,7 +189,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise DataError("--out: the model file to write is needed")
     if args.out:
         _check_out_file(args.out, "--out")
-    train = _read_all(args.data or [], "--data", args.resample)
+    train = _read_all(args.data or [], args.resample)
     structure, n_mfs, description, name = _train_structure(args, train)
     if args.list_terms:
         print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
@@ -198,7 +198,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
             print(f"  {i + 1:>3}  {term:<40} default MFs {n}")
         return 0
-    val = _read_all(args.validation or [], "--validation", args.resample)
+    val = _read_all(args.validation or [], args.resample)
     if args.mfs == "auto":
         print(f"choosing MFs per term on {'validation' if val else 'training'} data "
               f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)

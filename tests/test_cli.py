@@ -48,6 +48,7 @@ def test_generate_writes_the_default_set(reference_dir: Path):
     assert train.duration >= 60.0 and abs(train.sample_time - 1e-3) < 1e-12
 
 
+@pytest.mark.slow
 def test_generate_is_deterministic(tmp_path, capsys, reference_dir):
     code, _, _ = run(capsys, "generate", "--out", str(tmp_path), "--seed", "0")
     assert code == 0
@@ -166,6 +167,7 @@ def test_console_script_exit_code(tmp_path):
     assert "Traceback" not in proc.stderr and "m.json" in proc.stderr
 
 
+@pytest.mark.slow
 def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # --baseline alone: the shipped baselines, from anywhere
     code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",

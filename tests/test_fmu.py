@@ -33,6 +33,9 @@ from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu, model_identifier
 from ebs_surrogate.modelfile import load_model, save_model
 
+# Every test here builds or runs FMUs.
+pytestmark = pytest.mark.slow
+
 TS = 1e-3
 PAPER_IN = ("pedal_travel", "mc_pressure")
 PAPER_OUT = ("actuator_volume", "actuator_pressure")
@@ -97,9 +100,6 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.fixture(scope="session")
 def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    plant = pytest.importorskip("ebs_surrogate.plant", reason="physics plant not available")
-    if not hasattr(plant, "ActuatorPlant"):
-        pytest.skip("ebs_surrogate.plant has no ActuatorPlant yet")
     return export_physics_fmu(tmp_path_factory.mktemp("phys") / "physics.fmu")
 
 

@@ -7,8 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ebs_surrogate.data import read_csv
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.plant import (
+    DEFAULT_SETS,
     MANEUVER_KINDS,
     ActuatorPlant,
     PlantParams,
@@ -26,8 +28,9 @@ TS = 1e-3
 
 
 @pytest.fixture(scope="module")
-def default_sets():
-    return generate_default(0)
+def default_sets(reference_dir):
+    """The default sets as ``ebs-surrogate generate`` wrote them (generated once per session)."""
+    return {key: read_csv(reference_dir / f"{key}.csv") for key in DEFAULT_SETS}
 
 
 def _step(p0: float, p1: float, n_before: int = 200, n_after: int = 800) -> np.ndarray:
@@ -127,13 +130,15 @@ def test_default_sets_signals_units_lengths(default_sets):
     assert abs(train["pedal_travel"][:200]).max() < 0.5  # at rest at the start
 
 
-def test_generate_default_deterministic(default_sets):
+@pytest.mark.slow
+def test_generate_default_deterministic():
+    first = generate_default(0)
     again = generate_default(0)
     other = generate_default(1)
-    for key in default_sets:
+    for key in first:
         for name in SIGNAL_NAMES:
-            np.testing.assert_array_equal(default_sets[key][name], again[key][name])
-        assert not np.array_equal(default_sets[key]["pedal_travel"], other[key]["pedal_travel"])
+            np.testing.assert_array_equal(first[key][name], again[key][name])
+        assert not np.array_equal(first[key]["pedal_travel"], other[key]["pedal_travel"])
 
 
 def test_pedal_profile_shape_and_rest():
@@ -146,7 +151,7 @@ def test_pedal_profile_shape_and_rest():
         pedal_profile("drift", 8.0, np.random.default_rng(1))
 
 
-def test_noise_level(default_sets):
+def test_noise_level():
     d = simulate_module(np.zeros(3000), seed=4)
     assert np.std(d["actuator_pressure"]) == pytest.approx(0.3, rel=0.15)
     assert np.std(d["pedal_travel"]) == pytest.approx(0.05, rel=0.15)
@@ -214,3 +219,13 @@ def test_fast_integrator_matches_solve_ivp():
     assert np.abs(dp).max() < 3.0
     assert np.sqrt(np.mean(dp**2)) < 0.5
     assert np.abs(ds).max() < 0.1
+
+
+def test_volume_demand_compliance_is_the_derivative():
+    from ebs_surrogate.plant.params import volume_demand_compliance_m3_per_Pa
+
+    for params in (PlantParams(), PlantParams(stroke_m=0.015)):  # second: stroke runs out
+        for p in (1e5, 20e5, 100e5, 190e5):
+            h = 1.0
+            fd = (volume_demand_m3(params, p + h) - volume_demand_m3(params, p - h)) / (2 * h)
+            assert volume_demand_compliance_m3_per_Pa(params, p) == pytest.approx(fd, rel=1e-5)
