@@ -29,6 +29,7 @@ from .canfis import (
     premises_from_vector,
 )
 from .errors import DataError
+from .narx import GUARD_MARGIN
 from .training import Callback, FitResult, _check_n_mfs, _to_original, fit_canfis, initial_premises
 
 __all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]
@@ -61,10 +62,16 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         Stop when an accepted step reduces the cost by less than ``tol`` (relative).
     gtol : float
         Stop when the cosine gradient test falls below ``gtol``.
-    ridge : float
-        Ridge penalty on the consequents (in the internally [0, 1]-scaled inputs).
+    ridge : float or "gcv"
+        Shrinkage of every rule's consequents towards the linear model of the same inputs
+        (:func:`~ebs_surrogate.training.fit_canfis`): ``"gcv"`` (default) chooses it by
+        generalised cross-validation, ``0`` is plain least squares.
     min_width_fraction : float
         Lower bound of each membership-function width, as a fraction of the input's range.
+    guard_margin : float or None
+        :meth:`predict` bounds every input to its training range widened by this many spans
+        and every output likewise (the free-run guard of :mod:`ebs_surrogate.narx`, so that a
+        free run a user builds from ``predict`` calls cannot run away); ``None`` turns it off.
 
     Attributes
     ----------
@@ -74,6 +81,10 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         Training outcome (status, message, cost and validation histories).
     n_iter_ : int
         Levenberg-Marquardt iterations performed (0 on the minimum-norm path, see Notes).
+    x_range_, y_range_ : tuple of ndarray
+        Training ranges of the inputs and outputs (the guard's reference).
+    n_guarded_ : int
+        Samples of the last :meth:`predict` call where the guard changed a value.
     n_features_in_ : int
         Number of input columns seen in :meth:`fit`.
     feature_names_in_ : ndarray of str
@@ -104,8 +115,9 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         max_iter: int = 100,
         tol: float = 1e-7,
         gtol: float = 1e-9,
-        ridge: float = 0.0,
+        ridge: float | str = "gcv",
         min_width_fraction: float = 1e-3,
+        guard_margin: float | None = GUARD_MARGIN,
     ) -> None:
         self.n_mfs = n_mfs
         self.max_iter = max_iter
@@ -113,6 +125,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         self.gtol = gtol
         self.ridge = ridge
         self.min_width_fraction = min_width_fraction
+        self.guard_margin = guard_margin
 
     def __sklearn_tags__(self) -> Any:
         """scikit-learn tags: a regressor with one or several outputs, dense finite input."""
@@ -177,8 +190,11 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
                     f"`X` has {Xa.shape[0]} samples, fewer than the model's parameters: "
                     "the minimum-norm fit has no iterations to choose from `X_val`"
                 )
+            # GCV needs residual degrees of freedom; the minimum-norm solution is the
+            # regularised answer of an underdetermined problem.
+            ridge = 0.0 if kwargs["ridge"] == "gcv" else kwargs["ridge"]
             result = _fit_min_norm(
-                Xa, y2, self.n_mfs, ridge=kwargs["ridge"],
+                Xa, y2, self.n_mfs, ridge=ridge,
                 min_width_fraction=kwargs["min_width_fraction"],
             )
         else:
@@ -189,6 +205,9 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         self.params_: CanfisParams = result.params
         self.n_outputs_: int = result.params.n_outputs
         self.n_iter_: int = result.n_iter
+        self.x_range_ = (Xa.min(axis=0), Xa.max(axis=0))
+        self.y_range_ = (y2.min(axis=0), y2.max(axis=0))
+        self.n_guarded_ = 0
         self._y_1d = single
         return self
 
@@ -210,7 +229,19 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         """
         check_is_fitted(self, "params_")
         Xa = validate_data(self, X, reset=False, dtype=np.float64)
-        out = forward(self.params_, Xa)
+        hit = np.zeros(Xa.shape[0], dtype=bool)
+        margin = self.guard_margin
+        if margin is not None:  # the free-run guard of ebs_surrogate.narx, for a static map
+            (xlo, xhi), (ylo, yhi) = self.x_range_, self.y_range_
+            xg = np.clip(Xa, xlo - margin * (xhi - xlo), xhi + margin * (xhi - xlo))
+            hit = np.any(xg != Xa, axis=1)
+            out = forward(self.params_, xg)
+            og = np.clip(out, ylo - margin * (yhi - ylo), yhi + margin * (yhi - ylo))
+            hit |= np.any(og != out, axis=1)
+            out = og
+        else:
+            out = forward(self.params_, Xa)
+        self.n_guarded_ = int(hit.sum())
         return out[:, 0] if self._y_1d else out
 
 

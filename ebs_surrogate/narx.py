@@ -14,8 +14,13 @@ excursion outside the training data can grow without bound.  Every free run here
 the simulation-focus training itself) applies the same guard at every sample, with ``margin``
 ``= model.guard_margin`` (default :data:`GUARD_MARGIN`):
 
-1. each regressor is bounded to its training range widened by ``margin`` times its span on both
-   sides (with ``clamp``, to the training range itself, as before);
+1. each regressor is bounded to its training range widened by a margin times its span on both
+   sides: ``model.state_margin`` (default :data:`STATE_MARGIN`) for a term that contains a
+   fed-back output, ``margin`` for a term of inputs only (with ``clamp``, every term to its
+   training range itself).  The state margin is small on purpose: beyond the data, a rule's
+   local linear dynamics may be unstable, and a fed-back state that may extrapolate far can
+   run away within the margin; bounded states keep every output a bounded function of bounded
+   regressors;
 2. each output is bounded to its training range widened by ``margin`` times its span; a
    non-finite output (possible only with absurd parameters) holds the previous output.
 
@@ -51,6 +56,7 @@ __all__ = [
     "simulate",
     "simulate_guarded",
     "GUARD_MARGIN",
+    "STATE_MARGIN",
 ]
 
 #: ``format`` field of every model document.
@@ -58,8 +64,10 @@ MODEL_FORMAT = "ebs-surrogate-model"
 #: Version of the model document layout this code writes (it also reads version 1, whose models
 #: carry no output range: their free run is guarded on the regressors only).
 MODEL_VERSION = 2
-#: Default free-run guard margin, in spans of the training range (see the module docstring).
+#: Default free-run guard margin of outputs and input-only terms, in spans of the training range.
 GUARD_MARGIN = 0.5
+#: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
+STATE_MARGIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -205,7 +213,10 @@ class NarxModel:
         Range of each output seen in training (the output guard); ``None`` leaves the outputs
         unbounded (models of file version 1).
     guard_margin : float
-        Free-run guard margin in spans of the training ranges (module docstring).
+        Free-run guard margin of outputs and input-only terms, in spans of the training ranges
+        (module docstring).
+    state_margin : float
+        Free-run guard margin of terms that contain a fed-back output.
     arx : canfis.CanfisParams, optional
         The linear ARX of the same regressors (a one-rule model), the baseline every report
         prints beside the model.
@@ -232,6 +243,7 @@ class NarxModel:
     output_upper: np.ndarray | None = None
     guard_margin: float = GUARD_MARGIN
     arx: canfis.CanfisParams | None = None
+    state_margin: float = STATE_MARGIN
 
     def __post_init__(self) -> None:
         n_terms = len(self.structure.terms)
@@ -272,20 +284,28 @@ class NarxModel:
             self.arx.n_inputs != n_terms or self.arx.n_outputs != n_y or self.arx.n_rules != 1
         ):
             raise ValueError("`arx` must be a one-rule model of the same terms and outputs")
-        if not (math.isfinite(self.guard_margin) and self.guard_margin >= 0):
-            raise ValueError(f"`guard_margin` must be a number >= 0, got {self.guard_margin}")
+        for key in ("guard_margin", "state_margin"):
+            val = getattr(self, key)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"`{key}` must be a number >= 0, got {val}")
         if not (math.isfinite(self.sample_time) and self.sample_time > 0):
             raise ValueError(f"`sample_time` must be a positive number, got {self.sample_time}")
 
     def guard_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds of the free-run guard: regressor lower/upper, output lower/upper.
 
-        Training ranges widened by ``guard_margin`` spans on each side (outputs: infinite when
-        the model has no output range).
+        Training ranges widened on each side by ``state_margin`` spans (terms with a fed-back
+        output) or ``guard_margin`` spans (input-only terms, outputs); outputs are unbounded
+        when the model has no output range.
         """
         margin = self.guard_margin
+        st = self.structure
+        term_margin = np.array([
+            self.state_margin if any(sig in st.outputs for sig, _, _ in t.parts()) else margin
+            for t in st.terms
+        ])
         span = self.upper - self.lower
-        xlo, xhi = self.lower - margin * span, self.upper + margin * span
+        xlo, xhi = self.lower - term_margin * span, self.upper + term_margin * span
         if self.output_lower is None or self.output_upper is None:
             inf = np.full(len(self.structure.outputs), np.inf)
             return xlo, xhi, -inf, inf
@@ -330,6 +350,7 @@ class NarxModel:
             "initial_outputs": [float(v) for v in self.initial_outputs],
             "output_range": out_range,
             "guard_margin": float(self.guard_margin),
+            "state_margin": float(self.state_margin),
             "arx": None if self.arx is None else canfis.params_to_dict(self.arx),
             "metrics": self.metrics,
             "provenance": self.provenance,
@@ -378,8 +399,9 @@ class NarxModel:
                 out_hi = np.asarray(orng["upper"], dtype=float)
         try:
             margin = float(doc.get("guard_margin", GUARD_MARGIN))
+            state_margin = float(doc.get("state_margin", STATE_MARGIN if version >= 2 else margin))
         except (TypeError, ValueError):
-            raise ValueError("`guard_margin` is not a number") from None
+            raise ValueError("`guard_margin` or `state_margin` is not a number") from None
         arx_doc = doc.get("arx")
         arx = None if arx_doc is None else canfis.params_from_dict(arx_doc)
         return cls(
@@ -397,6 +419,7 @@ class NarxModel:
             output_lower=out_lo,
             output_upper=out_hi,
             guard_margin=margin,
+            state_margin=state_margin,
             arx=arx,
         )
 

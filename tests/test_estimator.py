@@ -57,7 +57,7 @@ def test_package_exposes_the_estimator_lazily():
 def test_parameters_map_onto_fit_canfis_keywords():
     init = set(inspect.signature(CanfisRegressor.__init__).parameters) - {"self"}
     fit_kw = set(inspect.signature(fit_canfis).parameters)
-    assert init == {"n_mfs", *FIT_CANFIS_PARAMS}
+    assert init == {"n_mfs", "guard_margin", *FIT_CANFIS_PARAMS}  # the guard acts in predict
     assert set(FIT_CANFIS_PARAMS) <= fit_kw
     est = CanfisRegressor(3, max_iter=7, ridge=0.5)
     assert {k: est.get_params()[k] for k in FIT_CANFIS_PARAMS} == {
@@ -68,7 +68,7 @@ def test_parameters_map_onto_fit_canfis_keywords():
 def test_init_only_stores_and_get_set_params():
     est = CanfisRegressor(3, max_iter=7)
     assert est.get_params() == {"n_mfs": 3, "max_iter": 7, "tol": 1e-7, "gtol": 1e-9,
-                                "ridge": 0.0, "min_width_fraction": 1e-3}
+                                "ridge": "gcv", "min_width_fraction": 1e-3, "guard_margin": 0.5}
     assert est.set_params(n_mfs=(2, 3)) is est and est.n_mfs == (2, 3)
     with pytest.raises(ValueError, match="nmfs"):
         est.set_params(nmfs=2)
@@ -171,3 +171,23 @@ def test_same_data_same_model(data):
     a = CanfisRegressor(2, max_iter=20, tol=1e-5).fit(X, Y).params_
     b = CanfisRegressor(2, max_iter=20, tol=1e-5).fit(X, Y).params_
     assert np.array_equal(a.consequents, b.consequents)
+
+
+def test_predict_guard_bounds_a_free_run_built_from_predict_calls():
+    """A user's own free run y(k+1) = model([u(k), y(k)]) stays finite with the guard."""
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-1, 1, 400)
+    y = np.zeros(401)
+    for k in range(400):
+        y[k + 1] = 0.9 * y[k] + 0.2 * u[k]
+    X, t = np.column_stack([u, y[:-1]]), y[1:]
+    est = CanfisRegressor(2, max_iter=5).fit(X, t)
+    # Drive it far outside the training range: the guard bounds inputs and outputs.
+    yk, guarded = 0.0, 0
+    for _ in range(200):
+        yk = float(est.predict(np.array([[50.0, yk]]))[0])
+        guarded += est.n_guarded_
+    span = t.max() - t.min()
+    assert np.isfinite(yk) and t.min() - 0.5 * span - 1e-12 <= yk <= t.max() + 0.5 * span + 1e-12
+    assert guarded == 200
+    assert est.predict(X[:10]).shape == (10,) and est.n_guarded_ == 0

@@ -104,7 +104,7 @@ def test_default_shrinkage_is_nonzero_and_recorded(narx_fits):
     assert model.arx is not None and model.arx.n_rules == 1
 
 
-def _unstable_model(margin: float = 0.5) -> NarxModel:
+def _unstable_model(margin: float = 0.5, state_margin: float = 0.05) -> NarxModel:
     """y(k) = 1.5 y(k-1) + u(k-1): every free run leaving 0 grows without bound."""
     st = NarxStructure(("u",), ("y",), (Term("u", 1), Term("y", 1)))
     cons = np.array([[[1.0], [1.5], [0.0]]])  # one rule: p_u, p_y, r
@@ -112,7 +112,8 @@ def _unstable_model(margin: float = 0.5) -> NarxModel:
                                  (np.array([0.0]), np.array([0.0])), cons)
     return NarxModel("unstable", st, params, 0.01, np.array([-1.0, -2.0]),
                      np.array([1.0, 2.0]), np.array([0.0]), output_lower=np.array([-2.0]),
-                     output_upper=np.array([2.0]), guard_margin=margin)
+                     output_upper=np.array([2.0]), guard_margin=margin,
+                     state_margin=state_margin)
 
 
 def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():
@@ -129,9 +130,9 @@ def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():
     assert run.guard_count == int(guarded[1:101].sum())
     run.reset()
     assert run.guard_count == 0
-    # Without the guard (margin infinite is not allowed; a huge margin) the run overflows.
+    # Without the guard (margins infinite are not allowed; huge ones) the run overflows.
     with np.errstate(over="ignore", invalid="ignore"):
-        Y_free, _, _ = simulate_guarded(_unstable_model(margin=1e300), U, y0=[0.0])
+        Y_free, _, _ = simulate_guarded(_unstable_model(1e300, 1e300), U, y0=[0.0])
     assert not np.all(np.isfinite(Y_free[-1])) or np.abs(Y_free[-1]).max() > 1e100
 
 
