@@ -319,7 +319,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         msg += f"; regressors outside the training range on {int(flags.sum())} samples"
     print(msg)
     if guarded.any():
-        print(f"WARNING: the free run went far outside the training range: the guard bounded "
+        print(f"WARNING: the free run left the training range: the guard bounded "
               f"it on {int(guarded.sum())} samples")
     return 0
 

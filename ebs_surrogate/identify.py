@@ -194,9 +194,9 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
         )
     elif rep["guarded_samples"]:
         lines.append(
-            f"the CANFIS free run on {where} went far outside the training range: the guard "
-            f"bounded it on {rep['guarded_samples']} of {rep['n_samples']} samples "
-            "(extrapolation; the fit there says little about the model)"
+            f"the CANFIS free run on {where} left the training range: the guard bounded it on "
+            f"{rep['guarded_samples']} of {rep['n_samples']} samples (the model is "
+            "extrapolating there)"
         )
     neg = [k for k, v in rep["outputs"].items() if not v["fit_percent"] >= 0]
     if neg:

@@ -17,10 +17,10 @@ the simulation-focus training itself) applies the same guard at every sample, wi
 1. each regressor is bounded to its training range widened by a margin times its span on both
    sides: ``model.state_margin`` (default :data:`STATE_MARGIN`) for a term that contains a
    fed-back output, ``margin`` for a term of inputs only (with ``clamp``, every term to its
-   training range itself).  The state margin is small on purpose: beyond the data, a rule's
-   local linear dynamics may be unstable, and a fed-back state that may extrapolate far can
-   run away within the margin; bounded states keep every output a bounded function of bounded
-   regressors;
+   training range itself).  The state margin is zero by default on purpose: beyond the data,
+   a rule's local linear dynamics may be unstable, and a fed-back state allowed to extrapolate
+   even a little can run away within the margin; states bounded to the data keep every output
+   a bounded function of regressors the model was trained on;
 2. each output is bounded to its training range widened by ``margin`` times its span; a
    non-finite output (possible only with absurd parameters) holds the previous output.
 
@@ -67,7 +67,7 @@ MODEL_VERSION = 2
 #: Default free-run guard margin of outputs and input-only terms, in spans of the training range.
 GUARD_MARGIN = 0.5
 #: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
-STATE_MARGIN = 0.05
+STATE_MARGIN = 0.0
 
 
 @dataclass(frozen=True)

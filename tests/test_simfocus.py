@@ -104,7 +104,7 @@ def test_default_shrinkage_is_nonzero_and_recorded(narx_fits):
     assert model.arx is not None and model.arx.n_rules == 1
 
 
-def _unstable_model(margin: float = 0.5, state_margin: float = 0.05) -> NarxModel:
+def _unstable_model(margin: float = 0.5, state_margin: float = 0.0) -> NarxModel:
     """y(k) = 1.5 y(k-1) + u(k-1): every free run leaving 0 grows without bound."""
     st = NarxStructure(("u",), ("y",), (Term("u", 1), Term("y", 1)))
     cons = np.array([[[1.0], [1.5], [0.0]]])  # one rule: p_u, p_y, r
