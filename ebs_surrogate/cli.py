@@ -216,8 +216,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from .fmu_export import export_model_fmu
 
-    path = export_model_fmu(args.model, args.out)
-    print(f"wrote {path} (validated with fmpy)")
+    def note(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    path = export_model_fmu(args.model, args.out, runtime=args.runtime, progress=note)
+    print(f"wrote {path} ({args.runtime} runtime, validated with fmpy)")
     return 0
 
 
@@ -324,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("export", _cmd_export, "export a model file as an FMI 2.0 co-simulation FMU")
     p.add_argument("model", metavar="MODEL.json")
     p.add_argument("--out", required=True, metavar="PLANT.fmu")
+    p.add_argument("--runtime", choices=["pythonfmu", "native"], default="pythonfmu",
+                   help="pythonfmu (default; needs Python 3.11 + numpy on the target) or native "
+                   "(C, binaries for linux64, win64 and darwin64; needs the `native` extra)")
 
     p = add("closed-loop", _cmd_closed_loop,
             "run a boost-controller scenario against a plant FMU or the physics plant")

@@ -19,23 +19,24 @@ import dataclasses
 import hashlib
 import json
 import os
-import re
 import sys
 import tempfile
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree as ET
 
 from . import __version__
 from .errors import DataError, FmuError
-from .fileio import ensure_writable_dir
+from .fmu_common import check_out_path as _check_out
+from .fmu_common import model_identifier
+from .fmu_common import xml_fixer as _xml_fixer
 from .modelfile import load_model
 from .signals import unit_of
 
 __all__ = [
     "DEFAULT_FMU_DIR",
+    "RUNTIMES",
     "PHYSICS_INPUTS",
     "PHYSICS_OUTPUTS",
     "export_model_fmu",
@@ -45,6 +46,8 @@ __all__ = [
 
 #: Where built FMUs go by default (relative to the working directory; gitignored).
 DEFAULT_FMU_DIR = Path("fmu") / "build"
+#: FMU runtimes of :func:`export_model_fmu` (the first is the default).
+RUNTIMES = ("pythonfmu", "native")
 #: Inputs of the physics plant FMU (same names as the actuator surrogate).
 PHYSICS_INPUTS = ("plunger_cmd",)
 #: Outputs of the physics plant FMU.
@@ -54,28 +57,6 @@ _SLAVES = Path(__file__).parent / "fmu_slaves"
 _HERE = Path(__file__).parent
 _RUNTIME_FILES = ("canfis.py", "narx.py")
 
-# SI base-unit exponents and factor of the units the signal table uses.
-_BASE_UNITS: dict[str, dict[str, str]] = {
-    "bar": {"kg": "1", "m": "-1", "s": "-2", "factor": "100000"},
-    "Pa": {"kg": "1", "m": "-1", "s": "-2"},
-    "mm": {"m": "1", "factor": "0.001"},
-    "m": {"m": "1"},
-    "cm3": {"m": "3", "factor": "1e-06"},
-    "A": {"A": "1"},
-    "s": {"s": "1"},
-}
-
-
-def model_identifier(name: str) -> str:
-    """Sanitise a model name into a C identifier usable as FMI ``modelIdentifier``.
-
-    Non-alphanumeric characters become ``_``; a leading digit (or an empty name) gets the prefix
-    ``m_``.  Example: ``"paper n=4"`` → ``"paper_n_4"``.
-    """
-    ident = re.sub(r"[^0-9A-Za-z_]", "_", name.encode("ascii", "replace").decode("ascii"))
-    if not ident or ident[0].isdigit():
-        ident = "m_" + ident
-    return ident
 
 
 def export_model_fmu(
@@ -83,6 +64,8 @@ def export_model_fmu(
     out_path: str | os.PathLike[str],
     *,
     validate: bool = True,
+    runtime: str = "pythonfmu",
+    progress: Callable[[str], None] | None = None,
 ) -> Path:
     """Export a surrogate model file as an FMI 2.0 co-simulation FMU.
 
@@ -94,6 +77,12 @@ def export_model_fmu(
         Target ``.fmu`` file; its directory is created if needed.
     validate : bool
         Check the result with ``fmpy.validation.validate_fmu`` before moving it into place.
+    runtime : {"pythonfmu", "native"}
+        ``"pythonfmu"`` (default): Python source run by pythonfmu's binary (needs CPython and
+        numpy on the target); ``"native"``: the same model as C99, compiled for linux64, win64
+        and darwin64 (:func:`ebs_surrogate.fmu_native.export_native_fmu`).
+    progress : callable, optional
+        Native runtime only: called with one-line progress messages of the compiler.
 
     Returns
     -------
@@ -105,10 +94,16 @@ def export_model_fmu(
     ModelFileError
         If the model file is missing or invalid.
     DataError
-        If ``out_path`` is not a writable ``.fmu`` path.
+        If ``out_path`` is not a writable ``.fmu`` path or ``runtime`` is unknown.
     FmuError
-        If pythonfmu fails or the FMU does not validate.
+        If pythonfmu (or the C compiler) fails or the FMU does not validate.
     """
+    if runtime == "native":
+        from .fmu_native import export_native_fmu
+
+        return export_native_fmu(model_path, out_path, validate=validate, progress=progress)
+    if runtime != "pythonfmu":
+        raise DataError(f"--runtime {runtime}: expected one of {', '.join(RUNTIMES)}")
     source = Path(model_path)
     model = load_model(source)  # raises ModelFileError with a one-line message
     out = _check_out(out_path)
@@ -223,16 +218,6 @@ def _runtime_package(
     return package, files
 
 
-def _check_out(out_path: str | os.PathLike[str]) -> Path:
-    out = Path(out_path)
-    if out.suffix != ".fmu":
-        raise DataError(f"--out {out}: an FMU file name must end in .fmu")
-    if out.is_dir():
-        raise DataError(f"--out {out}: is a directory")
-    ensure_writable_dir(out.parent if str(out.parent) else Path("."), option="--out")
-    return out
-
-
 def _params_document(params: Any) -> dict[str, Any]:
     cls = type(params)
     if hasattr(params, "to_dict"):
@@ -319,73 +304,3 @@ def _rewrite_zip(src: Path, dst: Path, fix_xml: Callable[[bytes], bytes]) -> Non
             if info.filename == "modelDescription.xml":
                 data = fix_xml(data)
             zout.writestr(info.filename, data)
-
-
-def _xml_fixer(
-    *,
-    model_name: str,
-    units: Mapping[str, str],
-    starts: Mapping[str, float],
-    initial_deps: Mapping[str, str],
-) -> Callable[[bytes], bytes]:
-    """Return a function completing pythonfmu's modelDescription.xml.
-
-    Adds ``UnitDefinitions`` and ``unit`` attributes, exact (repr) start values, the display
-    model name, and a complete ``ModelStructure``: every output with ``dependencies=""`` (no
-    direct feedthrough: all lags are >= 1) and ``InitialUnknowns`` for the calculated outputs,
-    depending on their initial-value parameter if any.
-    """
-
-    def fix(data: bytes) -> bytes:
-        root = ET.fromstring(data)
-        root.set("modelName", model_name)
-        variables = root.find("ModelVariables")
-        if variables is None:
-            raise FmuError("pythonfmu wrote a modelDescription.xml without ModelVariables")
-        svs = list(variables)
-        index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
-        used_units: list[str] = []
-        for sv in svs:
-            name = sv.get("name", "")
-            real = sv.find("Real")
-            if real is None:
-                continue
-            unit = units.get(name, "")
-            if unit:
-                real.set("unit", unit)
-                if unit not in used_units:
-                    used_units.append(unit)
-            if name in starts:
-                real.set("start", repr(float(starts[name])))
-        if used_units:
-            ud = ET.Element("UnitDefinitions")
-            for unit in used_units:
-                u = ET.SubElement(ud, "Unit", name=unit)
-                if unit in _BASE_UNITS:
-                    ET.SubElement(u, "BaseUnit", _BASE_UNITS[unit])
-            children = list(root)
-            pos = next(
-                (i + 1 for i, c in enumerate(children) if c.tag == "CoSimulation"), 0
-            )
-            root.insert(pos, ud)
-        old = root.find("ModelStructure")
-        if old is not None:
-            root.remove(old)
-        structure = ET.SubElement(root, "ModelStructure")
-        outputs = [sv for sv in svs if sv.get("causality") == "output"]
-        if outputs:
-            node = ET.SubElement(structure, "Outputs")
-            for sv in outputs:
-                ET.SubElement(node, "Unknown", index=str(index[sv.get("name")]), dependencies="")
-        initial = [sv for sv in outputs if sv.get("initial", "calculated") == "calculated"]
-        if initial:
-            node = ET.SubElement(structure, "InitialUnknowns")
-            for sv in initial:
-                name = sv.get("name", "")
-                dep = initial_deps.get(name)
-                deps = str(index[dep]) if dep in index else ""
-                ET.SubElement(node, "Unknown", index=str(index[name]), dependencies=deps)
-        ET.indent(root)
-        return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
-
-    return fix
