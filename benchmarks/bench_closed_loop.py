@@ -5,8 +5,9 @@ Usage::
     python benchmarks/bench_closed_loop.py [--model MODEL.json] [--repeat 3]
 
 Paths timed: the physics plant in-process and as an FMU, and -- given a trained surrogate model
-file -- the surrogate evaluated in-process (``narx.FreeRun``) and as an FMU.  Prints the
-real-time factor of each (target for the surrogate FMU: >= 20x) and the FMU/in-process ratios.
+file -- the surrogate evaluated in-process (``narx.FreeRun``), as a pythonfmu FMU and as a
+native (C) FMU.  Prints the real-time factor of each (targets: pythonfmu surrogate FMU >= 20x,
+native surrogate FMU >= 50x) and the FMU/in-process ratios.
 """
 
 from __future__ import annotations
@@ -57,6 +58,9 @@ def main() -> None:
             surr = export_model_fmu(args.model, Path(tmp) / "Surrogate.fmu")
             rows["surrogate in-process"] = _time(lambda: NarxPlant(model), args.repeat)
             rows["surrogate FMU"] = _time(lambda: FmuPlant(surr), args.repeat)
+            native = export_model_fmu(args.model, Path(tmp) / "SurrogateNative.fmu",
+                                      runtime="native")
+            rows["surrogate native FMU"] = _time(lambda: FmuPlant(native), args.repeat)
     print(f"closed loop, {duration:g} s scenario at 1 kHz (best of {args.repeat})")
     us = {}
     for name, (wall, n, message) in rows.items():
@@ -70,6 +74,10 @@ def main() -> None:
         print(f"  FMU cost, surrogate: {ratio:.1f}x per sample")
         ok = 1e3 / us["surrogate FMU"] >= 20.0
         print(f"  surrogate FMU >= 20x real time: {'yes' if ok else 'NO'}")
+        gain = us["surrogate FMU"] / us["surrogate native FMU"]
+        print(f"  native vs pythonfmu surrogate FMU: {gain:.1f}x cheaper per sample")
+        ok = 1e3 / us["surrogate native FMU"] >= 50.0
+        print(f"  surrogate native FMU >= 50x real time: {'yes' if ok else 'NO'}")
 
 
 if __name__ == "__main__":

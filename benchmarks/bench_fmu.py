@@ -2,7 +2,9 @@
 
 Each step is ``setReal`` (inputs) + ``doStep(t, Ts)`` + ``getReal`` (outputs).  The trivial FMU
 copies one input to one output, so its cost is pythonfmu's own per-call overhead; the ratio
-shows what the CANFIS evaluation and the NARX bookkeeping add.
+shows what the CANFIS evaluation and the NARX bookkeeping add.  Each surrogate is also exported
+with the native C runtime (``--runtime native``), timed the same way, and compared with its
+pythonfmu FMU (target: native >= 10x cheaper per step).
 
 Usage::
 
@@ -122,16 +124,25 @@ def main(argv: list[str] | None = None) -> None:
         script.write_text(TRIVIAL)
         trivial = Path(FmuBuilder.build_FMU(script, dest=tmp / "trivial.fmu"))
         rows = [("trivial (copy u->y)", trivial, ["u"], ["y"])]
+        pairs = []
         for model in (paper, act):
-            fmu = export_model_fmu(save_model(model, tmp / f"{model.name}.json"),
-                                   tmp / f"{model.name}.fmu")
-            rows.append((f"{model.name} n={model.params.n_mfs}", fmu,
-                         list(model.structure.inputs), list(model.structure.outputs)))
-        results = [(label, _time_fmu(f, i, o, args.steps)) for label, f, i, o in rows]
-    base = results[0][1]
-    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, best of 3)")
-    for label, us in results:
+            path = save_model(model, tmp / f"{model.name}.json")
+            label = f"{model.name} n={model.params.n_mfs}"
+            io = (list(model.structure.inputs), list(model.structure.outputs))
+            rows.append((label, export_model_fmu(path, tmp / f"{model.name}.fmu"), *io))
+            native = export_model_fmu(path, tmp / f"{model.name}_native.fmu", runtime="native")
+            rows.append((f"{label} native", native, *io))
+            pairs.append((label, f"{label} native"))
+        results = {label: _time_fmu(f, i, o, args.steps) for label, f, i, o in rows}
+    base = results[rows[0][0]]
+    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, best of 3;"
+          " ratio to the trivial pythonfmu FMU)")
+    for label, us in results.items():
         print(f"{label:36s} {us:9.2f} {us / base:7.2f}")
+    for py_label, native_label in pairs:
+        gain = results[py_label] / results[native_label]
+        print(f"{native_label}: {gain:.1f}x cheaper per step than pythonfmu "
+              f"(target >= 10x: {'yes' if gain >= 10 else 'NO'})")
 
 
 if __name__ == "__main__":

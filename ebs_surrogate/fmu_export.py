@@ -104,6 +104,13 @@ def export_model_fmu(
         return export_native_fmu(model_path, out_path, validate=validate, progress=progress)
     if runtime != "pythonfmu":
         raise DataError(f"--runtime {runtime}: expected one of {', '.join(RUNTIMES)}")
+    return _export_pythonfmu(model_path, out_path, validate=validate)
+
+
+def _export_pythonfmu(
+    model_path: str | os.PathLike[str], out_path: str | os.PathLike[str], *, validate: bool
+) -> Path:
+    """:func:`export_model_fmu` with the pythonfmu runtime."""
     source = Path(model_path)
     model = load_model(source)  # raises ModelFileError with a one-line message
     out = _check_out(out_path)
