@@ -209,10 +209,10 @@ def test_linux_binary_needs_only_libc_and_libm(native: dict, tmp_path: Path) -> 
     assert set(FMI2_FUNCTIONS) <= exported
     assert not [n for n in exported if n.startswith("ebs_")]  # nothing else leaks
     # glibc symbol versions no newer than 2.17 (the target): loads on old distributions
-    versions = {v.symbol_version_auxiliary.name for v in elf.symbols
-                if v.has_version and v.symbol_version.has_auxiliary_version}
-    assert all(tuple(map(int, v.split("_")[1].split("."))) <= (2, 17)
-               for v in versions if v.startswith("GLIBC_"))
+    versions = {aux.name for req in elf.symbols_version_requirement
+                for aux in req.get_auxiliary_symbols()}
+    assert versions and all(tuple(map(int, v.split("_")[1].split("."))) <= (2, 17)
+                            for v in versions if v.startswith("GLIBC_"))
 
 
 @needs_zig
@@ -227,9 +227,9 @@ def test_windows_and_macos_binaries_export_every_fmi2_function(native: dict) -> 
     assert pe.optional_header.magic == lief.PE.PE_TYPE.PE32_PLUS
     assert pe.header.has_characteristic(lief.PE.Header.CHARACTERISTICS.DLL)
     assert set(FMI2_FUNCTIONS) <= {e.name for e in pe.get_export().entries}
-    assert {imp.name.lower() for imp in pe.imports} <= {
-        "kernel32.dll", "msvcrt.dll", "api-ms-win-crt-runtime-l1-1-0.dll"} | {
-        imp.name.lower() for imp in pe.imports if imp.name.lower().startswith("api-ms-win-crt")}
+    system = {"kernel32.dll", "msvcrt.dll", "ucrtbase.dll", "ntdll.dll"}
+    imports = [imp.name.lower() for imp in pe.imports]
+    assert all(n in system or n.startswith("api-ms-win-crt-") for n in imports), imports
     fat = lief.MachO.parse(list(dylib))
     cpus = {fat.at(i).header.cpu_type for i in range(fat.size)}
     assert cpus == {lief.MachO.Header.CPU_TYPE.X86_64, lief.MachO.Header.CPU_TYPE.ARM64}
