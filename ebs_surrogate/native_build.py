@@ -40,7 +40,7 @@ _ZIG_TARGETS = {
     "darwin64": ("x86_64-macos.10.13", "aarch64-macos.11.0"),
 }
 _WIN_MARKER = "ebs-surrogate-win64-runtime-built"
-_TIMEOUT = 900.0  # seconds for one compiler run (the first Windows build is the slow one)
+_TIMEOUT = 3600.0  # seconds for one compiler run (the first Windows build is the slow one)
 
 
 def compile_flags() -> list[str]:
@@ -159,7 +159,7 @@ def _build_zig(src: Path, sources: list[str], ident: str, out: Path,
             jobs.append((plat, target, lib, cmd))
     marker = zig_cache_dir() / _WIN_MARKER
     if not marker.exists():
-        say(f"the first win64 build compiles zig's MinGW C runtime (1-2 minutes; cached in "
+        say(f"the first win64 build compiles zig's MinGW C runtime (minutes, once; cached in "
             f"{zig_cache_dir()})")
     # Run the compilers side by side (each is single-threaded for files this small).
     procs = []
@@ -170,18 +170,7 @@ def _build_zig(src: Path, sources: list[str], ident: str, out: Path,
                 cmd, cwd=src, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
         except OSError as exc:
             raise FmuError(f"cannot run zig: {exc}") from None
-    start = time.monotonic()
-    failures = []
-    for plat, target, _lib, proc in procs:
-        try:
-            _, err = proc.communicate(timeout=max(1.0, _TIMEOUT - (time.monotonic() - start)))
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-            failures.append(f"{plat} ({target}): timed out")
-            continue
-        if proc.returncode != 0:
-            failures.append(f"{plat} ({target}): {_first_error(err)}")
+    failures = _wait_all(procs)
     if failures:
         raise FmuError("compiling the native FMU failed: " + "; ".join(failures))
     try:
@@ -195,6 +184,35 @@ def _build_zig(src: Path, sources: list[str], ident: str, out: Path,
         data = slices[0] if len(slices) == 1 else universal_macho(slices)
         binaries[f"binaries/{plat}/{ident}{_EXT[plat]}"] = data
     return BuildResult(binaries, f"zig {version}", (), "")
+
+
+def _wait_all(procs: list[tuple[str, str, Path, subprocess.Popen[str]]]) -> list[str]:
+    """Wait for the compilers with a progress bar (elapsed time, platforms still compiling)."""
+    from tqdm import tqdm
+
+    start = time.monotonic()
+    failures: list[str] = []
+    pending = list(procs)
+    with tqdm(total=len(procs), desc="zig cc", unit="binary", file=sys.stderr, leave=False,
+              disable=None) as bar:
+        while pending:
+            for item in list(pending):
+                plat, target, _lib, proc = item
+                try:
+                    _, err = proc.communicate(timeout=0.25)
+                except subprocess.TimeoutExpired:
+                    if time.monotonic() - start < _TIMEOUT:
+                        continue
+                    proc.kill()
+                    _, err = proc.communicate()
+                    err = f"timed out after {_TIMEOUT:.0f} s"
+                if proc.returncode != 0:
+                    failures.append(f"{plat} ({target}): {_first_error(err)}")
+                pending.remove(item)
+                bar.update()
+            waiting = ", ".join(dict.fromkeys(p[0] for p in pending))
+            bar.set_postfix_str(f"waiting for {waiting}" if waiting else "done")
+    return failures
 
 
 def _host_platform() -> str | None:
