@@ -155,6 +155,8 @@ def _build_zig(src: Path, sources: list[str], ident: str, out: Path,
         for target in _ZIG_TARGETS[plat]:
             lib = out / f"{target}{_EXT[plat]}"
             libs = ["-lm"] if plat != "win64" else []
+            if plat == "darwin64":  # the install name, not the build path (reproducible)
+                libs.append(f"-Wl,-install_name,@rpath/{ident}{_EXT[plat]}")
             cmd = [*zig, "cc", "-target", target, *flags, "-o", str(lib), *sources, *libs]
             jobs.append((plat, target, lib, cmd))
     marker = zig_cache_dir() / _WIN_MARKER
