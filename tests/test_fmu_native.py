@@ -238,7 +238,8 @@ def test_windows_and_macos_binaries_export_every_fmi2_function(native: dict) -> 
         assert macho.header.file_type == lief.MachO.Header.FILE_TYPE.DYLIB
         names = {s.name.removeprefix("_") for s in macho.exported_symbols}
         assert set(FMI2_FUNCTIONS) <= names
-        assert {lib.name for lib in macho.libraries} == {"/usr/lib/libSystem.B.dylib"}
+        own = "@rpath/paper_n_4.dylib"  # LC_ID_DYLIB: the library's own install name
+        assert {lib.name for lib in macho.libraries} - {own} == {"/usr/lib/libSystem.B.dylib"}
 
 
 def test_universal_macho_rejects_other_files() -> None:
