@@ -105,6 +105,42 @@ def _time_fmu(fmu: Path, inputs: list[str], outputs: list[str], steps: int) -> f
     return best / steps * 1e6
 
 
+def _time_raw_calls(fmu: Path, inputs: list[str], outputs: list[str], steps: int) -> float:
+    """The same three calls made straight through ctypes (arrays built once): the C cost."""
+    import ctypes
+
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="raw")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    dll, comp = slave.dll, slave.component
+    vr_in = (ctypes.c_uint * len(inputs))(*[vr[n] for n in inputs])
+    vr_out = (ctypes.c_uint * len(outputs))(*[vr[n] for n in outputs])
+    u = (ctypes.c_double * len(inputs))()
+    y = (ctypes.c_double * len(outputs))()
+    do_step = dll.fmi2DoStep
+    do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+    set_real, get_real = dll.fmi2SetReal, dll.fmi2GetReal
+    n_in, n_out = len(inputs), len(outputs)
+    t0 = time.perf_counter()
+    t = 0.0
+    for k in range(steps):
+        u[0] = 0.3 + 0.1 * math.sin(k * 1e-2)
+        set_real(comp, vr_in, n_in, u)
+        if do_step(comp, t, TS, 1) != 0:
+            raise SystemExit("raw doStep failed")
+        get_real(comp, vr_out, n_out, y)
+        t += TS
+    elapsed = time.perf_counter() - t0
+    slave.terminate()
+    slave.freeInstance()
+    return elapsed / steps * 1e6
+
+
 def main(argv: list[str] | None = None) -> None:
     """Build the three FMUs, time them and print µs per step and ratios."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -134,11 +170,16 @@ def main(argv: list[str] | None = None) -> None:
             rows.append((f"{label} native", native, *io))
             pairs.append((label, f"{label} native"))
         results = {label: _time_fmu(f, i, o, args.steps) for label, f, i, o in rows}
+        raw = {label: _time_raw_calls(f, i, o, args.steps)
+               for label, f, i, o in rows if label.endswith(" native")}
     base = results[rows[0][0]]
     print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, best of 3;"
           " ratio to the trivial pythonfmu FMU)")
     for label, us in results.items():
         print(f"{label:36s} {us:9.2f} {us / base:7.2f}")
+    for label, us in raw.items():
+        print(f"{label + ' (raw ctypes calls)':36s} {us:9.2f} {us / base:7.2f}   (no fmpy wrapper:"
+              " the cost left to the FMU itself)")
     for py_label, native_label in pairs:
         gain = results[py_label] / results[native_label]
         print(f"{native_label}: {gain:.1f}x cheaper per step than pythonfmu "
