@@ -79,13 +79,18 @@ def _progress(total: int, desc: str) -> Any:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from .data import write_csv, write_manifest
     from .fileio import ensure_writable_dir
-    from .plant import generate_default
+    from .plant import generate_default, generate_ident
 
     out = ensure_writable_dir(args.out, option="--out")
-    sets = generate_default(seed=args.seed)
+    extra: dict[str, Any] = {"seed": args.seed, "generator": f"{PROG} {__version__}"}
+    if args.experiment == "ident":
+        sets = generate_ident(seed=args.seed)
+        extra["experiment"] = "ident"
+    else:
+        sets = generate_default(seed=args.seed)
     for key, ds in sets.items():
         write_csv(ds, out / f"{key}.csv")
-    write_manifest(out, sets, extra={"seed": args.seed, "generator": f"{PROG} {__version__}"})
+    write_manifest(out, sets, extra=extra)
     total = sum(ds.duration for ds in sets.values())
     print(f"wrote {', '.join(f'{k}.csv' for k in sets)} and manifest.json to {out} "
           f"({total:.0f} s of data)")
@@ -259,6 +264,22 @@ def _print_closed_loop(path: Path) -> None:
         print(f"  baseline {base.get('file')}: {state}")
 
 
+def _cmd_fidelity(args: argparse.Namespace) -> int:
+    from .fidelity_job import run_fidelity_job, target_lines
+
+    code = run_fidelity_job(
+        args.plant, args.out, reference=args.reference, controller=args.controller,
+        scenarios=args.scenario, grid=args.grid, seed=args.seed,
+    )
+    doc = json.loads((Path(args.out) / "fidelity.json").read_text(encoding="utf-8"))
+    for line in target_lines(doc):
+        print(line)
+    verdict = "all targets met" if code == 0 else "targets missed"
+    print(f"{verdict}; table in {Path(args.out) / 'fidelity.md'}, every cell in "
+          f"{Path(args.out) / 'fidelity.json'}")
+    return code
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -270,6 +291,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ebs-surrogate`` command."""
+    from .plant.generate import EXPERIMENTS
     from .regressors import PRESETS
 
     parser = _Parser(prog=PROG, description=__doc__.splitlines()[0] if __doc__ else None)
@@ -286,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
             "write train.csv, val1-3.csv and manifest.json from the reference brake module")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="default",
+                   help="; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items()))
 
     p = add("train", _cmd_train, "identify a CANFIS model from data files")
     p.add_argument("--data", action="append", required=True, metavar="FILE",
@@ -336,6 +360,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compare metrics with a baseline file, or DIR/<scenario>.json "
                         "(default DIR: sims/baselines)")
     p.add_argument("--update-baseline", action="store_true", help="rewrite the baseline")
+    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+
+    p = add("fidelity", _cmd_fidelity,
+            "surrogate vs reference plant in the loop: scenarios and the envelope grid")
+    p.add_argument("--plant", required=True, metavar="SURROGATE.fmu", help="surrogate plant FMU")
+    p.add_argument("--reference", default="physics", metavar="physics|REF.fmu",
+                   help="reference plant (default: the physics plant)")
+    p.add_argument("--controller", default="nominal", help="controller under test")
+    p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
+                   help="scenario (repeatable; default: every shipped scenario)")
+    p.add_argument("--grid", choices=["full", "coarse", "none"], default="full",
+                   help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), none")
+    p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
 
     p = add("demo", _cmd_demo, "run the whole pipeline on the reference plant; report in DIR")

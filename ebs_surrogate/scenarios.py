@@ -30,7 +30,21 @@ profile holds its first value):
 * ``sine_sweep``: ``mean``, ``amplitude``, ``f_start``, ``f_end``, ``t_start`` (logarithmic
   chirp to the end of the run);
 * ``pedal``: ``travel``, ``t_start``, ``ramp_time`` -- pedal travel 0 → ``travel`` mm
-  linearly, mapped to a pressure demand by :func:`brake_demand`.
+  linearly, mapped to a pressure demand by :func:`brake_demand`;
+* ``table``: ``time`` and ``value``, arrays of the same length (at least 2; times strictly
+  increasing, from 0 on), optional ``interpolation`` = ``"linear"`` (default) or ``"hold"``
+  (each value held until the next time) -- a demand written into the file::
+
+      [reference]
+      kind = "table"
+      time  = [0.0, 0.05, 0.10, 0.40]
+      value = [0.0, 0.0,  80.0, 80.0]
+
+* ``csv``: ``file`` (a CSV file, path relative to the TOML file: header row, first column
+  ``time`` in s, strictly increasing, any spacing), optional ``column`` (the demand column in
+  bar, default ``pressure_demand``) and ``interpolation`` -- replays a recorded demand.
+
+``table`` and ``csv`` hold the last value after their last time stamp.
 """
 
 from __future__ import annotations
@@ -51,6 +65,7 @@ from .metrics import STEP_METRICS, TRACKING_METRICS
 __all__ = [
     "Scenario",
     "Limit",
+    "SampledReference",
     "REFERENCE_KINDS",
     "load_scenario",
     "known_scenarios",
@@ -66,7 +81,15 @@ REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
     "triangle": ("low", "high", "frequency", "t_start"),
     "sine_sweep": ("mean", "amplitude", "f_start", "f_end", "t_start"),
     "pedal": ("travel", "t_start", "ramp_time"),
+    "table": ("time", "value"),
+    "csv": ("file",),
 }
+#: Optional keys (and their defaults) of the sampled kinds.
+_SAMPLED_OPTIONAL: dict[str, dict[str, str]] = {
+    "table": {"interpolation": "linear"},
+    "csv": {"column": "pressure_demand", "interpolation": "linear"},
+}
+_INTERPOLATIONS = ("linear", "hold")
 _OPTIONS: dict[str, type] = {"noise_rms": float, "delay_samples": int, "eval_start": float}
 _TOP: dict[str, type] = {"description": str, "duration": float, "sample_time": float}
 
@@ -98,6 +121,30 @@ class Limit:
 
 
 @dataclass(frozen=True)
+class SampledReference:
+    """A demand given as samples (kinds ``table`` and ``csv``).
+
+    Attributes
+    ----------
+    time, value : ndarray of shape (n,)
+        Time stamps (s, strictly increasing) and demand (bar).
+    interpolation : {"linear", "hold"}
+        Between samples: straight line, or the previous value held.
+    """
+
+    time: np.ndarray
+    value: np.ndarray
+    interpolation: str = "linear"
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Demand at times ``t`` (first value before, last value after the samples)."""
+        if self.interpolation == "hold":
+            idx = np.searchsorted(self.time, t + 1e-12, side="right") - 1
+            return self.value[np.clip(idx, 0, self.value.size - 1)]
+        return np.interp(t, self.time, self.value)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario: reference profile, run options and limits.
 
@@ -123,6 +170,8 @@ class Scenario:
         Pass/fail limits.
     source : Path or None
         File the scenario came from.
+    samples : SampledReference or None
+        The demand samples of a ``table`` or ``csv`` scenario (``reference`` is then empty).
     """
 
     name: str
@@ -136,6 +185,7 @@ class Scenario:
     eval_start: float = 0.0
     limits: tuple[Limit, ...] = ()
     source: Path | None = field(default=None, compare=False)
+    samples: SampledReference | None = field(default=None, compare=False)
 
     @property
     def n_samples(self) -> int:
@@ -157,6 +207,8 @@ class Scenario:
     def reference_signal(self, time: Any = None) -> np.ndarray:
         """Pressure demand (bar) at ``time`` (s; default :meth:`time`)."""
         t = self.time() if time is None else np.asarray(time, dtype=float)
+        if self.samples is not None:
+            return self.samples.at(t)
         return _profile(self.kind, self.reference, t)
 
 
@@ -314,15 +366,21 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
             f"{where}: unknown `reference.kind` {kind!r}; known: {', '.join(REFERENCE_KINDS)}"
         )
     needed = REFERENCE_KINDS[kind]
-    extra = sorted(set(ref_doc) - set(needed) - {"kind"})
+    optional = _SAMPLED_OPTIONAL.get(kind, {})
+    extra = sorted(set(ref_doc) - set(needed) - set(optional) - {"kind"})
     if extra:
         raise ScenarioError(f"{where}: unknown key `reference.{extra[0]}` for kind {kind!r}")
-    ref: dict[str, float] = {}
     for key in needed:
         if key not in ref_doc:
             raise ScenarioError(f"{where}: missing key `reference.{key}` (kind {kind!r})")
-        ref[key] = _typed(ref_doc, key, float, f"{where} [reference]")
-    _check_reference(kind, ref, where)
+    ref: dict[str, float] = {}
+    samples = None
+    if optional:
+        samples = _sampled_reference(kind, ref_doc, path)
+    else:
+        for key in needed:
+            ref[key] = _typed(ref_doc, key, float, f"{where} [reference]")
+        _check_reference(kind, ref, where)
 
     opt_doc = _table(doc, "options", where, required=False)
     extra = sorted(set(opt_doc) - set(_OPTIONS))
@@ -348,7 +406,78 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         eval_start=float(opts.get("eval_start", 0.0)),
         limits=limits,
         source=path,
+        samples=samples,
     )
+
+
+def _float_array(doc: Mapping[str, Any], key: str, where: str) -> np.ndarray:
+    value = doc[key]
+    if not isinstance(value, list) or len(value) < 2:
+        raise ScenarioError(f"{where}: `reference.{key}` must be an array of at least 2 numbers")
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ScenarioError(
+                f"{where}: `reference.{key}` item {i + 1} must be a finite number, got {v!r}"
+            )
+    return np.asarray(value, dtype=float)
+
+
+def _sampled_reference(kind: str, doc: Mapping[str, Any], path: Path) -> SampledReference:
+    """The samples of a ``table`` or ``csv`` reference, validated (messages name the key)."""
+    where = str(path)
+    opts = dict(_SAMPLED_OPTIONAL[kind])
+    for key in opts:
+        if key in doc:
+            opts[key] = _typed(doc, key, str, f"{where} [reference]")
+    if opts["interpolation"] not in _INTERPOLATIONS:
+        raise ScenarioError(
+            f"{where}: `reference.interpolation` must be one of {', '.join(_INTERPOLATIONS)}, "
+            f"got {opts['interpolation']!r}"
+        )
+    if kind == "table":
+        time = _float_array(doc, "time", where)
+        value = _float_array(doc, "value", where)
+        if time.size != value.size:
+            raise ScenarioError(
+                f"{where}: `reference.time` has {time.size} items but `reference.value` has "
+                f"{value.size}"
+            )
+        bad = np.flatnonzero(np.diff(time) <= 0)
+        if bad.size:
+            k = int(bad[0]) + 1
+            raise ScenarioError(
+                f"{where}: `reference.time` item {k + 1} ({time[k]:g}) is not after item {k} "
+                f"({time[k - 1]:g}); times must be strictly increasing"
+            )
+        origin = "`reference.time` item 1"
+    else:
+        time, value, origin = _read_demand_csv(doc, opts["column"], path)
+    if time[0] < 0:
+        raise ScenarioError(f"{where}: {origin} is {time[0]:g} s; times must start at 0 or later")
+    return SampledReference(time, value, opts["interpolation"])
+
+
+def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
+                     ) -> tuple[np.ndarray, np.ndarray, str]:
+    from .errors import DataError
+    from .io_csv import check_time_column, parse_csv
+
+    where = str(path)
+    name = _typed(doc, "file", str, f"{where} [reference]")
+    csv_path = path.parent / name
+    if not csv_path.is_file():
+        raise ScenarioError(f"{where}: `reference.file` {csv_path} not found")
+    try:
+        names, values = parse_csv(csv_path)
+        check_time_column(csv_path, values[:, 0], uniform=False)
+    except DataError as exc:
+        raise ScenarioError(f"{where}: `reference.file`: {exc}") from None
+    if column not in names:
+        raise ScenarioError(
+            f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
+            f"`reference.column`); found: {', '.join(names)}"
+        )
+    return values[:, 0], values[:, names.index(column)], f"{csv_path} row 2 `time`"
 
 
 def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:

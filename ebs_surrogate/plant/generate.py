@@ -9,6 +9,7 @@ from ..errors import DataError
 from ..signals import SIGNAL_NAMES, unit_of
 from .actuator import ActuatorPlant
 from .controller import BoostController
+from .excitation import ident_demand
 from .maneuvers import pedal_profile
 from .module import BrakeModule
 from .params import PlantParams
@@ -18,7 +19,10 @@ __all__ = [
     "simulate_actuator",
     "simulate_pressure_demand",
     "generate_default",
+    "generate_ident",
     "DEFAULT_SETS",
+    "IDENT_SETS",
+    "EXPERIMENTS",
 ]
 
 #: Default data sets: key -> (maneuver kind, duration in s).
@@ -27,6 +31,24 @@ DEFAULT_SETS: dict[str, tuple[str, float]] = {
     "val1": ("normal", 20.0),
     "val2": ("panic", 20.0),
     "val3": ("modulated", 20.0),
+}
+
+#: Identification experiment (``generate --experiment ident``): key -> (source, duration in s).
+#: ``ident`` sets are envelope-covering pressure demands (:mod:`.excitation`) through the
+#: production controller; ``val1``-``val3`` are the default validation sets, unchanged.
+IDENT_SETS: dict[str, tuple[str, float]] = {
+    "train": ("ident", 90.0),
+    "val1": ("default", 20.0),
+    "val2": ("default", 20.0),
+    "val3": ("default", 20.0),
+    "val4": ("ident", 20.0),
+}
+
+#: Experiments of ``generate --experiment``: name -> one-line description.
+EXPERIMENTS: dict[str, str] = {
+    "default": "train.csv (60 s mixed pedal maneuvers), val1-3.csv (20 s each)",
+    "ident": "train.csv (90 s envelope excitation in closed loop), val1-3.csv (as default), "
+             "val4.csv (20 s held-out envelope excitation)",
 }
 
 
@@ -249,10 +271,47 @@ def generate_default(seed: int = 0) -> dict[str, Dataset]:
         hard releases, 20 s), ``"val3"`` (modulated braking, 20 s).
     """
     children = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS))
+    return {key: _default_set(key, child) for key, child in zip(DEFAULT_SETS, children,
+                                                                strict=True)}
+
+
+def _default_set(key: str, child: np.random.SeedSequence) -> Dataset:
+    kind, duration = DEFAULT_SETS[key]
+    ss_maneuver, ss_noise = child.spawn(2)
+    pedal = pedal_profile(kind, duration, np.random.default_rng(ss_maneuver))
+    noise_seed = int(ss_noise.generate_state(1)[0])
+    return simulate_module(pedal, seed=noise_seed, name=key)
+
+
+def generate_ident(seed: int = 0) -> dict[str, Dataset]:
+    """Generate the identification experiment (1 kHz, with sensor noise).
+
+    Parameters
+    ----------
+    seed : int
+        Root seed.  ``val1``-``val3`` use the same children of ``SeedSequence(seed)`` as
+        :func:`generate_default` (byte-identical files); the envelope sets use further children.
+
+    Returns
+    -------
+    dict of str to Dataset
+        ``"train"`` (90 s) and ``"val4"`` (20 s): random pressure demands over 0-200 bar
+        (:func:`~ebs_surrogate.plant.excitation.ident_demand`) through the production boost
+        controller and the actuator, with the sensor noise of the default data (the controller
+        sees the noisy pressure); columns ``pressure_demand``, ``plunger_cmd``,
+        ``plunger_position``, ``actuator_volume``, ``actuator_pressure``, ``motor_current``.
+        ``"val1"``-``"val3"``: the default validation sets.
+    """
+    children = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS) + 2)
+    default_child = dict(zip(DEFAULT_SETS, children, strict=False))
+    ident_children = iter(children[len(DEFAULT_SETS):])
     out: dict[str, Dataset] = {}
-    for (key, (kind, duration)), child in zip(DEFAULT_SETS.items(), children, strict=True):
-        ss_maneuver, ss_noise = child.spawn(2)
-        pedal = pedal_profile(kind, duration, np.random.default_rng(ss_maneuver))
+    for key, (source, duration) in IDENT_SETS.items():
+        if source == "default":
+            out[key] = _default_set(key, default_child[key])
+            continue
+        ss_demand, ss_noise = next(ident_children).spawn(2)
+        demand = ident_demand(duration, np.random.default_rng(ss_demand))
         noise_seed = int(ss_noise.generate_state(1)[0])
-        out[key] = simulate_module(pedal, seed=noise_seed, name=key)
+        out[key] = simulate_pressure_demand(demand, seed=noise_seed, noise=True, name=key)
     return out

@@ -1,0 +1,171 @@
+"""Identification experiments: random pressure-demand profiles over the whole operating envelope.
+
+The demand drives the production boost controller in closed loop with the actuator
+(:func:`~ebs_surrogate.plant.generate.simulate_pressure_demand`), so the plunger command the
+surrogate learns from is the one a pressure controller produces.  A profile is a chain of
+segments, each starting at the level the previous one ended at:
+
+* ``step``: hold the present level, then step to a random level in 0-200 bar (a release when
+  the new level is lower, a full release to 0 in a quarter of the draws);
+* ``fast_apply``: release to 0, rest until the plunger is back at the port, then a step apply
+  ending at 20-80 bar (the short, fast applies where the chamber overshoots);
+* ``ramp``: ramp to a random level at a log-uniform rate of 100-3000 bar/s (up or down);
+* ``multisine``: 4-6 sines with log-spaced frequencies in 0.5-20 Hz and random phases around
+  a random mean (amplitude 3-40 bar, clipped into 0-200 bar);
+* ``chirp``: logarithmic sine sweep 0.5 -> 20 Hz around a random mean;
+* ``abs``: ABS-like modulation at a random level (30-180 bar): dumps to 20-60 % of the level
+  and re-applies, 3-10 cycles per second.
+
+All levels, times and rates come from the ``numpy.random.Generator`` passed in; the same
+generator state gives the same profile.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..errors import DataError
+
+__all__ = ["ident_demand", "SEGMENT_KINDS", "MAX_DEMAND_BAR"]
+
+#: Upper end of the demand range excited by the identification experiment (bar).
+MAX_DEMAND_BAR = 200.0
+
+Segment = Callable[[np.random.Generator, float, float], np.ndarray]
+
+
+def _hold(level: float, seconds: float, dt: float) -> np.ndarray:
+    return np.full(max(1, int(round(seconds / dt))), level)
+
+
+def _seg_step(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    target = 0.0 if rng.random() < 0.25 else rng.uniform(0.0, MAX_DEMAND_BAR)
+    return np.concatenate(
+        [_hold(level, rng.uniform(0.1, 0.4), dt), _hold(target, rng.uniform(0.25, 0.6), dt)]
+    )
+
+
+def _seg_fast_apply(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    return np.concatenate(
+        [
+            _hold(level, rng.uniform(0.05, 0.2), dt),
+            _hold(0.0, rng.uniform(0.25, 0.6), dt),
+            _hold(rng.uniform(20.0, 80.0), rng.uniform(0.25, 0.5), dt),
+        ]
+    )
+
+
+def _seg_ramp(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    target = rng.uniform(0.0, MAX_DEMAND_BAR)
+    while abs(target - level) < 10.0:
+        target = rng.uniform(0.0, MAX_DEMAND_BAR)
+    rate = float(np.exp(rng.uniform(np.log(100.0), np.log(3000.0))))
+    n = max(2, int(np.ceil(abs(target - level) / rate / dt)))
+    ramp = np.linspace(level, target, n + 1)[1:]
+    return np.concatenate([_hold(level, rng.uniform(0.05, 0.2), dt), ramp,
+                           _hold(target, rng.uniform(0.1, 0.4), dt)])
+
+
+def _oscillation_mean(rng: np.random.Generator) -> tuple[float, float]:
+    mean = rng.uniform(15.0, 160.0)
+    amp = rng.uniform(3.0, max(3.5, min(40.0, mean - 2.0, MAX_DEMAND_BAR - mean)))
+    return mean, amp
+
+
+def _approach(level: float, mean: float, rng: np.random.Generator, dt: float) -> np.ndarray:
+    return np.concatenate([_hold(level, rng.uniform(0.05, 0.15), dt),
+                           _hold(mean, rng.uniform(0.2, 0.4), dt)])
+
+
+def _seg_multisine(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    mean, amp = _oscillation_mean(rng)
+    n_sines = int(rng.integers(4, 7))
+    freqs = np.exp(np.linspace(np.log(0.5), np.log(20.0), n_sines)
+                   + rng.uniform(-0.2, 0.2, n_sines))
+    phases = rng.uniform(0.0, 2.0 * np.pi, n_sines)
+    t = np.arange(int(round(rng.uniform(1.0, 2.5) / dt))) * dt
+    wave = np.sum(np.sin(2.0 * np.pi * freqs[:, None] * t[None, :] + phases[:, None]), axis=0)
+    wave *= amp / max(float(np.max(np.abs(wave))), 1e-9)
+    wave -= wave[0]  # start at the mean without a jump
+    body = np.clip(mean + wave, 0.0, MAX_DEMAND_BAR)
+    return np.concatenate([_approach(level, mean, rng, dt), body])
+
+
+def _seg_chirp(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    mean, amp = _oscillation_mean(rng)
+    span = rng.uniform(1.5, 3.0)
+    f0, f1 = 0.5, 20.0
+    t = np.arange(int(round(span / dt))) * dt
+    k = np.log(f1 / f0) / span
+    body = np.clip(mean + amp * np.sin(2.0 * np.pi * f0 * np.expm1(k * t) / k), 0.0,
+                   MAX_DEMAND_BAR)
+    return np.concatenate([_approach(level, mean, rng, dt), body])
+
+
+def _seg_abs(rng: np.random.Generator, level: float, dt: float) -> np.ndarray:
+    high = rng.uniform(30.0, 180.0)
+    parts = [_approach(level, high, rng, dt)]
+    for _ in range(int(rng.integers(3, 9))):
+        period = 1.0 / rng.uniform(3.0, 10.0)
+        duty = rng.uniform(0.3, 0.7)
+        low = high * rng.uniform(0.2, 0.6)
+        parts += [_hold(low, period * duty, dt), _hold(high, period * (1.0 - duty), dt)]
+    return np.concatenate(parts)
+
+
+_SEGMENTS: dict[str, tuple[Segment, float]] = {
+    "step": (_seg_step, 0.30),
+    "fast_apply": (_seg_fast_apply, 0.16),
+    "ramp": (_seg_ramp, 0.20),
+    "multisine": (_seg_multisine, 0.10),
+    "chirp": (_seg_chirp, 0.08),
+    "abs": (_seg_abs, 0.16),
+}
+#: Segment kinds of :func:`ident_demand`, in drawing order.
+SEGMENT_KINDS: tuple[str, ...] = tuple(_SEGMENTS)
+
+
+def ident_demand(
+    duration_s: float, rng: np.random.Generator, sample_time: float = 1e-3
+) -> np.ndarray:
+    """Draw a random pressure-demand profile that covers the operating envelope.
+
+    Parameters
+    ----------
+    duration_s : float
+        Length in s (at least 2 s); the profile has ``round(duration_s / sample_time) + 1``
+        samples.
+    rng : numpy.random.Generator
+        Source of all randomness.
+    sample_time : float
+        Sample time in s.
+
+    Returns
+    -------
+    ndarray of shape (n_samples,)
+        Pressure demand in bar, in ``[0, MAX_DEMAND_BAR]``; 0 for the first 0.2 s and the last
+        0.3 s (the plant starts and ends at rest).
+    """
+    if not (np.isfinite(duration_s) and duration_s >= 2.0):
+        raise DataError(f"`duration_s` must be at least 2 s, got {duration_s!r}")
+    if not (np.isfinite(sample_time) and 0.0 < sample_time <= 0.01):
+        raise DataError(f"`sample_time` must be in (0, 0.01] s, got {sample_time!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise DataError(f"`rng` must be a numpy.random.Generator, got {type(rng).__name__}")
+    n = int(round(duration_s / sample_time)) + 1
+    head = int(np.ceil(0.2 / sample_time))
+    tail = int(np.ceil(0.3 / sample_time))
+    funcs, weights = zip(*_SEGMENTS.values(), strict=True)
+    prob = np.asarray(weights) / np.sum(weights)
+    parts = [np.zeros(head)]
+    filled, level = head, 0.0
+    while filled < n:
+        seg = funcs[int(rng.choice(len(funcs), p=prob))](rng, level, sample_time)
+        parts.append(seg)
+        filled += seg.size
+        level = float(seg[-1])
+    prof = np.concatenate(parts)[:n]
+    prof[n - tail:] = 0.0
+    return np.clip(prof, 0.0, MAX_DEMAND_BAR)
