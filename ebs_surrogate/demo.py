@@ -23,7 +23,7 @@ DEMO_STEPS = (
     "paper study (n = 2, 3, 4, 5)",
     "actuator model",
     "export and check FMUs",
-    "closed loop: surrogate and physics",
+    "closed loop: scenarios and envelope grid",
     "report",
 )
 
@@ -111,8 +111,10 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
 
 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
-    from .closedloop import fidelity
     from .data import write_csv, write_manifest
+    from .envelope_plots import coverage_stats, plot_coverage
+    from .fidelity import COARSE_GRID, run_fidelity
+    from .fidelity_job import write_fidelity
     from .fmu_check import compare_with_model, validate
     from .fmu_export import export_model_fmu, export_physics_fmu
     from .identify import TrainingSettings, evaluate_model, train_model
@@ -120,7 +122,8 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from .narx import NarxModel
     from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
     from .paper_study import run_paper_study
-    from .plant import generate_default
+    from .plant import generate_default, generate_ident
+    from .plots import save_figure as save_png
     from .regressors import PRESETS, free_run
     from .scenarios import known_scenarios
 
@@ -137,7 +140,6 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     sets = generate_default(seed=seed)
     for key, ds in sets.items():
         write_csv(ds, root / "data" / f"{key}.csv")
-    write_manifest(root / "data", sets, extra={"seed": seed})
     summary["data"] = {
         key: {
             "file": f"data/{key}.csv",
@@ -149,6 +151,15 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
             "max_volume_cm3": float(ds["actuator_volume"].max()),
         }
         for key, ds in sets.items()
+    }
+    ident = generate_ident(seed=seed, only=("train",))["train"]
+    write_csv(ident, root / "data" / "ident_train.csv")
+    write_manifest(root / "data", {**sets, "ident_train": ident}, extra={"seed": seed})
+    covered = {"train (default)": sets["train"], "ident_train (--experiment ident)": ident}
+    save_png(plot_coverage(covered), figs / "coverage.png")
+    summary["coverage"] = {
+        "figure": "figures/coverage.png",
+        "sets": {k: {"duration_s": ds.duration, **coverage_stats(ds)} for k, ds in covered.items()},
     }
     done(DEMO_STEPS[0], t0)
     train = sets["train"]
@@ -234,9 +245,12 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     # 5. closed loop
     t0 = time.perf_counter()
     stage(DEMO_STEPS[4])
-    fid = fidelity(fmu_files["actuator"], fmu_files["physics"], known_scenarios(),
-                   root / "closed_loop", seed=seed)
-    fid["figures"] = {name: f"closed_loop/fidelity_{name}.png" for name in fid["scenarios"]}
+    fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
+                           scenarios=known_scenarios(), grid=COARSE_GRID, seed=seed)
+    figures = write_fidelity(fid_run, root / "closed_loop")
+    fid = fid_run.doc
+    fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
+    fid["grid_name"] = "coarse"
     summary["closed_loop"] = fid
     done(DEMO_STEPS[4], t0)
 

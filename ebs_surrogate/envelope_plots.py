@@ -51,9 +51,9 @@ def demand_transitions(
 ) -> np.ndarray:
     """Transitions of a demand signal between held levels.
 
-    A sample is *held* when the demand moves by less than ``held_rate`` bar/s (over 10 ms); a
-    hold lasts at least ``min_hold`` s.  Two consecutive holds less than ``max_gap`` s apart
-    whose levels differ by at least ``min_size`` bar make one transition.
+    A sample is *held* when the demand (averaged over 20 ms) moves by less than ``held_rate``
+    bar/s over 20 ms; a hold lasts at least ``min_hold`` s.  Two consecutive holds less than
+    ``max_gap`` s apart whose levels differ by at least ``min_size`` bar make one transition.
 
     Returns
     -------
@@ -65,9 +65,11 @@ def demand_transitions(
     if t.size < 3:
         return np.zeros((0, 3))
     dt = float(np.median(np.diff(t)))
-    lag = max(1, int(round(0.01 / dt)))
+    lag = max(1, int(round(0.02 / dt)))
+    smooth = np.convolve(np.pad(d, (lag // 2, lag - 1 - lag // 2), mode="edge"),
+                         np.ones(lag) / lag, mode="valid")  # sensor noise in the demand
     rate = np.zeros_like(d)
-    rate[lag:] = np.abs(d[lag:] - d[:-lag]) / (lag * dt)
+    rate[lag:] = np.abs(smooth[lag:] - smooth[:-lag]) / (lag * dt)
     held = rate < held_rate
     edges = np.diff(np.concatenate([[0], held.astype(np.int8), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]

@@ -37,6 +37,7 @@ __all__ = [
     "COARSE_GRID",
     "ENVELOPE_TARGETS",
     "run_fidelity",
+    "check_inputs",
     "compare_cell",
 ]
 
@@ -192,6 +193,42 @@ def _limits_kept(ref: dict[str, Any], sur: dict[str, Any]) -> dict[str, Any]:
             if lim["pass"] and not sur["limits"][name]["pass"]}
 
 
+def check_inputs(
+    surrogate_fmu: str | Path,
+    reference: str | Path,
+    controller: str,
+    scenarios: Sequence[str] | None,
+    grid: EnvelopeGrid,
+) -> tuple[Path, list[Scenario], list[tuple[dict[str, Any], Scenario]], float]:
+    """Validate the inputs of :func:`run_fidelity` before anything runs or is written.
+
+    Returns
+    -------
+    tuple
+        Surrogate path, loaded scenarios, grid cases and the common sample time.
+
+    Raises
+    ------
+    FmuError, ScenarioError, DataError
+        Missing FMU, unknown scenario or controller, mixed sample times.
+    """
+    from .scenarios import known_scenarios
+
+    path = Path(surrogate_fmu)
+    if not path.is_file():
+        raise FmuError(f"--plant {path}: FMU not found")
+    if str(reference) != "physics" and not Path(reference).is_file():
+        raise FmuError(f"--reference {reference}: FMU not found (give an .fmu file or `physics`)")
+    scs = [load_scenario(s) for s in (known_scenarios() if scenarios is None else scenarios)]
+    cases = grid.scenarios()
+    dts = {sc.sample_time for sc in scs} | {sc.sample_time for _, sc in cases}
+    if len(dts) > 1:
+        raise DataError(f"scenarios use different sample times {sorted(dts)}; run them apart")
+    dt = dts.pop() if dts else 1e-3
+    make_controller(controller, dt=dt)  # a bad name fails before anything runs
+    return path, scs, cases, dt
+
+
 @dataclass
 class FidelityRun:
     """What :func:`run_fidelity` computed (``doc`` is ``fidelity.json``) and the raw runs."""
@@ -249,18 +286,7 @@ def run_fidelity(
     FmuError, ScenarioError
         Missing or unusable FMU, unknown scenario or controller (one-line messages).
     """
-    from .scenarios import known_scenarios
-
-    path = Path(surrogate_fmu)
-    if not path.is_file():
-        raise FmuError(f"--plant {path}: FMU not found")
-    scs = [load_scenario(s) for s in (known_scenarios() if scenarios is None else scenarios)]
-    cases = grid.scenarios()
-    dts = {sc.sample_time for sc in scs} | {sc.sample_time for _, sc in cases}
-    if len(dts) > 1:
-        raise DataError(f"scenarios use different sample times {sorted(dts)}; run them apart")
-    dt = dts.pop() if dts else 1e-3
-    make_controller(controller, dt=dt)  # a bad name fails before anything runs
+    path, scs, cases, dt = check_inputs(surrogate_fmu, reference, controller, scenarios, grid)
     doc: dict[str, Any] = {"surrogate": str(surrogate_fmu), "reference": str(reference),
                            "controller": controller, "seed": seed, "scenarios": {}, "grid": {}}
     run = FidelityRun(doc)

@@ -16,7 +16,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .fidelity import ENVELOPE_TARGETS, GRIDS, FidelityRun, run_fidelity
+from .fidelity import ENVELOPE_TARGETS, GRIDS, FidelityRun, check_inputs, run_fidelity
 from .fileio import atomic_write_text, ensure_writable_dir
 
 __all__ = ["run_fidelity_job", "write_fidelity", "scenario_rows", "cell_rows", "markdown_table",
@@ -185,6 +185,7 @@ def run_fidelity_job(
 
     if grid not in GRIDS:
         raise DataError(f"--grid: must be one of {', '.join(GRIDS)}, got {grid!r}")
+    check_inputs(plant, reference, controller, scenarios, GRIDS[grid])
     ensure_writable_dir(out_dir, option="--out")
     run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,
                        grid=GRIDS[grid], seed=seed, progress=progress)

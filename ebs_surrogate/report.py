@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from .fidelity_job import markdown_table
 from .fileio import atomic_write_text
 
 __all__ = ["write_report", "render_report"]
@@ -17,7 +18,6 @@ _DATA_ROLE = {
     "val2": "validation 2: panic stops and hard releases",
     "val3": "validation 3: modulated braking and pumping",
 }
-_FIDELITY_UNITS = {"rise_time": "ms", "t90": "ms", "overshoot": "%", "rms_error": "bar"}
 
 
 def _num(value: Any, fmt: str = ".2f") -> str:
@@ -30,10 +30,7 @@ def _num(value: Any, fmt: str = ".2f") -> str:
     return str(value)
 
 
-def _table(head: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
+_table = markdown_table
 
 
 def _fig(path: str, alt: str) -> str:
@@ -58,6 +55,32 @@ def _data_section(s: dict[str, Any]) -> list[str]:
                 "max pressure [bar]", "max volume [cm³]"], rows),
         "",
         _fig(s["paper"]["figures"]["fig05_training_data"], "training data"),
+        "",
+        *_coverage_lines(s),
+    ]
+
+
+def _coverage_lines(s: dict[str, Any]) -> list[str]:
+    cov = s.get("coverage")
+    if not cov:
+        return []
+    rows = [[name, _num(c["duration_s"], ".0f"), _num(100 * c["occupied_cells"], ".0f"),
+             f"{_num(c['speed_range'][0], '.0f')} … {_num(c['speed_range'][1], '.0f')}",
+             str(c["transitions"]), str(c["releases"]), str(c["start_levels_above_20"]),
+             str(c["fast_applies_20_80"])]
+            for name, c in cov["sets"].items()]
+    return [
+        "**Coverage.** What the training data excite: actuator pressure × plunger speed "
+        "(left; log count of samples) and the demand transitions between held levels (right; "
+        "start level × step size, colour = rate). `ident_train` is "
+        "`ebs-surrogate generate --experiment ident` (random steps from random held levels over "
+        "0–200 bar, releases, ramps 100–3000 bar/s, multisines and chirps, ABS-like modulation, "
+        "fast applies ending at 20–80 bar, all through the production controller).",
+        "",
+        _table(["data", "duration [s]", "occupied p × speed cells [%]", "speed range [mm/s]",
+                "transitions", "releases", "from > 20 bar", "fast applies 0 → 20–80 bar"], rows),
+        "",
+        _fig(cov["figure"], "data coverage"),
         "",
     ]
 
@@ -170,43 +193,42 @@ def _fmu_section(s: dict[str, Any]) -> list[str]:
 
 
 def _closed_loop_section(s: dict[str, Any]) -> list[str]:
+    from .fidelity_job import SCENARIO_HEAD, scenario_rows, target_lines
+
     cl = s["closed_loop"]
-    rows = []
-    for name, sc in cl["scenarios"].items():
-        fid = sc["fidelity"]
-        cells = [name]
-        for metric in ("rise_time", "t90", "overshoot", "rms_error"):
-            f = fid.get(metric)
-            if f is None:
-                cells.append("–")
-                continue
-            scale = 1000.0 if _FIDELITY_UNITS[metric] == "ms" else 1.0
-            mark = "" if f["pass"] else " ✗"
-            cells.append(f"{_num(_scaled(f['physics'], scale), '.1f')} / "
-                         f"{_num(_scaled(f['surrogate'], scale), '.1f')}{mark}")
-        phys_ok = all(v["pass"] for v in sc["physics"]["limits"].values())
-        sur_ok = all(v["pass"] for v in sc["surrogate"]["limits"].values())
-        cells += [_num(phys_ok), _num(sur_ok), _num(sc["passed"])]
-        rows.append(cells)
+    figs = cl.get("figures", {})
     lines = [
         "## 5. Closed loop: surrogate FMU vs physics plant FMU",
         "",
         f"The boost controller under test (`{cl['controller']}`: PI + inverse-P–V feed-forward, "
         "designed with python-control and discretised with `c2d` at 1 ms) runs every scenario "
-        "against both plants through the identical fmpy path. Cells: physics / surrogate. "
-        "Fidelity targets: rise time and t90 within 10 %, overshoot within 2 points, RMS "
-        "tracking error within 20 % or 0.5 bar; ✗ marks a miss. The limit columns say whether "
-        "the scenario's own pass/fail limits held with each plant.",
+        "and an envelope grid against both plants through the identical fmpy path "
+        "(`ebs-surrogate fidelity`). Cells: physics / surrogate. Fidelity targets: rise time "
+        "and t90 within 10 %, overshoot within 2 points, RMS tracking error within 20 % or "
+        "0.5 bar, and the surrogate passes every scenario limit the physics passes; ✗ marks a "
+        "miss. `min p` is the lowest pressure of the whole run (target ≥ −1 bar).",
         "",
-        _table(["scenario", "rise time [ms]", "t90 [ms]", "overshoot [%]", "RMS error [bar]",
-                "limits (physics)", "limits (surrogate)", "fidelity"], rows),
+        markdown_table(SCENARIO_HEAD, scenario_rows(cl)),
         "",
-        f"All fidelity targets met: {_num(bool(cl['passed']))}.",
+        *[f"* {line}" for line in target_lines(cl)],
         "",
     ]
-    for name, path in cl.get("figures", {}).items():
-        if name in ("step_100bar", "panic_brake", "abs_modulation", "hold_50bar"):
-            lines += [f"**{name}**", "", _fig(path, name), ""]
+    if "envelope_steps" in figs:
+        lines += [
+            f"**Envelope grid** ({cl.get('grid_name', '')} grid: steps and releases between held "
+            "levels, ramps 0 ↔ 150 bar; the full grid is `ebs-surrogate fidelity --grid full`). "
+            "Red outlines: cells outside t90 ±10 % / overshoot ±2 points / pressure below −1 bar. "
+            "Every cell is in `closed_loop/fidelity.json`, the table in "
+            "`closed_loop/fidelity.md`.",
+            "",
+            _fig(figs["envelope_steps"], "envelope heat maps"),
+            "",
+        ]
+        if "envelope_ramps" in figs:
+            lines += [_fig(figs["envelope_ramps"], "ramp cells"), ""]
+    for name in ("step_100bar", "panic_brake", "abs_modulation", "hold_50bar"):
+        if name in figs:
+            lines += [f"**{name}**", "", _fig(figs[name], name), ""]
     return lines
 
 

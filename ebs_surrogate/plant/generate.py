@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..data import Dataset
@@ -283,7 +285,7 @@ def _default_set(key: str, child: np.random.SeedSequence) -> Dataset:
     return simulate_module(pedal, seed=noise_seed, name=key)
 
 
-def generate_ident(seed: int = 0) -> dict[str, Dataset]:
+def generate_ident(seed: int = 0, *, only: Sequence[str] | None = None) -> dict[str, Dataset]:
     """Generate the identification experiment (1 kHz, with sensor noise).
 
     Parameters
@@ -291,6 +293,9 @@ def generate_ident(seed: int = 0) -> dict[str, Dataset]:
     seed : int
         Root seed.  ``val1``-``val3`` use the same children of ``SeedSequence(seed)`` as
         :func:`generate_default` (byte-identical files); the envelope sets use further children.
+    only : sequence of str, optional
+        Keys of :data:`IDENT_SETS` to simulate (default all); each set is the same whichever
+        others are simulated.
 
     Returns
     -------
@@ -306,11 +311,18 @@ def generate_ident(seed: int = 0) -> dict[str, Dataset]:
     default_child = dict(zip(DEFAULT_SETS, children, strict=False))
     ident_children = iter(children[len(DEFAULT_SETS):])
     out: dict[str, Dataset] = {}
+    wanted = set(IDENT_SETS if only is None else only)
+    unknown = sorted(wanted - set(IDENT_SETS))
+    if unknown:
+        raise DataError(f"`only`: unknown set {unknown[0]!r}; known: {', '.join(IDENT_SETS)}")
     for key, (source, duration) in IDENT_SETS.items():
-        if source == "default":
-            out[key] = _default_set(key, default_child[key])
+        child = default_child[key] if source == "default" else next(ident_children)
+        if key not in wanted:
             continue
-        ss_demand, ss_noise = next(ident_children).spawn(2)
+        if source == "default":
+            out[key] = _default_set(key, child)
+            continue
+        ss_demand, ss_noise = child.spawn(2)
         demand = ident_demand(duration, np.random.default_rng(ss_demand))
         noise_seed = int(ss_noise.generate_state(1)[0])
         out[key] = simulate_pressure_demand(demand, seed=noise_seed, noise=True, name=key)

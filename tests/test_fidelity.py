@@ -1,0 +1,103 @@
+"""The fidelity envelope: identical plants meet every target, a different plant misses them."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.fidelity import FULL_GRID, EnvelopeGrid, run_fidelity
+from ebs_surrogate.plant import PlantParams
+
+SMALL = EnvelopeGrid(step_from=(0.0, 50.0), step_to=(30.0, 100.0), ramp_rates=(1000.0,))
+
+
+@pytest.fixture(scope="module")
+def physics_fmu(tmp_path_factory) -> Path:
+    from ebs_surrogate.fmu_export import export_physics_fmu
+
+    return Path(export_physics_fmu(tmp_path_factory.mktemp("fmu") / "physics.fmu",
+                                   validate=False))
+
+
+@pytest.fixture(scope="module")
+def slow_fmu(tmp_path_factory) -> Path:
+    """The physics plant with a weaker motor current limit: slower on large applies."""
+    from ebs_surrogate.fmu_export import export_physics_fmu
+
+    params = dataclasses.replace(PlantParams(), i_max_A=50.0)
+    return Path(export_physics_fmu(tmp_path_factory.mktemp("slow") / "slow.fmu",
+                                   params=params, validate=False))
+
+
+def test_full_grid_is_the_issue_grid():
+    cells = FULL_GRID.step_cells()
+    assert len(cells) == 29 and (100.0, 100.0) not in cells
+    assert sum(b < a for a, b in cells) == 11  # releases
+    kinds = [d["type"] for d, _ in FULL_GRID.scenarios()]
+    assert kinds.count("ramp_apply") == kinds.count("ramp_release") == 4
+    desc, sc = FULL_GRID.scenarios()[6]  # 20 -> 10: a release from a held level
+    assert desc["cell"] == "release_20_to_10"
+    ref = sc.reference_signal()
+    assert ref[0] == 20.0 and ref[-1] == 10.0 and sc.eval_start == FULL_GRID.hold
+
+
+def test_identical_plants_meet_every_target(physics_fmu):
+    run = run_fidelity(physics_fmu, reference="physics", scenarios=["step_small"], grid=SMALL)
+    doc = run.doc
+    assert run.passed and doc["summary"]["step_cells"] == 4
+    assert doc["summary"]["step_cells_within_fraction"] == 1.0
+    for cell in doc["grid"].values():
+        assert cell["rms_difference"] == pytest.approx(0.0, abs=1e-9)
+        if cell["within"] is not None:
+            assert cell["t90_error_pct"] == 0.0 and cell["overshoot_error_pp"] == 0.0
+    assert not doc["scenarios"]["step_small"]["limits_failed_by_surrogate_only"]
+
+
+def test_slower_plant_misses_the_grid(slow_fmu, tmp_path):
+    from ebs_surrogate.fidelity_job import write_fidelity
+
+    run = run_fidelity(slow_fmu, reference="physics", scenarios=[], grid=SMALL)
+    doc = run.doc
+    assert not run.passed and not doc["targets"]["cells_within_fraction"]["pass"]
+    slow = doc["grid"]["step_0_to_100"]
+    assert slow["t90_error_pct"] > 10.0 and slow["within"] is False
+    assert doc["grid"]["ramp_apply_1000"]["rms_difference"] > 0.5
+    figures = write_fidelity(run, tmp_path)
+    assert set(figures) == {"envelope_steps", "envelope_ramps"}
+    for name in ("fidelity.json", "fidelity.md", "envelope_steps.png", "envelope_ramps.png"):
+        assert (tmp_path / name).is_file(), name
+    table = (tmp_path / "fidelity.md").read_text()
+    assert "| step_0_to_100 |" in table and "**no**" in table
+
+
+def test_cli_exit_1_when_a_scenario_target_is_missed(slow_fmu, physics_fmu, tmp_path, capsys):
+    out = tmp_path / "fid"
+    code = main(["fidelity", "--plant", str(slow_fmu), "--reference", str(physics_fmu),
+                 "--scenario", "step_100bar", "--grid", "none", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 1 and "scenarios meeting every target: 0/1 -- MISSED" in printed
+    doc = json.loads((out / "fidelity.json").read_text())
+    assert not doc["scenarios"]["step_100bar"]["fidelity"]["t90"]["pass"]
+    assert (out / "fidelity_step_100bar.png").is_file() and (out / "fidelity.md").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--plant", "missing.fmu"], "--plant missing.fmu: FMU not found"),
+        (["--reference", "nope.fmu"], "--reference nope.fmu: FMU not found"),
+        (["--controller", "bogus"], "bogus"),
+        (["--scenario", "no_such"], "unknown scenario `no_such`"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(physics_fmu, tmp_path, capsys, args, message):
+    out = tmp_path / "never"
+    argv = ["fidelity", "--plant", str(physics_fmu), "--out", str(out), "--grid", "none"]
+    code = main(argv + args)
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count("\n") == 1
+    assert not out.exists()
