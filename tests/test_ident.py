@@ -1,0 +1,93 @@
+"""Identification experiment: envelope-covering demands, ``generate --experiment ident``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.data import read_csv, write_csv
+from ebs_surrogate.envelope_plots import coverage_stats, demand_transitions, plot_coverage
+from ebs_surrogate.errors import DataError
+from ebs_surrogate.plant import generate_ident
+from ebs_surrogate.plant.excitation import MAX_DEMAND_BAR, ident_demand
+
+
+@pytest.fixture(scope="module")
+def ident_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ident")
+    assert main(["generate", "--experiment", "ident", "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+def test_demand_is_seeded_bounded_and_starts_and_ends_at_rest():
+    a = ident_demand(30.0, np.random.default_rng(5))
+    b = ident_demand(30.0, np.random.default_rng(5))
+    c = ident_demand(30.0, np.random.default_rng(6))
+    assert a.shape == (30001,) and np.array_equal(a, b) and not np.array_equal(a, c)
+    assert a.min() >= 0.0 and a.max() <= MAX_DEMAND_BAR
+    assert np.all(a[:200] == 0.0) and np.all(a[-300:] == 0.0)
+    with pytest.raises(DataError, match="duration_s"):
+        ident_demand(1.0, np.random.default_rng(0))
+
+
+def test_demand_covers_the_envelope():
+    t = np.arange(90001) * 1e-3
+    d = ident_demand(90.0, np.random.default_rng(0))
+    tr = demand_transitions(t, d)
+    start, size, rate = tr[:, 0], tr[:, 1], tr[:, 2]
+    end = start + size
+    assert np.sum((start < 2.0) & (end >= 20.0) & (end <= 80.0) & (rate >= 1000.0)) >= 5
+    assert np.sum((size < 0) & (end > 5.0)) >= 10  # releases to intermediate levels
+    assert np.sum(start > 100.0) >= 10  # steps from high held levels
+    assert np.sum(rate < 500.0) >= 3  # slow ramps
+    assert np.mean(d > 150.0) > 0.03 and np.mean((d > 0) & (d < 30.0)) > 0.03
+    # Oscillations up to 20 Hz: energy above 5 Hz in the demand spectrum.
+    spec = np.abs(np.fft.rfft(d - d.mean())) ** 2
+    freq = np.fft.rfftfreq(d.size, 1e-3)
+    assert spec[(freq > 5.0) & (freq < 25.0)].sum() > 0.005 * spec[freq > 0.1].sum()
+
+
+def test_generate_ident_files(ident_dir: Path, reference_dir: Path):
+    names = sorted(p.name for p in ident_dir.iterdir())
+    assert names == ["manifest.json", "train.csv", "val1.csv", "val2.csv", "val3.csv", "val4.csv"]
+    for key in ("val1", "val2", "val3"):  # the default validation sets, unchanged
+        mine, ref = ident_dir / f"{key}.csv", reference_dir / f"{key}.csv"
+        assert mine.read_bytes() == ref.read_bytes(), key
+    train = read_csv(ident_dir / "train.csv")
+    assert train.duration == pytest.approx(90.0) and train.sample_time == pytest.approx(1e-3)
+    assert {"plunger_cmd", "actuator_pressure", "actuator_volume", "pressure_demand"} <= set(
+        train.signals)
+    assert train["actuator_pressure"].max() > 170.0
+    manifest = json.loads((ident_dir / "manifest.json").read_text())
+    assert manifest["experiment"] == "ident" and manifest["seed"] == 0
+    cov = coverage_stats(train)
+    assert cov["fast_applies_20_80"] >= 5 and cov["occupied_cells"] > 0.5
+
+
+def test_generate_ident_is_deterministic_per_set(ident_dir: Path, tmp_path: Path):
+    val4 = generate_ident(0, only=("val4",))
+    assert list(val4) == ["val4"]
+    write_csv(val4["val4"], tmp_path / "val4.csv")
+    assert (tmp_path / "val4.csv").read_bytes() == (ident_dir / "val4.csv").read_bytes()
+    other = generate_ident(1, only=("val4",))["val4"]
+    assert not np.array_equal(other["pressure_demand"], val4["val4"]["pressure_demand"])
+    with pytest.raises(DataError, match="unknown set 'val9'"):
+        generate_ident(0, only=("val9",))
+
+
+def test_coverage_figure(ident_dir: Path, reference_dir: Path):
+    fig = plot_coverage({"default": read_csv(reference_dir / "train.csv"),
+                         "ident": read_csv(ident_dir / "val4.csv")})
+    assert len(fig.axes) == 8  # 2 panels + 2 colour bars per data set
+
+
+def test_generate_unknown_experiment(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["generate", "--experiment", "bogus", "--out", str(tmp_path / "x")])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--experiment" in err and not (tmp_path / "x").exists()
