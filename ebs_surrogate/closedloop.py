@@ -1,8 +1,9 @@
 """The closed-loop job behind ``ebs-surrogate closed-loop``: run, score, compare, write files.
 
 :func:`run_closed_loop_job` runs one scenario against one plant FMU and writes
-``result.csv``, ``metrics.json`` and ``response.png``; :func:`fidelity` runs a set of scenarios
-against a surrogate and the physics plant side by side.  Scoring (:func:`evaluate`) is shared.
+``result.csv``, ``metrics.json`` and ``response.png``.  Scoring (:func:`evaluate`) and the
+surrogate-vs-reference checks (:data:`FIDELITY_TARGETS`) are shared with
+:mod:`ebs_surrogate.fidelity`.
 
 Baseline files (``sims/baselines/<scenario>.json``)::
 
@@ -21,7 +22,7 @@ import io
 import json
 import math
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,6 @@ __all__ = [
     "compare_baseline",
     "write_result_csv",
     "build_physics_fmu",
-    "fidelity",
     "DEFAULT_TOLERANCES",
     "FIDELITY_TARGETS",
 ]
@@ -337,66 +337,3 @@ def _fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, An
         checks[name] = {"physics": a, "surrogate": b, "difference": diff, "bound": bound,
                         "pass": abs(diff) <= bound + 1e-12}
     return checks
-
-
-def fidelity(
-    surrogate_fmu: str | Path,
-    physics_fmu: str | Path,
-    scenarios: Sequence[str],
-    out_dir: str | Path,
-    *,
-    controller: str = "nominal",
-    seed: int = 0,
-) -> dict[str, Any]:
-    """Same controller, every scenario: surrogate FMU versus physics plant, side by side.
-
-    Parameters
-    ----------
-    surrogate_fmu : path-like
-        Surrogate plant FMU.
-    physics_fmu : path-like
-        Physics plant FMU, or ``"physics"`` to build one.
-    scenarios : sequence of str
-        Scenario names or files.
-    out_dir : path-like
-        Receives ``fidelity.json`` and ``fidelity_<scenario>.png`` overlays.
-    controller : str
-        Controller name.
-    seed : int
-        Measurement-noise seed (the same for both plants).
-
-    Returns
-    -------
-    dict
-        ``scenarios`` (name → physics and surrogate metrics, limit verdicts, fidelity checks
-        against :data:`FIDELITY_TARGETS`), ``passed`` (every check of every scenario).
-    """
-    from .plots import new_figure, plot_fidelity_overlay, save_figure
-
-    out = ensure_writable_dir(out_dir, option="--out")
-    surrogate = Path(surrogate_fmu)
-    if not surrogate.is_file():
-        raise FmuError(f"surrogate FMU {surrogate} not found")
-    scs = [load_scenario(s) for s in scenarios]
-    report: dict[str, Any] = {"controller": controller, "seed": seed, "scenarios": {}}
-    with _plant_fmu(physics_fmu) as phys_path:
-        for sc in scs:
-            r_phys = _run(phys_path, sc, controller, seed, "physics")
-            r_surr = _run(surrogate, sc, controller, seed, "surrogate")
-            e_phys, e_surr = evaluate(r_phys, sc), evaluate(r_surr, sc)
-            checks = _fidelity_checks(e_phys["metrics"], e_surr["metrics"])
-            report["scenarios"][sc.name] = {
-                "physics": e_phys,
-                "surrogate": e_surr,
-                "surrogate_completed": r_surr.ok,
-                "surrogate_extrapolated": bool(r_surr.info.get("extrapolated", False)),
-                "fidelity": checks,
-                "passed": r_surr.ok and all(c["pass"] for c in checks.values()),
-            }
-            fig, axes = new_figure(1)
-            plot_fidelity_overlay({"physics": r_phys, "surrogate": r_surr}, axes[0],
-                                  title=f"{sc.name}: surrogate vs physics ({controller})")
-            save_figure(fig, out / f"fidelity_{sc.name}.png")
-    report["passed"] = all(v["passed"] for v in report["scenarios"].values())
-    atomic_write_text(out / "fidelity.json", json.dumps(report, indent=2) + "\n")
-    return report
