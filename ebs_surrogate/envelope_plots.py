@@ -58,7 +58,8 @@ def demand_transitions(
     Returns
     -------
     ndarray of shape (n, 3)
-        Start level (bar), size (bar, negative for a release) and mean rate (bar/s).
+        Start level (bar), size (bar, negative for a release) and peak rate (bar/s, largest
+        5 ms slope during the transition).
     """
     t = np.asarray(time, dtype=float)
     d = np.asarray(demand, dtype=float)
@@ -75,13 +76,16 @@ def demand_transitions(
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
     keep = (ends - starts) * dt >= min_hold
     starts, ends = starts[keep], ends[keep]
+    short = max(1, int(round(0.005 / dt)))
+    fast = np.zeros_like(d)
+    fast[short:] = np.abs(d[short:] - d[:-short]) / (short * dt)
     rows = []
     for i in range(len(starts) - 1):
         a_end, b_start = ends[i] - 1, starts[i + 1]
         gap = (b_start - a_end) * dt
         size = d[b_start] - d[a_end]
         if gap <= max_gap and abs(size) >= min_size:
-            rows.append((d[a_end], size, abs(size) / max(gap, dt)))
+            rows.append((d[a_end], size, float(np.max(fast[a_end:b_start + 1]))))
     return np.asarray(rows, dtype=float).reshape(-1, 3)
 
 

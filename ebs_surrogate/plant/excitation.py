@@ -16,6 +16,13 @@ segments, each starting at the level the previous one ended at:
 * ``abs``: ABS-like modulation at a random level (30-180 bar): dumps to 20-60 % of the level
   and re-applies, 3-10 cycles per second.
 
+The chained profile is then shaped like the module's own demand path: rate limited to
+:data:`DEMAND_RATE_LIMIT_BAR_S` (the top ramp rate; the module's brake characteristic limits its
+demand to 2500 bar/s and the closed-loop harness's controller to 3000 bar/s) and averaged over
+10 ms, so a "step" is a 3000 bar/s transition and the plunger command does not jump by more than
+the production module can make it (unshaped steps gave 20 mm command jumps in one sample, a
+regime no controller in the loop produces).
+
 All levels, times and rates come from the ``numpy.random.Generator`` passed in; the same
 generator state gives the same profile.
 """
@@ -28,10 +35,12 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["ident_demand", "SEGMENT_KINDS", "MAX_DEMAND_BAR"]
+__all__ = ["ident_demand", "SEGMENT_KINDS", "MAX_DEMAND_BAR", "DEMAND_RATE_LIMIT_BAR_S"]
 
 #: Upper end of the demand range excited by the identification experiment (bar).
 MAX_DEMAND_BAR = 200.0
+#: Rate limit of the shaped demand (bar/s), both directions.
+DEMAND_RATE_LIMIT_BAR_S = 3000.0
 
 Segment = Callable[[np.random.Generator, float, float], np.ndarray]
 
@@ -145,7 +154,8 @@ def ident_demand(
     Returns
     -------
     ndarray of shape (n_samples,)
-        Pressure demand in bar, in ``[0, MAX_DEMAND_BAR]``; 0 for the first 0.2 s and the last
+        Pressure demand in bar, in ``[0, MAX_DEMAND_BAR]``, changing by at most
+        ``DEMAND_RATE_LIMIT_BAR_S * sample_time`` per sample; 0 for the first 0.2 s and the last
         0.3 s (the plant starts and ends at rest).
     """
     if not (np.isfinite(duration_s) and duration_s >= 2.0):
@@ -166,6 +176,22 @@ def ident_demand(
         parts.append(seg)
         filled += seg.size
         level = float(seg[-1])
-    prof = np.concatenate(parts)[:n]
-    prof[n - tail:] = 0.0
-    return np.clip(prof, 0.0, MAX_DEMAND_BAR)
+    raw = np.concatenate(parts)[:n]
+    raw[n - tail - int(np.ceil(0.1 / sample_time)):] = 0.0  # 0.1 s to ramp down and settle
+    return np.clip(_shape(raw, sample_time), 0.0, MAX_DEMAND_BAR)
+
+
+def _shape(raw: np.ndarray, dt: float) -> np.ndarray:
+    """Rate limit to :data:`DEMAND_RATE_LIMIT_BAR_S`, then a 10 ms moving average."""
+    step = DEMAND_RATE_LIMIT_BAR_S * dt
+    out = np.empty_like(raw)
+    y = float(raw[0])
+    for k, target in enumerate(raw.tolist()):
+        d = target - y
+        y += step if d > step else (-step if d < -step else d)
+        out[k] = y
+    width = max(1, int(round(0.01 / dt)))
+    if width == 1:
+        return out
+    padded = np.pad(out, (width - 1, 0), mode="edge")  # causal: no demand before its cause
+    return np.convolve(padded, np.ones(width) / width, mode="valid")
