@@ -27,7 +27,8 @@ SCENARIO_HEAD = ["scenario", "rise time [ms]", "t90 [ms]", "overshoot [%]", "RMS
                  "min p [bar]", "limits (ref.)", "limits (surr.)", "fidelity"]
 #: Columns of :func:`cell_rows`.
 CELL_HEAD = ["cell", "t90 [ms] ref / surr", "t90 err [%]", "overshoot [%] ref / surr",
-             "overshoot err [pt]", "min p surr [bar]", "RMS diff [bar]", "within"]
+             "overshoot err [pt]", "min p surr [bar] run / from step", "RMS diff [bar]",
+             "within"]
 _SCALE = {"rise_time": 1000.0, "t90": 1000.0, "overshoot": 1.0, "rms_error": 1.0}
 
 
@@ -80,7 +81,8 @@ def cell_rows(doc: dict[str, Any]) -> list[list[str]]:
         rows.append([
             name, f"{_f(t90[0])} / {_f(t90[1])}", _f(c["t90_error_pct"]),
             f"{_f(r.get('overshoot'))} / {_f(s.get('overshoot'))}", _f(c["overshoot_error_pp"]),
-            _f(s.get("min_pressure")), _f(c["rms_difference"], ".2f"), within,
+            f"{_f(s.get('min_pressure'))} / {_f(s.get('min_pressure_after'))}",
+            _f(c["rms_difference"], ".2f"), within,
         ])
     return rows
 
