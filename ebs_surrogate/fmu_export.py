@@ -114,7 +114,8 @@ def export_model_fmu(
     out = _check_out(out_path)
     ident = model_identifier(model.name)
     package, runtime = _runtime_package(
-        "ebs_surrogate_slave.py", "surrogate_slave.py", [_HERE / "canfis.py", _HERE / "narx.py"]
+        "ebs_surrogate_slave.py", "surrogate_slave.py",
+        [_SLAVES / "slave_base.py", _HERE / "canfis.py", _HERE / "narx.py"],
     )
     st = model.structure
     description = model.description or (
@@ -182,7 +183,9 @@ def export_physics_fmu(
     if not (isinstance(sample_time, int | float) and sample_time > 0):
         raise DataError(f"`sample_time` must be a positive number of seconds, got {sample_time!r}")
     out = _check_out(out_path)
-    package, runtime = _runtime_package("ebs_physics_slave.py", "physics_slave.py", [])
+    package, runtime = _runtime_package(
+        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / "slave_base.py"]
+    )
     config: dict[str, Any] = {
         "kind": "physics",
         "model_identifier": "ebs_physics_plant",

@@ -425,7 +425,7 @@ def test_state_save_restore_and_serialize(fmus: dict, slave_factory: Any) -> Non
 
     def cont(s: Slave) -> np.ndarray:
         out = []
-        for k in range(100, 200):
+        for k in range(99, 199):  # the state was saved at t = 99 Ts
             s.set(ACT_IN, U[k])
             s.fmu.doStep(k * TS, TS)
             out.append(s.get(ACT_OUT))

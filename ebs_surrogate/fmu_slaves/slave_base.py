@@ -1,0 +1,404 @@
+"""FMI 2.0 co-simulation contract shared by the ebs-surrogate pythonfmu slaves.
+
+Shipped in every FMU's runtime package next to the concrete slave (``surrogate_slave.py`` or
+``physics_slave.py``).  :class:`GuardedSlave` owns everything the FMI status rules are about,
+so that the concrete slaves only load their model and advance it by whole samples:
+
+* **Sample clock.**  The model is discrete with sample time ``Ts`` from the start time ``t0``.
+  ``doStep(t, h)`` advances over every instant ``t0 + k Ts`` in ``(t, t + h]``.  An instant
+  counts as reached when ``(t + h - t0) / Ts`` is within :func:`clock_tolerance` samples of it
+  (``1e-6`` plus a term growing with ``k**2`` that covers the drift of a host summing
+  ``t += h``, at most ``0.1``), so accumulated and integer-indexed time give the same samples.
+* **Refused steps** (``fmi2Discard``, with an error message, state unchanged): ``doStep`` before
+  ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``; ``h < 0``; a
+  communication point that does not continue from the end of the last step (backwards or
+  forward jumps, beyond the clock tolerance); a step of more than :data:`MAX_STEP_SAMPLES`
+  samples; non-finite inputs; non-finite or runaway outputs (the model state is rolled back to
+  the start of the step, so the instance stays usable).
+* **Accessors.**  Every ``get``/``set`` of Real, Integer, Boolean and String validates each value
+  reference (exists, has that type, may be set in the current state: inputs in every state
+  before ``terminate``, parameters only before ``exitInitializationMode``, outputs never).
+  pythonfmu 0.7 turns any exception into ``fmi2Fatal`` and gives accessors no other failure
+  status, so an invalid reference is logged as an error and the call returns ``fmi2OK`` with a
+  defined value (``0.0``, ``0``, ``False``, ``""``) and changes nothing.
+* **FMU state.**  A state carries a format tag and the FMU's identity; ``setFMUstate`` with a
+  state of another FMU, or with bytes that do not deserialize, logs an error and restores
+  nothing (``fmi2OK``: pythonfmu has no other status for it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+#: Largest number of samples one ``doStep`` may advance (longer steps are refused).
+MAX_STEP_SAMPLES = 100_000
+#: ``format`` tag of a saved FMU state.
+STATE_FORMAT = "ebs-fmu-state-1"
+
+INSTANTIATED, INITIALIZING, STEPPING, TERMINATED = "instantiated", "initialization", "step", \
+    "terminated"
+
+_DEFAULTS: dict[type, Any] = {float: 0.0, int: 0, bool: False, str: ""}
+_TYPE_NAMES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
+_VAR_CLASSES: dict[type, Any] = {float: Real, int: Integer, bool: Boolean, str: String}
+
+
+def clock_tolerance(k: float) -> float:
+    """Tolerance, in samples, within which a step end counts as reaching sample instant ``k``.
+
+    ``1e-6 + 2**-49 k**2`` samples, at most ``0.1``.  The quadratic term is the drift of a host
+    that sums ``t += h`` (each addition rounds by up to half an ulp of ``t``, about
+    ``k Ts 2**-53``, and there are ``k`` of them), with a safety factor 16.
+    """
+    return min(0.1, 1e-6 + 1.7763568394002505e-15 * k * k)
+
+
+def sample_target(t_end: float, t0: float, ts: float) -> int:
+    """Number of sample instants ``t0 + k Ts`` (k >= 1) reached at time ``t_end``.
+
+    The nearest instant counts as reached when ``t_end`` is within :func:`clock_tolerance` of it.
+    """
+    pos = (t_end - t0) / ts
+    k = round(pos)
+    if abs(pos - k) <= clock_tolerance(k):
+        return int(k)
+    return math.floor(pos)
+
+
+class GuardedSlave(Fmi2Slave):
+    """pythonfmu slave base enforcing the FMI 2.0 call rules (see the module docstring).
+
+    Subclasses call :meth:`_add_variable` to declare variables, set ``self._ts``, and implement
+    :meth:`_advance`, :meth:`_payload`, :meth:`_load_payload` and (optionally)
+    :meth:`_on_initialized` and :meth:`_on_parameters_set`.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._mode = INSTANTIATED
+        self._ts = 1.0
+        self._t0 = 0.0
+        self._t_end = 0.0
+        self._k = 0  # sample instants advanced since t0
+        self._identity = ""
+        self._vals: list[Any] = []  # value by value reference
+        self._types: list[type] = []
+        self._roles: list[str] = []  # "input", "parameter" or "output"
+        self._gettable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
+        self._settable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
+
+    # -- variables ----------------------------------------------------------------------------
+
+    def _add_variable(
+        self, name: str, kind: type, role: str, value: Any, description: str = ""
+    ) -> int:
+        """Register a variable; ``role`` is "input", "parameter" or "output"; return its vr."""
+        vr = len(self.vars)
+        self._vals.append(kind(value))
+        self._types.append(kind)
+        self._roles.append(role)
+        getter = lambda: self._vals[vr]  # noqa: E731 - pythonfmu wants a callable
+        setter = lambda v: self._vals.__setitem__(vr, kind(v))  # noqa: E731
+        cls = _VAR_CLASSES[kind]
+        discrete = kind is not float
+        if role == "output":
+            var = cls(name, causality=Fmi2Causality.output, getter=getter,
+                      variability=Fmi2Variability.discrete if discrete
+                      else Fmi2Variability.continuous,
+                      initial=Fmi2Initial.exact if discrete else Fmi2Initial.calculated,
+                      description=description or None)
+        elif role == "input":
+            var = cls(name, causality=Fmi2Causality.input, getter=getter, setter=setter,
+                      variability=Fmi2Variability.discrete if discrete
+                      else Fmi2Variability.continuous, description=description or None)
+        else:
+            var = cls(name, causality=Fmi2Causality.parameter, getter=getter, setter=setter,
+                      variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
+                      description=description or None)
+        self.register_variable(var)
+        self._gettable[kind] = self._gettable[kind] | {vr}
+        self._update_settable()
+        return vr
+
+    def _update_settable(self) -> None:
+        roles = {
+            INSTANTIATED: ("input", "parameter"),
+            INITIALIZING: ("input", "parameter"),
+            STEPPING: ("input",),
+            TERMINATED: (),
+        }[self._mode]
+        self._settable = {
+            kind: frozenset(vr for vr, (t, r) in enumerate(zip(self._types, self._roles,
+                                                                strict=True))
+                            if t is kind and r in roles)
+            for kind in _DEFAULTS
+        }
+
+    def _set_mode(self, mode: str) -> None:
+        self._mode = mode
+        self._update_settable()
+
+    def _get(self, kind: type, vrs: list[int]) -> list[Any]:
+        if self._gettable[kind].issuperset(vrs):
+            vals = self._vals
+            return [vals[vr] for vr in vrs]
+        out = []
+        for vr in vrs:
+            if vr in self._gettable[kind]:
+                out.append(self._vals[vr])
+            else:
+                self._bad_reference("get", kind, vr)
+                out.append(_DEFAULTS[kind])
+        return out
+
+    def _set(self, kind: type, vrs: list[int], values: list[Any]) -> None:
+        if len(vrs) != len(values):
+            self.log(f"set{_TYPE_NAMES[kind]}: {len(vrs)} value references but {len(values)} "
+                     "values; nothing set", Fmi2Status.error)
+            return
+        settable = self._settable[kind]
+        vals = self._vals
+        if settable.issuperset(vrs):
+            for vr, v in zip(vrs, values, strict=True):
+                vals[vr] = v if kind is float else kind(v)
+        else:
+            for vr, v in zip(vrs, values, strict=True):
+                if vr in settable:
+                    vals[vr] = kind(v)
+                else:
+                    self._bad_reference("set", kind, vr)
+        if self._mode != STEPPING:
+            self._on_parameters_set()
+
+    def _bad_reference(self, what: str, kind: type, vr: int) -> None:
+        ref = vr & 0xFFFFFFFF  # the binary passes value references as signed C ints
+        call = f"{what}{_TYPE_NAMES[kind]}"
+        if not 0 <= vr < len(self._types):
+            reason = "no such value reference"
+        elif self._types[vr] is not kind:
+            reason = (f"`{self.vars[vr].name}` is a {_TYPE_NAMES[self._types[vr]]}, "
+                      f"not a {_TYPE_NAMES[kind]}")
+        else:
+            role = self._roles[vr]
+            reason = (f"`{self.vars[vr].name}` is an {role}" if role in ("input", "output")
+                      else f"`{self.vars[vr].name}` is a {role}")
+            reason += f" and cannot be set in the {self._mode} state"
+        self.log(f"{call}: value reference {ref}: {reason}; ignored", Fmi2Status.error)
+
+    def _get_safe(self, kind: type, vrs: list[int]) -> list[Any]:
+        try:
+            return self._get(kind, vrs)
+        except Exception as exc:  # the binary needs one value per reference, never an exception
+            self.log(f"get{_TYPE_NAMES[kind]}: {exc!r}", Fmi2Status.error)
+            return [_DEFAULTS[kind]] * len(vrs)
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        if self._gettable[float].issuperset(vrs):  # fast path of every step
+            vals = self._vals
+            return [vals[vr] for vr in vrs]
+        return self._get_safe(float, vrs)
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._get_safe(int, vrs)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._get_safe(bool, vrs)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._get_safe(str, vrs)
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        try:
+            self._set(float, vrs, values)
+        except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
+            self.log(f"setReal: {exc!r}", Fmi2Status.error)
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        try:
+            self._set(int, vrs, values)
+        except Exception as exc:
+            self.log(f"setInteger: {exc!r}", Fmi2Status.error)
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        try:
+            self._set(bool, vrs, values)
+        except Exception as exc:
+            self.log(f"setBoolean: {exc!r}", Fmi2Status.error)
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        try:
+            self._set(str, vrs, values)
+        except Exception as exc:
+            self.log(f"setString: {exc!r}", Fmi2Status.error)
+
+    # -- state machine ------------------------------------------------------------------------
+
+    def _wrong_state(self, call: str) -> None:
+        self.log(f"{call} is not allowed in the {self._mode} state; ignored", Fmi2Status.error)
+
+    def setup_experiment(self, start_time: float, *args: Any) -> None:
+        try:
+            if self._mode != INSTANTIATED:
+                self._wrong_state("setupExperiment")
+                return
+            t0 = float(start_time)
+            if not math.isfinite(t0):
+                self.log(f"setupExperiment: start time {t0} is not finite; ignored",
+                         Fmi2Status.error)
+                return
+            self._t0 = self._t_end = t0
+        except Exception as exc:
+            self.log(f"setupExperiment: {exc!r}", Fmi2Status.error)
+
+    def enter_initialization_mode(self) -> None:
+        if self._mode != INSTANTIATED:
+            self._wrong_state("enterInitializationMode")
+            return
+        self._set_mode(INITIALIZING)
+
+    def exit_initialization_mode(self) -> None:
+        if self._mode != INITIALIZING:
+            self._wrong_state("exitInitializationMode")
+            return
+        try:
+            self._on_initialized()
+        except Exception as exc:
+            self.log(f"exitInitializationMode: {exc!r}", Fmi2Status.error)
+        self._set_mode(STEPPING)
+
+    def terminate(self) -> None:
+        if self._mode != STEPPING:
+            self._wrong_state("terminate")
+            return
+        self._set_mode(TERMINATED)
+
+    def _refuse(self, t: float, h: float, why: str) -> bool:
+        self.log(f"doStep(t={t!r}, h={h!r}) refused: {why}", Fmi2Status.error)
+        return False
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        t, h = current_time, step_size
+        try:
+            if self._mode != STEPPING:
+                return self._refuse(t, h, f"not allowed in the {self._mode} state")
+            if not (math.isfinite(t) and math.isfinite(h)):
+                return self._refuse(t, h, "the time and step size must be finite")
+            if h < 0.0:
+                return self._refuse(t, h, "negative step size")
+            ts = self._ts
+            if abs(t - self._t_end) > clock_tolerance(self._k) * ts:
+                return self._refuse(
+                    t, h, f"the communication point does not continue from the end of the "
+                    f"last step (t={self._t_end!r})")
+            target = sample_target(t + h, self._t0, ts)
+            n = target - self._k
+            if n > MAX_STEP_SAMPLES:
+                return self._refuse(t, h, f"{n} samples in one step (at most "
+                                    f"{MAX_STEP_SAMPLES}); use shorter communication steps")
+            if n > 0:
+                if not self._advance(n, t):
+                    return False
+                self._k = target
+            self._t_end = t + h
+            return True
+        except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
+            self.log(f"doStep(t={t!r}, h={h!r}): {exc!r}", Fmi2Status.error)
+            return False
+
+    def _check_finite(self, t: float, names: list[str], vrs: list[int], what: str) -> bool:
+        """Log and return False if a value of ``vrs`` is not finite."""
+        vals = self._vals
+        for name, vr in zip(names, vrs, strict=True):
+            v = vals[vr]
+            if not math.isfinite(v):
+                self.log(f"{what} `{name}` is {v} at t={t!r}; step discarded, outputs "
+                         "unchanged", Fmi2Status.error)
+                return False
+        return True
+
+    # -- hooks ----------------------------------------------------------------------------------
+
+    def _advance(self, n: int, t: float) -> bool:
+        """Advance ``n >= 1`` samples holding the inputs; log and return False to discard."""
+        raise NotImplementedError
+
+    def _on_initialized(self) -> None:
+        """Called by ``exitInitializationMode``."""
+
+    def _on_parameters_set(self) -> None:
+        """Called after a ``set*`` call before ``exitInitializationMode``."""
+
+    def _payload(self) -> dict[str, Any]:
+        """Model state of the subclass (JSON-serialisable plain values)."""
+        raise NotImplementedError
+
+    def _load_payload(self, payload: dict[str, Any]) -> None:
+        """Validate (raise ValueError) and restore a :meth:`_payload`, all or nothing."""
+        raise NotImplementedError
+
+    # -- FMU state (plain JSON-serialisable values) ----------------------------------------------
+
+    def _get_fmu_state(self) -> dict[str, Any]:
+        try:
+            return {
+                "format": STATE_FORMAT,
+                "fmu": self._identity,
+                "mode": self._mode,
+                "k": self._k,
+                "t0": self._t0,
+                "t_end": self._t_end,
+                "values": list(self._vals),
+                "model": self._payload(),
+            }
+        except Exception as exc:
+            self.log(f"getFMUstate: {exc!r}", Fmi2Status.error)
+            return {"format": "invalid", "reason": f"getFMUstate failed: {exc!r}"}
+
+    def _set_fmu_state(self, state: Any) -> None:
+        try:
+            self._restore(state)
+        except Exception as exc:
+            self.log(f"setFMUstate: {exc}; state not restored", Fmi2Status.error)
+
+    def _restore(self, state: Any) -> None:
+        if not isinstance(state, dict):
+            raise ValueError(f"not an FMU state of this FMU (a {type(state).__name__})")
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(str(state.get("reason") or "not an FMU state of this FMU"))
+        if state.get("fmu") != self._identity:
+            raise ValueError(f"the state belongs to another FMU ({state.get('fmu')!r})")
+        values = state["values"]
+        if not isinstance(values, list) or len(values) != len(self._vals):
+            raise ValueError("the state has the wrong number of values")
+        vals = [kind(v) for kind, v in zip(self._types, values, strict=True)]
+        mode = state["mode"]
+        if mode not in (INSTANTIATED, INITIALIZING, STEPPING, TERMINATED):
+            raise ValueError(f"unknown mode {mode!r}")
+        k, t0, t_end = int(state["k"]), float(state["t0"]), float(state["t_end"])
+        self._load_payload(state["model"])
+        self._vals[:] = vals
+        self._k, self._t0, self._t_end = k, t0, t_end
+        self._set_mode(mode)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: Any) -> bytes:
+        try:
+            return json.dumps(state, separators=(",", ":")).encode("utf-8")
+        except Exception as exc:
+            return json.dumps({"format": "invalid", "reason": repr(exc)}).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes) -> Any:
+        try:
+            doc = json.loads(bytes(state).decode("utf-8"))
+        except Exception as exc:
+            return {"format": "invalid",
+                    "reason": f"the serialized state does not deserialize ({exc})"}
+        if not isinstance(doc, dict):
+            return {"format": "invalid", "reason": "the serialized state is not an FMU state"}
+        return doc
