@@ -92,12 +92,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_all(paths: Sequence[str], option: str, rate: float | None) -> list[Any]:
+def _read_all(paths: Sequence[str], option: str, rate: float | None,
+              sample_time: float | None = None) -> list[Any]:
     from .data import read_dataset
 
     if not paths:
         return []
-    return [read_dataset(p, rate=rate) for p in paths]
+    return [read_dataset(p, rate=rate, sample_time=sample_time) for p in paths]
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -131,8 +132,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             n_mfs = [args.mfs[0] if n > 1 or args.preset is None else 1 for n in n_mfs]
         else:
             n_mfs = list(args.mfs)
-    train = _read_all(args.data, "--data", args.resample)
-    val = _read_all(args.validation or [], "--validation", args.resample)
+    train = _read_all(args.data, "--data", args.resample, args.sample_time)
+    val = _read_all(args.validation or [], "--validation", args.resample, args.sample_time)
     if structure is None:
         structure = preset.structure(train)
     settings = TrainingSettings(n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge)
@@ -174,7 +175,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from .regressors import free_run
 
     model = load_model(args.model)
-    ds = read_dataset(args.data, rate=args.resample)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
     Y, flags = free_run(model, ds, clamp=args.clamp)
     outs = model.structure.outputs
     pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
@@ -194,7 +195,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .modelfile import load_model
 
     model = load_model(args.model)
-    ds = read_dataset(args.data, rate=args.resample)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
     report = evaluate_model(model, ds, clamp=args.clamp)
     report["model"] = model.name
     print(f"{model.name} on {ds.name} (free run, {ds.n_samples} samples)")
@@ -268,6 +269,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- parser
 
 
+def _add_sample_time(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sample-time", type=_positive_float, metavar="SECONDS",
+                   help="sample time of CSV files without a `time` column (their rows are "
+                        "k * SECONDS); files with one must agree with it")
+
+
+def _cmd_conformance(args: argparse.Namespace) -> int:
+    from .fmu_conformance import run_cli
+
+    return run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ebs-surrogate`` command."""
     from .regressors import PRESETS
@@ -278,7 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     def add(name: str, func: Callable[[argparse.Namespace], int], help_: str) -> Any:
-        p = sub.add_parser(name, help=help_, description=help_)
+        # argparse %-formats help strings: a literal % must be written %%.
+        p = sub.add_parser(name, help=help_.replace("%", "%%"), description=help_)
         p.set_defaults(func=func)
         return p
 
@@ -304,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ridge", type=float, default=0.0, help="ridge penalty (default 0)")
     p.add_argument("--resample", type=_positive_float, metavar="HZ",
                    help="resample every file to this rate")
+    _add_sample_time(p)
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
     p.add_argument("--out", required=True, metavar="MODEL.json", help="model file to write")
 
@@ -313,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="PRED.csv")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
     p.add_argument("--resample", type=_positive_float, metavar="HZ")
+    _add_sample_time(p)
 
     p = add("evaluate", _cmd_evaluate, "fit %, RMSE, NRMSE and max error per output")
     p.add_argument("model", metavar="MODEL.json")
@@ -320,6 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
     p.add_argument("--resample", type=_positive_float, metavar="HZ")
+    _add_sample_time(p)
 
     p = add("export", _cmd_export, "export a model file as an FMI 2.0 co-simulation FMU")
     p.add_argument("model", metavar="MODEL.json")
@@ -337,6 +354,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default DIR: sims/baselines)")
     p.add_argument("--update-baseline", action="store_true", help="rewrite the baseline")
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+
+    p = add("conformance", _cmd_conformance,
+            "FMI 2.0 conformance suite: random legal and illegal call sequences, state, "
+            "memory (exit 1 on a violation)")
+    from .fmu_conformance import add_arguments
+
+    add_arguments(p)
 
     p = add("demo", _cmd_demo, "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")

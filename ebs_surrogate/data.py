@@ -33,6 +33,7 @@ __all__ = [
     "split",
     "require_signals",
     "uniform_grid",
+    "rounded_step",
     "MANIFEST_NAME",
     "JITTER_TOLERANCE",
 ]
@@ -59,12 +60,16 @@ class Dataset:
         Unit of each signal (missing entries mean ``""``).
     name : str
         Short name used in messages and reports (e.g. the file stem).
+    nominal_sample_time : float, optional
+        The sample time the data were taken with (a manifest's ``sample_time``,
+        ``--sample-time``, or ``1 / rate`` after resampling); see :attr:`sample_time`.
     """
 
     time: np.ndarray
     signals: Mapping[str, np.ndarray]
     units: Mapping[str, str] = field(default_factory=dict)
     name: str = ""
+    nominal_sample_time: float | None = None
 
     def __post_init__(self) -> None:
         time = np.ascontiguousarray(self.time, dtype=float)
@@ -104,10 +109,17 @@ class Dataset:
 
     @property
     def sample_time(self) -> float:
-        """Median sample interval in seconds."""
+        """Sample interval in seconds.
+
+        One rule: :attr:`nominal_sample_time` when known; otherwise the median time step
+        rounded to the resolution of the time stamps (:func:`rounded_step`), so a 6-decimal
+        time column of 1 kHz data gives exactly ``0.001``, not ``0.0009999999999994458``.
+        """
+        if self.nominal_sample_time is not None:
+            return float(self.nominal_sample_time)
         if self.n_samples < 2:
             raise DataError(f"{self._where()}: fewer than 2 samples, no sample time")
-        return float(np.median(np.diff(self.time)))
+        return rounded_step(self.time)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -123,7 +135,8 @@ class Dataset:
     def select(self, names: Iterable[str]) -> Dataset:
         """Return a dataset with only the named signals, in the given order."""
         names = list(names)
-        return Dataset(self.time, {n: self[n] for n in names}, self.units, self.name)
+        return Dataset(self.time, {n: self[n] for n in names}, self.units, self.name,
+                       self.nominal_sample_time)
 
     def matrix(self, names: Iterable[str]) -> np.ndarray:
         """Stack the named signals as columns of an array of shape (n_samples, len(names))."""
@@ -133,7 +146,8 @@ class Dataset:
         """Return samples ``start:stop`` as a new dataset."""
         sl = np.s_[start:stop]
         return Dataset(
-            self.time[sl], {k: v[sl] for k, v in self.signals.items()}, self.units, self.name
+            self.time[sl], {k: v[sl] for k, v in self.signals.items()}, self.units, self.name,
+            self.nominal_sample_time,
         )
 
     def resample(self, rate: float) -> Dataset:
@@ -154,6 +168,33 @@ def _check_rate(rate: object, option: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise DataError(f"`{option}` must be a positive number of Hz, got {rate!r}")
     return value
+
+
+def rounded_step(time: np.ndarray) -> float:
+    """Median step of a time column, rounded to the resolution of its time stamps.
+
+    The resolution is the coarsest decimal grid ``10**-d`` (``d <= 12``) that holds every time
+    stamp to rounding; the median step is rounded to ``d`` decimals.  Time stamps on no such
+    grid (e.g. jittered logs) give the median rounded to 12 significant digits.
+
+    Parameters
+    ----------
+    time : ndarray of shape (n,), n >= 2
+
+    Returns
+    -------
+    float
+    """
+    median = float(np.median(np.diff(time)))
+    scale = float(np.max(np.abs(time))) or 1.0
+    for d in range(13):
+        grid = time * 10.0**d
+        slack = 8 * np.finfo(float).eps * scale * 10.0**d + 1e-9
+        if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
+            step = round(median, d)
+            if step > 0:
+                return step
+    return float(f"{median:.12g}")
 
 
 def uniform_grid(start: float, stop: float, rate: float) -> np.ndarray:
@@ -192,7 +233,7 @@ def _interpolate(dataset: Dataset, rate: float) -> Dataset:
             "2 samples"
         )
     signals = {k: np.interp(grid, time, v) for k, v in dataset.signals.items()}
-    return Dataset(grid, signals, dataset.units, dataset.name)
+    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate)
 
 
 def _check_writable(dataset: Dataset, path: Path) -> None:
@@ -308,52 +349,88 @@ def require_signals(dataset: Dataset, names: Iterable[str], *, option: str) -> N
 
 
 def read_csv(
-    path: PathLike, *, manifest: PathLike | None = None, resample: float | None = None
+    path: PathLike,
+    *,
+    manifest: PathLike | None = None,
+    resample: float | None = None,
+    sample_time: float | None = None,
 ) -> Dataset:
     """Read and validate a data CSV file.
 
     Parameters
     ----------
     path : path-like
-        CSV file: header row of signal names, first column ``time`` in seconds.
+        CSV file: header row of signal names, first column ``time`` in seconds (optional when
+        ``sample_time`` is given).
     manifest : path-like, optional
         Manifest giving units (``{"sample_time": ..., "signals": {name: {"unit": ...}}}``).
         Default: ``manifest.json`` next to ``path`` if it exists. Signals it does not list
         get their unit from :data:`ebs_surrogate.signals.SIGNALS`, else ``""``.
     resample : float, optional
         Resample onto a uniform grid of this rate in Hz (then non-uniform input is accepted).
+    sample_time : float, optional
+        Sample time in seconds (``--sample-time``).  A file without a ``time`` column gets the
+        time stamps ``k * sample_time``; with one, the column must agree with it.
 
     Returns
     -------
     Dataset
-        Named ``path.name``.
+        Named ``path.name``; its :attr:`Dataset.sample_time` is ``sample_time``, else the
+        manifest's ``sample_time``, else the median step rounded to the time resolution.
 
     Raises
     ------
     DataError
         One line naming the file and the row/column: missing or empty file, header only,
-        bad header (``time`` not first, duplicate or empty name), ragged row, non-numeric or
-        non-finite cell, time not strictly increasing or duplicated, non-uniform sampling,
-        sample time disagreeing with the manifest, bad manifest.
+        bad header (``time`` not first, missing without ``sample_time``, duplicate or empty
+        name), ragged row, non-numeric or non-finite cell, time not strictly increasing or
+        duplicated, non-uniform sampling, sample time disagreeing with the manifest or
+        ``sample_time``, bad manifest.
     """
     rate = None if resample is None else _check_rate(resample, "resample")
+    if sample_time is not None:
+        sample_time = _check_sample_time(sample_time)
     path = Path(path)
-    names, values = io_csv.parse_csv(path)
-    time = values[:, 0]
-    io_csv.check_time_column(path, time, uniform=rate is None, tolerance=JITTER_TOLERANCE)
+    names, values = io_csv.parse_csv(path, require_time=sample_time is None)
+    has_time = names[0] == "time"
+    if has_time:
+        time = values[:, 0]
+        io_csv.check_time_column(path, time, uniform=rate is None, tolerance=JITTER_TOLERANCE)
+    else:
+        if values.shape[0] < 2:
+            raise DataError(f"{path}: only {values.shape[0]} data row; at least 2 samples "
+                            "are needed")
+        time = np.arange(values.shape[0]) * float(sample_time)  # type: ignore[arg-type]
     mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
-    manifest_units, sample_time = io_csv.read_manifest(mpath, required=manifest is not None)
-    if rate is None and sample_time is not None:
+    manifest_units, manifest_ts = io_csv.read_manifest(mpath, required=manifest is not None)
+    if has_time and rate is None:
         step = float(np.median(np.diff(time)))
-        if abs(step - sample_time) > JITTER_TOLERANCE * sample_time:
-            raise DataError(
-                f"{path}: column `time`: sample time {step:.6g} s differs from "
-                f"`sample_time` {sample_time:.6g} s in {mpath}"
-            )
-    units = {n: manifest_units.get(n, unit_of(n)) for n in names[1:]}
-    signals = {n: values[:, j] for j, n in enumerate(names) if j > 0}
-    dataset = Dataset(time, signals, units, path.name)
+        for given, source in ((manifest_ts, f"`sample_time` in {mpath}"),
+                              (sample_time, "--sample-time")):
+            if given is not None and abs(step - given) > JITTER_TOLERANCE * given:
+                raise DataError(
+                    f"{path}: column `time`: sample time {step:.6g} s differs from "
+                    f"{source} ({given:.6g} s)"
+                )
+    elif not has_time and manifest_ts is not None:
+        if abs(float(sample_time) - manifest_ts) > JITTER_TOLERANCE * manifest_ts:  # type: ignore[arg-type]
+            raise DataError(f"{path}: --sample-time {sample_time:g} s differs from "
+                            f"`sample_time` {manifest_ts:g} s in {mpath}")
+    first = 1 if has_time else 0
+    units = {n: manifest_units.get(n, unit_of(n)) for n in names[first:]}
+    signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
+    nominal = sample_time if sample_time is not None else manifest_ts
+    dataset = Dataset(time, signals, units, path.name, nominal)
     return dataset if rate is None else _interpolate(dataset, rate)
+
+
+def _check_sample_time(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+    ts = float(value)
+    if not (math.isfinite(ts) and ts > 0):
+        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+    return ts
 
 
 def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset:
@@ -400,11 +477,15 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
         )
     signals = {n: np.interp(grid, ts, vals) for n, (ts, vals, _) in raw.items()}
     units = {n: unit or unit_of(n) for n, (_, _, unit) in raw.items()}
-    return Dataset(grid, signals, units, path.name)
+    return Dataset(grid, signals, units, path.name, 1.0 / fs)
 
 
 def read_dataset(
-    path: PathLike, *, channels: Sequence[str] | None = None, rate: float | None = None
+    path: PathLike,
+    *,
+    channels: Sequence[str] | None = None,
+    rate: float | None = None,
+    sample_time: float | None = None,
 ) -> Dataset:
     """Read a CSV or MDF file, chosen by suffix.
 
@@ -417,6 +498,9 @@ def read_dataset(
         channel named in the signal table.
     rate : float, optional
         Resample to this rate in Hz. Required for MDF.
+    sample_time : float, optional
+        CSV only: sample time in seconds, required for a file without a ``time`` column
+        (see :func:`read_csv`).
 
     Returns
     -------
@@ -425,7 +509,7 @@ def read_dataset(
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        dataset = read_csv(path, resample=rate)
+        dataset = read_csv(path, resample=rate, sample_time=sample_time)
         if channels is None:
             return dataset
         require_signals(dataset, channels, option="channels")

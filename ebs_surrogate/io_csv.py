@@ -32,7 +32,7 @@ def _read_text(path: Path) -> str:
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
-def _parse_header(path: Path, line: str) -> list[str]:
+def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
     names = [cell.strip() for cell in line.split(",")]
     for j, name in enumerate(names, start=1):
         if not name:
@@ -48,7 +48,11 @@ def _parse_header(path: Path, line: str) -> list[str]:
                 f"{path}: row 1: first column must be `time`, found `{names[0]}` "
                 f"(`time` is column {names.index('time') + 1})"
             )
-        raise DataError(f"{path}: row 1: missing `time` column; found: {', '.join(names)}")
+        if require_time:
+            raise DataError(
+                f"{path}: row 1: missing `time` column; found: {', '.join(names)}; "
+                "for files without one pass --sample-time SECONDS"
+            )
     return names
 
 
@@ -74,18 +78,21 @@ def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
     return out
 
 
-def parse_csv(path: Path) -> tuple[list[str], np.ndarray]:
+def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.ndarray]:
     """Read a data CSV file into its column names and a finite float matrix.
 
     Parameters
     ----------
     path : Path
         The CSV file: a header row of names (first one ``time``), then comma-separated numbers.
+    require_time : bool
+        Refuse a header without a ``time`` column (else such a file is read as it is; a
+        ``time`` column elsewhere than first is always refused).
 
     Returns
     -------
     names : list of str
-        Column names, ``time`` first.
+        Column names, ``time`` first if the file has one.
     values : ndarray of shape (n_rows, len(names))
         Every cell as float64; all finite.
 
@@ -104,7 +111,7 @@ def parse_csv(path: Path) -> tuple[list[str], np.ndarray]:
         raise DataError(f"{path}: empty file, expected a header row starting with `time`")
     if not lines[0].strip():
         raise DataError(f"{path}: row 1: empty header row, expected names starting with `time`")
-    names = _parse_header(path, lines[0])
+    names = _parse_header(path, lines[0], require_time=require_time)
     body = lines[1:]
     if not body:
         raise DataError(f"{path}: header only, no data rows")

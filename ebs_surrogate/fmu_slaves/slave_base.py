@@ -7,7 +7,7 @@ so that the concrete slaves only load their model and advance it by whole sample
 * **Sample clock.**  The model is discrete with sample time ``Ts`` from the start time ``t0``.
   ``doStep(t, h)`` advances over every instant ``t0 + k Ts`` in ``(t, t + h]``.  An instant
   counts as reached when ``(t + h - t0) / Ts`` is within :func:`clock_tolerance` samples of it
-  (``1e-6`` plus a term growing with ``k**2`` that covers the drift of a host summing
+  (``1e-6`` plus a term growing with ``k`` and ``|t|`` that covers the drift of a host summing
   ``t += h``, at most ``0.1``), so accumulated and integer-indexed time give the same samples.
 * **Refused steps** (``fmi2Discard``, with an error message, state unchanged): ``doStep`` before
   ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``; ``h < 0``; a
@@ -48,14 +48,14 @@ _TYPE_NAMES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
 _VAR_CLASSES: dict[type, Any] = {float: Real, int: Integer, bool: Boolean, str: String}
 
 
-def clock_tolerance(k: float) -> float:
+def clock_tolerance(k: float, t0_samples: float = 0.0) -> float:
     """Tolerance, in samples, within which a step end counts as reaching sample instant ``k``.
 
-    ``1e-6 + 2**-49 k**2`` samples, at most ``0.1``.  The quadratic term is the drift of a host
-    that sums ``t += h`` (each addition rounds by up to half an ulp of ``t``, about
-    ``k Ts 2**-53``, and there are ``k`` of them), with a safety factor 16.
+    ``1e-6 + 2**-49 k (k + |t0| / Ts)`` samples, at most ``0.1``.  The second term is the drift of
+    a host that sums ``t += h`` from ``t0``: each of the ``k`` additions rounds by up to half an
+    ulp of ``t``, about ``(|t0| + k Ts) 2**-53``, with a safety factor 16.
     """
-    return min(0.1, 1e-6 + 1.7763568394002505e-15 * k * k)
+    return min(0.1, 1e-6 + 1.7763568394002505e-15 * k * (k + abs(t0_samples)))
 
 
 def sample_target(t_end: float, t0: float, ts: float) -> int:
@@ -65,7 +65,7 @@ def sample_target(t_end: float, t0: float, ts: float) -> int:
     """
     pos = (t_end - t0) / ts
     k = round(pos)
-    if abs(pos - k) <= clock_tolerance(k):
+    if abs(pos - k) <= clock_tolerance(k, t0 / ts):
         return int(k)
     return math.floor(pos)
 
@@ -291,7 +291,7 @@ class GuardedSlave(Fmi2Slave):
             if h < 0.0:
                 return self._refuse(t, h, "negative step size")
             ts = self._ts
-            if abs(t - self._t_end) > clock_tolerance(self._k) * ts:
+            if abs(t - self._t_end) > clock_tolerance(self._k, self._t0 / ts) * ts:
                 return self._refuse(
                     t, h, f"the communication point does not continue from the end of the "
                     f"last step (t={self._t_end!r})")
@@ -402,3 +402,30 @@ class GuardedSlave(Fmi2Slave):
         if not isinstance(doc, dict):
             return {"format": "invalid", "reason": "the serialized state is not an FMU state"}
         return doc
+
+
+_ENTRY_CLASSES: dict[int, type] = {}
+_KEPT_GLOBALS: list[Any] = []
+_SLAVE_CLASSES = (("surrogate_slave", "SurrogateSlave"), ("physics_slave", "PhysicsSlave"))
+
+
+def entry_class(entry_globals: dict[str, Any], kind: int) -> type:
+    """The slave class of an FMU's entry script (kind 0: surrogate, 1: physics), made once.
+
+    pythonfmu 0.7's binary compiles and runs the entry script on every ``fmi2Instantiate``,
+    keeps the code and the class it finds alive, and releases one reference to the script's
+    globals that it never took.  So the entry script is two lines, the class is created once
+    per process and cached here, and every call keeps one reference to the globals (8 bytes)
+    to balance the one the binary releases.  That leaves about 1.5 kB per instantiate instead
+    of 6-7 kB for a script defining its own class.
+    """
+    _KEPT_GLOBALS.append(entry_globals)
+    cls = _ENTRY_CLASSES.get(kind)
+    if cls is None:
+        import importlib
+
+        module, name = _SLAVE_CLASSES[kind]
+        base = getattr(importlib.import_module(f"{__package__}.{module}"), name)
+        cls = type(f"Ebs{name}", (base,), {"__module__": entry_globals.get("__name__")})
+        _ENTRY_CLASSES[kind] = cls
+    return cls
