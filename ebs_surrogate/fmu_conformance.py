@@ -194,12 +194,18 @@ class Instance:
         self.t = 0.0
 
     def call(self, fname: str, *args: Any) -> tuple[int, Any]:
-        """Call ``FMU2Slave.fname``; return (status, result or None)."""
+        """Call ``FMU2Slave.fname``; return (status, result or None).
+
+        Raises :class:`FatalStop` on ``fmi2Fatal``: no further call is allowed on any instance.
+        """
         from fmpy.fmi1 import FMICallException
 
         try:
             return OK, getattr(self.fmu, fname)(*args)
         except FMICallException as exc:
+            if int(exc.status) == FATAL:
+                self.alive = False
+                raise FatalStop(f"{fname}{_short(args)} returned Fatal") from None
             return int(exc.status), None
 
     def errors_since(self, mark: int) -> int:
@@ -227,6 +233,16 @@ class Instance:
             _MESSAGES.pop(self.fmu.instanceName, None)
 
 
+class FatalStop(Exception):
+    """An FMU answered fmi2Fatal; the episode ends without touching its instances again."""
+
+
+def _short(args: tuple[Any, ...]) -> str:
+    text = ", ".join(repr(a) if isinstance(a, int | float | list) else type(a).__name__
+                     for a in args)
+    return f"({text[:80]})"
+
+
 # -- episodes -------------------------------------------------------------------------------------
 
 
@@ -238,6 +254,7 @@ class Episode:
     calls: int = 0
     violations: list[str] = field(default_factory=list)
     counts: Counter[str] = field(default_factory=Counter)
+    fatal: bool = False
 
     def fail(self, category: str, detail: str) -> None:
         self.counts[category] += 1
@@ -670,10 +687,13 @@ def run_episode(info: FmuInfo, other: FmuInfo | None, kind: str, seed: int,
     run = _Run(info, np.random.default_rng(seed), ep, other)
     try:
         _EPISODES[kind](run, n_steps)
+    except FatalStop as exc:
+        ep.fail("fatal", str(exc))
+        ep.fatal = True
+        return ep  # the FMU's instances must not be called again, not even freed
     except Exception:
         ep.fail("host_exception", traceback.format_exc(limit=3).strip().splitlines()[-1])
-    finally:
-        run.close()
+    run.close()
     return ep
 
 
@@ -693,7 +713,7 @@ def memory_per_cycle(info: FmuInfo, cycles: int) -> tuple[float, float]:
 
     keeper = Instance(info, "keeper")
     try:
-        for _ in range(min(20, cycles)):
+        for _ in range(min(30, cycles)):
             cycle()
         gc.collect()
         rss0 = _rss_kb()
@@ -886,6 +906,9 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
             rep.counts.update(answer.counts)
             rep.violations.extend(f"episode {i} ({kind}, seed {ep_seed}) {v}"
                                   for v in answer.violations)
+            if answer.fatal:  # the worker's FMU state is corrupt: start a fresh process
+                worker.kill()
+                worker = None
         else:
             rep.counts[outcome] += 1
             rep.violations.append(f"episode {i} ({kind}, seed {ep_seed}): {outcome}"

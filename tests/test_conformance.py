@@ -1,0 +1,288 @@
+"""The FMI contract of the project's FMUs, checked with the conformance suite and by hand.
+
+A short seeded subset of :mod:`ebs_surrogate.fmu_conformance` runs here (the full run is
+``benchmarks/bench_conformance.py`` or ``ebs-surrogate conformance``); the targeted tests pin the
+rules of :mod:`ebs_surrogate.fmu_slaves.slave_base` one by one, and a deliberately broken
+pythonfmu FMU shows that the suite fails when it should.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ebs_surrogate import fmu_conformance as fc
+from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+from ebs_surrogate.fmu_slaves.slave_base import MAX_STEP_SAMPLES, sample_target
+from ebs_surrogate.modelfile import save_model
+from tests.test_fmu import actuator_model, paper_model
+
+TS = 1e-3
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("conf")
+    out = {}
+    for key, model in (("paper", paper_model()), ("actuator", actuator_model())):
+        out[key] = export_model_fmu(save_model(model, root / f"{key}.json"), root / f"{key}.fmu")
+    out["physics"] = export_physics_fmu(root / "physics.fmu")
+    return out
+
+
+@pytest.fixture(scope="module")
+def infos(built: dict[str, Path]) -> dict[str, fc.FmuInfo]:
+    return {k: fc.load_info(str(p)) for k, p in built.items()}
+
+
+def _started(info: fc.FmuInfo, t0: float = 0.0) -> fc.Instance:
+    inst = fc.Instance(info)
+    assert inst.start(t0) == fc.OK
+    return inst
+
+
+# -- the sample clock ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("t0", [0.0, 11.0, 1000.0])
+@pytest.mark.parametrize("ratio", [1.0, 0.5, 0.1, 0.3, 2.0, 10.0])
+def test_accumulated_time_reaches_the_same_samples(t0: float, ratio: float) -> None:
+    """`t += h` over 60 s (and from large start times) hits the instants `t0 + i h` does."""
+    h = ratio * TS
+    n = int(round(60.0 / h))
+    t = t0
+    for i in range(n):
+        t_acc = t + h
+        t_idx = t0 + (i + 1) * h
+        assert sample_target(t_acc, t0, TS) == sample_target(t_idx, t0, TS), (i, t_acc, t_idx)
+        t = t_acc
+    assert sample_target(t, t0, TS) == round(60.0 / TS)
+
+
+def test_old_floor_rule_would_drop_a_sample() -> None:
+    """The drift the clock absorbs is real: the former floor(x + 1e-9) rule loses an instant."""
+    t, lost = 0.0, None
+    for i in range(60_000):
+        t += TS
+        if math.floor(t / TS + 1e-9) != i + 1:
+            lost = i + 1
+            break
+    assert lost is not None and lost < 20_000
+    assert sample_target(t, 0.0, TS) == lost  # the tolerant clock keeps it
+
+
+def test_accumulated_and_indexed_stepping_bit_identical_60s(infos: dict[str, fc.FmuInfo]) -> None:
+    info = infos["actuator"]
+    a, b = _started(info), _started(info)
+    rng = np.random.default_rng(3)
+    vr_in = [v.vr for v in info.of("input", "Real")]
+    vr_out = [v.vr for v in info.of("output", "Real")]
+    t = 0.0
+    u = 0.0
+    try:
+        for i in range(60_000):
+            if i % 50 == 0:
+                u = float(rng.uniform(0.0, 10.0))
+            for inst in (a, b):
+                inst.fmu.setReal(vr_in, [u])
+            a.fmu.doStep(t, TS)
+            b.fmu.doStep(i * TS, TS)
+            t += TS
+            if i % 100 == 99:
+                assert a.fmu.getReal(vr_out) == b.fmu.getReal(vr_out), i
+        assert a.fmu.getReal(vr_out) == b.fmu.getReal(vr_out)
+    finally:
+        a.close()
+        b.close()
+
+
+# -- refused steps ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "call",
+    [(0.0, -TS), (-5 * TS, TS), (7 * TS, TS), (1e10, TS), (0.0, 1e7), (0.0, 1e300),
+     (0.0, math.nan), (math.nan, TS), (0.0, math.inf), (0.0, (MAX_STEP_SAMPLES + 1) * TS)],
+)
+def test_bad_steps_are_discarded_quickly_with_a_message(
+    infos: dict[str, fc.FmuInfo], call: tuple[float, float]
+) -> None:
+    for key in ("actuator", "physics"):
+        inst = _started(infos[key])
+        ref = _started(infos[key])
+        try:
+            st, _ = inst.call("doStep", *call)
+            assert st == fc.DISCARD, key
+            assert any(s == fc.ERROR and "refused" in m for s, m in inst.messages)
+            # Nothing advanced: the next legal step equals a fresh instance's.
+            inst.fmu.doStep(0.0, TS)
+            ref.fmu.doStep(0.0, TS)
+            assert inst.outputs() == ref.outputs()
+        finally:
+            inst.close()
+            ref.close()
+
+
+def test_do_step_outside_the_stepping_state_is_discarded(infos: dict[str, fc.FmuInfo]) -> None:
+    info = infos["paper"]
+    inst = fc.Instance(info)
+    ref = _started(info)
+    try:
+        assert inst.call("doStep", 0.0, TS)[0] == fc.DISCARD  # before initialization
+        assert inst.start() == fc.OK
+        inst.fmu.doStep(0.0, TS)
+        ref.fmu.doStep(0.0, TS)
+        assert inst.outputs() == ref.outputs()  # the refused step did not advance the clock
+        assert inst.call("terminate")[0] == fc.OK
+        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD  # after terminate
+    finally:
+        inst.close()
+        ref.close()
+
+
+def test_non_finite_outputs_are_discarded_and_rolled_back(infos: dict[str, fc.FmuInfo]) -> None:
+    """pedal_travel = 1e200 overflows the evaluator: Discard, outputs and state kept."""
+    info = infos["paper"]
+    inst = _started(info)
+    ref = _started(info)
+    vr_in = [v.vr for v in info.of("input", "Real")]
+    try:
+        for x in (inst, ref):
+            x.fmu.setReal(vr_in, [1.0, 1.0])
+            x.fmu.doStep(0.0, TS)
+        before = inst.outputs()
+        inst.fmu.setReal(vr_in, [1e200, 1.0])
+        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD
+        assert inst.outputs() == before
+        assert any("not finite" in m for _, m in inst.messages)
+        for x in (inst, ref):
+            x.fmu.setReal(vr_in, [2.0, 1.0])
+            x.fmu.doStep(TS, TS)
+        assert inst.outputs() == ref.outputs()
+    finally:
+        inst.close()
+        ref.close()
+
+
+# -- accessors and states (pythonfmu: logged error, OK, defined value, nothing changed) ----------
+
+
+def test_invalid_value_references_are_logged_and_harmless(infos: dict[str, fc.FmuInfo]) -> None:
+    info = infos["actuator"]
+    inst = _started(info)
+    vr = {v.name: v.vr for v in info.variables}
+    try:
+        assert inst.call("getReal", [0xFFFFFFFF]) == (fc.OK, [0.0])  # not the last Real
+        assert inst.call("getBoolean", [999]) == (fc.OK, [False])
+        assert inst.call("getBoolean", [vr["actuator_pressure"]]) == (fc.OK, [False])
+        assert inst.call("getInteger", [0]) == (fc.OK, [0])
+        assert inst.call("getString", [0])[0] == fc.OK
+        assert inst.call("setBoolean", [vr["extrapolating"]], [True])[0] == fc.OK
+        assert inst.fmu.getBoolean([vr["extrapolating"]]) == [False]
+        y0 = inst.fmu.getReal([vr["actuator_pressure_initial"]])
+        inst.fmu.setReal([vr["actuator_pressure_initial"]], [y0[0] + 5.0])  # after init
+        assert inst.fmu.getReal([vr["actuator_pressure_initial"]]) == y0
+        errors = [m for s, m in inst.messages if s == fc.ERROR]
+        assert any("4294967295" in m for m in errors)
+        assert any("is a Real, not a Boolean" in m for m in errors)
+        assert any("cannot be set in the step state" in m for m in errors)
+        assert len(errors) >= 7
+    finally:
+        inst.close()
+
+
+def test_foreign_and_garbage_states_are_refused(infos: dict[str, fc.FmuInfo]) -> None:
+    act, paper = infos["actuator"], infos["paper"]
+    a, p = _started(act), _started(paper)
+    ref = _started(act)
+    try:
+        st = p.fmu.getFMUstate()
+        blob = p.fmu.serializeFMUstate(st)
+        assert json.loads(blob)["format"] == "ebs-fmu-state-1"
+        for data in (blob, blob[: len(blob) // 2], b"\x00\xff" * 40, b"[1, 2]"):
+            s_ok, s = a.call("deSerializeFMUstate", data)
+            assert s_ok == fc.OK
+            assert a.call("setFMUstate", s)[0] == fc.OK
+            a.fmu.freeFMUstate(s)
+        assert a.call("setFMUstate", st)[0] == fc.OK  # the pointer of another FMU's state
+        p.fmu.freeFMUstate(st)
+        refusals = [m for s, m in a.messages if s == fc.ERROR and "not restored" in m]
+        assert len(refusals) == 5
+        assert any("another FMU" in m for m in refusals)
+        for x in (a, ref):
+            x.fmu.doStep(0.0, TS)
+        assert a.outputs() == ref.outputs()
+    finally:
+        for x in (a, p, ref):
+            x.close()
+
+
+# -- the suite ----------------------------------------------------------------------------------
+
+
+def test_suite_subset_passes_on_the_project_fmus(built: dict[str, Path]) -> None:
+    reports = fc.run_suite(
+        [str(built["actuator"]), str(built["paper"]), str(built["physics"])],
+        episodes=len(fc.KINDS), seed=1, steps=120, cycles=0, timeout=120, per_process=8,
+    )
+    for rep in reports:
+        assert rep.episodes == len(fc.KINDS)
+        assert rep.n_violations == 0, fc.format_report(rep)
+        assert rep.counts["illegal calls"] >= 25
+        assert rep.calls > 1000
+
+
+def test_memory_per_instantiate_free_cycle(infos: dict[str, fc.FmuInfo]) -> None:
+    heap_kb, _ = fc.memory_per_cycle(infos["actuator"], 200)
+    assert heap_kb <= fc.MEMORY_LIMIT_KB
+
+
+BROKEN = textwrap.dedent(
+    '''
+    import math
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+    class ConfBroken(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.u = 0.0
+            self.y = 0.0
+            self.register_variable(Real("u", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+        def do_step(self, current_time, step_size):
+            self.y = math.nan if abs(self.u) > 5 else self.u  # NaN with OK, no checks at all
+            return True
+    '''
+)
+
+
+def test_suite_finds_the_faults_of_a_naive_slave(tmp_path: Path) -> None:
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "conf_broken.py"
+    script.write_text(BROKEN)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "broken.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=len(fc.KINDS), seed=0, steps=120, cycles=0,
+                          timeout=60, per_process=8)
+    assert rep.counts["nan_after_ok"] > 0
+    assert rep.counts["illegal_accepted"] > 0  # e.g. doStep before initialization returns OK
+    assert rep.counts["fatal"] > 0  # the pythonfmu accessors it does not override
+
+
+def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
+    from ebs_surrogate.cli import main
+
+    assert main(["conformance", str(tmp_path / "missing.fmu")]) == 2
+    assert "no such FMU file" in capsys.readouterr().err
+    bad = tmp_path / "x.fmu"
+    bad.write_bytes(b"not a zip")
+    assert main(["conformance", str(bad), "--episodes", "1", "--cycles", "0"]) == 2
+    assert main(["conformance", str(bad), "--episodes", "0"]) == 2
