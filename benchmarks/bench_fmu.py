@@ -1,12 +1,14 @@
 """Cost per step of the surrogate FMUs through fmpy's FMU2Slave, next to a trivial pythonfmu FMU.
 
-Each step is ``setReal`` (inputs) + ``doStep(t, Ts)`` + ``getReal`` (outputs).  The trivial FMU
-copies one input to one output, so its cost is pythonfmu's own per-call overhead; the ratio
-shows what the CANFIS evaluation and the NARX bookkeeping add.
+Each step is ``setReal`` (inputs) + ``doStep(t, Ts)`` + ``getReal`` (outputs), time accumulated
+``t += Ts``.  The trivial FMU copies one input to one output, so its cost is pythonfmu's own
+per-call overhead; the ratio shows what the CANFIS evaluation, the NARX bookkeeping and the FMI
+checks of the slave add.  The FMUs take turns block by block (``--rounds``), so a shared,
+loaded machine slows them alike.
 
 Usage::
 
-    python benchmarks/bench_fmu.py [--steps 20000] [--actuator-mfs 1,3,1,1,1]
+    python benchmarks/bench_fmu.py [--steps 20000] [--rounds 40] [--actuator-mfs 1,3,1,1,1]
 """
 
 from __future__ import annotations
@@ -71,42 +73,72 @@ def _actuator_terms(n_terms: int) -> list[tuple[str, int]]:
     return base[:n_terms]
 
 
-def _time_fmu(fmu: Path, inputs: list[str], outputs: list[str], steps: int) -> float:
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
-    in_vrs = [vr[n] for n in inputs]
-    out_vrs = [vr[n] for n in outputs]
-    values = [[0.3 + 0.1 * math.sin(k * 1e-2)] * len(in_vrs) for k in range(steps)]
-    set_real, do_step, get_real = slave.setReal, slave.doStep, slave.getReal
-    best = math.inf
-    for _ in range(3):
+class _Stepper:
+    """One initialised FMU instance that times blocks of ``setReal + doStep + getReal``."""
+
+    def __init__(self, fmu: Path, inputs: list[str], outputs: list[str]) -> None:
+        md = read_model_description(str(fmu))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                               modelIdentifier=md.coSimulation.modelIdentifier,
+                               instanceName="bench")
+        self.slave.instantiate()
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+        self.in_vrs = [vr[n] for n in inputs]
+        self.out_vrs = [vr[n] for n in outputs]
+        self.t = 0.0
+        self.k = 0
+
+    def block(self, steps: int) -> float:
+        """Seconds for ``steps`` steps (time accumulated ``t += Ts``, as C masters do)."""
+        set_real, do_step, get_real = self.slave.setReal, self.slave.doStep, self.slave.getReal
+        in_vrs, out_vrs = self.in_vrs, self.out_vrs
+        values = [[0.3 + 0.1 * math.sin((self.k + k) * 1e-2)] * len(in_vrs)
+                  for k in range(steps)]
+        t = self.t
         t0 = time.perf_counter()
-        t = 0.0
         for k in range(steps):
             set_real(in_vrs, values[k])
             do_step(t, TS)
             get_real(out_vrs)
             t += TS
-        best = min(best, time.perf_counter() - t0)
-        slave.reset()
-        slave.setupExperiment(startTime=0.0)
-        slave.enterInitializationMode()
-        slave.exitInitializationMode()
-    slave.terminate()
-    slave.freeInstance()
-    return best / steps * 1e6
+        elapsed = time.perf_counter() - t0
+        self.t, self.k = t, self.k + steps
+        return elapsed
+
+    def close(self) -> None:
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def _time_interleaved(rows: list[tuple[str, Path, list[str], list[str]]], steps: int,
+                      rounds: int) -> list[float]:
+    """µs per step of each FMU: the median over ``rounds`` blocks, the FMUs taking turns.
+
+    Taking turns block by block exposes every FMU to the same machine load, so the ratios stay
+    meaningful on a shared machine even when the absolute times drift.
+    """
+    steppers = [_Stepper(f, i, o) for _, f, i, o in rows]
+    block = max(steps // rounds, 100)
+    times: list[list[float]] = [[] for _ in steppers]
+    try:
+        for _ in range(rounds):
+            for j, st in enumerate(steppers):
+                times[j].append(st.block(block) / block * 1e6)
+    finally:
+        for st in steppers:
+            st.close()
+    return [float(np.median(ts)) for ts in times]
 
 
 def main(argv: list[str] | None = None) -> None:
     """Build the three FMUs, time them and print µs per step and ratios."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--steps", type=int, default=20000, help="steps per FMU (default 20000)")
+    ap.add_argument("--rounds", type=int, default=40,
+                    help="blocks per FMU, taken in turns (default 40)")
     ap.add_argument("--actuator-mfs", default="1,3,1,1,1",
                     help="MFs per regressor of the actuator-like model (default 1,3,1,1,1)")
     args = ap.parse_args(argv)
@@ -127,9 +159,11 @@ def main(argv: list[str] | None = None) -> None:
                                    tmp / f"{model.name}.fmu")
             rows.append((f"{model.name} n={model.params.n_mfs}", fmu,
                          list(model.structure.inputs), list(model.structure.outputs)))
-        results = [(label, _time_fmu(f, i, o, args.steps)) for label, f, i, o in rows]
+        us = _time_interleaved(rows, args.steps, args.rounds)
+        results = list(zip([r[0] for r in rows], us, strict=True))
     base = results[0][1]
-    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, best of 3)")
+    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, median of "
+          f"{args.rounds} interleaved blocks)")
     for label, us in results:
         print(f"{label:36s} {us:9.2f} {us / base:7.2f}")
 

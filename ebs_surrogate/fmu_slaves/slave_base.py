@@ -42,7 +42,11 @@ STATE_FORMAT = "ebs-fmu-state-1"
 
 INSTANTIATED, INITIALIZING, STEPPING, TERMINATED = "instantiated", "initialization", "step", \
     "terminated"
+#: State after a step whose outputs would have been non-finite or runaway (see ``_fail``).
+FAILED = "failed"
+_MODES = {m: m for m in (INSTANTIATED, INITIALIZING, STEPPING, TERMINATED, FAILED)}
 
+_DRIFT = 2.0**-49  # clock drift per addition and sample, with a safety factor 16
 _DEFAULTS: dict[type, Any] = {float: 0.0, int: 0, bool: False, str: ""}
 _TYPE_NAMES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
 _VAR_CLASSES: dict[type, Any] = {float: Real, int: Integer, bool: Boolean, str: String}
@@ -55,7 +59,7 @@ def clock_tolerance(k: float, t0_samples: float = 0.0) -> float:
     a host that sums ``t += h`` from ``t0``: each of the ``k`` additions rounds by up to half an
     ulp of ``t``, about ``(|t0| + k Ts) 2**-53``, with a safety factor 16.
     """
-    return min(0.1, 1e-6 + 1.7763568394002505e-15 * k * (k + abs(t0_samples)))
+    return min(0.1, 1e-6 + _DRIFT * k * (k + abs(t0_samples)))
 
 
 def sample_target(t_end: float, t0: float, ts: float) -> int:
@@ -86,11 +90,13 @@ class GuardedSlave(Fmi2Slave):
         self._t_end = 0.0
         self._k = 0  # sample instants advanced since t0
         self._identity = ""
+        self._failure = ""  # why the instance is FAILED
         self._vals: list[Any] = []  # value by value reference
         self._types: list[type] = []
         self._roles: list[str] = []  # "input", "parameter" or "output"
         self._gettable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
         self._settable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
+        self._real_inputs_fast: frozenset[int] = frozenset()  # Real inputs while stepping
 
     # -- variables ----------------------------------------------------------------------------
 
@@ -130,6 +136,7 @@ class GuardedSlave(Fmi2Slave):
             INSTANTIATED: ("input", "parameter"),
             INITIALIZING: ("input", "parameter"),
             STEPPING: ("input",),
+            FAILED: ("input",),
             TERMINATED: (),
         }[self._mode]
         self._settable = {
@@ -138,6 +145,8 @@ class GuardedSlave(Fmi2Slave):
                             if t is kind and r in roles)
             for kind in _DEFAULTS
         }
+        self._real_inputs_fast = (self._settable[float] if self._mode == STEPPING
+                                  else frozenset())
 
     def _set_mode(self, mode: str) -> None:
         self._mode = mode
@@ -214,6 +223,11 @@ class GuardedSlave(Fmi2Slave):
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         try:
+            if self._real_inputs_fast.issuperset(vrs) and len(vrs) == len(values):
+                vals = self._vals  # fast path of every step: inputs while stepping
+                for vr, v in zip(vrs, values):  # noqa: B905 - lengths checked
+                    vals[vr] = v
+                return
             self._set(float, vrs, values)
         except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
             self.log(f"setReal: {exc!r}", Fmi2Status.error)
@@ -272,7 +286,7 @@ class GuardedSlave(Fmi2Slave):
         self._set_mode(STEPPING)
 
     def terminate(self) -> None:
-        if self._mode != STEPPING:
+        if self._mode is not STEPPING and self._mode is not FAILED:
             self._wrong_state("terminate")
             return
         self._set_mode(TERMINATED)
@@ -284,31 +298,56 @@ class GuardedSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         t, h = current_time, step_size
         try:
-            if self._mode != STEPPING:
-                return self._refuse(t, h, f"not allowed in the {self._mode} state")
-            if not (math.isfinite(t) and math.isfinite(h)):
-                return self._refuse(t, h, "the time and step size must be finite")
-            if h < 0.0:
-                return self._refuse(t, h, "negative step size")
-            ts = self._ts
-            if abs(t - self._t_end) > clock_tolerance(self._k, self._t0 / ts) * ts:
+            t_end = t + h
+            # One comparison chain for the common case: stepping, finite, h >= 0.
+            if self._mode is not STEPPING or not h >= 0.0 or t_end - t_end != 0.0:
+                return self._refuse_bad_call(t, h)
+            ts, k_now, t0 = self._ts, self._k, self._t0
+            t0s = abs(t0) / ts
+            # clock_tolerance and sample_target, inlined (this runs once per step).
+            tol = 1e-6 + _DRIFT * k_now * (k_now + t0s)
+            if abs(t - self._t_end) > (tol if tol < 0.1 else 0.1) * ts:
                 return self._refuse(
                     t, h, f"the communication point does not continue from the end of the "
                     f"last step (t={self._t_end!r})")
-            target = sample_target(t + h, self._t0, ts)
-            n = target - self._k
-            if n > MAX_STEP_SAMPLES:
-                return self._refuse(t, h, f"{n} samples in one step (at most "
-                                    f"{MAX_STEP_SAMPLES}); use shorter communication steps")
+            pos = (t_end - t0) / ts
+            target = round(pos)
+            tol = 1e-6 + _DRIFT * target * (target + t0s)
+            if abs(pos - target) > (tol if tol < 0.1 else 0.1):
+                target = math.floor(pos)
+            n = target - k_now
             if n > 0:
+                if n > MAX_STEP_SAMPLES:
+                    return self._refuse(t, h, f"{n} samples in one step (at most "
+                                        f"{MAX_STEP_SAMPLES}); use shorter communication steps")
                 if not self._advance(n, t):
                     return False
                 self._k = target
-            self._t_end = t + h
+            self._t_end = t_end
             return True
         except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
             self.log(f"doStep(t={t!r}, h={h!r}): {exc!r}", Fmi2Status.error)
             return False
+
+    def _refuse_bad_call(self, t: float, h: float) -> bool:
+        if self._mode is FAILED:
+            return self._refuse(t, h, f"{self._failure}; the instance needs fmi2Reset or "
+                                "fmi2SetFMUstate with an earlier state")
+        if self._mode is not STEPPING:
+            return self._refuse(t, h, f"not allowed in the {self._mode} state")
+        if not (math.isfinite(t) and math.isfinite(h)):
+            return self._refuse(t, h, "the time and step size must be finite")
+        if h < 0.0:
+            return self._refuse(t, h, "negative step size")
+        return self._refuse(t, h, "t + h is not finite")
+
+    def _fail(self, t: float, why: str) -> bool:
+        """Mark the instance FAILED (doStep refused until reset or restore); log; False."""
+        self._failure = why
+        self.log(f"doStep at t={t!r}: {why}; step discarded, outputs unchanged; the instance "
+                 "needs fmi2Reset or fmi2SetFMUstate with an earlier state", Fmi2Status.error)
+        self._set_mode(FAILED)
+        return False
 
     def _check_finite(self, t: float, names: list[str], vrs: list[int], what: str) -> bool:
         """Log and return False if a value of ``vrs`` is not finite."""
@@ -376,9 +415,9 @@ class GuardedSlave(Fmi2Slave):
         if not isinstance(values, list) or len(values) != len(self._vals):
             raise ValueError("the state has the wrong number of values")
         vals = [kind(v) for kind, v in zip(self._types, values, strict=True)]
-        mode = state["mode"]
-        if mode not in (INSTANTIATED, INITIALIZING, STEPPING, TERMINATED):
-            raise ValueError(f"unknown mode {mode!r}")
+        mode = _MODES.get(state["mode"])
+        if mode is None or mode is FAILED:
+            raise ValueError(f"the state has an unusable mode {state['mode']!r}")
         k, t0, t_end = int(state["k"]), float(state["t0"]), float(state["t_end"])
         self._load_payload(state["model"])
         self._vals[:] = vals

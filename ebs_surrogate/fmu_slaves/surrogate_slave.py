@@ -8,9 +8,11 @@ package name keeps FMUs built from different code apart in one process.  The ent
 
 The FMI call rules (sample clock, refused steps, accessor checks, FMU state) are those of
 :class:`slave_base.GuardedSlave`.  This class adds the model: every sample it calls
-``narx.FreeRun.step`` with the held inputs; a step whose outputs end non-finite or beyond
-:data:`RUNAWAY_SPANS` training-range widths of a fed-back output is discarded and the free run
-rolled back to the start of the step.
+``narx.FreeRun.step`` with the held inputs.  A step whose outputs would end non-finite or
+beyond :data:`RUNAWAY_SPANS` training-range widths of a fed-back output is discarded (outputs
+unchanged) and the instance is marked failed: further steps are refused until ``fmi2Reset`` or
+``fmi2SetFMUstate`` with an earlier state (saving the free run before every step would cost
+more than the rest of the step).
 """
 
 from __future__ import annotations
@@ -118,42 +120,37 @@ class SurrogateSlave(GuardedSlave):
 
     def _advance(self, n: int, t: float) -> bool:
         vals = self._vals
-        u = self._u
-        for i, vr in enumerate(self._in_vrs):
-            v = vals[vr]
-            if not math.isfinite(v):
-                self.log(f"input `{self._in_names[i]}` is {v} at t={t!r}; step discarded, "
-                         "outputs unchanged", Fmi2Status.error)
-                return False
-            u[i] = v
+        u = [vals[vr] for vr in self._in_vrs]
+        for v in u:
+            if v - v != 0.0:  # NaN or inf: refuse before touching the state
+                return self._check_finite(t, self._in_names, self._in_vrs, "input")
         run = self._run
-        saved = run.get_state()
-        excursion = self._excursion
         step = run.step
         any_ext = False
         for _ in range(n):
             step(u)
             if run.extrapolating:
                 any_ext = True
-                if not self._excursion:
+                if not self._excursion:  # one warning per excursion
                     self._excursion = True
                     self._warn_excursion(t)
             elif self._excursion:
                 self._excursion = False
         y = run.outputs.tolist()
-        for j, (v, (lo, hi)) in enumerate(zip(y, self._bounds, strict=True)):
+        for v, (lo, hi) in zip(y, self._bounds):  # noqa: B905 - one bound per output
             if not lo <= v <= hi:  # also False for NaN
-                run.set_state(saved)
-                self._excursion = excursion
-                what = "not finite" if not math.isfinite(v) else "runaway"
-                self.log(f"output `{self._out_names[j]}` would be {v!r} ({what}) after "
-                         f"t={t!r}; step discarded, state and outputs unchanged",
-                         Fmi2Status.error)
-                return False
-        for vo, v in zip(self._out_vrs, y, strict=True):
+                return self._diverged(t, y)
+        for vo, v in zip(self._out_vrs, y):  # noqa: B905
             vals[vo] = v
         vals[self._ext_vr] = any_ext
         return True
+
+    def _diverged(self, t: float, y: list[float]) -> bool:
+        for name, v, (lo, hi) in zip(self._out_names, y, self._bounds, strict=True):
+            if not lo <= v <= hi:
+                what = "not finite" if not math.isfinite(v) else "runaway"
+                return self._fail(t, f"output `{name}` would be {v!r} ({what})")
+        return self._fail(t, "outputs out of bounds")
 
     def _warn_excursion(self, t: float) -> None:
         m = self._model
