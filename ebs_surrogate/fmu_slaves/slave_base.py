@@ -181,7 +181,7 @@ class GuardedSlave(Fmi2Slave):
                     vals[vr] = kind(v)
                 else:
                     self._bad_reference("set", kind, vr)
-        if self._mode != STEPPING:
+        if self._mode is INSTANTIATED or self._mode is INITIALIZING:
             self._on_parameters_set()
 
     def _bad_reference(self, what: str, kind: type, vr: int) -> None:
