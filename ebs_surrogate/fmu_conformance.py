@@ -510,8 +510,7 @@ def _episode_pair(run: _Run, n_steps: int) -> None:
 
 
 def _expect_refusal(run: _Run, inst: Instance, ref: Instance | None, what: str,
-                    probe: Callable[[Instance], int], *, step_call: bool = False,
-                    values_ok: Callable[[Any], bool] | None = None) -> None:
+                    probe: Callable[[Instance], int], *, step_call: bool = False) -> None:
     """Run ``probe`` on ``inst``; it must be refused; under leniency nothing may change."""
     mark = len(inst.messages)
     status = run.check(inst, probe(inst), what)
@@ -565,8 +564,8 @@ def _illegal_probes(run: _Run) -> list[tuple[str, Callable[[Instance], int], dic
         ("doStep(t, nan)", lambda i: i.call("doStep", _time_of(i), math.nan)[0], {"step": True}),
         ("doStep(nan, Ts)", lambda i: i.call("doStep", math.nan, ts)[0], {"step": True}),
         ("doStep(t, inf)", lambda i: i.call("doStep", _time_of(i), math.inf)[0], {"step": True}),
-        ("getReal([0xFFFFFFFF])", lambda i: _get_finite(i, "getReal", [0xFFFFFFFF]), {}),
-        (f"getReal([{free_vr}])", lambda i: _get_finite(i, "getReal", [free_vr]), {}),
+        ("getReal([0xFFFFFFFF])", lambda i: _get_finite(run, i, [0xFFFFFFFF]), {}),
+        (f"getReal([{free_vr}])", lambda i: _get_finite(run, i, [free_vr]), {}),
         (f"setReal([{free_vr}])", lambda i: i.call("setReal", [free_vr], [1.0])[0], {}),
         ("setReal([0xFFFFFFFF])", lambda i: i.call("setReal", [0xFFFFFFFF], [1.0])[0], {}),
         (f"getBoolean([{free_vr}])", lambda i: i.call("getBoolean", [free_vr])[0], {}),
@@ -620,10 +619,11 @@ def _illegal_probes(run: _Run) -> list[tuple[str, Callable[[Instance], int], dic
     return probes
 
 
-def _get_finite(inst: Instance, fname: str, vrs: list[int]) -> int:
-    st, vals = inst.call(fname, vrs)
+def _get_finite(run: _Run, inst: Instance, vrs: list[int]) -> int:
+    """getReal of invalid references: if answered OK, the values must be finite."""
+    st, vals = inst.call("getReal", vrs)
     if st <= WARNING and not all(math.isfinite(v) for v in vals):
-        return FATAL + 100  # reported as an unexpected status below
+        run.ep.fail("nan_after_ok", f"getReal({vrs}) returned OK with {vals}")
     return st
 
 
@@ -660,15 +660,7 @@ def _episode_illegal(run: _Run, n_steps: int) -> None:
         _drive(run, inst, 0.0, warm)
         _drive(run, ref, 0.0, warm)
         inst.t = ref.t = k * ts
-
-        def wrapped(i: Instance, p: Callable[[Instance], int] = probe, what: str = what) -> int:
-            st = p(i)
-            if st > FATAL:
-                run.ep.fail("nan_after_ok", f"{what} returned OK with a non-finite value")
-                return OK
-            return st
-
-        _expect_refusal(run, inst, ref, what, wrapped, step_call=bool(opts.get("step")))
+        _expect_refusal(run, inst, ref, what, probe, step_call=bool(opts.get("step")))
         inst.close()
         ref.close()
         run.instances.clear()
