@@ -510,30 +510,31 @@ def _episode_pair(run: _Run, n_steps: int) -> None:
 
 
 def _expect_refusal(run: _Run, inst: Instance, ref: Instance | None, what: str,
-                    probe: Callable[[Instance], int], *, step_call: bool = False) -> None:
-    """Run ``probe`` on ``inst``; it must be refused; under leniency nothing may change."""
+                    probe: Callable[[Instance], int], *, step_call: bool = False) -> int:
+    """Run ``probe`` on ``inst``; it must be refused; under leniency nothing may change.
+
+    Returns the status of the probe.
+    """
     mark = len(inst.messages)
     status = run.check(inst, probe(inst), what)
     run.ep.counts["illegal calls"] += 1
-    if status == FATAL:
-        return
     if status in (DISCARD, ERROR):
         if not step_call and not run.info.pythonfmu and status != ERROR:
             run.ep.fail("illegal_status", f"{what}: {_STATUS[status]}, expected Error")
-        return
+        return status
     # OK or Warning: only acceptable where pythonfmu cannot return anything else.
     if step_call or not run.info.pythonfmu:
         run.ep.fail("illegal_accepted", f"{what} returned {_STATUS[status]}")
-        return
+        return status
     if ref is not None:
         plan = _plan(run, 5, grid=True)
         t = _time_of(inst)
         if _drive(run, inst, t, plan) != _drive(run, ref, t, plan):
             run.ep.fail("illegal_changed_state", f"{what} changed the instance")
-    # pythonfmu 0.7 passes an accessor's log messages to the host with the next call that
-    # flushes its queue (doStep), so look for the error up to the end of the steps above.
+    # Messages may reach the host with a later call, so look up to the end of the steps above.
     if inst.errors_since(mark) == 0:
         run.ep.fail("illegal_silent", f"{what} returned OK without logging an error")
+    return status
 
 
 def _time_of(inst: Instance) -> float:
@@ -631,14 +632,16 @@ def _episode_illegal(run: _Run, n_steps: int) -> None:
     ts = run.info.ts
     # Calls before/after the stepping state.
     inst = run.new(name="early")
-    _expect_refusal(run, inst, None, "doStep before initialization",
-                    lambda i: i.call("doStep", 0.0, ts)[0], step_call=True)
-    run.check(inst, inst.start(), "initialization")
-    ref = run.new(name="early-ref")
-    run.check(ref, ref.start(), "initialization")
-    plan = _plan(run, 5, grid=True)
-    if _drive(run, inst, 0.0, plan) != _drive(run, ref, 0.0, plan):
-        run.ep.fail("illegal_changed_state", "doStep before initialization advanced the FMU")
+    status = _expect_refusal(run, inst, None, "doStep before initialization",
+                             lambda i: i.call("doStep", 0.0, ts)[0], step_call=True)
+    if status == DISCARD:  # after fmi2Error the instance is unusable (FMI 2.0, 2.1.3)
+        run.check(inst, inst.start(), "initialization")
+        ref = run.new(name="early-ref")
+        run.check(ref, ref.start(), "initialization")
+        plan = _plan(run, 5, grid=True)
+        if _drive(run, inst, 0.0, plan) != _drive(run, ref, 0.0, plan):
+            run.ep.fail("illegal_changed_state",
+                        "doStep before initialization advanced the FMU")
     inst = run.new(name="init")
     run.check(inst, inst.call("setupExperiment", None, 0.0)[0], "setupExperiment")
     run.check(inst, inst.call("enterInitializationMode")[0], "enterInitializationMode")
