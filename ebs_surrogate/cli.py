@@ -97,12 +97,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_all(paths: Sequence[str], rate: float | None) -> list[Any]:
+def _read_all(paths: Sequence[str], rate: float | None,
+              sample_time: float | None = None) -> list[Any]:
     from .data import read_dataset
 
     if not paths:
         return []
-    return [read_dataset(p, rate=rate) for p in paths]
+    return [read_dataset(p, rate=rate, sample_time=sample_time) for p in paths]
 
 
 def _mfs_arg(text: str) -> list[int] | str:
@@ -194,7 +195,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise DataError("--out: the model file to write is needed")
     if args.out:
         _check_out_file(args.out, "--out")
-    train = _read_all(args.data or [], args.resample)
+    train = _read_all(args.data or [], args.resample, args.sample_time)
     structure, n_mfs, description, name = _train_structure(args, train)
     if args.list_terms:
         print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
@@ -203,7 +204,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
             print(f"  {i + 1:>3}  {term:<40} default MFs {n}")
         return 0
-    val = _read_all(args.validation or [], args.resample)
+    val = _read_all(args.validation or [], args.resample, args.sample_time)
     if args.mfs == "auto":
         print(f"choosing MFs per term on {'validation' if val else 'training'} data "
               f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)
@@ -313,7 +314,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
     _check_out_file(args.out, "--out")
     model = load_model(args.model)
-    ds = read_dataset(args.data, rate=args.resample)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
     Y, flags, guarded = free_run_guarded(model, ds, clamp=args.clamp)
     outs = model.structure.outputs
     pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
@@ -338,7 +339,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         _check_out_file(args.json, "--json")
     model = load_model(args.model)
-    ds = read_dataset(args.data, rate=args.resample)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
     report = evaluate_model(model, ds, clamp=args.clamp)
     report["model"] = model.name
     print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
@@ -480,6 +481,18 @@ def _closed_loop_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
 
 
+def _add_sample_time(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sample-time", type=_positive_float, metavar="SECONDS",
+                   help="sample time of CSV files without a `time` column (their rows are "
+                        "k * SECONDS); files with one must agree with it")
+
+
+def _cmd_conformance(args: argparse.Namespace) -> int:
+    from .fmu_conformance import run_cli
+
+    return run_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ebs-surrogate`` command."""
     from .plant.generate import EXPERIMENTS
@@ -491,7 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     def add(name: str, func: Callable[[argparse.Namespace], int], help_: str) -> Any:
-        p = sub.add_parser(name, help=help_, description=help_)
+        # argparse %-formats help strings: a literal % must be written %%.
+        p = sub.add_parser(name, help=help_.replace("%", "%%"), description=help_)
         p.set_defaults(func=func)
         return p
 
@@ -543,6 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "0 is plain least squares")
     p.add_argument("--resample", type=_positive_float, metavar="HZ",
                    help="resample every file to this rate")
+    _add_sample_time(p)
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if the model diverges, is worse than the ARX, has a negative "
@@ -555,6 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="PRED.csv")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
     p.add_argument("--resample", type=_positive_float, metavar="HZ")
+    _add_sample_time(p)
 
     p = add("evaluate", _cmd_evaluate, "fit %, RMSE, NRMSE and max error per output")
     p.add_argument("model", metavar="MODEL.json")
@@ -562,6 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
     p.add_argument("--resample", type=_positive_float, metavar="HZ")
+    _add_sample_time(p)
 
     p = add("export", _cmd_export, "export a model file as an FMI 2.0 co-simulation FMU")
     p.add_argument("model", metavar="MODEL.json")
@@ -602,6 +619,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), none")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+
+    p = add("conformance", _cmd_conformance,
+            "FMI 2.0 conformance suite: random legal and illegal call sequences, state, "
+            "memory (exit 1 on a violation)")
+    from .fmu_conformance import add_arguments
+
+    add_arguments(p)
 
     p = add("demo", _cmd_demo, "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")
