@@ -220,10 +220,14 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     fmu_files = {
         "paper_n4": export_model_fmu(paper_path, fmus / "paper_n4.fmu", validate=False),
         "actuator": export_model_fmu(act_path, fmus / "actuator.fmu", validate=False),
+        # The same model as plain C (linux64/win64/darwin64 with ziglang, else the host only).
+        "actuator_native": export_model_fmu(act_path, fmus / "actuator_native.fmu",
+                                            runtime="native", validate=False),
         "physics": export_physics_fmu(fmus / "physics.fmu", validate=False),
     }
     fmu_summary: dict[str, Any] = {}
-    checked: dict[str, NarxModel] = {"paper_n4": study.models[4], "actuator": act}
+    checked: dict[str, NarxModel] = {"paper_n4": study.models[4], "actuator": act,
+                                     "actuator_native": act}
     for key, path in fmu_files.items():
         problems = validate(path)
         entry: dict[str, Any] = {

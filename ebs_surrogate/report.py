@@ -183,9 +183,11 @@ def _fmu_section(s: dict[str, Any]) -> list[str]:
     return [
         "## 4. FMUs",
         "",
-        "FMI 2.0 co-simulation FMUs built with pythonfmu; `fmpy.validation.validate_fmu` result, "
-        "and the largest difference between the FMU (stepped through fmpy's `FMU2Slave`) and the "
-        "Python free run over val1–val3, relative to each output's peak.",
+        "FMI 2.0 co-simulation FMUs built with pythonfmu, and the actuator model once more as "
+        "a native C FMU (`actuator_native.fmu`: no Python on the target); "
+        "`fmpy.validation.validate_fmu` result, and the largest difference between the FMU "
+        "(stepped through fmpy's `FMU2Slave`) and the Python free run over val1–val3, relative "
+        "to each output's peak.",
         "",
         _table(["FMU", "size", "validate_fmu", "max rel. difference FMU vs Python"], rows),
         "",
