@@ -101,9 +101,14 @@ def test_train_unknown_signal(short_dir, tmp_path, capsys):
 
 
 def test_train_bad_mfs(short_dir, tmp_path, capsys):
-    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
-                       "--preset", "paper", "--mfs", "0", "--out", str(tmp_path / "m.json"))
-    assert_one_line_error(code, err, "--mfs")
+    # Checked by the argument parser (like every usage error): one line, exit code 2.
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", str(short_dir / "train.csv"), "--preset", "paper",
+              "--mfs", "0", "--out", str(tmp_path / "m.json")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--mfs" in err
+    assert not (tmp_path / "m.json").exists()
 
 
 def test_train_preset_and_inputs_conflict(short_dir, tmp_path, capsys):
