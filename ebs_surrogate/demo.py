@@ -195,13 +195,24 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "n_rules": act.params.n_rules,
         "n_iter": act_fit.n_iter,
         "best_iter": act_fit.best_iter,
+        "focus": act_fit.focus,
+        "shrinkage": act_fit.ridge,
+        "sim_n_iter": max(0, len(act_fit.sim_cost_history) - 1),
+        "sim_message": act_fit.sim_message,
         "fit": {},
+        "arx_fit": {},
+        "guarded_samples": {},
+        "verdicts": [],
         "figures": {},
     }
     for name, ds in {"train": train, **val}.items():
         rep = evaluate_model(act, ds)
         act_summary["fit"][name] = rep["outputs"]
         act_summary["fit"][name]["extrapolating_fraction"] = rep["extrapolating_fraction"]
+        act_summary["arx_fit"][name] = {k: v["fit_percent"]
+                                        for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
+        act_summary["guarded_samples"][name] = rep["guarded_samples"]
+        act_summary["verdicts"] += rep["verdicts"]
         if name != "train":
             Y, _ = free_run(act, ds)
             fig = plot_model_vs_data(ds, act.structure.outputs, {"CANFIS actuator": Y},

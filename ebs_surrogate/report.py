@@ -152,21 +152,30 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         for out, m in per.items():
             if out == "extrapolating_fraction":
                 continue
-            rows.append([name, out, _num(m["fit_percent"]), _num(m["rmse"], ".3g"),
-                         _num(m["nrmse"], ".4f"), _num(m["max_abs_error"], ".3g")])
+            arx = a.get("arx_fit", {}).get(name, {}).get(out)
+            rows.append([name, out, _num(m["fit_percent"]), _num(arx),
+                         _num(m["rmse"], ".3g"), _num(m["nrmse"], ".4f"),
+                         _num(m["max_abs_error"], ".3g"),
+                         str(a.get("guarded_samples", {}).get(name, 0))])
     lines = [
         "## 3. Actuator model (the closed-loop plant)",
         "",
         "`plunger_cmd` → `actuator_pressure`, `actuator_volume`, a NARX CANFIS with regressors "
         + ", ".join(f"`{t}`" for t in a["terms"])
-        + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules); {a['n_iter']} LM "
-        f"iterations, of which iteration {a.get('best_iter', a['n_iter'])} had the lowest "
-        "free-run error on the training record and was kept. Free-run fit (outputs fed back "
-        "from the model's own predictions):",
+        + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules), trained for the "
+        f"{a.get('focus', 'prediction')} (free-run) error: {a['n_iter']} one-step LM iterations "
+        f"as the start, then {a.get('sim_n_iter', 0)} output-error iterations "
+        f"({a.get('sim_message', '')}); every rule shrunk towards the ARX with weight "
+        f"{_num(a.get('shrinkage'), '.3g')} (GCV). Free-run fit (outputs fed back from the "
+        "model's own predictions) beside the linear ARX of the same regressors, and the samples "
+        "where the free-run guard acted (see docs/identification.md):",
         "",
-        _table(["data", "output", "fit %", "RMSE", "NRMSE", "max abs error"], rows),
+        _table(["data", "output", "fit %", "ARX fit %", "RMSE", "NRMSE", "max abs error",
+                "guarded"], rows),
         "",
     ]
+    if a.get("verdicts"):
+        lines += ["**Warnings:** " + "; ".join(a["verdicts"]) + ".", ""]
     for key, path in a["figures"].items():
         lines += [_fig(path, key), ""]
     return lines
