@@ -198,7 +198,8 @@ def model_description(model: NarxModel, ident: str, guid: str, compiler: str) ->
     for name in st.outputs:
         add(name, "output", "continuous", "Real", initial="calculated")
     add("extrapolating", "output", "discrete", "Boolean", initial="exact", start="false",
-        description="a regressor left the training range during the last step")
+        description="a regressor left the training range (or the free-run guard acted) "
+        "during the last step")  # the text of the pythonfmu slave, word for word
     add("clamp_inputs", "parameter", "fixed", "Boolean", start="false",
         description="clamp regressors to the training range (else extrapolate)")
     for name, y0 in zip(st.outputs, model.initial_outputs.tolist(), strict=True):

@@ -141,14 +141,22 @@ def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, 
 
 
 def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
-    """Free-run and one-step metrics of one model on one record."""
+    """Free-run and one-step metrics of one model on one record.
+
+    ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
+    the guard's output bounds (the training range widened by ``guard_margin`` spans); the
+    guarded run reported beside it stays finite by construction, so this is what tells a
+    model that runs away from one the guard merely trimmed.
+    """
     st = model.structure
     y = dataset.matrix(st.outputs)
     with np.errstate(over="ignore", invalid="ignore"):
         yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
+        unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD, state_margin=_NO_GUARD)
+        yfree, _ = free_run(unguarded, dataset, clamp=clamp)
     _, _, ylo, yhi = model.guard_bounds()
     finite = bool(np.all(np.isfinite(yhat)))
-    at_bound = bool(np.any(guarded[:, None] & ((yhat <= ylo) | (yhat >= yhi))))
+    runaway = bool(not np.all(np.isfinite(yfree)) or np.any((yfree < ylo) | (yfree > yhi)))
     X, Yk = build_matrices(dataset, st)
     with np.errstate(over="ignore", invalid="ignore"):
         one = forward(model.params, X)
@@ -157,8 +165,12 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
         "one_step": _fits(Yk, one, st.outputs),
         "extrapolating_fraction": float(np.mean(flags)),
         "guarded_samples": int(np.sum(guarded)),
-        "diverged": bool(not finite or at_bound),
+        "diverged": bool(not finite or runaway),
     }
+
+
+#: Guard margin that disables the guard (the unguarded run behind ``diverged``).
+_NO_GUARD = 1e300
 
 
 def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -> dict[str, Any]:
@@ -170,9 +182,10 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
         ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
         "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
-        ``diverged`` means the free run became non-finite or was held at the output guard
-        bounds (it ran away from the training range); ``verdicts`` lists every reason not to
-        trust the fit (diverged, guard acted, worse than the ARX, negative fit).
+        ``diverged`` means the model's free run without the guard becomes non-finite or runs
+        out of the guard's output bounds (the guarded run in ``outputs`` stays finite);
+        ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
+        the ARX, negative fit).
     """
     st = model.structure
     require_signals(dataset, st.outputs, option="outputs")
@@ -189,8 +202,9 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     where = rep["data"] or "the data"
     if rep["diverged"]:
         lines.append(
-            f"the CANFIS free run on {where} DIVERGED (it ran away from the training range and "
-            f"was held by the guard on {rep['guarded_samples']} samples); do not use this model"
+            f"the CANFIS free run on {where} DIVERGES: without the guard it runs away from the "
+            f"training range (the guarded run was bounded on {rep['guarded_samples']} samples); "
+            "do not use this model"
         )
     elif rep["guarded_samples"]:
         lines.append(

@@ -146,40 +146,25 @@ def test_do_step_outside_the_stepping_state_is_discarded(infos: dict[str, fc.Fmu
         ref.close()
 
 
-def test_non_finite_outputs_are_discarded_and_the_instance_fails(
-    infos: dict[str, fc.FmuInfo]
-) -> None:
-    """pedal_travel = 1e200 overflows the evaluator: Discard, outputs kept, steps refused."""
+def test_a_huge_input_is_guarded_not_overflowed(infos: dict[str, fc.FmuInfo]) -> None:
+    """pedal_travel = 1e200 used to overflow the evaluator (NaN with OK); the free-run guard
+    now bounds the regressor, so the step is OK, the outputs finite and flagged extrapolating."""
     info = infos["paper"]
     inst = _started(info)
-    ref = _started(info)
     vr_in = [v.vr for v in info.of("input", "Real")]
+    vr = {v.name: v.vr for v in info.variables}
     try:
-        for x in (inst, ref):
-            x.fmu.setReal(vr_in, [1.0, 1.0])
-            x.fmu.doStep(0.0, TS)
-        saved = inst.fmu.getFMUstate()
-        before = inst.outputs()
-        inst.fmu.setReal(vr_in, [1e200, 1.0])
-        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD
-        assert inst.outputs() == before
-        assert any("not finite" in m for _, m in inst.messages)
-        inst.fmu.setReal(vr_in, [2.0, 1.0])  # inputs may still be set; outputs stay
-        assert inst.outputs() == before
-        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD  # refused until reset/restore
-        assert any("needs fmi2Reset" in m for _, m in inst.messages)
-        inst.fmu.setFMUstate(saved)  # back to t = Ts: usable again
-        inst.fmu.freeFMUstate(saved)
-        for x in (inst, ref):
-            x.fmu.setReal(vr_in, [2.0, 1.0])
-            x.fmu.doStep(TS, TS)
-        assert inst.outputs() == ref.outputs()
-        inst.fmu.reset()
-        assert inst.start() == fc.OK
+        inst.fmu.setReal(vr_in, [1.0, 1.0])
         inst.fmu.doStep(0.0, TS)
+        inst.fmu.setReal(vr_in, [1e200, 1.0])
+        assert inst.call("doStep", TS, TS)[0] == fc.OK
+        status, outs = inst.outputs()
+        assert status == fc.OK and outs and all(math.isfinite(v) for v in outs)
+        assert inst.fmu.getBoolean([vr["extrapolating"]]) == [True]
+        inst.fmu.setReal(vr_in, [1.0, 1.0])  # back in range: stepping goes on
+        assert inst.call("doStep", 2 * TS, TS)[0] == fc.OK
     finally:
         inst.close()
-        ref.close()
 
 
 def test_physics_discards_a_nan_input_and_stays_usable(infos: dict[str, fc.FmuInfo]) -> None:

@@ -156,7 +156,7 @@ def test_evaluate_reports_a_diverged_model(tmp_path: Path, capsys):
     assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "d.csv"),
                  "--json", str(tmp_path / "r.json")]) == 0
     out = capsys.readouterr().out
-    assert "DIVERGED" in out
+    assert "DIVERGES" in out
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["diverged"] is True and rep["guarded_samples"] > 0
 
