@@ -96,7 +96,7 @@ def test_a_bad_partition_is_reported_not_silent() -> None:
     worse = not _fit(rep, out) >= _arx_fit(rep, out)
     assert rep["diverged"] or worse, (rep["diverged"], _fit(rep, out), _arx_fit(rep, out))
     if rep["diverged"]:
-        assert any("DIVERGED" in v for v in rep["verdicts"]), rep["verdicts"]
+        assert any("DIVERGES" in v for v in rep["verdicts"]), rep["verdicts"]
     if worse:
         assert any("WORSE than the linear ARX" in v for v in rep["verdicts"]), rep["verdicts"]
 
