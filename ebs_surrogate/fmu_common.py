@@ -16,7 +16,7 @@ from xml.etree import ElementTree as ET
 from .errors import DataError, FmuError
 from .fileio import ensure_writable_dir
 
-__all__ = ["BASE_UNITS", "check_out_path", "model_identifier", "xml_fixer"]
+__all__ = ["BASE_UNITS", "check_out_path", "finish_fmu", "model_identifier", "xml_fixer"]
 
 # SI base-unit exponents and factor of the units the signal table uses.
 BASE_UNITS: dict[str, dict[str, str]] = {
@@ -124,3 +124,26 @@ def xml_fixer(
         return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
     return fix
+
+
+def finish_fmu(final: Path, out: Path, *, validate: bool) -> Path:
+    """Check a built FMU with ``fmpy.validation.validate_fmu`` and move it onto ``out``.
+
+    Raises
+    ------
+    FmuError
+        If the FMU does not validate (``out`` is then left untouched).
+    DataError
+        If ``out`` cannot be written.
+    """
+    if validate:
+        from fmpy.validation import validate_fmu
+
+        problems = validate_fmu(str(final))
+        if problems:
+            raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
+    try:
+        os.replace(final, out)
+    except OSError as exc:
+        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    return out

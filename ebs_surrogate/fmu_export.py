@@ -29,7 +29,7 @@ from typing import Any
 from . import __version__
 from .errors import DataError, FmuError
 from .fmu_common import check_out_path as _check_out
-from .fmu_common import model_identifier
+from .fmu_common import finish_fmu, model_identifier
 from .fmu_common import xml_fixer as _xml_fixer
 from .modelfile import load_model
 from .signals import unit_of
@@ -291,16 +291,7 @@ def _build(
                     del sys.modules[name]
         final = tmp / "final.fmu"
         _rewrite_zip(built, final, fix_xml)
-        if validate:
-            from fmpy.validation import validate_fmu
-
-            problems = validate_fmu(str(final))
-            if problems:
-                raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
-        try:
-            os.replace(final, out)
-        except OSError as exc:
-            raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        finish_fmu(final, out, validate=validate)
     return out
 
 

@@ -28,8 +28,8 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from . import __version__
-from .errors import DataError, FmuError
-from .fmu_common import check_out_path, model_identifier, xml_fixer
+from .errors import DataError
+from .fmu_common import check_out_path, finish_fmu, model_identifier, xml_fixer
 from .modelfile import load_model
 from .narx import NarxModel
 from .native_build import PLATFORMS, build_binaries, compile_flags
@@ -126,16 +126,7 @@ def export_native_fmu(
         }
         final = tmp / "final.fmu"
         _write_zip(final, files)
-        if validate:
-            from fmpy.validation import validate_fmu
-
-            problems = validate_fmu(str(final))
-            if problems:
-                raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
-        try:
-            os.replace(final, out)
-        except OSError as exc:
-            raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        finish_fmu(final, out, validate=validate)
     return out
 
 
