@@ -7,7 +7,8 @@ for each seed): the default simulation focus (one-step start, then output-error 
 prediction focus (one-step LM, iterate picked by free-run error on the training record -- the
 method before simulation focus existed).  Printed per seed and focus: training time, the ratio
 of the two, and the free-run fit on val1-3 of both outputs beside the ARX of the same
-regressors.  The issue's targets: >= 98.5 % on val1-3 for both outputs; training <= 20 s.
+regressors.  Wall time and the process's CPU time (the better guide on a loaded machine) are
+both printed.  The issue's targets: >= 98.5 % on val1-3 for both outputs; training <= 20 s.
 """
 
 from __future__ import annotations
@@ -30,22 +31,24 @@ def main(argv: list[str]) -> None:
     use_val = "--validation" in argv
     preset = PRESETS["actuator"]
     print(f"--preset actuator, {'with' if use_val else 'without'} --validation val1")
-    print(f"  {'seed':>4} {'focus':<11}{'time [s]':>9}{'ratio':>7}   free-run fit % "
+    print(f"  {'seed':>4} {'focus':<11}{'time [s]':>9}{'CPU [s]':>9}{'ratio':>7}   free-run fit % "
           "(pressure/volume; ARX in brackets) on val1, val2, val3")
     for seed in seeds:
         sets = generate_default(seed=seed)
         train = sets["train"]
         structure = preset.structure([train])
         times: dict[str, float] = {}
+        cpu: dict[str, float] = {}
         for focus in ("prediction", "simulation"):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 model, _ = train_model(
                     [train], structure, TrainingSettings(n_mfs=preset.n_mfs, focus=focus),
                     name="actuator", validation=[sets["val1"]] if use_val else [],
                 )
                 times[focus] = time.perf_counter() - t0
+                cpu[focus] = time.process_time() - c0
             cells = []
             for key in ("val1", "val2", "val3"):
                 rep = evaluate_model(model, sets[key])
@@ -53,7 +56,7 @@ def main(argv: list[str]) -> None:
                 arx = [rep["arx"]["outputs"][o]["fit_percent"] for o in structure.outputs]
                 cells.append(f"{fits[0]:.2f}/{fits[1]:.2f} ({arx[0]:.0f}/{arx[1]:.0f})")
             ratio = times[focus] / times["prediction"]
-            print(f"  {seed:>4} {focus:<11}{times[focus]:>9.1f}{ratio:>7.2f}   "
+            print(f"  {seed:>4} {focus:<11}{times[focus]:>9.1f}{cpu[focus]:>9.1f}{ratio:>7.2f}   "
                   + ", ".join(cells))
 
 

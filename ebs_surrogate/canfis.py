@@ -470,7 +470,7 @@ class Evaluator:
     params : CanfisParams
     """
 
-    __slots__ = ("_a", "_g", "_theta", "_x1", "_m")
+    __slots__ = ("_a", "_g", "_theta", "_x1", "_m", "_linear")
 
     def __init__(self, params: CanfisParams) -> None:
         d, m, r = params.n_inputs, params.n_outputs, params.n_rules
@@ -488,6 +488,8 @@ class Evaluator:
         self._theta = theta
         self._x1 = np.ones(d + 1)
         self._m = m
+        # A one-rule model (the ARX baseline) is linear: skip the firing altogether.
+        self._linear = theta[:, 0, :m].copy() if r == 1 else None
 
     def __call__(self, x: FloatArray) -> FloatArray:
         """Evaluate one sample.
@@ -502,6 +504,8 @@ class Evaluator:
         """
         x1 = self._x1
         x1[:-1] = x
+        if self._linear is not None:  # one rule: the normalised firing is 1
+            return np.dot(x1, self._linear)
         z = np.dot(x1, self._a)
         logw = np.dot(z * z, self._g)
         t = np.dot(x1, np.dot(np.exp(logw), self._theta))

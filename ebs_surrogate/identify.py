@@ -152,11 +152,15 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
     y = dataset.matrix(st.outputs)
     with np.errstate(over="ignore", invalid="ignore"):
         yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
-        unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD, state_margin=_NO_GUARD)
-        yfree, _ = free_run(unguarded, dataset, clamp=clamp)
-    _, _, ylo, yhi = model.guard_bounds()
+        runaway = False
+        if guarded.any():  # else the unguarded run is this very run, inside the bounds
+            unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
+                                            state_margin=_NO_GUARD)
+            yfree, _ = free_run(unguarded, dataset, clamp=clamp)
+            _, _, ylo, yhi = model.guard_bounds()
+            runaway = bool(not np.all(np.isfinite(yfree))
+                           or np.any((yfree < ylo) | (yfree > yhi)))
     finite = bool(np.all(np.isfinite(yhat)))
-    runaway = bool(not np.all(np.isfinite(yfree)) or np.any((yfree < ylo) | (yfree > yhi)))
     X, Yk = build_matrices(dataset, st)
     with np.errstate(over="ignore", invalid="ignore"):
         one = forward(model.params, X)
