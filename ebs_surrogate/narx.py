@@ -15,16 +15,24 @@ the simulation-focus training itself) applies the same guard at every sample, wi
 ``= model.guard_margin`` (default :data:`GUARD_MARGIN`):
 
 1. each regressor is bounded to its training range widened by a margin times its span on both
-   sides: ``model.state_margin`` (default :data:`STATE_MARGIN`) for a term that contains a
+   sides: ``model.state_margin`` (default :data:`STATE_MARGIN`, 2 %) for a term that contains a
    fed-back output, ``margin`` for a term of inputs only (with ``clamp``, every term to its
-   training range itself).  The state margin is zero by default on purpose: beyond the data,
-   a rule's local linear dynamics may be unstable, and a fed-back state allowed to extrapolate
-   even a little can run away within the margin; states bounded to the data keep every output
-   a bounded function of regressors the model was trained on;
-2. each output is bounded to its training range widened by ``margin`` times its span; a
+   training range itself).  The state margin is small on purpose: beyond the data, a rule's
+   local linear dynamics may be unstable, and a fed-back state allowed to extrapolate far can
+   run away within the margin;
+2. while a *state* term (one made of fed-back outputs only, e.g. ``volume(k-1)``) is outside
+   its bounds, the fed-back outputs of that sample come from the model's ARX baseline (the
+   linear ARX of the same regressors, evaluated at the bounded regressors) instead of the
+   CANFIS; the other outputs still come from the CANFIS.  Bounding the state alone is not
+   enough: a CANFIS evaluated at the corner of its data box (say the largest volume with the
+   most negative servo error, which no record visits) can keep pushing the state outwards, and
+   the run then *latches* at the bound while the input has long moved on.  The ARX is fitted
+   to all of the data and is linear (it has no unvisited corners); it brings the state back
+   to where the CANFIS was trained.  Models without an ARX (version-1 files) skip this step;
+3. each output is bounded to its training range widened by ``margin`` times its span; a
    non-finite output (possible only with absurd parameters) holds the previous output.
 
-A sample where 1 or 2 changed a value is *guarded*: it is counted (:attr:`FreeRun.guard_count`,
+A sample where 1, 2 or 3 changed a value is *guarded*: it is counted (:attr:`FreeRun.guard_count`,
 ``guarded_samples`` in the metrics) and flagged as extrapolating.  Inside the widened ranges the
 guard never acts, so a model that stays near its data runs exactly as trained.
 
@@ -67,7 +75,7 @@ MODEL_VERSION = 2
 #: Default free-run guard margin of outputs and input-only terms, in spans of the training range.
 GUARD_MARGIN = 0.5
 #: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
-STATE_MARGIN = 0.0
+STATE_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -476,6 +484,15 @@ class FreeRun:
             for sig, lag, gain in t.plus
         )
         self._eval = canfis.Evaluator(model.params)
+        # While a term of fed-back outputs only is outside its training range, the fed-back
+        # outputs come from the ARX baseline (see the module docstring).
+        self._arx = None if model.arx is None else canfis.Evaluator(model.arx)
+        self._state_terms = tuple(
+            i for i, t in enumerate(st.terms)
+            if all(sig in st.outputs for sig, _, _ in t.parts())
+        )
+        self._fed_back = tuple(sorted({st.outputs.index(sig) for t in st.terms
+                                       for sig, _, _ in t.parts() if sig in st.outputs}))
         self._yb = tuple(zip(*(b.tolist() for b in model.guard_bounds()[2:]), strict=True))
         self.clamp = bool(clamp)
         self.reset(y0)
@@ -531,6 +548,7 @@ class FreeRun:
         for i, is_u, slot, j, gain in self._extra:
             x[i] += gain * (uh[slot][j] if is_u else yh[slot][j])
         outside = guarded = False
+        x0 = x[:]
         for i, (lo, hi, blo, bhi) in enumerate(self._xb):
             v = x[i]
             if v < lo or v > hi:
@@ -543,6 +561,14 @@ class FreeRun:
                     guarded = guarded or not self._clamp
         y = self._eval(x)  # type: ignore[arg-type]  # a list fills the evaluator's buffer
         yl = y.tolist()
+        if self._arx is not None:
+            for i in self._state_terms:
+                if not self._xb[i][2] <= x0[i] <= self._xb[i][3]:
+                    ya = self._arx(x).tolist()  # type: ignore[arg-type]
+                    for j in self._fed_back:
+                        yl[j] = ya[j]
+                    guarded = True
+                    break
         prev = yh[0]
         for j, (lo, hi) in enumerate(self._yb):
             v = yl[j]

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import NDArray
 
 from .canfis import (
     CanfisParams,
@@ -61,11 +62,13 @@ from .canfis import (
     _rule_mf_indicator,
     premises_from_vector,
 )
+from .partition import project_premises
 
 __all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation"]
 
 #: ``(is_output, column, lag, gain)``: one part of a regressor term.
 Part = tuple[bool, int, int, float]
+BoolArray = NDArray[np.bool_]
 
 _MU_MAX = 1e12
 
@@ -90,6 +93,10 @@ class SimulationProblem:
     x_lo, x_span : ndarray of shape (d,)
         The scaling of the regressors, ``x_s = (x - x_lo) / x_span`` (set by
         :func:`ebs_surrogate.training.fit_canfis` from the training range).
+    arx : ndarray of shape (d + 1, m), optional
+        The ARX of the same regressors on scaled regressors (set by ``fit_canfis``): it
+        predicts the fed-back outputs while a state term is outside its bounds, as in
+        :class:`ebs_surrogate.narx.FreeRun`.
     """
 
     terms: tuple[tuple[Part, ...], ...]
@@ -99,6 +106,17 @@ class SimulationProblem:
     window: int = 1000
     x_lo: FloatArray = field(default_factory=lambda: np.zeros(0))
     x_span: FloatArray = field(default_factory=lambda: np.zeros(0))
+    arx: FloatArray | None = None
+
+    @property
+    def state_terms(self) -> list[int]:
+        """Terms made of fed-back outputs only (outside their bounds the ARX takes over)."""
+        return [i for i, t in enumerate(self.terms) if all(is_y for is_y, _, _, _ in t)]
+
+    @property
+    def fed_back(self) -> list[int]:
+        """Output columns that some term feeds back."""
+        return sorted({j for t in self.terms for is_y, j, _, _ in t if is_y})
 
     @property
     def max_lag(self) -> int:
@@ -237,70 +255,123 @@ class _Model:
         return out, dphi, dx
 
 
-def _regressors(
-    prob: SimulationProblem, win: _Windows, yhat: FloatArray, t: int
-) -> FloatArray:
-    """Regressors (W, d) in original units for predicted sample ``t`` of every window."""
-    cols = []
-    for parts in prob.terms:
-        col = np.zeros(win.W)
-        for is_y, j, lag, gain in parts:
-            src = yhat if is_y else win.U
-            col = col + gain * src[:, win.lag + t - lag, j]
-        cols.append(col)
-    return np.column_stack(cols)
+class _Gather:
+    """The regressors of predicted sample ``t`` of every window, ``x(t) = xu[:, t] + ...``.
 
-
-def _run(
-    prob: SimulationProblem, mdl: _Model, phi: FloatArray, win: _Windows, sigma: FloatArray,
-    grad: bool, col_scale: FloatArray | None = None, collect: list[FloatArray] | None = None,
-) -> tuple[float, FloatArray | None, FloatArray | None, int]:
-    """Free run of every window: cost ``0.5 sum (e / sigma)^2``, and ``J'J``, ``J'e``.
-
-    ``phi`` in model units; ``col_scale`` maps its sensitivities to the optimiser's parameters.
-    ``collect`` (tests) receives the weighted residuals and Jacobian rows, ``[e | J]``.
-
-    The free run is a loop over the window's samples (all windows at once); the derivatives of
-    the map at every visited point are then computed in one vectorised pass, and only the
-    linear sensitivity recursion runs sample by sample.
+    The input parts of every term are summed once for all samples (``xu``, shape (W, L, d));
+    per sample only the fed-back parts are gathered, ``yhat[:, lag + t - l_p, j_p]``, and mixed
+    into the terms by one small matrix ``G`` (parts x terms, the gains).
     """
+
+    def __init__(self, prob: SimulationProblem, win: _Windows) -> None:
+        lag, L = win.lag, win.L
+        d = len(prob.terms)
+        self.xu = np.zeros((win.W, L, d))
+        lags: list[int] = []
+        cols: list[int] = []
+        gains: list[tuple[int, float]] = []
+        for ti, parts in enumerate(prob.terms):
+            for is_y, j, plag, gain in parts:
+                if is_y:
+                    lags.append(plag)
+                    cols.append(j)
+                    gains.append((ti, gain))
+                else:
+                    self.xu[:, :, ti] += gain * win.U[:, lag - plag : lag - plag + L, j]
+        self.G = np.zeros((len(lags), d))
+        for row, (ti, gain) in enumerate(gains):
+            self.G[row, ti] = gain
+        self.lags = np.array(lags, dtype=int)
+        self.cols = np.array(cols, dtype=int)
+        self.lag = lag
+
+    def __call__(self, yhat: FloatArray, t: int) -> FloatArray:
+        if not self.lags.size:
+            return self.xu[:, t]
+        fed = yhat[:, self.lag + t - self.lags, self.cols]  # (W, n_parts)
+        return np.asarray(self.xu[:, t] + fed @ self.G)
+
+
+@dataclass
+class _Forward:
+    """One guarded free run of every window (what the sensitivity pass reuses)."""
+
+    p: CanfisParams
+    cost: float
+    hits: int
+    e: FloatArray  # (W, L, m) weighted residuals, zero outside the mask
+    xs_all: FloatArray  # (W, L, d) scaled (guarded) regressors
+    xhit_all: BoolArray  # (W, L, d) where the guard bounded a regressor
+    yhit_all: BoolArray  # (W, L, m) where the guard bounded an output
+
+
+def _forward(
+    prob: SimulationProblem, mdl: _Model, phi: FloatArray, win: _Windows, sigma: FloatArray,
+) -> _Forward:
+    """Free run of every window (phi in model units): cost ``0.5 sum (e / sigma)^2``."""
     p = mdl.params(phi)
-    lag, L, W, m, P, d = win.lag, win.L, win.W, mdl.m, mdl.P, mdl.d
+    lag, L, W, m, d = win.lag, win.L, win.W, mdl.m, mdl.d
     yhat = win.Y.copy()  # history measured; predictions overwrite from `lag` on
     xlo, xhi = prob.guard_x
     ylo, yhi = prob.guard_y
     inv_span = 1.0 / prob.x_span
-    inv_sig = 1.0 / sigma
     xs_all = np.empty((W, L, d))
     xhit_all = np.empty((W, L, d), dtype=bool)
     yhit_all = np.empty((W, L, m), dtype=bool)
     step = mdl.stepper(p)
+    gather = _Gather(prob, win)
+    states = prob.state_terms if prob.arx is not None else []
+    fed = prob.fed_back
     for t in range(L):
-        x = _regressors(prob, win, yhat, t)
+        x = gather(yhat, t)
         xg = np.clip(x, xlo, xhi)
-        xhit_all[:, t] = xg != x
-        xs = (xg - prob.x_lo) * inv_span
-        xs_all[:, t] = xs
+        np.not_equal(xg, x, out=xhit_all[:, t])
+        xs = xs_all[:, t]
+        np.multiply(xg - prob.x_lo, inv_span, out=xs)
         out = step(xs)
+        fallback = None
+        if states:
+            fallback = xhit_all[:, t, states].any(axis=1)  # (W,)
+            if fallback.any():
+                assert prob.arx is not None
+                ya = xs @ prob.arx[:d] + prob.arx[d]
+                sel = np.ix_(np.flatnonzero(fallback), np.asarray(fed, dtype=np.intp))
+                out[sel] = ya[sel]
         bad = ~np.isfinite(out)
         if bad.any():
             out = np.where(bad, yhat[:, lag + t - 1], out)
         og = np.clip(out, ylo, yhi)
         yhit_all[:, t] = (og != out) | bad
+        if fallback is not None:
+            yhit_all[fallback, t] = True  # the ARX output does not depend on phi
         yhat[:, lag + t] = og
     mask = win.mask
-    e = (win.Y[:, lag:] - yhat[:, lag:]) * inv_sig  # (W, L, m)
+    e = (win.Y[:, lag:] - yhat[:, lag:]) * (1.0 / sigma)  # (W, L, m)
     e[~mask] = 0.0
     cost = 0.5 * float(np.sum(e * e))
     hits = int(np.sum((xhit_all.any(axis=2) | yhit_all.any(axis=2)) & mask))
-    if not grad:
-        return cost, None, None, hits
-    _, dphi_flat, dx_flat = mdl.evaluate(p, xs_all.reshape(W * L, d), True)
+    return _Forward(p, cost, hits, e, xs_all, xhit_all, yhit_all)
+
+
+def _sensitivities(
+    prob: SimulationProblem, mdl: _Model, fw: _Forward, win: _Windows, sigma: FloatArray,
+    col_scale: FloatArray | None = None, collect: list[FloatArray] | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """``J'J`` and ``J'e`` of the free run ``fw`` (forward sensitivities, module docstring).
+
+    The derivatives of the map at every visited point are computed in one vectorised pass;
+    only the linear sensitivity recursion runs sample by sample.  ``col_scale`` maps the
+    sensitivities to the optimiser's parameters; ``collect`` (tests) receives the weighted
+    residuals and Jacobian rows, ``[e | J]``.
+    """
+    L, W, m, P, d = win.L, win.W, mdl.m, mdl.P, mdl.d
+    inv_span = 1.0 / prob.x_span
+    _, dphi_flat, dx_flat = mdl.evaluate(fw.p, fw.xs_all.reshape(W * L, d), True)
     assert dphi_flat is not None and dx_flat is not None
     S = dphi_flat.reshape(W, L, m, P)  # becomes the sensitivities, in place
     if col_scale is not None:
         S *= col_scale
-    dx = dx_flat.reshape(W, L, m, d) * (~xhit_all * inv_span)[:, :, None, :]
+    dx = dx_flat.reshape(W, L, m, d) * (~fw.xhit_all * inv_span)[:, :, None, :]
     # Feedback paths: d x_t / d yhat_j(k - l) = gain / span_t for every output part (j, l).
     paths: dict[tuple[int, int], FloatArray] = {}
     for ti, parts in enumerate(prob.terms):
@@ -309,7 +380,8 @@ def _run(
                 c = gain * dx[:, :, :, ti]  # (W, L, m)
                 key = (j, tlag)
                 paths[key] = c if key not in paths else paths[key] + c
-    keep = (~yhit_all & mask[:, :, None])[..., None]  # (W, L, m, 1)
+    mask = win.mask
+    keep = (~fw.yhit_all & mask[:, :, None])[..., None]  # (W, L, m, 1)
     plan = sorted(paths.items())
     for t in range(L):
         st = S[:, t]
@@ -317,15 +389,27 @@ def _run(
             if t - tlag >= 0:
                 st += c[:, t, :, None] * S[:, t - tlag, j, None, :]
         st *= keep[:, t]
-    S *= inv_sig[None, None, :, None]
+    S *= (1.0 / sigma)[None, None, :, None]
     J = S.reshape(W * L * m, P)
-    ev = e.reshape(W * L * m)
+    ev = fw.e.reshape(W * L * m)
     jtj = J.T @ J
     jte = J.T @ ev
     if collect is not None:
         rows = np.repeat(mask.reshape(-1), m)
         collect.append(np.hstack([ev[rows, None], J[rows]]))
-    return cost, jtj, jte, hits
+    return jtj, jte
+
+
+def _run(
+    prob: SimulationProblem, mdl: _Model, phi: FloatArray, win: _Windows, sigma: FloatArray,
+    grad: bool, col_scale: FloatArray | None = None, collect: list[FloatArray] | None = None,
+) -> tuple[float, FloatArray | None, FloatArray | None, int]:
+    """Free run of every window: cost, and with ``grad`` ``J'J``, ``J'e``; guarded samples."""
+    fw = _forward(prob, mdl, phi, win, sigma)
+    if not grad:
+        return fw.cost, None, None, fw.hits
+    jtj, jte = _sensitivities(prob, mdl, fw, win, sigma, col_scale, collect)
+    return fw.cost, jtj, jte, fw.hits
 
 
 def fit_simulation(
@@ -387,15 +471,16 @@ def fit_simulation(
 
     col_scale = np.concatenate([np.ones(n_prem), np.repeat(sigma, mdl.K)])
 
-    def total(ph: FloatArray, grad: bool) -> tuple[float, FloatArray | None, FloatArray | None]:
-        c, jtj, jte, _ = _run(prob, mdl, unpack(ph), win, sigma, grad, col_scale)
+    def cost_of(ph: FloatArray) -> tuple[float, _Forward]:
+        fw = _forward(prob, mdl, unpack(ph), win, sigma)
         dth = ph[n_prem:] - target
-        c += 0.5 * lam * float(dth @ dth)
-        if grad:
-            assert jtj is not None and jte is not None
-            jtj[n_prem:, n_prem:] += lam * np.eye(mdl.K * m)
-            jte[n_prem:] -= lam * dth
-        return c, jtj, jte
+        return fw.cost + 0.5 * lam * float(dth @ dth), fw
+
+    def normal_eq(ph: FloatArray, fw: _Forward) -> tuple[FloatArray, FloatArray]:
+        jtj, jte = _sensitivities(prob, mdl, fw, win, sigma, col_scale)
+        jtj[n_prem:, n_prem:] += lam * np.eye(mdl.K * m)
+        jte[n_prem:] -= lam * (ph[n_prem:] - target)
+        return jtj, jte
 
     def val_cost(ph: FloatArray) -> float | None:
         if vwin is None:
@@ -407,9 +492,11 @@ def fit_simulation(
     # rule grid (every rule = the ARX: the same outputs as the ARX itself), so the fit never
     # ends worse on the training windows than the linear model it is compared with.
     phi_arx = np.concatenate([v0, target])
-    if total(phi_arx, False)[0] < total(phi, False)[0]:
-        phi = phi_arx
-    cost, jtj, jte = total(phi, True)
+    cost, fw = cost_of(phi)
+    c_arx, fw_arx = cost_of(phi_arx)
+    if c_arx < cost:
+        phi, cost, fw = phi_arx, c_arx, fw_arx
+    jtj, jte = normal_eq(phi, fw)
     hist = [cost]
     vv = val_cost(phi)
     vhist = [] if vv is None else [vv]
@@ -426,6 +513,7 @@ def fit_simulation(
         if mu < 0:
             mu = 1e-3 * scale
         accepted = False
+        c_try = cost
         while mu <= _MU_MAX * scale:
             a = jtj + mu * np.eye(mdl.P)
             try:
@@ -434,19 +522,19 @@ def fit_simulation(
             except (np.linalg.LinAlgError, ValueError):
                 step = np.linalg.lstsq(a, jte, rcond=None)[0]
             trial = phi + step
-            trial[n_prem // 2 : n_prem] = np.maximum(trial[n_prem // 2 : n_prem], lw_min)
+            trial[:n_prem] = project_premises(trial[:n_prem], n_mfs, lw_min)
             step = trial - phi
             predicted = 0.5 * float(step @ (mu * step + jte))
             if not np.any(step) or not predicted > 0:
                 mu, nu = mu * nu, 2.0 * nu
                 continue
-            c_try, _, _ = total(trial, False)
+            c_try, fw_try = cost_of(trial)
             if c_try < cost:
                 rho = (cost - c_try) / predicted
                 mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 mu, nu = max(mu, 1e-20 * scale), 2.0
                 rel = (cost - c_try) / cost
-                phi = trial
+                phi, fw = trial, fw_try
                 accepted = True
                 break
             mu, nu = mu * nu, 2.0 * nu
@@ -455,7 +543,8 @@ def fit_simulation(
             message = "mu blew up: no step lowers the free-run cost (a local minimum)"
             hist.append(cost)
             break
-        cost, jtj, jte = total(phi, True)
+        cost = c_try
+        jtj, jte = normal_eq(phi, fw)
         hist.append(cost)
         vv = val_cost(phi)
         if vv is not None:

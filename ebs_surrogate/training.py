@@ -53,14 +53,23 @@ ARX, a well-seen rule is left as the data say.
 ``lam`` (``ridge="gcv"``, the default) minimises generalised cross-validation,
 ``GCV(lam) = N ||r(lam)||^2 / (N - tr H(lam))^2`` (outputs scaled by their standard deviation
 and pooled), computed from the SVD of the design matrix at the premises the (unregularised)
-Levenberg-Marquardt fit reached, over a log grid from ``1e-10`` to ``1`` times the largest
+Levenberg-Marquardt fit reached, over a log grid from ``1e-14`` to ``1`` times the largest
 squared singular value ``s_max^2`` (so the default is never zero: any direction of the
-consequent space seen ten orders of magnitude less than the best-seen one is pulled to the ARX,
-whatever the data say); the consequents are then solved again with it.  On noise-free
-interpolation data GCV picks the floor and the result is the paper's; on noisy data it picks
-what generalises.  ``ridge=0`` is the paper's plain least squares; a number fixes ``lam`` for the
-whole fit.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]`` enter
-the blocked QR of ``[M | Y]`` like data rows.
+consequent space seen fourteen orders of magnitude less than the best-seen one is pulled to the ARX,
+whatever the data say); the consequents are then solved again with it.
+
+``lam`` has the unit of samples: a sample whose normalised firing is all on one rule, with every
+scaled regressor at 1, adds 1 to that rule's diagonal, as ``lam`` does.  GCV looks at one-step
+errors, and on a long record it can make ``lam`` vanishingly small.  A model trained for the
+free run (``focus="simulation"``) visits its own states, so a rule that fired on a handful of
+samples can still drive the run.  For such a model ``lam`` is therefore at least
+``SIM_RIDGE_FLOOR`` = 1 sample: the ARX counts as one more sample in every rule.  On the
+brake actuator's default data this is what keeps the free run on the panic-stop set (val2,
+seed 2) from latching at the top of its range.  Static maps (the paper's) keep GCV's choice:
+on noise-free interpolation data GCV picks the floor of its grid and the result is the paper's;
+on noisy data it picks what generalises.  ``ridge=0`` is the paper's plain least squares; a
+number fixes ``lam`` for the whole fit.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]``
+enter the blocked QR of ``[M | Y]`` like data rows.
 
 Focus
 -----
@@ -94,7 +103,6 @@ from threadpoolctl import threadpool_limits
 from .canfis import (
     CanfisParams,
     FloatArray,
-    Premises,
     _design_t,
     _firing_t,
     _output_jacobian_t,
@@ -103,12 +111,14 @@ from .canfis import (
     premises_from_vector,
 )
 from .errors import ConvergenceWarning, DataError
+from .partition import initial_premises, project_premises
 from .simfocus import SimulationProblem, fit_simulation
 
 __all__ = ["FitResult", "fit_canfis", "fit_arx", "initial_premises", "gcv_ridge"]
 
 _MU_MAX_REL = 1e12
-_N1_SIGMA = 2.0  # width (in input ranges) of the single MF when n_i = 1
+#: Least shrinkage weight of a model trained for the free run, in samples (see Regularisation).
+SIM_RIDGE_FLOOR = 1.0
 
 Callback = Callable[[int, float, float | None], Any]
 
@@ -288,30 +298,6 @@ def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
 
 
 # ----------------------------------------------------------------------------- pieces
-
-
-def initial_premises(n_mfs: tuple[int, ...], lo: FloatArray, hi: FloatArray) -> Premises:
-    """``genfis1``-style grid: centres evenly spread over ``[lo_i, hi_i]``, neighbours cross at 0.5.
-
-    ``sigma = spacing / (2 sqrt(2 ln 2))``; with a single MF the centre is mid-range and
-    ``sigma = 2 (hi - lo)`` (the MF is then irrelevant: it cancels in the normalisation).
-
-    Parameters
-    ----------
-    n_mfs : tuple of int, length d
-    lo, hi : ndarray, shape (d,)
-        Input ranges.
-    """
-    centers, widths = [], []
-    for n, a, b in zip(n_mfs, lo, hi, strict=True):
-        if n == 1:
-            centers.append(np.array([0.5 * (a + b)]))
-            widths.append(np.array([math.log(_N1_SIGMA * (b - a))]))
-        else:
-            centers.append(np.linspace(a, b, n))
-            sigma = (b - a) / (n - 1) / (2.0 * math.sqrt(2.0 * math.log(2.0)))
-            widths.append(np.full(n, math.log(sigma)))
-    return Premises(tuple(n_mfs), tuple(centers), tuple(widths))
 
 
 _CHUNK = 1 << 16  # rows per block of the blocked (TSQR) factorisations
@@ -532,7 +518,7 @@ def fit_arx(X: Any, Y: Any) -> CanfisParams:
     return _to_original(ones, v, coef, lo, span)
 
 
-_GCV_DECADES = 14  # GCV searches lam in [1e-10, 1] times the largest squared singular value
+_GCV_DECADES = 14  # GCV searches lam in [1e-14, 1] times the largest squared singular value
 
 
 def _gcv_grid(
@@ -770,8 +756,7 @@ def _fit_canfis(
         while mu <= _MU_MAX_REL * scale:
             step = np.linalg.lstsq(np.vstack([r_j, math.sqrt(mu) * np.eye(p)]), rhs,
                                    rcond=None)[0]
-            v_try = pt.v + step
-            v_try[n_tot:] = np.maximum(v_try[n_tot:], lw_min)
+            v_try = project_premises(pt.v + step, nm, lw_min)
             step = v_try - pt.v
             predicted = 0.5 * float(step @ (mu * step - grad))
             if not np.any(step) or predicted <= 0:
@@ -826,6 +811,8 @@ def _fit_canfis(
     if Z is not None:
         # GCV at the fitted premises, then the consequents again with that shrinkage.
         lam = gcv_ridge(best_pt.v, nm, Xt, Z)
+        if focus == "simulation":
+            lam = max(lam, SIM_RIDGE_FLOOR)
         del Z
         prob = dataclasses.replace(prob, ridge=lam, target=target)
         best_pt = _solve_point(best_pt.v, prob)[0]
@@ -838,7 +825,7 @@ def _fit_canfis(
             val_history=val_hist, best_iter=best_iter, focus=focus, ridge=lam, arx=arx_params,
             kept_start=it > 0 and best_iter == 0,
         )
-    sim = dataclasses.replace(simulation, x_lo=lo, x_span=span)
+    sim = dataclasses.replace(simulation, x_lo=lo, x_span=span, arx=arx)
     res = fit_simulation(
         sim, nm, best_pt.v, best_pt.theta, shrink_target=target, lam=lam, lw_min=lw_min,
         max_iter=sim_max_iter, validation=sim_validation, callback=sim_callback,

@@ -8,6 +8,7 @@ term); the ``slow`` tests train the paper and actuator presets and run val1-3.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -24,7 +25,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from ebs_surrogate import narx
+from ebs_surrogate import canfis, narx
 from ebs_surrogate.cli import main
 from ebs_surrogate.errors import FmuError
 from ebs_surrogate.fmu_export import export_model_fmu
@@ -68,15 +69,19 @@ def servo_model() -> narx.NarxModel:
     model = _random_model(
         "servo", (3, 1, 2), ACT_IN, ACT_OUT,
         [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_volume", 1)],
-        seed=3, lo=[-2.0, -2.0, -2.0], hi=[10.0, 10.0, 2.0],
+        seed=3, lo=[-2.0, -2.0, -1.0], hi=[10.0, 10.0, 1.0],
     )
     terms = (narx.Term("plunger_cmd", 1, (("actuator_volume", 1, -0.8),)),
              narx.Term("plunger_cmd", 2, (("actuator_volume", 2, -0.8),)),
              narx.Term("actuator_volume", 1))
     st = narx.NarxStructure(ACT_IN, ACT_OUT, terms)
+    # An ARX baseline, so that the guard's hand-over of the fed-back outputs to it is run too.
+    arx = canfis.CanfisParams((1, 1, 1), (np.zeros(1),) * 3, (np.zeros(1),) * 3,
+                              np.random.default_rng(8).normal(scale=0.3, size=(1, 4, 2)))
     return narx.NarxModel("servo", st, model.params, TS, model.lower, model.upper,
                           model.initial_outputs, units=model.units,
-                          output_lower=np.array([-1.0, -1.0]), output_upper=np.array([1.0, 1.0]))
+                          output_lower=np.array([-1.0, -1.0]), output_upper=np.array([1.0, 1.0]),
+                          arx=arx)
 
 
 @pytest.fixture(scope="session")
@@ -303,6 +308,9 @@ def test_fmpy_stepping_equals_python_free_run(native: dict, slave: Any, key: str
     _assert_close_to_range(Y, Y_ref)
     np.testing.assert_array_equal(ext, flags)
     assert flags.any()
+    if model.arx is not None:  # the guard handed fed-back outputs to the ARX on the way
+        no_arx = dataclasses.replace(model, arx=None)
+        assert not np.allclose(narx.simulate(no_arx, U, clamp=clamp)[0], Y_ref)
     warnings = [m for st, m in s.messages if st == 1 and "training range" in m]
     assert len(warnings) == int(np.sum(flags[1:] & ~flags[:-1]))
 

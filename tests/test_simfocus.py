@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from pathlib import Path
@@ -134,6 +135,48 @@ def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():
     with np.errstate(over="ignore", invalid="ignore"):
         Y_free, _, _ = simulate_guarded(_unstable_model(1e300, 1e300), U, y0=[0.0])
     assert not np.all(np.isfinite(Y_free[-1])) or np.abs(Y_free[-1]).max() > 1e100
+
+
+def test_guard_hands_a_state_outside_its_bounds_to_the_arx():
+    # The unstable CANFIS pushes y past its training range [-2, 2] (state margin 0); the sample
+    # after, y comes from the ARX y = 0.5 u + 0.5 y at the bounded state: 0.5 + 0.5 * 2 = 1.5,
+    # and the run does not latch at the output bound as it does without an ARX.
+    arx = canfis.CanfisParams((1, 1), (np.zeros(1), np.zeros(1)), (np.zeros(1), np.zeros(1)),
+                              np.array([[[0.5], [0.5], [0.0]]]))
+    model = dataclasses.replace(_unstable_model(), arx=arx)
+    U = np.ones((400, 1))
+    Y, _, guarded = simulate_guarded(model, U, y0=[0.0])
+    k = int(np.argmax(Y[:, 0] > 2.0))  # first output beyond the state bound
+    assert k > 0 and guarded[k + 1] and not guarded[1:k].any()
+    assert Y[k + 1, 0] == pytest.approx(1.5)
+    assert Y.max() < 4.0  # never held at the output bound
+    latched, _, _ = simulate_guarded(_unstable_model(), U, y0=[0.0])
+    assert latched[-1, 0] == pytest.approx(4.0)
+
+
+def test_simulation_focus_free_run_hands_over_to_the_arx_like_freerun():
+    # The training's windowed free run applies the same hand-over as FreeRun.
+    arx = canfis.CanfisParams((1, 1), (np.zeros(1), np.zeros(1)), (np.zeros(1), np.zeros(1)),
+                              np.array([[[0.5], [0.5], [0.0]]]))
+    model = dataclasses.replace(_unstable_model(), arx=arx)
+    U = np.ones((300, 1))
+    Y_ref, _, _ = simulate_guarded(model, U, y0=[0.0])
+    xlo, xhi, ylo, yhi = model.guard_bounds()
+    prob = simfocus.SimulationProblem(
+        terms=(((False, 0, 1, 1.0),), ((True, 0, 1, 1.0),)), records=((U, Y_ref),),
+        guard_x=(xlo, xhi), guard_y=(ylo, yhi), window=400,
+        x_lo=model.lower, x_span=model.upper - model.lower,
+    )
+    span = model.upper - model.lower
+    # The same models on scaled regressors x_s = (x - lo) / span.
+    scaled_arx = np.array([[0.5 * span[0]], [0.5 * span[1]], [0.5 * model.lower.sum()]])
+    prob = dataclasses.replace(prob, arx=scaled_arx)
+    mdl = simfocus._Model((1, 1), 1)
+    theta = np.array([[1.0 * span[0]], [1.5 * span[1]], [model.lower[0] + 1.5 * model.lower[1]]])
+    phi = np.concatenate([np.array([0.5, 0.5, 5.0, 5.0]), (theta.T).ravel()])
+    win = simfocus._Windows(prob.records, 1, 400)
+    fw = simfocus._forward(prob, mdl, phi, win, np.ones(1))
+    assert fw.cost == pytest.approx(0.0, abs=1e-18)
 
 
 def test_guard_state_round_trip():

@@ -9,8 +9,10 @@
  * When s < 1e-12 (every rule nearly underflowed) the exponents are shifted by max(logW) first.
  *
  * Free-run guard (narx.FreeRun.step): every regressor is bounded to its guard bounds (training
- * range widened by the model's guard margin; with clamping, the training range), every output to
- * its guard bounds, a NaN output holds the previous output.
+ * range widened by the model's guard margin; with clamping, the training range); while a state
+ * term (fed-back outputs only) was outside its bounds, the fed-back outputs come from the ARX
+ * baseline at the bounded regressors; every output is bounded to its guard bounds, a NaN output
+ * holds the previous output.
  *
  * Part of ebs-surrogate (MIT licence).
  */
@@ -90,7 +92,7 @@ void ebs_run_step(ebs_run *run, const double *u, int clamp)
 {
     double x[EBS_NX];
     double y[EBS_NY];
-    int outside = 0, guarded = 0;
+    int outside = 0, guarded = 0, state_out = 0;
     int i, j, l;
 
     if (!run->started) {
@@ -116,13 +118,24 @@ void ebs_run_step(ebs_run *run, const double *u, int clamp)
             if (v < blo) {
                 x[i] = blo;
                 guarded = guarded || !clamp;
+                state_out = state_out || ebs_state_term[i];
             } else if (v > bhi) {
                 x[i] = bhi;
                 guarded = guarded || !clamp;
+                state_out = state_out || ebs_state_term[i];
             }
         }
     }
     ebs_eval(x, y);
+    if (EBS_HAS_ARX && state_out) {
+        for (j = 0; j < EBS_NY; j++) {
+            double t = 0.0;
+            if (!ebs_fed_back[j]) continue;
+            for (i = 0; i < EBS_NX; i++) t += x[i] * ebs_arx[i][j];
+            y[j] = t + ebs_arx[EBS_NX][j];
+        }
+        guarded = 1;
+    }
     for (j = 0; j < EBS_NY; j++) {
         const double v = y[j];
         const double lo = ebs_y_guard_lower[j], hi = ebs_y_guard_upper[j];
