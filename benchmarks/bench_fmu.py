@@ -1,12 +1,23 @@
 """Cost per step of the surrogate FMUs through fmpy's FMU2Slave, next to a trivial pythonfmu FMU.
 
-Each step is ``setReal`` (inputs) + ``doStep(t, Ts)`` + ``getReal`` (outputs), time accumulated
-``t += Ts``.  The trivial FMU copies one input to one output, so its cost is pythonfmu's own
-per-call overhead; the ratio shows what the CANFIS evaluation, the NARX bookkeeping and the FMI
-checks of the slave add.  The FMUs take turns block by block (``--rounds``), so a shared,
-loaded machine slows them alike.  Each surrogate is also exported with the native C runtime
-(``--runtime native``), timed the same way, and compared with its pythonfmu FMU (target: native
->= 10x cheaper per step).
+What one *step* is, timed the same way for every FMU (all instantiated with fmpy's
+``FMU2Slave``), in two ways:
+
+``fmi2 calls`` (the target's measure)
+    the three C functions ``fmi2SetReal`` (inputs), ``fmi2DoStep(t, Ts)`` and ``fmi2GetReal``
+    (outputs) of the FMU2Slave's library, value references and value buffers preallocated as
+    ctypes arrays, every argument passed as a ctypes object and each returned status checked
+    -- how the closed-loop harness steps an FMU (:class:`ebs_surrogate.fmu_host.RealCalls`);
+``fmpy list API``
+    FMU2Slave's ``setReal(list)`` + ``doStep`` + ``getReal(list)``, which build ctypes arrays
+    from Python lists and go through fmpy's Python wrappers at every call.
+
+Time is accumulated ``t += Ts`` (as C masters do).  The trivial FMU copies one input to one
+output, so its cost is pythonfmu's own per-call overhead.  The FMUs take turns block by block
+(``--rounds``), so a shared, loaded machine slows them alike; each figure is the median over
+the blocks.  Each surrogate is exported with the pythonfmu runtime and with the native C
+runtime (``--runtime native``); the ratio pythonfmu / native per step is printed for both
+measures (target: native >= 10x cheaper per step with ``fmi2 calls``).
 
 Usage::
 
@@ -17,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import tempfile
 import textwrap
 import time
@@ -24,11 +36,11 @@ from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
 from pythonfmu import FmuBuilder
 
 from ebs_surrogate import canfis, narx
 from ebs_surrogate.fmu_export import export_model_fmu
+from ebs_surrogate.fmu_host import RealCalls, instantiate_slave
 from ebs_surrogate.modelfile import save_model
 
 TS = 1e-3
@@ -76,29 +88,49 @@ def _actuator_terms(n_terms: int) -> list[tuple[str, int]]:
 
 
 class _Stepper:
-    """One initialised FMU instance that times blocks of ``setReal + doStep + getReal``."""
+    """One initialised FMU instance that times blocks of steps (see the module docstring)."""
 
     def __init__(self, fmu: Path, inputs: list[str], outputs: list[str]) -> None:
         md = read_model_description(str(fmu))
         vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
-                               modelIdentifier=md.coSimulation.modelIdentifier,
-                               instanceName="bench")
-        self.slave.instantiate()
+        self.unzip = extract(str(fmu))
+        self.slave = instantiate_slave(self.unzip, md, instance_name="bench")
         self.slave.setupExperiment(startTime=0.0)
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
         self.in_vrs = [vr[n] for n in inputs]
         self.out_vrs = [vr[n] for n in outputs]
+        self.calls = RealCalls(self.slave, self.in_vrs, self.out_vrs)
         self.t = 0.0
         self.k = 0
 
-    def block(self, steps: int) -> float:
-        """Seconds for ``steps`` steps (time accumulated ``t += Ts``, as C masters do)."""
+    def _values(self, steps: int) -> list[float]:
+        return [0.3 + 0.1 * math.sin((self.k + k) * 1e-2) for k in range(steps)]
+
+    def block_calls(self, steps: int) -> float:
+        """Seconds for ``steps`` steps through the C functions with preallocated arrays."""
+        calls = self.calls
+        set_inputs, do_step, get_outputs = calls.set_inputs, calls.do_step, calls.get_outputs
+        u, n_in = calls.u, calls.n_in
+        values = self._values(steps)
+        t = self.t
+        t0 = time.perf_counter()
+        for k in range(steps):
+            for i in range(n_in):
+                u[i] = values[k]
+            set_inputs()
+            do_step(t, TS)
+            get_outputs()
+            t += TS
+        elapsed = time.perf_counter() - t0
+        self.t, self.k = t, self.k + steps
+        return elapsed
+
+    def block_lists(self, steps: int) -> float:
+        """Seconds for ``steps`` steps through fmpy's ``setReal``/``doStep``/``getReal``."""
         set_real, do_step, get_real = self.slave.setReal, self.slave.doStep, self.slave.getReal
         in_vrs, out_vrs = self.in_vrs, self.out_vrs
-        values = [[0.3 + 0.1 * math.sin((self.k + k) * 1e-2)] * len(in_vrs)
-                  for k in range(steps)]
+        values = [[v] * len(in_vrs) for v in self._values(steps)]
         t = self.t
         t0 = time.perf_counter()
         for k in range(steps):
@@ -113,62 +145,31 @@ class _Stepper:
     def close(self) -> None:
         self.slave.terminate()
         self.slave.freeInstance()
+        shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+MODES = ("fmi2 calls", "fmpy list API")
 
 
 def _time_interleaved(rows: list[tuple[str, Path, list[str], list[str]]], steps: int,
-                      rounds: int) -> list[float]:
-    """µs per step of each FMU: the median over ``rounds`` blocks, the FMUs taking turns.
+                      rounds: int) -> dict[str, list[float]]:
+    """µs per step of each FMU in each mode: the median over ``rounds`` blocks, taking turns.
 
-    Taking turns block by block exposes every FMU to the same machine load, so the ratios stay
-    meaningful on a shared machine even when the absolute times drift.
+    Taking turns block by block (FMUs and modes) exposes every FMU to the same machine load, so
+    the ratios stay meaningful on a shared machine even when the absolute times drift.
     """
     steppers = [_Stepper(f, i, o) for _, f, i, o in rows]
     block = max(steps // rounds, 100)
-    times: list[list[float]] = [[] for _ in steppers]
+    times: dict[str, list[list[float]]] = {m: [[] for _ in steppers] for m in MODES}
     try:
         for _ in range(rounds):
             for j, st in enumerate(steppers):
-                times[j].append(st.block(block) / block * 1e6)
+                times[MODES[0]][j].append(st.block_calls(block) / block * 1e6)
+                times[MODES[1]][j].append(st.block_lists(block) / block * 1e6)
     finally:
         for st in steppers:
             st.close()
-    return [float(np.median(ts)) for ts in times]
-
-
-def _time_raw_calls(fmu: Path, inputs: list[str], outputs: list[str], steps: int) -> float:
-    """The same three calls made straight through ctypes (arrays built once): the C cost."""
-    import ctypes
-
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="raw")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
-    dll, comp = slave.dll, slave.component
-    vr_in = (ctypes.c_uint * len(inputs))(*[vr[n] for n in inputs])
-    vr_out = (ctypes.c_uint * len(outputs))(*[vr[n] for n in outputs])
-    u = (ctypes.c_double * len(inputs))()
-    y = (ctypes.c_double * len(outputs))()
-    do_step = dll.fmi2DoStep
-    do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
-    set_real, get_real = dll.fmi2SetReal, dll.fmi2GetReal
-    n_in, n_out = len(inputs), len(outputs)
-    t0 = time.perf_counter()
-    t = 0.0
-    for k in range(steps):
-        u[0] = 0.3 + 0.1 * math.sin(k * 1e-2)
-        set_real(comp, vr_in, n_in, u)
-        if do_step(comp, t, TS, 1) != 0:
-            raise SystemExit("raw doStep failed")
-        get_real(comp, vr_out, n_out, y)
-        t += TS
-    elapsed = time.perf_counter() - t0
-    slave.terminate()
-    slave.freeInstance()
-    return elapsed / steps * 1e6
+    return {m: [float(np.median(ts)) for ts in times[m]] for m in MODES}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -201,22 +202,24 @@ def main(argv: list[str] | None = None) -> None:
             native = export_model_fmu(path, tmp / f"{model.name}_native.fmu", runtime="native")
             rows.append((f"{label} native", native, *io))
             pairs.append((label, f"{label} native"))
-        us_list = _time_interleaved(rows, args.steps, args.rounds)
-        results = dict(zip([r[0] for r in rows], us_list, strict=True))
-        raw = {label: _time_raw_calls(f, i, o, args.steps)
-               for label, f, i, o in rows if label.endswith(" native")}
-    base = results[rows[0][0]]
-    print(f"{'FMU':36s} {'us/step':>9s} {'ratio':>7s}   (setReal + doStep + getReal, median of "
-          f"{args.rounds} interleaved blocks; ratio to the trivial pythonfmu FMU)")
-    for label, us in results.items():
-        print(f"{label:36s} {us:9.2f} {us / base:7.2f}")
-    for label, us in raw.items():
-        print(f"{label + ' (raw ctypes calls)':36s} {us:9.2f} {us / base:7.2f}   (no fmpy wrapper:"
-              " the cost left to the FMU itself)")
+        us = _time_interleaved(rows, args.steps, args.rounds)
+    labels = [r[0] for r in rows]
+    print(f"us per step: setReal + doStep(t, {TS:g}) + getReal, median of {args.rounds} "
+          "interleaved blocks of each FMU and mode; every FMU instantiated with fmpy FMU2Slave")
+    print("  fmi2 calls    = FMU2Slave's C functions fmi2SetReal/fmi2DoStep/fmi2GetReal, "
+          "preallocated ctypes arrays, status checked (as the harness steps)")
+    print("  fmpy list API = FMU2Slave.setReal(list)/doStep/getReal(list)")
+    print(f"{'FMU':36s} {MODES[0]:>12s} {'/trivial':>9s} {MODES[1]:>14s} {'/trivial':>9s}")
+    base = [us[m][0] for m in MODES]
+    for j, label in enumerate(labels):
+        a_, b_ = us[MODES[0]][j], us[MODES[1]][j]
+        print(f"{label:36s} {a_:12.2f} {a_ / base[0]:9.2f} {b_:14.2f} {b_ / base[1]:9.2f}")
     for py_label, native_label in pairs:
-        gain = results[py_label] / results[native_label]
-        print(f"{native_label}: {gain:.1f}x cheaper per step than pythonfmu "
-              f"(target >= 10x: {'yes' if gain >= 10 else 'NO'})")
+        i, j = labels.index(py_label), labels.index(native_label)
+        gains = [us[m][i] / us[m][j] for m in MODES]
+        print(f"{native_label}: {gains[0]:.1f}x cheaper per step than pythonfmu with fmi2 calls "
+              f"(target >= 10x: {'yes' if gains[0] >= 10 else 'NO'}); {gains[1]:.1f}x with the "
+              "fmpy list API")
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ no feed-forward (and no integration window, which would stall it without feed-fo
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -63,7 +64,12 @@ import control
 import numpy as np
 
 from .errors import ScenarioError
-from .plant.params import PlantParams, volume_demand_compliance_m3_per_Pa, volume_demand_m3
+from .plant.params import (
+    PlantParams,
+    volume_demand_compliance_m3_per_Pa,
+    volume_demand_curve,
+    volume_demand_m3,
+)
 
 __all__ = [
     "Feedforward",
@@ -130,6 +136,17 @@ class NominalHydraulics:
     def plunger_position(self, p_bar: float) -> float:
         """Nominal plunger position (mm) for pressure ``p_bar``: ``V_total(p) / A_p``."""
         return 10.0 * self.volume(p_bar) / self.piston_area_cm2
+
+    def plunger_position_function(self) -> Callable[[float], float]:
+        """:meth:`plunger_position` with the parameters bound once (for every sample)."""
+        curve = volume_demand_curve(self.params)
+        area = self.piston_area_cm2
+
+        def plunger_position(p_bar: float) -> float:
+            p = float(p_bar)
+            return 10.0 * (curve((0.0 if p < 0.0 else p) * 1e5) * 1e6) / area  # max(p, 0.0)
+
+        return plunger_position
 
     def stiffness(self, p_bar: float) -> float:
         """Local hydraulic gain ``dp/dx`` in bar/mm at pressure ``p_bar``."""
@@ -299,19 +316,35 @@ class BoostController:
             raise ValueError(f"`rate_limit` must be positive, got {self.rate_limit}")
         if self.prefilter_tau < 0:
             raise ValueError(f"`prefilter_tau` must be >= 0, got {self.prefilter_tau}")
+        # python-control designs and discretises; the matrices are then kept as Python floats
+        # so that a sample costs float arithmetic only (numpy on 1x1 and 2x2 arrays costs
+        # microseconds per operation).
+        self._pre: tuple[float, ...] | None = None
         if self.prefilter_tau > 0:
             pre = control.tf([1.0], [self.prefilter_tau**2, 2 * self.prefilter_tau, 1.0])
             fd = control.c2d(control.ss(pre), self.dt, method="zoh")
-            self._fa = np.asarray(fd.A, dtype=float)
-            self._fb = np.asarray(fd.B, dtype=float)[:, 0]
-            self._fc = np.asarray(fd.C, dtype=float)[0, :]
-            self._fd = float(np.asarray(fd.D, dtype=float)[0, 0])
-            self._f_dc = np.linalg.solve(np.eye(self._fa.shape[0]) - self._fa, self._fb)
+            fa = np.asarray(fd.A, dtype=float)
+            fb = np.asarray(fd.B, dtype=float)[:, 0]
+            fc = np.asarray(fd.C, dtype=float)[0, :]
+            f_dc = np.linalg.solve(np.eye(fa.shape[0]) - fa, fb)
+            # a second-order transfer function has two states
+            self._pre = (*fa.ravel().tolist(), *fb.tolist(), *fc.tolist(),
+                         float(np.asarray(fd.D, dtype=float)[0, 0]), *f_dc.tolist())
         sysd = control.c2d(control.ss(self.design.transfer_function()), self.dt, method="tustin")
-        self._a = np.asarray(sysd.A, dtype=float)
-        self._b = np.asarray(sysd.B, dtype=float)[:, 0]
-        self._c = np.asarray(sysd.C, dtype=float)[0, :]
-        self._d = float(np.asarray(sysd.D, dtype=float)[0, 0])
+        # (A, B, C, D) of the discrete controller: nested lists of floats (n states: 1 for a
+        # PI, 0 for a P, 2 for a PID); the common one-state case runs on scalars in update()
+        self._ss = (np.asarray(sysd.A, dtype=float).tolist(),
+                    np.asarray(sysd.B, dtype=float)[:, 0].tolist(),
+                    np.asarray(sysd.C, dtype=float)[0, :].tolist(),
+                    float(np.asarray(sysd.D, dtype=float)[0, 0]))
+        self._n = len(self._ss[1])
+        ff = self.hydraulics.plunger_position
+        if type(self.hydraulics) is NominalHydraulics:  # not a subclass with its own map
+            ff = self.hydraulics.plunger_position_function()
+        self._ff = ff if self.feedforward else None
+        self._cmd_step = (self.command_rate_limit * self.dt
+                          if math.isfinite(self.command_rate_limit) else None)
+        self._ref_step = self.rate_limit * self.dt if math.isfinite(self.rate_limit) else None
         self.reset()
 
     @property
@@ -322,14 +355,14 @@ class BoostController:
     @property
     def state(self) -> np.ndarray:
         """Copy of the discrete controller state (the integrator)."""
-        return self._x.copy()
+        return np.array(self._x, dtype=float)
 
     def reset(self) -> None:
         """Zero the controller state; the reference path restarts from the next measurement."""
-        self._x = np.zeros(self._a.shape[0])
+        self._x: list[float] = [0.0] * self._n
         self._r: float | None = None
         self._u: float | None = None
-        self._xf: np.ndarray | None = None
+        self._xf0 = self._xf1 = 0.0
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """One controller sample: return the plunger command (mm) for the coming interval.
@@ -342,32 +375,40 @@ class BoostController:
             Measured system pressure (bar).
         """
         r = float(reference_bar)
-        if self._r is None:  # start the reference path from where the plant is
-            self._r = float(measured_bar)
-            self._xf = self._f_dc * self._r if self.prefilter_tau > 0 else None
-        if not math.isfinite(self.rate_limit):
-            r_l = r
-        else:
-            step = self.rate_limit * self.dt
-            r_l = self._r + min(max(r - self._r, -step), step)
+        p = float(measured_bar)
+        pre = self._pre
+        r_prev = self._r
+        if r_prev is None:  # start the reference path from where the plant is
+            r_prev = p
+            if pre is not None:
+                self._xf0, self._xf1 = pre[9] * p, pre[10] * p
+        step = self._ref_step
+        r_l = r if step is None else r_prev + min(max(r - r_prev, -step), step)
         self._r = r_l
-        if self.prefilter_tau > 0:
-            if self._xf is None:
-                self._xf = self._f_dc * r_l
-            r_l, self._xf = (
-                float(self._fc @ self._xf) + self._fd * r_l,
-                self._fa @ self._xf + self._fb * r_l,
-            )
-        e = r_l - float(measured_bar)
-        u_ff = self.hydraulics.plunger_position(r_l) if self.feedforward else 0.0
+        if pre is not None:
+            x0, x1 = self._xf0, self._xf1
+            self._xf0 = pre[0] * x0 + pre[1] * x1 + pre[4] * r_l
+            self._xf1 = pre[2] * x0 + pre[3] * x1 + pre[5] * r_l
+            r_l = pre[6] * x0 + pre[7] * x1 + pre[8] * r_l
+        e = r_l - p
+        ff = self._ff
+        u_ff = ff(r_l) if ff is not None else 0.0
+        a, b, c, d = self._ss
         x = self._x
-        u = u_ff + float(self._c @ x) + self._d * e
+        if self._n == 1:
+            x0 = x[0]
+            u = u_ff + c[0] * x0 + d * e
+            x_next = [a[0][0] * x0 + b[0] * e]
+            delta = c[0] * (x_next[0] - x0)
+        else:
+            n = range(self._n)
+            u = u_ff + sum(c[j] * x[j] for j in n) + d * e
+            x_next = [sum(a[i][j] * x[j] for j in n) + b[i] * e for i in n]
+            delta = sum(c[j] * (x_next[j] - x[j]) for j in n)
         hi, lo = self.u_max, self.u_min
-        if self._u is not None and math.isfinite(self.command_rate_limit):
-            du = self.command_rate_limit * self.dt
+        du = self._cmd_step
+        if du is not None and self._u is not None:
             hi, lo = min(hi, self._u + du), max(lo, self._u - du)
-        x_next = self._a @ x + self._b * e
-        delta = float(self._c @ (x_next - x))
         if abs(e) > self.integration_window:
             x_next = x
         if u > hi:

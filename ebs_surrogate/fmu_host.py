@@ -1,11 +1,27 @@
-"""One FMI 2.0 co-simulation FMU stepped through fmpy's ``FMU2Slave``, with named ports in units.
+"""The one FMU host: FMI 2.0 co-simulation FMUs stepped through fmpy's ``FMU2Slave``.
 
-The closed-loop side hosts two kinds of FMU with it: plants
+Every place of the package that steps an FMU goes through this module: the closed-loop plants
 (:class:`ebs_surrogate.harness.FmuPlant`) and controllers
-(:class:`ebs_surrogate.controller_io.FmuController`).  Each *port* is a role the harness knows
-(e.g. ``plunger_cmd`` in mm) bound to an FMU variable by name; the variable's unit, read from the
-model description, is converted exactly to the harness unit
-(:func:`ebs_surrogate.units.conversion`).
+(:class:`ebs_surrogate.controller_io.FmuController`), the output check of an exported FMU
+(:func:`ebs_surrogate.fmu_check.step_fmu`, and with it ``fidelity`` and the demo) and the
+conformance suite (:mod:`ebs_surrogate.fmu_conformance`).
+
+* :func:`read_cosim_description` reads a model description with fmpy and checks it is FMI 2.0
+  co-simulation; :func:`instantiate_slave` makes and instantiates fmpy's ``FMU2Slave`` from an
+  extracted FMU (fmpy's ``instantiate_fmu`` gives no instance name and builds fresh logger
+  callbacks per instance, which the conformance suite cannot use: it tells the messages of
+  several instances apart by name through one set of callbacks).
+* :class:`CoSimFmu` binds *ports* -- roles the harness knows (e.g. ``plunger_cmd`` in mm) -- to
+  FMU variables by name; the variable's unit, read from the model description, is converted
+  exactly to the harness unit (:func:`ebs_surrogate.units.conversion`).
+* :class:`RealCalls` is for stepping at every sample: ``fmi2SetReal``, ``fmi2DoStep``,
+  ``fmi2GetReal`` and ``fmi2GetBoolean`` of the ``FMU2Slave``'s shared library with value
+  references and value buffers allocated once.  fmpy's ``setReal``/``getReal`` build ctypes
+  arrays from Python lists at every call, and its ``fmi2*`` methods add two Python calls and a
+  call-logger check around the C function; at one controller sample that costs more than the
+  native surrogate's step.  Every call's status is still checked (above Warning raises
+  :class:`FmuCallError`, as fmpy's ``FMICallException``).  When an fmpy call logger is set on
+  the slave, the calls go through fmpy's methods so that they are logged.
 """
 
 from __future__ import annotations
@@ -21,7 +37,16 @@ from typing import Any
 from .errors import FmuError
 from .units import Conversion, conversion
 
-__all__ = ["Port", "CoSimFmu", "parse_map", "variable_unit"]
+__all__ = [
+    "Port",
+    "CoSimFmu",
+    "RealCalls",
+    "FmuCallError",
+    "read_cosim_description",
+    "instantiate_slave",
+    "parse_map",
+    "variable_unit",
+]
 
 
 @dataclass(frozen=True)
@@ -34,13 +59,13 @@ class Port:
         Harness name (``"plunger_cmd"``).
     causality : {"input", "output"}
         Seen from the FMU.
-    unit : str
-        Harness unit.
+    unit : str or None
+        Harness unit; ``None`` takes the variable's values as they are (no conversion).
     """
 
     role: str
     causality: str
-    unit: str
+    unit: str | None
 
 
 def parse_map(text: str | Mapping[str, Any] | None, defaults: Mapping[str, str], *, option: str
@@ -118,21 +143,12 @@ class CoSimFmu:
 
     def __init__(self, path: str | Path, ports: Sequence[Port], names: Mapping[str, str], *,
                  what: str, instance_name: str) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         self.path = Path(path)
         self.what = what
-        if not self.path.is_file():
-            raise FmuError(f"{what}: FMU not found")
-        try:
-            md = read_model_description(str(self.path), validate=False)
-        except Exception as exc:  # fmpy raises many types for a bad archive
-            raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
+        md = read_cosim_description(self.path, what)
         problems: list[str] = []
-        if md.fmiVersion != "2.0":
-            problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
-        if md.coSimulation is None:
-            problems.append("no co-simulation interface")
         variables = {v.name: v for v in md.modelVariables}
         self.conversions: dict[str, Conversion] = {}
         self.refs: dict[str, int] = {}
@@ -148,9 +164,11 @@ class CoSimFmu:
                     f"{label} is a {var.type} {var.causality}, expected a Real {port.causality}"
                 )
                 continue
+            unit = variable_unit(var)
             try:
-                self.conversions[port.role] = conversion(
-                    variable_unit(var), port.unit, variable=f"variable {label}"
+                self.conversions[port.role] = (
+                    Conversion(unit, unit) if port.unit is None
+                    else conversion(unit, port.unit, variable=f"variable {label}")
                 )
             except FmuError as exc:
                 problems.append(str(exc))
@@ -166,19 +184,30 @@ class CoSimFmu:
         self.initialised = False
         try:
             unzip = extract(str(self.path), unzipdir=self._tmp)
-            from fmpy.fmi2 import FMU2Slave
-
-            assert md.coSimulation is not None  # checked above; narrows the type for mypy
-            self.fmu = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=unzip,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName=instance_name,
-            )
-            self.fmu.instantiate()
+            self.fmu = instantiate_slave(unzip, md, instance_name=instance_name)
         except Exception as exc:
             self.close()
             raise FmuError(f"{what}: cannot instantiate the FMU: {exc}") from None
+
+    def real_calls(self, inputs: Sequence[str], outputs: Sequence[str],
+                   flags: Sequence[str] = ()) -> RealCalls:
+        """:class:`RealCalls` for these port roles (and Boolean outputs named in ``flags``).
+
+        Raises
+        ------
+        FmuError
+            If the FMU is closed or a flag is not a Boolean variable.
+        """
+        if self.fmu is None:
+            raise FmuError(f"{self.what}: the FMU is closed")
+        flag_refs = []
+        for name in flags:
+            var = self.variables.get(name)
+            if var is None or var.type != "Boolean":
+                raise FmuError(f"{self.what}: `{name}` is not a Boolean variable")
+            flag_refs.append(int(var.valueReference))
+        return RealCalls(self.fmu, [self.refs[r] for r in inputs],
+                         [self.refs[r] for r in outputs], flag_refs)
 
     def substeps(self, dt: float) -> int:
         """How many ``doStep`` calls of the FMU's step size make one sample ``dt``.
@@ -237,3 +266,184 @@ class CoSimFmu:
             except Exception:  # noqa: S110
                 pass
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+class FmuCallError(RuntimeError):
+    """An FMI call returned a status above Warning (``status``: 2 Discard, 3 Error, 4 Fatal)."""
+
+    def __init__(self, function: str, status: int) -> None:
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else "illegal return code"
+        super().__init__(f"{function} failed with status {status} ({label}).")
+        self.function = function
+        self.status = int(status)
+
+
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def read_cosim_description(path: str | Path, what: str) -> Any:
+    """fmpy's model description of an FMI 2.0 co-simulation FMU.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    what : str
+        How the FMU is named in messages.
+
+    Raises
+    ------
+    FmuError
+        If the file is missing or unreadable, or not FMI 2.0 co-simulation.
+    """
+    from fmpy import read_model_description
+
+    if not Path(path).is_file():
+        raise FmuError(f"{what}: FMU not found")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises many types for a bad archive
+        raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
+    problems: list[str] = []
+    if md.fmiVersion != "2.0":
+        problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
+    if md.coSimulation is None:
+        problems.append("no co-simulation interface")
+    if problems:
+        raise FmuError(f"{what}: " + "; ".join(problems))
+    return md
+
+
+def instantiate_slave(unzip_dir: str | Path, md: Any, *, instance_name: str,
+                      callbacks: Any = None, logging_on: bool = False) -> Any:
+    """fmpy ``FMU2Slave`` of an extracted co-simulation FMU, instantiated.
+
+    Parameters
+    ----------
+    unzip_dir : path-like
+        Where the FMU was extracted (``fmpy.extract``).
+    md : fmpy ModelDescription
+        Its model description (with a co-simulation interface).
+    instance_name : str
+        FMI instance name.
+    callbacks : fmi2CallbackFunctions, optional
+        Passed to ``fmi2Instantiate`` (fmpy's default logger when ``None``).
+    logging_on : bool
+        ``loggingOn`` of ``fmi2Instantiate``.
+
+    Returns
+    -------
+    fmpy.fmi2.FMU2Slave
+    """
+    from fmpy.fmi2 import FMU2Slave
+
+    if md.coSimulation is None:
+        raise FmuError(f"{instance_name}: not a co-simulation FMU")
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip_dir),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+    fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+    return fmu
+
+
+class RealCalls:
+    """Per-sample ``fmi2SetReal`` / ``fmi2DoStep`` / ``fmi2GetReal`` of one ``FMU2Slave``.
+
+    Parameters
+    ----------
+    fmu : fmpy.fmi2.FMU2Slave
+        An instantiated slave.
+    inputs, outputs : sequence of int
+        Value references of the Real inputs set and the Real outputs read.
+    flags : sequence of int
+        Value references of Boolean outputs read by :meth:`get_flags`.
+
+    Attributes
+    ----------
+    u, y : ctypes arrays of fmi2Real
+        Input and output buffers: write ``u`` then :meth:`set_inputs`; :meth:`get_outputs`
+        fills ``y``.
+    f : ctypes array of fmi2Boolean
+        Filled by :meth:`get_flags`.
+
+    Notes
+    -----
+    Each method raises :class:`FmuCallError` when the FMU answers Discard, Error or Fatal; a
+    Warning passes (as with fmpy's own methods).  The C functions are called with every
+    argument already a ctypes object of the FMI 2.0 type (component pointer, value-reference
+    and value arrays, ``size_t`` counts, ``fmi2Real`` time and step, ``fmi2Boolean``), so
+    ctypes converts nothing per call; that halves the cost of a call against declared
+    ``argtypes``.
+    """
+
+    def __init__(self, fmu: Any, inputs: Sequence[int], outputs: Sequence[int],
+                 flags: Sequence[int] = ()) -> None:
+        from ctypes import c_int, c_size_t, c_void_p
+
+        from fmpy.fmi2 import fmi2Boolean, fmi2Real, fmi2True, fmi2ValueReference
+
+        self.component = c_void_p(fmu.component)
+        self.n_in, self.n_out, self.n_flags = len(inputs), len(outputs), len(flags)
+        self._n_in, self._n_out = c_size_t(self.n_in), c_size_t(self.n_out)
+        self._n_flags = c_size_t(self.n_flags)
+        self.vr_in = (fmi2ValueReference * max(self.n_in, 1))(*inputs)
+        self.vr_out = (fmi2ValueReference * max(self.n_out, 1))(*outputs)
+        self.vr_flags = (fmi2ValueReference * max(self.n_flags, 1))(*flags)
+        self.u = (fmi2Real * max(self.n_in, 1))()
+        self.y = (fmi2Real * max(self.n_out, 1))()
+        self.f = (fmi2Boolean * max(self.n_flags, 1))()
+        self._t, self._h, self._true = fmi2Real(0.0), fmi2Real(0.0), fmi2Boolean(fmi2True)
+        if fmu.fmiCallLogger is not None:  # keep fmpy's call log: its methods log each call
+            self._set_real = _status_of(fmu, "fmi2SetReal")
+            self._get_real = _status_of(fmu, "fmi2GetReal")
+            self._get_bool = _status_of(fmu, "fmi2GetBoolean")
+            self._do_step = _status_of(fmu, "fmi2DoStep")
+            return
+        dll = fmu.dll
+        # Own function objects (``dll[name]`` makes a new one each time; fmpy's keep their
+        # argtypes), called with ctypes arguments only.
+        self._set_real, self._get_real = dll["fmi2SetReal"], dll["fmi2GetReal"]
+        self._get_bool, self._do_step = dll["fmi2GetBoolean"], dll["fmi2DoStep"]
+        for f in (self._set_real, self._get_real, self._get_bool, self._do_step):
+            f.restype = c_int
+
+    def set_inputs(self) -> None:
+        """``fmi2SetReal`` of the inputs from :attr:`u`."""
+        st = self._set_real(self.component, self.vr_in, self._n_in, self.u)
+        if st > 1:
+            raise FmuCallError("fmi2SetReal", st)
+
+    def do_step(self, t: float, h: float) -> None:
+        """``fmi2DoStep(t, h, noSetFMUStatePriorToCurrentPoint=True)``."""
+        self._t.value = t
+        self._h.value = h
+        st = self._do_step(self.component, self._t, self._h, self._true)
+        if st > 1:
+            raise FmuCallError("fmi2DoStep", st)
+
+    def get_outputs(self) -> Any:
+        """``fmi2GetReal`` of the outputs into :attr:`y`; returns :attr:`y`."""
+        st = self._get_real(self.component, self.vr_out, self._n_out, self.y)
+        if st > 1:
+            raise FmuCallError("fmi2GetReal", st)
+        return self.y
+
+    def get_flags(self) -> Any:
+        """``fmi2GetBoolean`` of the flags into :attr:`f`; returns :attr:`f`."""
+        st = self._get_bool(self.component, self.vr_flags, self._n_flags, self.f)
+        if st > 1:
+            raise FmuCallError("fmi2GetBoolean", st)
+        return self.f
+
+
+def _status_of(fmu: Any, name: str) -> Any:
+    """fmpy's method ``name`` of ``fmu`` as a function returning the status (for logging)."""
+    method = getattr(fmu, name)
+
+    def call(*args: Any) -> int:
+        args = tuple(a.value if hasattr(a, "value") else a for a in args)
+        try:
+            return int(method(*args) or 0)
+        except Exception as exc:  # fmpy's FMICallException
+            return int(getattr(exc, "status", 3))
+
+    return call

@@ -18,7 +18,6 @@ stops, keeps the samples so far and reports the run as failed.
 
 from __future__ import annotations
 
-import collections
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .errors import FmuError, ScenarioError
+from .fmu_host import CoSimFmu, FmuCallError, Port
 from .scenarios import Scenario
 from .signals import unit_of
 
@@ -188,32 +188,37 @@ def run_closed_loop(
     time = scenario.time()
     ref = scenario.reference_signal(time)
     noise = np.random.default_rng(seed).normal(0.0, 1.0, n) * scenario.noise_rms
-    cmd = np.zeros(n)
-    p_out = np.zeros(n)
-    v_out = np.zeros(n)
-    meas = np.zeros(n)
+    # The loop runs on Python floats and lists (numpy scalar indexing and stores cost more than
+    # the arithmetic at one sample); the arrays are built once at the end.
+    ref_l: list[float] = ref.tolist()
+    noise_l: list[float] = noise.tolist()
+    cmd: list[float] = []
+    p_out: list[float] = []
+    v_out: list[float] = []
+    meas: list[float] = []
     status = np.zeros(n, dtype=np.int8)
 
     controller.reset()
     p, v = plant.reset()
     delay = scenario.delay_samples
-    history: collections.deque[float] = collections.deque([p] * (delay + 1), maxlen=delay + 1)
     ok, message, last = True, "completed", n
     update, step = controller.update, plant.step
+    add_p, add_v, add_m, add_u = p_out.append, v_out.append, meas.append, cmd.append
     for k in range(n):
-        p_out[k] = p
-        v_out[k] = v
-        history.append(p)
-        m = history[0] + noise[k]
-        meas[k] = m
+        add_p(p)
+        add_v(v)
+        # the measurement is the pressure `delay` samples ago (the initial one before that)
+        m = p_out[k - delay if k >= delay else 0] + noise_l[k]
+        add_m(m)
         try:
-            u = update(ref[k], m)
+            u = update(ref_l[k], m)
         except ControllerStepError as exc:
             status[k] = 3
             ok, last = False, k + 1
             message = f"controller step at t = {time[k]:.3f} s failed: {exc}"
+            add_u(0.0)
             break
-        cmd[k] = u
+        add_u(u)
         try:
             p, v = step(u)
         except PlantStepError as exc:
@@ -226,9 +231,10 @@ def run_closed_loop(
     return ClosedLoopResult(
         time=time[sl].copy(),
         reference=ref[sl].copy(),
-        command=cmd[sl].copy(),
-        outputs={OUTPUTS[0]: p_out[sl].copy(), OUTPUTS[1]: v_out[sl].copy()},
-        measured=meas[sl].copy(),
+        command=np.array(cmd, dtype=float),
+        outputs={OUTPUTS[0]: np.array(p_out, dtype=float),
+                 OUTPUTS[1]: np.array(v_out, dtype=float)},
+        measured=np.array(meas, dtype=float),
         statuses=status[sl].copy(),
         ok=ok,
         message=message,
@@ -338,8 +344,6 @@ class FmuPlant:
 
     def __init__(self, path: str | Path, *, dt: float = 1e-3,
                  names: Mapping[str, str] | None = None, what: str | None = None) -> None:
-        from .fmu_host import CoSimFmu, Port
-
         self.path = Path(path)
         ports = [Port(INPUT, "input", unit_of(INPUT))]
         ports += [Port(name, "output", unit_of(name)) for name in OUTPUTS]
@@ -359,19 +363,11 @@ class FmuPlant:
         self._cin = host.conversions[INPUT]
         self._cout = [host.conversions[name] for name in OUTPUTS]
         self._scaled = not all(c.identity for c in (self._cin, *self._cout))
-        variables = host.variables
-        extra = variables.get("extrapolating")
-        # Value-reference and value buffers allocated once: fmpy's setReal/getReal build new
-        # ctypes arrays on every call, which costs as much as a surrogate step.
-        from fmpy.fmi2 import fmi2Boolean, fmi2Real, fmi2ValueReference
-
-        self._vr_in = (fmi2ValueReference * 1)(host.refs[INPUT])
-        self._vr_out = (fmi2ValueReference * 2)(*(host.refs[name] for name in OUTPUTS))
-        self._u_buf = (fmi2Real * 1)()
-        self._y_buf = (fmi2Real * 2)()
-        self._vr_extra = (fmi2ValueReference * 1)(extra.valueReference) if (
-            extra is not None and extra.type == "Boolean") else None
-        self._x_buf = (fmi2Boolean * 1)()
+        extra = host.variables.get("extrapolating")
+        flags = ["extrapolating"] if extra is not None and extra.type == "Boolean" else []
+        calls = host.real_calls([INPUT], list(OUTPUTS), flags)
+        self._calls = calls
+        self._has_flag = bool(flags)
         self._t = 0.0
         self._k = 0
         self.extrapolated = False
@@ -388,12 +384,10 @@ class FmuPlant:
         self._host.close()
 
     def _outputs(self) -> tuple[float, float]:
-        fmu, y = self._fmu, self._y_buf
-        fmu.fmi2GetReal(fmu.component, self._vr_out, 2, y)
-        if self._vr_extra is not None:
-            fmu.fmi2GetBoolean(fmu.component, self._vr_extra, 1, self._x_buf)
-            if self._x_buf[0]:
-                self.extrapolated = True
+        calls = self._calls
+        y = calls.get_outputs()
+        if self._has_flag and calls.get_flags()[0]:
+            self.extrapolated = True
         if self._scaled:
             return self._cout[0].forward(y[0]), self._cout[1].forward(y[1])
         return y[0], y[1]
@@ -405,22 +399,28 @@ class FmuPlant:
         self._t = 0.0
         self._k = 0
         self.extrapolated = False
-        return self._outputs()
+        try:
+            return self._outputs()
+        except FmuCallError as exc:
+            raise FmuError(f"{self._host.what}: {exc}") from None
 
     def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
         """Set ``plunger_cmd`` and call ``doStep`` (``substeps`` times); read the outputs."""
-        from fmpy.fmi1 import FMICallException
-
-        fmu = self._fmu
-        h = self.dt / self.substeps
-        u = self._cin.backward(float(plunger_cmd_mm)) if self._scaled else float(plunger_cmd_mm)
-        self._u_buf[0] = u
+        calls = self._calls
+        calls.u[0] = (self._cin.backward(float(plunger_cmd_mm)) if self._scaled
+                      else float(plunger_cmd_mm))
         try:
-            fmu.fmi2SetReal(fmu.component, self._vr_in, 1, self._u_buf)
+            calls.set_inputs()
+            h = self.dt / self.substeps
             for _ in range(self.substeps):
-                fmu.fmi2DoStep(fmu.component, self._t, h, 1)
+                calls.do_step(self._t, h)
                 self._k += 1
                 self._t = self._k * h
-        except FMICallException as exc:
-            raise PlantStepError(str(exc), status=int(exc.status)) from None
-        return self._outputs()
+            y = calls.get_outputs()
+            if self._has_flag and calls.get_flags()[0]:
+                self.extrapolated = True
+        except FmuCallError as exc:
+            raise PlantStepError(str(exc), status=exc.status) from None
+        if self._scaled:
+            return self._cout[0].forward(y[0]), self._cout[1].forward(y[1])
+        return y[0], y[1]

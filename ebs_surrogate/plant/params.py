@@ -11,6 +11,7 @@ docstrings).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from ..errors import DataError
@@ -20,6 +21,7 @@ __all__ = [
     "caliper_volume_m3",
     "caliper_compliance_m3_per_Pa",
     "volume_demand_m3",
+    "volume_demand_curve",
     "volume_demand_compliance_m3_per_Pa",
 ]
 
@@ -239,13 +241,37 @@ def volume_demand_m3(params: PlantParams, p_Pa: float) -> float:
     float
         Volume in m3 (about 5.6 cm3 at 100 bar, 7.3 cm3 at 200 bar).
     """
-    if p_Pa <= 0.0:
-        return 0.0
-    q = params
-    v_cal = sum(2.0 * caliper_volume_m3(p_Pa, *c) for c in _calipers(q))
-    s = min(v_cal / q.area_m2, q.stroke_m)
-    v_ch = (q.v_dead_m3 + q.area_m2 * (q.stroke_m - s)) / q.beta_Pa * p_Pa
-    return v_cal + v_ch
+    return volume_demand_curve(params)(p_Pa)
+
+
+def volume_demand_curve(params: PlantParams) -> Callable[[float], float]:
+    """:func:`volume_demand_m3` with ``params`` bound once, for calls at every sample.
+
+    The parameters are read when the curve is made; each call then costs two caliper
+    evaluations and a few float operations (no attribute or property look-ups).
+
+    Parameters
+    ----------
+    params : PlantParams
+
+    Returns
+    -------
+    callable
+        ``curve(p_Pa) -> m3``, equal to ``volume_demand_m3(params, p_Pa)`` bit for bit.
+    """
+    front, rear = _calipers(params)
+    area, stroke = params.area_m2, params.stroke_m
+    v_dead, beta = params.v_dead_m3, params.beta_Pa
+
+    def curve(p_Pa: float) -> float:
+        if p_Pa <= 0.0:
+            return 0.0
+        v_cal = 2.0 * caliper_volume_m3(p_Pa, *front) + 2.0 * caliper_volume_m3(p_Pa, *rear)
+        s = min(v_cal / area, stroke)
+        v_ch = (v_dead + area * (stroke - s)) / beta * p_Pa
+        return v_cal + v_ch
+
+    return curve
 
 
 def _calipers(params: PlantParams) -> tuple[tuple[float, float, float, float], ...]:
