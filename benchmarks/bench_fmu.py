@@ -94,7 +94,8 @@ class _Stepper:
         md = read_model_description(str(fmu))
         vr = {v.name: v.valueReference for v in md.modelVariables}
         self.unzip = extract(str(fmu))
-        self.slave = instantiate_slave(self.unzip, md, instance_name="bench")
+        self.slave = instantiate_slave(self.unzip, md.guid, md.coSimulation.modelIdentifier,
+                                       instance_name="bench")
         self.slave.setupExperiment(startTime=0.0)
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()

@@ -34,7 +34,7 @@ from typing import Any
 from .controller_file import build_controller, read_controller_file
 from .controllers import CONTROLLERS, make_controller
 from .errors import ScenarioError
-from .fmu_host import CoSimFmu, Port, parse_map
+from .fmu_host import CoSimFmu, FmuCallError, Port, parse_map
 from .harness import Controller, ControllerStepError
 
 __all__ = [
@@ -86,13 +86,7 @@ class FmuController:
                               instance_name="controller")
         host = self._host
         self.sample_time = host.step_size if host.step_size is not None else float(sample_time)
-        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
-
-        # buffers allocated once (fmpy's setReal/getReal build ctypes arrays on every call)
-        self._vr_in = (fmi2ValueReference * 2)(host.refs["ref"], host.refs["measured"])
-        self._vr_out = (fmi2ValueReference * 1)(host.refs["command"])
-        self._in_buf = (fmi2Real * 2)()
-        self._out_buf = (fmi2Real * 1)()
+        self._calls = host.real_calls(["ref", "measured"], ["command"])
         self._c_ref, self._c_meas = host.conversions["ref"], host.conversions["measured"]
         self._c_cmd = host.conversions["command"]
         self._t, self._k = 0.0, 0
@@ -110,18 +104,15 @@ class FmuController:
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """Set the inputs, ``doStep(t_k, Ts)``, return the command (mm)."""
-        from fmpy.fmi1 import FMICallException
-
-        fmu = self._host.fmu
-        buf = self._in_buf
+        calls = self._calls
+        buf = calls.u
         buf[0] = self._c_ref.backward(float(reference_bar))
         buf[1] = self._c_meas.backward(float(measured_bar))
         try:
-            fmu.fmi2SetReal(fmu.component, self._vr_in, 2, buf)
-            fmu.fmi2DoStep(fmu.component, self._t, self.sample_time, 1)
-            fmu.fmi2GetReal(fmu.component, self._vr_out, 1, self._out_buf)
-            u = self._out_buf[0]
-        except FMICallException as exc:
+            calls.set_inputs()
+            calls.do_step(self._t, self.sample_time)
+            u = calls.get_outputs()[0]
+        except FmuCallError as exc:
             raise ControllerStepError(f"{self._host.what}: {exc}") from None
         self._k += 1
         self._t = self._k * self.sample_time

@@ -338,7 +338,7 @@ class BoostController:
                     np.asarray(sysd.C, dtype=float)[0, :].tolist(),
                     float(np.asarray(sysd.D, dtype=float)[0, 0]))
         self._n = len(self._ss[1])
-        ff = self.hydraulics.plunger_position
+        ff: Callable[[float], float] = self.hydraulics.plunger_position
         if type(self.hydraulics) is NominalHydraulics:  # not a subclass with its own map
             ff = self.hydraulics.plunger_position_function()
         self._ff = ff if self.feedforward else None

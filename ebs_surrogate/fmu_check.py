@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ import numpy as np
 
 from .data import Dataset
 from .errors import FmuError
+from .fmu_host import CoSimFmu, FmuCallError, Port
 from .narx import NarxModel
 from .regressors import free_run
 
@@ -26,50 +26,49 @@ def validate(path: str | Path) -> list[str]:
 def step_fmu(path: str | Path, model: NarxModel, dataset: Dataset) -> np.ndarray:
     """Drive a surrogate FMU with the inputs of ``dataset`` through fmpy's ``FMU2Slave``.
 
-    The FMU starts from the dataset's first output samples (its ``<output>_initial``
-    parameters), like ``ebs-surrogate predict``, and is stepped once per sample.
+    The FMU is hosted by :class:`ebs_surrogate.fmu_host.CoSimFmu` (values as the FMU declares
+    them, no unit conversion).  It starts from the dataset's first output samples (its
+    ``<output>_initial`` parameters), like ``ebs-surrogate predict``, and is stepped once per
+    sample.
 
     Returns
     -------
     ndarray of shape (n_samples, n_outputs)
         Outputs read after each step (row 0: before the first step).
-    """
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
 
-    md = read_model_description(str(path))
-    refs = {v.name: v.valueReference for v in md.modelVariables}
+    Raises
+    ------
+    FmuError
+        If the FMU cannot be hosted, lacks a variable of the model or fails a call.
+    """
     st = model.structure
-    missing = [n for n in (*st.inputs, *st.outputs) if n not in refs]
-    if missing:
-        raise FmuError(f"{path}: FMU lacks variable(s) {', '.join(missing)}")
-    if md.coSimulation is None:
-        raise FmuError(f"{path}: not a co-simulation FMU")
-    unzip = extract(str(path))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="check")
+    ports = [Port(n, "input", None) for n in st.inputs]
+    ports += [Port(n, "output", None) for n in st.outputs]
+    host = CoSimFmu(path, ports, {}, what=str(path), instance_name="check")
     try:
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
+        refs = {v.name: v.valueReference for v in host.model_description.modelVariables}
         init = [f"{o}_initial" for o in st.outputs]
-        if all(n in refs for n in init):
-            fmu.setReal([refs[n] for n in init], [float(dataset[o][0]) for o in st.outputs])
-        fmu.exitInitializationMode()
-        u_refs = [refs[n] for n in st.inputs]
-        y_refs = [refs[n] for n in st.outputs]
+        start = ({refs[n]: float(dataset[o][0]) for n, o in zip(init, st.outputs, strict=True)}
+                 if all(n in refs for n in init) else None)
+        host.initialise(start)
+        calls = host.real_calls(list(st.inputs), list(st.outputs))
         U = dataset.matrix(st.inputs)
         ts = model.sample_time
-        Y = np.empty((dataset.n_samples, len(st.outputs)))
-        Y[0] = fmu.getReal(y_refs)
-        for k in range(1, dataset.n_samples):
-            fmu.setReal(u_refs, [float(v) for v in U[k - 1]])
-            fmu.doStep(currentCommunicationPoint=(k - 1) * ts, communicationStepSize=ts)
-            Y[k] = fmu.getReal(y_refs)
-        fmu.terminate()
+        n_out = len(st.outputs)
+        Y = np.empty((dataset.n_samples, n_out))
+        u = calls.u
+        try:
+            Y[0] = calls.get_outputs()[:n_out]
+            for k in range(1, dataset.n_samples):
+                for i, v in enumerate(U[k - 1].tolist()):
+                    u[i] = v
+                calls.set_inputs()
+                calls.do_step((k - 1) * ts, ts)
+                Y[k] = calls.get_outputs()[:n_out]
+        except FmuCallError as exc:
+            raise FmuError(f"{path}: {exc}") from None
     finally:
-        fmu.freeInstance()
-        shutil.rmtree(unzip, ignore_errors=True)
+        host.close()
     return Y
 
 

@@ -179,16 +179,16 @@ class Instance:
     _count = 0
 
     def __init__(self, info: FmuInfo, name: str = "conf") -> None:
-        from fmpy.fmi2 import FMU2Slave
+        from .fmu_host import instantiate_slave
 
         Instance._count += 1
         unique = f"{name}#{Instance._count}"
         self.info = info
         self.messages: list[tuple[int, str]] = []
         _MESSAGES[unique] = self.messages
-        self.fmu = FMU2Slave(guid=info.guid, unzipDirectory=info.unzip_dir,
-                             modelIdentifier=info.identifier, instanceName=unique)
-        self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+        self.fmu = instantiate_slave(info.unzip_dir, info.guid, info.identifier,
+                                     instance_name=unique, callbacks=_callbacks(),
+                                     logging_on=True)
         self.vr = {v.name: v.vr for v in info.variables}
         self.alive = True
         self.t = 0.0

@@ -1,10 +1,11 @@
 """The one FMU host: FMI 2.0 co-simulation FMUs stepped through fmpy's ``FMU2Slave``.
 
 Every place of the package that steps an FMU goes through this module: the closed-loop plants
-(:class:`ebs_surrogate.harness.FmuPlant`) and controllers
-(:class:`ebs_surrogate.controller_io.FmuController`), the output check of an exported FMU
-(:func:`ebs_surrogate.fmu_check.step_fmu`, and with it ``fidelity`` and the demo) and the
-conformance suite (:mod:`ebs_surrogate.fmu_conformance`).
+(:class:`ebs_surrogate.harness.FmuPlant`, and with it ``closed-loop --plant`` and ``fidelity``)
+and controllers (:class:`ebs_surrogate.controller_io.FmuController`), the output check of an
+exported FMU (:func:`ebs_surrogate.fmu_check.step_fmu`, used by the demo) and the conformance
+suite (:mod:`ebs_surrogate.fmu_conformance`, which makes its instances with
+:func:`instantiate_slave`).
 
 * :func:`read_cosim_description` reads a model description with fmpy and checks it is FMI 2.0
   co-simulation; :func:`instantiate_slave` makes and instantiates fmpy's ``FMU2Slave`` from an
@@ -184,7 +185,8 @@ class CoSimFmu:
         self.initialised = False
         try:
             unzip = extract(str(self.path), unzipdir=self._tmp)
-            self.fmu = instantiate_slave(unzip, md, instance_name=instance_name)
+            self.fmu = instantiate_slave(unzip, md.guid, md.coSimulation.modelIdentifier,
+                                         instance_name=instance_name)
         except Exception as exc:
             self.close()
             raise FmuError(f"{what}: cannot instantiate the FMU: {exc}") from None
@@ -314,16 +316,16 @@ def read_cosim_description(path: str | Path, what: str) -> Any:
     return md
 
 
-def instantiate_slave(unzip_dir: str | Path, md: Any, *, instance_name: str,
-                      callbacks: Any = None, logging_on: bool = False) -> Any:
+def instantiate_slave(unzip_dir: str | Path, guid: str, model_identifier: str, *,
+                      instance_name: str, callbacks: Any = None, logging_on: bool = False) -> Any:
     """fmpy ``FMU2Slave`` of an extracted co-simulation FMU, instantiated.
 
     Parameters
     ----------
     unzip_dir : path-like
         Where the FMU was extracted (``fmpy.extract``).
-    md : fmpy ModelDescription
-        Its model description (with a co-simulation interface).
+    guid, model_identifier : str
+        From the model description (``guid``, ``coSimulation.modelIdentifier``).
     instance_name : str
         FMI instance name.
     callbacks : fmi2CallbackFunctions, optional
@@ -337,10 +339,8 @@ def instantiate_slave(unzip_dir: str | Path, md: Any, *, instance_name: str,
     """
     from fmpy.fmi2 import FMU2Slave
 
-    if md.coSimulation is None:
-        raise FmuError(f"{instance_name}: not a co-simulation FMU")
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzip_dir),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+    fmu = FMU2Slave(guid=guid, unzipDirectory=str(unzip_dir), modelIdentifier=model_identifier,
+                    instanceName=instance_name)
     fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
     return fmu
 
