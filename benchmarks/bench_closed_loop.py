@@ -1,8 +1,11 @@
-"""Wall time of a 10 s closed-loop scenario (hold_50bar, 1 kHz) through each plant path.
+"""Wall time of a closed-loop scenario (default hold_50bar: 10 s at 1 kHz) through each plant path.
 
 Usage::
 
-    python benchmarks/bench_closed_loop.py [--model MODEL.json] [--repeat 3]
+    python benchmarks/bench_closed_loop.py [--model MODEL.json] [--repeat 3] [--scenario NAME]
+
+One run is :func:`ebs_surrogate.harness.run_closed_loop` with the nominal controller, from the
+plant's reset to the last sample (building and instantiating the plant is not timed).
 
 Paths timed: the physics plant in-process and as an FMU, and -- given a trained surrogate model
 file -- the surrogate evaluated in-process (``narx.FreeRun``), as a pythonfmu FMU and as a
@@ -23,9 +26,10 @@ from ebs_surrogate.harness import FmuPlant, NarxPlant, PhysicsPlant, Plant, run_
 from ebs_surrogate.scenarios import load_scenario
 
 
-def _time(make_plant: Callable[[], Plant], repeat: int) -> tuple[float, int, str]:
+def _time(make_plant: Callable[[], Plant], repeat: int, scenario: str
+          ) -> tuple[float, int, str]:
     """Best wall time (s), samples completed and the run's message."""
-    sc = load_scenario("hold_50bar")
+    sc = load_scenario(scenario)
     best = float("inf")
     for _ in range(repeat):
         plant = make_plant()
@@ -42,26 +46,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", type=Path, help="trained surrogate model file (JSON)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--scenario", default="hold_50bar", help="scenario name (default hold_50bar)")
     args = ap.parse_args()
     from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
 
-    duration = load_scenario("hold_50bar").duration
+    duration = load_scenario(args.scenario).duration
     rows: dict[str, tuple[float, int, str]] = {}
+    run = (args.repeat, args.scenario)
     with tempfile.TemporaryDirectory() as tmp:
         phys = export_physics_fmu(Path(tmp) / "ActuatorPhysics.fmu")
-        rows["physics in-process"] = _time(PhysicsPlant, args.repeat)
-        rows["physics FMU"] = _time(lambda: FmuPlant(phys), args.repeat)
+        rows["physics in-process"] = _time(PhysicsPlant, *run)
+        rows["physics FMU"] = _time(lambda: FmuPlant(phys), *run)
         if args.model is not None:
             from ebs_surrogate.modelfile import load_model
 
             model = load_model(args.model)
             surr = export_model_fmu(args.model, Path(tmp) / "Surrogate.fmu")
-            rows["surrogate in-process"] = _time(lambda: NarxPlant(model), args.repeat)
-            rows["surrogate FMU"] = _time(lambda: FmuPlant(surr), args.repeat)
+            rows["surrogate in-process"] = _time(lambda: NarxPlant(model), *run)
+            rows["surrogate FMU"] = _time(lambda: FmuPlant(surr), *run)
             native = export_model_fmu(args.model, Path(tmp) / "SurrogateNative.fmu",
                                       runtime="native")
-            rows["surrogate native FMU"] = _time(lambda: FmuPlant(native), args.repeat)
-    print(f"closed loop, {duration:g} s scenario at 1 kHz (best of {args.repeat})")
+            rows["surrogate native FMU"] = _time(lambda: FmuPlant(native), *run)
+    print(f"closed loop, {args.scenario}: {duration:g} s at 1 kHz (best of {args.repeat})")
     us = {}
     for name, (wall, n, message) in rows.items():
         us[name] = 1e6 * wall / n

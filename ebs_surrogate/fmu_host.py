@@ -391,6 +391,8 @@ class RealCalls:
         self.u = (fmi2Real * max(self.n_in, 1))()
         self.y = (fmi2Real * max(self.n_out, 1))()
         self.f = (fmi2Boolean * max(self.n_flags, 1))()
+        # communication point and step size of the next bound do_step (see bound())
+        self.t, self.h = fmi2Real(0.0), fmi2Real(0.0)
         self._t, self._h, self._true = fmi2Real(0.0), fmi2Real(0.0), fmi2Boolean(fmi2True)
         if fmu.fmiCallLogger is not None:  # keep fmpy's call log: its methods log each call
             self._set_real = _status_of(fmu, "fmi2SetReal")
@@ -433,6 +435,22 @@ class RealCalls:
         if st > 1:
             raise FmuCallError("fmi2GetBoolean", st)
         return self.f
+
+
+    def bound(self) -> tuple[Any, Any, Any, Any]:
+        """The four calls with their arguments bound, for a hot loop; each returns the status.
+
+        ``(set_inputs(), do_step(), get_outputs(), get_flags())``: ``do_step`` steps from the
+        communication point :attr:`t` by :attr:`h` (set ``t.value`` and ``h.value`` first).
+        The caller must check each status (above 1 is a failure, see :class:`FmuCallError`).
+        """
+        from functools import partial
+
+        comp = self.component
+        return (partial(self._set_real, comp, self.vr_in, self._n_in, self.u),
+                partial(self._do_step, comp, self.t, self.h, self._true),
+                partial(self._get_real, comp, self.vr_out, self._n_out, self.y),
+                partial(self._get_bool, comp, self.vr_flags, self._n_flags, self.f))
 
 
 def _status_of(fmu: Any, name: str) -> Any:

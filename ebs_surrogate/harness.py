@@ -367,6 +367,7 @@ class FmuPlant:
         flags = ["extrapolating"] if extra is not None and extra.type == "Boolean" else []
         calls = host.real_calls([INPUT], list(OUTPUTS), flags)
         self._calls = calls
+        self._bound = calls.bound()
         self._has_flag = bool(flags)
         self._t = 0.0
         self._k = 0
@@ -405,22 +406,43 @@ class FmuPlant:
             raise FmuError(f"{self._host.what}: {exc}") from None
 
     def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
-        """Set ``plunger_cmd`` and call ``doStep`` (``substeps`` times); read the outputs."""
+        """Set ``plunger_cmd`` and call ``doStep`` (``substeps`` times); read the outputs.
+
+        The C functions of :class:`~ebs_surrogate.fmu_host.RealCalls` are called here
+        directly (:meth:`RealCalls.bound`): a method call per FMI call costs as much as the
+        native FMU's step.  Every status is checked.
+        """
+        set_real, do_step, get_real, get_flags = self._bound
         calls = self._calls
         calls.u[0] = (self._cin.backward(float(plunger_cmd_mm)) if self._scaled
                       else float(plunger_cmd_mm))
-        try:
-            calls.set_inputs()
-            h = self.dt / self.substeps
-            for _ in range(self.substeps):
-                calls.do_step(self._t, h)
-                self._k += 1
-                self._t = self._k * h
-            y = calls.get_outputs()
-            if self._has_flag and calls.get_flags()[0]:
+        st = set_real()
+        if st > 1:
+            self._failed("fmi2SetReal", st)
+        h = self.dt / self.substeps
+        t = calls.t
+        calls.h.value = h
+        for _ in range(self.substeps):
+            t.value = self._t
+            st = do_step()
+            if st > 1:
+                self._failed("fmi2DoStep", st)
+            self._k += 1
+            self._t = self._k * h
+        st = get_real()
+        if st > 1:
+            self._failed("fmi2GetReal", st)
+        y = calls.y
+        if self._has_flag:
+            st = get_flags()
+            if st > 1:
+                self._failed("fmi2GetBoolean", st)
+            if calls.f[0]:
                 self.extrapolated = True
-        except FmuCallError as exc:
-            raise PlantStepError(str(exc), status=exc.status) from None
         if self._scaled:
             return self._cout[0].forward(y[0]), self._cout[1].forward(y[1])
         return y[0], y[1]
+
+    @staticmethod
+    def _failed(function: str, status: int) -> None:
+        raise PlantStepError(str(FmuCallError(function, status)), status=status)
