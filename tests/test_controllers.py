@@ -139,3 +139,51 @@ def test_make_controller_unknown_name():
 def test_controller_rejects_bad_options(kwargs, match):
     with pytest.raises(ValueError, match=match):
         BoostController(design_pi(), **kwargs)
+
+
+def _matrix_reference(ctrl, refs, meas):
+    """The controller law on python-control's c2d matrices in numpy (the design's own form)."""
+    sysd = control.c2d(control.ss(ctrl.design.transfer_function()), ctrl.dt, method="tustin")
+    a, b = np.asarray(sysd.A), np.asarray(sysd.B)[:, 0]
+    c, d = np.asarray(sysd.C)[0], float(np.asarray(sysd.D)[0, 0])
+    tau = ctrl.prefilter_tau
+    pre = control.c2d(control.ss(control.tf([1.0], [tau**2, 2 * tau, 1.0])), ctrl.dt, "zoh")
+    fa, fb = np.asarray(pre.A), np.asarray(pre.B)[:, 0]
+    fc, fd = np.asarray(pre.C)[0], float(np.asarray(pre.D)[0, 0])
+    x, xf, r_prev, out = np.zeros(a.shape[0]), None, None, []
+    for r, p in zip(refs, meas, strict=True):
+        if r_prev is None:
+            r_prev = p
+            xf = np.linalg.solve(np.eye(2) - fa, fb) * p
+        step = ctrl.rate_limit * ctrl.dt
+        r_l = r_prev + min(max(r - r_prev, -step), step)
+        r_prev = r_l
+        r_l, xf = float(fc @ xf) + fd * r_l, fa @ xf + fb * r_l
+        e = r_l - p
+        u_ff = ctrl.hydraulics.plunger_position(r_l) if ctrl.feedforward else 0.0
+        u = u_ff + float(c @ x) + d * e
+        x_next = a @ x + b * e
+        delta = float(c @ (x_next - x))
+        if abs(e) > ctrl.integration_window:
+            x_next = x
+        if u > ctrl.u_max:
+            u, x_next = ctrl.u_max, (x if delta > 0 else x_next)
+        elif u < ctrl.u_min:
+            u, x_next = ctrl.u_min, (x if delta < 0 else x_next)
+        x = x_next
+        out.append(u)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("make", [nominal_controller, detuned_controller])
+def test_float_update_equals_python_control_matrices(make):
+    """update() runs on floats; it equals the c2d matrices up to rounding (numpy's BLAS may
+    fuse multiply-adds, plain floats do not)."""
+    rng = np.random.default_rng(5)
+    n = 3000
+    refs = np.repeat(rng.uniform(0.0, 180.0, n // 300), 300)
+    meas = np.clip(refs + rng.normal(0.0, 8.0, n), -5.0, None)
+    ctrl = make()
+    got = np.array([ctrl.update(float(r), float(m)) for r, m in zip(refs, meas, strict=True)])
+    ref = _matrix_reference(make(), refs.tolist(), meas.tolist())
+    assert np.allclose(got, ref, rtol=1e-11, atol=1e-12)
