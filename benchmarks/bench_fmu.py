@@ -6,8 +6,9 @@ What one *step* is, timed the same way for every FMU (all instantiated with fmpy
 ``fmi2 calls`` (the target's measure)
     the three C functions ``fmi2SetReal`` (inputs), ``fmi2DoStep(t, Ts)`` and ``fmi2GetReal``
     (outputs) of the FMU2Slave's library, value references and value buffers preallocated as
-    ctypes arrays, every argument passed as a ctypes object and each returned status checked
-    -- how the closed-loop harness steps an FMU (:class:`ebs_surrogate.fmu_host.RealCalls`);
+    ctypes arrays, every argument passed as a ctypes object (bound once,
+    :meth:`ebs_surrogate.fmu_host.RealCalls.bound`) and each returned status checked -- how the
+    closed-loop harness steps an FMU plant;
 ``fmpy list API``
     FMU2Slave's ``setReal(list)`` + ``doStep`` + ``getReal(list)``, which build ctypes arrays
     from Python lists and go through fmpy's Python wrappers at every call.
@@ -111,17 +112,22 @@ class _Stepper:
     def block_calls(self, steps: int) -> float:
         """Seconds for ``steps`` steps through the C functions with preallocated arrays."""
         calls = self.calls
-        set_inputs, do_step, get_outputs = calls.set_inputs, calls.do_step, calls.get_outputs
-        u, n_in = calls.u, calls.n_in
+        set_inputs, do_step, get_outputs, _ = calls.bound()
+        u, n_in, t_c = calls.u, calls.n_in, calls.t
+        calls.h.value = TS
         values = self._values(steps)
         t = self.t
         t0 = time.perf_counter()
         for k in range(steps):
             for i in range(n_in):
                 u[i] = values[k]
-            set_inputs()
-            do_step(t, TS)
-            get_outputs()
+            if set_inputs() > 1:
+                raise SystemExit("fmi2SetReal failed")
+            t_c.value = t
+            if do_step() > 1:
+                raise SystemExit("fmi2DoStep failed")
+            if get_outputs() > 1:
+                raise SystemExit("fmi2GetReal failed")
             t += TS
         elapsed = time.perf_counter() - t0
         self.t, self.k = t, self.k + steps
