@@ -5,7 +5,9 @@ Usage::
     python benchmarks/bench_closed_loop.py [--model MODEL.json] [--repeat 3] [--scenario NAME]
 
 One run is :func:`ebs_surrogate.harness.run_closed_loop` with the nominal controller, from the
-plant's reset to the last sample (building and instantiating the plant is not timed).
+plant's reset to the last sample.  Set-up is not timed: building and instantiating the plant,
+and designing the controller (python-control: ``design_pi`` with its margins and two ``c2d``),
+whose time is printed on its own line.
 
 Paths timed: the physics plant in-process and as an FMU, and -- given a trained surrogate model
 file -- the surrogate evaluated in-process (``narx.FreeRun``), as a pythonfmu FMU and as a
@@ -33,8 +35,9 @@ def _time(make_plant: Callable[[], Plant], repeat: int, scenario: str
     best = float("inf")
     for _ in range(repeat):
         plant = make_plant()
+        controller = nominal_controller()  # python-control design: set-up, timed apart
         t0 = time.perf_counter()
-        res = run_closed_loop(nominal_controller(), plant, sc, seed=0)
+        res = run_closed_loop(controller, plant, sc, seed=0)
         best = min(best, time.perf_counter() - t0)
         close = getattr(plant, "close", None)
         if close is not None:
@@ -67,7 +70,13 @@ def main() -> None:
             native = export_model_fmu(args.model, Path(tmp) / "SurrogateNative.fmu",
                                       runtime="native")
             rows["surrogate native FMU"] = _time(lambda: FmuPlant(native), *run)
-    print(f"closed loop, {args.scenario}: {duration:g} s at 1 kHz (best of {args.repeat})")
+    design = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        nominal_controller()
+        design.append(time.perf_counter() - t0)
+    print(f"closed loop, {args.scenario}: {duration:g} s at 1 kHz (best of {args.repeat}); "
+          f"controller design (set-up, not in the runs): {1e3 * min(design):.0f} ms")
     us = {}
     for name, (wall, n, message) in rows.items():
         us[name] = 1e6 * wall / n
