@@ -1,11 +1,22 @@
-"""One FMI 2.0 co-simulation FMU stepped through fmpy's ``FMU2Slave``, with named ports in units.
+"""The one FMU host: FMI 2.0 co-simulation FMUs stepped through fmpy's ``FMU2Slave``.
 
-The closed-loop side hosts two kinds of FMU with it: plants
-(:class:`ebs_surrogate.harness.FmuPlant`) and controllers
-(:class:`ebs_surrogate.controller_io.FmuController`).  Each *port* is a role the harness knows
-(e.g. ``plunger_cmd`` in mm) bound to an FMU variable by name; the variable's unit, read from the
-model description, is converted exactly to the harness unit
-(:func:`ebs_surrogate.units.conversion`).
+Every place of the package that steps an FMU goes through this module: the closed-loop plants
+(:class:`ebs_surrogate.harness.FmuPlant`, and with it ``closed-loop --plant`` and ``fidelity``)
+and controllers (:class:`ebs_surrogate.controller_io.FmuController`), the output check of an
+exported FMU (:func:`ebs_surrogate.fmu_check.step_fmu`, used by the demo) and the conformance
+suite (:mod:`ebs_surrogate.fmu_conformance`, which makes its instances with
+:func:`instantiate_slave`).
+
+* :func:`read_cosim_description` reads a model description with fmpy and checks it is FMI 2.0
+  co-simulation; :func:`instantiate_slave` makes and instantiates fmpy's ``FMU2Slave`` from an
+  extracted FMU (fmpy's ``instantiate_fmu`` gives no instance name and builds fresh logger
+  callbacks per instance, which the conformance suite cannot use: it tells the messages of
+  several instances apart by name through one set of callbacks).
+* :class:`CoSimFmu` binds *ports* -- roles the harness knows (e.g. ``plunger_cmd`` in mm) -- to
+  FMU variables by name; the variable's unit, read from the model description, is converted
+  exactly to the harness unit (:func:`ebs_surrogate.units.conversion`).
+* :class:`~ebs_surrogate.fmu_calls.RealCalls` (:meth:`CoSimFmu.real_calls`) steps at every
+  sample (:mod:`ebs_surrogate.fmu_calls`).
 """
 
 from __future__ import annotations
@@ -19,9 +30,19 @@ from pathlib import Path
 from typing import Any
 
 from .errors import FmuError
+from .fmu_calls import FmuCallError, RealCalls
 from .units import Conversion, conversion
 
-__all__ = ["Port", "CoSimFmu", "parse_map", "variable_unit"]
+__all__ = [
+    "Port",
+    "CoSimFmu",
+    "RealCalls",
+    "FmuCallError",
+    "read_cosim_description",
+    "instantiate_slave",
+    "parse_map",
+    "variable_unit",
+]
 
 
 @dataclass(frozen=True)
@@ -34,13 +55,13 @@ class Port:
         Harness name (``"plunger_cmd"``).
     causality : {"input", "output"}
         Seen from the FMU.
-    unit : str
-        Harness unit.
+    unit : str or None
+        Harness unit; ``None`` takes the variable's values as they are (no conversion).
     """
 
     role: str
     causality: str
-    unit: str
+    unit: str | None
 
 
 def parse_map(text: str | Mapping[str, Any] | None, defaults: Mapping[str, str], *, option: str
@@ -118,21 +139,12 @@ class CoSimFmu:
 
     def __init__(self, path: str | Path, ports: Sequence[Port], names: Mapping[str, str], *,
                  what: str, instance_name: str) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         self.path = Path(path)
         self.what = what
-        if not self.path.is_file():
-            raise FmuError(f"{what}: FMU not found")
-        try:
-            md = read_model_description(str(self.path), validate=False)
-        except Exception as exc:  # fmpy raises many types for a bad archive
-            raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
+        md = read_cosim_description(self.path, what)
         problems: list[str] = []
-        if md.fmiVersion != "2.0":
-            problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
-        if md.coSimulation is None:
-            problems.append("no co-simulation interface")
         variables = {v.name: v for v in md.modelVariables}
         self.conversions: dict[str, Conversion] = {}
         self.refs: dict[str, int] = {}
@@ -148,9 +160,11 @@ class CoSimFmu:
                     f"{label} is a {var.type} {var.causality}, expected a Real {port.causality}"
                 )
                 continue
+            unit = variable_unit(var)
             try:
-                self.conversions[port.role] = conversion(
-                    variable_unit(var), port.unit, variable=f"variable {label}"
+                self.conversions[port.role] = (
+                    Conversion(unit, unit) if port.unit is None
+                    else conversion(unit, port.unit, variable=f"variable {label}")
                 )
             except FmuError as exc:
                 problems.append(str(exc))
@@ -166,19 +180,31 @@ class CoSimFmu:
         self.initialised = False
         try:
             unzip = extract(str(self.path), unzipdir=self._tmp)
-            from fmpy.fmi2 import FMU2Slave
-
-            assert md.coSimulation is not None  # checked above; narrows the type for mypy
-            self.fmu = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=unzip,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName=instance_name,
-            )
-            self.fmu.instantiate()
+            self.fmu = instantiate_slave(unzip, md.guid, md.coSimulation.modelIdentifier,
+                                         instance_name=instance_name)
         except Exception as exc:
             self.close()
             raise FmuError(f"{what}: cannot instantiate the FMU: {exc}") from None
+
+    def real_calls(self, inputs: Sequence[str], outputs: Sequence[str],
+                   flags: Sequence[str] = ()) -> RealCalls:
+        """:class:`RealCalls` for these port roles (and Boolean outputs named in ``flags``).
+
+        Raises
+        ------
+        FmuError
+            If the FMU is closed or a flag is not a Boolean variable.
+        """
+        if self.fmu is None:
+            raise FmuError(f"{self.what}: the FMU is closed")
+        flag_refs = []
+        for name in flags:
+            var = self.variables.get(name)
+            if var is None or var.type != "Boolean":
+                raise FmuError(f"{self.what}: `{name}` is not a Boolean variable")
+            flag_refs.append(int(var.valueReference))
+        return RealCalls(self.fmu, [self.refs[r] for r in inputs],
+                         [self.refs[r] for r in outputs], flag_refs)
 
     def substeps(self, dt: float) -> int:
         """How many ``doStep`` calls of the FMU's step size make one sample ``dt``.
@@ -237,3 +263,65 @@ class CoSimFmu:
             except Exception:  # noqa: S110
                 pass
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def read_cosim_description(path: str | Path, what: str) -> Any:
+    """fmpy's model description of an FMI 2.0 co-simulation FMU.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    what : str
+        How the FMU is named in messages.
+
+    Raises
+    ------
+    FmuError
+        If the file is missing or unreadable, or not FMI 2.0 co-simulation.
+    """
+    from fmpy import read_model_description
+
+    if not Path(path).is_file():
+        raise FmuError(f"{what}: FMU not found")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises many types for a bad archive
+        raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
+    problems: list[str] = []
+    if md.fmiVersion != "2.0":
+        problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
+    if md.coSimulation is None:
+        problems.append("no co-simulation interface")
+    if problems:
+        raise FmuError(f"{what}: " + "; ".join(problems))
+    return md
+
+
+def instantiate_slave(unzip_dir: str | Path, guid: str, model_identifier: str, *,
+                      instance_name: str, callbacks: Any = None, logging_on: bool = False) -> Any:
+    """fmpy ``FMU2Slave`` of an extracted co-simulation FMU, instantiated.
+
+    Parameters
+    ----------
+    unzip_dir : path-like
+        Where the FMU was extracted (``fmpy.extract``).
+    guid, model_identifier : str
+        From the model description (``guid``, ``coSimulation.modelIdentifier``).
+    instance_name : str
+        FMI instance name.
+    callbacks : fmi2CallbackFunctions, optional
+        Passed to ``fmi2Instantiate`` (fmpy's default logger when ``None``).
+    logging_on : bool
+        ``loggingOn`` of ``fmi2Instantiate``.
+
+    Returns
+    -------
+    fmpy.fmi2.FMU2Slave
+    """
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu = FMU2Slave(guid=guid, unzipDirectory=str(unzip_dir), modelIdentifier=model_identifier,
+                    instanceName=instance_name)
+    fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+    return fmu
