@@ -18,9 +18,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from ebs_surrogate.controllers import nominal_controller
-from ebs_surrogate.harness import FmuPlant, NarxPlant, PhysicsPlant, Plant, run_closed_loop
-from ebs_surrogate.scenarios import load_scenario
+from ebs_surrogate.closedloop.controllers import nominal_controller
+from ebs_surrogate.closedloop.harness import (
+    FmuPlant,
+    NarxPlant,
+    PhysicsPlant,
+    Plant,
+    run_closed_loop,
+)
+from ebs_surrogate.closedloop.scenarios import load_scenario
 
 
 def _time(make_plant: Callable[[], Plant], repeat: int) -> tuple[float, int, str]:
@@ -43,7 +49,7 @@ def main() -> None:
     ap.add_argument("--model", type=Path, help="trained surrogate model file (JSON)")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+    from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 
     duration = load_scenario("hold_50bar").duration
     rows: dict[str, tuple[float, int, str]] = {}

@@ -1,6 +1,6 @@
 """The full FMI conformance suite on the project's FMUs, with a trivial pythonfmu FMU as baseline.
 
-Builds (or takes) the FMUs, runs :func:`ebs_surrogate.fmu_conformance.run_suite` with
+Builds (or takes) the FMUs, runs :func:`ebs_surrogate.fmu.conformance.run_suite` with
 ``--episodes`` episodes per FMU (default 300, the issue's target) and ``--cycles``
 instantiate/free cycles (default 500), prints the report of every FMU, the time per episode,
 and the memory per cycle next to a trivial pythonfmu FMU (copy ``u -> y``) measured in the same
@@ -23,8 +23,8 @@ from pathlib import Path
 
 from pythonfmu import FmuBuilder
 
-from ebs_surrogate import fmu_conformance as fc
-from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+from ebs_surrogate.fmu import conformance as fc
+from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 from ebs_surrogate.modelfile import save_model
 
 sys.path.insert(0, str(Path(__file__).parent))

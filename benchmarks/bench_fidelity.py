@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from ebs_surrogate.controllers import make_controller
-from ebs_surrogate.fidelity import GRIDS
-from ebs_surrogate.harness import FmuPlant, run_closed_loop
+from ebs_surrogate.closedloop.controllers import make_controller
+from ebs_surrogate.closedloop.fidelity import GRIDS
+from ebs_surrogate.closedloop.harness import FmuPlant, run_closed_loop
 
 
 def _per_run(fmu: Path, cases: list) -> float:
@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--grid", choices=["coarse", "full"], default="coarse")
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
-    from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+    from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 
     cases = GRIDS[args.grid].scenarios()
     simulated = sum(sc.duration for _, sc in cases)

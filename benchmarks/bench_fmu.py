@@ -28,7 +28,7 @@ from fmpy.fmi2 import FMU2Slave
 from pythonfmu import FmuBuilder
 
 from ebs_surrogate import canfis, narx
-from ebs_surrogate.fmu_export import export_model_fmu
+from ebs_surrogate.fmu.export import export_model_fmu
 from ebs_surrogate.modelfile import save_model
 
 TS = 1e-3

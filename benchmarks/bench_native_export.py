@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ebs_surrogate.fmu_export import export_model_fmu
+from ebs_surrogate.fmu.export import export_model_fmu
 from ebs_surrogate.modelfile import save_model
 
 

@@ -30,11 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ebs_surrogate.controllers import nominal_controller
-from ebs_surrogate.harness import ClosedLoopResult, NarxPlant, run_closed_loop
+from ebs_surrogate.closedloop.controllers import nominal_controller
+from ebs_surrogate.closedloop.harness import ClosedLoopResult, NarxPlant, run_closed_loop
+from ebs_surrogate.closedloop.scenarios import known_scenarios, load_scenario
+from ebs_surrogate.closedloop.suite import run_suite
 from ebs_surrogate.modelfile import load_model
-from ebs_surrogate.scenarios import known_scenarios, load_scenario
-from ebs_surrogate.suite import run_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -81,7 +81,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--equivalence", action="store_true")
     args = ap.parse_args()
-    from ebs_surrogate.fmu_export import export_model_fmu
+    from ebs_surrogate.fmu.export import export_model_fmu
 
     model = load_model(args.model)
     simulated = sum(load_scenario(s).duration for s in known_scenarios())

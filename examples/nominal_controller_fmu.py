@@ -13,7 +13,7 @@ the Python that runs it.
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
 
-from ebs_surrogate.controllers import nominal_controller
+from ebs_surrogate.closedloop.controllers import nominal_controller
 
 SAMPLE_TIME = 0.001
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 from ebs_surrogate.data import read_csv
 from ebs_surrogate.fileio import atomic_write_text, ensure_writable_dir
-from ebs_surrogate.paper_plots import write_paper_figures
-from ebs_surrogate.paper_study import fit_table_markdown, run_paper_study
 from ebs_surrogate.plant import generate_default
+from ebs_surrogate.reporting.paper_plots import write_paper_figures
+from ebs_surrogate.reporting.paper_study import fit_table_markdown, run_paper_study
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,8 @@
 """The FMI contract of the project's FMUs, checked with the conformance suite and by hand.
 
-A short seeded subset of :mod:`ebs_surrogate.fmu_conformance` runs here (the full run is
+A short seeded subset of :mod:`ebs_surrogate.fmu.conformance` runs here (the full run is
 ``benchmarks/bench_conformance.py`` or ``ebs-surrogate conformance``); the targeted tests pin the
-rules of :mod:`ebs_surrogate.fmu_slaves.slave_base` one by one, and a deliberately broken
+rules of :mod:`ebs_surrogate.fmu.slaves.slave_base` one by one, and a deliberately broken
 pythonfmu FMU shows that the suite fails when it should.
 """
 
@@ -17,9 +17,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ebs_surrogate import fmu_conformance as fc
-from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
-from ebs_surrogate.fmu_slaves.slave_base import MAX_STEP_SAMPLES, sample_target
+from ebs_surrogate.fmu import conformance as fc
+from ebs_surrogate.fmu import conformance_host as fch
+from ebs_surrogate.fmu import conformance_worker as fcw
+from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
+from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
 from ebs_surrogate.modelfile import save_model
 from tests.test_fmu import actuator_model, paper_model
 
@@ -37,13 +39,13 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def infos(built: dict[str, Path]) -> dict[str, fc.FmuInfo]:
-    return {k: fc.load_info(str(p)) for k, p in built.items()}
+def infos(built: dict[str, Path]) -> dict[str, fch.FmuInfo]:
+    return {k: fch.load_info(str(p)) for k, p in built.items()}
 
 
-def _started(info: fc.FmuInfo, t0: float = 0.0) -> fc.Instance:
-    inst = fc.Instance(info)
-    assert inst.start(t0) == fc.OK
+def _started(info: fch.FmuInfo, t0: float = 0.0) -> fch.Instance:
+    inst = fch.Instance(info)
+    assert inst.start(t0) == fch.OK
     return inst
 
 
@@ -77,7 +79,7 @@ def test_old_floor_rule_would_drop_a_sample() -> None:
     assert sample_target(t, 0.0, TS) == lost  # the tolerant clock keeps it
 
 
-def test_accumulated_and_indexed_stepping_bit_identical_60s(infos: dict[str, fc.FmuInfo]) -> None:
+def test_accumulated_and_indexed_stepping_bit_identical_60s(infos: dict[str, fch.FmuInfo]) -> None:
     info = infos["actuator"]
     a, b = _started(info), _started(info)
     rng = np.random.default_rng(3)
@@ -111,15 +113,15 @@ def test_accumulated_and_indexed_stepping_bit_identical_60s(infos: dict[str, fc.
      (0.0, math.nan), (math.nan, TS), (0.0, math.inf), (0.0, (MAX_STEP_SAMPLES + 1) * TS)],
 )
 def test_bad_steps_are_discarded_quickly_with_a_message(
-    infos: dict[str, fc.FmuInfo], call: tuple[float, float]
+    infos: dict[str, fch.FmuInfo], call: tuple[float, float]
 ) -> None:
     for key in ("actuator", "physics"):
         inst = _started(infos[key])
         ref = _started(infos[key])
         try:
             st, _ = inst.call("doStep", *call)
-            assert st == fc.DISCARD, key
-            assert any(s == fc.ERROR and "refused" in m for s, m in inst.messages)
+            assert st == fch.DISCARD, key
+            assert any(s == fch.ERROR and "refused" in m for s, m in inst.messages)
             # Nothing advanced: the next legal step equals a fresh instance's.
             inst.fmu.doStep(0.0, TS)
             ref.fmu.doStep(0.0, TS)
@@ -129,24 +131,24 @@ def test_bad_steps_are_discarded_quickly_with_a_message(
             ref.close()
 
 
-def test_do_step_outside_the_stepping_state_is_discarded(infos: dict[str, fc.FmuInfo]) -> None:
+def test_do_step_outside_the_stepping_state_is_discarded(infos: dict[str, fch.FmuInfo]) -> None:
     info = infos["paper"]
-    inst = fc.Instance(info)
+    inst = fch.Instance(info)
     ref = _started(info)
     try:
-        assert inst.call("doStep", 0.0, TS)[0] == fc.DISCARD  # before initialization
-        assert inst.start() == fc.OK
+        assert inst.call("doStep", 0.0, TS)[0] == fch.DISCARD  # before initialization
+        assert inst.start() == fch.OK
         inst.fmu.doStep(0.0, TS)
         ref.fmu.doStep(0.0, TS)
         assert inst.outputs() == ref.outputs()  # the refused step did not advance the clock
-        assert inst.call("terminate")[0] == fc.OK
-        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD  # after terminate
+        assert inst.call("terminate")[0] == fch.OK
+        assert inst.call("doStep", TS, TS)[0] == fch.DISCARD  # after terminate
     finally:
         inst.close()
         ref.close()
 
 
-def test_a_huge_input_is_guarded_not_overflowed(infos: dict[str, fc.FmuInfo]) -> None:
+def test_a_huge_input_is_guarded_not_overflowed(infos: dict[str, fch.FmuInfo]) -> None:
     """pedal_travel = 1e200 used to overflow the evaluator (NaN with OK); the free-run guard
     now bounds the regressor, so the step is OK, the outputs finite and flagged extrapolating."""
     info = infos["paper"]
@@ -157,17 +159,17 @@ def test_a_huge_input_is_guarded_not_overflowed(infos: dict[str, fc.FmuInfo]) ->
         inst.fmu.setReal(vr_in, [1.0, 1.0])
         inst.fmu.doStep(0.0, TS)
         inst.fmu.setReal(vr_in, [1e200, 1.0])
-        assert inst.call("doStep", TS, TS)[0] == fc.OK
+        assert inst.call("doStep", TS, TS)[0] == fch.OK
         status, outs = inst.outputs()
-        assert status == fc.OK and outs and all(math.isfinite(v) for v in outs)
+        assert status == fch.OK and outs and all(math.isfinite(v) for v in outs)
         assert inst.fmu.getBoolean([vr["extrapolating"]]) == [True]
         inst.fmu.setReal(vr_in, [1.0, 1.0])  # back in range: stepping goes on
-        assert inst.call("doStep", 2 * TS, TS)[0] == fc.OK
+        assert inst.call("doStep", 2 * TS, TS)[0] == fch.OK
     finally:
         inst.close()
 
 
-def test_physics_discards_a_nan_input_and_stays_usable(infos: dict[str, fc.FmuInfo]) -> None:
+def test_physics_discards_a_nan_input_and_stays_usable(infos: dict[str, fch.FmuInfo]) -> None:
     info = infos["physics"]
     inst, ref = _started(info), _started(info)
     vr_in = [v.vr for v in info.of("input", "Real")]
@@ -176,7 +178,7 @@ def test_physics_discards_a_nan_input_and_stays_usable(infos: dict[str, fc.FmuIn
             x.fmu.setReal(vr_in, [5.0])
             x.fmu.doStep(0.0, TS)
         inst.fmu.setReal(vr_in, [math.nan])
-        assert inst.call("doStep", TS, TS)[0] == fc.DISCARD
+        assert inst.call("doStep", TS, TS)[0] == fch.DISCARD
         for x in (inst, ref):
             x.fmu.setReal(vr_in, [5.0])
             x.fmu.doStep(TS, TS)
@@ -189,22 +191,22 @@ def test_physics_discards_a_nan_input_and_stays_usable(infos: dict[str, fc.FmuIn
 # -- accessors and states (pythonfmu: logged error, OK, defined value, nothing changed) ----------
 
 
-def test_invalid_value_references_are_logged_and_harmless(infos: dict[str, fc.FmuInfo]) -> None:
+def test_invalid_value_references_are_logged_and_harmless(infos: dict[str, fch.FmuInfo]) -> None:
     info = infos["actuator"]
     inst = _started(info)
     vr = {v.name: v.vr for v in info.variables}
     try:
-        assert inst.call("getReal", [0xFFFFFFFF]) == (fc.OK, [0.0])  # not the last Real
-        assert inst.call("getBoolean", [999]) == (fc.OK, [False])
-        assert inst.call("getBoolean", [vr["actuator_pressure"]]) == (fc.OK, [False])
-        assert inst.call("getInteger", [0]) == (fc.OK, [0])
-        assert inst.call("getString", [0])[0] == fc.OK
-        assert inst.call("setBoolean", [vr["extrapolating"]], [True])[0] == fc.OK
+        assert inst.call("getReal", [0xFFFFFFFF]) == (fch.OK, [0.0])  # not the last Real
+        assert inst.call("getBoolean", [999]) == (fch.OK, [False])
+        assert inst.call("getBoolean", [vr["actuator_pressure"]]) == (fch.OK, [False])
+        assert inst.call("getInteger", [0]) == (fch.OK, [0])
+        assert inst.call("getString", [0])[0] == fch.OK
+        assert inst.call("setBoolean", [vr["extrapolating"]], [True])[0] == fch.OK
         assert inst.fmu.getBoolean([vr["extrapolating"]]) == [False]
         y0 = inst.fmu.getReal([vr["actuator_pressure_initial"]])
         inst.fmu.setReal([vr["actuator_pressure_initial"]], [y0[0] + 5.0])  # after init
         assert inst.fmu.getReal([vr["actuator_pressure_initial"]]) == y0
-        errors = [m for s, m in inst.messages if s == fc.ERROR]
+        errors = [m for s, m in inst.messages if s == fch.ERROR]
         assert any("4294967295" in m for m in errors)
         assert any("is a Real, not a Boolean" in m for m in errors)
         assert any("cannot be set in the step state" in m for m in errors)
@@ -213,7 +215,7 @@ def test_invalid_value_references_are_logged_and_harmless(infos: dict[str, fc.Fm
         inst.close()
 
 
-def test_foreign_and_garbage_states_are_refused(infos: dict[str, fc.FmuInfo]) -> None:
+def test_foreign_and_garbage_states_are_refused(infos: dict[str, fch.FmuInfo]) -> None:
     act, paper = infos["actuator"], infos["paper"]
     a, p = _started(act), _started(paper)
     ref = _started(act)
@@ -223,12 +225,12 @@ def test_foreign_and_garbage_states_are_refused(infos: dict[str, fc.FmuInfo]) ->
         assert json.loads(blob)["format"] == "ebs-fmu-state-1"
         for data in (blob, blob[: len(blob) // 2], b"\x00\xff" * 40, b"[1, 2]"):
             s_ok, s = a.call("deSerializeFMUstate", data)
-            assert s_ok == fc.OK
-            assert a.call("setFMUstate", s)[0] == fc.OK
+            assert s_ok == fch.OK
+            assert a.call("setFMUstate", s)[0] == fch.OK
             a.fmu.freeFMUstate(s)
-        assert a.call("setFMUstate", st)[0] == fc.OK  # the pointer of another FMU's state
+        assert a.call("setFMUstate", st)[0] == fch.OK  # the pointer of another FMU's state
         p.fmu.freeFMUstate(st)
-        refusals = [m for s, m in a.messages if s == fc.ERROR and "not restored" in m]
+        refusals = [m for s, m in a.messages if s == fch.ERROR and "not restored" in m]
         assert len(refusals) == 5
         assert any("another FMU" in m for m in refusals)
         for x in (a, ref):
@@ -254,8 +256,8 @@ def test_suite_subset_passes_on_the_project_fmus(built: dict[str, Path]) -> None
         assert rep.calls > 1000
 
 
-def test_memory_per_instantiate_free_cycle(infos: dict[str, fc.FmuInfo]) -> None:
-    heap_kb, _ = fc.memory_per_cycle(infos["actuator"], 200)
+def test_memory_per_instantiate_free_cycle(infos: dict[str, fch.FmuInfo]) -> None:
+    heap_kb, _ = fcw.memory_per_cycle(infos["actuator"], 200)
     assert heap_kb <= fc.MEMORY_LIMIT_KB
 
 

@@ -11,14 +11,18 @@ import control
 import numpy as np
 import pytest
 
-from ebs_surrogate.closedloop import run_scenario
-from ebs_surrogate.controller_file import PIDDesign, TableFeedforward
-from ebs_surrogate.controller_io import FmuController, open_controller
-from ebs_surrogate.controllers import NominalHydraulics, detuned_controller, nominal_controller
+from ebs_surrogate.closedloop.controller_file import PIDDesign, TableFeedforward
+from ebs_surrogate.closedloop.controller_io import FmuController, open_controller
+from ebs_surrogate.closedloop.controllers import (
+    NominalHydraulics,
+    detuned_controller,
+    nominal_controller,
+)
+from ebs_surrogate.closedloop.harness import PhysicsPlant, run_closed_loop
+from ebs_surrogate.closedloop.job import run_scenario
+from ebs_surrogate.closedloop.plant_io import open_plant
+from ebs_surrogate.closedloop.scenarios import load_scenario
 from ebs_surrogate.errors import FmuError, ScenarioError
-from ebs_surrogate.harness import PhysicsPlant, run_closed_loop
-from ebs_surrogate.plant_io import open_plant
-from ebs_surrogate.scenarios import load_scenario
 
 from .slaves import EXAMPLES, build_fmu
 

@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from ebs_surrogate.controllers import (
+from ebs_surrogate.closedloop.controllers import (
     BoostController,
     NominalHydraulics,
     PIDesign,

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from ebs_surrogate.cli import main
-from ebs_surrogate.demo import _staging
+from ebs_surrogate.reporting.demo import _staging
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from ebs_surrogate.cli import main
-from ebs_surrogate.fidelity import FULL_GRID, EnvelopeGrid, run_fidelity
+from ebs_surrogate.closedloop.fidelity import FULL_GRID, EnvelopeGrid, run_fidelity
 from ebs_surrogate.plant import PlantParams
 
 SMALL = EnvelopeGrid(step_from=(0.0, 50.0), step_to=(30.0, 100.0), ramp_rates=(1000.0,))
@@ -17,7 +17,7 @@ SMALL = EnvelopeGrid(step_from=(0.0, 50.0), step_to=(30.0, 100.0), ramp_rates=(1
 
 @pytest.fixture(scope="module")
 def physics_fmu(tmp_path_factory) -> Path:
-    from ebs_surrogate.fmu_export import export_physics_fmu
+    from ebs_surrogate.fmu.export import export_physics_fmu
 
     return Path(export_physics_fmu(tmp_path_factory.mktemp("fmu") / "physics.fmu",
                                    validate=False))
@@ -26,7 +26,7 @@ def physics_fmu(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def slow_fmu(tmp_path_factory) -> Path:
     """The physics plant with a weaker motor current limit: slower on large applies."""
-    from ebs_surrogate.fmu_export import export_physics_fmu
+    from ebs_surrogate.fmu.export import export_physics_fmu
 
     params = dataclasses.replace(PlantParams(), i_max_A=50.0)
     return Path(export_physics_fmu(tmp_path_factory.mktemp("slow") / "slow.fmu",
@@ -58,7 +58,7 @@ def test_identical_plants_meet_every_target(physics_fmu):
 
 
 def test_slower_plant_misses_the_grid(slow_fmu, tmp_path):
-    from ebs_surrogate.fidelity_job import write_fidelity
+    from ebs_surrogate.closedloop.fidelity_job import write_fidelity
 
     run = run_fidelity(slow_fmu, reference="physics", scenarios=[], grid=SMALL)
     doc = run.doc

@@ -30,7 +30,7 @@ from fmpy.validation import validate_fmu
 
 from ebs_surrogate import canfis, narx
 from ebs_surrogate.errors import DataError, ModelFileError
-from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu, model_identifier
+from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu, model_identifier
 from ebs_surrogate.modelfile import load_model, save_model
 
 # Every test here builds or runs FMUs.

@@ -27,11 +27,11 @@ from fmpy.validation import validate_fmu
 from ebs_surrogate import narx
 from ebs_surrogate.cli import main
 from ebs_surrogate.errors import FmuError
-from ebs_surrogate.fmu_export import export_model_fmu
-from ebs_surrogate.fmu_native import export_native_fmu
+from ebs_surrogate.fmu.export import export_model_fmu
+from ebs_surrogate.fmu.native_build import universal_macho
+from ebs_surrogate.fmu.native_codegen import c_double
+from ebs_surrogate.fmu.native_export import export_native_fmu
 from ebs_surrogate.modelfile import load_model, save_model
-from ebs_surrogate.native_build import universal_macho
-from ebs_surrogate.native_codegen import c_double
 from tests.test_fmu import (
     ACT_IN,
     ACT_OUT,

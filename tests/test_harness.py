@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ebs_surrogate.closedloop import compare_baseline, evaluate, run_closed_loop_job
-from ebs_surrogate.controllers import nominal_controller
+from ebs_surrogate.closedloop.controllers import nominal_controller
+from ebs_surrogate.closedloop.harness import FmuPlant, PhysicsPlant, PlantStepError, run_closed_loop
+from ebs_surrogate.closedloop.job import compare_baseline, evaluate, run_closed_loop_job
+from ebs_surrogate.closedloop.scenarios import known_scenarios, load_scenario
 from ebs_surrogate.errors import DataError, FmuError, ScenarioError
-from ebs_surrogate.harness import FmuPlant, PhysicsPlant, PlantStepError, run_closed_loop
-from ebs_surrogate.scenarios import known_scenarios, load_scenario
 
 from .slaves import build_fmu
 
@@ -53,7 +53,7 @@ def build_test_fmu(tmp_path: Path, cls: str, *, step: float = 0.001, fail_at: fl
 
 @pytest.fixture(scope="module")
 def physics_fmu(tmp_path_factory):
-    from ebs_surrogate.fmu_export import export_physics_fmu
+    from ebs_surrogate.fmu.export import export_physics_fmu
 
     return export_physics_fmu(tmp_path_factory.mktemp("phys") / "ActuatorPhysics.fmu")
 

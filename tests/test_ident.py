@@ -10,10 +10,10 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import read_csv, write_csv
-from ebs_surrogate.envelope_plots import coverage_stats, demand_transitions, plot_coverage
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.plant import generate_ident
 from ebs_surrogate.plant.excitation import MAX_DEMAND_BAR, ident_demand
+from ebs_surrogate.reporting.envelope_plots import coverage_stats, demand_transitions, plot_coverage
 
 
 @pytest.fixture(scope="module")

@@ -7,15 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from ebs_surrogate.closedloop.metrics import step_metrics, tracking_metrics
 from ebs_surrogate.errors import DataError
-from ebs_surrogate.metrics import (
-    fit_percent,
-    max_abs_error,
-    nrmse,
-    rmse,
-    step_metrics,
-    tracking_metrics,
-)
+from ebs_surrogate.metrics import fit_percent, max_abs_error, nrmse, rmse
 
 DT = 1e-5
 

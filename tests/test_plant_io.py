@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from ebs_surrogate.closedloop import run_scenario
-from ebs_surrogate.controller_io import open_controller
+from ebs_surrogate.closedloop.controller_io import open_controller
+from ebs_surrogate.closedloop.job import run_scenario
+from ebs_surrogate.closedloop.plant_io import open_plant
+from ebs_surrogate.closedloop.scenarios import load_scenario
 from ebs_surrogate.errors import FmuError
-from ebs_surrogate.plant_io import open_plant
-from ebs_surrogate.scenarios import load_scenario
 from ebs_surrogate.units import conversion
 
 from .slaves import SI_PLANT, build_fmu, set_units

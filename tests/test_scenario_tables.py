@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
-from ebs_surrogate.controllers import nominal_controller
+from ebs_surrogate.closedloop.controllers import nominal_controller
+from ebs_surrogate.closedloop.harness import PhysicsPlant, run_closed_loop
+from ebs_surrogate.closedloop.scenarios import load_scenario
 from ebs_surrogate.errors import ScenarioError
-from ebs_surrogate.harness import PhysicsPlant, run_closed_loop
-from ebs_surrogate.scenarios import load_scenario
 
 HEAD = """\
 description = "replayed demand"

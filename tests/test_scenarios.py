@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ebs_surrogate.errors import ScenarioError
-from ebs_surrogate.scenarios import (
+from ebs_surrogate.closedloop.scenarios import (
     brake_demand,
     known_scenarios,
     load_scenario,
     mc_pressure,
     scenario_dir,
 )
+from ebs_surrogate.errors import ScenarioError
 
 SHIPPED = [
     "abs_modulation", "hold_50bar", "panic_brake", "ramp_1000barps", "release_100_to_10",

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
-from ebs_surrogate.scenarios import known_scenarios, scenario_dir
-from ebs_surrogate.suite import collect_scenarios, run_suite
+from ebs_surrogate.closedloop.scenarios import known_scenarios, scenario_dir
+from ebs_surrogate.closedloop.suite import collect_scenarios, run_suite
 
 from .slaves import EXAMPLES, SI_PLANT, build_fmu, set_units
 
@@ -29,7 +29,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
     """The example controller FMU (the README's) and the physics plant FMU."""
-    from ebs_surrogate.fmu_export import export_physics_fmu
+    from ebs_surrogate.fmu.export import export_physics_fmu
 
     root = tmp_path_factory.mktemp("suite")
     return {

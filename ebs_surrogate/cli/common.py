@@ -1,0 +1,121 @@
+"""Shared pieces of the command line: the parser class, argument types and small helpers."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+__all__ = [
+    "PROG", "Parser", "add_command", "csv_list", "int_list", "lag_list", "positive_float",
+    "mfs_arg", "ridge_arg", "progress_bar", "check_out_file", "read_all", "add_sample_time",
+]
+
+#: Name of the command in messages.
+PROG = "ebs-surrogate"
+
+
+class Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``message`` on one line and exit with code 2."""
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def add_command(sub: Any, name: str, func: Callable[[argparse.Namespace], int],
+                help_: str) -> argparse.ArgumentParser:
+    """Add sub-command ``name`` running ``func`` to the sub-parsers ``sub``; return its parser."""
+    # argparse %-formats help strings: a literal % must be written %%.
+    p = sub.add_parser(name, help=help_.replace("%", "%%"), description=help_)
+    p.set_defaults(func=func)
+    return p
+
+
+def csv_list(text: str) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+    return items
+
+
+def int_list(text: str) -> list[int]:
+    try:
+        values = [int(t) for t in csv_list(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+    return values
+
+
+def lag_list(text: str) -> list[int]:
+    if text.strip() in ("", "none"):
+        return []
+    return int_list(text)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def mfs_arg(text: str) -> list[int] | str:
+    if text.strip() == "auto":
+        return "auto"
+    values = int_list(text)
+    if any(n < 1 for n in values):
+        raise argparse.ArgumentTypeError(f"membership functions must be >= 1, got {text!r}")
+    return values
+
+
+def ridge_arg(text: str) -> float | str:
+    if text.strip() == "gcv":
+        return "gcv"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}")
+    return value
+
+
+def progress_bar(total: int, desc: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="it", leave=False, file=sys.stderr,
+                disable=None, dynamic_ncols=True)
+
+
+def check_out_file(path: str, option: str) -> None:
+    """Refuse an output path whose folder does not exist, before any work is done."""
+    from ..errors import DataError
+
+    parent = Path(path).expanduser().resolve().parent
+    if not parent.is_dir():
+        raise DataError(f"{option}: folder {parent} does not exist")
+    if Path(path).is_dir():
+        raise DataError(f"{option}: {path} is a folder, expected a file name")
+
+
+def read_all(paths: Sequence[str], rate: float | None,
+              sample_time: float | None = None) -> list[Any]:
+    from ..data import read_dataset
+
+    if not paths:
+        return []
+    return [read_dataset(p, rate=rate, sample_time=sample_time) for p in paths]
+
+
+def add_sample_time(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sample-time", type=positive_float, metavar="SECONDS",
+                   help="sample time of CSV files without a `time` column (their rows are "
+                        "k * SECONDS); files with one must agree with it")

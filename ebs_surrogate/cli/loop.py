@@ -1,0 +1,147 @@
+"""``ebs-surrogate closed-loop``, ``test`` and ``fidelity``: the controller in the loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from .common import add_command
+
+__all__ = ["register"]
+
+
+def register(sub: Any) -> None:
+    """Add the ``closed-loop``, ``test`` and ``fidelity`` commands to the sub-parsers ``sub``."""
+    p = add_command(sub, "closed-loop", _cmd_closed_loop,
+            "run a boost-controller scenario against a plant FMU or the physics plant")
+    closed_loop_options(p)
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--update-baseline", action="store_true",
+                   help="write this run's metrics as the baseline of --baseline DIR|FILE")
+
+    p = add_command(sub, "test", _cmd_test,
+            "run a scenario suite with one controller against one plant; JUnit report for CI")
+    closed_loop_options(p)
+    p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
+                   help="scenario to run; repeat for several (default: all shipped ones)")
+    p.add_argument("--suite", metavar="DIR", help="also run every *.toml scenario in DIR")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="summary.json and one results folder per scenario")
+    p.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+    p.add_argument("--plots", action="store_true",
+                   help="also write response.png per scenario (about 1 s each)")
+
+    p = add_command(sub, "fidelity", _cmd_fidelity,
+            "surrogate vs reference plant in the loop: scenarios and the envelope grid")
+    p.add_argument("--plant", required=True, metavar="SURROGATE.fmu", help="surrogate plant FMU")
+    p.add_argument("--reference", default="physics", metavar="physics|REF.fmu",
+                   help="reference plant (default: the physics plant)")
+    p.add_argument("--controller", default="nominal", help="controller under test")
+    p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
+                   help="scenario (repeatable; default: every shipped scenario)")
+    p.add_argument("--grid", choices=["full", "coarse", "none"], default="full",
+                   help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), none")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+
+
+def closed_loop_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``closed-loop`` and ``test``."""
+    p.add_argument("--plant", required=True, metavar="PLANT.fmu|PLANT.toml|physics")
+    p.add_argument("--plant-map", metavar="ROLE=VAR,...",
+                   help="plant FMU variables: plunger_cmd=...,actuator_pressure=...,"
+                        "actuator_volume=... (units converted from the model description)")
+    p.add_argument("--controller", default="nominal",
+                   metavar="nominal|detuned|CTRL.fmu|CTRL.toml|module:function",
+                   help="controller under test (default nominal)")
+    p.add_argument("--controller-map", metavar="ROLE=VAR,...",
+                   help="controller FMU variables: ref=...,measured=...,command=... (defaults "
+                        "pressure_demand, actuator_pressure, plunger_cmd)")
+    p.add_argument("--baseline", nargs="?", const=True, default=None, metavar="DIR|FILE",
+                   help="compare with a baseline: alone, the shipped ones (nominal controller, "
+                        "physics plant); DIR/<scenario>.json overrides them")
+    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+
+
+def _cmd_closed_loop(args: argparse.Namespace) -> int:
+    from ..closedloop.job import run_closed_loop_job
+
+    run = run_closed_loop_job(
+        args.plant,
+        args.scenario,
+        args.out,
+        controller=args.controller,
+        controller_map=args.controller_map,
+        plant_map=args.plant_map,
+        baseline=args.baseline,
+        update_baseline=args.update_baseline,
+        seed=args.seed,
+    )
+    doc = run.document
+    verdict = "PASS" if run.passed else "FAIL"
+    print(f"{run.scenario} with {doc['controller']} on {doc['plant']}: {verdict} "
+          f"({doc['message']}); results in {run.out_dir}")
+    for line in run.failures():
+        print(f"  {line}")
+    base = doc.get("baseline")
+    if isinstance(base, dict):
+        state = "updated" if base.get("updated") else (
+            "matches" if base.get("passed") else "regressed")
+        print(f"  baseline {base.get('file')}: {state}")
+    return run.exit_code
+
+
+def _suite_line(run: Any) -> str:
+    """``PASS|FAIL  scenario  ...``: one line per scenario of a suite (details in the reports)."""
+    doc = run.document
+    parts = []
+    if not doc["completed"]:
+        parts.append(f"did not complete: {doc['message']}")
+    failed = [k for k, v in doc["limits"].items() if not v["pass"]]
+    if failed and doc["completed"]:
+        parts.append(f"limits failed: {', '.join(failed)}")
+    base = doc.get("baseline")
+    if isinstance(base, dict) and "checks" in base:
+        off = [k for k, c in base["checks"].items() if not c["pass"]]
+        parts.append(f"baseline: {len(off)} metric(s) off ({', '.join(off)})" if off
+                     else "baseline matches")
+    return f"{'PASS' if run.passed else 'FAIL'}  {run.scenario:<20} {'; '.join(parts)}".rstrip()
+
+
+def _cmd_test(args: argparse.Namespace) -> int:
+    from ..closedloop.job import ClosedLoopRun
+    from ..closedloop.suite import run_suite
+
+    def progress(run: ClosedLoopRun) -> None:
+        print(_suite_line(run), flush=True)
+
+    res = run_suite(
+        args.plant, args.controller, args.out,
+        scenarios=args.scenario or (), suite_dir=args.suite, baseline=args.baseline,
+        junit=args.junit, controller_map=args.controller_map, plant_map=args.plant_map,
+        seed=args.seed, plot=args.plots, progress=progress,
+    )
+    n = len(res.runs)
+    print(f"{n} scenario(s) with {args.controller} on {args.plant}: {n - res.n_failed} passed, "
+          f"{res.n_failed} failed; summary in {res.out_dir / 'summary.json'}"
+          + (f"; JUnit report {res.junit}" if res.junit is not None else ""))
+    return res.exit_code
+
+
+def _cmd_fidelity(args: argparse.Namespace) -> int:
+    from ..closedloop.fidelity_job import run_fidelity_job, target_lines
+
+    code = run_fidelity_job(
+        args.plant, args.out, reference=args.reference, controller=args.controller,
+        scenarios=args.scenario, grid=args.grid, seed=args.seed,
+    )
+    doc = json.loads((Path(args.out) / "fidelity.json").read_text(encoding="utf-8"))
+    for line in target_lines(doc):
+        print(line)
+    verdict = "all targets met" if code == 0 else "targets missed"
+    print(f"{verdict}; table in {Path(args.out) / 'fidelity.md'}, every cell in "
+          f"{Path(args.out) / 'fidelity.json'}")
+    return code

@@ -1,0 +1,104 @@
+"""The ``ebs-surrogate`` command: a thin argparse layer over the package.
+
+Exit codes: 0 success, 1 a check or regression failed, 2 bad input (one line on stderr naming the
+file, column, row or option; no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from .. import __version__
+from ..errors import EbsError
+from . import loop, model, train
+from .common import PROG, Parser, add_command
+
+__all__ = ["main", "build_parser"]
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from ..data import write_csv, write_manifest
+    from ..fileio import ensure_writable_dir
+    from ..plant import generate_default, generate_ident
+
+    out = ensure_writable_dir(args.out, option="--out")
+    extra: dict[str, Any] = {"seed": args.seed, "generator": f"{PROG} {__version__}"}
+    if args.experiment == "ident":
+        sets = generate_ident(seed=args.seed)
+        extra["experiment"] = "ident"
+    else:
+        sets = generate_default(seed=args.seed)
+    for key, ds in sets.items():
+        write_csv(ds, out / f"{key}.csv")
+    write_manifest(out, sets, extra=extra)
+    total = sum(ds.duration for ds in sets.values())
+    print(f"wrote {', '.join(f'{k}.csv' for k in sets)} and manifest.json to {out} "
+          f"({total:.0f} s of data)")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from ..reporting.demo import run_demo
+
+    return int(run_demo(args.out, seed=args.seed))
+
+
+def _cmd_conformance(args: argparse.Namespace) -> int:
+    from ..fmu.conformance import run_cli
+
+    return run_cli(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``ebs-surrogate`` command."""
+    from ..plant.generate import EXPERIMENTS
+
+    parser = Parser(prog=PROG, description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    sub.required = True
+
+    p = add_command(sub, "generate", _cmd_generate,
+            "write train.csv, val1-3.csv and manifest.json from the reference brake module")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="default",
+                   help="; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items()))
+
+    train.register(sub)
+    model.register(sub)
+    loop.register(sub)
+
+    p = add_command(sub, "conformance", _cmd_conformance,
+            "FMI 2.0 conformance suite: random legal and illegal call sequences, state, "
+            "memory (exit 1 on a violation)")
+    from ..fmu.conformance import add_arguments
+
+    add_arguments(p)
+
+    p = add_command(sub, "demo", _cmd_demo,
+                    "run the whole pipeline on the reference plant; report in DIR")
+    p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")
+    p.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except EbsError as exc:
+        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"{PROG} {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
+        return 130
+

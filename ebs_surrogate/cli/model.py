@@ -1,0 +1,107 @@
+"""``ebs-surrogate predict``, ``evaluate`` and ``export``: use a trained model file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from .common import add_command, add_sample_time, check_out_file, positive_float
+from .train import fit_table
+
+__all__ = ["register"]
+
+
+def register(sub: Any) -> None:
+    """Add the ``predict``, ``evaluate`` and ``export`` commands to the sub-parsers ``sub``."""
+    p = add_command(sub, "predict", _cmd_predict, "free-run prediction of a model over a data file")
+    p.add_argument("model", metavar="MODEL.json")
+    p.add_argument("data", metavar="DATA.csv")
+    p.add_argument("--out", required=True, metavar="PRED.csv")
+    p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
+    p.add_argument("--resample", type=positive_float, metavar="HZ")
+    add_sample_time(p)
+
+    p = add_command(sub, "evaluate", _cmd_evaluate, "fit %, RMSE, NRMSE and max error per output")
+    p.add_argument("model", metavar="MODEL.json")
+    p.add_argument("data", metavar="DATA.csv")
+    p.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
+    p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
+    p.add_argument("--resample", type=positive_float, metavar="HZ")
+    add_sample_time(p)
+
+    p = add_command(sub, "export", _cmd_export,
+                    "export a model file as an FMI 2.0 co-simulation FMU")
+    p.add_argument("model", metavar="MODEL.json")
+    p.add_argument("--out", required=True, metavar="PLANT.fmu")
+    p.add_argument("--runtime", choices=["pythonfmu", "native"], default="pythonfmu",
+                   help="pythonfmu (default; needs Python 3.11 + numpy on the target) or native "
+                   "(C, binaries for linux64, win64 and darwin64; needs the `native` extra)")
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from ..data import Dataset, read_dataset, write_csv
+    from ..modelfile import load_model
+    from ..regressors import free_run_guarded
+
+    check_out_file(args.out, "--out")
+    model = load_model(args.model)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
+    Y, flags, guarded = free_run_guarded(model, ds, clamp=args.clamp)
+    outs = model.structure.outputs
+    pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
+                   {s: model.units.get(s, "") for s in outs}, name=Path(args.out).stem)
+    write_csv(pred, args.out)
+    msg = f"wrote {args.out} ({ds.n_samples} samples)"
+    if flags.any():
+        msg += f"; regressors outside the training range on {int(flags.sum())} samples"
+    print(msg)
+    if guarded.any():
+        print(f"WARNING: the free run left the training range: the guard bounded "
+              f"it on {int(guarded.sum())} samples")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from ..data import read_dataset
+    from ..fileio import atomic_write_text
+    from ..identify import evaluate_model, json_safe
+    from ..modelfile import load_model
+
+    if args.json:
+        check_out_file(args.json, "--json")
+    model = load_model(args.model)
+    ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
+    report = evaluate_model(model, ds, clamp=args.clamp)
+    report["model"] = model.name
+    print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
+          "|y - mean y|))")
+    for line in fit_table([report], model.units):
+        print(line)
+    print(f"  {'output':<20} {'RMSE':>10} {'NRMSE':>8} {'max |e|':>10}  (free run)")
+    for name, m in report["outputs"].items():
+        unit = model.units.get(name, "")
+        print(f"  {name:<20} {m['rmse']:10.4g} {m['nrmse']:8.4f} {m['max_abs_error']:10.4g}"
+              f"  {unit}")
+    if report["extrapolating_fraction"] > 0:
+        print(f"  regressors outside the training range on "
+              f"{100 * report['extrapolating_fraction']:.2f} % of samples; the guard acted on "
+              f"{report['guarded_samples']} samples")
+    for v in report["verdicts"]:
+        print(f"WARNING: {v}")
+    if args.json:
+        atomic_write_text(args.json, json.dumps(json_safe(report), indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ..fmu.export import export_model_fmu
+
+    def note(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    path = export_model_fmu(args.model, args.out, runtime=args.runtime, progress=note)
+    print(f"wrote {path} ({args.runtime} runtime, validated with fmpy)")
+    return 0

@@ -1,0 +1,251 @@
+"""``ebs-surrogate train``: identify a CANFIS model from data files."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConvergenceWarning
+from .common import (
+    PROG,
+    add_command,
+    add_sample_time,
+    check_out_file,
+    csv_list,
+    lag_list,
+    mfs_arg,
+    positive_float,
+    progress_bar,
+    read_all,
+    ridge_arg,
+)
+
+__all__ = ["register", "fit_table"]
+
+
+def register(sub: Any) -> None:
+    """Add the ``train`` command to the sub-parsers ``sub``."""
+    from ..regressors import PRESETS
+
+    p = add_command(sub, "train", _cmd_train, "identify a CANFIS model from data files")
+    p.epilog = (
+        "Regressor terms, in order: every --inputs signal with each of --input-lags, then every "
+        "--outputs signal with each of --output-lags, then each --term in the order given "
+        "(a preset has its own order); --mfs lists one number per term in that order, and "
+        "--list-terms prints it. Default --mfs: 2 MFs on the lag-1 terms (outputs first), 1 "
+        "on the rest, at most 32 rules."
+    )
+    p.add_argument("--data", action="append", metavar="FILE",
+                   help="training file (CSV or MDF4); repeat for several")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="model configuration")
+    p.add_argument("--inputs", type=csv_list, help="input signals, comma-separated")
+    p.add_argument("--outputs", type=csv_list, help="output signals, comma-separated")
+    p.add_argument("--input-lags", type=lag_list, default=[1], help="input lags (default 1)")
+    p.add_argument("--output-lags", type=lag_list, default=[],
+                   help="fed-back output lags (default none)")
+    p.add_argument("--term", action="append", metavar="EXPR",
+                   help="an extra (combined) regressor, e.g. 'y(k-1) - y(k-2)' or "
+                        "'u(k-1) - 2.6*y(k-1)'; repeat for several")
+    p.add_argument("--list-terms", action="store_true",
+                   help="print the regressor terms in order and exit")
+    p.add_argument("--mfs", type=mfs_arg, metavar="N|N,N,...|auto",
+                   help="membership functions: one number for every partitioned term, one per "
+                        "term, or 'auto' (chosen on validation data within 32 rules)")
+    p.add_argument("--focus", choices=["simulation", "prediction"],
+                   help="minimise the free-run error (default with fed-back outputs) or the "
+                        "one-step error (the only focus of a static map)")
+    p.add_argument("--validation", action="append", metavar="FILE",
+                   help="validation file (keeps the best parameters); repeat for several")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="LM iterations of the one-step fit (default 60; 15 as the start of "
+                        "the simulation focus)")
+    p.add_argument("--sim-max-iter", type=int, default=20,
+                   help="LM iterations of the free-run fit (default 20)")
+    p.add_argument("--window", type=int, default=500,
+                   help="samples per free-run window of the simulation focus (default 500)")
+    p.add_argument("--ridge", type=ridge_arg, default="gcv", metavar="gcv|X",
+                   help="shrinkage of every rule towards the ARX: 'gcv' (default) or a weight; "
+                        "0 is plain least squares")
+    p.add_argument("--resample", type=positive_float, metavar="HZ",
+                   help="resample every file to this rate")
+    add_sample_time(p)
+    p.add_argument("--name", help="model name (default: the preset or the output file stem)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 if the model diverges, is worse than the ARX, has a negative "
+                        "fit, or kept its untrained start")
+    p.add_argument("--out", metavar="MODEL.json", help="model file to write")
+
+
+def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[Any, list[int] | None,
+                                                                            str, str]:
+    """Structure, preset MFs (or None), description and name of a ``train`` call."""
+    from ..errors import DataError
+    from ..regressors import PRESETS, add_terms, make_structure, parse_term
+
+    extra = []
+    for text in args.term or []:
+        try:
+            extra.append(parse_term(text))
+        except ValueError as exc:
+            raise DataError(f"--term: {exc}") from None
+    if args.preset is not None:
+        if args.inputs or args.outputs:
+            raise DataError("--preset: give either --preset or --inputs/--outputs, not both")
+        preset = PRESETS[args.preset]
+        if preset.servo_error and not train:
+            raise DataError("--preset actuator: the term gains are fitted to the data; give --data")
+        structure = preset.structure(train)
+        n_mfs: list[int] | None = list(preset.n_mfs)
+        if extra:
+            structure = add_terms(structure, extra)
+            n_mfs = None if n_mfs is None else n_mfs + [1] * len(extra)
+        return structure, n_mfs, preset.description, args.name or args.preset
+    if not args.inputs or not args.outputs:
+        raise DataError("--inputs/--outputs: both are needed when no --preset is given")
+    structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
+    if extra:
+        structure = add_terms(structure, extra)
+    description = f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
+    return structure, None, description, args.name or Path(args.out or "model").stem
+
+
+def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
+    """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
+    from ..identify import format_fit
+
+    head = (f"  {'data':<14} {'output':<20} {'free run':>9} {'ARX free':>9} "
+            f"{'one-step':>9} {'ARX 1-st':>9}  guard")
+    lines = [head]
+    for rec in records:
+        arx = rec.get("arx") or {}
+        for name, m in rec["outputs"].items():
+            a_free = arx.get("outputs", {}).get(name, {}).get("fit_percent") if arx else None
+            a_one = arx.get("one_step", {}).get(name, {}).get("fit_percent") if arx else None
+            one = rec.get("one_step", {}).get(name, {}).get("fit_percent")
+            lines.append(
+                f"  {str(rec['data'])[:14]:<14} {name[:20]:<20} {format_fit(m['fit_percent'])}"
+                f" {format_fit(a_free) if arx else '      n/a'} {format_fit(one)}"
+                f" {format_fit(a_one) if arx else '      n/a'}  {rec.get('guarded_samples', 0)}"
+            )
+    return lines
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from ..errors import DataError
+    from ..identify import TrainingSettings, select_mfs, train_model
+    from ..modelfile import save_model
+    from ..regressors import RULE_BUDGET, default_mfs
+
+    if args.list_terms and not args.data and args.preset == "actuator":
+        raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")
+    if not args.list_terms and not args.data:
+        raise DataError("--data: at least one training file is needed")
+    if not args.list_terms and not args.out:
+        raise DataError("--out: the model file to write is needed")
+    if args.out:
+        check_out_file(args.out, "--out")
+    train = read_all(args.data or [], args.resample, args.sample_time)
+    structure, n_mfs, description, name = _train_structure(args, train)
+    if args.list_terms:
+        print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
+              "number per term in this order):")
+        defaults = n_mfs or list(default_mfs(structure))
+        for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
+            print(f"  {i + 1:>3}  {term:<40} default MFs {n}")
+        return 0
+    val = read_all(args.validation or [], args.resample, args.sample_time)
+    if args.mfs == "auto":
+        print(f"choosing MFs per term on {'validation' if val else 'training'} data "
+              f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)
+
+        def report(cand: tuple[int, ...], score: float) -> None:
+            print(f"  tried {list(cand)}: mean free-run fit {100 * (1 - score):.2f} %",
+                  file=sys.stderr)
+
+        n_mfs = list(select_mfs(train, structure, validation=val, callback=report))
+        print(f"--mfs auto chose {','.join(map(str, n_mfs))}", file=sys.stderr)
+    elif args.mfs is not None:
+        if len(args.mfs) == 1:
+            # One number: that many MFs on every term the preset partitions (or on all terms).
+            if n_mfs is not None:
+                n_mfs = [args.mfs[0] if n > 1 else 1 for n in n_mfs]
+            else:
+                n_mfs = [args.mfs[0]] * len(structure.terms)
+        else:
+            n_mfs = list(args.mfs)
+            if len(n_mfs) != len(structure.terms):
+                raise DataError(
+                    f"--mfs: {len(n_mfs)} values for {len(structure.terms)} regressor terms "
+                    f"({', '.join(structure.term_names())}); see train --list-terms"
+                )
+    elif n_mfs is None:
+        n_mfs = list(default_mfs(structure))
+    settings = TrainingSettings(
+        n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge, focus=args.focus,
+        sim_max_iter=args.sim_max_iter, window=args.window,
+    )
+    focus = settings.resolved_focus(structure)
+    bar = progress_bar(settings.resolved_max_iter(structure), f"training {name} (one-step)")
+    sim_bar: list[Any] = []
+
+    def callback(it: int, cost: float, val_cost: float | None) -> None:
+        bar.update(1)
+        post = {"cost": f"{cost:.4g}"}
+        if val_cost is not None:
+            post["val"] = f"{val_cost:.4g}"
+        bar.set_postfix(post, refresh=False)
+
+    def sim_callback(it: int, cost: float, val_cost: float | None) -> None:
+        if not sim_bar:
+            bar.close()
+            sim_bar.append(progress_bar(args.sim_max_iter, f"training {name} (free run)"))
+        if it > 0:
+            sim_bar[0].update(1)
+        post = {"cost": f"{cost:.4g}"}
+        if val_cost is not None:
+            post["val"] = f"{val_cost:.4g}"
+        sim_bar[0].set_postfix(post, refresh=False)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        try:
+            model, result = train_model(
+                train, structure, settings, name=name, validation=val, callback=callback,
+                description=description, sim_callback=sim_callback,
+            )
+        finally:
+            bar.close()
+            for b in sim_bar:
+                b.close()
+    for w in caught:
+        if issubclass(w.category, ConvergenceWarning):
+            print(f"{PROG} train: note: {w.message}", file=sys.stderr)
+    save_model(model, args.out)
+    fit = model.provenance["fit"]
+    how = " (GCV)" if args.ridge == "gcv" else ""
+    print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
+          f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
+    stage = f"one-step fit: {result.message} after {result.n_iter} iterations"
+    if focus == "simulation":
+        stage += (f"; free-run fit: {result.sim_message} after {fit['sim_n_iter']} iterations, "
+                  f"kept iteration {result.best_iter}")
+    elif result.best_iter != result.n_iter:
+        stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
+    print(stage)
+    print(f"wrote {args.out}")
+    for line in fit_table(model.metrics["training"] + model.metrics["validation"], model.units):
+        print(line)
+    verdicts = model.metrics.get("verdicts", [])
+    for v in verdicts:
+        print(f"WARNING: {v}")
+    if verdicts and args.strict:
+        print(f"{PROG} train: --strict: the model has {len(verdicts)} warning(s); exit 1",
+              file=sys.stderr)
+        return 1
+    return 0
+
+

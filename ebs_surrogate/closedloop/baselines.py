@@ -1,0 +1,176 @@
+"""Regression baselines of closed-loop metrics: shipped with the package, overridable per directory.
+
+A baseline file (``ebs_surrogate/baselines/<scenario>.json`` in the package)::
+
+    {"scenario": "step_100bar", "controller": "nominal", "plant": "physics",
+     "metrics": {"t90": 0.086, ...},
+     "tolerances": {"default": {"rel": 0.05, "abs": 0.0}, "t90": {"rel": 0.05, "abs": 0.003}}}
+
+A metric passes when ``|value - baseline| <= max(abs, rel * |baseline|)``; a metric that is
+``null`` (nan/inf) passes only if the baseline is ``null`` too.
+
+Where a baseline comes from (:func:`resolve_baseline`): ``True`` means the shipped baselines
+(the nominal controller on the physics plant); a ``.json`` file is used as is; a directory is a
+user override -- ``DIR/<scenario>.json`` if it exists, else the shipped baseline of that scenario.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..errors import DataError
+from ..fileio import atomic_write_text
+
+__all__ = [
+    "DEFAULT_TOLERANCES",
+    "BaselineSpec",
+    "baseline_dir",
+    "compare_baseline",
+    "load_baseline",
+    "resolve_baseline",
+    "write_baseline",
+]
+
+#: ``True`` (the shipped baselines), a directory or a file.
+BaselineSpec = bool | str | Path
+
+#: Tolerances written into a new baseline file (``rel`` fraction, ``abs`` in the metric's unit).
+DEFAULT_TOLERANCES: dict[str, dict[str, float]] = {
+    "default": {"rel": 0.05, "abs": 0.0},
+    "dead_time": {"rel": 0.0, "abs": 0.003},
+    "rise_time": {"rel": 0.05, "abs": 0.003},
+    "t90": {"rel": 0.05, "abs": 0.003},
+    "settling_time": {"rel": 0.10, "abs": 0.005},
+    "overshoot": {"rel": 0.0, "abs": 1.0},
+    "steady_state_error": {"rel": 0.0, "abs": 0.3},
+    "iae": {"rel": 0.10, "abs": 0.05},
+    "rms_error": {"rel": 0.10, "abs": 0.2},
+    "max_error": {"rel": 0.10, "abs": 1.0},
+    "peak_command_rate": {"rel": 0.20, "abs": 5.0},
+    "min_pressure": {"rel": 0.0, "abs": 0.5},
+}
+
+
+def baseline_dir() -> Path:
+    """Directory of the baselines shipped with the package."""
+    return Path(str(resources.files("ebs_surrogate.closedloop") / "builtin_baselines"))
+
+
+def resolve_baseline(baseline: BaselineSpec, scenario: str, *, for_writing: bool = False
+                     ) -> Path:
+    """The baseline file of ``scenario`` (see the module docstring).
+
+    Parameters
+    ----------
+    baseline : True, str or Path
+        ``True`` for the shipped baselines, a directory or a ``.json`` file.
+    scenario : str
+        Scenario name.
+    for_writing : bool
+        Return ``DIR/<scenario>.json`` whether or not it exists (no fallback); refuse ``True``.
+
+    Raises
+    ------
+    DataError
+        No baseline for the scenario, or writing asked of the shipped baselines.
+    """
+    shipped = baseline_dir() / f"{scenario}.json"
+    if baseline is True:
+        if for_writing:
+            raise DataError("--update-baseline: the shipped baselines are read-only; give "
+                            "--baseline DIR|FILE")
+        if not shipped.is_file():
+            raise DataError(f"--baseline: no shipped baseline for scenario `{scenario}`; give "
+                            "--baseline DIR|FILE")
+        return shipped
+    if baseline is False:
+        raise DataError("--baseline: expected a directory or file")
+    path = Path(baseline)
+    if path.suffix == ".json" and not path.is_dir():
+        return path
+    own = path / f"{scenario}.json"
+    if for_writing or own.is_file():
+        return own
+    if not path.is_dir():
+        raise DataError(f"--baseline {path}: directory not found")
+    if shipped.is_file():
+        return shipped
+    raise DataError(f"--baseline {path}: no baseline for scenario `{scenario}` "
+                    f"({own.name} not found, and none is shipped)")
+
+
+def load_baseline(path: str | Path) -> dict[str, Any]:
+    """Read a baseline file.
+
+    Raises
+    ------
+    DataError
+        Missing, unreadable or not a JSON object.
+    """
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"baseline {p} not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"baseline {p}: cannot read: {exc}") from None
+    if not isinstance(doc, dict):
+        raise DataError(f"baseline {p}: expected a JSON object")
+    return doc
+
+
+def compare_baseline(metrics: dict[str, float | None], baseline: dict[str, Any]) -> dict[str, Any]:
+    """Compare metrics with a baseline document (see the module docstring).
+
+    Returns
+    -------
+    dict
+        ``checks`` (metric → ``{"value", "baseline", "tolerance", "pass"}``) and ``passed``.
+
+    Raises
+    ------
+    DataError
+        If the baseline lacks ``metrics`` or has malformed tolerances.
+    """
+    ref = baseline.get("metrics")
+    if not isinstance(ref, dict):
+        raise DataError("baseline has no `metrics` object")
+    tols = baseline.get("tolerances", {})
+    if not isinstance(tols, dict):
+        raise DataError("baseline `tolerances` must be an object")
+    default = tols.get("default", DEFAULT_TOLERANCES["default"])
+    checks: dict[str, Any] = {}
+    for name, b in ref.items():
+        tol: Any = tols.get(name, default)
+        try:
+            rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
+        except (AttributeError, TypeError, ValueError):
+            raise DataError(
+                f"baseline tolerance of `{name}` must be {{'rel': x, 'abs': y}}"
+            ) from None
+        value = metrics.get(name)
+        if b is None or value is None:
+            ok = b is None and value is None
+            bound = None
+        else:
+            bound = max(abs_, rel * abs(float(b)))
+            ok = abs(float(value) - float(b)) <= bound + 1e-12
+        checks[name] = {"value": value, "baseline": b, "tolerance": bound, "pass": bool(ok)}
+    return {"checks": checks, "passed": all(c["pass"] for c in checks.values())}
+
+
+def write_baseline(path: str | Path, *, scenario: str, controller: str, plant: str, seed: int,
+                   metrics: dict[str, float | None]) -> None:
+    """Write a new baseline atomically, keeping the tolerances of the file it replaces."""
+    p = Path(path)
+    tolerances: Any = DEFAULT_TOLERANCES
+    if p.is_file():
+        old = load_baseline(p)
+        if isinstance(old.get("tolerances"), dict):
+            tolerances = old["tolerances"]
+    doc = {"scenario": scenario, "controller": controller, "plant": plant, "seed": seed,
+           "metrics": metrics, "tolerances": tolerances}
+    atomic_write_text(p, json.dumps(doc, indent=2) + "\n")

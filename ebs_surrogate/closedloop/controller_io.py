@@ -1,0 +1,313 @@
+"""The controller under test: ``--controller NAME|CTRL.fmu|CTRL.toml|module:factory``.
+
+* a **name** -- ``nominal`` or ``detuned`` (:mod:`ebs_surrogate.controllers`);
+* an **FMU** -- any FMI 2.0 co-simulation FMU with Real inputs for the pressure reference and the
+  measured pressure (bar) and a Real output for the plunger command (mm), mapped by name (roles
+  ``ref``, ``measured``, ``command``; defaults ``pressure_demand``, ``actuator_pressure``,
+  ``plunger_cmd``) and converted exactly from the units in its model description.  Its
+  DefaultExperiment ``stepSize`` is the controller's sample time (the scenario's if it has none).
+  At every sample the master sets the inputs, calls ``doStep(t_k, Ts)`` and applies the output
+  over ``[t_k, t_k + Ts)``: measure, compute, actuate, as
+  :func:`ebs_surrogate.harness.run_closed_loop` does with an in-process controller;
+* a **controller file** (``.toml``, :mod:`ebs_surrogate.controller_file`), which may also name
+  an FMU (``fmu = "..."`` and a ``[map]`` table);
+* a **factory** ``package.module:function`` returning an object with ``update(reference,
+  measured) -> command``, ``reset()`` and ``sample_time``.  The current directory is searched
+  too, as ``python -m`` would.
+
+:func:`open_controller` checks the specification at once (bad input raises an
+:class:`~ebs_surrogate.errors.EbsError` with a one-line message) and returns a
+:class:`ControllerSource`, which hands out a controller for each scenario's sample time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import os
+import re
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from ..errors import ScenarioError
+from ..fmu.host import CoSimFmu, Port, parse_map
+from .controller_file import build_controller, read_controller_file
+from .controllers import CONTROLLERS, make_controller
+from .harness import Controller, ControllerStepError
+
+__all__ = [
+    "ControllerSource",
+    "FmuController",
+    "CheckedController",
+    "open_controller",
+    "CONTROLLER_ROLES",
+    "DEFAULT_CONTROLLER_NAMES",
+]
+
+#: Roles of a controller FMU's variables, with the harness units.
+CONTROLLER_ROLES: dict[str, tuple[str, str]] = {
+    "ref": ("input", "bar"),
+    "measured": ("input", "bar"),
+    "command": ("output", "mm"),
+}
+#: Default FMU variable of each role.
+DEFAULT_CONTROLLER_NAMES: dict[str, str] = {
+    "ref": "pressure_demand",
+    "measured": "actuator_pressure",
+    "command": "plunger_cmd",
+}
+_FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+
+
+class FmuController:
+    """A controller FMU stepped through fmpy (see the module docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    names : mapping of str to str, optional
+        Role (``ref``, ``measured``, ``command``) -> FMU variable name.
+    sample_time : float
+        Used if the FMU states no DefaultExperiment ``stepSize``.
+    what : str
+        How the FMU is named in messages.
+    """
+
+    def __init__(self, path: str | Path, *, names: Mapping[str, str] | None = None,
+                 sample_time: float = 1e-3, what: str | None = None) -> None:
+        ports = [Port(role, c, unit) for role, (c, unit) in CONTROLLER_ROLES.items()]
+        self.path = Path(path)
+        self.name = self.path.stem
+        self._host = CoSimFmu(path, ports, names or DEFAULT_CONTROLLER_NAMES,
+                              what=what or f"controller FMU {self.path}",
+                              instance_name="controller")
+        host = self._host
+        self.sample_time = host.step_size if host.step_size is not None else float(sample_time)
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        # buffers allocated once (fmpy's setReal/getReal build ctypes arrays on every call)
+        self._vr_in = (fmi2ValueReference * 2)(host.refs["ref"], host.refs["measured"])
+        self._vr_out = (fmi2ValueReference * 1)(host.refs["command"])
+        self._in_buf = (fmi2Real * 2)()
+        self._out_buf = (fmi2Real * 1)()
+        self._c_ref, self._c_meas = host.conversions["ref"], host.conversions["measured"]
+        self._c_cmd = host.conversions["command"]
+        self._t, self._k = 0.0, 0
+
+    def reset(self) -> None:
+        """(Re-)initialise the FMU at time 0 (``fmi2Reset`` after the first run).
+
+        Raises
+        ------
+        FmuError
+            If the FMU refuses to initialise.
+        """
+        self._host.initialise()
+        self._t, self._k = 0.0, 0
+
+    def update(self, reference_bar: float, measured_bar: float) -> float:
+        """Set the inputs, ``doStep(t_k, Ts)``, return the command (mm)."""
+        from fmpy.fmi1 import FMICallException
+
+        fmu = self._host.fmu
+        buf = self._in_buf
+        buf[0] = self._c_ref.backward(float(reference_bar))
+        buf[1] = self._c_meas.backward(float(measured_bar))
+        try:
+            fmu.fmi2SetReal(fmu.component, self._vr_in, 2, buf)
+            fmu.fmi2DoStep(fmu.component, self._t, self.sample_time, 1)
+            fmu.fmi2GetReal(fmu.component, self._vr_out, 1, self._out_buf)
+            u = self._out_buf[0]
+        except FMICallException as exc:
+            raise ControllerStepError(f"{self._host.what}: {exc}") from None
+        self._k += 1
+        self._t = self._k * self.sample_time
+        u = self._c_cmd.forward(float(u))
+        if not math.isfinite(u):
+            raise ControllerStepError(f"{self._host.what} returned a non-finite command {u}")
+        return u
+
+    def close(self) -> None:
+        """Free the FMU instance."""
+        self._host.close()
+
+
+class CheckedController:
+    """Wraps a user's controller object: a non-finite command or an exception stops the run."""
+
+    def __init__(self, inner: Any, label: str) -> None:
+        self.inner = inner
+        self.name = str(getattr(inner, "name", label))
+        self._label = label
+        self.sample_time = _sample_time(inner, label)
+
+    def reset(self) -> None:
+        """Reset the wrapped controller.
+
+        Raises
+        ------
+        ScenarioError
+            If its ``reset()`` raises.
+        """
+        try:
+            self.inner.reset()
+        except Exception as exc:
+            raise ScenarioError(f"{self._label}: reset() raised {exc!r}") from None
+
+    def update(self, reference_bar: float, measured_bar: float) -> float:
+        """The wrapped controller's command (mm), checked to be a finite number."""
+        try:
+            u = float(self.inner.update(reference_bar, measured_bar))
+        except Exception as exc:
+            raise ControllerStepError(f"{self._label}: update() raised {exc!r}") from None
+        if not math.isfinite(u):
+            raise ControllerStepError(f"{self._label}: update() returned {u}")
+        return u
+
+
+def _sample_time(obj: Any, label: str) -> float:
+    try:
+        ts = float(obj.sample_time)
+    except Exception:
+        raise ScenarioError(
+            f"{label}: the controller has no numeric `sample_time` (s)"
+        ) from None
+    if not (math.isfinite(ts) and ts > 0):
+        raise ScenarioError(f"{label}: `sample_time` must be positive, got {ts}")
+    return ts
+
+
+class ControllerSource:
+    """An opened ``--controller`` specification.
+
+    Attributes
+    ----------
+    spec : str
+        As given.
+    kind : {"name", "fmu", "file", "factory"}
+        What it was.
+    """
+
+    def __init__(self, spec: str, kind: str, make: Callable[[float], Controller],
+                 close: Callable[[], None] | None = None) -> None:
+        self.spec, self.kind = spec, kind
+        self._make, self._close = make, close
+
+    def controller(self, sample_time: float) -> Controller:
+        """The controller for a scenario whose own sample time is ``sample_time`` (s).
+
+        FMU, factory and file controllers that state their sample time keep it.
+        """
+        return self._make(sample_time)
+
+    def close(self) -> None:
+        """Free resources (a controller FMU)."""
+        if self._close is not None:
+            self._close()
+            self._close = None
+
+    def __enter__(self) -> ControllerSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _open_fmu(spec: str, path: Path, names: Mapping[str, str], option: str) -> ControllerSource:
+    ctrl = FmuController(path, names=names, what=f"{option} {path}")
+    fixed = ctrl._host.step_size is not None
+
+    def make(ts: float) -> Controller:
+        if not fixed:
+            ctrl.sample_time = float(ts)
+        return ctrl
+
+    return ControllerSource(spec, "fmu", make, ctrl.close)
+
+
+def _open_factory(spec: str, option: str) -> ControllerSource:
+    module_name, func_name = spec.split(":")
+    added = False
+    cwd = os.getcwd()
+    if cwd not in sys.path and "" not in sys.path:
+        sys.path.append(cwd)
+        added = True
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # ImportError, or whatever the module raises on import
+        raise ScenarioError(
+            f"{option} {spec}: cannot import module `{module_name}`: {exc!r}"
+        ) from None
+    finally:
+        if added:
+            sys.path.remove(cwd)
+    factory = getattr(module, func_name, None)
+    if not callable(factory):
+        raise ScenarioError(f"{option} {spec}: module `{module_name}` has no function "
+                            f"`{func_name}`")
+    try:
+        obj = factory()
+    except Exception as exc:
+        raise ScenarioError(f"{option} {spec}: the factory raised {exc!r}") from None
+    missing = [m for m in ("update", "reset") if not callable(getattr(obj, m, None))]
+    if missing:
+        raise ScenarioError(f"{option} {spec}: the factory's object has no "
+                            f"{' or '.join(f'`{m}()`' for m in missing)}")
+    checked = CheckedController(obj, f"{option} {spec}")
+    return ControllerSource(spec, "factory", lambda ts: checked)
+
+
+def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None = None,
+                    option: str = "--controller") -> ControllerSource:
+    """Open the controller named by ``spec`` (see the module docstring).
+
+    Parameters
+    ----------
+    spec : str
+        ``nominal``, ``detuned``, ``PATH.fmu``, ``PATH.toml`` or ``module:function``.
+    controller_map : str or mapping, optional
+        ``ref=...,measured=...,command=...`` for an FMU (overrides a file's ``[map]``).
+    option : str
+        Option name used in messages.
+
+    Raises
+    ------
+    EbsError
+        Unknown name, missing file, an FMU without the mapped variables or with units that
+        cannot be converted, a bad controller file, a factory that cannot be imported or does
+        not return a controller -- with a one-line message.
+    """
+    defaults = DEFAULT_CONTROLLER_NAMES
+    cmap_option = "--controller-map"
+    text = str(spec)
+    if text.endswith(".fmu"):
+        names = parse_map(controller_map, defaults, option=cmap_option)
+        return _open_fmu(text, Path(text), names, option)
+    if text.endswith(".toml"):
+        path = Path(text)
+        doc = read_controller_file(path)
+        where = f"controller file {path}"
+        if "fmu" in doc:
+            fmu = Path(doc["fmu"])
+            fmu = fmu if fmu.is_absolute() else path.parent / fmu
+            names = parse_map(doc.get("map"), defaults, option=f"{where} [map]")
+            names = parse_map(controller_map, names, option=cmap_option)
+            return _open_fmu(text, fmu, names, f"{where}: fmu")
+        if controller_map is not None:
+            raise ScenarioError(f"{cmap_option}: only applies to a controller FMU")
+        build_controller(doc, sample_time=1e-3, where=where, default_name=path.stem)  # check now
+        return ControllerSource(text, "file", lambda ts: build_controller(
+            doc, sample_time=ts, where=where, default_name=path.stem))
+    if controller_map is not None:
+        raise ScenarioError(f"{cmap_option}: only applies to a controller FMU")
+    if _FACTORY.match(text):
+        return _open_factory(text, option)
+    if text in CONTROLLERS:
+        return ControllerSource(text, "name", lambda ts: make_controller(text, dt=ts))
+    raise ScenarioError(
+        f"{option} {text}: unknown controller; give one of {', '.join(CONTROLLERS)}, a "
+        f"CONTROLLER.fmu, a CONTROLLER.toml or module:function"
+    )

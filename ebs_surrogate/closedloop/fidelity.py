@@ -1,0 +1,372 @@
+"""Fidelity envelope: does the surrogate give the same controller verdict as the reference plant?
+
+:func:`run_fidelity` (behind ``ebs-surrogate fidelity``) runs one controller against a surrogate
+plant FMU and a reference plant (the in-process physics plant, or another FMU) on
+
+* the shipped scenarios, scored against :data:`~ebs_surrogate.closedloop.FIDELITY_TARGETS`
+  (rise time and t90 within 10 %, overshoot within 2 points, RMS tracking error within 20 % or
+  0.5 bar) and against each scenario's own limits (the surrogate must pass every limit the
+  reference passes);
+* an envelope grid (:class:`EnvelopeGrid`): steps and releases between held levels and ramps at
+  several rates.  A step cell is *within* when t90 is within 10 % and overshoot within 2 points.
+
+Targets (:data:`ENVELOPE_TARGETS`): every scenario target met, ≥ 95 % of the step cells within,
+no surrogate run below −1 bar.  Each plant is instantiated once and reset between runs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import DataError, FmuError
+from .controllers import make_controller
+from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
+from .job import _fidelity_checks, evaluate
+from .scenarios import Scenario, load_scenario
+
+__all__ = [
+    "EnvelopeGrid",
+    "FULL_GRID",
+    "COARSE_GRID",
+    "ENVELOPE_TARGETS",
+    "run_fidelity",
+    "check_inputs",
+    "compare_cell",
+]
+
+#: Envelope targets: fraction of step cells within t90 ±10 % and overshoot ±2 points, the
+#: lowest pressure any surrogate run may reach (bar), and the per-cell bounds.
+ENVELOPE_TARGETS: dict[str, float] = {
+    "cells_within_fraction": 0.95,
+    "min_pressure_bar": -1.0,
+    "t90_rel": 0.10,
+    "overshoot_pp": 2.0,
+}
+
+
+@dataclass(frozen=True)
+class EnvelopeGrid:
+    """Closed-loop cases of the envelope grid (pressures in bar, rates in bar/s, times in s).
+
+    Step cells: every pair ``(a, b)`` with ``a`` in ``step_from``, ``b`` in ``step_to`` and
+    ``a != b`` (``b < a`` is a release): the demand holds ``a`` for ``hold`` (the plant starts at
+    rest and settles there), steps to ``b`` and is scored over the ``after`` seconds that follow.
+    Ramp cells: ``ramp_low -> ramp_high`` (apply) and back (release, after a hold) at each rate.
+    """
+
+    step_from: tuple[float, ...] = (0.0, 20.0, 50.0, 100.0, 150.0)
+    step_to: tuple[float, ...] = (10.0, 30.0, 60.0, 100.0, 140.0, 180.0)
+    ramp_rates: tuple[float, ...] = (100.0, 300.0, 1000.0, 3000.0)
+    ramp_low: float = 0.0
+    ramp_high: float = 150.0
+    hold: float = 0.5
+    after: float = 0.5
+    noise_rms: float = 0.3
+    sample_time: float = 1e-3
+
+    def step_cells(self) -> list[tuple[float, float]]:
+        """The ``(from, to)`` pairs, row by row."""
+        return [(a, b) for a in self.step_from for b in self.step_to if a != b]
+
+    def scenarios(self) -> list[tuple[dict[str, Any], Scenario]]:
+        """Every cell as ``(description, scenario)``; the description keys the heat maps."""
+        out: list[tuple[dict[str, Any], Scenario]] = []
+        for a, b in self.step_cells():
+            kind = "step" if b > a else "release"
+            name = f"{kind}_{a:g}_to_{b:g}"
+            sc = Scenario(
+                name=name, description=f"{a:g} -> {b:g} bar from a held level",
+                duration=self.hold + self.after, sample_time=self.sample_time, kind="step",
+                reference={"initial": a, "final": b, "t_step": self.hold},
+                noise_rms=self.noise_rms, eval_start=self.hold,
+            )
+            out.append(({"cell": name, "type": kind, "from": a, "to": b}, sc))
+        span = self.ramp_high - self.ramp_low
+        for rate in self.ramp_rates:
+            t_ramp = span / rate
+            for kind, lo, hi in (("ramp_apply", self.ramp_low, self.ramp_high),
+                                 ("ramp_release", self.ramp_high, self.ramp_low)):
+                start = 0.05 if lo == self.ramp_low else self.hold
+                name = f"{kind}_{rate:g}"
+                sc = Scenario(
+                    name=name, description=f"{lo:g} -> {hi:g} bar at {rate:g} bar/s",
+                    duration=start + t_ramp + 0.3, sample_time=self.sample_time, kind="ramp",
+                    reference={"initial": lo, "final": hi, "rate": rate, "t_start": start},
+                    noise_rms=self.noise_rms, eval_start=start,
+                )
+                out.append(({"cell": name, "type": kind, "rate": rate, "from": lo, "to": hi},
+                            sc))
+        return out
+
+
+#: The grid of the issue: 29 step/release cells and 8 ramp cells.
+FULL_GRID = EnvelopeGrid()
+#: A coarser grid for quick runs (the demo): 12 step/release cells and 4 ramp cells.
+COARSE_GRID = EnvelopeGrid(step_from=(0.0, 50.0, 150.0), step_to=(10.0, 60.0, 100.0, 180.0),
+                           ramp_rates=(300.0, 3000.0))
+GRIDS: dict[str, EnvelopeGrid] = {"full": FULL_GRID, "coarse": COARSE_GRID, "none": EnvelopeGrid(
+    step_from=(), step_to=(), ramp_rates=())}
+
+
+def _num(value: Any) -> float | None:
+    return None if value is None or not math.isfinite(float(value)) else float(value)
+
+
+def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenario
+                 ) -> dict[str, Any]:
+    """Scores of one grid cell: reference and surrogate metrics and their differences.
+
+    Returns
+    -------
+    dict
+        ``reference`` / ``surrogate`` (t90 and rise time in s, overshoot in %, lowest pressure
+        of the whole run ``min_pressure`` and from the step or ramp on ``min_pressure_after``,
+        in bar), ``t90_error_pct`` (100 (t90_s − t90_r) / t90_r),
+        ``overshoot_error_pp``, ``rms_difference`` (bar, RMS of the pressure difference from
+        the step or ramp on), ``within`` (step cells: t90 and overshoot inside the targets;
+        ``None`` for ramps) and ``completed``.
+    """
+    e_ref, e_sur = evaluate(ref, scenario), evaluate(sur, scenario)
+    keys = ("t90", "rise_time", "overshoot", "settling_time", "rms_error")
+    cell: dict[str, Any] = {
+        "reference": {k: e_ref["metrics"].get(k) for k in keys if k in e_ref["metrics"]},
+        "surrogate": {k: e_sur["metrics"].get(k) for k in keys if k in e_sur["metrics"]},
+        "completed": bool(ref.ok and sur.ok),
+    }
+    for key, res in (("reference", ref), ("surrogate", sur)):
+        after = res.pressure[res.time >= scenario.eval_start - 1e-12]
+        cell[key]["min_pressure"] = _num(np.min(res.pressure)) if res.n_samples else None
+        cell[key]["min_pressure_after"] = _num(np.min(after)) if after.size else None
+    n = min(ref.n_samples, sur.n_samples)
+    sel = ref.time[:n] >= scenario.eval_start - 1e-12
+    diff = sur.pressure[:n][sel] - ref.pressure[:n][sel]
+    cell["rms_difference"] = _num(np.sqrt(np.mean(diff**2))) if diff.size else None
+    t_r, t_s = cell["reference"].get("t90"), cell["surrogate"].get("t90")
+    o_r, o_s = cell["reference"].get("overshoot"), cell["surrogate"].get("overshoot")
+    cell["t90_error_pct"] = (100.0 * (t_s - t_r) / t_r
+                             if t_r is not None and t_s is not None and t_r > 0 else None)
+    cell["overshoot_error_pp"] = o_s - o_r if o_r is not None and o_s is not None else None
+    if scenario.kind == "step":
+        t_ok = cell["t90_error_pct"] is not None and (
+            abs(cell["t90_error_pct"]) <= 100.0 * ENVELOPE_TARGETS["t90_rel"] + 1e-9)
+        o_ok = cell["overshoot_error_pp"] is not None and (
+            abs(cell["overshoot_error_pp"]) <= ENVELOPE_TARGETS["overshoot_pp"] + 1e-9)
+        cell["within"] = bool(cell["completed"] and t_ok and o_ok)
+    else:
+        cell["within"] = None
+    return cell
+
+
+@contextlib.contextmanager
+def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, str]]:
+    if str(reference) == "physics":
+        yield PhysicsPlant(dt=dt), "physics"
+    else:
+        path = Path(reference)
+        if not path.is_file():
+            raise FmuError(f"--reference {path}: FMU not found (give an .fmu file or `physics`)")
+        with FmuPlant(path, dt=dt) as plant:
+            yield plant, path.name
+
+
+def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: str
+         ) -> ClosedLoopResult:
+    result = run_closed_loop(make_controller(controller, dt=scenario.sample_time), plant,
+                             scenario, seed=seed, plant_name=label)
+    if getattr(plant, "extrapolated", False):
+        result.info["extrapolated"] = True
+    return result
+
+
+def _limits_kept(ref: dict[str, Any], sur: dict[str, Any]) -> dict[str, Any]:
+    """Limits the reference passes and the surrogate fails (the verdicts differ)."""
+    return {name: {"reference": lim["value"], "surrogate": sur["limits"][name]["value"],
+                   "min": lim["min"], "max": lim["max"]}
+            for name, lim in ref["limits"].items()
+            if lim["pass"] and not sur["limits"][name]["pass"]}
+
+
+def check_inputs(
+    surrogate_fmu: str | Path,
+    reference: str | Path,
+    controller: str,
+    scenarios: Sequence[str] | None,
+    grid: EnvelopeGrid,
+) -> tuple[Path, list[Scenario], list[tuple[dict[str, Any], Scenario]], float]:
+    """Validate the inputs of :func:`run_fidelity` before anything runs or is written.
+
+    Returns
+    -------
+    tuple
+        Surrogate path, loaded scenarios, grid cases and the common sample time.
+
+    Raises
+    ------
+    FmuError, ScenarioError, DataError
+        Missing FMU, unknown scenario or controller, mixed sample times.
+    """
+    from .scenarios import known_scenarios
+
+    path = Path(surrogate_fmu)
+    if not path.is_file():
+        raise FmuError(f"--plant {path}: FMU not found")
+    if str(reference) != "physics" and not Path(reference).is_file():
+        raise FmuError(f"--reference {reference}: FMU not found (give an .fmu file or `physics`)")
+    scs = [load_scenario(s) for s in (known_scenarios() if scenarios is None else scenarios)]
+    cases = grid.scenarios()
+    dts = {sc.sample_time for sc in scs} | {sc.sample_time for _, sc in cases}
+    if len(dts) > 1:
+        raise DataError(f"scenarios use different sample times {sorted(dts)}; run them apart")
+    dt = dts.pop() if dts else 1e-3
+    make_controller(controller, dt=dt)  # a bad name fails before anything runs
+    return path, scs, cases, dt
+
+
+@dataclass
+class FidelityRun:
+    """What :func:`run_fidelity` computed (``doc`` is ``fidelity.json``) and the raw runs."""
+
+    doc: dict[str, Any]
+    scenario_runs: dict[str, tuple[ClosedLoopResult, ClosedLoopResult]] = field(
+        default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        """Every envelope target met."""
+        return bool(self.doc["passed"])
+
+
+def run_fidelity(
+    surrogate_fmu: str | Path,
+    *,
+    reference: str | Path = "physics",
+    controller: str = "nominal",
+    scenarios: Sequence[str] | None = None,
+    grid: EnvelopeGrid = FULL_GRID,
+    seed: int = 0,
+    progress: Any = None,
+) -> FidelityRun:
+    """Run the scenarios and the envelope grid on the surrogate and the reference plant.
+
+    Parameters
+    ----------
+    surrogate_fmu : path-like
+        Surrogate plant FMU (input ``plunger_cmd``, outputs ``actuator_pressure``,
+        ``actuator_volume``).
+    reference : path-like or ``"physics"``
+        Reference plant: the in-process physics plant, or an FMU with the same interface.
+    controller : str
+        Controller name (see :func:`~ebs_surrogate.controllers.make_controller`).
+    scenarios : sequence of str, optional
+        Scenario names or files (default: every shipped scenario).
+    grid : EnvelopeGrid
+        Envelope cells (``COARSE_GRID`` for a quick run).
+    seed : int
+        Measurement-noise seed, the same for both plants.
+    progress : callable, optional
+        Called with the run's name after each closed-loop case.
+
+    Returns
+    -------
+    FidelityRun
+        ``doc``: ``scenarios`` (per scenario: reference and surrogate metrics and limits, the
+        fidelity checks, limits only the surrogate fails, ``passed``), ``grid`` (per cell, see
+        :func:`compare_cell`), ``summary`` (counts, fractions, lowest pressures) and ``targets``
+        (each target's value and verdict), ``passed``.
+
+    Raises
+    ------
+    FmuError, ScenarioError
+        Missing or unusable FMU, unknown scenario or controller (one-line messages).
+    """
+    path, scs, cases, dt = check_inputs(surrogate_fmu, reference, controller, scenarios, grid)
+    doc: dict[str, Any] = {"surrogate": str(surrogate_fmu), "reference": str(reference),
+                           "controller": controller, "seed": seed, "scenarios": {}, "grid": {}}
+    run = FidelityRun(doc)
+    tick = progress if progress is not None else (lambda name: None)
+    with _reference_plant(reference, dt) as (ref_plant, ref_label), \
+            FmuPlant(path, dt=dt) as sur_plant:
+        for sc in scs:
+            r_ref = _run(ref_plant, controller, sc, seed, ref_label)
+            r_sur = _run(sur_plant, controller, sc, seed, path.name)
+            e_ref, e_sur = evaluate(r_ref, sc), evaluate(r_sur, sc)
+            checks = {name: {"reference": c.pop("physics"), **c} for name, c in
+                      _fidelity_checks(e_ref["metrics"], e_sur["metrics"]).items()}
+            lost = _limits_kept(e_ref, e_sur)
+            doc["scenarios"][sc.name] = {
+                "reference": e_ref,
+                "surrogate": e_sur,
+                "surrogate_completed": r_sur.ok,
+                "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
+                "reference_min_pressure": _num(np.min(r_ref.pressure)),
+                "surrogate_min_pressure": _num(np.min(r_sur.pressure)) if r_sur.n_samples
+                else None,
+                "fidelity": checks,
+                "limits_failed_by_surrogate_only": lost,
+                "passed": bool(r_sur.ok and not lost
+                               and all(c["pass"] for c in checks.values())),
+            }
+            run.scenario_runs[sc.name] = (r_ref, r_sur)
+            tick(sc.name)
+        for desc, sc in cases:
+            r_ref = _run(ref_plant, controller, sc, seed, ref_label)
+            r_sur = _run(sur_plant, controller, sc, seed, path.name)
+            doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc)}
+            tick(desc["cell"])
+    _summarise(doc)
+    return run
+
+
+def _summarise(doc: dict[str, Any]) -> None:
+    cells = doc["grid"].values()
+    steps = [c for c in cells if c["within"] is not None]
+    within = sum(1 for c in steps if c["within"])
+    mins = [v for v in
+            [c["surrogate"].get("min_pressure") for c in cells]
+            + [s["surrogate_min_pressure"] for s in doc["scenarios"].values()]
+            if v is not None]
+    ref_mins = [v for v in
+                [c["reference"].get("min_pressure") for c in cells]
+                + [s["reference_min_pressure"] for s in doc["scenarios"].values()]
+                if v is not None]
+    incomplete = [c["cell"] for c in cells if not c["completed"]] + [
+        name for name, s in doc["scenarios"].items() if not s["surrogate_completed"]]
+    fraction = within / len(steps) if steps else None
+    lowest = min(mins) if mins else None
+    doc["summary"] = {
+        "scenarios": len(doc["scenarios"]),
+        "scenarios_passed": sum(1 for s in doc["scenarios"].values() if s["passed"]),
+        "step_cells": len(steps),
+        "step_cells_within": within,
+        "step_cells_within_fraction": fraction,
+        "ramp_cells": len(doc["grid"]) - len(steps),
+        "surrogate_min_pressure": lowest,
+        "reference_min_pressure": min(ref_mins) if ref_mins else None,
+        "runs_below_min_pressure": sum(
+            1 for v in [c["surrogate"].get("min_pressure") for c in cells]
+            + [s["surrogate_min_pressure"] for s in doc["scenarios"].values()]
+            if v is not None and v < ENVELOPE_TARGETS["min_pressure_bar"]),
+        "incomplete_runs": incomplete,
+    }
+    targets = {
+        "scenarios": {"value": doc["summary"]["scenarios_passed"],
+                      "target": len(doc["scenarios"]),
+                      "pass": all(s["passed"] for s in doc["scenarios"].values())},
+        "cells_within_fraction": {"value": fraction,
+                                  "target": ENVELOPE_TARGETS["cells_within_fraction"],
+                                  "pass": fraction is None or
+                                  fraction >= ENVELOPE_TARGETS["cells_within_fraction"]},
+        "min_pressure": {"value": lowest, "target": ENVELOPE_TARGETS["min_pressure_bar"],
+                         "pass": lowest is not None
+                         and lowest >= ENVELOPE_TARGETS["min_pressure_bar"]},
+        "completed": {"value": len(incomplete), "target": 0, "pass": not incomplete},
+    }
+    doc["targets"] = targets
+    doc["passed"] = all(t["pass"] for t in targets.values())

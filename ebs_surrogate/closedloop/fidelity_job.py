@@ -1,0 +1,195 @@
+"""The job behind ``ebs-surrogate fidelity``: run the envelope, write the files, print the table.
+
+Files written to ``--out`` (each atomically, once the runs are done):
+
+* ``fidelity.json`` -- every scenario and grid cell with both plants' metrics, the targets and
+  the verdict (:func:`ebs_surrogate.fidelity.run_fidelity`);
+* ``fidelity.md`` -- the scenario table and the grid table;
+* ``envelope_steps.png`` / ``envelope_ramps.png`` -- heat maps of the grid;
+* ``fidelity_<scenario>.png`` -- reference and surrogate responses overlaid, per scenario.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ..fileio import atomic_write_text, ensure_writable_dir
+from .fidelity import ENVELOPE_TARGETS, GRIDS, FidelityRun, check_inputs, run_fidelity
+
+__all__ = ["run_fidelity_job", "write_fidelity", "scenario_rows", "cell_rows", "markdown_table",
+           "SCENARIO_HEAD", "CELL_HEAD"]
+
+#: Columns of :func:`scenario_rows`.
+SCENARIO_HEAD = ["scenario", "rise time [ms]", "t90 [ms]", "overshoot [%]", "RMS error [bar]",
+                 "min p [bar]", "limits (ref.)", "limits (surr.)", "fidelity"]
+#: Columns of :func:`cell_rows`.
+CELL_HEAD = ["cell", "t90 [ms] ref / surr", "t90 err [%]", "overshoot [%] ref / surr",
+             "overshoot err [pt]", "min p surr [bar] run / from step", "RMS diff [bar]",
+             "within"]
+_SCALE = {"rise_time": 1000.0, "t90": 1000.0, "overshoot": 1.0, "rms_error": 1.0}
+
+
+def _f(value: Any, fmt: str = ".1f") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "**no**"
+    return format(value, fmt)
+
+
+def markdown_table(head: list[str], rows: list[list[str]]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def scenario_rows(doc: dict[str, Any]) -> list[list[str]]:
+    """One row per scenario (reference / surrogate; ✗ marks a missed target)."""
+    rows = []
+    for name, sc in doc["scenarios"].items():
+        cells = [name]
+        for metric, scale in _SCALE.items():
+            c = sc["fidelity"].get(metric)
+            if c is None:
+                cells.append("–")
+                continue
+            ref = None if c["reference"] is None else c["reference"] * scale
+            sur = None if c["surrogate"] is None else c["surrogate"] * scale
+            cells.append(f"{_f(ref)} / {_f(sur)}{'' if c['pass'] else ' ✗'}")
+        low = sc["surrogate_min_pressure"]
+        bad = low is None or low < ENVELOPE_TARGETS["min_pressure_bar"]
+        cells.append(f"{_f(sc['reference_min_pressure'])} / {_f(low)}{' ✗' if bad else ''}")
+        cells.append(_f(all(v["pass"] for v in sc["reference"]["limits"].values())))
+        lost = sc["limits_failed_by_surrogate_only"]
+        sur_ok = all(v["pass"] for v in sc["surrogate"]["limits"].values())
+        cells.append(_f(sur_ok) + (f" ✗ ({', '.join(lost)})" if lost else ""))
+        cells.append(_f(bool(sc["passed"])))
+        rows.append(cells)
+    return rows
+
+
+def cell_rows(doc: dict[str, Any]) -> list[list[str]]:
+    """One row per grid cell."""
+    rows = []
+    for name, c in doc["grid"].items():
+        r, s = c["reference"], c["surrogate"]
+        t90 = [None if x is None else 1000.0 * x for x in (r.get("t90"), s.get("t90"))]
+        within = "–" if c["within"] is None else _f(bool(c["within"]))
+        rows.append([
+            name, f"{_f(t90[0])} / {_f(t90[1])}", _f(c["t90_error_pct"]),
+            f"{_f(r.get('overshoot'))} / {_f(s.get('overshoot'))}", _f(c["overshoot_error_pp"]),
+            f"{_f(s.get('min_pressure'))} / {_f(s.get('min_pressure_after'))}",
+            _f(c["rms_difference"], ".2f"), within,
+        ])
+    return rows
+
+
+def target_lines(doc: dict[str, Any]) -> list[str]:
+    """One line per envelope target with its value and verdict."""
+    t = doc["targets"]
+    frac = t["cells_within_fraction"]["value"]
+    s = doc["summary"]
+    return [
+        f"scenarios meeting every target: {t['scenarios']['value']}/{t['scenarios']['target']}"
+        f" -- {'met' if t['scenarios']['pass'] else 'MISSED'}",
+        f"grid step cells within t90 ±10 % and overshoot ±2 points: "
+        f"{s['step_cells_within']}/{s['step_cells']}"
+        + (f" ({100 * frac:.1f} %, target ≥ 95 %)" if frac is not None else "")
+        + f" -- {'met' if t['cells_within_fraction']['pass'] else 'MISSED'}",
+        f"lowest surrogate pressure in any run: {_f(s['surrogate_min_pressure'], '.2f')} bar "
+        f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}) -- "
+        f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
+        f"runs completed: {'all' if t['completed']['pass'] else 'NOT all'}",
+    ]
+
+
+def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
+    """Write every output file of a fidelity run into ``out_dir``; return name -> file name."""
+    from ..reporting.envelope_plots import plot_envelope_maps, plot_ramp_maps
+    from ..reporting.plots import new_figure, plot_fidelity_overlay, save_figure
+
+    out = ensure_writable_dir(out_dir, option="--out")
+    doc = run.doc
+    figures: dict[str, str] = {}
+    for name, (r_ref, r_sur) in run.scenario_runs.items():
+        fig, axes = new_figure(1)
+        plot_fidelity_overlay({"reference": r_ref, "surrogate": r_sur}, axes[0],
+                              title=f"{name}: surrogate vs reference ({doc['controller']})")
+        save_figure(fig, out / f"fidelity_{name}.png")
+        figures[name] = f"fidelity_{name}.png"
+    for key, make in (("envelope_steps", plot_envelope_maps), ("envelope_ramps", plot_ramp_maps)):
+        heat = make(doc)
+        if heat is not None:
+            save_figure(heat, out / f"{key}.png")
+            figures[key] = f"{key}.png"
+    doc["figures"] = figures
+    md = [
+        f"# Fidelity envelope: `{doc['surrogate']}` vs `{doc['reference']}`",
+        "",
+        f"Controller `{doc['controller']}`, measurement-noise seed {doc['seed']}.",
+        "",
+        *[f"* {line}" for line in target_lines(doc)],
+        "",
+        "## Scenarios (reference / surrogate)",
+        "",
+        markdown_table(SCENARIO_HEAD, scenario_rows(doc)),
+        "",
+    ]
+    if doc["grid"]:
+        md += ["## Envelope grid", "", markdown_table(CELL_HEAD, cell_rows(doc)), ""]
+        md += [f"![{k}]({v})" for k, v in figures.items() if k.startswith("envelope")] + [""]
+    atomic_write_text(out / "fidelity.md", "\n".join(md))
+    atomic_write_text(out / "fidelity.json", json.dumps(doc, indent=2) + "\n")
+    return figures
+
+
+def run_fidelity_job(
+    plant: str | Path,
+    out_dir: str | Path,
+    *,
+    reference: str | Path = "physics",
+    controller: str = "nominal",
+    scenarios: list[str] | None = None,
+    grid: str = "full",
+    seed: int = 0,
+    progress: Any = None,
+) -> int:
+    """Run the fidelity envelope and write its files (see the module docstring).
+
+    Parameters
+    ----------
+    plant : path-like
+        Surrogate plant FMU.
+    out_dir : path-like
+        Output directory (created if needed).
+    reference : path-like or ``"physics"``
+        Reference plant.
+    controller : str
+        Controller name.
+    scenarios : list of str, optional
+        Scenarios (default: every shipped one).
+    grid : {"full", "coarse", "none"}
+        Envelope grid.
+    seed : int
+        Measurement-noise seed.
+    progress : callable, optional
+        Called with each run's name.
+
+    Returns
+    -------
+    int
+        0 if every target is met, 1 otherwise.
+    """
+    from ..errors import DataError
+
+    if grid not in GRIDS:
+        raise DataError(f"--grid: must be one of {', '.join(GRIDS)}, got {grid!r}")
+    check_inputs(plant, reference, controller, scenarios, GRIDS[grid])
+    ensure_writable_dir(out_dir, option="--out")
+    run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,
+                       grid=GRIDS[grid], seed=seed, progress=progress)
+    write_fidelity(run, out_dir)
+    return 0 if run.passed else 1

@@ -1,0 +1,426 @@
+"""Closed-loop co-simulation of a boost controller with a plant, one controller sample at a time.
+
+The loop (:func:`run_closed_loop`) is written once against the small :class:`Plant` protocol; at
+sample ``k`` (time ``k dt``) it reads the plant outputs, forms the measurement (delayed by
+``delay_samples`` and with seeded Gaussian noise), updates the controller, applies the command and
+advances the plant by ``dt``.  Plants:
+
+* :class:`FmuPlant` -- any FMI 2.0 co-simulation FMU with input ``plunger_cmd`` (mm) and outputs
+  ``actuator_pressure`` (bar), ``actuator_volume`` (cm3) -- or other names and units, mapped
+  and converted exactly -- stepped through fmpy ``FMU2Slave`` (:mod:`ebs_surrogate.fmu_host`);
+* :class:`PhysicsPlant` -- the in-process :class:`ebs_surrogate.plant.ActuatorPlant`;
+* :class:`NarxPlant` -- an in-process surrogate model (:class:`ebs_surrogate.narx.FreeRun`).
+
+A plant step that fails (an FMU returning Discard or Error) raises :class:`PlantStepError`, a
+controller that cannot compute a command raises :class:`ControllerStepError`; either way the loop
+stops, keeps the samples so far and reports the run as failed.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..errors import FmuError, ScenarioError
+from ..signals import unit_of
+from .scenarios import Scenario
+
+__all__ = [
+    "Plant",
+    "Controller",
+    "PlantStepError",
+    "ControllerStepError",
+    "ClosedLoopResult",
+    "FmuPlant",
+    "PhysicsPlant",
+    "NarxPlant",
+    "run_closed_loop",
+    "INPUT",
+    "OUTPUTS",
+]
+
+#: Plant input every plant must accept.
+INPUT = "plunger_cmd"
+#: Plant outputs every plant must provide, in the order :meth:`Plant.step` returns them.
+OUTPUTS = ("actuator_pressure", "actuator_volume")
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class PlantStepError(RuntimeError):
+    """A plant could not complete a step; ``status`` is the FMI status code (2 = Discard)."""
+
+    def __init__(self, message: str, status: int = 3) -> None:
+        super().__init__(message)
+        self.status = int(status)
+
+
+class ControllerStepError(RuntimeError):
+    """A controller could not compute a command (an FMU step failed, a non-finite command...)."""
+
+
+class Plant(Protocol):
+    """What the loop needs of a plant (inputs in mm, outputs in bar and cm3)."""
+
+    def reset(self) -> tuple[float, float]:
+        """Return to the initial state; return ``(pressure, volume)`` at time 0."""
+        ...
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Hold the command over one sample; return ``(pressure, volume)`` at its end.
+
+        Raises :class:`PlantStepError` if the step fails.
+        """
+        ...
+
+
+class Controller(Protocol):
+    """What the loop needs of a controller (e.g. :class:`~.controllers.BoostController`)."""
+
+    @property
+    def sample_time(self) -> float: ...
+
+    def reset(self) -> None: ...
+
+    def update(self, reference_bar: float, measured_bar: float) -> float: ...
+
+
+@dataclass
+class ClosedLoopResult:
+    """Samples of one closed-loop run (one row per controller sample).
+
+    Attributes
+    ----------
+    time : ndarray of shape (n,)
+        Sample times (s).
+    reference : ndarray of shape (n,)
+        Pressure demand (bar).
+    command : ndarray of shape (n,)
+        Plunger command (mm) applied from each sample time on.
+    outputs : dict of str to ndarray of shape (n,)
+        True plant outputs at each sample time: ``actuator_pressure`` (bar),
+        ``actuator_volume`` (cm3).
+    measured : ndarray of shape (n,)
+        Pressure the controller saw (delayed, noisy; bar).
+    statuses : ndarray of int of shape (n,)
+        Status of the plant step started at each sample (0 ok, 1 warning, 2 discard, 3 error).
+    ok : bool
+        True if the run completed every sample.
+    message : str
+        Why it stopped, or ``"completed"``.
+    scenario : str
+        Scenario name.
+    plant : str
+        Plant description.
+    controller : str
+        Controller name.
+    """
+
+    time: np.ndarray
+    reference: np.ndarray
+    command: np.ndarray
+    outputs: dict[str, np.ndarray]
+    measured: np.ndarray
+    statuses: np.ndarray
+    ok: bool
+    message: str
+    scenario: str = ""
+    plant: str = ""
+    controller: str = ""
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """``outputs["actuator_pressure"]`` (bar)."""
+        return self.outputs["actuator_pressure"]
+
+    @property
+    def n_samples(self) -> int:
+        """Number of recorded samples."""
+        return int(self.time.size)
+
+
+def run_closed_loop(
+    controller: Controller,
+    plant: Plant,
+    scenario: Scenario,
+    *,
+    seed: int = 0,
+    plant_name: str = "",
+) -> ClosedLoopResult:
+    """Run ``scenario`` with ``controller`` closing the loop around ``plant``.
+
+    Parameters
+    ----------
+    controller : Controller
+        Reset before the run; its ``sample_time`` must equal ``scenario.sample_time``.
+    plant : Plant
+        Reset before the run; stepped once per controller sample.
+    scenario : Scenario
+        Reference, duration, noise and measurement delay.
+    seed : int
+        Seed of the measurement noise (``numpy.random.default_rng(seed)``).
+    plant_name : str
+        Label stored in the result.
+
+    Returns
+    -------
+    ClosedLoopResult
+        ``ok`` is False (and the samples up to the failure are kept) if the plant failed a step.
+
+    Raises
+    ------
+    ScenarioError
+        If the controller and scenario sample times differ.
+    """
+    dt = scenario.sample_time
+    if not math.isclose(controller.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
+        raise ScenarioError(
+            f"scenario `{scenario.name}` asks for sample_time {dt:g} s but the controller runs "
+            f"at {controller.sample_time:g} s"
+        )
+    n = scenario.n_samples
+    time = scenario.time()
+    ref = scenario.reference_signal(time)
+    noise = np.random.default_rng(seed).normal(0.0, 1.0, n) * scenario.noise_rms
+    cmd = np.zeros(n)
+    p_out = np.zeros(n)
+    v_out = np.zeros(n)
+    meas = np.zeros(n)
+    status = np.zeros(n, dtype=np.int8)
+
+    controller.reset()
+    p, v = plant.reset()
+    delay = scenario.delay_samples
+    history: collections.deque[float] = collections.deque([p] * (delay + 1), maxlen=delay + 1)
+    ok, message, last = True, "completed", n
+    update, step = controller.update, plant.step
+    for k in range(n):
+        p_out[k] = p
+        v_out[k] = v
+        history.append(p)
+        m = history[0] + noise[k]
+        meas[k] = m
+        try:
+            u = update(ref[k], m)
+        except ControllerStepError as exc:
+            status[k] = 3
+            ok, last = False, k + 1
+            message = f"controller step at t = {time[k]:.3f} s failed: {exc}"
+            break
+        cmd[k] = u
+        try:
+            p, v = step(u)
+        except PlantStepError as exc:
+            status[k] = exc.status
+            ok, last = False, k + 1
+            label = _STATUS[exc.status] if 0 <= exc.status < len(_STATUS) else str(exc.status)
+            message = f"plant step at t = {time[k]:.3f} s failed ({label}): {exc}"
+            break
+    sl = slice(0, last)
+    return ClosedLoopResult(
+        time=time[sl].copy(),
+        reference=ref[sl].copy(),
+        command=cmd[sl].copy(),
+        outputs={OUTPUTS[0]: p_out[sl].copy(), OUTPUTS[1]: v_out[sl].copy()},
+        measured=meas[sl].copy(),
+        statuses=status[sl].copy(),
+        ok=ok,
+        message=message,
+        scenario=scenario.name,
+        plant=plant_name,
+        controller=str(getattr(controller, "name", type(controller).__name__)),
+    )
+
+
+class PhysicsPlant:
+    """In-process physics plant (:class:`ebs_surrogate.plant.ActuatorPlant`) as a :class:`Plant`.
+
+    Parameters
+    ----------
+    dt : float
+        Step (s).
+    params : PlantParams, optional
+        Plant parameters.
+    """
+
+    def __init__(self, dt: float = 1e-3, params: Any = None) -> None:
+        from ..plant.actuator import ActuatorPlant
+
+        self.dt = float(dt)
+        self._plant = ActuatorPlant(params)
+
+    def _read(self) -> tuple[float, float]:
+        out = self._plant.outputs()
+        return float(out["actuator_pressure"]), float(out["actuator_volume"])
+
+    def reset(self) -> tuple[float, float]:
+        """Return to rest; outputs at time 0."""
+        self._plant.reset()
+        return self._read()
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Advance by ``dt`` holding the command (mm)."""
+        self._plant.step(plunger_cmd_mm, self.dt)
+        return self._read()
+
+
+class NarxPlant:
+    """In-process surrogate model (free run of a :class:`~ebs_surrogate.narx.NarxModel`).
+
+    The model must have the single input ``plunger_cmd`` and the outputs of :data:`OUTPUTS`
+    (in any order, others allowed).
+    """
+
+    def __init__(self, model: Any, *, clamp: bool = False) -> None:
+        from ..narx import FreeRun
+
+        st = model.structure
+        missing = [s for s in OUTPUTS if s not in st.outputs]
+        if tuple(st.inputs) != (INPUT,) or missing:
+            raise FmuError(
+                f"model `{model.name}` maps {list(st.inputs)} -> {list(st.outputs)}; a plant "
+                f"needs input `{INPUT}` and outputs {list(OUTPUTS)}"
+            )
+        self.dt = float(model.sample_time)
+        self._run = FreeRun(model, clamp=clamp)
+        self._ip = st.outputs.index(OUTPUTS[0])
+        self._iv = st.outputs.index(OUTPUTS[1])
+        self._u = np.zeros(1)
+
+    def reset(self) -> tuple[float, float]:
+        """Back to the model's initial outputs."""
+        self._run.reset()
+        y = self._run.outputs
+        return float(y[self._ip]), float(y[self._iv])
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """One model sample."""
+        self._u[0] = plunger_cmd_mm
+        y = self._run.step(self._u)
+        return float(y[self._ip]), float(y[self._iv])
+
+
+class FmuPlant:
+    """An FMI 2.0 co-simulation FMU as a :class:`Plant`, stepped through fmpy ``FMU2Slave``.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    dt : float
+        Controller sample time (s).  If the FMU states a DefaultExperiment ``stepSize``, ``dt``
+        must be a whole multiple of it (the FMU is then stepped that many times per sample).
+    names : mapping of str to str, optional
+        FMU variable of each harness signal (``plunger_cmd``, ``actuator_pressure``,
+        ``actuator_volume``); unmapped signals use their own name.  Units declared in the model
+        description are converted exactly to mm, bar and cm3 (:mod:`ebs_surrogate.units`).
+    what : str, optional
+        How the FMU is named in messages (default ``FMU <path>``).
+
+    Raises
+    ------
+    FmuError
+        Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables, units
+        that cannot be converted (all listed at once), or a step size that cannot work with
+        ``dt``.
+
+    Notes
+    -----
+    Use as a context manager or call :meth:`close` to free the instance and the unpacked files.
+    The FMU is instantiated once; :meth:`reset` re-initialises it (``fmi2Reset``) for the next run.
+    """
+
+    def __init__(self, path: str | Path, *, dt: float = 1e-3,
+                 names: Mapping[str, str] | None = None, what: str | None = None) -> None:
+        from ..fmu.host import CoSimFmu, Port
+
+        self.path = Path(path)
+        ports = [Port(INPUT, "input", unit_of(INPUT))]
+        ports += [Port(name, "output", unit_of(name)) for name in OUTPUTS]
+        host = CoSimFmu(path, ports, names or {}, what=what or f"FMU {self.path}",
+                        instance_name="plant")
+        self._host = host
+        try:
+            self.dt = float(dt)
+            self.substeps = host.substeps(self.dt)
+        except FmuError:
+            host.close()
+            raise
+        self.model_description = host.model_description
+        self.names = {role: names.get(role, role) if names else role
+                      for role in (INPUT, *OUTPUTS)}
+        self._fmu: Any = host.fmu
+        self._cin = host.conversions[INPUT]
+        self._cout = [host.conversions[name] for name in OUTPUTS]
+        self._scaled = not all(c.identity for c in (self._cin, *self._cout))
+        variables = host.variables
+        extra = variables.get("extrapolating")
+        # Value-reference and value buffers allocated once: fmpy's setReal/getReal build new
+        # ctypes arrays on every call, which costs as much as a surrogate step.
+        from fmpy.fmi2 import fmi2Boolean, fmi2Real, fmi2ValueReference
+
+        self._vr_in = (fmi2ValueReference * 1)(host.refs[INPUT])
+        self._vr_out = (fmi2ValueReference * 2)(*(host.refs[name] for name in OUTPUTS))
+        self._u_buf = (fmi2Real * 1)()
+        self._y_buf = (fmi2Real * 2)()
+        self._vr_extra = (fmi2ValueReference * 1)(extra.valueReference) if (
+            extra is not None and extra.type == "Boolean") else None
+        self._x_buf = (fmi2Boolean * 1)()
+        self._t = 0.0
+        self._k = 0
+        self.extrapolated = False
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Terminate and free the FMU instance and delete the unpacked files."""
+        self._fmu = None
+        self._host.close()
+
+    def _outputs(self) -> tuple[float, float]:
+        fmu, y = self._fmu, self._y_buf
+        fmu.fmi2GetReal(fmu.component, self._vr_out, 2, y)
+        if self._vr_extra is not None:
+            fmu.fmi2GetBoolean(fmu.component, self._vr_extra, 1, self._x_buf)
+            if self._x_buf[0]:
+                self.extrapolated = True
+        if self._scaled:
+            return self._cout[0].forward(y[0]), self._cout[1].forward(y[1])
+        return y[0], y[1]
+
+    def reset(self) -> tuple[float, float]:
+        """(Re-)initialise the FMU at time 0; outputs after initialisation."""
+        self._host.initialise()
+        self._fmu = self._host.fmu
+        self._t = 0.0
+        self._k = 0
+        self.extrapolated = False
+        return self._outputs()
+
+    def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
+        """Set ``plunger_cmd`` and call ``doStep`` (``substeps`` times); read the outputs."""
+        from fmpy.fmi1 import FMICallException
+
+        fmu = self._fmu
+        h = self.dt / self.substeps
+        u = self._cin.backward(float(plunger_cmd_mm)) if self._scaled else float(plunger_cmd_mm)
+        self._u_buf[0] = u
+        try:
+            fmu.fmi2SetReal(fmu.component, self._vr_in, 1, self._u_buf)
+            for _ in range(self.substeps):
+                fmu.fmi2DoStep(fmu.component, self._t, h, 1)
+                self._k += 1
+                self._t = self._k * h
+        except FMICallException as exc:
+            raise PlantStepError(str(exc), status=int(exc.status)) from None
+        return self._outputs()

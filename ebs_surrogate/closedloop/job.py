@@ -1,0 +1,329 @@
+"""The closed-loop job behind ``ebs-surrogate closed-loop``: run, score, compare, write files.
+
+:func:`run_closed_loop_job` runs one scenario with one controller against one plant and writes
+``result.csv``, ``metrics.json`` and ``response.png``; it returns a :class:`ClosedLoopRun` (the
+CLI prints it and picks the exit code).  :func:`run_scenario` is the step shared with the suite
+runner (:mod:`ebs_surrogate.suite`).  Scoring (:func:`evaluate`) and the surrogate-vs-reference
+checks (:data:`FIDELITY_TARGETS`) are shared with :mod:`ebs_surrogate.fidelity`.
+
+Controllers come from :func:`ebs_surrogate.controller_io.open_controller`, plants from
+:func:`ebs_surrogate.plant_io.open_plant`, baselines from :mod:`ebs_surrogate.baselines`.  The
+loop runs at the controller's sample time: a scenario written for another sample time is run
+at the controller's (its reference is a function of time; ``delay_samples`` counts controller
+samples).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import DataError, FmuError
+from ..fileio import atomic_write_text, ensure_writable_dir
+from .baselines import (
+    DEFAULT_TOLERANCES,
+    BaselineSpec,
+    compare_baseline,
+    load_baseline,
+    resolve_baseline,
+    write_baseline,
+)
+from .controller_io import ControllerSource, open_controller
+from .controllers import make_controller
+from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
+from .metrics import step_metrics, tracking_metrics
+from .plant_io import PlantSource, build_physics_fmu, open_plant
+from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
+from .scenarios import Scenario, load_scenario
+
+__all__ = [
+    "ClosedLoopRun",
+    "run_closed_loop_job",
+    "run_scenario",
+    "write_run",
+    "failure_lines",
+    "limit_failures",
+    "baseline_failures",
+    "evaluate",
+    "compare_baseline",
+    "write_result_csv",
+    "build_physics_fmu",
+    "DEFAULT_TOLERANCES",
+    "FIDELITY_TARGETS",
+]
+
+#: Surrogate-vs-physics targets: ``(kind, bound)`` with kind ``rel`` (fraction), ``pp`` (points
+#: of a percentage) or ``rel_or_abs`` (fraction, or the absolute bound in bar if that is larger).
+FIDELITY_TARGETS: dict[str, tuple[str, float] | tuple[str, float, float]] = {
+    "rise_time": ("rel", 0.10),
+    "t90": ("rel", 0.10),
+    "overshoot": ("pp", 2.0),
+    "rms_error": ("rel_or_abs", 0.20, 0.5),
+}
+
+_CSV_COLUMNS = ("time", "reference", "plunger_cmd", "actuator_pressure", "actuator_volume")
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def evaluate(result: ClosedLoopResult, scenario: Scenario) -> dict[str, Any]:
+    """Metrics of a run and the verdict of every scenario limit.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (name → value, ``None`` for nan/inf), ``limits`` (name → ``{"min", "max",
+        "value", "pass"}``), ``passed`` (every limit passed and the run completed).
+    """
+    metrics: dict[str, float] = {}
+    t = result.time
+    if np.count_nonzero(t >= scenario.eval_start - 1e-12) >= 2:
+        metrics.update(
+            tracking_metrics(
+                t, result.reference, result.pressure, result.command, t_start=scenario.eval_start
+            )
+        )
+        step = scenario.step
+        if step is not None and np.count_nonzero(t >= step[0] - 1e-12) >= 3:
+            t_step, initial, final = step
+            metrics.update(
+                step_metrics(result.time, result.pressure, t_step=t_step, initial=initial,
+                             final=final)
+            )
+    limits: dict[str, Any] = {}
+    for limit in scenario.limits:
+        value = metrics.get(limit.metric, math.nan)
+        limits[limit.metric] = {
+            "min": limit.min,
+            "max": limit.max,
+            "value": _finite_or_none(value),
+            "pass": bool(result.ok and limit.check(value)),
+        }
+    passed = result.ok and all(v["pass"] for v in limits.values())
+    return {
+        "metrics": {k: _finite_or_none(v) for k, v in metrics.items()},
+        "limits": limits,
+        "passed": bool(passed),
+    }
+
+
+def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
+    """Write ``time, reference, plunger_cmd, actuator_pressure, actuator_volume`` atomically."""
+    data = np.column_stack(
+        [result.time, result.reference, result.command, result.outputs["actuator_pressure"],
+         result.outputs["actuator_volume"]]
+    )
+    buf = io.StringIO()
+    buf.write(",".join(_CSV_COLUMNS) + "\n")
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    atomic_write_text(path, buf.getvalue())
+
+
+
+def _check_sample_time(scenario: Scenario, dt: float) -> Scenario:
+    if math.isclose(scenario.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
+        return scenario
+    return dataclasses.replace(scenario, sample_time=float(dt))
+
+
+def run_scenario(
+    scenario: Scenario,
+    controller: ControllerSource,
+    plant: PlantSource,
+    *,
+    seed: int = 0,
+    baseline: Mapping[str, Any] | None = None,
+    baseline_file: str | None = None,
+) -> ClosedLoopRun:
+    """Run one scenario (at the controller's sample time) and score it; writes nothing.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    controller : ControllerSource
+        From :func:`~ebs_surrogate.controller_io.open_controller`; reset before the run.
+    plant : PlantSource
+        From :func:`~ebs_surrogate.plant_io.open_plant`; re-initialised before the run.
+    seed : int
+        Measurement-noise seed.
+    baseline : mapping, optional
+        Baseline document to compare the metrics with.
+    baseline_file : str, optional
+        Its file, recorded in the document.
+
+    Raises
+    ------
+    EbsError
+        If the plant's step size does not fit the controller's sample time.
+    """
+    ctrl = controller.controller(scenario.sample_time)
+    sc = _check_sample_time(scenario, ctrl.sample_time)
+    fmu = plant.plant(ctrl.sample_time)
+    result = run_closed_loop(ctrl, fmu, sc, seed=seed, plant_name=plant.label)
+    if fmu.extrapolated:
+        result.info["extrapolated"] = True
+    report = evaluate(result, sc)
+    doc: dict[str, Any] = {
+        "scenario": sc.name,
+        "description": sc.description,
+        "plant": plant.spec,
+        "controller": controller.spec,
+        "sample_time": sc.sample_time,
+        "seed": seed,
+        "completed": result.ok,
+        "message": result.message,
+        **report,
+        "baseline": None,
+    }
+    if result.info:
+        doc["info"] = result.info
+    passed = report["passed"]
+    if baseline is not None:
+        cmp = compare_baseline(report["metrics"], dict(baseline))
+        doc["baseline"] = {"file": baseline_file, **cmp}
+        passed = passed and cmp["passed"]
+    doc["passed"] = bool(passed)
+    return ClosedLoopRun(doc, result)
+
+
+def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> None:
+    """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    write_result_csv(run.result, out / "result.csv")
+    atomic_write_text(out / "metrics.json", json.dumps(run.document, indent=2) + "\n")
+    if plot:
+        from ..reporting.plots import new_figure, plot_closed_loop, save_figure
+
+        fig, axes = new_figure(2)
+        plot_closed_loop(run.result, axes)
+        save_figure(fig, out / "response.png")
+    run.out_dir = out
+
+
+def _first_sample_time(controller: ControllerSource, scenario: Scenario) -> float:
+    return controller.controller(scenario.sample_time).sample_time
+
+
+def run_closed_loop_job(
+    plant: str,
+    scenario: str,
+    out_dir: str | Path,
+    *,
+    controller: str = "nominal",
+    controller_map: str | Mapping[str, str] | None = None,
+    plant_map: str | Mapping[str, str] | None = None,
+    baseline: BaselineSpec | None = None,
+    update_baseline: bool = False,
+    seed: int = 0,
+) -> ClosedLoopRun:
+    """Run one scenario against one plant; write ``result.csv``, ``metrics.json``, ``response.png``.
+
+    Parameters
+    ----------
+    plant : str
+        ``physics``, a plant FMU or a plant file (:func:`~ebs_surrogate.plant_io.open_plant`).
+    scenario : str
+        Shipped scenario name or path of a scenario TOML file.
+    out_dir : path-like
+        Output directory (created if needed).
+    controller : str
+        ``nominal``, ``detuned``, a controller FMU, a controller file or ``module:function``
+        (:func:`~ebs_surrogate.controller_io.open_controller`).
+    controller_map, plant_map : str or mapping, optional
+        Variable names of a controller / plant FMU (``role=variable,...``).
+    baseline : True, path-like, optional
+        ``True`` for the shipped baselines, a directory (``DIR/<scenario>.json``, else the
+        shipped one) or a file to compare the metrics with.
+    update_baseline : bool
+        Write the metrics of this run as the new baseline (keeping the file's tolerances) instead
+        of comparing.  Needs ``baseline`` (a directory or file).
+    seed : int
+        Seed of the measurement noise.
+
+    Returns
+    -------
+    ClosedLoopRun
+        ``passed`` / ``exit_code``: every limit (and the baseline comparison) passed.
+
+    Raises
+    ------
+    EbsError
+        Bad input (``ScenarioError``, ``FmuError``, ``DataError``) with a one-line message,
+        raised before any file is written.
+    """
+    if update_baseline and baseline is None:
+        raise DataError("--update-baseline needs --baseline DIR|FILE")
+    sc = load_scenario(scenario)
+    base_doc: dict[str, Any] | None = None
+    base_path = (resolve_baseline(baseline, sc.name, for_writing=update_baseline)
+                 if baseline is not None else None)
+    if base_path is not None and not update_baseline:
+        base_doc = load_baseline(base_path)
+    with contextlib.ExitStack() as stack:
+        # the plant first: see the notes of open_plant
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
+        ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
+        source.plant(_first_sample_time(ctrl, sc))
+        out = ensure_writable_dir(out_dir, option="--out")
+        run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
+                           baseline_file=None if base_path is None else str(base_path))
+    if base_path is not None and update_baseline:
+        write_baseline(base_path, scenario=sc.name, controller=str(controller),
+                       plant=str(plant), seed=seed, metrics=run.document["metrics"])
+        run.document["baseline"] = {"file": str(base_path), "updated": True}
+    write_run(run, out)
+    return run
+
+
+@contextlib.contextmanager
+def _plant_fmu(plant: str | Path) -> Iterator[Path]:
+    if str(plant) == "physics":
+        with build_physics_fmu() as path:
+            yield path
+    else:
+        path = Path(plant)
+        if not path.is_file():
+            raise FmuError(f"--plant {path}: FMU not found (give an .fmu file or `physics`)")
+        yield path
+
+
+def _run(fmu_path: Path, scenario: Scenario, controller: str, seed: int, label: str
+         ) -> ClosedLoopResult:
+    ctrl = make_controller(controller, dt=scenario.sample_time)
+    with FmuPlant(fmu_path, dt=scenario.sample_time) as plant:
+        result = run_closed_loop(ctrl, plant, scenario, seed=seed, plant_name=label)
+        if plant.extrapolated:
+            result.info["extrapolated"] = True
+    return result
+
+
+def _fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:
+    checks: dict[str, Any] = {}
+    for name, target in FIDELITY_TARGETS.items():
+        a, b = phys.get(name), surr.get(name)
+        if name not in phys and name not in surr:
+            continue
+        if a is None or b is None:
+            checks[name] = {"physics": a, "surrogate": b, "difference": None,
+                            "bound": None, "pass": a is None and b is None}
+            continue
+        diff = float(b) - float(a)
+        if target[0] == "rel":
+            bound = target[1] * abs(float(a))
+        elif target[0] == "pp":
+            bound = target[1]
+        else:
+            bound = max(target[1] * abs(float(a)), target[2])  # type: ignore[misc]
+        checks[name] = {"physics": a, "surrogate": b, "difference": diff, "bound": bound,
+                        "pass": abs(diff) <= bound + 1e-12}
+    return checks

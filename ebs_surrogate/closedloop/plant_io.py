@@ -1,0 +1,172 @@
+"""The plant under test, from ``--plant PLANT.fmu|physics|PLANT.toml`` and ``--plant-map``.
+
+* ``physics`` -- the reference physics plant, built as an FMU into a temporary directory;
+* an **FMU** -- any FMI 2.0 co-simulation FMU with a Real input for the plunger command and Real
+  outputs for the system pressure and the displaced volume; the variables are found by name
+  (roles ``plunger_cmd``, ``actuator_pressure``, ``actuator_volume``, each defaulting to its own
+  name; ``--plant-map plunger_cmd=x_cmd,actuator_pressure=p_sys,actuator_volume=v_disp``), and
+  their units, read from the model description, are converted exactly to mm, bar and cm3
+  (:mod:`ebs_surrogate.units`; an FMU without a unit is taken to use the harness unit);
+* a **plant file** (TOML) -- ``fmu = "plant.fmu"`` (relative to the file) and an optional
+  ``[map]`` table with the same roles (``--plant-map`` overrides single entries).
+
+:func:`open_plant` checks everything at once and returns a :class:`PlantSource`: the FMU is
+instantiated once per sample time and re-initialised (``fmi2Reset``) for every run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import tempfile
+import tomllib
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+from ..errors import EbsError, FmuError
+from ..fmu.host import parse_map
+from .harness import INPUT, OUTPUTS, FmuPlant
+
+__all__ = ["PlantSource", "open_plant", "build_physics_fmu", "PLANT_ROLES"]
+
+#: Roles of a plant FMU's variables (each defaults to its own name).
+PLANT_ROLES: dict[str, str] = {name: name for name in (INPUT, *OUTPUTS)}
+
+
+@contextlib.contextmanager
+def build_physics_fmu() -> Iterator[Path]:
+    """Build the physics plant FMU into a temporary directory; yield its path."""
+    from ..fmu.export import export_physics_fmu
+
+    with tempfile.TemporaryDirectory(prefix="ebs-physics-") as tmp:
+        try:
+            path = export_physics_fmu(Path(tmp) / "ActuatorPhysics.fmu")
+        except EbsError:
+            raise
+        except Exception as exc:  # the exporter may surface pythonfmu/build errors
+            raise FmuError(f"cannot build the physics plant FMU: {exc}") from None
+        yield Path(path)
+
+
+class PlantSource:
+    """An opened ``--plant``: one :class:`FmuPlant` per sample time, reused across runs.
+
+    Attributes
+    ----------
+    spec : str
+        As given.
+    label : str
+        ``physics`` or the FMU's file name.
+    path : Path
+        The FMU.
+    names : dict of str to str
+        Role -> FMU variable.
+    """
+
+    def __init__(self, spec: str, path: Path, names: Mapping[str, str], what: str,
+                 stack: contextlib.ExitStack) -> None:
+        self.spec, self.path, self.names, self.what = spec, path, dict(names), what
+        self.label = "physics" if spec == "physics" else Path(spec).name
+        self._stack = stack
+        self._plants: dict[float, FmuPlant] = {}
+
+    def plant(self, dt: float) -> FmuPlant:
+        """The plant FMU stepped at ``dt`` (s), instantiated on first use.
+
+        Raises
+        ------
+        FmuError
+            If the FMU's step size does not divide ``dt``.
+        """
+        key = round(float(dt), 15)
+        if key not in self._plants:
+            self._plants[key] = FmuPlant(self.path, dt=dt, names=self.names, what=self.what)
+        return self._plants[key]
+
+    def close(self) -> None:
+        """Free every instance and a temporary physics FMU."""
+        for plant in self._plants.values():
+            plant.close()
+        self._plants.clear()
+        self._stack.close()
+
+    def __enter__(self) -> PlantSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FmuError(f"--plant {path}: plant file not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise FmuError(f"--plant {path}: cannot read: {exc}") from None
+    extra = sorted(set(doc) - {"fmu", "map"})
+    if extra:
+        raise FmuError(f"--plant {path}: unknown key `{extra[0]}`; allowed: fmu, map")
+    fmu = doc.get("fmu")
+    if not isinstance(fmu, str) or not fmu:
+        raise FmuError(f"--plant {path}: missing key `fmu` (the plant FMU file)")
+    table = doc.get("map")
+    if table is not None and not isinstance(table, dict):
+        raise FmuError(f"--plant {path}: `map` must be a table")
+    fmu_path = Path(fmu)
+    return (fmu_path if fmu_path.is_absolute() else path.parent / fmu_path), table
+
+
+def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = None,
+               check_dt: float | None = 1e-3) -> PlantSource:
+    """Open ``--plant`` (see the module docstring) and check its variables and units.
+
+    Parameters
+    ----------
+    spec : str or Path
+        ``physics``, ``PLANT.fmu`` or ``PLANT.toml``.
+    plant_map : str or mapping, optional
+        ``plunger_cmd=...,actuator_pressure=...,actuator_volume=...``.
+    check_dt : float or None
+        Sample time the plant is first instantiated and checked with (s); ``None`` checks
+        nothing yet (the first :meth:`PlantSource.plant` call does).
+
+    Notes
+    -----
+    Open the plant before a controller FMU: an instantiated pythonfmu FMU puts its
+    ``resources/`` (with its own copy of pythonfmu, without the build binaries) first on
+    ``sys.path``, after which building the ``physics`` FMU in the same process would fail.
+
+    Raises
+    ------
+    EbsError
+        Missing file, an FMU without the mapped variables or with units that cannot be
+        converted, a bad plant file -- one line each.
+    """
+    text = str(spec)
+    stack = contextlib.ExitStack()
+    try:
+        names = dict(PLANT_ROLES)
+        if text == "physics":
+            path = stack.enter_context(build_physics_fmu())
+            what = "--plant physics"
+        elif text.endswith(".toml"):
+            path, table = _plant_file(Path(text))
+            names = parse_map(table, names, option=f"--plant {text} [map]")
+            what = f"--plant {text}: fmu {path}"
+        else:
+            path = Path(text)
+            what = f"--plant {text}"
+            if not path.is_file():
+                raise FmuError(f"--plant {path}: FMU not found (give an .fmu file, a plant "
+                               ".toml or `physics`)")
+        names = parse_map(plant_map, names, option="--plant-map")
+        if not path.is_file():
+            raise FmuError(f"{what}: FMU not found")
+        source = PlantSource(text, path, names, what, stack)
+        if check_dt is not None:
+            source.plant(check_dt)
+        return source
+    except BaseException:
+        stack.close()
+        raise
+

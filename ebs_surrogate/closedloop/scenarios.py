@@ -1,0 +1,503 @@
+"""Closed-loop scenario files (TOML) turned into reference profiles, options and pass/fail limits.
+
+A scenario file (``ebs_surrogate/scenarios/<name>.toml``; ``sims/scenarios`` links there)::
+
+    description = "0 -> 100 bar demand step"
+    duration = 0.6            # s
+    sample_time = 0.001       # s, must equal the controller's
+
+    [reference]               # one of the kinds in REFERENCE_KINDS, with its keys
+    kind = "step"
+    initial = 0.0             # bar
+    final = 100.0             # bar
+    t_step = 0.05             # s
+
+    [options]                 # all optional
+    noise_rms = 0.3           # bar, measurement noise fed to the controller
+    delay_samples = 0         # extra measurement delay in controller samples
+    eval_start = 0.0          # s, start of the tracking-metric window
+
+    [limits]                  # metric = { max = ..., min = ... }
+    t90 = { max = 0.150 }
+    overshoot = { max = 5.0 }
+
+Reference kinds (all pressures in bar, times in s, frequencies in Hz; before its start every
+profile holds its first value):
+
+* ``step``: ``initial``, ``final``, ``t_step``;
+* ``ramp``: ``initial``, ``final``, ``rate`` (bar/s), ``t_start``;
+* ``triangle``: ``low``, ``high``, ``frequency``, ``t_start`` (starts at ``low``, rising);
+* ``sine_sweep``: ``mean``, ``amplitude``, ``f_start``, ``f_end``, ``t_start`` (logarithmic
+  chirp to the end of the run);
+* ``pedal``: ``travel``, ``t_start``, ``ramp_time`` -- pedal travel 0 → ``travel`` mm
+  linearly, mapped to a pressure demand by :func:`brake_demand`;
+* ``table``: ``time`` and ``value``, arrays of the same length (at least 2; times strictly
+  increasing, from 0 on), optional ``interpolation`` = ``"linear"`` (default) or ``"hold"``
+  (each value held until the next time) -- a demand written into the file::
+
+      [reference]
+      kind = "table"
+      time  = [0.0, 0.05, 0.10, 0.40]
+      value = [0.0, 0.0,  80.0, 80.0]
+
+* ``csv``: ``file`` (a CSV file, path relative to the TOML file: header row, first column
+  ``time`` in s, strictly increasing, any spacing), optional ``column`` (the demand column in
+  bar, default ``pressure_demand``) and ``interpolation`` -- replays a recorded demand.
+
+``table`` and ``csv`` hold the last value after their last time stamp.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..plant.params import PlantParams
+from ..plant.pedal import BrakeCharacteristic, mc_pressure_nominal_bar
+from .metrics import STEP_METRICS, TRACKING_METRICS
+
+__all__ = [
+    "Scenario",
+    "Limit",
+    "SampledReference",
+    "REFERENCE_KINDS",
+    "load_scenario",
+    "known_scenarios",
+    "scenario_dir",
+    "mc_pressure",
+    "brake_demand",
+]
+
+#: Required keys of each reference kind (all numbers).
+REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
+    "step": ("initial", "final", "t_step"),
+    "ramp": ("initial", "final", "rate", "t_start"),
+    "triangle": ("low", "high", "frequency", "t_start"),
+    "sine_sweep": ("mean", "amplitude", "f_start", "f_end", "t_start"),
+    "pedal": ("travel", "t_start", "ramp_time"),
+    "table": ("time", "value"),
+    "csv": ("file",),
+}
+#: Optional keys (and their defaults) of the sampled kinds.
+_SAMPLED_OPTIONAL: dict[str, dict[str, str]] = {
+    "table": {"interpolation": "linear"},
+    "csv": {"column": "pressure_demand", "interpolation": "linear"},
+}
+_INTERPOLATIONS = ("linear", "hold")
+_OPTIONS: dict[str, type] = {"noise_rms": float, "delay_samples": int, "eval_start": float}
+_TOP: dict[str, type] = {"description": str, "duration": float, "sample_time": float}
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Pass/fail band of one metric: ``min <= value <= max`` (either side may be absent)."""
+
+    metric: str
+    min: float | None = None
+    max: float | None = None
+
+    def check(self, value: float) -> bool:
+        """True if ``value`` lies in the band (``nan`` never does)."""
+        if math.isnan(value):
+            return False
+        if self.min is not None and value < self.min:
+            return False
+        return not (self.max is not None and value > self.max)
+
+
+@dataclass(frozen=True)
+class SampledReference:
+    """A demand given as samples (kinds ``table`` and ``csv``).
+
+    Attributes
+    ----------
+    time, value : ndarray of shape (n,)
+        Time stamps (s, strictly increasing) and demand (bar).
+    interpolation : {"linear", "hold"}
+        Between samples: straight line, or the previous value held.
+    """
+
+    time: np.ndarray
+    value: np.ndarray
+    interpolation: str = "linear"
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Demand at times ``t`` (first value before, last value after the samples)."""
+        if self.interpolation == "hold":
+            idx = np.searchsorted(self.time, t + 1e-12, side="right") - 1
+            return self.value[np.clip(idx, 0, self.value.size - 1)]
+        return np.interp(t, self.time, self.value)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: reference profile, run options and limits.
+
+    Attributes
+    ----------
+    name : str
+        File stem.
+    description : str
+        One line.
+    duration, sample_time : float
+        Run length and controller sample time (s).
+    kind : str
+        Reference kind (key of :data:`REFERENCE_KINDS`).
+    reference : dict of str to float
+        The kind's parameters.
+    noise_rms : float
+        Measurement noise (bar rms).
+    delay_samples : int
+        Extra measurement delay (samples).
+    eval_start : float
+        Start of the tracking-metric window (s).
+    limits : tuple of Limit
+        Pass/fail limits.
+    source : Path or None
+        File the scenario came from.
+    samples : SampledReference or None
+        The demand samples of a ``table`` or ``csv`` scenario (``reference`` is then empty).
+    """
+
+    name: str
+    description: str
+    duration: float
+    sample_time: float
+    kind: str
+    reference: Mapping[str, float]
+    noise_rms: float = 0.0
+    delay_samples: int = 0
+    eval_start: float = 0.0
+    limits: tuple[Limit, ...] = ()
+    source: Path | None = field(default=None, compare=False)
+    samples: SampledReference | None = field(default=None, compare=False)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of controller samples."""
+        return int(round(self.duration / self.sample_time))
+
+    def time(self) -> np.ndarray:
+        """Sample times ``k dt``, shape (n_samples,), in s."""
+        return np.arange(self.n_samples) * self.sample_time
+
+    @property
+    def step(self) -> tuple[float, float, float] | None:
+        """``(t_step, initial, final)`` for a step scenario, else None."""
+        if self.kind != "step":
+            return None
+        ref = self.reference
+        return ref["t_step"], ref["initial"], ref["final"]
+
+    def reference_signal(self, time: Any = None) -> np.ndarray:
+        """Pressure demand (bar) at ``time`` (s; default :meth:`time`)."""
+        t = self.time() if time is None else np.asarray(time, dtype=float)
+        if self.samples is not None:
+            return self.samples.at(t)
+        return _profile(self.kind, self.reference, t)
+
+
+def mc_pressure(travel_mm: Any, params: PlantParams | None = None) -> np.ndarray:
+    """Pedal-simulator pressure (bar) for pedal travel (mm), without hysteresis.
+
+    The reference plant's pedal simulator on its mean branch
+    (:func:`ebs_surrogate.plant.pedal.mc_pressure_nominal_bar`), element-wise.
+    """
+    p = params if params is not None else PlantParams()
+    s = np.asarray(travel_mm, dtype=float)
+    return np.vectorize(lambda v: mc_pressure_nominal_bar(p, v), otypes=[float])(s)
+
+
+def brake_demand(travel_mm: Any, mc_bar: Any, params: PlantParams | None = None) -> np.ndarray:
+    """Pressure demand (bar) of the ``pedal`` scenarios: the plant's brake characteristic.
+
+    :meth:`ebs_surrogate.plant.pedal.BrakeCharacteristic.raw`, element-wise: travel dominates
+    at low demand, pedal-simulator pressure at high demand, 180 bar at full travel. No rate
+    limit: the ``pedal`` scenarios model emergency applications, which bypass it.
+    """
+    raw = BrakeCharacteristic(params if params is not None else PlantParams()).raw
+    return np.vectorize(raw, otypes=[float])(
+        np.asarray(travel_mm, dtype=float), np.asarray(mc_bar, dtype=float)
+    )
+
+
+def _profile(kind: str, ref: Mapping[str, float], t: np.ndarray) -> np.ndarray:
+    if kind == "step":
+        return np.where(t >= ref["t_step"] - 1e-12, ref["final"], ref["initial"])
+    if kind == "ramp":
+        sign = 1.0 if ref["final"] >= ref["initial"] else -1.0
+        r = ref["initial"] + sign * ref["rate"] * np.maximum(t - ref["t_start"], 0.0)
+        lo, hi = sorted((ref["initial"], ref["final"]))
+        return np.clip(r, lo, hi)
+    if kind == "triangle":
+        phase = np.maximum(t - ref["t_start"], 0.0) * ref["frequency"] % 1.0
+        tri = 1.0 - np.abs(2.0 * phase - 1.0)
+        return ref["low"] + (ref["high"] - ref["low"]) * tri
+    if kind == "sine_sweep":
+        t_end = t[-1] if t.size else ref["t_start"]
+        span = max(t_end - ref["t_start"], 1e-9)
+        tau = np.maximum(t - ref["t_start"], 0.0)
+        f0, f1 = ref["f_start"], ref["f_end"]
+        k = math.log(f1 / f0) / span
+        phase = 2 * math.pi * f0 * (np.expm1(k * tau) / k if k != 0 else tau)
+        return ref["mean"] + ref["amplitude"] * np.sin(phase)
+    if kind == "pedal":
+        frac = np.clip((t - ref["t_start"]) / ref["ramp_time"], 0.0, 1.0)
+        travel = ref["travel"] * frac
+        return brake_demand(travel, mc_pressure(travel))
+    raise ScenarioError(f"unknown reference kind `{kind}`")  # pragma: no cover
+
+
+def scenario_dir() -> Path:
+    """Directory of the scenario files shipped with the package."""
+    return Path(str(resources.files("ebs_surrogate.closedloop") / "builtin_scenarios"))
+
+
+def known_scenarios() -> list[str]:
+    """Names of the shipped scenarios, sorted."""
+    return sorted(p.stem for p in scenario_dir().glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Read and validate a scenario by shipped name or by file path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped scenario name (``"step_100bar"``) or a path to a ``.toml`` file.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name (the message lists the known ones), unreadable or malformed file (file and
+        line), a missing, unknown or mistyped key (named), or an inconsistent value.
+    """
+    text = str(name_or_path)
+    looks_like_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text
+    if looks_like_path:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {path} not found")
+    else:
+        path = scenario_dir() / f"{text}.toml"
+        if not path.is_file():
+            raise ScenarioError(
+                f"unknown scenario `{text}`; known: {', '.join(known_scenarios())}"
+            )
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    return _parse(doc, path)
+
+
+def _typed(doc: Mapping[str, Any], key: str, typ: type, where: str) -> Any:
+    value = doc[key]
+    if typ is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if ok and not math.isfinite(value):
+            raise ScenarioError(f"{where}: `{key}` must be finite, got {value}")
+        value = float(value) if ok else value
+    elif typ is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, typ)
+    if not ok:
+        raise ScenarioError(
+            f"{where}: `{key}` must be {typ.__name__}, got {type(value).__name__} {value!r}"
+        )
+    return value
+
+
+def _table(doc: Mapping[str, Any], key: str, where: str, *, required: bool) -> dict[str, Any]:
+    if key not in doc:
+        if required:
+            raise ScenarioError(f"{where}: missing table `[{key}]`")
+        return {}
+    value = doc[key]
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: `{key}` must be a table, got {type(value).__name__}")
+    return value
+
+
+def _parse(doc: dict[str, Any], path: Path) -> Scenario:
+    where = str(path)
+    allowed = set(_TOP) | {"reference", "options", "limits"}
+    unknown = sorted(set(doc) - allowed)
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: {sorted(allowed)}")
+    top: dict[str, Any] = {}
+    for key, typ in _TOP.items():
+        if key not in doc:
+            raise ScenarioError(f"{where}: missing key `{key}`")
+        top[key] = _typed(doc, key, typ, where)
+    if top["duration"] <= 0 or top["sample_time"] <= 0:
+        raise ScenarioError(f"{where}: `duration` and `sample_time` must be positive")
+    if top["sample_time"] > top["duration"]:
+        raise ScenarioError(f"{where}: `sample_time` exceeds `duration`")
+
+    ref_doc = _table(doc, "reference", where, required=True)
+    if "kind" not in ref_doc:
+        raise ScenarioError(f"{where}: missing key `reference.kind`")
+    kind = _typed(ref_doc, "kind", str, f"{where} [reference]")
+    if kind not in REFERENCE_KINDS:
+        raise ScenarioError(
+            f"{where}: unknown `reference.kind` {kind!r}; known: {', '.join(REFERENCE_KINDS)}"
+        )
+    needed = REFERENCE_KINDS[kind]
+    optional = _SAMPLED_OPTIONAL.get(kind, {})
+    extra = sorted(set(ref_doc) - set(needed) - set(optional) - {"kind"})
+    if extra:
+        raise ScenarioError(f"{where}: unknown key `reference.{extra[0]}` for kind {kind!r}")
+    for key in needed:
+        if key not in ref_doc:
+            raise ScenarioError(f"{where}: missing key `reference.{key}` (kind {kind!r})")
+    ref: dict[str, float] = {}
+    samples = None
+    if optional:
+        samples = _sampled_reference(kind, ref_doc, path)
+    else:
+        for key in needed:
+            ref[key] = _typed(ref_doc, key, float, f"{where} [reference]")
+        _check_reference(kind, ref, where)
+
+    opt_doc = _table(doc, "options", where, required=False)
+    extra = sorted(set(opt_doc) - set(_OPTIONS))
+    if extra:
+        raise ScenarioError(f"{where}: unknown key `options.{extra[0]}`; allowed: {list(_OPTIONS)}")
+    opts = {k: _typed(opt_doc, k, t, f"{where} [options]") for k, t in _OPTIONS.items()
+            if k in opt_doc}
+    if opts.get("noise_rms", 0.0) < 0 or opts.get("delay_samples", 0) < 0:
+        raise ScenarioError(
+            f"{where}: `options.noise_rms` and `options.delay_samples` must be >= 0"
+        )
+
+    limits = _parse_limits(_table(doc, "limits", where, required=False), kind, where)
+    return Scenario(
+        name=path.stem,
+        description=top["description"],
+        duration=top["duration"],
+        sample_time=top["sample_time"],
+        kind=kind,
+        reference=ref,
+        noise_rms=float(opts.get("noise_rms", 0.0)),
+        delay_samples=int(opts.get("delay_samples", 0)),
+        eval_start=float(opts.get("eval_start", 0.0)),
+        limits=limits,
+        source=path,
+        samples=samples,
+    )
+
+
+def _float_array(doc: Mapping[str, Any], key: str, where: str) -> np.ndarray:
+    value = doc[key]
+    if not isinstance(value, list) or len(value) < 2:
+        raise ScenarioError(f"{where}: `reference.{key}` must be an array of at least 2 numbers")
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ScenarioError(
+                f"{where}: `reference.{key}` item {i + 1} must be a finite number, got {v!r}"
+            )
+    return np.asarray(value, dtype=float)
+
+
+def _sampled_reference(kind: str, doc: Mapping[str, Any], path: Path) -> SampledReference:
+    """The samples of a ``table`` or ``csv`` reference, validated (messages name the key)."""
+    where = str(path)
+    opts = dict(_SAMPLED_OPTIONAL[kind])
+    for key in opts:
+        if key in doc:
+            opts[key] = _typed(doc, key, str, f"{where} [reference]")
+    if opts["interpolation"] not in _INTERPOLATIONS:
+        raise ScenarioError(
+            f"{where}: `reference.interpolation` must be one of {', '.join(_INTERPOLATIONS)}, "
+            f"got {opts['interpolation']!r}"
+        )
+    if kind == "table":
+        time = _float_array(doc, "time", where)
+        value = _float_array(doc, "value", where)
+        if time.size != value.size:
+            raise ScenarioError(
+                f"{where}: `reference.time` has {time.size} items but `reference.value` has "
+                f"{value.size}"
+            )
+        bad = np.flatnonzero(np.diff(time) <= 0)
+        if bad.size:
+            k = int(bad[0]) + 1
+            raise ScenarioError(
+                f"{where}: `reference.time` item {k + 1} ({time[k]:g}) is not after item {k} "
+                f"({time[k - 1]:g}); times must be strictly increasing"
+            )
+        origin = "`reference.time` item 1"
+    else:
+        time, value, origin = _read_demand_csv(doc, opts["column"], path)
+    if time[0] < 0:
+        raise ScenarioError(f"{where}: {origin} is {time[0]:g} s; times must start at 0 or later")
+    return SampledReference(time, value, opts["interpolation"])
+
+
+def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
+                     ) -> tuple[np.ndarray, np.ndarray, str]:
+    from ..data.io_csv import check_time_column, parse_csv
+    from ..errors import DataError
+
+    where = str(path)
+    name = _typed(doc, "file", str, f"{where} [reference]")
+    csv_path = path.parent / name
+    if not csv_path.is_file():
+        raise ScenarioError(f"{where}: `reference.file` {csv_path} not found")
+    try:
+        names, values = parse_csv(csv_path)
+        check_time_column(csv_path, values[:, 0], uniform=False)
+    except DataError as exc:
+        raise ScenarioError(f"{where}: `reference.file`: {exc}") from None
+    if column not in names:
+        raise ScenarioError(
+            f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
+            f"`reference.column`); found: {', '.join(names)}"
+        )
+    return values[:, 0], values[:, names.index(column)], f"{csv_path} row 2 `time`"
+
+
+def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:
+    if kind == "step" and ref["initial"] == ref["final"]:
+        raise ScenarioError(f"{where}: `reference.final` equals `reference.initial`")
+    if kind == "ramp" and ref["rate"] <= 0:
+        raise ScenarioError(f"{where}: `reference.rate` must be positive")
+    if kind == "triangle" and ref["frequency"] <= 0:
+        raise ScenarioError(f"{where}: `reference.frequency` must be positive")
+    if kind == "sine_sweep" and (ref["f_start"] <= 0 or ref["f_end"] <= 0):
+        raise ScenarioError(f"{where}: `reference.f_start` and `f_end` must be positive")
+    if kind == "pedal" and ref["ramp_time"] <= 0:
+        raise ScenarioError(f"{where}: `reference.ramp_time` must be positive")
+
+
+def _parse_limits(doc: Mapping[str, Any], kind: str, where: str) -> tuple[Limit, ...]:
+    allowed = dict(TRACKING_METRICS)
+    if kind == "step":
+        allowed.update(STEP_METRICS)
+    out = []
+    for metric, band in doc.items():
+        if metric not in allowed:
+            raise ScenarioError(
+                f"{where}: unknown limit metric `{metric}` for kind {kind!r}; "
+                f"known: {', '.join(sorted(allowed))}"
+            )
+        if not isinstance(band, dict) or not band or set(band) - {"min", "max"}:
+            raise ScenarioError(
+                f"{where}: `limits.{metric}` must be a table with `min` and/or `max`"
+            )
+        lo = _typed(band, "min", float, f"{where} [limits.{metric}]") if "min" in band else None
+        hi = _typed(band, "max", float, f"{where} [limits.{metric}]") if "max" in band else None
+        out.append(Limit(metric, lo, hi))
+    return tuple(out)

@@ -1,0 +1,240 @@
+"""``ebs-surrogate test``: many scenarios, one controller, one plant, in one process, for CI.
+
+:func:`run_suite` checks every input first (scenarios, baselines, controller, plant, output
+paths), then runs the scenarios one after the other with the plant FMU (and a controller FMU)
+instantiated once and re-initialised between scenarios, and writes
+
+* ``OUT/<scenario>/result.csv`` and ``metrics.json`` per scenario (as ``closed-loop`` does;
+  ``response.png`` too with ``plot=True``);
+* ``OUT/summary.json`` -- the verdict of every scenario with its failed limits and baseline
+  metrics, and the totals;
+* a JUnit XML report (:mod:`ebs_surrogate.junit`) if asked for.
+
+Scenarios: the names or files given, plus every ``*.toml`` of a suite directory; all shipped
+scenarios if neither is given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import DataError, ScenarioError
+from ..fileio import atomic_write_text, ensure_writable_dir
+from .baselines import BaselineSpec, load_baseline, resolve_baseline
+from .controller_io import open_controller
+from .job import run_scenario, write_run
+from .junit import write_junit
+from .plant_io import open_plant
+from .runresult import ClosedLoopRun, baseline_failures, limit_failures
+from .scenarios import Scenario, known_scenarios, load_scenario
+
+__all__ = ["SuiteResult", "collect_scenarios", "run_suite"]
+
+
+@dataclass
+class SuiteResult:
+    """What :func:`run_suite` did.
+
+    Attributes
+    ----------
+    runs : list of ClosedLoopRun
+        One per scenario, in order.
+    summary : dict
+        The content of ``summary.json``.
+    out_dir : Path
+        Output directory.
+    junit : Path or None
+        The JUnit report, if written.
+    times : list of float
+        Wall time of each run (s).
+    """
+
+    runs: list[ClosedLoopRun]
+    summary: dict[str, Any]
+    out_dir: Path
+    junit: Path | None = None
+    times: list[float] = field(default_factory=list)
+
+    @property
+    def n_failed(self) -> int:
+        """Scenarios that failed a limit or the baseline, or did not complete."""
+        return sum(not r.passed for r in self.runs)
+
+    @property
+    def passed(self) -> bool:
+        """Every scenario passed."""
+        return self.n_failed == 0
+
+    @property
+    def exit_code(self) -> int:
+        """0 if every scenario passed, else 1."""
+        return 0 if self.passed else 1
+
+
+def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | None = None
+                      ) -> list[Scenario]:
+    """Load the scenarios of a suite (see the module docstring).
+
+    Raises
+    ------
+    ScenarioError
+        A bad scenario, a suite directory that is missing or holds no ``*.toml``, or two
+        scenarios of the same name (their output directories would collide).
+    """
+    loaded = [load_scenario(s) for s in scenarios]
+    if suite_dir is not None:
+        d = Path(suite_dir)
+        if not d.is_dir():
+            raise ScenarioError(f"--suite {d}: directory not found")
+        files = sorted(d.glob("*.toml"))
+        if not files:
+            raise ScenarioError(f"--suite {d}: no *.toml scenario files")
+        loaded += [load_scenario(f) for f in files]
+    if not scenarios and suite_dir is None:
+        loaded = [load_scenario(s) for s in known_scenarios()]
+    seen: dict[str, Scenario] = {}
+    for sc in loaded:
+        if sc.name in seen:
+            raise ScenarioError(f"two scenarios are named `{sc.name}` "
+                                f"({seen[sc.name].source} and {sc.source})")
+        seen[sc.name] = sc
+    return loaded
+
+
+def _check_report_path(path: Path) -> None:
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise DataError(f"--junit {path}: is a directory")
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise DataError(f"--junit {path}: directory {parent} does not exist or is not writable")
+
+
+def run_suite(
+    plant: str,
+    controller: str,
+    out_dir: str | Path,
+    *,
+    scenarios: Sequence[str] = (),
+    suite_dir: str | Path | None = None,
+    baseline: BaselineSpec | None = None,
+    junit: str | Path | None = None,
+    controller_map: str | Mapping[str, str] | None = None,
+    plant_map: str | Mapping[str, str] | None = None,
+    seed: int = 0,
+    plot: bool = False,
+    progress: Callable[[ClosedLoopRun], None] | None = None,
+) -> SuiteResult:
+    """Run a scenario suite (see the module docstring).
+
+    Parameters
+    ----------
+    plant : str
+        ``physics``, a plant FMU or a plant file.
+    controller : str
+        ``nominal``, ``detuned``, a controller FMU or file, or ``module:function``.
+    out_dir : path-like
+        Output directory.
+    scenarios : sequence of str
+        Scenario names or files.
+    suite_dir : path-like, optional
+        Directory whose ``*.toml`` files are added.
+    baseline : True or path-like, optional
+        ``True`` for the shipped baselines or a directory (``DIR/<scenario>.json``, else the
+        shipped one); a single ``.json`` file only for a one-scenario suite.
+    junit : path-like, optional
+        JUnit XML report to write.
+    controller_map, plant_map : str or mapping, optional
+        FMU variable names (``role=variable,...``).
+    seed : int
+        Measurement-noise seed (the same for every scenario).
+    plot : bool
+        Also write ``response.png`` per scenario (about as costly as the run itself).
+    progress : callable, optional
+        Called with each :class:`~ebs_surrogate.closedloop.ClosedLoopRun` as it finishes.
+
+    Raises
+    ------
+    EbsError
+        Bad input, with a one-line message, before anything is written.
+    """
+    scs = collect_scenarios(scenarios, suite_dir)
+    bases: list[tuple[dict[str, Any], str] | None] = []
+    if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
+        raise DataError(f"--baseline {baseline}: a suite of {len(scs)} scenarios needs a "
+                        "baseline directory")
+    for sc in scs:
+        if baseline is None:
+            bases.append(None)
+            continue
+        path = resolve_baseline(baseline, sc.name)
+        bases.append((load_baseline(path), str(path)))
+    report = Path(junit) if junit is not None else None
+    if report is not None:
+        _check_report_path(report)
+    runs: list[ClosedLoopRun] = []
+    times: list[float] = []
+    with contextlib.ExitStack() as stack:
+        # the plant first: see the notes of open_plant
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
+        ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
+        source.plant(ctrl.controller(scs[0].sample_time).sample_time)
+        out = ensure_writable_dir(out_dir, option="--out")
+        for sc, base in zip(scs, bases, strict=True):
+            t0 = time.perf_counter()
+            run = run_scenario(sc, ctrl, source, seed=seed,
+                               baseline=None if base is None else base[0],
+                               baseline_file=None if base is None else base[1])
+            times.append(time.perf_counter() - t0)
+            scenario_dir = ensure_writable_dir(out / sc.name, option="--out")
+            write_run(run, scenario_dir, plot=plot)
+            runs.append(run)
+            if progress is not None:
+                progress(run)
+    summary = _summary(runs, plant=plant, controller=controller, seed=seed, baseline=baseline)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if report is not None:
+        write_junit(report, [r.document for r in runs],
+                    suite_name=f"{controller} on {plant}",
+                    properties={"plant": plant, "controller": controller, "seed": seed,
+                                "baseline": summary["baseline"]},
+                    times=times)
+    return SuiteResult(runs, summary, out, report, times)
+
+
+def _summary(runs: Sequence[ClosedLoopRun], *, plant: str, controller: str, seed: int,
+             baseline: BaselineSpec | None) -> dict[str, Any]:
+    rows = []
+    for r in runs:
+        doc = r.document
+        base = doc.get("baseline")
+        rows.append({
+            "scenario": r.scenario,
+            "passed": r.passed,
+            "completed": doc["completed"],
+            "limits_passed": all(v["pass"] for v in doc["limits"].values()) and doc["completed"],
+            "baseline_passed": base.get("passed") if isinstance(base, dict) else None,
+            "baseline_file": base.get("file") if isinstance(base, dict) else None,
+            "failed_limits": limit_failures(doc),
+            "failed_baseline": baseline_failures(doc),
+            "results": r.scenario,
+        })
+    n_failed = sum(not row["passed"] for row in rows)
+    return {
+        "plant": plant,
+        "controller": controller,
+        "seed": seed,
+        "baseline": ("shipped" if baseline is True else
+                     None if baseline is None else str(baseline)),
+        "n_scenarios": len(rows),
+        "n_passed": len(rows) - n_failed,
+        "n_failed": n_failed,
+        "passed": n_failed == 0,
+        "scenarios": rows,
+    }

@@ -1,0 +1,208 @@
+"""Parse, check and format data CSV files as raw arrays (no Dataset here).
+
+Row numbers in messages count lines of the file from 1, the header being row 1.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+
+__all__ = ["parse_csv", "format_csv", "check_time_column"]
+
+_CHUNK = 20_000  # rows formatted per string operation
+
+
+def _read_text(path: Path) -> str:
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            return fh.read()
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, expected a CSV file") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not a UTF-8 text file (byte {exc.start})") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
+    names = [cell.strip() for cell in line.split(",")]
+    for j, name in enumerate(names, start=1):
+        if not name:
+            raise DataError(f"{path}: row 1: column {j} has an empty name")
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise DataError(f"{path}: row 1: duplicate column `{name}`")
+        seen.add(name)
+    if names[0] != "time":
+        if "time" in seen:
+            raise DataError(
+                f"{path}: row 1: first column must be `time`, found `{names[0]}` "
+                f"(`time` is column {names.index('time') + 1})"
+            )
+        if require_time:
+            raise DataError(
+                f"{path}: row 1: missing `time` column; found: {', '.join(names)}; "
+                "for files without one pass --sample-time SECONDS"
+            )
+    return names
+
+
+def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
+    """Parse cell by cell and raise on the first bad row or cell (the fast path failed)."""
+    ncol = len(names)
+    out = np.empty((len(lines), ncol))
+    for i, line in enumerate(lines):
+        row = i + 2
+        cells = line.split(",")
+        if len(cells) != ncol:
+            what = "empty line" if not line.strip() else f"{len(cells)} fields"
+            raise DataError(f"{path}: row {row}: {what}, expected {ncol} fields as in the header")
+        for j, cell in enumerate(cells):
+            try:
+                if "_" in cell:
+                    raise ValueError(cell)
+                out[i, j] = float(cell)
+            except ValueError:
+                raise DataError(
+                    f"{path}: column `{names[j]}` row {row}: not a number ({cell.strip()!r})"
+                ) from None
+    return out
+
+
+def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.ndarray]:
+    """Read a data CSV file into its column names and a finite float matrix.
+
+    Parameters
+    ----------
+    path : Path
+        The CSV file: a header row of names (first one ``time``), then comma-separated numbers.
+    require_time : bool
+        Refuse a header without a ``time`` column (else such a file is read as it is; a
+        ``time`` column elsewhere than first is always refused).
+
+    Returns
+    -------
+    names : list of str
+        Column names, ``time`` first if the file has one.
+    values : ndarray of shape (n_rows, len(names))
+        Every cell as float64; all finite.
+
+    Raises
+    ------
+    DataError
+        One line naming the file and the row and/or column at fault.
+    """
+    text = _read_text(path)
+    lines = text.split("\n")
+    if "\r" in text:
+        lines = [line.removesuffix("\r") for line in lines]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise DataError(f"{path}: empty file, expected a header row starting with `time`")
+    if not lines[0].strip():
+        raise DataError(f"{path}: row 1: empty header row, expected names starting with `time`")
+    names = _parse_header(path, lines[0], require_time=require_time)
+    body = lines[1:]
+    if not body:
+        raise DataError(f"{path}: header only, no data rows")
+    values: np.ndarray | None = None
+    if all(line.strip() for line in body):  # loadtxt skips blank lines, which shifts row numbers
+        try:
+            values = np.loadtxt(body, delimiter=",", comments=None, ndmin=2, dtype=float)
+        except ValueError:
+            values = None
+        if values is not None and values.shape != (len(body), len(names)):
+            values = None
+    if values is None:
+        values = _parse_slow(path, names, body)
+    finite = np.isfinite(values)
+    if not finite.all():
+        i, j = (int(k) for k in np.argwhere(~finite)[0])
+        cell = body[i].split(",")[j].strip()
+        raise DataError(f"{path}: column `{names[j]}` row {i + 2}: not a finite number ({cell!r})")
+    return names, values
+
+
+def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6) -> str:
+    """Format a header and a float matrix as deterministic CSV text.
+
+    Parameters
+    ----------
+    names : list of str
+        Column names, ``time`` first.
+    values : ndarray of shape (n_rows, len(names))
+        Finite values; column 0 is time.
+    time_decimals : int
+        Digits after the decimal point for the time column (``%.6f`` suits 1 kHz);
+        the other columns use ``%.9g``.
+
+    Returns
+    -------
+    str
+        The file content, ``\\n`` line endings, trailing newline.
+    """
+    n_rows, n_cols = values.shape
+    row = f"%.{time_decimals}f" + ",%.9g" * (n_cols - 1) + "\n"
+    parts = [",".join(names) + "\n"]
+    for start in range(0, n_rows, _CHUNK):
+        block = values[start : start + _CHUNK]
+        parts.append((row * block.shape[0]) % tuple(block.ravel().tolist()))
+    return "".join(parts)
+
+
+def check_time_column(
+    where: object, time: np.ndarray, *, uniform: bool, tolerance: float = 0.01
+) -> None:
+    """Validate a time column read from a file (index ``i`` is file row ``i + 2``).
+
+    Parameters
+    ----------
+    where : object
+        File named in messages.
+    time : ndarray of shape (n_rows,)
+        Time stamps in seconds.
+    uniform : bool
+        Also require every step within ``tolerance`` (relative) of the median step.
+    tolerance : float
+        Allowed relative jitter.
+
+    Raises
+    ------
+    DataError
+        Fewer than 2 rows, a duplicate or decreasing time stamp, or non-uniform sampling.
+    """
+    if time.shape[0] < 2:
+        raise DataError(f"{where}: only {time.shape[0]} data row; at least 2 samples are needed")
+    steps = np.diff(time)
+    bad = np.flatnonzero(~(steps > 0))
+    if bad.size:
+        k = int(bad[0])
+        if steps[k] == 0:
+            raise DataError(
+                f"{where}: column `time` row {k + 3}: duplicate time stamp {float(time[k + 1])!r} "
+                f"(same as row {k + 2})"
+            )
+        raise DataError(
+            f"{where}: column `time` row {k + 3}: time not strictly increasing "
+            f"({float(time[k + 1])!r} after {float(time[k])!r})"
+        )
+    if not uniform:
+        return
+    median = float(np.median(steps))
+    jitter = np.abs(steps - median) / median
+    bad = np.flatnonzero(jitter > tolerance)
+    if bad.size:
+        k = int(bad[0])
+        raise DataError(
+            f"{where}: column `time` row {k + 3}: non-uniform sampling (step {steps[k]:.6g} s, "
+            f"median {median:.6g} s, {100 * jitter[k]:.3g} % off > {100 * tolerance:g} %); "
+            f"resample onto a uniform grid with `--resample RATE` (read_csv(..., resample=RATE))"
+        )

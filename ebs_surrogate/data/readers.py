@@ -1,0 +1,249 @@
+"""Read data files (CSV with its manifest, MDF) into validated :class:`~.container.Dataset` objects.
+
+CSV parsing is in :mod:`.io_csv`, MDF access in :mod:`.io_mdf`; this module turns their raw
+arrays into datasets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from ..signals import SIGNAL_NAMES, unit_of
+from . import io_csv, io_mdf
+from .container import JITTER_TOLERANCE, Dataset, require_signals
+from .container import resample as resample_dataset
+from .resampling import check_rate, uniform_grid
+
+__all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "MANIFEST_NAME"]
+
+PathLike = str | os.PathLike[str]
+
+#: File name of the manifest looked up next to a CSV file.
+MANIFEST_NAME = "manifest.json"
+
+
+def read_csv(
+    path: PathLike,
+    *,
+    manifest: PathLike | None = None,
+    resample: float | None = None,
+    sample_time: float | None = None,
+) -> Dataset:
+    """Read and validate a data CSV file.
+
+    Parameters
+    ----------
+    path : path-like
+        CSV file: header row of signal names, first column ``time`` in seconds (optional when
+        ``sample_time`` is given).
+    manifest : path-like, optional
+        Manifest giving units (``{"sample_time": ..., "signals": {name: {"unit": ...}}}``).
+        Default: ``manifest.json`` next to ``path`` if it exists. Signals it does not list
+        get their unit from :data:`ebs_surrogate.signals.SIGNALS`, else ``""``.
+    resample : float, optional
+        Resample onto a uniform grid of this rate in Hz (then non-uniform input is accepted).
+    sample_time : float, optional
+        Sample time in seconds (``--sample-time``).  A file without a ``time`` column gets the
+        time stamps ``k * sample_time``; with one, the column must agree with it.
+
+    Returns
+    -------
+    Dataset
+        Named ``path.name``; its :attr:`Dataset.sample_time` is ``sample_time``, else the
+        manifest's ``sample_time``, else the median step rounded to the time resolution.
+
+    Raises
+    ------
+    DataError
+        One line naming the file and the row/column: missing or empty file, header only,
+        bad header (``time`` not first, missing without ``sample_time``, duplicate or empty
+        name), ragged row, non-numeric or non-finite cell, time not strictly increasing or
+        duplicated, non-uniform sampling, sample time disagreeing with the manifest or
+        ``sample_time``, bad manifest.
+    """
+    rate = None if resample is None else check_rate(resample, "resample")
+    if sample_time is not None:
+        sample_time = _check_sample_time(sample_time)
+    path = Path(path)
+    names, values = io_csv.parse_csv(path, require_time=sample_time is None)
+    has_time = names[0] == "time"
+    if has_time:
+        time = values[:, 0]
+        io_csv.check_time_column(path, time, uniform=rate is None, tolerance=JITTER_TOLERANCE)
+    else:
+        if values.shape[0] < 2:
+            raise DataError(f"{path}: only {values.shape[0]} data row; at least 2 samples "
+                            "are needed")
+        time = np.arange(values.shape[0]) * float(sample_time)  # type: ignore[arg-type]
+    mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
+    manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
+    if has_time and rate is None:
+        step = float(np.median(np.diff(time)))
+        for given, source in ((manifest_ts, f"`sample_time` in {mpath}"),
+                              (sample_time, "--sample-time")):
+            if given is not None and abs(step - given) > JITTER_TOLERANCE * given:
+                raise DataError(
+                    f"{path}: column `time`: sample time {step:.6g} s differs from "
+                    f"{source} ({given:.6g} s)"
+                )
+    elif not has_time and manifest_ts is not None:
+        if abs(float(sample_time) - manifest_ts) > JITTER_TOLERANCE * manifest_ts:  # type: ignore[arg-type]
+            raise DataError(f"{path}: --sample-time {sample_time:g} s differs from "
+                            f"`sample_time` {manifest_ts:g} s in {mpath}")
+    first = 1 if has_time else 0
+    units = {n: manifest_units.get(n, unit_of(n)) for n in names[first:]}
+    signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
+    nominal = sample_time if sample_time is not None else manifest_ts
+    dataset = Dataset(time, signals, units, path.name, nominal)
+    return dataset if rate is None else resample_dataset(dataset, rate)
+
+
+def _check_sample_time(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+    ts = float(value)
+    if not (math.isfinite(ts) and ts > 0):
+        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+    return ts
+
+
+def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset:
+    """Read channels of an MDF file and resample them onto one uniform time base.
+
+    Parameters
+    ----------
+    path : path-like
+        MDF 4 (``.mf4``) or MDF 3 file; needs the optional dependency asammdf.
+    channels : sequence of str
+        Channel names to read (first occurrence if a name is in several groups).
+    rate : float
+        Sample rate of the result in Hz. The grid starts at the first time common to all
+        channels and ends at or before the last common time; values are linearly
+        interpolated (no anti-alias filter).
+
+    Returns
+    -------
+    Dataset
+        Named ``path.name``; units from the file, else from the signal table.
+
+    Raises
+    ------
+    DataError
+        asammdf missing, file missing/empty/corrupt, channel missing (a few available
+        names are listed), non-numeric or non-finite channel, channels not overlapping.
+    """
+    fs = check_rate(rate, "rate")
+    path = Path(path)
+    names = [channels] if isinstance(channels, str) else list(channels)
+    if not names:
+        raise DataError(f"{path}: `channels` is empty; name at least one channel")
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise DataError(f"{path}: `channels` lists `{dupes[0]}` more than once")
+    raw = io_mdf.load_channels(path, names)
+    start = max(float(ts[0]) for ts, _, _ in raw.values())
+    stop = min(float(ts[-1]) for ts, _, _ in raw.values())
+    grid = uniform_grid(start, stop, fs)
+    if grid.shape[0] < 2:
+        raise DataError(
+            f"{path}: channels {', '.join(names)} share {max(stop - start, 0.0):.6g} s of data, "
+            f"fewer than 2 samples at {fs:g} Hz"
+        )
+    signals = {n: np.interp(grid, ts, vals) for n, (ts, vals, _) in raw.items()}
+    units = {n: unit or unit_of(n) for n, (_, _, unit) in raw.items()}
+    return Dataset(grid, signals, units, path.name, 1.0 / fs)
+
+
+def read_dataset(
+    path: PathLike,
+    *,
+    channels: Sequence[str] | None = None,
+    rate: float | None = None,
+    sample_time: float | None = None,
+) -> Dataset:
+    """Read a CSV or MDF file, chosen by suffix.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.csv``, or ``.mf4`` / ``.mdf``.
+    channels : sequence of str, optional
+        Signals to keep (CSV) or read (MDF). Default: every CSV column; for MDF every
+        channel named in the signal table.
+    rate : float, optional
+        Resample to this rate in Hz. Required for MDF.
+    sample_time : float, optional
+        CSV only: sample time in seconds, required for a file without a ``time`` column
+        (see :func:`read_csv`).
+
+    Returns
+    -------
+    Dataset
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        dataset = read_csv(path, resample=rate, sample_time=sample_time)
+        if channels is None:
+            return dataset
+        require_signals(dataset, channels, option="channels")
+        return dataset.select(channels)
+    if suffix in (".mf4", ".mdf"):
+        if rate is None:
+            raise DataError(f"{path}: MDF data needs a sample rate; pass `rate` in Hz")
+        if channels is None:
+            available = io_mdf.list_channels(path)
+            channels = [n for n in SIGNAL_NAMES if n in available]
+            if not channels:
+                raise DataError(
+                    f"{path}: no channel named like a known signal; pass `channels`; "
+                    f"available: {', '.join(available[:8])}"
+                )
+        return read_mdf(path, channels, rate=rate)
+    raise DataError(f"{path}: unsupported file type `{path.suffix}`; expected .csv, .mf4 or .mdf")
+
+
+
+def read_manifest(mpath: Path, *, required: bool) -> tuple[dict[str, str], float | None]:
+    """Return (units by signal, ``sample_time`` or None) from a data manifest.
+
+    A missing file gives ``({}, None)`` unless ``required``.
+    """
+    if not mpath.is_file():
+        if required:
+            raise DataError(f"{mpath}: no such manifest file")
+        return {}, None
+    try:
+        doc = json.loads(mpath.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DataError(
+            f"{mpath}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg})"
+        ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"{mpath}: cannot read manifest ({exc})") from None
+    if not isinstance(doc, dict):
+        raise DataError(f"{mpath}: manifest must be a JSON object")
+    entries = doc.get("signals", {})
+    if not isinstance(entries, dict):
+        raise DataError(f'{mpath}: `signals` must be an object of name -> {{"unit": ...}}')
+    units: dict[str, str] = {}
+    for name, entry in entries.items():
+        unit = entry.get("unit", None) if isinstance(entry, dict) else entry
+        if not isinstance(unit, str):
+            raise DataError(f"{mpath}: `signals.{name}.unit` must be a string, got {unit!r}")
+        units[name] = unit
+    sample_time = doc.get("sample_time")
+    if sample_time is not None:
+        if isinstance(sample_time, bool) or not isinstance(sample_time, int | float):
+            raise DataError(f"{mpath}: `sample_time` must be a number, got {sample_time!r}")
+        if not (math.isfinite(sample_time) and sample_time > 0):
+            raise DataError(f"{mpath}: `sample_time` must be positive, got {sample_time!r}")
+        sample_time = float(sample_time)
+    return units, sample_time

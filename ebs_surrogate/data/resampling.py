@@ -1,0 +1,72 @@
+"""Uniform time bases: the sample step of a time column, uniform grids, rate checks.
+
+Pure functions on arrays (no :class:`~ebs_surrogate.data.container.Dataset` here); the
+container and the readers build on them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import DataError
+
+__all__ = ["check_rate", "rounded_step", "uniform_grid"]
+
+
+def check_rate(rate: object, option: str) -> float:
+    """Return ``rate`` as a positive finite float of Hz, else raise naming ``option``."""
+    if isinstance(rate, bool) or not isinstance(rate, int | float | np.floating | np.integer):
+        raise DataError(f"`{option}` must be a positive number of Hz, got {rate!r}")
+    value = float(rate)
+    if not (math.isfinite(value) and value > 0):
+        raise DataError(f"`{option}` must be a positive number of Hz, got {rate!r}")
+    return value
+
+
+
+def rounded_step(time: np.ndarray) -> float:
+    """Median step of a time column, rounded to the resolution of its time stamps.
+
+    The resolution is the coarsest decimal grid ``10**-d`` (``d <= 12``) that holds every time
+    stamp to rounding; the median step is rounded to ``d`` decimals.  Time stamps on no such
+    grid (e.g. jittered logs) give the median rounded to 12 significant digits.
+
+    Parameters
+    ----------
+    time : ndarray of shape (n,), n >= 2
+
+    Returns
+    -------
+    float
+    """
+    median = float(np.median(np.diff(time)))
+    scale = float(np.max(np.abs(time))) or 1.0
+    for d in range(13):
+        grid = time * 10.0**d
+        slack = 8 * np.finfo(float).eps * scale * 10.0**d + 1e-9
+        if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
+            step = round(median, d)
+            if step > 0:
+                return step
+    return float(f"{median:.12g}")
+
+
+def uniform_grid(start: float, stop: float, rate: float) -> np.ndarray:
+    """Return ``start + k / rate`` for every ``k >= 0`` with the time not after ``stop``.
+
+    Parameters
+    ----------
+    start, stop : float
+        First and last admissible time, in seconds.
+    rate : float
+        Sample rate in Hz.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        The grid in seconds (a point within 1e-6 samples of ``stop`` counts as inside).
+    """
+    n = int(math.floor((stop - start) * rate + 1e-6)) + 1
+    return start + np.arange(max(n, 0)) / rate

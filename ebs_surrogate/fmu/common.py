@@ -1,0 +1,149 @@
+"""Helpers shared by the FMU builders (pythonfmu in :mod:`fmu_export`, C in :mod:`fmu_native`).
+
+The model identifier, the check of the target path, and the completion of
+``modelDescription.xml`` (units, exact start values, ``ModelStructure``) are the same for every
+runtime, so that a pythonfmu FMU and a native FMU of one model describe themselves alike.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from ..errors import DataError, FmuError
+from ..fileio import ensure_writable_dir
+
+__all__ = ["BASE_UNITS", "check_out_path", "finish_fmu", "model_identifier", "xml_fixer"]
+
+# SI base-unit exponents and factor of the units the signal table uses.
+BASE_UNITS: dict[str, dict[str, str]] = {
+    "bar": {"kg": "1", "m": "-1", "s": "-2", "factor": "100000"},
+    "Pa": {"kg": "1", "m": "-1", "s": "-2"},
+    "mm": {"m": "1", "factor": "0.001"},
+    "m": {"m": "1"},
+    "cm3": {"m": "3", "factor": "1e-06"},
+    "A": {"A": "1"},
+    "s": {"s": "1"},
+}
+
+
+
+def model_identifier(name: str) -> str:
+    """Sanitise a model name into a C identifier usable as FMI ``modelIdentifier``.
+
+    Non-alphanumeric characters become ``_``; a leading digit (or an empty name) gets the prefix
+    ``m_``.  Example: ``"paper n=4"`` → ``"paper_n_4"``.
+    """
+    ident = re.sub(r"[^0-9A-Za-z_]", "_", name.encode("ascii", "replace").decode("ascii"))
+    if not ident or ident[0].isdigit():
+        ident = "m_" + ident
+    return ident
+
+
+
+def check_out_path(out_path: str | os.PathLike[str]) -> Path:
+    """Check that ``out_path`` is a writable ``.fmu`` path (``DataError`` naming ``--out``)."""
+    out = Path(out_path)
+    if out.suffix != ".fmu":
+        raise DataError(f"--out {out}: an FMU file name must end in .fmu")
+    if out.is_dir():
+        raise DataError(f"--out {out}: is a directory")
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), option="--out")
+    return out
+
+
+
+def xml_fixer(
+    *,
+    model_name: str,
+    units: Mapping[str, str],
+    starts: Mapping[str, float],
+    initial_deps: Mapping[str, str],
+) -> Callable[[bytes], bytes]:
+    """Return a function completing pythonfmu's modelDescription.xml.
+
+    Adds ``UnitDefinitions`` and ``unit`` attributes, exact (repr) start values, the display
+    model name, and a complete ``ModelStructure``: every output with ``dependencies=""`` (no
+    direct feedthrough: all lags are >= 1) and ``InitialUnknowns`` for the calculated outputs,
+    depending on their initial-value parameter if any.
+    """
+
+    def fix(data: bytes) -> bytes:
+        root = ET.fromstring(data)
+        root.set("modelName", model_name)
+        variables = root.find("ModelVariables")
+        if variables is None:
+            raise FmuError("pythonfmu wrote a modelDescription.xml without ModelVariables")
+        svs = list(variables)
+        index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
+        used_units: list[str] = []
+        for sv in svs:
+            name = sv.get("name", "")
+            real = sv.find("Real")
+            if real is None:
+                continue
+            unit = units.get(name, "")
+            if unit:
+                real.set("unit", unit)
+                if unit not in used_units:
+                    used_units.append(unit)
+            if name in starts:
+                real.set("start", repr(float(starts[name])))
+        if used_units:
+            ud = ET.Element("UnitDefinitions")
+            for unit in used_units:
+                u = ET.SubElement(ud, "Unit", name=unit)
+                if unit in BASE_UNITS:
+                    ET.SubElement(u, "BaseUnit", BASE_UNITS[unit])
+            children = list(root)
+            pos = next(
+                (i + 1 for i, c in enumerate(children) if c.tag == "CoSimulation"), 0
+            )
+            root.insert(pos, ud)
+        old = root.find("ModelStructure")
+        if old is not None:
+            root.remove(old)
+        structure = ET.SubElement(root, "ModelStructure")
+        outputs = [sv for sv in svs if sv.get("causality") == "output"]
+        if outputs:
+            node = ET.SubElement(structure, "Outputs")
+            for sv in outputs:
+                ET.SubElement(node, "Unknown", index=str(index[sv.get("name")]), dependencies="")
+        initial = [sv for sv in outputs if sv.get("initial", "calculated") == "calculated"]
+        if initial:
+            node = ET.SubElement(structure, "InitialUnknowns")
+            for sv in initial:
+                name = sv.get("name", "")
+                dep = initial_deps.get(name)
+                deps = str(index[dep]) if dep in index else ""
+                ET.SubElement(node, "Unknown", index=str(index[name]), dependencies=deps)
+        ET.indent(root)
+        return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+    return fix
+
+
+def finish_fmu(final: Path, out: Path, *, validate: bool) -> Path:
+    """Check a built FMU with ``fmpy.validation.validate_fmu`` and move it onto ``out``.
+
+    Raises
+    ------
+    FmuError
+        If the FMU does not validate (``out`` is then left untouched).
+    DataError
+        If ``out`` cannot be written.
+    """
+    if validate:
+        from fmpy.validation import validate_fmu
+
+        problems = validate_fmu(str(final))
+        if problems:
+            raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
+    try:
+        os.replace(final, out)
+    except OSError as exc:
+        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    return out

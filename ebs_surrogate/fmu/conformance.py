@@ -1,0 +1,284 @@
+"""FMI 2.0 co-simulation conformance suite for any FMU (fmpy host, one subprocess per batch).
+
+Usage::
+
+    python -m ebs_surrogate.fmu.conformance X.fmu [Y.fmu ...] [--episodes 300] [--seed 0]
+
+Every FMU is read from its ``modelDescription.xml`` (fmpy), so the suite runs against any
+co-simulation FMU: the pythonfmu surrogate and physics FMUs of this project as well as a native
+one.  An *episode* is one seeded scenario run in a worker subprocess; a crash (the worker dies)
+or a hang (no answer within ``--timeout`` seconds) is recorded for that episode and a new worker
+takes the next one.  Episode kinds, in turn:
+
+``random``
+    a legal random call sequence: setup (random start time), random parameters, inputs around
+    their start values and hostile ones (NaN, +-inf, +-1e308, 1e200, far outside), step sizes
+    ``Ts``, multiples, tiny, odd and large, time accumulated ``t += h``; after every ``fmi2OK``
+    all Real outputs must be finite; a refused step is followed by a reset or by more steps.
+``state``
+    get/set and serialize/deserialize round trips: the steps after a restore (in the same and in
+    a second instance) must repeat bit for bit.
+``clock``
+    the same inputs stepped with accumulated time and with integer-indexed time ``t0 + i h``
+    must give bit-identical outputs.
+``reset``
+    a sequence after ``fmi2Reset`` must equal the same sequence on a fresh instance.
+``pair``
+    two instances of the FMU and (when given) one of the next FMU on the command line stepped
+    interleaved must each equal a solo run; states of the other FMU must be refused.
+``illegal``
+    illegal calls (wrong state, bad value references and types, bad steps, garbage states).
+    Each must be answered with ``fmi2Error`` or ``fmi2Discard``; where the runtime cannot
+    (pythonfmu 0.7: accessors and state calls only return OK or Fatal) it must log an error,
+    return a finite defined value and change nothing (checked against a reference instance).
+    ``doStep`` must always refuse with Discard or Error.
+
+Independently, ``--cycles`` instantiate/free cycles measure the memory growth per cycle.
+``fmi2Fatal`` is a violation everywhere.  Exit code 0 when every FMU passes, 1 on violations,
+2 on bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .conformance_host import FmuInfo, load_info
+from .conformance_worker import Worker
+
+__all__ = ["KINDS", "FmuReport", "run_suite", "main"]
+
+#: Episode kinds, taken in turn.
+KINDS = ("random", "state", "clock", "random", "reset", "pair", "illegal", "random")
+#: Memory growth per instantiate/free cycle the suite accepts, in kB.
+MEMORY_LIMIT_KB = 2.0
+
+
+@dataclass
+class FmuReport:
+    """Summary of the suite for one FMU."""
+
+    path: str
+    runtime: str
+    episodes: int = 0
+    calls: int = 0
+    counts: Counter[str] = field(default_factory=Counter)
+    violations: list[str] = field(default_factory=list)
+    memory_kb_per_cycle: float | None = None
+    rss_kb_per_cycle: float | None = None
+    exit_codes: Counter[str] = field(default_factory=Counter)
+
+    VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "state_mismatch", "reset_mismatch",
+                  "clock_mismatch", "interleave_mismatch", "illegal_accepted", "illegal_status",
+                  "illegal_silent", "illegal_changed_state", "host_exception", "memory")
+
+    @property
+    def n_violations(self) -> int:
+        return sum(self.counts[c] for c in self.VIOLATIONS)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "fmu": self.path, "runtime": self.runtime, "episodes": self.episodes,
+            "calls": self.calls, "violations": self.n_violations,
+            "counts": dict(sorted(self.counts.items())), "examples": self.violations[:20],
+            "memory_kb_per_cycle": self.memory_kb_per_cycle,
+            "rss_kb_per_cycle": self.rss_kb_per_cycle,
+            "worker_exit_codes": dict(self.exit_codes),
+        }
+
+
+def run_suite(
+    fmus: list[str],
+    *,
+    episodes: int = 300,
+    seed: int = 0,
+    steps: int = 400,
+    cycles: int = 500,
+    timeout: float = 120.0,
+    per_process: int = 10,
+    kinds: tuple[str, ...] = KINDS,
+    progress: Callable[[str], None] | None = None,
+) -> list[FmuReport]:
+    """Run the suite on each FMU; the next FMU in the list is the partner of ``pair`` episodes.
+
+    Parameters
+    ----------
+    fmus : list of str
+        FMU paths.
+    episodes : int
+        Episodes per FMU (kinds taken in turn from ``kinds``).
+    seed : int
+        Base seed; episode ``i`` of FMU ``j`` uses ``seed * 1_000_003 + 1000 j + i``.
+    steps : int
+        ``doStep`` calls per episode (about).
+    cycles : int
+        Instantiate/free cycles for the memory check (0 skips it).
+    timeout : float
+        Seconds an episode may take before it counts as a hang.
+    per_process : int
+        Episodes run by one worker process before a fresh one starts (1: one process each).
+    kinds : tuple of str
+        Episode kinds to cycle through.
+    progress : callable, optional
+        Called with a short line after every episode.
+
+    Returns
+    -------
+    list of FmuReport
+    """
+    with tempfile.TemporaryDirectory(prefix="ebs-conformance-") as tmp:
+        infos = [load_info(p, _extract(p, Path(tmp) / f"fmu{j}")) for j, p in enumerate(fmus)]
+        reports = []
+        for j, info in enumerate(infos):
+            other = infos[(j + 1) % len(infos)] if len(infos) > 1 else None
+            reports.append(_run_one(info, other, j, episodes=episodes, seed=seed, steps=steps,
+                                    cycles=cycles, timeout=timeout, per_process=per_process,
+                                    kinds=kinds, progress=progress))
+    return reports
+
+
+def _extract(path: str, target: Path) -> str:
+    from fmpy import extract
+
+    return str(extract(path, unzipdir=str(target)))
+
+
+def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, seed: int,
+             steps: int, cycles: int, timeout: float, per_process: int,
+             kinds: tuple[str, ...], progress: Callable[[str], None] | None) -> FmuReport:
+    rep = FmuReport(info.path, "pythonfmu" if info.pythonfmu else "native")
+    worker: Worker | None = None
+    used = 0
+    for i in range(episodes):
+        if worker is None or used >= per_process:
+            if worker is not None:
+                rep.exit_codes[str(worker.stop())] += 1
+            worker, used = Worker(info, other), 0
+        kind = kinds[i % len(kinds)]
+        ep_seed = seed * 1_000_003 + 1000 * j + i
+        outcome, answer = worker.ask((kind, ep_seed, steps), timeout)
+        used += 1
+        rep.episodes += 1
+        if outcome == "ok":
+            rep.calls += answer.calls
+            rep.counts.update(answer.counts)
+            rep.violations.extend(f"episode {i} ({kind}, seed {ep_seed}) {v}"
+                                  for v in answer.violations)
+            if answer.fatal:  # the worker's FMU state is corrupt: start a fresh process
+                worker.kill()
+                worker = None
+        else:
+            rep.counts[outcome] += 1
+            rep.violations.append(f"episode {i} ({kind}, seed {ep_seed}): {outcome}"
+                                  + (f" (exit code {answer})" if outcome == "crash" else ""))
+            worker = None
+        if progress is not None:
+            progress(f"{Path(info.path).name}: episode {i + 1}/{episodes} {kind}: {outcome}")
+    if worker is not None:
+        rep.exit_codes[str(worker.stop())] += 1
+    if cycles > 0:
+        worker = Worker(info, other)
+        outcome, answer = worker.ask(("memory", cycles), timeout + cycles)
+        if outcome == "ok":
+            heap, rss = answer
+            rep.memory_kb_per_cycle, rep.rss_kb_per_cycle = float(heap), float(rss)
+            if heap > MEMORY_LIMIT_KB:
+                rep.counts["memory"] += 1
+                rep.violations.append(f"memory: Python heap grows {heap:.2f} kB per cycle over "
+                                      f"{cycles} cycles (limit {MEMORY_LIMIT_KB} kB)")
+            rep.exit_codes[str(worker.stop())] += 1
+        else:
+            rep.counts[outcome] += 1
+            rep.violations.append(f"memory cycles: {outcome}")
+    return rep
+
+
+def format_report(rep: FmuReport) -> str:
+    """Human-readable summary of one FMU."""
+    lines = [f"{rep.path} ({rep.runtime}): {rep.episodes} episodes, {rep.calls} checked calls, "
+             f"{rep.n_violations} violations"]
+    shown = [*FmuReport.VIOLATIONS]
+    lines.append("  " + ", ".join(f"{c} {rep.counts[c]}" for c in shown))
+    info = {k: v for k, v in sorted(rep.counts.items()) if k not in shown}
+    if info:
+        lines.append("  answers: " + ", ".join(f"{k} {v}" for k, v in info.items()))
+    if rep.memory_kb_per_cycle is not None:
+        lines.append(f"  memory per instantiate/free cycle: Python heap "
+                     f"{rep.memory_kb_per_cycle:.2f} kB, RSS {rep.rss_kb_per_cycle:.2f} kB")
+    if rep.exit_codes:
+        lines.append("  worker exit codes: "
+                     + ", ".join(f"{k}: {v}" for k, v in sorted(rep.exit_codes.items())))
+    lines.extend(f"  ! {v}" for v in rep.violations[:10])
+    return "\n".join(lines)
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """Options of the suite (shared by ``python -m`` and the ``conformance`` subcommand)."""
+    ap.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
+    ap.add_argument("--episodes", type=int, default=300, help="episodes per FMU (default 300)")
+    ap.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    ap.add_argument("--steps", type=int, default=400, help="doStep calls per episode (400)")
+    ap.add_argument("--cycles", type=int, default=500,
+                    help="instantiate/free cycles of the memory check (default 500; 0 skips)")
+    ap.add_argument("--timeout", type=float, default=120.0,
+                    help="seconds before an episode counts as a hang (default 120)")
+    ap.add_argument("--per-process", type=int, default=10,
+                    help="episodes per worker process (default 10; 1 isolates every episode)")
+    ap.add_argument("--json", metavar="FILE", help="also write the reports as JSON")
+
+
+def check_arguments(args: argparse.Namespace) -> str | None:
+    """Return a one-line error for bad arguments, else None."""
+    for p in args.fmus:
+        if not Path(p).is_file():
+            return f"{p}: no such FMU file"
+    for name in ("episodes", "steps", "per_process"):
+        if getattr(args, name) < 1:
+            return f"--{name.replace('_', '-')} must be at least 1"
+    if args.cycles < 0 or not args.timeout > 0:
+        return "--cycles must be >= 0 and --timeout > 0"
+    return None
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run the suite from parsed arguments; print the summary; return the exit code."""
+    error = check_arguments(args)
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    try:
+        reports = run_suite([str(p) for p in args.fmus], episodes=args.episodes,
+                            seed=args.seed, steps=args.steps, cycles=args.cycles,
+                            timeout=args.timeout, per_process=args.per_process)
+    except Exception as exc:  # an unreadable FMU
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for rep in reports:
+        print(format_report(rep))
+    if args.json:
+        from ..fileio import atomic_write_text
+
+        atomic_write_text(Path(args.json),
+                          json.dumps([r.to_dict() for r in reports], indent=1) + "\n")
+    return 1 if any(r.n_violations for r in reports) else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ebs_surrogate.fmu.conformance``."""
+    ap = argparse.ArgumentParser(prog="python -m ebs_surrogate.fmu.conformance",
+                                 description=__doc__.splitlines()[0] if __doc__ else None)
+    add_arguments(ap)
+    return run_cli(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.exit(main())

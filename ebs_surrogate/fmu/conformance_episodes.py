@@ -1,0 +1,331 @@
+"""The legal episodes of the conformance suite: random sequences, state, clock, reset, pairs.
+
+See :mod:`.conformance` for what each kind checks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .conformance_host import (
+    DISCARD,
+    ERROR,
+    FATAL,
+    HOSTILE,
+    STATUS,
+    WARNING,
+    FmuInfo,
+    Instance,
+    Var,
+)
+
+__all__ = [
+    "Episode", "Run", "drive", "make_plan", "time_of", "expect_refusal",
+    "episode_random", "episode_state", "episode_clock", "episode_reset", "episode_pair",
+]
+
+
+# -- episodes -------------------------------------------------------------------------------------
+
+
+@dataclass
+class Episode:
+    """Outcome of one episode."""
+
+    kind: str
+    calls: int = 0
+    violations: list[str] = field(default_factory=list)
+    counts: Counter[str] = field(default_factory=Counter)
+    fatal: bool = False
+
+    def fail(self, category: str, detail: str) -> None:
+        self.counts[category] += 1
+        if len(self.violations) < 5:
+            self.violations.append(f"{category}: {detail}")
+
+
+class Run:
+    """Shared machinery of the episodes of one FMU."""
+
+    def __init__(self, info: FmuInfo, rng: np.random.Generator, ep: Episode,
+                 other: FmuInfo | None) -> None:
+        self.info, self.rng, self.ep, self.other = info, rng, ep, other
+        self.inputs = info.of("input", "Real")
+        self.params = info.of("parameter", "Real") + info.of("parameter", "Boolean")
+        self.instances: list[Instance] = []
+
+    def new(self, info: FmuInfo | None = None, name: str = "conf") -> Instance:
+        inst = Instance(info or self.info, name)
+        self.instances.append(inst)
+        return inst
+
+    def close(self) -> None:
+        for inst in self.instances:
+            with contextlib.suppress(Exception):
+                inst.close()
+
+    def check(self, inst: Instance, status: int, what: str) -> int:
+        self.ep.calls += 1
+        if status == FATAL:
+            self.ep.fail("fatal", what)
+        return status
+
+    def random_params(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for p in self.params:
+            if self.rng.random() < 0.5:
+                continue
+            if p.type == "Boolean":
+                out[p.name] = bool(self.rng.random() < 0.5)
+            else:
+                out[p.name] = float(p.start * (1 + 0.1 * self.rng.normal()))
+        return out
+
+    def legal_input(self, var: Var) -> float:
+        scale = max(abs(var.start), 1.0)
+        return float(var.start + scale * self.rng.choice([0.1, 1.0, 10.0])
+                     * self.rng.uniform(-1.0, 1.0))
+
+    def step_size(self) -> float:
+        ts, r = self.info.ts, self.rng.random()
+        if r < 0.4:
+            return ts
+        if r < 0.55:
+            return ts * int(self.rng.integers(2, 11))
+        if r < 0.65:
+            return ts * float(10.0 ** self.rng.uniform(-6, -1))  # tiny
+        if r < 0.95:
+            return ts * float(self.rng.uniform(0.1, 3.7))  # odd
+        return ts * float(self.rng.uniform(50, 500))  # large
+
+    def step_checked(self, inst: Instance, t: float, h: float) -> tuple[int, list[float]]:
+        """doStep; after OK every Real output must be finite."""
+        st = self.check(inst, inst.call("doStep", t, h)[0], f"doStep({t!r}, {h!r})")
+        if st > WARNING:
+            self.ep.counts[f"doStep {STATUS.get(st, st)}"] += 1
+            return st, []
+        gst, y = inst.outputs()
+        self.check(inst, gst, "getReal(outputs)")
+        bad = [v for v in y if not math.isfinite(v)]
+        if bad:
+            self.ep.fail("nan_after_ok", f"doStep({t!r}, {h!r}) returned OK, outputs {y}")
+        return st, y
+
+    def set_inputs(self, inst: Instance, values: list[float]) -> None:
+        if self.inputs:
+            st = inst.call("setReal", [v.vr for v in self.inputs], values)[0]
+            self.check(inst, st, "setReal(inputs)")
+
+
+def episode_random(run: Run, n_steps: int) -> None:
+    inst = run.new()
+    t0 = float(run.rng.choice([0.0, 0.0, 1.5, 100.0 * run.info.ts]))
+    params = run.random_params()
+    run.check(inst, inst.start(t0, params), "initialization")
+    t = t0
+    for _ in range(n_steps):
+        hostile = run.rng.random() < 0.04
+        values = [run.legal_input(v) for v in run.inputs]
+        if hostile and values:
+            values[int(run.rng.integers(len(values)))] = float(run.rng.choice(HOSTILE))
+        if run.rng.random() < 0.3 or hostile:
+            run.set_inputs(inst, values)
+        h = run.step_size()
+        st, _ = run.step_checked(inst, t, h)
+        if st <= WARNING:
+            t += h
+        elif st >= ERROR or run.rng.random() < 0.5:
+            run.check(inst, inst.call("reset")[0], "reset")
+            run.check(inst, inst.start(t0, params), "initialization after reset")
+            t = t0
+        else:  # continue after a Discard with legal inputs
+            run.set_inputs(inst, [v.start for v in run.inputs])
+
+
+def drive(run: Run, inst: Instance, t: float, plan: list[tuple[list[float], float]]
+           ) -> list[tuple[int, list[float]]]:
+    """Step ``plan`` (inputs, h) from ``t``; return (status, outputs) per step."""
+    out = []
+    for values, h in plan:
+        run.set_inputs(inst, values)
+        st, y = run.step_checked(inst, t, h)
+        out.append((st, y))
+        if st <= WARNING:
+            t += h
+    return out
+
+
+def make_plan(run: Run, n: int, grid: bool = False) -> list[tuple[list[float], float]]:
+    return [([run.legal_input(v) for v in run.inputs], run.info.ts if grid else run.step_size())
+            for _ in range(n)]
+
+
+def episode_state(run: Run, n_steps: int) -> None:
+    if not run.info.can_state:
+        run.ep.counts["skipped (no FMU state)"] += 1
+        return
+    a = run.new(name="a")
+    run.check(a, a.start(), "initialization")
+    prefix = make_plan(run, n_steps // 2)
+    done = drive(run, a, 0.0, prefix)
+    t = sum(h for (_, h), (st, _) in zip(prefix, done, strict=True) if st <= WARNING)
+    st, state = a.call("getFMUstate")
+    if run.check(a, st, "getFMUstate") > WARNING:
+        return
+    tail = make_plan(run, n_steps // 2)
+    first = drive(run, a, t, tail)
+    run.check(a, a.call("setFMUstate", state)[0], "setFMUstate")
+    again = drive(run, a, t, tail)
+    if again != first:
+        run.ep.fail("state_mismatch", "redo after setFMUstate differs")
+    if not run.info.can_serialize:
+        return
+    st, blob = a.call("serializeFMUstate", state)
+    if run.check(a, st, "serializeFMUstate") > WARNING:
+        return
+    b = run.new(name="b")
+    run.check(b, b.start(), "initialization")
+    st, restored = b.call("deSerializeFMUstate", blob)
+    if run.check(b, st, "deSerializeFMUstate") <= WARNING:
+        run.check(b, b.call("setFMUstate", restored)[0], "setFMUstate(deserialized)")
+        if drive(run, b, t, tail) != first:
+            run.ep.fail("state_mismatch", "redo in a second instance after deserialize differs")
+        b.call("freeFMUstate", restored)
+    a.call("freeFMUstate", state)
+
+
+def episode_clock(run: Run, n_steps: int) -> None:
+    ts = run.info.ts
+    h = ts * float(run.rng.choice([1.0, 1.0, 0.5, 0.25, 0.1, 2.0, 10.0, 0.3, 1.7]))
+    t0 = float(run.rng.choice([0.0, 1.5, 11.0, 1000.0]))
+    n_steps *= 5  # cheap steps; drift needs many of them
+    a, b = run.new(name="acc"), run.new(name="idx")
+    run.check(a, a.start(t0), "initialization")
+    run.check(b, b.start(t0), "initialization")
+    t_acc = t0
+    values = [v.start for v in run.inputs]
+    for i in range(n_steps):
+        if run.rng.random() < 0.1:
+            values = [run.legal_input(v) for v in run.inputs]
+        run.set_inputs(a, values)
+        run.set_inputs(b, values)
+        sa, ya = run.step_checked(a, t_acc, h)
+        sb, yb = run.step_checked(b, t0 + i * h, h)
+        t_acc += h
+        if (sa, ya) != (sb, yb):
+            run.ep.fail("clock_mismatch", f"h={h!r} step {i}: accumulated time gives "
+                        f"{STATUS.get(sa)} {ya}, integer-indexed {STATUS.get(sb)} {yb}")
+            return
+        if sa > WARNING:
+            return
+
+
+def episode_reset(run: Run, n_steps: int) -> None:
+    a = run.new(name="a")
+    run.check(a, a.start(), "initialization")
+    drive(run, a, 0.0, make_plan(run, n_steps // 3))
+    run.check(a, a.call("reset")[0], "reset")
+    t0 = float(run.rng.choice([0.0, 2.0]))
+    params = run.random_params()
+    run.check(a, a.start(t0, params), "initialization after reset")
+    plan = make_plan(run, n_steps // 2)
+    y_reset = [a.outputs()] + drive(run, a, t0, plan)
+    b = run.new(name="fresh")
+    run.check(b, b.start(t0, params), "initialization")
+    y_fresh = [b.outputs()] + drive(run, b, t0, plan)
+    if y_reset != y_fresh:
+        run.ep.fail("reset_mismatch", "a reset instance differs from a fresh one")
+
+
+def episode_pair(run: Run, n_steps: int) -> None:
+    plan = make_plan(run, n_steps // 2)
+    solo = run.new(name="solo")
+    run.check(solo, solo.start(), "initialization")
+    y_solo = drive(run, solo, 0.0, plan)
+    a1, a2 = run.new(name="a1"), run.new(name="a2")
+    other = run.new(run.other, name="other") if run.other is not None else None
+    for inst in (a1, a2, other):
+        if inst is not None:
+            run.check(inst, inst.start(), "initialization")
+    o_inputs = run.other.of("input", "Real") if run.other else []
+    ys: dict[str, list[Any]] = {"a1": [], "a2": []}
+    t1 = t2 = to = 0.0
+    for values, h in plan:  # interleaved: a1, other, a2
+        run.set_inputs(a1, values)
+        ys["a1"].append(run.step_checked(a1, t1, h))
+        if other is not None:
+            if o_inputs:
+                other.call("setReal", [v.vr for v in o_inputs], [v.start for v in o_inputs])
+            run.step_checked(other, to, run.other.ts if run.other else h)
+            to += run.other.ts if run.other else h
+        run.set_inputs(a2, values)
+        ys["a2"].append(run.step_checked(a2, t2, h))
+        t1 += h
+        t2 += h
+    for key in ("a1", "a2"):
+        if ys[key] != y_solo:
+            run.ep.fail("interleave_mismatch", f"instance {key} interleaved differs from solo")
+    if other is None or not (run.info.can_state and run.info.can_serialize):
+        return
+    # A state of another FMU must be refused and change nothing.
+    st, state = other.call("getFMUstate")
+    if st > WARNING:
+        return
+    st, blob = other.call("serializeFMUstate", state)
+    other.call("freeFMUstate", state)
+    if st > WARNING:
+        return
+    ref = run.new(name="ref")
+    run.check(ref, ref.start(), "initialization")
+    target = run.new(name="target")
+    run.check(target, target.start(), "initialization")
+
+    def foreign(inst: Instance) -> int:
+        st, s = inst.call("deSerializeFMUstate", blob)
+        if st > WARNING:
+            return st
+        st = inst.call("setFMUstate", s)[0]
+        inst.call("freeFMUstate", s)
+        return st
+
+    expect_refusal(run, target, ref, "setFMUstate(state of another FMU)", foreign)
+
+
+def time_of(inst: Instance) -> float:
+    """The time the host has stepped ``inst`` to."""
+    return inst.t
+
+
+def expect_refusal(run: Run, inst: Instance, ref: Instance | None, what: str,
+                    probe: Callable[[Instance], int], *, step_call: bool = False) -> int:
+    """Run ``probe`` on ``inst``; it must be refused; under leniency nothing may change.
+
+    Returns the status of the probe.
+    """
+    mark = len(inst.messages)
+    status = run.check(inst, probe(inst), what)
+    run.ep.counts["illegal calls"] += 1
+    if status in (DISCARD, ERROR):
+        if not step_call and not run.info.pythonfmu and status != ERROR:
+            run.ep.fail("illegal_status", f"{what}: {STATUS[status]}, expected Error")
+        return status
+    # OK or Warning: only acceptable where pythonfmu cannot return anything else.
+    if step_call or not run.info.pythonfmu:
+        run.ep.fail("illegal_accepted", f"{what} returned {STATUS[status]}")
+        return status
+    if ref is not None:
+        plan = make_plan(run, 5, grid=True)
+        t = time_of(inst)
+        if drive(run, inst, t, plan) != drive(run, ref, t, plan):
+            run.ep.fail("illegal_changed_state", f"{what} changed the instance")
+    # Messages may reach the host with a later call, so look up to the end of the steps above.
+    if inst.errors_since(mark) == 0:
+        run.ep.fail("illegal_silent", f"{what} returned OK without logging an error")
+    return status

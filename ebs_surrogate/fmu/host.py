@@ -1,0 +1,239 @@
+"""One FMI 2.0 co-simulation FMU stepped through fmpy's ``FMU2Slave``, with named ports in units.
+
+The closed-loop side hosts two kinds of FMU with it: plants
+(:class:`ebs_surrogate.harness.FmuPlant`) and controllers
+(:class:`ebs_surrogate.controller_io.FmuController`).  Each *port* is a role the harness knows
+(e.g. ``plunger_cmd`` in mm) bound to an FMU variable by name; the variable's unit, read from the
+model description, is converted exactly to the harness unit
+(:func:`ebs_surrogate.units.conversion`).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import FmuError
+from ..units import Conversion, conversion
+
+__all__ = ["Port", "CoSimFmu", "parse_map", "variable_unit"]
+
+
+@dataclass(frozen=True)
+class Port:
+    """A harness signal bound to an FMU variable.
+
+    Attributes
+    ----------
+    role : str
+        Harness name (``"plunger_cmd"``).
+    causality : {"input", "output"}
+        Seen from the FMU.
+    unit : str
+        Harness unit.
+    """
+
+    role: str
+    causality: str
+    unit: str
+
+
+def parse_map(text: str | Mapping[str, Any] | None, defaults: Mapping[str, str], *, option: str
+              ) -> dict[str, str]:
+    """Parse ``role=variable,...`` (or a TOML ``[map]`` table) into role -> FMU variable name.
+
+    Parameters
+    ----------
+    text : str or mapping or None
+        The map; roles it does not mention keep their entry of ``defaults``.
+    defaults : mapping of str to str
+        Every known role and its default variable.
+    option : str
+        Named in error messages.
+
+    Raises
+    ------
+    FmuError
+        Naming ``option`` on an unknown role, a missing ``=`` or an empty name.
+    """
+    out = dict(defaults)
+    roles = list(defaults)
+    if text is None:
+        return out
+    if isinstance(text, Mapping):
+        pairs = list(text.items())
+    else:
+        pairs = []
+        for item in (t.strip() for t in text.split(",")):
+            if not item:
+                continue
+            if "=" not in item:
+                raise FmuError(f"{option}: expected ROLE=VARIABLE, got {item!r}")
+            key, value = item.split("=", 1)
+            pairs.append((key.strip(), value.strip()))
+    for key, value in pairs:
+        if key not in out:
+            raise FmuError(f"{option}: unknown role `{key}`; known: {', '.join(roles)}")
+        if not isinstance(value, str) or not value:
+            raise FmuError(f"{option}: `{key}` needs a variable name")
+        out[key] = value
+    return out
+
+
+def variable_unit(var: Any) -> str:
+    """Unit of an fmpy ``ScalarVariable`` (its own, else its declared type's), or ``""``."""
+    unit = getattr(var, "unit", None)
+    if not unit and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return str(unit or "")
+
+
+class CoSimFmu:
+    """An instantiated FMI 2.0 co-simulation FMU with ports bound by name.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.fmu`` file.
+    ports : sequence of Port
+        Harness signals the FMU must provide.
+    names : mapping of str to str
+        Role -> FMU variable name (roles not in it use their own name).
+    what : str
+        How the FMU is named in messages (``"--plant model.fmu"``).
+    instance_name : str
+        FMI instance name.
+
+    Raises
+    ------
+    FmuError
+        Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables, or a
+        unit that cannot be converted exactly (all problems listed at once, one line).
+    """
+
+    def __init__(self, path: str | Path, ports: Sequence[Port], names: Mapping[str, str], *,
+                 what: str, instance_name: str) -> None:
+        from fmpy import extract, read_model_description
+
+        self.path = Path(path)
+        self.what = what
+        if not self.path.is_file():
+            raise FmuError(f"{what}: FMU not found")
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except Exception as exc:  # fmpy raises many types for a bad archive
+            raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
+        problems: list[str] = []
+        if md.fmiVersion != "2.0":
+            problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
+        if md.coSimulation is None:
+            problems.append("no co-simulation interface")
+        variables = {v.name: v for v in md.modelVariables}
+        self.conversions: dict[str, Conversion] = {}
+        self.refs: dict[str, int] = {}
+        for port in ports:
+            name = names.get(port.role, port.role)
+            label = f"`{name}`" if name == port.role else f"`{name}` (for {port.role})"
+            var = variables.get(name)
+            if var is None:
+                problems.append(f"missing {port.causality} {label}")
+                continue
+            if var.causality != port.causality or var.type != "Real":
+                problems.append(
+                    f"{label} is a {var.type} {var.causality}, expected a Real {port.causality}"
+                )
+                continue
+            try:
+                self.conversions[port.role] = conversion(
+                    variable_unit(var), port.unit, variable=f"variable {label}"
+                )
+            except FmuError as exc:
+                problems.append(str(exc))
+            self.refs[port.role] = var.valueReference
+        if problems:
+            raise FmuError(f"{what}: " + "; ".join(problems))
+        self.model_description = md
+        self.variables = variables
+        step = md.defaultExperiment.stepSize if md.defaultExperiment else None
+        self.step_size: float | None = float(step) if step is not None else None
+        self._tmp = tempfile.mkdtemp(prefix="ebs-fmu-")
+        self.fmu: Any = None
+        self.initialised = False
+        try:
+            unzip = extract(str(self.path), unzipdir=self._tmp)
+            from fmpy.fmi2 import FMU2Slave
+
+            assert md.coSimulation is not None  # checked above; narrows the type for mypy
+            self.fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=unzip,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=instance_name,
+            )
+            self.fmu.instantiate()
+        except Exception as exc:
+            self.close()
+            raise FmuError(f"{what}: cannot instantiate the FMU: {exc}") from None
+
+    def substeps(self, dt: float) -> int:
+        """How many ``doStep`` calls of the FMU's step size make one sample ``dt``.
+
+        Raises
+        ------
+        FmuError
+            If the FMU's DefaultExperiment ``stepSize`` does not divide ``dt``.
+        """
+        if self.step_size is None:
+            return 1
+        h = self.step_size
+        ratio = dt / h if h > 0 else math.nan
+        if not (ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
+            raise FmuError(
+                f"{self.what} has DefaultExperiment stepSize {h:g} s, which does not divide the "
+                f"controller sample time {dt:g} s"
+            )
+        return int(round(ratio))
+
+    def initialise(self, start_values: Mapping[int, float] | None = None) -> None:
+        """(Re-)initialise at time 0 (``fmi2Reset`` first if it ran before).
+
+        Raises
+        ------
+        FmuError
+            If the FMU refuses to initialise.
+        """
+        from fmpy.fmi1 import FMICallException
+
+        if self.fmu is None:
+            raise FmuError(f"{self.what}: the FMU is closed")
+        try:
+            if self.initialised:
+                self.fmu.reset()
+            self.fmu.setupExperiment(startTime=0.0)
+            self.fmu.enterInitializationMode()
+            if start_values:
+                self.fmu.setReal(list(start_values), list(start_values.values()))
+            self.fmu.exitInitializationMode()
+        except FMICallException as exc:
+            raise FmuError(f"{self.what} failed to initialise: {exc}") from None
+        self.initialised = True
+
+    def close(self) -> None:
+        """Terminate and free the instance; delete the unpacked files."""
+        fmu, self.fmu = self.fmu, None
+        if fmu is not None:
+            try:
+                if self.initialised:
+                    fmu.terminate()
+            except Exception:  # noqa: S110 - best effort while tearing down a failed FMU
+                pass
+            try:
+                fmu.freeInstance()
+            except Exception:  # noqa: S110
+                pass
+        shutil.rmtree(self._tmp, ignore_errors=True)

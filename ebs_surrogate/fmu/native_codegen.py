@@ -1,0 +1,242 @@
+"""Generate the C constants of a native FMU from a surrogate model (``ebs_model.h``/``.c``).
+
+The hand-written C runtime in ``ebs_surrogate/native/`` (``ebs_freerun.c``, ``ebs_fmi2.c``)
+reads every model-specific number from the two generated files: the premises folded as
+:class:`ebs_surrogate.canfis.Evaluator` folds them (``inv_s = exp(-log_width)``, ``offset =
+-centre * inv_s``), the rule grid, the consequents, the regressor plan of
+:class:`ebs_surrogate.narx.FreeRun` (including combined terms), the training ranges, the guard
+bounds of :meth:`ebs_surrogate.narx.NarxModel.guard_bounds`, the initial outputs and the sample
+time.  Doubles are printed with :func:`repr` (17 significant digits at most, shortest
+round-trip), so the C compiler reads back exactly the doubles Python computed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import uuid
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..narx import NarxModel
+
+__all__ = ["RUNAWAY_SPANS", "c_double", "c_string", "generate_model_sources", "input_start",
+           "runaway_bounds"]
+
+#: A fed-back output further than this many training-range widths outside the range of its
+#: regressor is runaway: the step is discarded (the rule of the pythonfmu surrogate slave).
+RUNAWAY_SPANS = 100.0
+
+_BIG = sys.float_info.max
+_GUID_NAMESPACE = uuid.UUID("6f1f3a8e-2f64-5c7e-9d0b-4d3b5e8a1c20")
+
+
+def c_double(value: float) -> str:
+    """C99 literal of a double that reads back bit for bit (``INFINITY`` for infinities)."""
+    v = float(value)
+    if math.isnan(v):
+        raise ValueError("a model constant is NaN")
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "(-INFINITY)"
+    text = repr(v)
+    return text if text[0] != "-" else f"({text})"
+
+
+def c_string(text: str) -> str:
+    """C string literal of ``text`` (UTF-8; quotes, backslashes and non-ASCII escaped)."""
+    out = []
+    for byte in text.encode("utf-8"):
+        ch = chr(byte)
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif 32 <= byte < 127 and ch != "?":
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def input_start(model: NarxModel, name: str) -> float:
+    """Start value of an input: 0 if inside the training range of its terms, else the lower end.
+
+    The same rule as the pythonfmu slave, so both FMUs declare the same ``start``.
+    """
+    terms = model.structure.terms
+    lows = [float(model.lower[j]) for j, t in enumerate(terms) if t.signal == name]
+    highs = [float(model.upper[j]) for j, t in enumerate(terms) if t.signal == name]
+    if not lows or min(lows) <= 0.0 <= max(highs):
+        return 0.0
+    return min(lows)
+
+
+def runaway_bounds(model: NarxModel, name: str) -> tuple[float, float]:
+    """Finite bounds beyond which output ``name`` counts as runaway (:data:`RUNAWAY_SPANS`)."""
+    idx = [j for j, t in enumerate(model.structure.terms) if t.signal == name and not t.plus]
+    if not idx:
+        return -_BIG, _BIG
+    lo = min(float(model.lower[j]) for j in idx)
+    hi = max(float(model.upper[j]) for j in idx)
+    margin = RUNAWAY_SPANS * max(hi - lo, 1e-9 * max(abs(lo), abs(hi)), 1e-300)
+    return max(lo - margin, -_BIG), min(hi + margin, _BIG)
+
+
+def model_guid(model_bytes: bytes, runtime: Iterable[bytes]) -> str:
+    """Deterministic GUID of a native FMU: a UUID5 of the model file and the C runtime."""
+    h = uuid.uuid5(_GUID_NAMESPACE, model_bytes.hex())
+    for blob in runtime:
+        h = uuid.uuid5(h, blob.hex())
+    return "{" + str(h) + "}"
+
+
+def _array(ctype: str, name: str, values: Sequence[Any], fmt: Any) -> str:
+    """A padded (never empty) constant array definition."""
+    items = [fmt(v) for v in values] or ["0"]  # C99 has no empty arrays
+    body = ",\n    ".join(", ".join(items[i : i + 4]) for i in range(0, len(items), 4))
+    return f"const {ctype} {name}[{len(items)}] = {{\n    {body}\n}};\n"
+
+
+def generate_model_sources(
+    model: NarxModel, *, identifier: str, guid: str
+) -> dict[str, str]:
+    """C sources with the constants of ``model``: ``{"ebs_model.h": ..., "ebs_model.c": ...}``.
+
+    Parameters
+    ----------
+    model : NarxModel
+        The surrogate model.
+    identifier : str
+        FMI ``modelIdentifier`` (a C identifier).
+    guid : str
+        FMI ``guid`` the binary checks in ``fmi2Instantiate``.
+
+    Returns
+    -------
+    dict of str to str
+        File name to C source text.
+    """
+    st = model.structure
+    p = model.params
+    d, n_rules = p.n_inputs, p.n_rules
+    n_tot = sum(p.n_mfs)
+    # The folding of canfis.Evaluator, with the same numpy expressions.
+    inv_s = np.exp(-np.concatenate(p.log_widths))
+    offset = -np.concatenate(p.centers) * inv_s
+    mf_input = np.repeat(np.arange(d), p.n_mfs)
+    grid = np.indices(p.n_mfs).reshape(d, -1)  # (d, R), C order: the last input fastest
+    starts = np.concatenate([[0], np.cumsum(p.n_mfs)[:-1]])
+    rule_mf = (grid + starts[:, None]).T  # (R, d): global MF index per rule and regressor
+    xlo, xhi, ylo, yhi = model.guard_bounds()
+
+    def slot(sig: str) -> tuple[int, int]:
+        return (1, st.inputs.index(sig)) if sig in st.inputs else (0, st.outputs.index(sig))
+
+    plan = [(*slot(t.signal), t.lag - 1) for t in st.terms]
+    extra = [
+        (i, *slot(sig), lag - 1, gain)
+        for i, t in enumerate(st.terms)
+        for sig, lag, gain in t.plus
+    ]
+    run_lo, run_hi = zip(*(runaway_bounds(model, name) for name in st.outputs), strict=True)
+    dbl, integer = c_double, str
+
+    header = f"""/* Generated by ebs-surrogate from the model `{_comment(model.name)}`: do not edit.
+ * Constants of the CANFIS/NARX model read by ebs_freerun.c and ebs_fmi2.c. */
+#ifndef EBS_MODEL_H
+#define EBS_MODEL_H
+
+#include <math.h>
+
+#define EBS_MODEL_IDENTIFIER {c_string(identifier)}
+#define EBS_GUID {c_string(guid)}
+#define EBS_SAMPLE_TIME {dbl(model.sample_time)}
+#define EBS_NU {len(st.inputs)}      /* exogenous inputs */
+#define EBS_NY {len(st.outputs)}      /* outputs */
+#define EBS_NX {d}      /* regressor terms */
+#define EBS_NMF {n_tot}     /* membership functions, all regressors */
+#define EBS_NR {n_rules}      /* rules */
+#define EBS_LAG {st.max_lag}     /* largest lag */
+#define EBS_NEXTRA {len(extra)}  /* extra parts of combined terms */
+
+extern const char *const ebs_input_names[];
+extern const char *const ebs_output_names[];
+extern const char *const ebs_initial_names[];
+extern const double ebs_input_start[];
+extern const double ebs_initial_outputs[];
+extern const int ebs_mf_input[];
+extern const double ebs_inv_s[];
+extern const double ebs_mf_offset[];
+extern const int ebs_rule_mf[][EBS_NX];
+extern const double ebs_consequents[][EBS_NX + 1][EBS_NY];
+extern const int ebs_plan_is_input[];
+extern const int ebs_plan_column[];
+extern const int ebs_plan_slot[];
+extern const int ebs_extra_count[];
+extern const int ebs_extra_term[];
+extern const int ebs_extra_is_input[];
+extern const int ebs_extra_column[];
+extern const int ebs_extra_slot[];
+extern const double ebs_extra_gain[];
+extern const double ebs_x_lower[];
+extern const double ebs_x_upper[];
+extern const double ebs_x_guard_lower[];
+extern const double ebs_x_guard_upper[];
+extern const double ebs_y_guard_lower[];
+extern const double ebs_y_guard_upper[];
+extern const double ebs_y_runaway_lower[];
+extern const double ebs_y_runaway_upper[];
+
+#endif
+"""
+    cons = p.consequents  # (R, d + 1, m)
+    rows = []
+    for r in range(n_rules):
+        inner = ", ".join("{" + ", ".join(dbl(v) for v in cons[r, k]) + "}" for k in range(d + 1))
+        rows.append("{" + inner + "}")
+    rules = ",\n    ".join("{" + ", ".join(str(int(v)) for v in row) + "}" for row in rule_mf)
+    names = [
+        ("ebs_input_names", list(st.inputs)),
+        ("ebs_output_names", list(st.outputs)),
+        ("ebs_initial_names", [f"{n}_initial" for n in st.outputs]),
+    ]
+    source = [
+        f"/* Generated by ebs-surrogate from the model file `{_comment(model.name)}`: "
+        "do not edit. */\n",
+        '#include "ebs_model.h"\n\n',
+    ]
+    for name, values in names:
+        source.append(_array("char *const", name, values, c_string))
+    source += [
+        _array("double", "ebs_input_start", [input_start(model, n) for n in st.inputs], dbl),
+        _array("double", "ebs_initial_outputs", model.initial_outputs.tolist(), dbl),
+        _array("int", "ebs_mf_input", mf_input.tolist(), integer),
+        _array("double", "ebs_inv_s", inv_s.tolist(), dbl),
+        _array("double", "ebs_mf_offset", offset.tolist(), dbl),
+        f"const int ebs_rule_mf[EBS_NR][EBS_NX] = {{\n    {rules}\n}};\n",
+        "const double ebs_consequents[EBS_NR][EBS_NX + 1][EBS_NY] = {\n    "
+        + ",\n    ".join(rows) + "\n};\n",
+        _array("int", "ebs_plan_is_input", [a for a, _, _ in plan], integer),
+        _array("int", "ebs_plan_column", [b for _, b, _ in plan], integer),
+        _array("int", "ebs_plan_slot", [c for _, _, c in plan], integer),
+        _array("int", "ebs_extra_count", [len(t.plus) for t in st.terms], integer),
+        _array("int", "ebs_extra_term", [e[0] for e in extra], integer),
+        _array("int", "ebs_extra_is_input", [e[1] for e in extra], integer),
+        _array("int", "ebs_extra_column", [e[2] for e in extra], integer),
+        _array("int", "ebs_extra_slot", [e[3] for e in extra], integer),
+        _array("double", "ebs_extra_gain", [e[4] for e in extra], dbl),
+        _array("double", "ebs_x_lower", model.lower.tolist(), dbl),
+        _array("double", "ebs_x_upper", model.upper.tolist(), dbl),
+        _array("double", "ebs_x_guard_lower", xlo.tolist(), dbl),
+        _array("double", "ebs_x_guard_upper", xhi.tolist(), dbl),
+        _array("double", "ebs_y_guard_lower", ylo.tolist(), dbl),
+        _array("double", "ebs_y_guard_upper", yhi.tolist(), dbl),
+        _array("double", "ebs_y_runaway_lower", list(run_lo), dbl),
+        _array("double", "ebs_y_runaway_upper", list(run_hi), dbl),
+    ]
+    return {"ebs_model.h": header, "ebs_model.c": "\n".join(source)}
+
+
+def _comment(text: str) -> str:
+    """``text`` safe inside a C block comment (ASCII, no comment terminator)."""
+    return text.encode("ascii", "replace").decode("ascii").replace("*/", "* /")

@@ -1,0 +1,275 @@
+"""The whole mission in one command: data, models, FMUs, closed loop and the report."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConvergenceWarning, DataError
+
+__all__ = ["run_demo", "DEMO_STEPS"]
+
+#: The demo's steps, in order (the progress bar counts them).
+DEMO_STEPS = (
+    "generate data",
+    "paper study (n = 2, 3, 4, 5)",
+    "actuator model",
+    "export and check FMUs",
+    "closed loop: scenarios and envelope grid",
+    "report",
+)
+
+
+@contextlib.contextmanager
+def _staging(out: Path) -> Iterator[Path]:
+    """A fresh folder beside ``out`` that replaces ``out`` only when the block succeeds."""
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        if not parent.is_dir():
+            raise NotADirectoryError(20, "not a directory")
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".new", dir=parent))
+    except OSError as exc:
+        raise DataError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    if out.exists() and not out.is_dir():
+        shutil.rmtree(stage, ignore_errors=True)
+        raise DataError(f"--out {out}: exists and is not a directory")
+    old = None
+    if out.exists():
+        old = parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+    os.replace(stage, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool = True) -> int:
+    """Run every stage on the reference brake module and write ``out_dir/report.md``.
+
+    Steps: generate the training and three validation sets; train the paper model (n = 2 ... 5)
+    and the actuator model; export both as FMUs and check them (fmpy validation, FMU vs Python
+    identity); run every closed-loop scenario with the surrogate FMU and the physics plant FMU;
+    write ``report.md`` (figures and tables) and ``summary.json`` (every number in the report).
+    Re-running into the same folder replaces it (the new run is built beside it first).
+
+    Returns
+    -------
+    int
+        0 if the run completed and the FMUs passed their checks (validation, FMU vs Python
+        identity); 1 if an FMU check failed.  Closed-loop fidelity targets are study results:
+        met or missed, they are reported in ``report.md``, not turned into an exit code.
+    """
+    from tqdm import tqdm
+
+    from . import report as report_mod
+
+    out = Path(out_dir)
+    times: dict[str, float] = {}
+    with _staging(out) as root:
+        bar = tqdm(total=len(DEMO_STEPS), desc="demo", unit="step", file=sys.stderr,
+                   disable=not progress, dynamic_ncols=True)
+
+        def stage(name: str) -> None:
+            bar.set_description(name)
+
+        def done(name: str, t0: float) -> None:
+            times[name] = time.perf_counter() - t0
+            bar.write(f"  {name}: {times[name]:.1f} s")
+            bar.update(1)
+
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ConvergenceWarning)
+                summary = _run(root, seed, stage, done)
+            notes = sorted({str(w.message) for w in caught
+                            if issubclass(w.category, ConvergenceWarning)})
+            for note in notes:
+                bar.write(f"  note: {note}")
+            summary["notes"] = notes
+            t0 = time.perf_counter()
+            stage(DEMO_STEPS[-1])
+            summary["timing_s"] = {**times, "total_before_report": sum(times.values())}
+            report_mod.write_report(root, summary)
+            done(DEMO_STEPS[-1], t0)
+        finally:
+            bar.close()
+    print(f"report: {out / 'report.md'}  (summary: {out / 'summary.json'})")
+    return 0 if summary["fmu_checks_passed"] else 1
+
+
+def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
+    from ..closedloop.fidelity import COARSE_GRID, run_fidelity
+    from ..closedloop.fidelity_job import write_fidelity
+    from ..closedloop.scenarios import known_scenarios
+    from ..data import write_csv, write_manifest
+    from ..fmu.check import compare_with_model, validate
+    from ..fmu.export import export_model_fmu, export_physics_fmu
+    from ..identify import TrainingSettings, evaluate_model, train_model
+    from ..modelfile import save_model
+    from ..narx import NarxModel
+    from ..plant import generate_default, generate_ident
+    from ..regressors import PRESETS, free_run
+    from .envelope_plots import coverage_stats, plot_coverage
+    from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
+    from .paper_study import run_paper_study
+    from .plots import save_figure as save_png
+
+    summary: dict[str, Any] = {"seed": seed}
+    figs = root / "figures"
+    models_dir = root / "models"
+    fmus = root / "fmus"
+    for d in (figs, models_dir, fmus, root / "data"):
+        d.mkdir(parents=True, exist_ok=True)
+
+    # 1. data
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[0])
+    sets = generate_default(seed=seed)
+    for key, ds in sets.items():
+        write_csv(ds, root / "data" / f"{key}.csv")
+    summary["data"] = {
+        key: {
+            "file": f"data/{key}.csv",
+            "duration_s": ds.duration,
+            "n_samples": ds.n_samples,
+            "sample_time_s": ds.sample_time,
+            "max_pressure_bar": float(ds["actuator_pressure"].max()),
+            "max_pedal_travel_mm": float(ds["pedal_travel"].max()),
+            "max_volume_cm3": float(ds["actuator_volume"].max()),
+        }
+        for key, ds in sets.items()
+    }
+    ident = generate_ident(seed=seed, only=("train",))["train"]
+    write_csv(ident, root / "data" / "ident_train.csv")
+    write_manifest(root / "data", {**sets, "ident_train": ident}, extra={"seed": seed})
+    covered = {"train (default)": sets["train"], "ident_train (--experiment ident)": ident}
+    save_png(plot_coverage(covered), figs / "coverage.png")
+    summary["coverage"] = {
+        "figure": "figures/coverage.png",
+        "sets": {k: {"duration_s": ds.duration, **coverage_stats(ds)} for k, ds in covered.items()},
+    }
+    done(DEMO_STEPS[0], t0)
+    train = sets["train"]
+    val = {k: v for k, v in sets.items() if k != "train"}
+
+    # 2. paper study
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[1])
+    study = run_paper_study(train, val)
+    for n, model in study.models.items():
+        save_model(model, models_dir / f"paper_n{n}.json")
+    paper_figs = write_paper_figures(study, figs)
+    summary["paper"] = {
+        **study.summary(),
+        "figures": {k: str(p.relative_to(root)) for k, p in paper_figs.items()},
+        "models": {str(n): f"models/paper_n{n}.json" for n in study.models},
+    }
+    done(DEMO_STEPS[1], t0)
+
+    # 3. actuator model
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[2])
+    preset = PRESETS["actuator"]
+    act, act_fit = train_model(
+        [train], preset.structure([train]), TrainingSettings(n_mfs=preset.n_mfs),
+        name="actuator", description=preset.description,
+    )
+    act_path = save_model(act, models_dir / "actuator.json")
+    act_summary: dict[str, Any] = {
+        "model": "models/actuator.json",
+        "terms": act.structure.term_names(),
+        "n_mfs": list(preset.n_mfs),
+        "n_rules": act.params.n_rules,
+        "n_iter": act_fit.n_iter,
+        "best_iter": act_fit.best_iter,
+        "focus": act_fit.focus,
+        "shrinkage": act_fit.ridge,
+        "sim_n_iter": max(0, len(act_fit.sim_cost_history) - 1),
+        "sim_message": act_fit.sim_message,
+        "fit": {},
+        "arx_fit": {},
+        "guarded_samples": {},
+        "verdicts": [],
+        "figures": {},
+    }
+    for name, ds in {"train": train, **val}.items():
+        rep = evaluate_model(act, ds)
+        act_summary["fit"][name] = rep["outputs"]
+        act_summary["fit"][name]["extrapolating_fraction"] = rep["extrapolating_fraction"]
+        act_summary["arx_fit"][name] = {k: v["fit_percent"]
+                                        for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
+        act_summary["guarded_samples"][name] = rep["guarded_samples"]
+        act_summary["verdicts"] += rep["verdicts"]
+        if name != "train":
+            Y, _ = free_run(act, ds)
+            fig = plot_model_vs_data(ds, act.structure.outputs, {"CANFIS actuator": Y},
+                                     title=f"Actuator model, {name} (free run)")
+            key = f"actuator_{name}"
+            save_figure(fig, figs / f"{key}.png")
+            act_summary["figures"][key] = f"figures/{key}.png"
+    act_summary["train_seconds"] = time.perf_counter() - t0
+    summary["actuator"] = act_summary
+    done(DEMO_STEPS[2], t0)
+
+    # 4. FMUs
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[3])
+    paper_path = models_dir / "paper_n4.json"
+    fmu_files = {
+        "paper_n4": export_model_fmu(paper_path, fmus / "paper_n4.fmu", validate=False),
+        "actuator": export_model_fmu(act_path, fmus / "actuator.fmu", validate=False),
+        # The same model as plain C (linux64/win64/darwin64 with ziglang, else the host only).
+        "actuator_native": export_model_fmu(act_path, fmus / "actuator_native.fmu",
+                                            runtime="native", validate=False),
+        "physics": export_physics_fmu(fmus / "physics.fmu", validate=False),
+    }
+    fmu_summary: dict[str, Any] = {}
+    checked: dict[str, NarxModel] = {"paper_n4": study.models[4], "actuator": act,
+                                     "actuator_native": act}
+    for key, path in fmu_files.items():
+        problems = validate(path)
+        entry: dict[str, Any] = {
+            "file": f"fmus/{path.name}",
+            "size_bytes": path.stat().st_size,
+            "validate_fmu": problems,
+            "valid": not problems,
+        }
+        found = checked.get(key)
+        if found is not None:
+            entry["identity"] = {name: compare_with_model(path, found, ds)
+                                 for name, ds in val.items()}
+            entry["identical"] = all(v["max_rel_diff"] <= 1e-12
+                                     for v in entry["identity"].values())
+        fmu_summary[key] = entry
+    summary["fmus"] = fmu_summary
+    done(DEMO_STEPS[3], t0)
+
+    # 5. closed loop
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[4])
+    fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
+                           scenarios=known_scenarios(), grid=COARSE_GRID, seed=seed)
+    figures = write_fidelity(fid_run, root / "closed_loop")
+    fid = fid_run.doc
+    fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
+    fid["grid_name"] = "coarse"
+    summary["closed_loop"] = fid
+    done(DEMO_STEPS[4], t0)
+
+    fmu_ok = all(e["valid"] and e.get("identical", True) for e in fmu_summary.values())
+    summary["checks_passed"] = bool(fmu_ok and fid["passed"])
+    summary["fmu_checks_passed"] = bool(fmu_ok)
+    return summary
