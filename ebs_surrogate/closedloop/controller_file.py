@@ -31,12 +31,12 @@ A controller file::
     integration_window = 10.0      # bar: no integration while |e| exceeds it
 
 The continuous PID ``kp + ki/s + kd s/(derivative_filter s + 1)`` is discretised with
-``control.c2d(..., "tustin")`` and run by :class:`ebs_surrogate.controllers.BoostController`,
+``control.c2d(..., "tustin")`` and run by :class:`~.controllers.BoostController`,
 the same code as the nominal controller; outside the table the feed-forward holds its end values.
 
 A controller file may instead name a controller FMU (``fmu = "ctrl.fmu"``, relative to the file)
 with an optional ``[map]`` table ``ref``, ``measured``, ``command``
-(:func:`ebs_surrogate.controller_io.open_controller` handles that form).
+(:func:`ebs_surrogate.closedloop.controller_io.open_controller` handles that form).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The controller under test: ``--controller NAME|CTRL.fmu|CTRL.toml|module:factory``.
 
-* a **name** -- ``nominal`` or ``detuned`` (:mod:`ebs_surrogate.controllers`);
+* a **name** -- ``nominal`` or ``detuned`` (:mod:`ebs_surrogate.closedloop.controllers`);
 * an **FMU** -- any FMI 2.0 co-simulation FMU with Real inputs for the pressure reference and the
   measured pressure (bar) and a Real output for the plunger command (mm), mapped by name (roles
   ``ref``, ``measured``, ``command``; defaults ``pressure_demand``, ``actuator_pressure``,
@@ -8,8 +8,8 @@
   DefaultExperiment ``stepSize`` is the controller's sample time (the scenario's if it has none).
   At every sample the master sets the inputs, calls ``doStep(t_k, Ts)`` and applies the output
   over ``[t_k, t_k + Ts)``: measure, compute, actuate, as
-  :func:`ebs_surrogate.harness.run_closed_loop` does with an in-process controller;
-* a **controller file** (``.toml``, :mod:`ebs_surrogate.controller_file`), which may also name
+  :func:`ebs_surrogate.closedloop.harness.run_closed_loop` does with an in-process controller;
+* a **controller file** (``.toml``, :mod:`.controller_file`), which may also name
   an FMU (``fmu = "..."`` and a ``[map]`` table);
 * a **factory** ``package.module:function`` returning an object with ``update(reference,
   measured) -> command``, ``reset()`` and ``sample_time``.  The current directory is searched

@@ -3,7 +3,7 @@
 :func:`run_fidelity` (behind ``ebs-surrogate fidelity``) runs one controller against a surrogate
 plant FMU and a reference plant (the in-process physics plant, or another FMU) on
 
-* the shipped scenarios, scored against :data:`~ebs_surrogate.closedloop.FIDELITY_TARGETS`
+* the shipped scenarios, scored against :data:`~ebs_surrogate.closedloop.job.FIDELITY_TARGETS`
   (rise time and t90 within 10 %, overshoot within 2 points, RMS tracking error within 20 % or
   0.5 bar) and against each scenario's own limits (the surrogate must pass every limit the
   reference passes);
@@ -263,7 +263,7 @@ def run_fidelity(
     reference : path-like or ``"physics"``
         Reference plant: the in-process physics plant, or an FMU with the same interface.
     controller : str
-        Controller name (see :func:`~ebs_surrogate.controllers.make_controller`).
+        Controller name (see :func:`~ebs_surrogate.closedloop.controllers.make_controller`).
     scenarios : sequence of str, optional
         Scenario names or files (default: every shipped scenario).
     grid : EnvelopeGrid

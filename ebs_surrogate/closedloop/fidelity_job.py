@@ -3,7 +3,7 @@
 Files written to ``--out`` (each atomically, once the runs are done):
 
 * ``fidelity.json`` -- every scenario and grid cell with both plants' metrics, the targets and
-  the verdict (:func:`ebs_surrogate.fidelity.run_fidelity`);
+  the verdict (:func:`ebs_surrogate.closedloop.fidelity.run_fidelity`);
 * ``fidelity.md`` -- the scenario table and the grid table;
 * ``envelope_steps.png`` / ``envelope_ramps.png`` -- heat maps of the grid;
 * ``fidelity_<scenario>.png`` -- reference and surrogate responses overlaid, per scenario.

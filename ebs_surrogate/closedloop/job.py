@@ -3,11 +3,11 @@
 :func:`run_closed_loop_job` runs one scenario with one controller against one plant and writes
 ``result.csv``, ``metrics.json`` and ``response.png``; it returns a :class:`ClosedLoopRun` (the
 CLI prints it and picks the exit code).  :func:`run_scenario` is the step shared with the suite
-runner (:mod:`ebs_surrogate.suite`).  Scoring (:func:`evaluate`) and the surrogate-vs-reference
-checks (:data:`FIDELITY_TARGETS`) are shared with :mod:`ebs_surrogate.fidelity`.
+runner (:mod:`.suite`).  Scoring (:func:`evaluate`) and the surrogate-vs-reference
+checks (:data:`FIDELITY_TARGETS`) are shared with :mod:`.fidelity`.
 
-Controllers come from :func:`ebs_surrogate.controller_io.open_controller`, plants from
-:func:`ebs_surrogate.plant_io.open_plant`, baselines from :mod:`ebs_surrogate.baselines`.  The
+Controllers come from :func:`~.controller_io.open_controller`, plants from :func:`~.plant_io.open_plant`,
+baselines from :mod:`.baselines`.  The
 loop runs at the controller's sample time: a scenario written for another sample time is run
 at the controller's (its reference is a function of time; ``delay_samples`` counts controller
 samples).
@@ -151,9 +151,9 @@ def run_scenario(
     scenario : Scenario
         What to run.
     controller : ControllerSource
-        From :func:`~ebs_surrogate.controller_io.open_controller`; reset before the run.
+        From :func:`~ebs_surrogate.closedloop.controller_io.open_controller`; reset before the run.
     plant : PlantSource
-        From :func:`~ebs_surrogate.plant_io.open_plant`; re-initialised before the run.
+        From :func:`~ebs_surrogate.closedloop.plant_io.open_plant`; re-initialised before the run.
     seed : int
         Measurement-noise seed.
     baseline : mapping, optional
@@ -231,14 +231,14 @@ def run_closed_loop_job(
     Parameters
     ----------
     plant : str
-        ``physics``, a plant FMU or a plant file (:func:`~ebs_surrogate.plant_io.open_plant`).
+        ``physics``, a plant FMU or a plant file (:func:`~.plant_io.open_plant`).
     scenario : str
         Shipped scenario name or path of a scenario TOML file.
     out_dir : path-like
         Output directory (created if needed).
     controller : str
         ``nominal``, ``detuned``, a controller FMU, a controller file or ``module:function``
-        (:func:`~ebs_surrogate.controller_io.open_controller`).
+        (:func:`~ebs_surrogate.closedloop.controller_io.open_controller`).
     controller_map, plant_map : str or mapping, optional
         Variable names of a controller / plant FMU (``role=variable,...``).
     baseline : True, path-like, optional

@@ -1,8 +1,8 @@
 """The outcome of one scored closed-loop run, and its failures as readable lines.
 
-:class:`ClosedLoopRun` is what :func:`ebs_surrogate.closedloop.run_closed_loop_job` and
-:func:`ebs_surrogate.closedloop.run_scenario` return; the CLI, ``summary.json`` and the JUnit
-report (:mod:`ebs_surrogate.junit`) all describe failures with :func:`limit_failures` and
+:class:`ClosedLoopRun` is what :func:`ebs_surrogate.closedloop.job.run_closed_loop_job` and
+:func:`ebs_surrogate.closedloop.job.run_scenario` return; the CLI, ``summary.json`` and the JUnit
+report (:mod:`ebs_surrogate.closedloop.junit`) all describe failures with :func:`limit_failures` and
 :func:`baseline_failures`, e.g. ``t90 = 0.441 (limit <= 0.15)``.
 """
 

@@ -8,7 +8,7 @@ instantiated once and re-initialised between scenarios, and writes
   ``response.png`` too with ``plot=True``);
 * ``OUT/summary.json`` -- the verdict of every scenario with its failed limits and baseline
   metrics, and the totals;
-* a JUnit XML report (:mod:`ebs_surrogate.junit`) if asked for.
+* a JUnit XML report (:mod:`ebs_surrogate.closedloop.junit`) if asked for.
 
 Scenarios: the names or files given, plus every ``*.toml`` of a suite directory; all shipped
 scenarios if neither is given.
@@ -157,7 +157,7 @@ def run_suite(
     plot : bool
         Also write ``response.png`` per scenario (about as costly as the run itself).
     progress : callable, optional
-        Called with each :class:`~ebs_surrogate.closedloop.ClosedLoopRun` as it finishes.
+        Called with each :class:`~ebs_surrogate.closedloop.runresult.ClosedLoopRun` as it finishes.
 
     Raises
     ------

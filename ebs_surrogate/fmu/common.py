@@ -1,4 +1,4 @@
-"""Helpers shared by the FMU builders (pythonfmu in :mod:`fmu_export`, C in :mod:`fmu_native`).
+"""Helpers shared by the FMU builders (pythonfmu in :mod:`.export`, C in :mod:`.native_export`).
 
 The model identifier, the check of the target path, and the completion of
 ``modelDescription.xml`` (units, exact start values, ``ModelStructure``) are the same for every

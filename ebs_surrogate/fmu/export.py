@@ -80,7 +80,7 @@ def export_model_fmu(
     runtime : {"pythonfmu", "native"}
         ``"pythonfmu"`` (default): Python source run by pythonfmu's binary (needs CPython and
         numpy on the target); ``"native"``: the same model as C99, compiled for linux64, win64
-        and darwin64 (:func:`ebs_surrogate.fmu_native.export_native_fmu`).
+        and darwin64 (:func:`ebs_surrogate.fmu.native_export.export_native_fmu`).
     progress : callable, optional
         Native runtime only: called with one-line progress messages of the compiler.
 

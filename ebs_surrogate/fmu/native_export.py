@@ -2,13 +2,13 @@
 
 The FMU holds
 
-* ``sources/``: the generated constants of the model (:mod:`ebs_surrogate.native_codegen`), the
+* ``sources/``: the generated constants of the model (:mod:`ebs_surrogate.fmu.native_codegen`), the
   hand-written C runtime of the package (``ebs_surrogate/native/ebs_freerun.c`` — the guarded
   free run, the C twin of :class:`ebs_surrogate.narx.FreeRun` — and ``ebs_fmi2.c``, the FMI 2.0
   wrapper), the FMI 2.0 headers (BSD-2-Clause, Modelica Association) and a ``README.txt`` with
   the commands to rebuild; all listed in ``<SourceFiles>``;
 * ``binaries/linux64``, ``win64`` and ``darwin64`` (universal x86_64 + arm64), cross-compiled by
-  :mod:`ebs_surrogate.native_build` (zig), or the host platform alone without zig;
+  :mod:`ebs_surrogate.fmu.native_build` (zig), or the host platform alone without zig;
 * ``resources/model.json``: the model file it was generated from (for provenance only);
 * the same ``modelDescription.xml`` as the pythonfmu FMU of the model (variables, value
   references, units, start values, ``DefaultExperiment``, ``ModelStructure``), with
@@ -135,7 +135,7 @@ def model_description(model: NarxModel, ident: str, guid: str, compiler: str) ->
 
     Value references, variable order, causalities, variabilities, descriptions, start values and
     units are those the pythonfmu surrogate slave declares; units, exact start values and the
-    ``ModelStructure`` are completed by the same :func:`ebs_surrogate.fmu_common.xml_fixer`.
+    ``ModelStructure`` are completed by the same :func:`ebs_surrogate.fmu.common.xml_fixer`.
     """
     st = model.structure
     description = model.description or (

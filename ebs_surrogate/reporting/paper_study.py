@@ -33,7 +33,7 @@ class PaperStudy:
     validation : dict of str to Dataset
     figures : dict of str to Path
         Figure files written (empty until
-        :func:`ebs_surrogate.paper_plots.write_paper_figures` ran).
+        :func:`ebs_surrogate.reporting.paper_plots.write_paper_figures` ran).
     """
 
     models: dict[int, NarxModel]
