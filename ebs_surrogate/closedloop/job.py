@@ -7,9 +7,9 @@ runner (:mod:`.suite`).  Scoring (:func:`evaluate`) and the surrogate-vs-referen
 checks (:data:`FIDELITY_TARGETS`) are shared with :mod:`.fidelity`.
 
 Controllers come from :func:`~.controller_io.open_controller`, plants from
-:func:`~.plant_io.open_plant`, baselines from :mod:`.baselines`.  The loop runs at the controller's sample time: a scenario written for another sample time is run
-at the controller's (its reference is a function of time; ``delay_samples`` counts controller
-samples).
+:func:`~.plant_io.open_plant`, baselines from :mod:`.baselines`.  The loop runs at the
+controller's sample time: a scenario written for another sample time is run at the controller's
+(its reference is a function of time; ``delay_samples`` counts controller samples).
 """
 
 from __future__ import annotations
