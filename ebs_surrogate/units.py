@@ -22,7 +22,11 @@ from dataclasses import dataclass
 
 from .errors import FmuError
 
-__all__ = ["Conversion", "conversion", "UNITS"]
+__all__ = ["Conversion", "conversion", "UNITS", "SAMPLE_TIME"]
+
+#: Default sample time (s) of generated data, the controllers, scenarios and exported FMUs:
+#: the one default behind every ``sample_time`` argument of the package.
+SAMPLE_TIME = 1e-3
 
 #: Unit name -> (quantity, decimal exponent relative to the SI unit).
 UNITS: dict[str, tuple[str, int]] = {

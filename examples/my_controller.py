@@ -12,7 +12,7 @@ class SlowerNominal:
     sample_time = 0.001  # s
 
     def __init__(self) -> None:
-        self._inner = BoostController(design_pi(crossover=25.0), dt=self.sample_time)
+        self._inner = BoostController(design_pi(crossover=25.0), sample_time=self.sample_time)
 
     def reset(self) -> None:
         self._inner.reset()

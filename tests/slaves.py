@@ -40,7 +40,7 @@ class {cls}(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         for _ in range(max(1, round(step_size / 0.001))):
-            self._plant.step(self.x_cmd * 1e3, dt_s=0.001)
+            self._plant.step(self.x_cmd * 1e3, sample_time=0.001)
         self._read()
         return True
 '''

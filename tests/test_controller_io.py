@@ -215,14 +215,15 @@ def test_plant_step_must_fit_the_controller_sample_time(controller_fmu, tmp_path
     with open_controller(str(controller_fmu)) as ctrl, pytest.raises(
         FmuError, match="stepSize 0.002 s, which does not divide the controller sample time 0.001"
     ):
-        open_plant(str(coarse), check_dt=ctrl.controller(1e-3).sample_time)
+        open_plant(str(coarse), check_sample_time=ctrl.controller(1e-3).sample_time)
 
 
 def test_scenario_runs_at_the_controller_sample_time(tmp_path):
     path = tmp_path / "c2.toml"
     path.write_text("sample_time = 0.002\n[pid]\nkp = 0.0261\nki = 2.09\n")
     sc = load_scenario("step_small")
-    with open_controller(str(path)) as ctrl, open_plant("physics", check_dt=0.002) as plant:
+    with open_controller(str(path)) as ctrl, \
+            open_plant("physics", check_sample_time=0.002) as plant:
         run = run_scenario(sc, ctrl, plant)
     assert run.document["sample_time"] == 0.002
     assert run.result.n_samples == round(sc.duration / 0.002)

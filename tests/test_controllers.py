@@ -80,7 +80,7 @@ def test_prefilter_is_the_critically_damped_zoh_lag():
 def test_closed_loop_stable_on_linearised_plant(p_op):
     c = nominal_controller()
     plant_d = control.c2d(linearised_plant(NominalHydraulics(), p_op), 1e-3, method="zoh")
-    pi_d = control.c2d(control.ss(c.design.transfer_function()), c.dt, method="tustin")
+    pi_d = control.c2d(control.ss(c.design.transfer_function()), c.sample_time, method="tustin")
     loop = control.feedback(control.tf(pi_d) * plant_d, 1)
     assert np.all(np.abs(loop.poles()) < 1.0)
 
@@ -133,7 +133,7 @@ def test_make_controller_unknown_name():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"dt": 0.0}, "`dt` must be positive"), ({"u_max": -1.0}, "`u_max`"),
+    [({"sample_time": 0.0}, "`sample_time` must be positive"), ({"u_max": -1.0}, "`u_max`"),
      ({"rate_limit": 0.0}, "`rate_limit`"), ({"prefilter_tau": -1.0}, "`prefilter_tau`")],
 )
 def test_controller_rejects_bad_options(kwargs, match):

@@ -539,7 +539,7 @@ def test_physics_fmu_validates_and_matches_plant(physics_fmu: Path, slave_factor
     s = slave_factory(physics_fmu)
     cmd = np.concatenate([np.linspace(0, 8, 100), np.full(100, 8.0), np.linspace(8, 0, 100)])
     for k, c in enumerate(cmd):
-        plant.step(float(c), dt_s=TS)
+        plant.step(float(c), sample_time=TS)
         s.set(("plunger_cmd",), [c])
         s.fmu.doStep(k * TS, TS)
         ref = plant.outputs()

@@ -189,8 +189,8 @@ def test_outputs_and_reset():
     assert out["actuator_pressure"] > 10.0
     a.reset()
     assert a.get_state() == (0.0,) * 7
-    with pytest.raises(DataError, match="`dt_s`"):
-        a.step(1.0, dt_s=0.0)
+    with pytest.raises(DataError, match="`sample_time`"):
+        a.step(1.0, sample_time=0.0)
 
 
 def test_params_validation():

@@ -237,4 +237,5 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
     name = doc.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{where}: `name` must be a non-empty string")
-    return BoostController(PIDDesign(kp, ki, kd=kd, tau_d=tau_d), dt=dt, name=name, **kwargs)
+    return BoostController(PIDDesign(kp, ki, kd=kd, tau_d=tau_d), sample_time=dt, name=name,
+                           **kwargs)

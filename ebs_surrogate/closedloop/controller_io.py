@@ -33,6 +33,7 @@ from typing import Any
 
 from ..errors import ScenarioError
 from ..fmu.host import CoSimFmu, Port, parse_map
+from ..units import SAMPLE_TIME
 from .controller_file import build_controller, read_controller_file
 from .controllers import CONTROLLERS, make_controller
 from .harness import Controller, ControllerStepError
@@ -77,7 +78,7 @@ class FmuController:
     """
 
     def __init__(self, path: str | Path, *, names: Mapping[str, str] | None = None,
-                 sample_time: float = 1e-3, what: str | None = None) -> None:
+                 sample_time: float = SAMPLE_TIME, what: str | None = None) -> None:
         ports = [Port(role, c, unit) for role, (c, unit) in CONTROLLER_ROLES.items()]
         self.path = Path(path)
         self.name = self.path.stem
@@ -298,7 +299,8 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
             return _open_fmu(text, fmu, names, f"{where}: fmu")
         if controller_map is not None:
             raise ScenarioError(f"{cmap_option}: only applies to a controller FMU")
-        build_controller(doc, sample_time=1e-3, where=where, default_name=path.stem)  # check now
+        # check now
+        build_controller(doc, sample_time=SAMPLE_TIME, where=where, default_name=path.stem)
         return ControllerSource(text, "file", lambda ts: build_controller(
             doc, sample_time=ts, where=where, default_name=path.stem))
     if controller_map is not None:
@@ -306,7 +308,7 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
     if _FACTORY.match(text):
         return _open_factory(text, option)
     if text in CONTROLLERS:
-        return ControllerSource(text, "name", lambda ts: make_controller(text, dt=ts))
+        return ControllerSource(text, "name", lambda ts: make_controller(text, sample_time=ts))
     raise ScenarioError(
         f"{option} {text}: unknown controller; give one of {', '.join(CONTROLLERS)}, a "
         f"CONTROLLER.fmu, a CONTROLLER.toml or module:function"

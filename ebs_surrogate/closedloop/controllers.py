@@ -64,6 +64,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..plant.params import PlantParams, volume_demand_compliance_m3_per_Pa, volume_demand_m3
+from ..units import SAMPLE_TIME
 
 __all__ = [
     "Feedforward",
@@ -256,8 +257,8 @@ class BoostController:
     ----------
     design : PIDesign
         Continuous gains.
-    dt : float
-        Sample time (s); the controller is ``control.c2d(design, dt, "tustin")``.
+    sample_time : float
+        Sample time (s); the controller is ``control.c2d(design, sample_time, "tustin")``.
     feedforward : bool
         Add the nominal plunger position ``V_total(r)/A_p`` of the (rate-limited) reference.
     rate_limit : float
@@ -279,7 +280,7 @@ class BoostController:
     """
 
     design: PIDesign
-    dt: float = 1e-3
+    sample_time: float = SAMPLE_TIME
     feedforward: bool = True
     rate_limit: float = 3000.0
     u_min: float = 0.0
@@ -291,8 +292,8 @@ class BoostController:
     name: str = "boost"
 
     def __post_init__(self) -> None:
-        if not self.dt > 0:
-            raise ValueError(f"`dt` must be positive, got {self.dt}")
+        if not self.sample_time > 0:
+            raise ValueError(f"`sample_time` must be positive, got {self.sample_time}")
         if not self.u_max > self.u_min:
             raise ValueError(f"`u_max` ({self.u_max}) must exceed `u_min` ({self.u_min})")
         if not self.rate_limit > 0:
@@ -301,23 +302,19 @@ class BoostController:
             raise ValueError(f"`prefilter_tau` must be >= 0, got {self.prefilter_tau}")
         if self.prefilter_tau > 0:
             pre = control.tf([1.0], [self.prefilter_tau**2, 2 * self.prefilter_tau, 1.0])
-            fd = control.c2d(control.ss(pre), self.dt, method="zoh")
+            fd = control.c2d(control.ss(pre), self.sample_time, method="zoh")
             self._fa = np.asarray(fd.A, dtype=float)
             self._fb = np.asarray(fd.B, dtype=float)[:, 0]
             self._fc = np.asarray(fd.C, dtype=float)[0, :]
             self._fd = float(np.asarray(fd.D, dtype=float)[0, 0])
             self._f_dc = np.linalg.solve(np.eye(self._fa.shape[0]) - self._fa, self._fb)
-        sysd = control.c2d(control.ss(self.design.transfer_function()), self.dt, method="tustin")
+        sysd = control.c2d(control.ss(self.design.transfer_function()), self.sample_time,
+                          method="tustin")
         self._a = np.asarray(sysd.A, dtype=float)
         self._b = np.asarray(sysd.B, dtype=float)[:, 0]
         self._c = np.asarray(sysd.C, dtype=float)[0, :]
         self._d = float(np.asarray(sysd.D, dtype=float)[0, 0])
         self.reset()
-
-    @property
-    def sample_time(self) -> float:
-        """Controller sample time (s)."""
-        return self.dt
 
     @property
     def state(self) -> np.ndarray:
@@ -348,7 +345,7 @@ class BoostController:
         if not math.isfinite(self.rate_limit):
             r_l = r
         else:
-            step = self.rate_limit * self.dt
+            step = self.rate_limit * self.sample_time
             r_l = self._r + min(max(r - self._r, -step), step)
         self._r = r_l
         if self.prefilter_tau > 0:
@@ -364,7 +361,7 @@ class BoostController:
         u = u_ff + float(self._c @ x) + self._d * e
         hi, lo = self.u_max, self.u_min
         if self._u is not None and math.isfinite(self.command_rate_limit):
-            du = self.command_rate_limit * self.dt
+            du = self.command_rate_limit * self.sample_time
             hi, lo = min(hi, self._u + du), max(lo, self._u - du)
         x_next = self._a @ x + self._b * e
         delta = float(self._c @ (x_next - x))
@@ -383,23 +380,23 @@ class BoostController:
         return u
 
 
-def nominal_controller(dt: float = 1e-3) -> BoostController:
+def nominal_controller(sample_time: float = SAMPLE_TIME) -> BoostController:
     """The controller under test: PI from :func:`design_pi` defaults + feed-forward."""
-    return BoostController(design_pi(), dt=dt, name="nominal")
+    return BoostController(design_pi(), sample_time=sample_time, name="nominal")
 
 
-def detuned_controller(dt: float = 1e-3) -> BoostController:
+def detuned_controller(sample_time: float = SAMPLE_TIME) -> BoostController:
     """Deliberately bad variant for regression tests: PI gains ×0.3, no feed-forward."""
     return BoostController(
         design_pi().scaled(0.3),
-        dt=dt,
+        sample_time=sample_time,
         feedforward=False,
         integration_window=math.inf,
         name="detuned",
     )
 
 
-def make_controller(name: str, dt: float = 1e-3) -> BoostController:
+def make_controller(name: str, sample_time: float = SAMPLE_TIME) -> BoostController:
     """Controller by name (one of :data:`CONTROLLERS`).
 
     Raises
@@ -408,7 +405,7 @@ def make_controller(name: str, dt: float = 1e-3) -> BoostController:
         If ``name`` is unknown.
     """
     if name == "nominal":
-        return nominal_controller(dt)
+        return nominal_controller(sample_time)
     if name == "detuned":
-        return detuned_controller(dt)
+        return detuned_controller(sample_time)
     raise ScenarioError(f"unknown controller `{name}`; known: {', '.join(CONTROLLERS)}")

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, FmuError
+from ..units import SAMPLE_TIME
 from .controllers import make_controller
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
 from .job import _fidelity_checks, evaluate
@@ -69,7 +70,7 @@ class EnvelopeGrid:
     hold: float = 0.5
     after: float = 0.5
     noise_rms: float = 0.3
-    sample_time: float = 1e-3
+    sample_time: float = SAMPLE_TIME
 
     def step_cells(self) -> list[tuple[float, float]]:
         """The ``(from, to)`` pairs, row by row."""
@@ -178,7 +179,7 @@ def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, 
 
 def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: str
          ) -> ClosedLoopResult:
-    result = run_closed_loop(make_controller(controller, dt=scenario.sample_time), plant,
+    result = run_closed_loop(make_controller(controller, sample_time=scenario.sample_time), plant,
                              scenario, seed=seed, plant_name=label)
     if getattr(plant, "extrapolated", False):
         result.info["extrapolated"] = True
@@ -224,8 +225,8 @@ def check_inputs(
     dts = {sc.sample_time for sc in scs} | {sc.sample_time for _, sc in cases}
     if len(dts) > 1:
         raise DataError(f"scenarios use different sample times {sorted(dts)}; run them apart")
-    dt = dts.pop() if dts else 1e-3
-    make_controller(controller, dt=dt)  # a bad name fails before anything runs
+    dt = dts.pop() if dts else SAMPLE_TIME
+    make_controller(controller, sample_time=dt)  # a bad name fails before anything runs
     return path, scs, cases, dt
 
 

@@ -270,7 +270,7 @@ def run_closed_loop_job(
         base_doc = load_baseline(base_path)
     with contextlib.ExitStack() as stack:
         # the plant first: see the notes of open_plant
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(_first_sample_time(ctrl, sc))
         out = ensure_writable_dir(out_dir, option="--out")
@@ -298,7 +298,7 @@ def _plant_fmu(plant: str | Path) -> Iterator[Path]:
 
 def _run(fmu_path: Path, scenario: Scenario, controller: str, seed: int, label: str
          ) -> ClosedLoopResult:
-    ctrl = make_controller(controller, dt=scenario.sample_time)
+    ctrl = make_controller(controller, sample_time=scenario.sample_time)
     with FmuPlant(fmu_path, dt=scenario.sample_time) as plant:
         result = run_closed_loop(ctrl, plant, scenario, seed=seed, plant_name=label)
         if plant.extrapolated:

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from ..errors import EbsError, FmuError
 from ..fmu.host import parse_map
+from ..units import SAMPLE_TIME
 from .harness import INPUT, OUTPUTS, FmuPlant
 
 __all__ = ["PlantSource", "open_plant", "build_physics_fmu", "PLANT_ROLES"]
@@ -69,17 +70,18 @@ class PlantSource:
         self._stack = stack
         self._plants: dict[float, FmuPlant] = {}
 
-    def plant(self, dt: float) -> FmuPlant:
-        """The plant FMU stepped at ``dt`` (s), instantiated on first use.
+    def plant(self, sample_time: float) -> FmuPlant:
+        """The plant FMU stepped at ``sample_time`` (s), instantiated on first use.
 
         Raises
         ------
         FmuError
-            If the FMU's step size does not divide ``dt``.
+            If the FMU's step size does not divide ``sample_time``.
         """
-        key = round(float(dt), 15)
+        key = round(float(sample_time), 15)
         if key not in self._plants:
-            self._plants[key] = FmuPlant(self.path, dt=dt, names=self.names, what=self.what)
+            self._plants[key] = FmuPlant(self.path, dt=sample_time, names=self.names,
+                                         what=self.what)
         return self._plants[key]
 
     def close(self) -> None:
@@ -117,7 +119,7 @@ def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
 
 
 def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = None,
-               check_dt: float | None = 1e-3) -> PlantSource:
+               check_sample_time: float | None = SAMPLE_TIME) -> PlantSource:
     """Open ``--plant`` (see the module docstring) and check its variables and units.
 
     Parameters
@@ -126,7 +128,7 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
         ``physics``, ``PLANT.fmu`` or ``PLANT.toml``.
     plant_map : str or mapping, optional
         ``plunger_cmd=...,actuator_pressure=...,actuator_volume=...``.
-    check_dt : float or None
+    check_sample_time : float or None
         Sample time the plant is first instantiated and checked with (s); ``None`` checks
         nothing yet (the first :meth:`PlantSource.plant` call does).
 
@@ -163,8 +165,8 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
         if not path.is_file():
             raise FmuError(f"{what}: FMU not found")
         source = PlantSource(text, path, names, what, stack)
-        if check_dt is not None:
-            source.plant(check_dt)
+        if check_sample_time is not None:
+            source.plant(check_sample_time)
         return source
     except BaseException:
         stack.close()

@@ -182,7 +182,7 @@ def run_suite(
     times: list[float] = []
     with contextlib.ExitStack() as stack:
         # the plant first: see the notes of open_plant
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_dt=None))
+        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(ctrl.controller(scs[0].sample_time).sample_time)
         out = ensure_writable_dir(out_dir, option="--out")

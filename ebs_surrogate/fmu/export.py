@@ -30,6 +30,7 @@ from .. import __version__
 from ..errors import DataError, FmuError
 from ..modelfile import load_model
 from ..signals import unit_of
+from ..units import SAMPLE_TIME
 from .common import check_out_path as _check_out
 from .common import finish_fmu, model_identifier
 from .common import xml_fixer as _xml_fixer
@@ -152,7 +153,7 @@ def export_physics_fmu(
     out_path: str | os.PathLike[str],
     *,
     params: Any = None,
-    sample_time: float = 1e-3,
+    sample_time: float = SAMPLE_TIME,
     validate: bool = True,
 ) -> Path:
     """Export the physics actuator plant as an FMI 2.0 co-simulation FMU.

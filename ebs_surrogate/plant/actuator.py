@@ -30,6 +30,7 @@ import math
 from collections.abc import Sequence
 
 from ..errors import DataError
+from ..units import SAMPLE_TIME
 from .params import PlantParams
 
 __all__ = ["ActuatorPlant", "N_STATES", "STATE_NAMES"]
@@ -49,8 +50,9 @@ N_STATES = len(STATE_NAMES)
 State = tuple[float, float, float, float, float, float, float]
 
 
-def kernel_constants(p: PlantParams, h: float) -> tuple[float, ...]:
-    """Pack the constants the inner loop needs for sub-step ``h`` [s] into a flat tuple."""
+def kernel_constants(p: PlantParams, substep: float) -> tuple[float, ...]:
+    """Pack the constants the inner loop needs for one sub-step of ``substep`` s into a tuple."""
+    h = substep
     ap = p.area_m2
     r = p.lead_m_per_rad
     ea, eb = 1.0 / p.eta_apply, p.eta_backdrive
@@ -288,23 +290,25 @@ class ActuatorPlant:
         """Return to rest: plunger home, speed, current and all pressures zero."""
         self._x = (0.0,) * N_STATES  # type: ignore[assignment]
 
-    def step(self, plunger_cmd_mm: float, dt_s: float = 1e-3) -> None:
-        """Advance by ``dt_s`` seconds holding the plunger command.
+    def step(self, plunger_cmd_mm: float, sample_time: float = SAMPLE_TIME) -> None:
+        """Advance by ``sample_time`` seconds holding the plunger command.
 
         Parameters
         ----------
         plunger_cmd_mm : float
             Plunger position command in mm (used as given; the servo saturates the speed).
-        dt_s : float
+        sample_time : float
             Sample time in s (> 0).
         """
-        if dt_s != self._last_dt:
-            if not dt_s > 0.0 or not math.isfinite(dt_s):
-                raise DataError(f"`dt_s` must be a positive finite time, got {dt_s!r}")
-            n = max(1, math.ceil(dt_s / self.params.substep_s - 1e-9))
-            self._last_k = kernel_constants(self.params, dt_s / n)
+        if sample_time != self._last_dt:
+            if not sample_time > 0.0 or not math.isfinite(sample_time):
+                raise DataError(
+                    f"`sample_time` must be a positive finite time, got {sample_time!r}"
+                )
+            n = max(1, math.ceil(sample_time / self.params.substep_s - 1e-9))
+            self._last_k = kernel_constants(self.params, sample_time / n)
             self._last_n = n
-            self._last_dt = dt_s
+            self._last_dt = sample_time
         cmd = float(plunger_cmd_mm)
         if not math.isfinite(cmd):
             raise DataError(f"`plunger_cmd_mm` must be finite, got {plunger_cmd_mm!r}")

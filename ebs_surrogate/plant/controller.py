@@ -29,7 +29,7 @@ class BoostController:
         """Plunger travel [mm] that gives ``p_ref_bar`` in steady state."""
         return volume_demand_m3(self.params, p_ref_bar * 1e5) * self._mm_per_m3
 
-    def update(self, p_ref_bar: float, p_meas_bar: float, dt_s: float) -> float:
+    def update(self, p_ref_bar: float, p_meas_bar: float, sample_time: float) -> float:
         """Return the plunger command [mm] for this sample."""
         p = self.params
         e = p_ref_bar - p_meas_bar
@@ -39,6 +39,6 @@ class BoostController:
         sat_hi = u >= hi
         sat_lo = u <= 0.0
         if abs(e) < p.ctrl_int_band_bar and not (sat_hi and e > 0.0) and not (sat_lo and e < 0.0):
-            self.integ += p.ctrl_ki_mm_per_bar_s * e * dt_s
+            self.integ += p.ctrl_ki_mm_per_bar_s * e * sample_time
             u = ff + p.ctrl_kp_mm_per_bar * e + self.integ
         return hi if u > hi else (0.0 if u < 0.0 else u)

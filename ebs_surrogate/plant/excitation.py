@@ -34,6 +34,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..errors import DataError
+from ..units import SAMPLE_TIME
 
 __all__ = ["ident_demand", "SEGMENT_KINDS", "MAX_DEMAND_BAR", "DEMAND_RATE_LIMIT_BAR_S"]
 
@@ -137,7 +138,7 @@ SEGMENT_KINDS: tuple[str, ...] = tuple(_SEGMENTS)
 
 
 def ident_demand(
-    duration_s: float, rng: np.random.Generator, sample_time: float = 1e-3
+    duration_s: float, rng: np.random.Generator, sample_time: float = SAMPLE_TIME
 ) -> np.ndarray:
     """Draw a random pressure-demand profile that covers the operating envelope.
 

@@ -9,6 +9,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import DataError
 from ..signals import SIGNAL_NAMES, unit_of
+from ..units import SAMPLE_TIME
 from .actuator import ActuatorPlant
 from .controller import BoostController
 from .excitation import ident_demand
@@ -101,7 +102,7 @@ def _actuator_columns(
 def simulate_module(
     pedal_travel_mm: np.ndarray,
     *,
-    sample_time: float = 1e-3,
+    sample_time: float = SAMPLE_TIME,
     params: PlantParams | None = None,
     seed: int | None = 0,
     noise: bool = True,
@@ -169,7 +170,7 @@ def simulate_module(
 def simulate_actuator(
     plunger_cmd_mm: np.ndarray,
     *,
-    sample_time: float = 1e-3,
+    sample_time: float = SAMPLE_TIME,
     params: PlantParams | None = None,
     seed: int | None = 0,
     noise: bool = True,
@@ -212,7 +213,7 @@ def simulate_actuator(
 def simulate_pressure_demand(
     demand_bar: np.ndarray,
     *,
-    sample_time: float = 1e-3,
+    sample_time: float = SAMPLE_TIME,
     params: PlantParams | None = None,
     seed: int | None = None,
     noise: bool = False,

@@ -13,6 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..errors import DataError
+from ..units import SAMPLE_TIME
 
 __all__ = ["pedal_profile", "MANEUVER_KINDS", "FULL_TRAVEL_MM"]
 
@@ -115,7 +116,7 @@ MANEUVER_KINDS: tuple[str, ...] = tuple(_MIXES)
 
 
 def pedal_profile(
-    kind: str, duration_s: float, rng: np.random.Generator, sample_time: float = 1e-3
+    kind: str, duration_s: float, rng: np.random.Generator, sample_time: float = SAMPLE_TIME
 ) -> np.ndarray:
     """Draw a random pedal-travel profile.
 

@@ -8,6 +8,7 @@ pressure -- with the additive sensor errors passed in), computes ``pressure_dema
 
 from __future__ import annotations
 
+from ..units import SAMPLE_TIME
 from .actuator import ActuatorPlant
 from .controller import BoostController
 from .params import PlantParams
@@ -55,18 +56,18 @@ class BrakeModule:
     def step(
         self,
         pedal_travel_mm: float,
-        dt_s: float = 1e-3,
+        sample_time: float = SAMPLE_TIME,
         pedal_error_mm: float = 0.0,
         mc_error_bar: float = 0.0,
         pressure_error_bar: float = 0.0,
     ) -> None:
-        """Run one controller sample and advance the actuator by ``dt_s``.
+        """Run one controller sample and advance the actuator by ``sample_time``.
 
         Parameters
         ----------
         pedal_travel_mm : float
             True pedal travel in mm.
-        dt_s : float
+        sample_time : float
             Sample time in s.
         pedal_error_mm, mc_error_bar, pressure_error_bar : float
             Additive errors of the pedal-travel, mc-pressure and system-pressure sensors seen
@@ -74,12 +75,12 @@ class BrakeModule:
         """
         mc = self.pedal.update(pedal_travel_mm)
         demand = self.characteristic.update(
-            pedal_travel_mm + pedal_error_mm, mc + mc_error_bar, dt_s
+            pedal_travel_mm + pedal_error_mm, mc + mc_error_bar, sample_time
         )
         cmd = self.controller.update(
-            demand, self.actuator.actuator_pressure + pressure_error_bar, dt_s
+            demand, self.actuator.actuator_pressure + pressure_error_bar, sample_time
         )
         self.mc_pressure = mc
         self.pressure_demand = demand
         self.plunger_cmd = cmd
-        self.actuator.step(cmd, dt_s)
+        self.actuator.step(cmd, sample_time)

@@ -97,11 +97,11 @@ class BrakeCharacteristic:
         lam = lam * lam * (3.0 - 2.0 * lam)
         return (1.0 - lam) * ps + lam * pm
 
-    def update(self, travel_mm: float, mc_bar: float, dt_s: float) -> float:
+    def update(self, travel_mm: float, mc_bar: float, sample_time: float) -> float:
         """Take the sensed pedal travel [mm] and mc pressure [bar]; return the demand [bar]."""
         p = self.params
         j = self.k % 10
-        rate = (travel_mm - self.hist[j]) / (10.0 * dt_s)
+        rate = (travel_mm - self.hist[j]) / (10.0 * sample_time)
         self.hist[j] = travel_mm
         self.k += 1
         if rate > p.char_emergency_rate_mm_s:
@@ -109,7 +109,7 @@ class BrakeCharacteristic:
         elif rate < 0.0 or travel_mm < p.char_dead_zone_mm:
             self.emergency = False
         target = self.raw(travel_mm, mc_bar)
-        step = p.char_rate_bar_s * dt_s
+        step = p.char_rate_bar_s * sample_time
         d = target - self.out
         if self.emergency and d > 0.0:
             self.out = target

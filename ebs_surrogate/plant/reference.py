@@ -14,6 +14,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..errors import DataError
+from ..units import SAMPLE_TIME
 from .params import PlantParams
 
 __all__ = ["actuator_rhs", "simulate_actuator_reference"]
@@ -70,7 +71,7 @@ def actuator_rhs(x: np.ndarray, cmd_m: float, p: PlantParams) -> list[float]:
 def simulate_actuator_reference(
     plunger_cmd_mm: np.ndarray,
     *,
-    sample_time: float = 1e-3,
+    sample_time: float = SAMPLE_TIME,
     params: PlantParams | None = None,
     method: str = "LSODA",
     rtol: float = 1e-8,

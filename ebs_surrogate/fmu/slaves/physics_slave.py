@@ -87,7 +87,7 @@ class PhysicsSlave(GuardedSlave):
         u = vals[self._in_vrs[0]]
         step, ts = plant.step, self._ts
         for _ in range(n):
-            step(u, dt_s=ts)
+            step(u, sample_time=ts)
         out = plant.outputs()
         y = [float(out[name]) for name in self._out_names]
         for name, v in zip(self._out_names, y, strict=True):
