@@ -1,81 +1,204 @@
-"""ebs-surrogate: CANFIS neuro-fuzzy surrogate models of electrohydraulic brake modules."""
+"""ebs-surrogate: CANFIS neuro-fuzzy surrogate models of electrohydraulic brake modules.
+
+The workflow a script needs, in order::
+
+    import ebs_surrogate as ebs
+
+    train = ebs.read_csv("data/train.csv")
+    preset = ebs.PRESETS["paper"]
+    settings = ebs.TrainingSettings(n_mfs=preset.n_mfs)
+    model, fit = ebs.train_model([train], preset.structure([train]), settings, name="paper")
+    ebs.save_model(model, "paper.json")
+    report = ebs.evaluate_model(model, ebs.read_csv("data/val1.csv"))
+    ebs.export_model_fmu("paper.json", "paper.fmu")
+    run = ebs.run_closed_loop_job("plant.fmu", "step_100bar", "results")
+    fidelity = ebs.run_fidelity_job("plant.fmu", "fidelity")
+
+Names load on first use, so ``import ebs_surrogate`` stays cheap (scikit-learn, fmpy,
+python-control and matplotlib are imported only by the parts that need them).  The
+sub-packages hold the rest: :mod:`ebs_surrogate.data`, :mod:`ebs_surrogate.fmu`,
+:mod:`ebs_surrogate.closedloop`, :mod:`ebs_surrogate.plant`, :mod:`ebs_surrogate.reporting`.
+"""
 
 from __future__ import annotations
 
+import importlib
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING, Any
 
-from .canfis import CanfisParams, Evaluator, Premises, forward, params_from_dict, params_to_dict
-from .data import Dataset, read_csv, read_dataset, read_mdf, write_csv, write_manifest
 from .errors import (
     ConvergenceWarning,
     DataError,
     EbsError,
     ExtrapolationWarning,
+    FmuError,
     ModelFileError,
+    ScenarioError,
 )
-from .modelfile import load_model, save_model
-from .narx import FreeRun, NarxModel, NarxStructure, Term, simulate
 from .signals import SIGNALS, Signal
-from .training import FitResult, fit_canfis
+from .units import SAMPLE_TIME
 
 if TYPE_CHECKING:
     from sklearn.exceptions import NotFittedError
 
+    from .closedloop.controllers import (
+        BoostController,
+        design_pi,
+        detuned_controller,
+        make_controller,
+        nominal_controller,
+    )
+    from .closedloop.fidelity import FidelityRun, run_fidelity
+    from .closedloop.fidelity_job import run_fidelity_job
+    from .closedloop.harness import ClosedLoopResult, run_closed_loop
+    from .closedloop.job import run_closed_loop_job
+    from .closedloop.runresult import ClosedLoopRun
+    from .closedloop.scenarios import Scenario, known_scenarios, load_scenario
+    from .closedloop.suite import SuiteResult, run_suite
+    from .data import (
+        Dataset,
+        read_csv,
+        read_dataset,
+        read_mdf,
+        resample,
+        split,
+        write_csv,
+        write_manifest,
+        write_mdf,
+    )
     from .estimator import CanfisRegressor
+    from .fmu.export import export_model_fmu, export_physics_fmu
+    from .identify import TrainingSettings, evaluate_model, select_mfs, train_model
+    from .modelfile import load_model, save_model
+    from .narx import NarxModel, NarxStructure, Term
+    from .regressors import PRESETS, Preset, free_run
+    from .training import FitResult
 
 try:
     __version__ = version("ebs-surrogate")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree never installed
     __version__ = "0+unknown"
 
-# scikit-learn takes seconds to import: the estimator is loaded on first use only.
-_LAZY = {
-    "CanfisRegressor": ("ebs_surrogate.estimator", "CanfisRegressor"),
-    "NotFittedError": ("sklearn.exceptions", "NotFittedError"),
+#: Public name -> module that defines it (imported on first access).
+_LAZY: dict[str, str] = {
+    # data
+    "Dataset": "ebs_surrogate.data",
+    "read_csv": "ebs_surrogate.data",
+    "read_mdf": "ebs_surrogate.data",
+    "read_dataset": "ebs_surrogate.data",
+    "write_csv": "ebs_surrogate.data",
+    "write_mdf": "ebs_surrogate.data",
+    "write_manifest": "ebs_surrogate.data",
+    "resample": "ebs_surrogate.data",
+    "split": "ebs_surrogate.data",
+    # identification
+    "TrainingSettings": "ebs_surrogate.identify",
+    "train_model": "ebs_surrogate.identify",
+    "evaluate_model": "ebs_surrogate.identify",
+    "select_mfs": "ebs_surrogate.identify",
+    "PRESETS": "ebs_surrogate.regressors",
+    "Preset": "ebs_surrogate.regressors",
+    "free_run": "ebs_surrogate.regressors",
+    "FitResult": "ebs_surrogate.training",
+    "NarxModel": "ebs_surrogate.narx",
+    "NarxStructure": "ebs_surrogate.narx",
+    "Term": "ebs_surrogate.narx",
+    "load_model": "ebs_surrogate.modelfile",
+    "save_model": "ebs_surrogate.modelfile",
+    "CanfisRegressor": "ebs_surrogate.estimator",
+    "NotFittedError": "sklearn.exceptions",
+    # FMU
+    "export_model_fmu": "ebs_surrogate.fmu.export",
+    "export_physics_fmu": "ebs_surrogate.fmu.export",
+    # closed loop
+    "BoostController": "ebs_surrogate.closedloop.controllers",
+    "design_pi": "ebs_surrogate.closedloop.controllers",
+    "make_controller": "ebs_surrogate.closedloop.controllers",
+    "nominal_controller": "ebs_surrogate.closedloop.controllers",
+    "detuned_controller": "ebs_surrogate.closedloop.controllers",
+    "Scenario": "ebs_surrogate.closedloop.scenarios",
+    "load_scenario": "ebs_surrogate.closedloop.scenarios",
+    "known_scenarios": "ebs_surrogate.closedloop.scenarios",
+    "run_closed_loop": "ebs_surrogate.closedloop.harness",
+    "ClosedLoopResult": "ebs_surrogate.closedloop.harness",
+    "run_closed_loop_job": "ebs_surrogate.closedloop.job",
+    "ClosedLoopRun": "ebs_surrogate.closedloop.runresult",
+    "run_suite": "ebs_surrogate.closedloop.suite",
+    "SuiteResult": "ebs_surrogate.closedloop.suite",
+    "run_fidelity": "ebs_surrogate.closedloop.fidelity",
+    "FidelityRun": "ebs_surrogate.closedloop.fidelity",
+    "run_fidelity_job": "ebs_surrogate.closedloop.fidelity_job",
 }
 
 
 def __getattr__(name: str) -> Any:
-    """Load :class:`CanfisRegressor` and scikit-learn's ``NotFittedError`` on first access."""
-    if name in _LAZY:
-        import importlib
+    """Import a public name of :data:`__all__` from its module on first access."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module `ebs_surrogate` has no attribute `{name}`")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
-        module, attr = _LAZY[name]
-        return getattr(importlib.import_module(module), attr)
-    raise AttributeError(f"module `ebs_surrogate` has no attribute `{name}`")
+
+def __dir__() -> list[str]:
+    """Module attributes including the lazily loaded public names."""
+    return sorted(set(globals()) | set(_LAZY))
 
 
 __all__ = [
-    "CanfisParams",
-    "CanfisRegressor",
-    "ConvergenceWarning",
-    "Evaluator",
-    "FitResult",
-    "FreeRun",
-    "NarxModel",
-    "NarxStructure",
-    "Premises",
-    "Term",
-    "fit_canfis",
-    "forward",
-    "load_model",
-    "params_from_dict",
-    "params_to_dict",
-    "read_csv",
-    "read_dataset",
-    "read_mdf",
-    "save_model",
-    "simulate",
-    "write_csv",
-    "write_manifest",
-    "DataError",
-    "Dataset",
-    "EbsError",
-    "ExtrapolationWarning",
-    "ModelFileError",
-    "NotFittedError",
+    "__version__",
+    "SAMPLE_TIME",
     "SIGNALS",
     "Signal",
-    "__version__",
+    "EbsError",
+    "DataError",
+    "ModelFileError",
+    "ScenarioError",
+    "FmuError",
+    "ConvergenceWarning",
+    "ExtrapolationWarning",
+    "Dataset",
+    "read_csv",
+    "read_mdf",
+    "read_dataset",
+    "write_csv",
+    "write_mdf",
+    "write_manifest",
+    "resample",
+    "split",
+    "TrainingSettings",
+    "train_model",
+    "evaluate_model",
+    "select_mfs",
+    "PRESETS",
+    "Preset",
+    "free_run",
+    "FitResult",
+    "NarxModel",
+    "NarxStructure",
+    "Term",
+    "load_model",
+    "save_model",
+    "CanfisRegressor",
+    "NotFittedError",
+    "export_model_fmu",
+    "export_physics_fmu",
+    "BoostController",
+    "design_pi",
+    "make_controller",
+    "nominal_controller",
+    "detuned_controller",
+    "Scenario",
+    "load_scenario",
+    "known_scenarios",
+    "run_closed_loop",
+    "ClosedLoopResult",
+    "run_closed_loop_job",
+    "ClosedLoopRun",
+    "run_suite",
+    "SuiteResult",
+    "run_fidelity",
+    "FidelityRun",
+    "run_fidelity_job",
 ]

@@ -36,3 +36,43 @@ def test_no_citation_of_documents_outside_the_repository():
     hits = [f"{p.relative_to(ROOT)}: {b}" for p in files for b in banned
             if b in p.read_text(encoding="utf-8")]
     assert hits == []
+
+
+def test_public_api_names_import_and_are_documented():
+    """Every name of ``ebs_surrogate.__all__`` resolves; classes and functions have a docstring of
+    their own, constants a ``#:`` comment where they are defined."""
+    import inspect
+    import re
+
+    undocumented = []
+    for name in ebs_surrogate.__all__:
+        value = getattr(ebs_surrogate, name)
+        if inspect.isclass(value) or inspect.isroutine(value):
+            doc = inspect.getdoc(value) or ""
+            if not doc.strip() or (inspect.isclass(value) and value.__doc__ is None):
+                undocumented.append(name)
+        elif name != "__version__":
+            module = next(m for m in (getattr(ebs_surrogate, "_LAZY", {}).get(name),
+                                      "ebs_surrogate.signals", "ebs_surrogate.units")
+                          if m and hasattr(__import__(m, fromlist=[name]), name))
+            source = inspect.getsource(__import__(module, fromlist=[name]))
+            if not re.search(rf"^#:.*\n(?:#:.*\n)*{name}\b", source, re.M):
+                undocumented.append(name)
+    assert undocumented == []
+
+
+def test_public_api_exports_no_internals():
+    internals = {"Premises", "Evaluator", "forward", "params_from_dict", "params_to_dict"}
+    assert internals.isdisjoint(ebs_surrogate.__all__)
+    assert {"train_model", "TrainingSettings", "PRESETS", "evaluate_model", "load_model",
+            "save_model", "export_model_fmu", "run_closed_loop_job", "load_scenario",
+            "run_fidelity_job", "make_controller", "read_csv", "write_csv", "read_mdf",
+            "write_mdf"} <= set(ebs_surrogate.__all__)
+
+
+def test_importing_the_package_imports_no_heavy_dependency():
+    code = ("import sys, ebs_surrogate; "
+            "print(sorted(m for m in ('sklearn', 'fmpy', 'control', 'matplotlib') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

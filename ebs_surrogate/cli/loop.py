@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -134,13 +133,13 @@ def _cmd_test(args: argparse.Namespace) -> int:
 def _cmd_fidelity(args: argparse.Namespace) -> int:
     from ..closedloop.fidelity_job import run_fidelity_job, target_lines
 
-    code = run_fidelity_job(
+    run = run_fidelity_job(
         args.plant, args.out, reference=args.reference, controller=args.controller,
         scenarios=args.scenario, grid=args.grid, seed=args.seed,
     )
-    doc = json.loads((Path(args.out) / "fidelity.json").read_text(encoding="utf-8"))
-    for line in target_lines(doc):
+    for line in target_lines(run.doc):
         print(line)
+    code = run.exit_code
     verdict = "all targets met" if code == 0 else "targets missed"
     print(f"{verdict}; table in {Path(args.out) / 'fidelity.md'}, every cell in "
           f"{Path(args.out) / 'fidelity.json'}")

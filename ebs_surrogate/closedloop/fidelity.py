@@ -237,11 +237,18 @@ class FidelityRun:
     doc: dict[str, Any]
     scenario_runs: dict[str, tuple[ClosedLoopResult, ClosedLoopResult]] = field(
         default_factory=dict)
+    #: Folder the job wrote ``fidelity.json``/``fidelity.md`` to (``None`` before writing).
+    out_dir: Path | None = None
 
     @property
     def passed(self) -> bool:
         """Every envelope target met."""
         return bool(self.doc["passed"])
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every target is met, else 1 (the exit code of ``ebs-surrogate fidelity``)."""
+        return 0 if self.passed else 1
 
 
 def run_fidelity(

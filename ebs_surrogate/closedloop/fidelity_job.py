@@ -156,7 +156,7 @@ def run_fidelity_job(
     grid: str = "full",
     seed: int = 0,
     progress: Any = None,
-) -> int:
+) -> FidelityRun:
     """Run the fidelity envelope and write its files (see the module docstring).
 
     Parameters
@@ -180,8 +180,9 @@ def run_fidelity_job(
 
     Returns
     -------
-    int
-        0 if every target is met, 1 otherwise.
+    FidelityRun
+        The document written as ``fidelity.json`` (``doc``), the scenario runs, ``out_dir``;
+        ``exit_code`` is 0 if every target is met, 1 otherwise.
     """
     from ..errors import DataError
 
@@ -192,4 +193,5 @@ def run_fidelity_job(
     run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,
                        grid=GRIDS[grid], seed=seed, progress=progress)
     write_fidelity(run, out_dir)
-    return 0 if run.passed else 1
+    run.out_dir = Path(out_dir)
+    return run
