@@ -53,7 +53,8 @@ if TYPE_CHECKING:
     from .closedloop.harness import ClosedLoopResult, run_closed_loop
     from .closedloop.job import run_closed_loop_job
     from .closedloop.runresult import ClosedLoopRun
-    from .closedloop.scenarios import Scenario, known_scenarios, load_scenario
+    from .closedloop.scenario_model import Scenario
+    from .closedloop.scenarios import known_scenarios, load_scenario
     from .closedloop.suite import SuiteResult, run_suite
     from .data import (
         Dataset,
@@ -116,7 +117,7 @@ _LAZY: dict[str, str] = {
     "make_controller": "ebs_surrogate.closedloop.controllers",
     "nominal_controller": "ebs_surrogate.closedloop.controllers",
     "detuned_controller": "ebs_surrogate.closedloop.controllers",
-    "Scenario": "ebs_surrogate.closedloop.scenarios",
+    "Scenario": "ebs_surrogate.closedloop.scenario_model",
     "load_scenario": "ebs_surrogate.closedloop.scenarios",
     "known_scenarios": "ebs_surrogate.closedloop.scenarios",
     "run_closed_loop": "ebs_surrogate.closedloop.harness",

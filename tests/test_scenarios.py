@@ -7,13 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ebs_surrogate.closedloop.scenarios import (
-    brake_demand,
-    known_scenarios,
-    load_scenario,
-    mc_pressure,
-    scenario_dir,
-)
+from ebs_surrogate.closedloop.scenario_model import brake_demand, mc_pressure
+from ebs_surrogate.closedloop.scenarios import known_scenarios, load_scenario, scenario_dir
 from ebs_surrogate.errors import ScenarioError
 
 SHIPPED = [

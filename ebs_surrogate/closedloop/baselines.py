@@ -1,6 +1,6 @@
 """Regression baselines of closed-loop metrics: shipped with the package, overridable per directory.
 
-A baseline file (``ebs_surrogate/baselines/<scenario>.json`` in the package)::
+A baseline file (``ebs_surrogate/closedloop/builtin_baselines/<scenario>.json`` in the package)::
 
     {"scenario": "step_100bar", "controller": "nominal", "plant": "physics",
      "metrics": {"t90": 0.086, ...},

@@ -30,7 +30,8 @@ from ..units import SAMPLE_TIME
 from .controllers import make_controller
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
 from .job import _fidelity_checks, evaluate
-from .scenarios import Scenario, load_scenario
+from .scenario_model import Scenario
+from .scenarios import load_scenario
 
 __all__ = [
     "EnvelopeGrid",

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import FmuError, ScenarioError
 from ..signals import unit_of
-from .scenarios import Scenario
+from .scenario_model import Scenario
 
 __all__ = [
     "Plant",

@@ -41,7 +41,8 @@ from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
 from .metrics import step_metrics, tracking_metrics
 from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
-from .scenarios import Scenario, load_scenario
+from .scenario_model import Scenario
+from .scenarios import load_scenario
 
 __all__ = [
     "ClosedLoopRun",

@@ -33,7 +33,8 @@ from .job import run_scenario, write_run
 from .junit import write_junit
 from .plant_io import open_plant
 from .runresult import ClosedLoopRun, baseline_failures, limit_failures
-from .scenarios import Scenario, known_scenarios, load_scenario
+from .scenario_model import Scenario
+from .scenarios import known_scenarios, load_scenario
 
 __all__ = ["SuiteResult", "collect_scenarios", "run_suite"]
 
