@@ -41,9 +41,9 @@ from .units import SAMPLE_TIME
 if TYPE_CHECKING:
     from sklearn.exceptions import NotFittedError
 
+    from .closedloop.control_design import design_pi
     from .closedloop.controllers import (
         BoostController,
-        design_pi,
         detuned_controller,
         make_controller,
         nominal_controller,
@@ -113,7 +113,7 @@ _LAZY: dict[str, str] = {
     "export_physics_fmu": "ebs_surrogate.fmu.export",
     # closed loop
     "BoostController": "ebs_surrogate.closedloop.controllers",
-    "design_pi": "ebs_surrogate.closedloop.controllers",
+    "design_pi": "ebs_surrogate.closedloop.control_design",
     "make_controller": "ebs_surrogate.closedloop.controllers",
     "nominal_controller": "ebs_surrogate.closedloop.controllers",
     "detuned_controller": "ebs_surrogate.closedloop.controllers",

@@ -3,7 +3,8 @@
 Run from this directory (the current directory is searched), or put the module on PYTHONPATH.
 """
 
-from ebs_surrogate.closedloop.controllers import BoostController, design_pi
+from ebs_surrogate.closedloop.control_design import design_pi
+from ebs_surrogate.closedloop.controllers import BoostController
 
 
 class SlowerNominal:

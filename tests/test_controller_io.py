@@ -11,13 +11,10 @@ import control
 import numpy as np
 import pytest
 
+from ebs_surrogate.closedloop.control_design import NominalHydraulics
 from ebs_surrogate.closedloop.controller_file import PIDDesign, TableFeedforward
 from ebs_surrogate.closedloop.controller_io import FmuController, open_controller
-from ebs_surrogate.closedloop.controllers import (
-    NominalHydraulics,
-    detuned_controller,
-    nominal_controller,
-)
+from ebs_surrogate.closedloop.controllers import detuned_controller, nominal_controller
 from ebs_surrogate.closedloop.harness import PhysicsPlant, run_closed_loop
 from ebs_surrogate.closedloop.job import run_scenario
 from ebs_surrogate.closedloop.plant_io import open_plant

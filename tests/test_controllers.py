@@ -8,13 +8,15 @@ import control
 import numpy as np
 import pytest
 
-from ebs_surrogate.closedloop.controllers import (
-    BoostController,
+from ebs_surrogate.closedloop.control_design import (
     NominalHydraulics,
     PIDesign,
     design_pi,
-    detuned_controller,
     linearised_plant,
+)
+from ebs_surrogate.closedloop.controllers import (
+    BoostController,
+    detuned_controller,
     make_controller,
     nominal_controller,
 )

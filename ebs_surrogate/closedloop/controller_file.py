@@ -52,7 +52,8 @@ import control
 import numpy as np
 
 from ..errors import ScenarioError
-from .controllers import BoostController, PIDesign
+from .control_design import PIDesign
+from .controllers import BoostController
 
 __all__ = ["PIDDesign", "TableFeedforward", "read_controller_file", "build_controller"]
 
