@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from math import exp, log1p
 
 from ..errors import DataError
 from ..units import SAMPLE_TIME
@@ -103,6 +104,22 @@ def kernel_constants(p: PlantParams, substep: float) -> tuple[float, ...]:
     )
 
 
+def _caliper_take_up(p: float, dv: float, c: float, c0: float, vg: float, ig: float, vs: float,
+                     ps: float, cg: float) -> float:
+    """Caliper pressure after taking up ``dv`` m3: a linear step, then one Newton step on the
+    P-V curve ``vg (1 - exp(-p ig)) + vs log1p(p / ps)`` (``c0 p`` below zero), so the caliper
+    holds exactly the volume the chamber gave away (mass conserving)."""
+    if p > 0.0:
+        vt = vg * (1.0 - exp(-p * ig)) + vs * log1p(p / ps) + dv
+    else:
+        vt = c0 * p + dv
+    p1 = p + dv / c
+    if p1 > 0.0:
+        e1 = exp(-p1 * ig)
+        return p1 - (vg * (1.0 - e1) + vs * log1p(p1 / ps) - vt) / (cg * e1 + vs / (ps + p1))
+    return vt / c0
+
+
 def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     """Advance the actuator state by ``n_sub`` sub-steps holding the command ``cmd_m`` [m].
 
@@ -115,7 +132,6 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     tanh = math.tanh
     exp = math.exp
     sqrt = math.sqrt
-    log1p = math.log1p
     inv_sport = 1.0 / sport
     pmin = -0.99 * pcav
     cf0 = cgf + vsf / psf
@@ -231,35 +247,11 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
         if -1e-14 < dvf < 1e-14:  # below ~0.01 Pa: the linear step is exact enough
             pf += dvf / cf
         else:
-            if pf > 0.0:
-                vt = vgf * (1.0 - exp(-pf * igf)) + vsf * log1p(pf / psf) + dvf
-            else:
-                vt = cf0 * pf + dvf
-            p1 = pf + dvf / cf
-            if p1 > 0.0:
-                e1 = exp(-p1 * igf)
-                p1 -= (vgf * (1.0 - e1) + vsf * log1p(p1 / psf) - vt) / (
-                    cgf * e1 + vsf / (psf + p1)
-                )
-            else:
-                p1 = vt / cf0
-            pf = p1
-        if -1e-14 < dvr < 1e-14:  # below ~0.01 Pa: the linear step is exact enough
+            pf = _caliper_take_up(pf, dvf, cf, cf0, vgf, igf, vsf, psf, cgf)
+        if -1e-14 < dvr < 1e-14:
             pr += dvr / cr
         else:
-            if pr > 0.0:
-                vt = vgr * (1.0 - exp(-pr * igr)) + vsr * log1p(pr / psr) + dvr
-            else:
-                vt = cr0 * pr + dvr
-            p1 = pr + dvr / cr
-            if p1 > 0.0:
-                e1 = exp(-p1 * igr)
-                p1 -= (vgr * (1.0 - e1) + vsr * log1p(p1 / psr) - vt) / (
-                    cgr * e1 + vsr / (psr + p1)
-                )
-            else:
-                p1 = vt / cr0
-            pr = p1
+            pr = _caliper_take_up(pr, dvr, cr, cr0, vgr, igr, vsr, psr, cgr)
     return (s, w, i, xi, pc, pf, pr)
 
 
