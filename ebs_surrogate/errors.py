@@ -14,7 +14,20 @@ __all__ = [
 
 
 class EbsError(Exception):
-    """Base class of every error this package raises on purpose."""
+    """Base class of every error this package raises on purpose.
+
+    Parameters
+    ----------
+    message : str
+        One line naming the file, column, row or argument at fault.
+    argument : str, optional
+        The function argument at fault when the message starts with its name (e.g.
+        ``"plant"``); the command line replaces that name with its flag (``--plant``).
+    """
+
+    def __init__(self, message: str = "", *, argument: str | None = None) -> None:
+        super().__init__(message)
+        self.argument = argument
 
 
 class DataError(EbsError, ValueError):

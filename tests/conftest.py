@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -49,4 +50,32 @@ def short_dir(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     out = tmp_path_factory.mktemp("short")
     write_csv(read_csv(reference_dir / "train.csv").slice(0, 8001), out / "train.csv")
     write_csv(read_csv(reference_dir / "val1.csv").slice(0, 4001), out / "val1.csv")
+    return out
+
+
+@pytest.fixture(scope="session")
+def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The physics plant FMU (``export_physics_fmu``, validated), built once per session."""
+    from ebs_surrogate.fmu.export import export_physics_fmu
+
+    return Path(export_physics_fmu(tmp_path_factory.mktemp("phys") / "physics.fmu"))
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Random paper and actuator models: loaded model, model file and pythonfmu FMU, once per
+    session."""
+    from ebs_surrogate.fmu.export import export_model_fmu
+    from ebs_surrogate.modelfile import load_model, save_model
+    from tests import models
+
+    root = tmp_path_factory.mktemp("fmu")
+    out: dict[str, Any] = {}
+    for key, model in (("paper", models.paper_model()), ("actuator", models.actuator_model())):
+        path = save_model(model, root / f"{key}.json")
+        out[key] = {
+            "model": load_model(path),
+            "json": path,
+            "fmu": export_model_fmu(path, root / "build" / f"{key}.fmu"),
+        }
     return out

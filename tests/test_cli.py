@@ -185,3 +185,18 @@ def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
     code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",
                        "--out", str(tmp_path / "bad"), "--baseline", "--controller", "detuned")
     assert code == 1 and "regressed" in out
+
+
+def test_library_errors_name_arguments_and_the_cli_names_flags(tmp_path, capsys):
+    from ebs_surrogate.closedloop.job import run_closed_loop_job
+    from ebs_surrogate.errors import FmuError
+
+    missing = tmp_path / "none.fmu"
+    with pytest.raises(FmuError, match=r"^plant .*none\.fmu: FMU not found") as info:
+        run_closed_loop_job(str(missing), "step_small", tmp_path / "out")
+    assert info.value.argument == "plant"
+    code, _, err = run(capsys, "closed-loop", "--plant", str(missing), "--scenario", "step_small",
+                       "--out", str(tmp_path / "out"))
+    assert code == 2
+    assert f"--plant {missing}: FMU not found" in err
+    assert not (tmp_path / "out").exists()

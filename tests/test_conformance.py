@@ -20,22 +20,16 @@ import pytest
 from ebs_surrogate.fmu import conformance as fc
 from ebs_surrogate.fmu import conformance_host as fch
 from ebs_surrogate.fmu import conformance_worker as fcw
-from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
-from ebs_surrogate.modelfile import save_model
-from tests.test_fmu import actuator_model, paper_model
 
 TS = 1e-3
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("conf")
-    out = {}
-    for key, model in (("paper", paper_model()), ("actuator", actuator_model())):
-        out[key] = export_model_fmu(save_model(model, root / f"{key}.json"), root / f"{key}.fmu")
-    out["physics"] = export_physics_fmu(root / "physics.fmu")
-    return out
+def built(fmus: dict[str, Any], physics_fmu: Path) -> dict[str, Path]:
+    """The session's paper, actuator and physics FMUs (see conftest)."""
+    return {"paper": fmus["paper"]["fmu"], "actuator": fmus["actuator"]["fmu"],
+            "physics": physics_fmu}
 
 
 @pytest.fixture(scope="module")

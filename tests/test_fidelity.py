@@ -16,14 +16,6 @@ SMALL = EnvelopeGrid(step_from=(0.0, 50.0), step_to=(30.0, 100.0), ramp_rates=(1
 
 
 @pytest.fixture(scope="module")
-def physics_fmu(tmp_path_factory) -> Path:
-    from ebs_surrogate.fmu.export import export_physics_fmu
-
-    return Path(export_physics_fmu(tmp_path_factory.mktemp("fmu") / "physics.fmu",
-                                   validate=False))
-
-
-@pytest.fixture(scope="module")
 def slow_fmu(tmp_path_factory) -> Path:
     """The physics plant with a weaker motor current limit: slower on large applies."""
     from ebs_surrogate.fmu.export import export_physics_fmu

@@ -32,17 +32,8 @@ from ebs_surrogate.fmu.native_build import universal_macho
 from ebs_surrogate.fmu.native_codegen import c_double
 from ebs_surrogate.fmu.native_export import export_native_fmu
 from ebs_surrogate.modelfile import load_model, save_model
-from tests.test_fmu import (
-    ACT_IN,
-    ACT_OUT,
-    PAPER_OUT,
-    TS,
-    Slave,
-    _inputs,
-    _random_model,
-    actuator_model,
-    paper_model,
-)
+from tests.models import ACT_IN, ACT_OUT, PAPER_OUT, TS, actuator_model, paper_model, random_model
+from tests.test_fmu import Slave, _inputs
 
 HAVE_ZIG = find_spec("ziglang") is not None
 needs_zig = pytest.mark.skipif(not HAVE_ZIG, reason="ziglang not installed (pip install "
@@ -65,7 +56,7 @@ FMI2_FUNCTIONS = (
 
 def servo_model() -> narx.NarxModel:
     """The actuator preset's shape: a combined servo-error term ``cmd(k-l) - vol(k-l)/a``."""
-    model = _random_model(
+    model = random_model(
         "servo", (3, 1, 2), ACT_IN, ACT_OUT,
         [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_volume", 1)],
         seed=3, lo=[-2.0, -2.0, -2.0], hi=[10.0, 10.0, 2.0],

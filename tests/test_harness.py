@@ -17,7 +17,8 @@ from ebs_surrogate.errors import DataError, FmuError, ScenarioError
 
 from .slaves import build_fmu
 
-BASELINES = Path(__file__).resolve().parents[1] / "ebs_surrogate" / "baselines"
+BASELINES = (Path(__file__).resolve().parents[1] / "ebs_surrogate" / "closedloop"
+             / "builtin_baselines")
 
 SLAVE = '''
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
@@ -49,13 +50,6 @@ def build_test_fmu(tmp_path: Path, cls: str, *, step: float = 0.001, fail_at: fl
                    inp: str = "plunger_cmd") -> Path:
     """Tiny pythonfmu plant FMU (first-order lag); do_step returns False from ``fail_at`` on."""
     return build_fmu(SLAVE, tmp_path, cls=cls, step=step, fail_at=fail_at, inp=inp)
-
-
-@pytest.fixture(scope="module")
-def physics_fmu(tmp_path_factory):
-    from ebs_surrogate.fmu.export import export_physics_fmu
-
-    return export_physics_fmu(tmp_path_factory.mktemp("phys") / "ActuatorPhysics.fmu")
 
 
 class FakePlant:
@@ -177,10 +171,10 @@ def test_job_bad_inputs(physics_fmu, tmp_path):
         run_closed_loop_job(str(physics_fmu), "step_small", tmp_path, controller="pid9")
     with pytest.raises(ScenarioError, match="unknown scenario"):
         run_closed_loop_job(str(physics_fmu), "nope", tmp_path)
-    with pytest.raises(DataError, match="--update-baseline needs --baseline"):
+    with pytest.raises(DataError, match="update_baseline needs a baseline"):
         run_closed_loop_job(str(physics_fmu), "step_small", tmp_path, update_baseline=True)
     own = tmp_path / "my_step.toml"
-    own.write_text((BASELINES.parent / "scenarios" / "step_small.toml").read_text())
+    own.write_text((BASELINES.parent / "builtin_scenarios" / "step_small.toml").read_text())
     with pytest.raises(DataError, match="no baseline for scenario `my_step`"):
         run_closed_loop_job(str(physics_fmu), str(own), tmp_path, baseline=tmp_path)
     with pytest.raises(DataError, match="no shipped baseline for scenario `my_step`"):

@@ -27,14 +27,12 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    """The example controller FMU (the README's) and the physics plant FMU."""
-    from ebs_surrogate.fmu.export import export_physics_fmu
-
+def suite_fmus(tmp_path_factory, physics_fmu) -> dict[str, Path]:
+    """The example controller FMU (the README's) and the session's physics plant FMU."""
     root = tmp_path_factory.mktemp("suite")
     return {
         "controller": build_fmu(EXAMPLES / "nominal_controller_fmu.py", root),
-        "physics": export_physics_fmu(root / "physics.fmu"),
+        "physics": physics_fmu,
     }
 
 
@@ -61,11 +59,11 @@ def _max_rel_diff(a, b) -> float:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("plant", ["physics", "surrogate"])
-def test_controller_fmu_equals_in_process_nominal_on_every_scenario(fmus, request, tmp_path,
+def test_controller_fmu_equals_in_process_nominal_on_every_scenario(suite_fmus, request, tmp_path,
                                                                     plant):
     """Target: the pythonfmu nominal controller gives the in-process result to <= 1e-12."""
-    path = fmus["physics"] if plant == "physics" else request.getfixturevalue("surrogate_fmu")
-    fmu_runs = run_suite(str(path), str(fmus["controller"]), tmp_path / "f", plot=False).runs
+    path = suite_fmus["physics"] if plant == "physics" else request.getfixturevalue("surrogate_fmu")
+    fmu_runs = run_suite(str(path), str(suite_fmus["controller"]), tmp_path / "f", plot=False).runs
     ref_runs = run_suite(str(path), "nominal", tmp_path / "n", plot=False).runs
     assert [r.scenario for r in fmu_runs] == known_scenarios()
     for a, b in zip(fmu_runs, ref_runs, strict=True):
@@ -80,9 +78,9 @@ def _validate(path: Path) -> None:
     xmlschema.XMLSchema(str(SCHEMA)).validate(str(path))
 
 
-def test_junit_report_names_the_detuned_failures(fmus, tmp_path):
+def test_junit_report_names_the_detuned_failures(suite_fmus, tmp_path):
     report = tmp_path / "junit.xml"
-    res = run_suite(str(fmus["physics"]), "detuned", tmp_path / "out",
+    res = run_suite(str(suite_fmus["physics"]), "detuned", tmp_path / "out",
                     scenarios=["step_100bar", "step_small"], baseline=True, junit=report,
                     plot=False)
     assert res.exit_code == 1 and res.n_failed == 2
@@ -112,7 +110,7 @@ def test_junit_report_names_the_detuned_failures(fmus, tmp_path):
     assert sorted(p.name for p in (tmp_path / "out" / "step_100bar").iterdir()) == [
         "metrics.json", "result.csv"]
     # identical settings give an identical summary
-    run_suite(str(fmus["physics"]), "detuned", tmp_path / "again",
+    run_suite(str(suite_fmus["physics"]), "detuned", tmp_path / "again",
               scenarios=["step_100bar", "step_small"], baseline=True, plot=False)
     assert (tmp_path / "again" / "summary.json").read_bytes() == \
         (tmp_path / "out" / "summary.json").read_bytes()
@@ -128,24 +126,24 @@ def test_schema_check_can_fail(tmp_path):
         _validate(bad)
 
 
-def test_plant_is_reset_between_scenarios(fmus, tmp_path):
+def test_plant_is_reset_between_scenarios(suite_fmus, tmp_path):
     suite = tmp_path / "suite"
     suite.mkdir()
     text = (scenario_dir() / "step_small.toml").read_text()
     for name in ("a_first", "b_again"):
         (suite / f"{name}.toml").write_text(text)
-    res = run_suite(str(fmus["physics"]), str(fmus["controller"]), tmp_path / "out",
+    res = run_suite(str(suite_fmus["physics"]), str(suite_fmus["controller"]), tmp_path / "out",
                     suite_dir=suite, plot=False)
     a, b = (tmp_path / "out" / n / "result.csv" for n in ("a_first", "b_again"))
     assert a.read_bytes() == b.read_bytes()
     assert res.runs[0].result.ok
 
 
-def test_cli_suite_with_scenarios_and_suite_dir(fmus, tmp_path, capsys):
+def test_cli_suite_with_scenarios_and_suite_dir(suite_fmus, tmp_path, capsys):
     suite = tmp_path / "suite"
     suite.mkdir()
     (suite / "my_step.toml").write_text((scenario_dir() / "step_small.toml").read_text())
-    code, out, err = run(capsys, "test", "--plant", str(fmus["physics"]),
+    code, out, err = run(capsys, "test", "--plant", str(suite_fmus["physics"]),
                          "--controller", str(EXAMPLES / "pi_controller.toml"),
                          "--scenario", "step_100bar", "--suite", str(suite),
                          "--out", str(tmp_path / "out"), "--junit", str(tmp_path / "r.xml"))
@@ -173,14 +171,14 @@ def _assert_bad(code: int, err: str, out_dir: Path, *needles: str) -> None:
     assert not out_dir.exists()
 
 
-def test_cli_bad_inputs_one_line_nothing_written(fmus, tmp_path, capsys, monkeypatch):
+def test_cli_bad_inputs_one_line_nothing_written(suite_fmus, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "out"
     junit = ["--junit", str(tmp_path / "r.xml")]
-    base = ["test", "--plant", str(fmus["physics"]), "--scenario", "step_small", "--out",
+    base = ["test", "--plant", str(suite_fmus["physics"]), "--scenario", "step_small", "--out",
             str(out), *junit]
     # a controller FMU without the mapped variables
-    code, _, err = run(capsys, *base, "--controller", str(fmus["controller"]),
+    code, _, err = run(capsys, *base, "--controller", str(suite_fmus["controller"]),
                        "--controller-map", "ref=p_ref")
     _assert_bad(code, err, out, "missing input `p_ref` (for ref)")
     # a plant unit that cannot be converted
@@ -199,7 +197,7 @@ def test_cli_bad_inputs_one_line_nothing_written(fmus, tmp_path, capsys, monkeyp
     code, _, err = run(capsys, *base, "--controller", "nowhere.ctrl:make")
     _assert_bad(code, err, out, "cannot import module `nowhere.ctrl`")
     # the same checks through closed-loop
-    code, _, err = run(capsys, "closed-loop", "--plant", str(fmus["physics"]), "--scenario",
+    code, _, err = run(capsys, "closed-loop", "--plant", str(suite_fmus["physics"]), "--scenario",
                        "step_small", "--out", str(out), "--controller", str(cfg))
     _assert_bad(code, err, out, "missing key `pid.ki`")
     # a missing baseline, and a JUnit path in a missing directory
@@ -210,12 +208,12 @@ def test_cli_bad_inputs_one_line_nothing_written(fmus, tmp_path, capsys, monkeyp
     assert not (tmp_path / "r.xml").exists()
 
 
-def test_readme_example_physics_with_controller_fmu_in_a_fresh_process(fmus, tmp_path):
+def test_readme_example_physics_with_controller_fmu_in_a_fresh_process(suite_fmus, tmp_path):
     """``test --plant physics --controller CTRL.fmu``: the physics FMU is built before the
     controller FMU is loaded (a loaded pythonfmu FMU would shadow pythonfmu's build files)."""
     proc = subprocess.run(
         [sys.executable, "-m", "ebs_surrogate.cli", "test", "--plant", "physics",
-         "--controller", str(fmus["controller"]), "--scenario", "step_small", "--baseline",
+         "--controller", str(suite_fmus["controller"]), "--scenario", "step_small", "--baseline",
          "--out", str(tmp_path / "out"), "--junit", str(tmp_path / "r.xml")],
         capture_output=True, text=True, check=False, cwd=tmp_path,
     )

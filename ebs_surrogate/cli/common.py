@@ -8,13 +8,44 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from ..errors import EbsError
+
 __all__ = [
-    "PROG", "Parser", "add_command", "csv_list", "int_list", "lag_list", "positive_float",
+    "PROG", "ARGUMENT_FLAGS", "error_message", "Parser", "add_command", "csv_list", "int_list",
+    "lag_list", "positive_float",
     "mfs_arg", "ridge_arg", "progress_bar", "check_out_file", "read_all", "add_sample_time",
 ]
 
 #: Name of the command in messages.
 PROG = "ebs-surrogate"
+
+#: Library argument -> the command-line flag that sets it (see :func:`error_message`).
+ARGUMENT_FLAGS: dict[str, str] = {
+    "plant": "--plant",
+    "surrogate_fmu": "--plant",
+    "reference": "--reference",
+    "suite_dir": "--suite",
+    "junit": "--junit",
+    "baseline": "--baseline",
+    "update_baseline": "--update-baseline",
+    "for_writing": "--update-baseline",
+    "grid": "--grid",
+    "out_path": "--out",
+    "runtime": "--runtime",
+}
+
+
+def error_message(exc: EbsError) -> str:
+    """The message of a library error, its leading argument name replaced by the flag.
+
+    A library error names the function argument at fault (``plant x.fmu: FMU not found``, with
+    ``exc.argument == "plant"``); on the command line that is ``--plant x.fmu: ...``.
+    """
+    text = str(exc)
+    flag = ARGUMENT_FLAGS.get(exc.argument or "")
+    if flag and exc.argument and text.startswith(exc.argument):
+        return flag + text[len(exc.argument):]
+    return text
 
 
 class Parser(argparse.ArgumentParser):

@@ -14,7 +14,7 @@ from typing import Any
 from .. import __version__
 from ..errors import EbsError
 from . import loop, model, train
-from .common import PROG, Parser, add_command
+from .common import PROG, Parser, add_command, error_message
 
 __all__ = ["main", "build_parser"]
 
@@ -92,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except EbsError as exc:
-        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{PROG} {args.command}: error: {error_message(exc)}", file=sys.stderr)
         return 2
     except OSError as exc:
         where = f" {exc.filename}" if exc.filename else ""

@@ -80,14 +80,14 @@ def resolve_baseline(baseline: BaselineSpec, scenario: str, *, for_writing: bool
     shipped = baseline_dir() / f"{scenario}.json"
     if baseline is True:
         if for_writing:
-            raise DataError("--update-baseline: the shipped baselines are read-only; give "
-                            "--baseline DIR|FILE")
+            raise DataError("for_writing: the shipped baselines are read-only; give a "
+                            "baseline directory or file", argument="for_writing")
         if not shipped.is_file():
-            raise DataError(f"--baseline: no shipped baseline for scenario `{scenario}`; give "
-                            "--baseline DIR|FILE")
+            raise DataError(f"baseline: no shipped baseline for scenario `{scenario}`; give a "
+                            "baseline directory or file", argument="baseline")
         return shipped
     if baseline is False:
-        raise DataError("--baseline: expected a directory or file")
+        raise DataError("baseline: expected a directory or file", argument="baseline")
     path = Path(baseline)
     if path.suffix == ".json" and not path.is_dir():
         return path
@@ -95,11 +95,11 @@ def resolve_baseline(baseline: BaselineSpec, scenario: str, *, for_writing: bool
     if for_writing or own.is_file():
         return own
     if not path.is_dir():
-        raise DataError(f"--baseline {path}: directory not found")
+        raise DataError(f"baseline {path}: directory not found", argument="baseline")
     if shipped.is_file():
         return shipped
-    raise DataError(f"--baseline {path}: no baseline for scenario `{scenario}` "
-                    f"({own.name} not found, and none is shipped)")
+    raise DataError(f"baseline {path}: no baseline for scenario `{scenario}` "
+                    f"({own.name} not found, and none is shipped)", argument="baseline")
 
 
 def load_baseline(path: str | Path) -> dict[str, Any]:

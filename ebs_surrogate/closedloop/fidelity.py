@@ -173,7 +173,8 @@ def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, 
     else:
         path = Path(reference)
         if not path.is_file():
-            raise FmuError(f"--reference {path}: FMU not found (give an .fmu file or `physics`)")
+            raise FmuError(f"reference {path}: FMU not found (give an .fmu file or `physics`)",
+                           argument="reference")
         with FmuPlant(path, dt=dt) as plant:
             yield plant, path.name
 
@@ -218,9 +219,10 @@ def check_inputs(
 
     path = Path(surrogate_fmu)
     if not path.is_file():
-        raise FmuError(f"--plant {path}: FMU not found")
+        raise FmuError(f"surrogate_fmu {path}: FMU not found", argument="surrogate_fmu")
     if str(reference) != "physics" and not Path(reference).is_file():
-        raise FmuError(f"--reference {reference}: FMU not found (give an .fmu file or `physics`)")
+        raise FmuError(f"reference {reference}: FMU not found (give an .fmu file or `physics`)",
+                       argument="reference")
     scs = [load_scenario(s) for s in (known_scenarios() if scenarios is None else scenarios)]
     cases = grid.scenarios()
     dts = {sc.sample_time for sc in scs} | {sc.sample_time for _, sc in cases}

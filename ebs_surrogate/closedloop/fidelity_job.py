@@ -187,7 +187,7 @@ def run_fidelity_job(
     from ..errors import DataError
 
     if grid not in GRIDS:
-        raise DataError(f"--grid: must be one of {', '.join(GRIDS)}, got {grid!r}")
+        raise DataError(f"grid: must be one of {', '.join(GRIDS)}, got {grid!r}", argument="grid")
     check_inputs(plant, reference, controller, scenarios, GRIDS[grid])
     ensure_writable_dir(out_dir, option="--out")
     run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,

@@ -262,7 +262,8 @@ def run_closed_loop_job(
         raised before any file is written.
     """
     if update_baseline and baseline is None:
-        raise DataError("--update-baseline needs --baseline DIR|FILE")
+        raise DataError("update_baseline needs a baseline directory or file",
+                        argument="update_baseline")
     sc = load_scenario(scenario)
     base_doc: dict[str, Any] | None = None
     base_path = (resolve_baseline(baseline, sc.name, for_writing=update_baseline)
@@ -293,7 +294,8 @@ def _plant_fmu(plant: str | Path) -> Iterator[Path]:
     else:
         path = Path(plant)
         if not path.is_file():
-            raise FmuError(f"--plant {path}: FMU not found (give an .fmu file or `physics`)")
+            raise FmuError(f"plant {path}: FMU not found (give an .fmu file or `physics`)",
+                           argument="plant")
         yield path
 
 

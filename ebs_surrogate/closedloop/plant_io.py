@@ -102,18 +102,19 @@ def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise FmuError(f"--plant {path}: plant file not found") from None
+        raise FmuError(f"plant {path}: plant file not found", argument="plant") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise FmuError(f"--plant {path}: cannot read: {exc}") from None
+        raise FmuError(f"plant {path}: cannot read: {exc}", argument="plant") from None
     extra = sorted(set(doc) - {"fmu", "map"})
     if extra:
-        raise FmuError(f"--plant {path}: unknown key `{extra[0]}`; allowed: fmu, map")
+        raise FmuError(f"plant {path}: unknown key `{extra[0]}`; allowed: fmu, map",
+                       argument="plant")
     fmu = doc.get("fmu")
     if not isinstance(fmu, str) or not fmu:
-        raise FmuError(f"--plant {path}: missing key `fmu` (the plant FMU file)")
+        raise FmuError(f"plant {path}: missing key `fmu` (the plant FMU file)", argument="plant")
     table = doc.get("map")
     if table is not None and not isinstance(table, dict):
-        raise FmuError(f"--plant {path}: `map` must be a table")
+        raise FmuError(f"plant {path}: `map` must be a table", argument="plant")
     fmu_path = Path(fmu)
     return (fmu_path if fmu_path.is_absolute() else path.parent / fmu_path), table
 
@@ -159,8 +160,8 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
             path = Path(text)
             what = f"--plant {text}"
             if not path.is_file():
-                raise FmuError(f"--plant {path}: FMU not found (give an .fmu file, a plant "
-                               ".toml or `physics`)")
+                raise FmuError(f"plant {path}: FMU not found (give an .fmu file, a plant "
+                               ".toml or `physics`)", argument="plant")
         names = parse_map(plant_map, names, option="--plant-map")
         if not path.is_file():
             raise FmuError(f"{what}: FMU not found")

@@ -93,10 +93,10 @@ def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | Non
     if suite_dir is not None:
         d = Path(suite_dir)
         if not d.is_dir():
-            raise ScenarioError(f"--suite {d}: directory not found")
+            raise ScenarioError(f"suite_dir {d}: directory not found", argument="suite_dir")
         files = sorted(d.glob("*.toml"))
         if not files:
-            raise ScenarioError(f"--suite {d}: no *.toml scenario files")
+            raise ScenarioError(f"suite_dir {d}: no *.toml scenario files", argument="suite_dir")
         loaded += [load_scenario(f) for f in files]
     if not scenarios and suite_dir is None:
         loaded = [load_scenario(s) for s in known_scenarios()]
@@ -112,9 +112,10 @@ def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | Non
 def _check_report_path(path: Path) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
-        raise DataError(f"--junit {path}: is a directory")
+        raise DataError(f"junit {path}: is a directory", argument="junit")
     if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise DataError(f"--junit {path}: directory {parent} does not exist or is not writable")
+        raise DataError(f"junit {path}: directory {parent} does not exist or is not writable",
+                       argument="junit")
 
 
 def run_suite(
@@ -168,8 +169,8 @@ def run_suite(
     scs = collect_scenarios(scenarios, suite_dir)
     bases: list[tuple[dict[str, Any], str] | None] = []
     if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
-        raise DataError(f"--baseline {baseline}: a suite of {len(scs)} scenarios needs a "
-                        "baseline directory")
+        raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
+                        "baseline directory", argument="baseline")
     for sc in scs:
         if baseline is None:
             bases.append(None)

@@ -48,9 +48,9 @@ def check_out_path(out_path: str | os.PathLike[str]) -> Path:
     """Check that ``out_path`` is a writable ``.fmu`` path (``DataError`` naming ``--out``)."""
     out = Path(out_path)
     if out.suffix != ".fmu":
-        raise DataError(f"--out {out}: an FMU file name must end in .fmu")
+        raise DataError(f"out_path {out}: an FMU file name must end in .fmu", argument="out_path")
     if out.is_dir():
-        raise DataError(f"--out {out}: is a directory")
+        raise DataError(f"out_path {out}: is a directory", argument="out_path")
     ensure_writable_dir(out.parent if str(out.parent) else Path("."), option="--out")
     return out
 
@@ -145,5 +145,6 @@ def finish_fmu(final: Path, out: Path, *, validate: bool) -> Path:
     try:
         os.replace(final, out)
     except OSError as exc:
-        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        raise DataError(f"out_path {out}: cannot write ({exc.strerror or exc})",
+                       argument="out_path") from None
     return out

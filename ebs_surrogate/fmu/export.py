@@ -104,7 +104,8 @@ def export_model_fmu(
 
         return export_native_fmu(model_path, out_path, validate=validate, progress=progress)
     if runtime != "pythonfmu":
-        raise DataError(f"--runtime {runtime}: expected one of {', '.join(RUNTIMES)}")
+        raise DataError(f"runtime {runtime}: expected one of {', '.join(RUNTIMES)}",
+                       argument="runtime")
     return _export_pythonfmu(model_path, out_path, validate=validate)
 
 
@@ -256,7 +257,8 @@ def _build(
     try:
         tmp_ctx = tempfile.TemporaryDirectory(prefix=f".{out.name}.", dir=out.parent)
     except OSError as exc:
-        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        raise DataError(f"out_path {out}: cannot write ({exc.strerror or exc})",
+                       argument="out_path") from None
     with tmp_ctx as tmp_name:
         tmp = Path(tmp_name)
         src = tmp / "src"

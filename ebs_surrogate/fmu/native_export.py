@@ -108,7 +108,8 @@ def export_native_fmu(
     try:
         tmp_ctx = tempfile.TemporaryDirectory(prefix=f".{out.name}.", dir=out.parent)
     except OSError as exc:
-        raise DataError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        raise DataError(f"out_path {out}: cannot write ({exc.strerror or exc})",
+                       argument="out_path") from None
     with tmp_ctx as tmp_name:
         tmp = Path(tmp_name)
         src = tmp / "sources"

@@ -1,0 +1,57 @@
+"""Small surrogate models with seeded random CANFIS parameters, for FMU tests (no training)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ebs_surrogate import canfis, narx
+
+TS = 1e-3
+PAPER_IN = ("pedal_travel", "mc_pressure")
+PAPER_OUT = ("actuator_volume", "actuator_pressure")
+ACT_IN = ("plunger_cmd",)
+ACT_OUT = ("actuator_pressure", "actuator_volume")
+UNITS = {
+    "pedal_travel": "mm", "mc_pressure": "bar", "plunger_cmd": "mm",
+    "actuator_pressure": "bar", "actuator_volume": "cm3",
+}
+
+
+def random_model(
+    name: str, n_mfs: tuple[int, ...], inputs: tuple[str, ...], outputs: tuple[str, ...],
+    terms: list[tuple[str, int]], seed: int, lo: list[float], hi: list[float],
+) -> narx.NarxModel:
+    rng = np.random.default_rng(seed)
+    d, m, r = len(n_mfs), len(outputs), math.prod(n_mfs)
+    lo_a, hi_a = np.asarray(lo), np.asarray(hi)
+    params = canfis.CanfisParams(
+        n_mfs,
+        tuple(np.sort(rng.uniform(lo_a[i], hi_a[i], n)) for i, n in enumerate(n_mfs)),
+        tuple(np.log(np.full(n, 0.4 * (hi_a[i] - lo_a[i]))) for i, n in enumerate(n_mfs)),
+        rng.normal(size=(r, d + 1, m)) * 0.1,
+    )
+    st = narx.NarxStructure(inputs, outputs, tuple(narx.Term(s, lag) for s, lag in terms))
+    return narx.NarxModel(
+        name, st, params, TS, lo_a, hi_a, rng.uniform(0.1, 0.5, m), units=dict(UNITS)
+    )
+
+
+def paper_model() -> narx.NarxModel:
+    return random_model(
+        "paper n=4", (4, 4), PAPER_IN, PAPER_OUT, [("pedal_travel", 1), ("mc_pressure", 1)],
+        seed=1, lo=[0.0, 0.0], hi=[10.0, 5.0],
+    )
+
+
+def actuator_model() -> narx.NarxModel:
+    # A contracting map (small consequents) keeps the free run bounded.
+    return random_model(
+        "actuator", (1, 3, 1, 1, 1), ACT_IN, ACT_OUT,
+        [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_pressure", 1),
+         ("actuator_pressure", 2), ("actuator_volume", 1)],
+        seed=2, lo=[0.0, 0.0, -2.0, -2.0, -2.0], hi=[10.0, 10.0, 2.0, 2.0, 2.0],
+    )
+
+
