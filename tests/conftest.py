@@ -79,3 +79,20 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "fmu": export_model_fmu(path, root / "build" / f"{key}.fmu"),
         }
     return out
+
+
+@pytest.fixture(scope="session")
+def trained_presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory
+                    ) -> dict[str, Path]:
+    """Model files of the ``paper`` and ``actuator`` presets trained with the defaults of
+    ``ebs-surrogate train`` on the reference training set, once per session (slow)."""
+    from ebs_surrogate.cli import main
+
+    root = tmp_path_factory.mktemp("presets")
+    out = {}
+    for preset in ("paper", "actuator"):
+        path = root / f"{preset}.json"
+        assert main(["train", "--data", str(reference_dir / "train.csv"), "--preset", preset,
+                     "--out", str(path)]) == 0
+        out[preset] = path
+    return out

@@ -530,13 +530,11 @@ def test_two_fmus_and_instances_interleaved(native: dict, slave: Any) -> None:
 
 
 @pytest.fixture(scope="session")
-def presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("presets")
+def presets(trained_presets: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+            ) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("native_presets")
     out = {}
-    for preset in ("paper", "actuator"):
-        path = root / f"{preset}.json"
-        assert main(["train", "--data", str(reference_dir / "train.csv"), "--preset", preset,
-                     "--out", str(path)]) == 0
+    for preset, path in trained_presets.items():
         out[preset] = {"json": path, "model": load_model(path),
                        "fmu": export_native_fmu(path, root / f"{preset}.fmu")}
     return out

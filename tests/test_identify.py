@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import pytest
 
 from ebs_surrogate.data import read_csv
-from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.identify import evaluate_model
+from ebs_surrogate.modelfile import load_model
 from ebs_surrogate.regressors import PRESETS
 
 
@@ -19,14 +18,9 @@ def sets(reference_dir: Path):
 
 
 @pytest.fixture(scope="module")
-def actuator_model(sets):
-    preset = PRESETS["actuator"]
-    with warnings.catch_warnings():
-        # The preset's LM still improves slowly at max_iter (a warning, not a failure).
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        model, _ = train_model([sets["train"]], preset.structure([sets["train"]]),
-                               TrainingSettings(n_mfs=preset.n_mfs), name="actuator")
-    return model
+def actuator_model(trained_presets):
+    """The actuator preset trained by ``ebs-surrogate train`` with its defaults (conftest)."""
+    return load_model(trained_presets["actuator"])
 
 
 @pytest.mark.slow  # trains the full actuator model
