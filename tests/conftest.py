@@ -96,3 +96,18 @@ def trained_presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactor
                      "--out", str(path)]) == 0
         out[preset] = path
     return out
+
+
+#: Session fixtures that generate the reference data, build FMUs or train presets: a test that
+#: uses one is slow (it runs in the full suite, not in ``pytest -m "not slow"``).
+SLOW_FIXTURES = frozenset({"reference_dir", "short_dir", "physics_fmu", "fmus", "trained_presets",
+                           "slow_fmu", "si_plant", "surrogate_fmu", "suite_fmus", "built",
+                           "native", "ident_dir", "narx_fits", "fitted"})
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test that needs one of :data:`SLOW_FIXTURES` as ``slow``."""
+    for item in items:
+        if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

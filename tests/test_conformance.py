@@ -22,6 +22,9 @@ from ebs_surrogate.fmu import conformance_host as fch
 from ebs_surrogate.fmu import conformance_worker as fcw
 from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
 
+# Every test here builds or runs FMUs.
+pytestmark = pytest.mark.slow
+
 TS = 1e-3
 
 

@@ -35,6 +35,9 @@ from ebs_surrogate.modelfile import load_model, save_model
 from tests.models import ACT_IN, ACT_OUT, PAPER_OUT, TS, actuator_model, paper_model, random_model
 from tests.test_fmu import Slave, _inputs
 
+# Every test here builds (cross-compiles) or runs native FMUs.
+pytestmark = pytest.mark.slow
+
 HAVE_ZIG = find_spec("ziglang") is not None
 needs_zig = pytest.mark.skipif(not HAVE_ZIG, reason="ziglang not installed (pip install "
                                "'ebs-surrogate[native]'): no cross-compiled binaries")

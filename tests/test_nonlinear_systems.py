@@ -22,6 +22,9 @@ import pytest
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model
 
+# Every test here trains models on simulated nonlinear systems.
+pytestmark = pytest.mark.slow
+
 
 def _load_bench() -> ModuleType:
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_nonlinear.py"

@@ -31,6 +31,7 @@ def _narx_data(seed: int, n: int, noise: float, amp: float = 1.0) -> Dataset:
     return Dataset(t, {"u": u, "y": y_meas}, {"u": "V", "y": "m"}, name=f"narx{seed}.csv")
 
 
+@pytest.mark.slow
 def test_output_error_jacobian_matches_finite_differences():
     rng = np.random.default_rng(0)
     n = 300
@@ -161,6 +162,7 @@ def test_evaluate_reports_a_diverged_model(tmp_path: Path, capsys):
     assert rep["diverged"] is True and rep["guarded_samples"] > 0
 
 
+@pytest.mark.slow
 def test_train_reports_a_free_run_that_runs_away_and_strict_fails(tmp_path: Path, capsys):
     # Trained on small inputs, validated on inputs ten times larger: the free run leaves the
     # training range far enough to be held by the guard, and train says so.
@@ -204,6 +206,7 @@ def test_parse_term():
             parse_term(bad)
 
 
+@pytest.mark.slow
 def test_cli_terms_listing_and_combined_term(tmp_path: Path, capsys):
     write_csv(_narx_data(6, 1500, 0.01), tmp_path / "t.csv")
     base = ["train", "--data", str(tmp_path / "t.csv"), "--inputs", "u", "--outputs", "y",
