@@ -1,6 +1,6 @@
 """Generate the C constants of a native FMU from a surrogate model (``ebs_model.h``/``.c``).
 
-The hand-written C runtime in ``ebs_surrogate/native/`` (``ebs_freerun.c``, ``ebs_fmi2.c``)
+The hand-written C runtime in ``ebs_surrogate/fmu/native/`` (``ebs_freerun.c``, ``ebs_fmi2.c``)
 reads every model-specific number from the two generated files: the premises folded as
 :class:`ebs_surrogate.canfis.Evaluator` folds them (``inv_s = exp(-log_width)``, ``offset =
 -centre * inv_s``), the rule grid, the consequents, the regressor plan of

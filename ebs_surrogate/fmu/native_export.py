@@ -3,7 +3,7 @@
 The FMU holds
 
 * ``sources/``: the generated constants of the model (:mod:`ebs_surrogate.fmu.native_codegen`), the
-  hand-written C runtime of the package (``ebs_surrogate/native/ebs_freerun.c`` — the guarded
+  hand-written C runtime of the package (``ebs_surrogate/fmu/native/ebs_freerun.c`` — the guarded
   free run, the C twin of :class:`ebs_surrogate.narx.FreeRun` — and ``ebs_fmi2.c``, the FMI 2.0
   wrapper), the FMI 2.0 headers (BSD-2-Clause, Modelica Association) and a ``README.txt`` with
   the commands to rebuild; all listed in ``<SourceFiles>``;
