@@ -23,9 +23,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from ebs_surrogate.controllers import nominal_controller
-from ebs_surrogate.harness import FmuPlant, NarxPlant, PhysicsPlant, Plant, run_closed_loop
-from ebs_surrogate.scenarios import load_scenario
+from ebs_surrogate.closedloop.controllers import nominal_controller
+from ebs_surrogate.closedloop.harness import (
+    FmuPlant,
+    NarxPlant,
+    PhysicsPlant,
+    Plant,
+    run_closed_loop,
+)
+from ebs_surrogate.closedloop.scenarios import load_scenario
 
 
 def _time(make_plant: Callable[[], Plant], repeat: int, scenario: str
@@ -51,7 +57,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--scenario", default="hold_50bar", help="scenario name (default hold_50bar)")
     args = ap.parse_args()
-    from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+    from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 
     duration = load_scenario(args.scenario).duration
     rows: dict[str, tuple[float, int, str]] = {}

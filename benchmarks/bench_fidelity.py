@@ -20,16 +20,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from ebs_surrogate.controllers import make_controller
-from ebs_surrogate.fidelity import GRIDS
-from ebs_surrogate.harness import FmuPlant, run_closed_loop
+from ebs_surrogate.closedloop.controllers import make_controller
+from ebs_surrogate.closedloop.fidelity import GRIDS
+from ebs_surrogate.closedloop.harness import FmuPlant, run_closed_loop
 
 
 def _per_run(fmu: Path, cases: list) -> float:
     t0 = time.perf_counter()
     for _, sc in cases:
         with FmuPlant(fmu, dt=sc.sample_time) as plant:
-            run_closed_loop(make_controller("nominal", dt=sc.sample_time), plant, sc)
+            run_closed_loop(make_controller("nominal", sample_time=sc.sample_time), plant, sc)
     return time.perf_counter() - t0
 
 
@@ -37,7 +37,7 @@ def _reused(fmu: Path, cases: list) -> float:
     t0 = time.perf_counter()
     with FmuPlant(fmu, dt=cases[0][1].sample_time) as plant:
         for _, sc in cases:
-            run_closed_loop(make_controller("nominal", dt=sc.sample_time), plant, sc)
+            run_closed_loop(make_controller("nominal", sample_time=sc.sample_time), plant, sc)
     return time.perf_counter() - t0
 
 
@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--grid", choices=["coarse", "full"], default="coarse")
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
-    from ebs_surrogate.fmu_export import export_model_fmu, export_physics_fmu
+    from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 
     cases = GRIDS[args.grid].scenarios()
     simulated = sum(sc.duration for _, sc in cases)

@@ -7,7 +7,7 @@ What one *step* is, timed the same way for every FMU (all instantiated with fmpy
     the three C functions ``fmi2SetReal`` (inputs), ``fmi2DoStep(t, Ts)`` and ``fmi2GetReal``
     (outputs) of the FMU2Slave's library, value references and value buffers preallocated as
     ctypes arrays, every argument passed as a ctypes object (bound once,
-    :meth:`ebs_surrogate.fmu_host.RealCalls.bound`) and each returned status checked -- how the
+    :meth:`ebs_surrogate.fmu.host.RealCalls.bound`) and each returned status checked -- how the
     closed-loop harness steps an FMU plant;
 ``fmpy list API``
     FMU2Slave's ``setReal(list)`` + ``doStep`` + ``getReal(list)``, which build ctypes arrays
@@ -40,8 +40,8 @@ from fmpy import extract, read_model_description
 from pythonfmu import FmuBuilder
 
 from ebs_surrogate import canfis, narx
-from ebs_surrogate.fmu_export import export_model_fmu
-from ebs_surrogate.fmu_host import RealCalls, instantiate_slave
+from ebs_surrogate.fmu.export import export_model_fmu
+from ebs_surrogate.fmu.host import RealCalls, instantiate_slave
 from ebs_surrogate.modelfile import save_model
 
 TS = 1e-3

@@ -3,7 +3,8 @@
 Run from this directory (the current directory is searched), or put the module on PYTHONPATH.
 """
 
-from ebs_surrogate.controllers import BoostController, design_pi
+from ebs_surrogate.closedloop.control_design import design_pi
+from ebs_surrogate.closedloop.controllers import BoostController
 
 
 class SlowerNominal:
@@ -12,7 +13,7 @@ class SlowerNominal:
     sample_time = 0.001  # s
 
     def __init__(self) -> None:
-        self._inner = BoostController(design_pi(crossover=25.0), dt=self.sample_time)
+        self._inner = BoostController(design_pi(crossover=25.0), sample_time=self.sample_time)
 
     def reset(self) -> None:
         self._inner.reset()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -50,3 +51,63 @@ def short_dir(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     write_csv(read_csv(reference_dir / "train.csv").slice(0, 8001), out / "train.csv")
     write_csv(read_csv(reference_dir / "val1.csv").slice(0, 4001), out / "val1.csv")
     return out
+
+
+@pytest.fixture(scope="session")
+def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The physics plant FMU (``export_physics_fmu``, validated), built once per session."""
+    from ebs_surrogate.fmu.export import export_physics_fmu
+
+    return Path(export_physics_fmu(tmp_path_factory.mktemp("phys") / "physics.fmu"))
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Random paper and actuator models: loaded model, model file and pythonfmu FMU, once per
+    session."""
+    from ebs_surrogate.fmu.export import export_model_fmu
+    from ebs_surrogate.modelfile import load_model, save_model
+    from tests import models
+
+    root = tmp_path_factory.mktemp("fmu")
+    out: dict[str, Any] = {}
+    for key, model in (("paper", models.paper_model()), ("actuator", models.actuator_model())):
+        path = save_model(model, root / f"{key}.json")
+        out[key] = {
+            "model": load_model(path),
+            "json": path,
+            "fmu": export_model_fmu(path, root / "build" / f"{key}.fmu"),
+        }
+    return out
+
+
+@pytest.fixture(scope="session")
+def trained_presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory
+                    ) -> dict[str, Path]:
+    """Model files of the ``paper`` and ``actuator`` presets trained with the defaults of
+    ``ebs-surrogate train`` on the reference training set, once per session (slow)."""
+    from ebs_surrogate.cli import main
+
+    root = tmp_path_factory.mktemp("presets")
+    out = {}
+    for preset in ("paper", "actuator"):
+        path = root / f"{preset}.json"
+        assert main(["train", "--data", str(reference_dir / "train.csv"), "--preset", preset,
+                     "--out", str(path)]) == 0
+        out[preset] = path
+    return out
+
+
+#: Session fixtures that generate the reference data, build FMUs or train presets: a test that
+#: uses one is slow (it runs in the full suite, not in ``pytest -m "not slow"``).
+SLOW_FIXTURES = frozenset({"reference_dir", "short_dir", "physics_fmu", "fmus", "trained_presets",
+                           "slow_fmu", "si_plant", "surrogate_fmu", "suite_fmus", "built",
+                           "native", "ident_dir", "narx_fits", "fitted"})
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test that needs one of :data:`SLOW_FIXTURES` as ``slow``."""
+    for item in items:
+        if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

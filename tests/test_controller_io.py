@@ -11,14 +11,15 @@ import control
 import numpy as np
 import pytest
 
-from ebs_surrogate.closedloop import run_scenario
-from ebs_surrogate.controller_file import PIDDesign, TableFeedforward
-from ebs_surrogate.controller_io import FmuController, open_controller
-from ebs_surrogate.controllers import NominalHydraulics, detuned_controller, nominal_controller
+from ebs_surrogate.closedloop.control_design import NominalHydraulics
+from ebs_surrogate.closedloop.controller_file import PIDDesign, TableFeedforward
+from ebs_surrogate.closedloop.controller_io import FmuController, open_controller
+from ebs_surrogate.closedloop.controllers import detuned_controller, nominal_controller
+from ebs_surrogate.closedloop.harness import PhysicsPlant, run_closed_loop
+from ebs_surrogate.closedloop.job import run_scenario
+from ebs_surrogate.closedloop.plant_io import open_plant
+from ebs_surrogate.closedloop.scenarios import load_scenario
 from ebs_surrogate.errors import FmuError, ScenarioError
-from ebs_surrogate.harness import PhysicsPlant, run_closed_loop
-from ebs_surrogate.plant_io import open_plant
-from ebs_surrogate.scenarios import load_scenario
 
 from .slaves import EXAMPLES, build_fmu
 
@@ -211,14 +212,15 @@ def test_plant_step_must_fit_the_controller_sample_time(controller_fmu, tmp_path
     with open_controller(str(controller_fmu)) as ctrl, pytest.raises(
         FmuError, match="stepSize 0.002 s, which does not divide the controller sample time 0.001"
     ):
-        open_plant(str(coarse), check_dt=ctrl.controller(1e-3).sample_time)
+        open_plant(str(coarse), check_sample_time=ctrl.controller(1e-3).sample_time)
 
 
 def test_scenario_runs_at_the_controller_sample_time(tmp_path):
     path = tmp_path / "c2.toml"
     path.write_text("sample_time = 0.002\n[pid]\nkp = 0.0261\nki = 2.09\n")
     sc = load_scenario("step_small")
-    with open_controller(str(path)) as ctrl, open_plant("physics", check_dt=0.002) as plant:
+    with open_controller(str(path)) as ctrl, \
+            open_plant("physics", check_sample_time=0.002) as plant:
         run = run_scenario(sc, ctrl, plant)
     assert run.document["sample_time"] == 0.002
     assert run.result.n_samples == round(sc.duration / 0.002)

@@ -8,13 +8,15 @@ import control
 import numpy as np
 import pytest
 
-from ebs_surrogate.controllers import (
-    BoostController,
+from ebs_surrogate.closedloop.control_design import (
     NominalHydraulics,
     PIDesign,
     design_pi,
-    detuned_controller,
     linearised_plant,
+)
+from ebs_surrogate.closedloop.controllers import (
+    BoostController,
+    detuned_controller,
     make_controller,
     nominal_controller,
 )
@@ -80,7 +82,7 @@ def test_prefilter_is_the_critically_damped_zoh_lag():
 def test_closed_loop_stable_on_linearised_plant(p_op):
     c = nominal_controller()
     plant_d = control.c2d(linearised_plant(NominalHydraulics(), p_op), 1e-3, method="zoh")
-    pi_d = control.c2d(control.ss(c.design.transfer_function()), c.dt, method="tustin")
+    pi_d = control.c2d(control.ss(c.design.transfer_function()), c.sample_time, method="tustin")
     loop = control.feedback(control.tf(pi_d) * plant_d, 1)
     assert np.all(np.abs(loop.poles()) < 1.0)
 
@@ -133,7 +135,7 @@ def test_make_controller_unknown_name():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"dt": 0.0}, "`dt` must be positive"), ({"u_max": -1.0}, "`u_max`"),
+    [({"sample_time": 0.0}, "`sample_time` must be positive"), ({"u_max": -1.0}, "`u_max`"),
      ({"rate_limit": 0.0}, "`rate_limit`"), ({"prefilter_tau": -1.0}, "`prefilter_tau`")],
 )
 def test_controller_rejects_bad_options(kwargs, match):

@@ -1,4 +1,4 @@
-"""Tests of the one FMU host (fmu_host): RealCalls, FmuPlant stepping and fmu_check.step_fmu.
+"""Tests of the one FMU host (fmu.host): RealCalls, FmuPlant stepping and fmu.check.step_fmu.
 
 The FMU is the native export of the seeded random actuator model of ``test_fmu``, built once
 with the host compiler fallback or zig.
@@ -14,10 +14,11 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from ebs_surrogate.closedloop.harness import INPUT, OUTPUTS, FmuPlant, PlantStepError
 from ebs_surrogate.data import Dataset
 from ebs_surrogate.errors import FmuError
-from ebs_surrogate.fmu_check import step_fmu
-from ebs_surrogate.fmu_host import (
+from ebs_surrogate.fmu.check import step_fmu
+from ebs_surrogate.fmu.host import (
     CoSimFmu,
     FmuCallError,
     Port,
@@ -25,10 +26,10 @@ from ebs_surrogate.fmu_host import (
     instantiate_slave,
     read_cosim_description,
 )
-from ebs_surrogate.fmu_native import export_native_fmu
-from ebs_surrogate.harness import INPUT, OUTPUTS, FmuPlant, PlantStepError
+from ebs_surrogate.fmu.native_export import export_native_fmu
 from ebs_surrogate.modelfile import load_model, save_model
-from tests.test_fmu import ACT_IN, ACT_OUT, TS, _inputs, actuator_model
+from tests.models import ACT_IN, ACT_OUT, TS, actuator_model
+from tests.test_fmu import _inputs
 
 
 @pytest.fixture(scope="module")

@@ -28,22 +28,16 @@ from fmpy.validation import validate_fmu
 from ebs_surrogate import canfis, narx
 from ebs_surrogate.cli import main
 from ebs_surrogate.errors import FmuError
-from ebs_surrogate.fmu_export import export_model_fmu
-from ebs_surrogate.fmu_native import export_native_fmu
+from ebs_surrogate.fmu.export import export_model_fmu
+from ebs_surrogate.fmu.native_build import universal_macho
+from ebs_surrogate.fmu.native_codegen import c_double
+from ebs_surrogate.fmu.native_export import export_native_fmu
 from ebs_surrogate.modelfile import load_model, save_model
-from ebs_surrogate.native_build import universal_macho
-from ebs_surrogate.native_codegen import c_double
-from tests.test_fmu import (
-    ACT_IN,
-    ACT_OUT,
-    PAPER_OUT,
-    TS,
-    Slave,
-    _inputs,
-    _random_model,
-    actuator_model,
-    paper_model,
-)
+from tests.models import ACT_IN, ACT_OUT, PAPER_OUT, TS, actuator_model, paper_model, random_model
+from tests.test_fmu import Slave, _inputs
+
+# Every test here builds (cross-compiles) or runs native FMUs.
+pytestmark = pytest.mark.slow
 
 HAVE_ZIG = find_spec("ziglang") is not None
 needs_zig = pytest.mark.skipif(not HAVE_ZIG, reason="ziglang not installed (pip install "
@@ -66,7 +60,7 @@ FMI2_FUNCTIONS = (
 
 def servo_model() -> narx.NarxModel:
     """The actuator preset's shape: a combined servo-error term ``cmd(k-l) - vol(k-l)/a``."""
-    model = _random_model(
+    model = random_model(
         "servo", (3, 1, 2), ACT_IN, ACT_OUT,
         [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_volume", 1)],
         seed=3, lo=[-2.0, -2.0, -1.0], hi=[10.0, 10.0, 1.0],
@@ -547,13 +541,11 @@ def test_two_fmus_and_instances_interleaved(native: dict, slave: Any) -> None:
 
 
 @pytest.fixture(scope="session")
-def presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("presets")
+def presets(trained_presets: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+            ) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("native_presets")
     out = {}
-    for preset in ("paper", "actuator"):
-        path = root / f"{preset}.json"
-        assert main(["train", "--data", str(reference_dir / "train.csv"), "--preset", preset,
-                     "--out", str(path)]) == 0
+    for preset, path in trained_presets.items():
         out[preset] = {"json": path, "model": load_model(path),
                        "fmu": export_native_fmu(path, root / f"{preset}.fmu")}
     return out

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from math import exp, log1p
 
 from ..errors import DataError
+from ..units import SAMPLE_TIME
 from .params import PlantParams
 
 __all__ = ["ActuatorPlant", "N_STATES", "STATE_NAMES"]
@@ -49,8 +51,9 @@ N_STATES = len(STATE_NAMES)
 State = tuple[float, float, float, float, float, float, float]
 
 
-def kernel_constants(p: PlantParams, h: float) -> tuple[float, ...]:
-    """Pack the constants the inner loop needs for sub-step ``h`` [s] into a flat tuple."""
+def kernel_constants(p: PlantParams, substep: float) -> tuple[float, ...]:
+    """Pack the constants the inner loop needs for one sub-step of ``substep`` s into a tuple."""
+    h = substep
     ap = p.area_m2
     r = p.lead_m_per_rad
     ea, eb = 1.0 / p.eta_apply, p.eta_backdrive
@@ -101,6 +104,22 @@ def kernel_constants(p: PlantParams, h: float) -> tuple[float, ...]:
     )
 
 
+def _caliper_take_up(p: float, dv: float, c: float, c0: float, vg: float, ig: float, vs: float,
+                     ps: float, cg: float) -> float:
+    """Caliper pressure after taking up ``dv`` m3: a linear step, then one Newton step on the
+    P-V curve ``vg (1 - exp(-p ig)) + vs log1p(p / ps)`` (``c0 p`` below zero), so the caliper
+    holds exactly the volume the chamber gave away (mass conserving)."""
+    if p > 0.0:
+        vt = vg * (1.0 - exp(-p * ig)) + vs * log1p(p / ps) + dv
+    else:
+        vt = c0 * p + dv
+    p1 = p + dv / c
+    if p1 > 0.0:
+        e1 = exp(-p1 * ig)
+        return p1 - (vg * (1.0 - e1) + vs * log1p(p1 / ps) - vt) / (cg * e1 + vs / (ps + p1))
+    return vt / c0
+
+
 def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     """Advance the actuator state by ``n_sub`` sub-steps holding the command ``cmd_m`` [m].
 
@@ -113,7 +132,6 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     tanh = math.tanh
     exp = math.exp
     sqrt = math.sqrt
-    log1p = math.log1p
     inv_sport = 1.0 / sport
     pmin = -0.99 * pcav
     cf0 = cgf + vsf / psf
@@ -229,35 +247,11 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
         if -1e-14 < dvf < 1e-14:  # below ~0.01 Pa: the linear step is exact enough
             pf += dvf / cf
         else:
-            if pf > 0.0:
-                vt = vgf * (1.0 - exp(-pf * igf)) + vsf * log1p(pf / psf) + dvf
-            else:
-                vt = cf0 * pf + dvf
-            p1 = pf + dvf / cf
-            if p1 > 0.0:
-                e1 = exp(-p1 * igf)
-                p1 -= (vgf * (1.0 - e1) + vsf * log1p(p1 / psf) - vt) / (
-                    cgf * e1 + vsf / (psf + p1)
-                )
-            else:
-                p1 = vt / cf0
-            pf = p1
-        if -1e-14 < dvr < 1e-14:  # below ~0.01 Pa: the linear step is exact enough
+            pf = _caliper_take_up(pf, dvf, cf, cf0, vgf, igf, vsf, psf, cgf)
+        if -1e-14 < dvr < 1e-14:
             pr += dvr / cr
         else:
-            if pr > 0.0:
-                vt = vgr * (1.0 - exp(-pr * igr)) + vsr * log1p(pr / psr) + dvr
-            else:
-                vt = cr0 * pr + dvr
-            p1 = pr + dvr / cr
-            if p1 > 0.0:
-                e1 = exp(-p1 * igr)
-                p1 -= (vgr * (1.0 - e1) + vsr * log1p(p1 / psr) - vt) / (
-                    cgr * e1 + vsr / (psr + p1)
-                )
-            else:
-                p1 = vt / cr0
-            pr = p1
+            pr = _caliper_take_up(pr, dvr, cr, cr0, vgr, igr, vsr, psr, cgr)
     return (s, w, i, xi, pc, pf, pr)
 
 
@@ -288,23 +282,25 @@ class ActuatorPlant:
         """Return to rest: plunger home, speed, current and all pressures zero."""
         self._x = (0.0,) * N_STATES  # type: ignore[assignment]
 
-    def step(self, plunger_cmd_mm: float, dt_s: float = 1e-3) -> None:
-        """Advance by ``dt_s`` seconds holding the plunger command.
+    def step(self, plunger_cmd_mm: float, sample_time: float = SAMPLE_TIME) -> None:
+        """Advance by ``sample_time`` seconds holding the plunger command.
 
         Parameters
         ----------
         plunger_cmd_mm : float
             Plunger position command in mm (used as given; the servo saturates the speed).
-        dt_s : float
+        sample_time : float
             Sample time in s (> 0).
         """
-        if dt_s != self._last_dt:
-            if not dt_s > 0.0 or not math.isfinite(dt_s):
-                raise DataError(f"`dt_s` must be a positive finite time, got {dt_s!r}")
-            n = max(1, math.ceil(dt_s / self.params.substep_s - 1e-9))
-            self._last_k = kernel_constants(self.params, dt_s / n)
+        if sample_time != self._last_dt:
+            if not sample_time > 0.0 or not math.isfinite(sample_time):
+                raise DataError(
+                    f"`sample_time` must be a positive finite time, got {sample_time!r}"
+                )
+            n = max(1, math.ceil(sample_time / self.params.substep_s - 1e-9))
+            self._last_k = kernel_constants(self.params, sample_time / n)
             self._last_n = n
-            self._last_dt = dt_s
+            self._last_dt = sample_time
         cmd = float(plunger_cmd_mm)
         if not math.isfinite(cmd):
             raise DataError(f"`plunger_cmd_mm` must be finite, got {plunger_cmd_mm!r}")
