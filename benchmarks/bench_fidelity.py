@@ -28,14 +28,14 @@ from ebs_surrogate.closedloop.harness import FmuPlant, run_closed_loop
 def _per_run(fmu: Path, cases: list) -> float:
     t0 = time.perf_counter()
     for _, sc in cases:
-        with FmuPlant(fmu, dt=sc.sample_time) as plant:
+        with FmuPlant(fmu, sample_time=sc.sample_time) as plant:
             run_closed_loop(make_controller("nominal", sample_time=sc.sample_time), plant, sc)
     return time.perf_counter() - t0
 
 
 def _reused(fmu: Path, cases: list) -> float:
     t0 = time.perf_counter()
-    with FmuPlant(fmu, dt=cases[0][1].sample_time) as plant:
+    with FmuPlant(fmu, sample_time=cases[0][1].sample_time) as plant:
         for _, sc in cases:
             run_closed_loop(make_controller("nominal", sample_time=sc.sample_time), plant, sc)
     return time.perf_counter() - t0

@@ -63,10 +63,14 @@ scaled regressor at 1, adds 1 to that rule's diagonal, as ``lam`` does.  GCV loo
 errors, and on a long record it can make ``lam`` vanishingly small.  A model trained for the
 free run (``focus="simulation"``) visits its own states, so a rule that fired on a handful of
 samples can still drive the run.  For such a model ``lam`` is therefore at least
-``SIM_RIDGE_FLOOR`` = 1 sample: the ARX counts as one more sample in every rule.  On the
-brake actuator's default data this is what keeps the free run on the panic-stop set (val2,
-seed 2) from latching at the top of its range.  Static maps (the paper's) keep GCV's choice:
-on noise-free interpolation data GCV picks the floor of its grid and the result is the paper's;
+``SIM_RIDGE_FLOOR`` = 0.1 sample: the ARX counts as a tenth of a sample in every rule, which
+settles the consequents of a rule that fired on only a few samples and leaves every rule seen
+by hundreds alone.  On the brake actuator's default data this is what keeps the free run on
+the panic-stop set (val2, seed 2) from running away: without it the fit there is -29 %; with
+a floor of 0.03, 0.1 or 1 it is 96.9, 97.0 and 96.1-96.8 %.  On seeds 0 and 1 the floor costs
+up to 0.8 point of pressure fit (0.0-0.8 with 0.1, 0.1-0.8 with 1).  Static maps (the
+paper's) keep GCV's choice: on noise-free interpolation data GCV picks the floor of its grid
+and the result is the paper's;
 on noisy data it picks what generalises.  ``ridge=0`` is the paper's plain least squares; a
 number fixes ``lam`` for the whole fit.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]``
 enter the blocked QR of ``[M | Y]`` like data rows.
@@ -118,7 +122,7 @@ __all__ = ["FitResult", "fit_canfis", "fit_arx", "initial_premises", "gcv_ridge"
 
 _MU_MAX_REL = 1e12
 #: Least shrinkage weight of a model trained for the free run, in samples (see Regularisation).
-SIM_RIDGE_FLOOR = 1.0
+SIM_RIDGE_FLOOR = 0.1
 
 Callback = Callable[[int, float, float | None], Any]
 

@@ -145,11 +145,13 @@ def test_controller_rejects_bad_options(kwargs, match):
 
 def _matrix_reference(ctrl, refs, meas):
     """The controller law on python-control's c2d matrices in numpy (the design's own form)."""
-    sysd = control.c2d(control.ss(ctrl.design.transfer_function()), ctrl.dt, method="tustin")
+    sysd = control.c2d(control.ss(ctrl.design.transfer_function()), ctrl.sample_time,
+                       method="tustin")
     a, b = np.asarray(sysd.A), np.asarray(sysd.B)[:, 0]
     c, d = np.asarray(sysd.C)[0], float(np.asarray(sysd.D)[0, 0])
     tau = ctrl.prefilter_tau
-    pre = control.c2d(control.ss(control.tf([1.0], [tau**2, 2 * tau, 1.0])), ctrl.dt, "zoh")
+    pre = control.c2d(control.ss(control.tf([1.0], [tau**2, 2 * tau, 1.0])), ctrl.sample_time,
+                      "zoh")
     fa, fb = np.asarray(pre.A), np.asarray(pre.B)[:, 0]
     fc, fd = np.asarray(pre.C)[0], float(np.asarray(pre.D)[0, 0])
     x, xf, r_prev, out = np.zeros(a.shape[0]), None, None, []
@@ -157,7 +159,7 @@ def _matrix_reference(ctrl, refs, meas):
         if r_prev is None:
             r_prev = p
             xf = np.linalg.solve(np.eye(2) - fa, fb) * p
-        step = ctrl.rate_limit * ctrl.dt
+        step = ctrl.rate_limit * ctrl.sample_time
         r_l = r_prev + min(max(r - r_prev, -step), step)
         r_prev = r_l
         r_l, xf = float(fc @ xf) + fd * r_l, fa @ xf + fb * r_l

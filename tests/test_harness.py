@@ -185,7 +185,7 @@ def test_job_bad_inputs(physics_fmu, tmp_path):
 def test_fmu_discard_stops_run_cleanly(tmp_path):
     fmu = build_test_fmu(tmp_path, "DiscardPlant", fail_at=0.1)
     sc = load_scenario("step_100bar")
-    with FmuPlant(fmu, dt=sc.sample_time) as plant:
+    with FmuPlant(fmu, sample_time=sc.sample_time) as plant:
         res = run_closed_loop(nominal_controller(), plant, sc)
     assert not res.ok and res.n_samples == 101
     assert res.statuses[-1] in (2, 3)
@@ -204,8 +204,8 @@ def test_fmu_variable_and_step_size_checks(tmp_path):
         FmuPlant(wrong)
     coarse = build_test_fmu(tmp_path, "CoarsePlant", step=0.002)
     with pytest.raises(FmuError, match="stepSize 0.002 s, which does not divide .* 0.001 s"):
-        FmuPlant(coarse, dt=0.001)
-    with FmuPlant(coarse, dt=0.004) as plant:  # whole multiple: two doSteps per sample
+        FmuPlant(coarse, sample_time=0.001)
+    with FmuPlant(coarse, sample_time=0.004) as plant:  # whole multiple: two doSteps per sample
         assert plant.substeps == 2
         plant.reset()
         p, _ = plant.step(1.0)

@@ -169,13 +169,13 @@ def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenari
 @contextlib.contextmanager
 def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, str]]:
     if str(reference) == "physics":
-        yield PhysicsPlant(dt=dt), "physics"
+        yield PhysicsPlant(sample_time=dt), "physics"
     else:
         path = Path(reference)
         if not path.is_file():
             raise FmuError(f"reference {path}: FMU not found (give an .fmu file or `physics`)",
                            argument="reference")
-        with FmuPlant(path, dt=dt) as plant:
+        with FmuPlant(path, sample_time=dt) as plant:
             yield plant, path.name
 
 
@@ -303,7 +303,7 @@ def run_fidelity(
     run = FidelityRun(doc)
     tick = progress if progress is not None else (lambda name: None)
     with _reference_plant(reference, dt) as (ref_plant, ref_label), \
-            FmuPlant(path, dt=dt) as sur_plant:
+            FmuPlant(path, sample_time=dt) as sur_plant:
         for sc in scs:
             r_ref = _run(ref_plant, controller, sc, seed, ref_label)
             r_sur = _run(sur_plant, controller, sc, seed, path.name)

@@ -1,9 +1,9 @@
 """Closed-loop co-simulation of a boost controller with a plant, one controller sample at a time.
 
 The loop (:func:`run_closed_loop`) is written once against the small :class:`Plant` protocol; at
-sample ``k`` (time ``k dt``) it reads the plant outputs, forms the measurement (delayed by
+sample ``k`` (time ``k sample_time``) it reads the plant outputs, forms the measurement (delayed by
 ``delay_samples`` and with seeded Gaussian noise), updates the controller, applies the command and
-advances the plant by ``dt``.  Plants:
+advances the plant by ``sample_time``.  Plants:
 
 * :class:`FmuPlant` -- any FMI 2.0 co-simulation FMU with input ``plunger_cmd`` (mm) and outputs
   ``actuator_pressure`` (bar), ``actuator_volume`` (cm3) -- or other names and units, mapped
@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import FmuError, ScenarioError
 from ..fmu.host import CoSimFmu, FmuCallError, Port
 from ..signals import unit_of
+from ..units import SAMPLE_TIME
 from .scenario_model import Scenario
 
 __all__ = [
@@ -249,16 +250,16 @@ class PhysicsPlant:
 
     Parameters
     ----------
-    dt : float
+    sample_time : float
         Step (s).
     params : PlantParams, optional
         Plant parameters.
     """
 
-    def __init__(self, dt: float = 1e-3, params: Any = None) -> None:
+    def __init__(self, sample_time: float = SAMPLE_TIME, params: Any = None) -> None:
         from ..plant.actuator import ActuatorPlant
 
-        self.dt = float(dt)
+        self.sample_time = float(sample_time)
         self._plant = ActuatorPlant(params)
 
     def _read(self) -> tuple[float, float]:
@@ -271,8 +272,8 @@ class PhysicsPlant:
         return self._read()
 
     def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
-        """Advance by ``dt`` holding the command (mm)."""
-        self._plant.step(plunger_cmd_mm, self.dt)
+        """Advance by ``sample_time`` holding the command (mm)."""
+        self._plant.step(plunger_cmd_mm, self.sample_time)
         return self._read()
 
 
@@ -293,7 +294,7 @@ class NarxPlant:
                 f"model `{model.name}` maps {list(st.inputs)} -> {list(st.outputs)}; a plant "
                 f"needs input `{INPUT}` and outputs {list(OUTPUTS)}"
             )
-        self.dt = float(model.sample_time)
+        self.sample_time = float(model.sample_time)
         self._run = FreeRun(model, clamp=clamp)
         self._ip = st.outputs.index(OUTPUTS[0])
         self._iv = st.outputs.index(OUTPUTS[1])
@@ -319,9 +320,10 @@ class FmuPlant:
     ----------
     path : path-like
         The ``.fmu`` file.
-    dt : float
-        Controller sample time (s).  If the FMU states a DefaultExperiment ``stepSize``, ``dt``
-        must be a whole multiple of it (the FMU is then stepped that many times per sample).
+    sample_time : float
+        Controller sample time (s).  If the FMU states a DefaultExperiment ``stepSize``,
+        ``sample_time`` must be a whole multiple of it (the FMU is then stepped that many times
+        per sample).
     names : mapping of str to str, optional
         FMU variable of each harness signal (``plunger_cmd``, ``actuator_pressure``,
         ``actuator_volume``); unmapped signals use their own name.  Units declared in the model
@@ -334,7 +336,7 @@ class FmuPlant:
     FmuError
         Unreadable FMU, not FMI 2.0 co-simulation, missing or wrongly declared variables, units
         that cannot be converted (all listed at once), or a step size that cannot work with
-        ``dt``.
+        ``sample_time``.
 
     Notes
     -----
@@ -342,7 +344,7 @@ class FmuPlant:
     The FMU is instantiated once; :meth:`reset` re-initialises it (``fmi2Reset``) for the next run.
     """
 
-    def __init__(self, path: str | Path, *, dt: float = 1e-3,
+    def __init__(self, path: str | Path, *, sample_time: float = SAMPLE_TIME,
                  names: Mapping[str, str] | None = None, what: str | None = None) -> None:
         self.path = Path(path)
         ports = [Port(INPUT, "input", unit_of(INPUT))]
@@ -351,8 +353,8 @@ class FmuPlant:
                         instance_name="plant")
         self._host = host
         try:
-            self.dt = float(dt)
-            self.substeps = host.substeps(self.dt)
+            self.sample_time = float(sample_time)
+            self.substeps = host.substeps(self.sample_time)
         except FmuError:
             host.close()
             raise
@@ -419,7 +421,7 @@ class FmuPlant:
         st = set_real()
         if st > 1:
             self._failed("fmi2SetReal", st)
-        h = self.dt / self.substeps
+        h = self.sample_time / self.substeps
         t = calls.t
         calls.h.value = h
         for _ in range(self.substeps):

@@ -302,7 +302,7 @@ def _plant_fmu(plant: str | Path) -> Iterator[Path]:
 def _run(fmu_path: Path, scenario: Scenario, controller: str, seed: int, label: str
          ) -> ClosedLoopResult:
     ctrl = make_controller(controller, sample_time=scenario.sample_time)
-    with FmuPlant(fmu_path, dt=scenario.sample_time) as plant:
+    with FmuPlant(fmu_path, sample_time=scenario.sample_time) as plant:
         result = run_closed_loop(ctrl, plant, scenario, seed=seed, plant_name=label)
         if plant.extrapolated:
             result.info["extrapolated"] = True

@@ -80,7 +80,7 @@ class PlantSource:
         """
         key = round(float(sample_time), 15)
         if key not in self._plants:
-            self._plants[key] = FmuPlant(self.path, dt=sample_time, names=self.names,
+            self._plants[key] = FmuPlant(self.path, sample_time=sample_time, names=self.names,
                                          what=self.what)
         return self._plants[key]
 

@@ -206,22 +206,22 @@ class CoSimFmu:
         return RealCalls(self.fmu, [self.refs[r] for r in inputs],
                          [self.refs[r] for r in outputs], flag_refs)
 
-    def substeps(self, dt: float) -> int:
-        """How many ``doStep`` calls of the FMU's step size make one sample ``dt``.
+    def substeps(self, sample_time: float) -> int:
+        """How many ``doStep`` calls of the FMU's step size make one sample ``sample_time``.
 
         Raises
         ------
         FmuError
-            If the FMU's DefaultExperiment ``stepSize`` does not divide ``dt``.
+            If the FMU's DefaultExperiment ``stepSize`` does not divide ``sample_time``.
         """
         if self.step_size is None:
             return 1
         h = self.step_size
-        ratio = dt / h if h > 0 else math.nan
+        ratio = sample_time / h if h > 0 else math.nan
         if not (ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
             raise FmuError(
                 f"{self.what} has DefaultExperiment stepSize {h:g} s, which does not divide the "
-                f"controller sample time {dt:g} s"
+                f"controller sample time {sample_time:g} s"
             )
         return int(round(ratio))
 
