@@ -18,9 +18,9 @@ import time
 import warnings
 
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.identification.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.identification.regressors import PRESETS
 from ebs_surrogate.plant import generate_default
-from ebs_surrogate.regressors import PRESETS
 
 
 def main(argv: list[str]) -> None:

@@ -67,7 +67,7 @@ def main() -> None:
         rows["physics in-process"] = _time(PhysicsPlant, *run)
         rows["physics FMU"] = _time(lambda: FmuPlant(phys), *run)
         if args.model is not None:
-            from ebs_surrogate.modelfile import load_model
+            from ebs_surrogate.identification.modelfile import load_model
 
             model = load_model(args.model)
             surr = export_model_fmu(args.model, Path(tmp) / "Surrogate.fmu")

@@ -25,7 +25,7 @@ from pythonfmu import FmuBuilder
 
 from ebs_surrogate.fmu import conformance as fc
 from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
-from ebs_surrogate.modelfile import save_model
+from ebs_surrogate.identification.modelfile import save_model
 
 sys.path.insert(0, str(Path(__file__).parent))
 import bench_fmu  # noqa: E402  (the same seeded bench models)

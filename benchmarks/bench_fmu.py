@@ -39,10 +39,10 @@ import numpy as np
 from fmpy import extract, read_model_description
 from pythonfmu import FmuBuilder
 
-from ebs_surrogate import canfis, narx
 from ebs_surrogate.fmu.export import export_model_fmu
 from ebs_surrogate.fmu.host import RealCalls, instantiate_slave
-from ebs_surrogate.modelfile import save_model
+from ebs_surrogate.identification.modelfile import save_model
+from ebs_surrogate.runtime import canfis, narx
 
 TS = 1e-3
 

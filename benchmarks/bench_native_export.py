@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from ebs_surrogate.fmu.export import export_model_fmu
-from ebs_surrogate.modelfile import save_model
+from ebs_surrogate.identification.modelfile import save_model
 
 
 def _model_file(tmp: Path) -> Path:

@@ -12,7 +12,8 @@ Printed per system and focus: the free-run fit on the test record of CANFIS and 
 (the baseline measured in the same run, from the same model file), the difference, the
 fit of a linear output-error model (:func:`linear_oe_fits`), the one-step fits, training
 time (CANFIS), whether the free run diverged, the samples where the guard
-acted, and the verdicts of :func:`ebs_surrogate.identify.evaluate_model`.  The targets of
+acted, and the verdicts of
+:func:`ebs_surrogate.identification.identify.evaluate_model`.  The targets of
 issue 9: no diverged free run; CANFIS >= ARX - 2 points everywhere, above it on the clearly
 nonlinear systems.
 """
@@ -32,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from systems import SYSTEMS, make_records  # noqa: E402
 
-from ebs_surrogate.identify import TrainingSettings, evaluate_model, train_model  # noqa: E402
-from ebs_surrogate.narx import NarxStructure  # noqa: E402
-from ebs_surrogate.regressors import make_structure  # noqa: E402
+from ebs_surrogate.identification.identify import TrainingSettings, evaluate_model, train_model  # noqa: E402
+from ebs_surrogate.identification.regressors import make_structure  # noqa: E402
+from ebs_surrogate.runtime.narx import NarxStructure  # noqa: E402
 
 LAGS = (1, 2)
 

@@ -15,9 +15,10 @@ import warnings
 
 import numpy as np
 
-from ebs_surrogate import canfis
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.training import fit_canfis, initial_premises
+from ebs_surrogate.identification import jacobians
+from ebs_surrogate.identification.training import fit_canfis, initial_premises
+from ebs_surrogate.runtime import canfis
 
 
 def sinc2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -39,12 +40,12 @@ def classic_anfis(
     consecutive error decreases, x0.9 after two consecutive decrease/increase alternations)."""
     d = X.shape[1]
     prem = initial_premises((n_mfs,) * d, X.min(axis=0), X.max(axis=0))
-    v = canfis.premise_vector(prem)
+    v = jacobians.premise_vector(prem)
     errors: list[float] = []
     best: tuple[float, canfis.CanfisParams] | None = None
     for _ in range(epochs):
-        pr = canfis.premises_from_vector(prem.n_mfs, v)
-        mm = canfis.design_matrix(pr, X)
+        pr = jacobians.premises_from_vector(prem.n_mfs, v)
+        mm = jacobians.design_matrix(pr, X)
         theta = np.linalg.lstsq(mm, Y, rcond=None)[0]
         params = canfis.CanfisParams(pr.n_mfs, pr.centers, pr.log_widths,
                                      theta.reshape(pr.n_rules, d + 1, -1))
@@ -59,7 +60,7 @@ def classic_anfis(
             s = np.sign(np.diff(errors[-5:]))
             if np.array_equal(s, [-1, 1, -1, 1]) or np.array_equal(s, [1, -1, 1, -1]):
                 step *= 0.9
-        grad = -np.einsum("nj,njp->p", e, canfis.output_jacobian(params, X))
+        grad = -np.einsum("nj,njp->p", e, jacobians.output_jacobian(params, X))
         gn = float(np.linalg.norm(grad))
         if gn == 0:
             break
@@ -102,7 +103,7 @@ def synthetic(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def bench_large() -> None:
     X, Y = synthetic(60_000)
-    mm = canfis.design_matrix(initial_premises((4, 4), X.min(axis=0), X.max(axis=0)), X)
+    mm = jacobians.design_matrix(initial_premises((4, 4), X.min(axis=0), X.max(axis=0)), X)
     t_ls = min(_timed(lambda: np.linalg.lstsq(mm, Y, rcond=None)) for _ in range(3))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)

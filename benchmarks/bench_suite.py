@@ -34,7 +34,7 @@ from ebs_surrogate.closedloop.controllers import nominal_controller
 from ebs_surrogate.closedloop.harness import ClosedLoopResult, NarxPlant, run_closed_loop
 from ebs_surrogate.closedloop.scenarios import known_scenarios, load_scenario
 from ebs_surrogate.closedloop.suite import run_suite
-from ebs_surrogate.modelfile import load_model
+from ebs_surrogate.identification.modelfile import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

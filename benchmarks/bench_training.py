@@ -28,9 +28,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ebs_surrogate import canfis
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.training import fit_canfis, initial_premises
+from ebs_surrogate.identification import jacobians
+from ebs_surrogate.identification.training import fit_canfis, initial_premises
 
 Problem = tuple[str, np.ndarray, np.ndarray, tuple[int, ...]]
 
@@ -50,15 +50,15 @@ def pv_map(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def real_problems() -> list[Problem]:
     """The paper preset and the actuator NARX shapes on the embedded reference plant's data."""
+    from ebs_surrogate.identification.regressors import PRESETS, stack_matrices
     from ebs_surrogate.plant import generate_default
-    from ebs_surrogate.regressors import PRESETS, stack_matrices
 
     sets = generate_default()
     train = [sets["train"]]
     X, Y = stack_matrices(train, PRESETS["paper"].structure())
     out: list[Problem] = [("paper", X, Y, (4, 4))]
     try:
-        from ebs_surrogate.regressors import servo_error_structure
+        from ebs_surrogate.identification.regressors import servo_error_structure
 
         act = servo_error_structure(train)
     except ImportError:  # older regressor module
@@ -79,7 +79,7 @@ def _timed(f: Callable[[], object], repeat: int = 1) -> float:
 
 
 def run(name: str, X: np.ndarray, Y: np.ndarray, n_mfs: tuple[int, ...]) -> None:
-    mm = canfis.design_matrix(initial_premises(n_mfs, X.min(axis=0), X.max(axis=0)), X)
+    mm = jacobians.design_matrix(initial_premises(n_mfs, X.min(axis=0), X.max(axis=0)), X)
     t_ls = _timed(lambda: np.linalg.lstsq(mm, Y, rcond=None), repeat=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -90,7 +90,7 @@ def run(name: str, X: np.ndarray, Y: np.ndarray, n_mfs: tuple[int, ...]) -> None
         fit_canfis(X, Y, n_mfs, max_iter=3)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-    k = canfis.premise_vector(res.params).size
+    k = jacobians.premise_vector(res.params).size
     shape = f"{mm.shape[0]}x{mm.shape[1]}"
     print(f"  {name:<22}{shape:>10}{k:>4}{t_fit:>9.2f}{res.n_iter:>6}  {res.status}"
           f"{t_ls * 1e3:>10.1f}{t_fit / t_ls:>8.0f}{t_fit / t_ls / max(res.n_iter, 1):>7.1f}"

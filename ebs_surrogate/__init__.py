@@ -67,13 +67,13 @@ if TYPE_CHECKING:
         write_manifest,
         write_mdf,
     )
-    from .estimator import CanfisRegressor
     from .fmu.export import export_model_fmu, export_physics_fmu
-    from .identify import TrainingSettings, evaluate_model, select_mfs, train_model
-    from .modelfile import load_model, save_model
-    from .narx import NarxModel, NarxStructure, Term
-    from .regressors import PRESETS, Preset, free_run
-    from .training import FitResult
+    from .identification.estimator import CanfisRegressor
+    from .identification.identify import TrainingSettings, evaluate_model, select_mfs, train_model
+    from .identification.modelfile import load_model, save_model
+    from .identification.regressors import PRESETS, Preset, free_run
+    from .identification.training import FitResult
+    from .runtime.narx import NarxModel, NarxStructure, Term
 
 try:
     __version__ = version("ebs-surrogate")
@@ -93,20 +93,20 @@ _LAZY: dict[str, str] = {
     "resample": "ebs_surrogate.data",
     "split": "ebs_surrogate.data",
     # identification
-    "TrainingSettings": "ebs_surrogate.identify",
-    "train_model": "ebs_surrogate.identify",
-    "evaluate_model": "ebs_surrogate.identify",
-    "select_mfs": "ebs_surrogate.identify",
-    "PRESETS": "ebs_surrogate.regressors",
-    "Preset": "ebs_surrogate.regressors",
-    "free_run": "ebs_surrogate.regressors",
-    "FitResult": "ebs_surrogate.training",
-    "NarxModel": "ebs_surrogate.narx",
-    "NarxStructure": "ebs_surrogate.narx",
-    "Term": "ebs_surrogate.narx",
-    "load_model": "ebs_surrogate.modelfile",
-    "save_model": "ebs_surrogate.modelfile",
-    "CanfisRegressor": "ebs_surrogate.estimator",
+    "TrainingSettings": "ebs_surrogate.identification.identify",
+    "train_model": "ebs_surrogate.identification.identify",
+    "evaluate_model": "ebs_surrogate.identification.identify",
+    "select_mfs": "ebs_surrogate.identification.identify",
+    "PRESETS": "ebs_surrogate.identification.regressors",
+    "Preset": "ebs_surrogate.identification.regressors",
+    "free_run": "ebs_surrogate.identification.regressors",
+    "FitResult": "ebs_surrogate.identification.training",
+    "NarxModel": "ebs_surrogate.runtime.narx",
+    "NarxStructure": "ebs_surrogate.runtime.narx",
+    "Term": "ebs_surrogate.runtime.narx",
+    "load_model": "ebs_surrogate.identification.modelfile",
+    "save_model": "ebs_surrogate.identification.modelfile",
+    "CanfisRegressor": "ebs_surrogate.identification.estimator",
     "NotFittedError": "sklearn.exceptions",
     # FMU
     "export_model_fmu": "ebs_surrogate.fmu.export",

@@ -66,7 +66,7 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """Random paper and actuator models: loaded model, model file and pythonfmu FMU, once per
     session."""
     from ebs_surrogate.fmu.export import export_model_fmu
-    from ebs_surrogate.modelfile import load_model, save_model
+    from ebs_surrogate.identification.modelfile import load_model, save_model
     from tests import models
 
     root = tmp_path_factory.mktemp("fmu")

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ebs_surrogate import canfis, narx
+from ebs_surrogate.runtime import canfis, narx
 
 TS = 1e-3
 PAPER_IN = ("pedal_travel", "mc_pressure")

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ebs_surrogate import canfis
+from ebs_surrogate.identification import jacobians
+from ebs_surrogate.runtime import canfis
 
 
 def _random_params(seed: int, n_mfs: tuple[int, ...], m: int) -> canfis.CanfisParams:
@@ -36,8 +37,8 @@ def test_output_jacobian_matches_finite_differences(struct, seed):
     n_mfs, m = struct
     params = _random_params(seed, n_mfs, m)
     x = np.random.default_rng(seed + 1).uniform(-1.5, 1.5, (5, len(n_mfs)))
-    jac = canfis.output_jacobian(params, x)
-    v = canfis.premise_vector(params)
+    jac = jacobians.output_jacobian(params, x)
+    v = jacobians.premise_vector(params)
     fd = np.empty_like(jac)
     for k in range(v.size):
         h = 1e-6 * max(1.0, abs(v[k]))
@@ -45,14 +46,14 @@ def test_output_jacobian_matches_finite_differences(struct, seed):
         for sign in (1, -1):
             vv = v.copy()
             vv[k] += sign * h
-            pr = canfis.premises_from_vector(n_mfs, vv)
+            pr = jacobians.premises_from_vector(n_mfs, vv)
             outs.append(canfis.forward(
                 canfis.CanfisParams(n_mfs, pr.centers, pr.log_widths, params.consequents), x))
         fd[:, :, k] = (outs[0] - outs[1]) / (2 * h)
     np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-7)
-    mm, jac2 = canfis.design_and_output_jacobian(params, x)
+    mm, jac2 = jacobians.design_and_output_jacobian(params, x)
     np.testing.assert_array_equal(jac2, jac)
-    np.testing.assert_array_equal(mm, canfis.design_matrix(params, x))
+    np.testing.assert_array_equal(mm, jacobians.design_matrix(params, x))
 
 
 @settings(max_examples=40, deadline=None)
@@ -102,7 +103,7 @@ def test_forward_matches_naive_formula():
         out[n] = num / den
     np.testing.assert_allclose(canfis.forward(params, x), out, rtol=1e-12, atol=1e-14)
     theta = params.consequents.reshape(-1, 2)
-    np.testing.assert_allclose(canfis.design_matrix(params, x) @ theta, out, rtol=1e-12,
+    np.testing.assert_allclose(jacobians.design_matrix(params, x) @ theta, out, rtol=1e-12,
                                atol=1e-14)
 
 

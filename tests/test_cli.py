@@ -12,7 +12,7 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import read_csv
-from ebs_surrogate.modelfile import load_model
+from ebs_surrogate.identification.modelfile import load_model
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

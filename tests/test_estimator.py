@@ -15,8 +15,12 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 
 import ebs_surrogate
 from ebs_surrogate.errors import DataError
-from ebs_surrogate.estimator import EXPECTED_FAILED_CHECKS, FIT_CANFIS_PARAMS, CanfisRegressor
-from ebs_surrogate.training import fit_canfis
+from ebs_surrogate.identification.estimator import (
+    EXPECTED_FAILED_CHECKS,
+    FIT_CANFIS_PARAMS,
+    CanfisRegressor,
+)
+from ebs_surrogate.identification.training import fit_canfis
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +148,7 @@ def test_fewer_samples_than_parameters_gives_minimum_norm_interpolation():
     lam = 0.1
     est_r = CanfisRegressor(4, ridge=lam).fit(X, y)
     lo, span = X.min(axis=0), X.max(axis=0) - X.min(axis=0)
-    from ebs_surrogate.canfis import design_matrix
+    from ebs_surrogate.identification.jacobians import design_matrix
 
     M = design_matrix(est_r.params_, X)  # same firing as on the scaled inputs
     Ms = design_matrix(est.params_, X)

@@ -28,9 +28,9 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from ebs_surrogate import narx
 from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.fmu.export import export_model_fmu, model_identifier
+from ebs_surrogate.runtime import narx
 from tests.models import ACT_IN, ACT_OUT, PAPER_IN, PAPER_OUT, UNITS
 
 # Every test here builds or runs FMUs.

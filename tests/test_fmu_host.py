@@ -27,7 +27,7 @@ from ebs_surrogate.fmu.host import (
     read_cosim_description,
 )
 from ebs_surrogate.fmu.native_export import export_native_fmu
-from ebs_surrogate.modelfile import load_model, save_model
+from ebs_surrogate.identification.modelfile import load_model, save_model
 from tests.models import ACT_IN, ACT_OUT, TS, actuator_model
 from tests.test_fmu import _inputs
 

@@ -25,14 +25,14 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from ebs_surrogate import canfis, narx
 from ebs_surrogate.cli import main
 from ebs_surrogate.errors import FmuError
 from ebs_surrogate.fmu.export import export_model_fmu
 from ebs_surrogate.fmu.native_build import universal_macho
 from ebs_surrogate.fmu.native_codegen import c_double
 from ebs_surrogate.fmu.native_export import export_native_fmu
-from ebs_surrogate.modelfile import load_model, save_model
+from ebs_surrogate.identification.modelfile import load_model, save_model
+from ebs_surrogate.runtime import canfis, narx
 from tests.models import ACT_IN, ACT_OUT, PAPER_OUT, TS, actuator_model, paper_model, random_model
 from tests.test_fmu import Slave, _inputs
 

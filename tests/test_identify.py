@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from ebs_surrogate.data import read_csv
-from ebs_surrogate.identify import evaluate_model
-from ebs_surrogate.modelfile import load_model
-from ebs_surrogate.regressors import PRESETS
+from ebs_surrogate.identification.identify import evaluate_model
+from ebs_surrogate.identification.modelfile import load_model
+from ebs_surrogate.identification.regressors import PRESETS
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.errors import ModelFileError
-from ebs_surrogate.modelfile import dumps_model, load_model, save_model
+from ebs_surrogate.identification.modelfile import dumps_model, load_model, save_model
 from tests.test_narx import dynamic_model
 
 

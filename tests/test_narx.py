@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from ebs_surrogate import canfis
-from ebs_surrogate.narx import FreeRun, NarxModel, NarxStructure, Term, simulate
+from ebs_surrogate.runtime import canfis
+from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate
 
 
 def random_params(n_mfs: tuple[int, ...], n_out: int, seed: int = 0) -> canfis.CanfisParams:

@@ -76,3 +76,36 @@ def test_importing_the_package_imports_no_heavy_dependency():
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_shipped_runtime_imports_only_numpy_and_the_standard_library(tmp_path: Path) -> None:
+    # The files an FMU carries (fmu.export.RUNTIME_MODULES), copied into a private package and
+    # imported by a fresh isolated interpreter whose path holds that folder and numpy only.
+    import subprocess
+    import sys
+
+    import numpy
+
+    from ebs_surrogate.fmu.export import RUNTIME_MODULES
+
+    pkg = tmp_path / "private_runtime"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    root = Path(__file__).resolve().parents[1] / "ebs_surrogate"
+    for rel in RUNTIME_MODULES:
+        (pkg / Path(rel).name).write_bytes((root / rel).read_bytes())
+    numpy_site = str(Path(numpy.__file__).resolve().parents[1])
+    script = (
+        "import sys\n"
+        f"sys.path[:] = [p for p in sys.path if 'site-packages' not in p] + [{str(tmp_path)!r}, "
+        f"{numpy_site!r}]\n"
+        "import private_runtime.narx as narx, private_runtime.canfis as canfis\n"
+        "bad = sorted(m.split('.')[0] for m in sys.modules if m.split('.')[0] not in "
+        "sys.stdlib_module_names and m.split('.')[0] not in ('numpy', 'private_runtime', "
+        "'__main__'))\n"
+        "print(','.join(sorted(set(bad))))\n"
+    )
+    # -I: no environment, no user site; -S: no site-packages (nor their .pth start-up hooks).
+    out = subprocess.run([sys.executable, "-I", "-S", "-c", script], capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == "", out.stdout

@@ -10,14 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ebs_surrogate import canfis, simfocus
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import Dataset, write_csv
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.identify import TrainingSettings, evaluate_model, format_fit, train_model
-from ebs_surrogate.modelfile import save_model
-from ebs_surrogate.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
-from ebs_surrogate.regressors import default_mfs, make_structure, parse_term
+from ebs_surrogate.identification import simfocus
+from ebs_surrogate.identification.identify import (
+    TrainingSettings,
+    evaluate_model,
+    format_fit,
+    train_model,
+)
+from ebs_surrogate.identification.modelfile import save_model
+from ebs_surrogate.identification.regressors import default_mfs, make_structure, parse_term
+from ebs_surrogate.runtime import canfis
+from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
 
 
 def _narx_data(seed: int, n: int, noise: float, amp: float = 1.0) -> Dataset:

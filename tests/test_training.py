@@ -7,9 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from ebs_surrogate import canfis, training
 from ebs_surrogate.errors import ConvergenceWarning, DataError
-from ebs_surrogate.training import fit_canfis, initial_premises
+from ebs_surrogate.identification import jacobians, training
+from ebs_surrogate.identification.training import fit_canfis, initial_premises
+from ebs_surrogate.runtime import canfis
 
 
 def _sinc2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -96,7 +97,7 @@ def _problem(seed: int, n: int, n_mfs: tuple[int, ...], m: int, ridge: float):
     Y = np.column_stack([np.sin(3 * X[:, 0] + j) * (1 + X[:, -1]) for j in range(m)])
     Y += 0.01 * rng.normal(size=Y.shape)
     prob = training._Problem(n_mfs, np.ascontiguousarray(X.T), np.ascontiguousarray(Y.T), ridge)
-    v = canfis.premise_vector(initial_premises(n_mfs, np.zeros(len(n_mfs)),
+    v = jacobians.premise_vector(initial_premises(n_mfs, np.zeros(len(n_mfs)),
                                                np.ones(len(n_mfs))))
     v = v + 0.05 * rng.normal(size=v.size)
     return X, Y, prob, v
@@ -112,7 +113,7 @@ def test_lm_factor_matches_dense_kaufman_jacobian(monkeypatch, chunk, ridge):
     pt, fac = training._solve_point(v, prob)
     r_j, qtr = training._lm_factor(pt, fac, prob)
     params = training._params(n_mfs, v, pt.theta)
-    mm, a = canfis.design_and_output_jacobian(params, X)
+    mm, a = jacobians.design_and_output_jacobian(params, X)
     k = mm.shape[1]
     mr = np.vstack([mm, np.sqrt(ridge) * np.eye(k)]) if ridge else mm
     yr = np.vstack([Y, np.zeros((k, m))]) if ridge else Y

@@ -43,8 +43,8 @@ def register(sub: Any) -> None:
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     from ..data import Dataset, read_dataset, write_csv
-    from ..modelfile import load_model
-    from ..regressors import free_run_guarded
+    from ..identification.modelfile import load_model
+    from ..identification.regressors import free_run_guarded
 
     check_out_file(args.out, "--out")
     model = load_model(args.model)
@@ -67,8 +67,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from ..data import read_dataset
     from ..fileio import atomic_write_text
-    from ..identify import evaluate_model, json_safe
-    from ..modelfile import load_model
+    from ..identification.identify import evaluate_model, json_safe
+    from ..identification.modelfile import load_model
 
     if args.json:
         check_out_file(args.json, "--json")

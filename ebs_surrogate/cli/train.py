@@ -29,7 +29,7 @@ __all__ = ["register", "fit_table"]
 
 def register(sub: Any) -> None:
     """Add the ``train`` command to the sub-parsers ``sub``."""
-    from ..regressors import PRESETS
+    from ..identification.regressors import PRESETS
 
     p = add_command(sub, "train", _cmd_train, "identify a CANFIS model from data files")
     p.epilog = (
@@ -84,7 +84,7 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
                                                                             str, str]:
     """Structure, preset MFs (or None), description and name of a ``train`` call."""
     from ..errors import DataError
-    from ..regressors import PRESETS, add_terms, make_structure, parse_term
+    from ..identification.regressors import PRESETS, add_terms, make_structure, parse_term
 
     extra = []
     for text in args.term or []:
@@ -115,7 +115,7 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
 
 def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
     """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
-    from ..identify import format_fit
+    from ..identification.identify import format_fit
 
     head = (f"  {'data':<14} {'output':<20} {'free run':>9} {'ARX free':>9} "
             f"{'one-step':>9} {'ARX 1-st':>9}  guard")
@@ -136,9 +136,9 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..errors import DataError
-    from ..identify import TrainingSettings, select_mfs, train_model
-    from ..modelfile import save_model
-    from ..regressors import RULE_BUDGET, default_mfs
+    from ..identification.identify import TrainingSettings, select_mfs, train_model
+    from ..identification.modelfile import save_model
+    from ..identification.regressors import RULE_BUDGET, default_mfs
 
     if args.list_terms and not args.data and args.preset == "actuator":
         raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")

@@ -285,7 +285,7 @@ class NarxPlant:
     """
 
     def __init__(self, model: Any, *, clamp: bool = False) -> None:
-        from ..narx import FreeRun
+        from ..runtime.narx import FreeRun
 
         st = model.structure
         missing = [s for s in OUTPUTS if s not in st.outputs]

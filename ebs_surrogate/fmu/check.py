@@ -9,8 +9,8 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import FmuError
-from ..narx import NarxModel
-from ..regressors import free_run
+from ..identification.regressors import free_run
+from ..runtime.narx import NarxModel
 from .host import CoSimFmu, FmuCallError, Port
 
 __all__ = ["validate", "step_fmu", "compare_with_model"]

@@ -28,7 +28,7 @@ from typing import Any
 
 from .. import __version__
 from ..errors import DataError, FmuError
-from ..modelfile import load_model
+from ..identification.modelfile import load_model
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .common import check_out_path as _check_out
@@ -56,7 +56,7 @@ _PACKAGE = Path(__file__).parent.parent
 #: The package's own modules a pythonfmu surrogate FMU carries in ``resources/`` (the runtime that
 #: ships), as paths relative to the ``ebs_surrogate`` package directory.  The one list to change
 #: when the runtime moves.
-RUNTIME_MODULES: tuple[str, ...] = ("canfis.py", "narx.py")
+RUNTIME_MODULES: tuple[str, ...] = ("runtime/canfis.py", "runtime/narx.py")
 
 
 

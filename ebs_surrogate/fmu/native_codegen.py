@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..narx import NarxModel
+from ..runtime.narx import NarxModel
 
 __all__ = ["RUNAWAY_SPANS", "c_double", "c_string", "generate_model_sources", "input_start",
            "runaway_bounds"]

@@ -29,8 +29,8 @@ from xml.etree import ElementTree as ET
 
 from .. import __version__
 from ..errors import DataError
-from ..modelfile import load_model
-from ..narx import NarxModel
+from ..identification.modelfile import load_model
+from ..runtime.narx import NarxModel
 from ..signals import unit_of
 from .common import check_out_path, finish_fmu, model_identifier, xml_fixer
 from .native_build import PLATFORMS, build_binaries, compile_flags

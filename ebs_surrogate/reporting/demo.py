@@ -117,11 +117,11 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from ..data import write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
     from ..fmu.export import export_model_fmu, export_physics_fmu
-    from ..identify import TrainingSettings, evaluate_model, train_model
-    from ..modelfile import save_model
-    from ..narx import NarxModel
+    from ..identification.identify import TrainingSettings, evaluate_model, train_model
+    from ..identification.modelfile import save_model
+    from ..identification.regressors import PRESETS, free_run
     from ..plant import generate_default, generate_ident
-    from ..regressors import PRESETS, free_run
+    from ..runtime.narx import NarxModel
     from .envelope_plots import coverage_stats, plot_coverage
     from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
     from .paper_study import run_paper_study

@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 
 from ..data import Dataset
-from ..identify import TrainingSettings, evaluate_model, train_model
-from ..narx import NarxModel
-from ..regressors import PRESETS, free_run
+from ..identification.identify import TrainingSettings, evaluate_model, train_model
+from ..identification.regressors import PRESETS, free_run
+from ..runtime.narx import NarxModel
 
 __all__ = ["PaperStudy", "run_paper_study", "fit_table_markdown"]
 

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .canfis import FloatArray, Premises
+from ..runtime.canfis import FloatArray, Premises
 
 __all__ = ["initial_premises", "project_premises"]
 

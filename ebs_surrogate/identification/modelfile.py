@@ -6,9 +6,9 @@ import json
 import os
 from pathlib import Path
 
-from .errors import ModelFileError
-from .fileio import atomic_write_text
-from .narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
+from ..errors import ModelFileError
+from ..fileio import atomic_write_text
+from ..runtime.narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "save_model", "load_model", "dumps_model"]
 

@@ -20,16 +20,18 @@ from sklearn.utils import check_array
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-from .canfis import (
+from ..errors import DataError
+from ..runtime.canfis import (
     CanfisParams,
     FloatArray,
-    design_matrix,
     forward,
+)
+from ..runtime.narx import GUARD_MARGIN
+from .jacobians import (
+    design_matrix,
     premise_vector,
     premises_from_vector,
 )
-from .errors import DataError
-from .narx import GUARD_MARGIN
 from .training import Callback, FitResult, _check_n_mfs, _to_original, fit_canfis, initial_premises
 
 __all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]

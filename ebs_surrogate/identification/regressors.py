@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .data import Dataset, require_signals
-from .errors import DataError
-from .narx import NarxModel, NarxStructure, Term, simulate_guarded
+from ..data import Dataset, require_signals
+from ..errors import DataError
+from ..runtime.narx import NarxModel, NarxStructure, Term, simulate_guarded
 
 __all__ = [
     "Preset",

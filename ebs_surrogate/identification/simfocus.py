@@ -55,11 +55,13 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from .canfis import (
+from ..runtime.canfis import (
     CanfisParams,
     FloatArray,
-    _output_jacobian,
     _rule_mf_indicator,
+)
+from .jacobians import (
+    _output_jacobian,
     premises_from_vector,
 )
 from .partition import project_premises

@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .canfis import CanfisParams, forward
-from .data import Dataset, require_signals
-from .errors import ConvergenceWarning, DataError
-from .metrics import fit_percent, max_abs_error, nrmse, rmse
-from .narx import NarxModel, NarxStructure
+from .. import __version__
+from ..data import Dataset, require_signals
+from ..errors import ConvergenceWarning, DataError
+from ..metrics import fit_percent, max_abs_error, nrmse, rmse
+from ..runtime.canfis import CanfisParams, forward
+from ..runtime.narx import NarxModel, NarxStructure
 from .regressors import (
     RULE_BUDGET,
     build_matrices,

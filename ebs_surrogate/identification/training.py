@@ -17,7 +17,7 @@ Jacobian of ``r`` is used, separately for each output column ``j``::
     J_j = -(I - P_M) (dM/dV) theta*_j
 
 ``(dM/dv) theta*`` is the analytic output Jacobian with the consequents frozen
-(:func:`ebs_surrogate.canfis.output_jacobian`). The LSE and the LM step are thus one problem:
+(:func:`.jacobians.output_jacobian`). The LSE and the LM step are thus one problem:
 every LM trial point is scored with its own optimal consequents, which avoids the stalls of the
 classic alternation "LSE, then premise update with consequents frozen".
 
@@ -104,17 +104,19 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from .canfis import (
+from ..errors import ConvergenceWarning, DataError
+from ..runtime.canfis import (
     CanfisParams,
     FloatArray,
+    forward,
+)
+from .jacobians import (
     _design_t,
     _firing_t,
     _output_jacobian_t,
-    forward,
     premise_vector,
     premises_from_vector,
 )
-from .errors import ConvergenceWarning, DataError
 from .partition import initial_premises, project_premises
 from .simfocus import SimulationProblem, fit_simulation
 

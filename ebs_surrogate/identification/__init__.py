@@ -1,0 +1,13 @@
+"""Identification: CANFIS training, the NARX regressors, the estimator and the model file.
+
+* :mod:`.jacobians` -- design matrices and Jacobians of the CANFIS map (training only);
+* :mod:`.partition` -- the initial grid of membership functions and the width floor;
+* :mod:`.training` -- least squares + Levenberg-Marquardt (prediction focus), shrinkage, GCV;
+* :mod:`.simfocus` -- output-error Levenberg-Marquardt (simulation focus);
+* :mod:`.regressors` -- presets, default partitions and training matrices;
+* :mod:`.identify` -- the train and evaluate jobs;
+* :mod:`.estimator` -- :class:`~.estimator.CanfisRegressor`, a scikit-learn estimator;
+* :mod:`.modelfile` -- versioned JSON model files.
+
+The model maths that ships in an FMU is :mod:`ebs_surrogate.runtime`.
+"""
