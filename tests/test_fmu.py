@@ -39,6 +39,9 @@ pytestmark = pytest.mark.slow
 TS = 1e-3
 
 
+_LOGGERS: list[Any] = []
+
+
 class Slave:
     """One FMU2Slave instance with a log-collecting logger."""
 
@@ -61,6 +64,10 @@ class Slave:
         from fmpy.logging import addLoggerProxy
 
         addLoggerProxy(ctypes.byref(self.cb))
+        # fmpy's proxy keeps one process-wide pointer to the last logger registered: keep that
+        # one alive beyond this instance, or a later FMU that logs (through fmpy's default
+        # callbacks, which use the same proxy) calls a freed ctypes callback and crashes.
+        _LOGGERS[:] = [self.cb]
         self.fmu = FMU2Slave(
             guid=self.md.guid, unzipDirectory=Slave._unzipped[fmu],
             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name,
