@@ -59,19 +59,13 @@ consequent space seen fourteen orders of magnitude less than the best-seen one i
 whatever the data say); the consequents are then solved again with it.
 
 ``lam`` has the unit of samples: a sample whose normalised firing is all on one rule, with every
-scaled regressor at 1, adds 1 to that rule's diagonal, as ``lam`` does.  GCV looks at one-step
-errors, and on a long record it can make ``lam`` vanishingly small.  A model trained for the
-free run (``focus="simulation"``) visits its own states, so a rule that fired on a handful of
-samples can still drive the run.  For such a model ``lam`` is therefore at least
-``SIM_RIDGE_FLOOR`` = 0.1 sample: the ARX counts as a tenth of a sample in every rule, which
-settles the consequents of a rule that fired on only a few samples and leaves every rule seen
-by hundreds alone.  On the brake actuator's default data this is what keeps the free run on
-the panic-stop set (val2, seed 2) from running away: without it the fit there is -29 %; with
-a floor of 0.03, 0.1 or 1 it is 96.9, 97.0 and 96.1-96.8 %.  On seeds 0 and 1 the floor costs
-up to 0.8 point of pressure fit (0.0-0.8 with 0.1, 0.1-0.8 with 1).  Static maps (the
-paper's) keep GCV's choice: on noise-free interpolation data GCV picks the floor of its grid
-and the result is the paper's;
-on noisy data it picks what generalises.  ``ridge=0`` is the paper's plain least squares; a
+scaled regressor at 1, adds 1 to that rule's diagonal, as ``lam`` does.  On a long record GCV
+makes it vanishingly small (about 3e-10 on the brake actuator).  A floor for free-run models
+was tried and is not used: 0.1 sample kept seed 2's free run on the actuator's panic stops
+from running away (val2 fit -29 % -> 97 %), but the corner rules it pulls towards the ARX made
+the surrogate of seed 0 fall to -97 bar at low pressure in closed loop.  On noise-free
+interpolation data GCV picks the floor of its grid and the result is the paper's; on noisy data
+it picks what generalises.  ``ridge=0`` is the paper's plain least squares; a
 number fixes ``lam`` for the whole fit.  The ridge rows ``[sqrt(lam) I | sqrt(lam) theta_ARX]``
 enter the blocked QR of ``[M | Y]`` like data rows.
 
@@ -123,8 +117,6 @@ from .simfocus import SimulationProblem, fit_simulation
 __all__ = ["FitResult", "fit_canfis", "fit_arx", "initial_premises", "gcv_ridge"]
 
 _MU_MAX_REL = 1e12
-#: Least shrinkage weight of a model trained for the free run, in samples (see Regularisation).
-SIM_RIDGE_FLOOR = 0.1
 
 Callback = Callable[[int, float, float | None], Any]
 
@@ -817,8 +809,6 @@ def _fit_canfis(
     if Z is not None:
         # GCV at the fitted premises, then the consequents again with that shrinkage.
         lam = gcv_ridge(best_pt.v, nm, Xt, Z)
-        if focus == "simulation":
-            lam = max(lam, SIM_RIDGE_FLOOR)
         del Z
         prob = dataclasses.replace(prob, ridge=lam, target=target)
         best_pt = _solve_point(best_pt.v, prob)[0]

@@ -15,11 +15,11 @@ the simulation-focus training itself) applies the same guard at every sample, wi
 ``= model.guard_margin`` (default :data:`GUARD_MARGIN`):
 
 1. each regressor is bounded to its training range widened by a margin times its span on both
-   sides: ``model.state_margin`` (default :data:`STATE_MARGIN`, 2 %) for a term that contains a
+   sides: ``model.state_margin`` (default :data:`STATE_MARGIN`, zero) for a term that contains a
    fed-back output, ``margin`` for a term of inputs only (with ``clamp``, every term to its
-   training range itself).  The state margin is small on purpose: beyond the data, a rule's
-   local linear dynamics may be unstable, and a fed-back state allowed to extrapolate far can
-   run away within the margin;
+   training range itself).  The state margin is zero on purpose: beyond the data, a rule's
+   local linear dynamics may be unstable, and a fed-back state allowed to extrapolate even a
+   little can run away within the margin;
 2. while a *state* term (one made of fed-back outputs only, e.g. ``volume(k-1)``) is outside
    its bounds, the fed-back outputs of that sample come from the model's ARX baseline (the
    linear ARX of the same regressors, evaluated at the bounded regressors) instead of the
@@ -75,7 +75,7 @@ MODEL_VERSION = 2
 #: Default free-run guard margin of outputs and input-only terms, in spans of the training range.
 GUARD_MARGIN = 0.5
 #: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
-STATE_MARGIN = 0.02
+STATE_MARGIN = 0.0
 
 
 @dataclass(frozen=True)
