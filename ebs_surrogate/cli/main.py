@@ -55,7 +55,15 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``ebs-surrogate`` command."""
     from ..plant.generate import EXPERIMENTS
 
-    parser = Parser(prog=PROG, description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = Parser(
+        prog=PROG,
+        description="Brake-actuator surrogates: generate data from the reference brake module, "
+        "identify a CANFIS model, export it as an FMI 2.0 co-simulation FMU, and test boost "
+        "controllers against it in closed loop.",
+        epilog="Exit codes: 0 success, 1 a check, target or regression failed, 2 bad input (one "
+        "line on stderr naming the file, column, row or option). 'ebs-surrogate demo' runs the "
+        "whole pipeline on built-in data.",
+    )
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
