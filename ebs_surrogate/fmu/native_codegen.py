@@ -13,7 +13,6 @@ round-trip), so the C compiler reads back exactly the doubles Python computed.
 from __future__ import annotations
 
 import math
-import sys
 import uuid
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -22,14 +21,8 @@ import numpy as np
 
 from ..runtime.narx import NarxModel
 
-__all__ = ["RUNAWAY_SPANS", "c_double", "c_string", "generate_model_sources", "input_start",
-           "runaway_bounds"]
+__all__ = ["c_double", "c_string", "generate_model_sources"]
 
-#: A fed-back output further than this many training-range widths outside the range of its
-#: regressor is runaway: the step is discarded (the rule of the pythonfmu surrogate slave).
-RUNAWAY_SPANS = 100.0
-
-_BIG = sys.float_info.max
 _GUID_NAMESPACE = uuid.UUID("6f1f3a8e-2f64-5c7e-9d0b-4d3b5e8a1c20")
 
 
@@ -56,30 +49,6 @@ def c_string(text: str) -> str:
         else:
             out.append(f"\\{byte:03o}")
     return '"' + "".join(out) + '"'
-
-
-def input_start(model: NarxModel, name: str) -> float:
-    """Start value of an input: 0 if inside the training range of its terms, else the lower end.
-
-    The same rule as the pythonfmu slave, so both FMUs declare the same ``start``.
-    """
-    terms = model.structure.terms
-    lows = [float(model.lower[j]) for j, t in enumerate(terms) if t.signal == name]
-    highs = [float(model.upper[j]) for j, t in enumerate(terms) if t.signal == name]
-    if not lows or min(lows) <= 0.0 <= max(highs):
-        return 0.0
-    return min(lows)
-
-
-def runaway_bounds(model: NarxModel, name: str) -> tuple[float, float]:
-    """Finite bounds beyond which output ``name`` counts as runaway (:data:`RUNAWAY_SPANS`)."""
-    idx = [j for j, t in enumerate(model.structure.terms) if t.signal == name and not t.plus]
-    if not idx:
-        return -_BIG, _BIG
-    lo = min(float(model.lower[j]) for j in idx)
-    hi = max(float(model.upper[j]) for j in idx)
-    margin = RUNAWAY_SPANS * max(hi - lo, 1e-9 * max(abs(lo), abs(hi)), 1e-300)
-    return max(lo - margin, -_BIG), min(hi + margin, _BIG)
 
 
 def model_guid(model_bytes: bytes, runtime: Iterable[bytes]) -> str:
@@ -138,7 +107,7 @@ def generate_model_sources(
         for i, t in enumerate(st.terms)
         for sig, lag, gain in t.plus
     ]
-    run_lo, run_hi = zip(*(runaway_bounds(model, name) for name in st.outputs), strict=True)
+    run_lo, run_hi = zip(*(model.runaway_bounds(name) for name in st.outputs), strict=True)
     # Guard step 2 (narx.FreeRun): the ARX predicts the fed-back outputs while a state term is
     # outside its bounds.
     has_arx = model.arx is not None
@@ -219,7 +188,7 @@ extern const int ebs_fed_back[];
     for name, values in names:
         source.append(_array("char *const", name, values, c_string))
     source += [
-        _array("double", "ebs_input_start", [input_start(model, n) for n in st.inputs], dbl),
+        _array("double", "ebs_input_start", [model.input_start(n) for n in st.inputs], dbl),
         _array("double", "ebs_initial_outputs", model.initial_outputs.tolist(), dbl),
         _array("int", "ebs_mf_input", mf_input.tolist(), integer),
         _array("double", "ebs_inv_s", inv_s.tolist(), dbl),

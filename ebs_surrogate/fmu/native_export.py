@@ -34,7 +34,7 @@ from ..runtime.narx import NarxModel
 from ..signals import unit_of
 from .common import check_out_path, finish_fmu, model_identifier, xml_fixer
 from .native_build import PLATFORMS, build_binaries, compile_flags
-from .native_codegen import generate_model_sources, input_start, model_guid
+from .native_codegen import generate_model_sources, model_guid
 
 __all__ = ["RUNTIME_SOURCES", "export_native_fmu"]
 
@@ -186,7 +186,7 @@ def model_description(model: NarxModel, ident: str, guid: str, compiler: str) ->
 
     for name in st.inputs:
         add(name, "input", "continuous", "Real", description="input, held over each sample "
-            "interval", start=repr(input_start(model, name)))
+            "interval", start=repr(model.input_start(name)))
     for name in st.outputs:
         add(name, "output", "continuous", "Real", initial="calculated")
     add("extrapolating", "output", "discrete", "Boolean", initial="exact", start="false",

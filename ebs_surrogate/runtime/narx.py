@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +66,7 @@ __all__ = [
     "simulate_guarded",
     "GUARD_MARGIN",
     "STATE_MARGIN",
+    "RUNAWAY_SPANS",
 ]
 
 #: ``format`` field of every model document.
@@ -76,6 +78,9 @@ MODEL_VERSION = 2
 GUARD_MARGIN = 0.5
 #: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
 STATE_MARGIN = 0.0
+#: A fed-back output further than this many training-range widths outside the range of its
+#: regressor is runaway: an FMU discards the step (:meth:`NarxModel.runaway_bounds`).
+RUNAWAY_SPANS = 100.0
 
 
 @dataclass(frozen=True)
@@ -319,6 +324,28 @@ class NarxModel:
             return xlo, xhi, -inf, inf
         yspan = self.output_upper - self.output_lower
         return xlo, xhi, self.output_lower - margin * yspan, self.output_upper + margin * yspan
+
+    def input_start(self, name: str) -> float:
+        """FMU start value of input ``name``: 0 inside the training range of its terms, else
+        the lower end of that range (both FMU runtimes declare it)."""
+        terms = self.structure.terms
+        lows = [float(self.lower[j]) for j, t in enumerate(terms) if t.signal == name]
+        highs = [float(self.upper[j]) for j, t in enumerate(terms) if t.signal == name]
+        if not lows or min(lows) <= 0.0 <= max(highs):
+            return 0.0
+        return min(lows)
+
+    def runaway_bounds(self, name: str) -> tuple[float, float]:
+        """Finite bounds beyond which output ``name`` counts as runaway (:data:`RUNAWAY_SPANS`
+        widths of the training range of its plain fed-back terms; unbounded if it has none)."""
+        big = sys.float_info.max
+        idx = [j for j, t in enumerate(self.structure.terms) if t.signal == name and not t.plus]
+        if not idx:
+            return -big, big
+        lo = min(float(self.lower[j]) for j in idx)
+        hi = max(float(self.upper[j]) for j in idx)
+        margin = RUNAWAY_SPANS * max(hi - lo, 1e-9 * max(abs(lo), abs(hi)), 1e-300)
+        return max(lo - margin, -big), min(hi + margin, big)
 
     def arx_model(self) -> NarxModel:
         """The ARX baseline as a model of its own (same structure, ranges and guard).

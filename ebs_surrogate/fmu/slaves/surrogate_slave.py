@@ -9,7 +9,7 @@ package name keeps FMUs built from different code apart in one process.  The ent
 The FMI call rules (sample clock, refused steps, accessor checks, FMU state) are those of
 :class:`slave_base.GuardedSlave`.  This class adds the model: every sample it calls
 ``narx.FreeRun.step`` with the held inputs.  A step whose outputs would end non-finite or
-beyond :data:`RUNAWAY_SPANS` training-range widths of a fed-back output is discarded (outputs
+beyond ``narx.RUNAWAY_SPANS`` training-range widths of a fed-back output is discarded (outputs
 unchanged) and the instance is marked failed: further steps are refused until ``fmi2Reset`` or
 ``fmi2SetFMUstate`` with an earlier state (saving the free run before every step would cost
 more than the rest of the step).
@@ -31,9 +31,7 @@ from pythonfmu.enums import Fmi2Status
 from .slave_base import GuardedSlave
 
 #: A fed-back output further than this many training-range widths outside the range is runaway.
-RUNAWAY_SPANS = 100.0
 
-_BIG = sys.float_info.max
 
 # The package's own narx.py (and canfis.py) sit next to this file in the runtime package.
 narx: Any = importlib.import_module(f"{__package__}.narx")
@@ -74,7 +72,7 @@ class SurrogateSlave(GuardedSlave):
 
         # Real variables first (value reference == index into self._vals).
         self._in_vrs = [
-            self._add_variable(name, float, "input", _input_start(model, name),
+            self._add_variable(name, float, "input", model.input_start(name),
                                "input, held over each sample interval")
             for name in st.inputs
         ]
@@ -94,7 +92,7 @@ class SurrogateSlave(GuardedSlave):
                                f"output {name} before the first sample")
             for name, y0 in zip(st.outputs, model.initial_outputs, strict=True)
         ]
-        self._bounds = [_output_bounds(model, name) for name in st.outputs]
+        self._bounds = [model.runaway_bounds(name) for name in st.outputs]
         self._run = narx.FreeRun(model, clamp=False)
         self._u = [0.0] * len(self._in_vrs)  # input buffer reused by every sample
 
@@ -177,23 +175,3 @@ class SurrogateSlave(GuardedSlave):
         self._run.set_state(run_state)  # checks the size before changing anything
         self._run.clamp = clamp
         self._excursion = excursion
-
-
-def _input_start(model: Any, name: str) -> float:
-    """Start value of an input: 0 if inside the training range of its terms, else the lower end."""
-    lows = [model.lower[j] for j, t in enumerate(model.structure.terms) if t.signal == name]
-    highs = [model.upper[j] for j, t in enumerate(model.structure.terms) if t.signal == name]
-    if not lows or min(lows) <= 0.0 <= max(highs):
-        return 0.0
-    return float(min(lows))
-
-
-def _output_bounds(model: Any, name: str) -> tuple[float, float]:
-    """Finite bounds beyond which an output counts as runaway (see :data:`RUNAWAY_SPANS`)."""
-    idx = [j for j, t in enumerate(model.structure.terms) if t.signal == name and not t.plus]
-    if not idx:
-        return -_BIG, _BIG
-    lo = min(float(model.lower[j]) for j in idx)
-    hi = max(float(model.upper[j]) for j in idx)
-    margin = RUNAWAY_SPANS * max(hi - lo, 1e-9 * max(abs(lo), abs(hi)), 1e-300)
-    return max(lo - margin, -_BIG), min(hi + margin, _BIG)
