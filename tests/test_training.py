@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.errors import ConvergenceWarning, DataError
-from ebs_surrogate.identification import jacobians, training
+from ebs_surrogate.identification import blockqr, jacobians, varpro
 from ebs_surrogate.identification.training import fit_canfis, initial_premises
 from ebs_surrogate.runtime import canfis
 
@@ -96,7 +96,7 @@ def _problem(seed: int, n: int, n_mfs: tuple[int, ...], m: int, ridge: float):
     X = rng.uniform(0.0, 1.0, (n, len(n_mfs)))
     Y = np.column_stack([np.sin(3 * X[:, 0] + j) * (1 + X[:, -1]) for j in range(m)])
     Y += 0.01 * rng.normal(size=Y.shape)
-    prob = training._Problem(n_mfs, np.ascontiguousarray(X.T), np.ascontiguousarray(Y.T), ridge)
+    prob = varpro.Problem(n_mfs, np.ascontiguousarray(X.T), np.ascontiguousarray(Y.T), ridge)
     v = jacobians.premise_vector(initial_premises(n_mfs, np.zeros(len(n_mfs)),
                                                np.ones(len(n_mfs))))
     v = v + 0.05 * rng.normal(size=v.size)
@@ -107,12 +107,12 @@ def _problem(seed: int, n: int, n_mfs: tuple[int, ...], m: int, ridge: float):
 @pytest.mark.parametrize("ridge", [0.0, 0.3])
 def test_lm_factor_matches_dense_kaufman_jacobian(monkeypatch, chunk, ridge):
     """R_J, Q_J'r from the blocked QR equal the dense (I - P_M) construction (also multi-block)."""
-    monkeypatch.setattr(training, "_CHUNK", chunk)
+    monkeypatch.setattr(blockqr, "CHUNK", chunk)
     n_mfs, m = (3, 2), 2
     X, Y, prob, v = _problem(11, 400, n_mfs, m, ridge)
-    pt, fac = training._solve_point(v, prob)
-    r_j, qtr = training._lm_factor(pt, fac, prob)
-    params = training._params(n_mfs, v, pt.theta)
+    pt, fac = varpro.solve_point(v, prob)
+    r_j, qtr = varpro.lm_factor(pt, fac, prob)
+    params = varpro.params_of(n_mfs, v, pt.theta)
     mm, a = jacobians.design_and_output_jacobian(params, X)
     k = mm.shape[1]
     mr = np.vstack([mm, np.sqrt(ridge) * np.eye(k)]) if ridge else mm
@@ -140,7 +140,7 @@ def test_blocked_fit_matches_single_block(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         one = fit_canfis(X, Y, 3, max_iter=15)
-        monkeypatch.setattr(training, "_CHUNK", 128)
+        monkeypatch.setattr(blockqr, "CHUNK", 128)
         blocked = fit_canfis(X, Y, 3, max_iter=15)
     assert blocked.n_iter == one.n_iter
     np.testing.assert_allclose(blocked.cost_history, one.cost_history, rtol=1e-9)

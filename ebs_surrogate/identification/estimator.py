@@ -27,12 +27,14 @@ from ..runtime.canfis import (
     forward,
 )
 from ..runtime.narx import GUARD_MARGIN
+from .fitchecks import check_n_mfs
 from .jacobians import (
     design_matrix,
     premise_vector,
     premises_from_vector,
 )
-from .training import Callback, FitResult, _check_n_mfs, _to_original, fit_canfis, initial_premises
+from .training import Callback, FitResult, fit_canfis, initial_premises
+from .varpro import to_original
 
 __all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]
 
@@ -249,7 +251,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
 
 def _underdetermined(n_mfs: int | Sequence[int], d: int, y_shape: tuple[int, ...]) -> bool:
     """True when ``fit_canfis`` would have fewer samples than parameters to fit."""
-    nm = _check_n_mfs(n_mfs, d)
+    nm = check_n_mfs(n_mfs, d)
     n, m = y_shape
     rules = math.prod(nm)
     n_par = rules * (d + 1) * m + 2 * sum(nm)
@@ -271,7 +273,7 @@ def _fit_min_norm(
     consequents), with the inputs scaled to [0, 1] as in :func:`fit_canfis`.
     """
     n, d = X.shape
-    nm = _check_n_mfs(n_mfs, d)
+    nm = check_n_mfs(n_mfs, d)
     if not (math.isfinite(ridge) and ridge >= 0):
         raise DataError(f"`ridge` must be a finite number >= 0, got {ridge!r}")
     if not (0 < min_width_fraction < 1):
@@ -296,7 +298,7 @@ def _fit_min_norm(
             theta = M.T @ np.linalg.solve(M @ M.T + ridge * np.eye(n), Y)
         else:
             theta = np.linalg.lstsq(M, Y, rcond=None)[0]
-    params = _to_original(nm, v, theta, lo, span)
+    params = to_original(nm, v, theta, lo, span)
     r = Y - forward(params, X)
     cost = 0.5 * float(np.sum(r * r))
     return FitResult(

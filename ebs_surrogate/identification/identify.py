@@ -18,6 +18,7 @@ from ..errors import ConvergenceWarning, DataError
 from ..metrics import fit_percent, max_abs_error, nrmse, rmse
 from ..runtime.canfis import CanfisParams, forward
 from ..runtime.narx import NarxModel, NarxStructure
+from .fitchecks import check_size
 from .regressors import (
     RULE_BUDGET,
     build_matrices,
@@ -26,7 +27,7 @@ from .regressors import (
     stack_matrices,
 )
 from .simfocus import SimulationProblem
-from .training import FitResult, check_size, fit_canfis
+from .training import FitResult, fit_canfis
 
 __all__ = [
     "TrainingSettings",

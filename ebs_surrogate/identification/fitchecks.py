@@ -1,0 +1,137 @@
+"""Argument checks of the CANFIS fit and the size limit applied before anything is allocated."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import DataError
+from ..runtime.canfis import FloatArray
+from .blockqr import CHUNK
+
+__all__ = ["MAX_RULES", "MEMORY_BUDGET", "check_array", "check_n_mfs", "check_size",
+           "validate_fit_args"]
+
+
+def check_array(name: str, a: Any) -> FloatArray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"`{name}` must be a numeric array: {exc}") from exc
+    if arr.ndim != 2:
+        raise DataError(f"`{name}` has shape {arr.shape}, expected a 2-D array (N, columns)")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        what = "NaN" if np.isnan(arr[row, col]) else "inf"
+        raise DataError(
+            f"`{name}` contains {what} at row {row}, column {col} "
+            f"({int(bad.sum())} non-finite values in total)"
+        )
+    return arr
+
+
+def check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
+    seq = [n_mfs] * d if isinstance(n_mfs, int | np.integer) else list(n_mfs)
+    if len(seq) != d:
+        raise DataError(f"`n_mfs` has length {len(seq)}, expected {d} (one per input column)")
+    for i, n in enumerate(seq):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise DataError(f"`n_mfs[{i}]` must be an integer >= 1, got {n!r}")
+    return tuple(int(n) for n in seq)
+
+
+def validate_fit_args(
+    X: Any, Y: Any, n_mfs: int | Sequence[int], X_val: Any, Y_val: Any,
+    max_iter: int, tol: float, gtol: float, ridge: float | str, min_width_fraction: float,
+) -> tuple[FloatArray, FloatArray, tuple[int, ...], FloatArray | None, FloatArray | None]:
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
+        raise DataError(f"`max_iter` must be an integer >= 0, got {max_iter!r}")
+    for name, val in (("tol", tol), ("gtol", gtol)):
+        if not (math.isfinite(val) and val >= 0):
+            raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}")
+    if ridge != "gcv" and (
+        isinstance(ridge, bool) or not isinstance(ridge, int | float)
+        or not (math.isfinite(ridge) and ridge >= 0)
+    ):
+        raise DataError(f"`ridge` must be 'gcv' or a finite number >= 0, got {ridge!r}")
+    if not (0 < min_width_fraction < 1):
+        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
+    Xa = check_array("X", X)
+    Ya = check_array("Y", Y)
+    n, d = Xa.shape
+    if Ya.shape[0] != n:
+        raise DataError(f"`Y` has shape {Ya.shape}, expected ({n}, {Ya.shape[1]})")
+    m = Ya.shape[1]
+    if d < 1 or m < 1:
+        raise DataError(f"`X` and `Y` need at least one column; got {Xa.shape} and {Ya.shape}")
+    nm = check_n_mfs(n_mfs, d)
+    span = Xa.max(axis=0) - Xa.min(axis=0) if n else np.zeros(d)
+    for i in range(d):
+        if not span[i] > 0:
+            raise DataError(
+                f"`X` column {i} is constant (value {float(Xa[0, i])!r}); "
+                "drop it, it cannot be partitioned by membership functions"
+            )
+    check_size(nm, d, m, n)
+    r = math.prod(nm)
+    n_par = r * (d + 1) * m + 2 * sum(nm)
+    if ridge == 0 and (n * m < n_par or n < r * (d + 1)):
+        raise DataError(
+            f"`X` has {n} samples but the model with n_mfs={nm} has {n_par} parameters "
+            f"({r} rules x {d + 1} consequent terms x {m} outputs + {2 * sum(nm)} premise "
+            f"parameters); with `ridge=0` give at least "
+            f"{max(r * (d + 1), math.ceil(n_par / m))} samples, use fewer membership "
+            "functions, or regularise (`ridge='gcv'`)"
+        )
+    if (X_val is None) != (Y_val is None):
+        raise DataError("`X_val` and `Y_val` must be given together")
+    Xv = Yv = None
+    if X_val is not None:
+        Xv = check_array("X_val", X_val)
+        Yv = check_array("Y_val", Y_val)
+        if Xv.shape[1] != d:
+            raise DataError(f"`X_val` has shape {Xv.shape}, expected ({Xv.shape[0]}, {d})")
+        if Yv.shape != (Xv.shape[0], m):
+            raise DataError(f"`Y_val` has shape {Yv.shape}, expected ({Xv.shape[0]}, {m})")
+        if Xv.shape[0] == 0:
+            raise DataError("`X_val` has no rows")
+    return Xa, Ya, nm, Xv, Yv
+
+
+#: Largest number of rules a model may have (a grid of 4096 rules is already far beyond what
+#: any data set here can support; larger grids are refused before anything is allocated).
+MAX_RULES = 4096
+
+
+#: Working memory the training may plan for, in bytes.
+MEMORY_BUDGET = 4 * 1024**3
+
+
+def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
+    """Refuse, before allocating anything, a model too large to train.
+
+    Raises
+    ------
+    DataError
+        Naming ``n_mfs``, the number of rules and the memory the training would need.
+    """
+    rules = math.prod(int(v) for v in n_mfs)
+    if rules > MAX_RULES:
+        raise DataError(
+            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules (at most {MAX_RULES}); use fewer "
+            "membership functions per term, 1 on most terms"
+        )
+    k = rules * (d + 1)
+    p = k * m + 2 * sum(n_mfs)
+    # One QR block of [M | Y], the Jacobian block, the LM normal matrix, the sensitivities.
+    need = 8 * ((k + m) * min(n, CHUNK) * 3 + p * p * 4 + 2 * m * p * min(n, CHUNK))
+    if need > MEMORY_BUDGET:
+        raise DataError(
+            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules and {p} parameters; training would "
+            f"need about {need / 1024**3:.1f} GiB (at most {MEMORY_BUDGET / 1024**3:.0f} GiB); "
+            "use fewer membership functions"
+        )
