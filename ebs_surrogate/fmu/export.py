@@ -2,8 +2,8 @@
 
 Two kinds of FMU share one build path:
 
-* :func:`export_model_fmu` — a surrogate model file, with the package's own ``canfis.py`` and
-  ``narx.py`` (the very files, not a copy of the maths) in ``resources/``;
+* :func:`export_model_fmu` — a surrogate model file, with the package's own runtime
+  modules (:data:`RUNTIME_MODULES`: the very files, not a copy of the maths) in ``resources/``;
 * :func:`export_physics_fmu` — the physics actuator plant, which imports ``ebs_surrogate.plant``
   from the environment of the host.
 
@@ -56,7 +56,9 @@ _PACKAGE = Path(__file__).parent.parent
 #: The package's own modules a pythonfmu surrogate FMU carries in ``resources/`` (the runtime that
 #: ships), as paths relative to the ``ebs_surrogate`` package directory.  The one list to change
 #: when the runtime moves.
-RUNTIME_MODULES: tuple[str, ...] = ("runtime/canfis.py", "runtime/narx.py")
+RUNTIME_MODULES: tuple[str, ...] = (
+    "runtime/canfis.py", "runtime/structure.py", "runtime/model.py", "runtime/narx.py",
+)
 
 
 

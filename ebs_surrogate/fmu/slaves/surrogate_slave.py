@@ -1,10 +1,11 @@
 """FMI slave class running a CANFIS/NARX surrogate model file (shipped in an FMU's runtime).
 
 In an FMU this module is ``resources/ebs_runtime_<hash>/surrogate_slave.py``, next to the
-package's own ``canfis.py`` and ``narx.py`` and the shared ``slave_base.py``; the content-hashed
-package name keeps FMUs built from different code apart in one process.  The entry script
-(``ebs_surrogate_slave.py``) subclasses :class:`SurrogateSlave`.  Files are read through
-``self.resources``: ``ebs_fmu.json`` (identifier, model file name) and the model file.
+package's own runtime modules (``canfis.py``, ``structure.py``, ``model.py``, ``narx.py``) and
+the shared ``slave_base.py``; the content-hashed package name keeps FMUs built from different
+code apart in one process.  The entry script (``ebs_surrogate_slave.py``) subclasses
+:class:`SurrogateSlave`.  Files are read through ``self.resources``: ``ebs_fmu.json``
+(identifier, model file name) and the model file.
 
 The FMI call rules (sample clock, refused steps, accessor checks, FMU state) are those of
 :class:`slave_base.GuardedSlave`.  This class adds the model: every sample it calls
@@ -33,7 +34,7 @@ from .slave_base import GuardedSlave
 #: A fed-back output further than this many training-range widths outside the range is runaway.
 
 
-# The package's own narx.py (and canfis.py) sit next to this file in the runtime package.
+# The package's own runtime modules (narx.py and what it imports) sit next to this file.
 narx: Any = importlib.import_module(f"{__package__}.narx")
 
 
