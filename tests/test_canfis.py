@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from ebs_surrogate.identification import jacobians
 from ebs_surrogate.runtime import canfis
+from ebs_surrogate.runtime import model as runtime_model
 
 
 def _random_params(seed: int, n_mfs: tuple[int, ...], m: int) -> canfis.CanfisParams:
@@ -76,8 +77,8 @@ def test_firing_sums_to_one_and_is_finite_far_away(struct, seed, a, b):
 def test_params_dict_round_trip_is_exact(struct, seed):
     n_mfs, m = struct
     params = _random_params(seed, n_mfs, m)
-    data = json.loads(json.dumps(canfis.params_to_dict(params)))
-    back = canfis.params_from_dict(data)
+    data = json.loads(json.dumps(runtime_model.params_to_dict(params)))
+    back = runtime_model.params_from_dict(data)
     assert back.n_mfs == params.n_mfs
     for a, b in zip(back.centers + back.log_widths, params.centers + params.log_widths,
                     strict=True):
@@ -138,17 +139,17 @@ def test_params_shape_validation_message():
 
 
 def test_params_from_dict_rejects_bad_input():
-    data = canfis.params_to_dict(_random_params(0, (2, 2), 1))
+    data = runtime_model.params_to_dict(_random_params(0, (2, 2), 1))
     with pytest.raises(ValueError, match="miss keys"):
-        canfis.params_from_dict({k: v for k, v in data.items() if k != "centers"})
+        runtime_model.params_from_dict({k: v for k, v in data.items() if k != "centers"})
     with pytest.raises(ValueError, match=r"`centers\[0\]\[1\]` must be a number"):
-        canfis.params_from_dict({**data, "centers": [[0.0, "x"], [0.0, 1.0]]})
+        runtime_model.params_from_dict({**data, "centers": [[0.0, "x"], [0.0, 1.0]]})
     with pytest.raises(ValueError, match="`consequents` must contain only numbers"):
-        canfis.params_from_dict({**data, "consequents": [[["a"]]]})
+        runtime_model.params_from_dict({**data, "consequents": [[["a"]]]})
     with pytest.raises(ValueError, match=r"`consequents` has shape"):
-        canfis.params_from_dict({**data, "consequents": [[[1.0]]]})
+        runtime_model.params_from_dict({**data, "consequents": [[[1.0]]]})
     with pytest.raises(ValueError, match="`n_mfs` must be a list of integers"):
-        canfis.params_from_dict({**data, "n_mfs": [2.0, 2]})
+        runtime_model.params_from_dict({**data, "n_mfs": [2.0, 2]})
 
 
 def test_params_are_frozen_and_read_only():

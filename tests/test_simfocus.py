@@ -13,7 +13,7 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import Dataset, write_csv
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.identification import simfocus
+from ebs_surrogate.identification import simfocus, simwindows
 from ebs_surrogate.identification.identify import (
     TrainingSettings,
     evaluate_model,
@@ -55,16 +55,16 @@ def test_output_error_jacobian_matches_finite_differences():
     prob = simfocus.SimulationProblem(
         terms=terms, records=((u, y),), guard_x=(lo - 10 * span, lo + 11 * span),
         guard_y=(y.min(0) - 10, y.max(0) + 10), window=120, x_lo=lo, x_span=span)
-    mdl = simfocus._Model((2, 2, 1), 2)
+    mdl = simwindows.WindowModel((2, 2, 1), 2)
     phi = rng.normal(0, 0.3, mdl.P)
     phi[: mdl.n_prem // 2] = rng.uniform(0, 1, mdl.n_prem // 2)
     phi[mdl.n_prem // 2 : mdl.n_prem] = np.log(0.5)
-    win = simfocus._Windows(prob.records, 2, 120)
+    win = simwindows.Windows(prob.records, 2, 120)
     sigma = np.array([1.0, 2.0])
 
     def residual_and_jacobian(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows: list[np.ndarray] = []
-        simfocus._run(prob, mdl, p, win, sigma, True, None, rows)
+        simwindows.run_windows(prob, mdl, p, win, sigma, True, None, rows)
         a = np.vstack(rows)
         return a[:, 0], a[:, 1:]
 
@@ -178,11 +178,11 @@ def test_simulation_focus_free_run_hands_over_to_the_arx_like_freerun():
     # The same models on scaled regressors x_s = (x - lo) / span.
     scaled_arx = np.array([[0.5 * span[0]], [0.5 * span[1]], [0.5 * model.lower.sum()]])
     prob = dataclasses.replace(prob, arx=scaled_arx)
-    mdl = simfocus._Model((1, 1), 1)
+    mdl = simwindows.WindowModel((1, 1), 1)
     theta = np.array([[1.0 * span[0]], [1.5 * span[1]], [model.lower[0] + 1.5 * model.lower[1]]])
     phi = np.concatenate([np.array([0.5, 0.5, 5.0, 5.0]), (theta.T).ravel()])
-    win = simfocus._Windows(prob.records, 1, 400)
-    fw = simfocus._forward(prob, mdl, phi, win, np.ones(1))
+    win = simwindows.Windows(prob.records, 1, 400)
+    fw = simwindows.forward_windows(prob, mdl, phi, win, np.ones(1))
     assert fw.cost == pytest.approx(0.0, abs=1e-18)
 
 

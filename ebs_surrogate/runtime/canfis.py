@@ -45,8 +45,6 @@ __all__ = [
     "log_membership",
     "normalized_firing",
     "forward",
-    "params_to_dict",
-    "params_from_dict",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -348,60 +346,3 @@ class Evaluator:
         if not t[m] >= 1e-12:  # near-total underflow: shift by max(logW) (log-sum-exp)
             t = np.dot(x1, np.dot(np.exp(logw - logw.max()), self._theta))
         return t[:m] / t[m]
-
-
-def _float_list(name: str, value: Any) -> list[float]:
-    if not isinstance(value, list):
-        raise ValueError(f"`{name}` must be a list of numbers, got {type(value).__name__}")
-    for k, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ValueError(f"`{name}[{k}]` must be a number, got {type(v).__name__}")
-    return [float(v) for v in value]
-
-
-def params_to_dict(params: CanfisParams) -> dict[str, Any]:
-    """JSON-able dict of plain Python lists/floats; inverse of :func:`params_from_dict`."""
-    return {
-        "n_mfs": list(params.n_mfs),
-        "centers": [[float(v) for v in c] for c in params.centers],
-        "log_widths": [[float(v) for v in s] for s in params.log_widths],
-        "consequents": params.consequents.tolist(),
-    }
-
-
-def params_from_dict(data: Any) -> CanfisParams:
-    """Build and validate :class:`CanfisParams` from :func:`params_to_dict` output.
-
-    Raises
-    ------
-    ValueError
-        On missing keys, wrong types or inconsistent shapes; the message names the field.
-    """
-    if not isinstance(data, dict):
-        raise ValueError(f"CANFIS parameters must be a dict, got {type(data).__name__}")
-    keys = ("n_mfs", "centers", "log_widths", "consequents")
-    missing = [k for k in keys if k not in data]
-    if missing:
-        raise ValueError(f"CANFIS parameters miss keys {missing}; found {sorted(data)}")
-    extra = sorted(set(data) - set(keys))
-    if extra:
-        raise ValueError(f"CANFIS parameters have unknown keys {extra}")
-    n_mfs = data["n_mfs"]
-    if not isinstance(n_mfs, list) or not all(
-        isinstance(n, int) and not isinstance(n, bool) for n in n_mfs
-    ):
-        raise ValueError(f"`n_mfs` must be a list of integers, got {n_mfs!r}")
-    centers, widths = data["centers"], data["log_widths"]
-    for name, seq in (("centers", centers), ("log_widths", widths)):
-        if not isinstance(seq, list):
-            raise ValueError(f"`{name}` must be a list of lists, got {type(seq).__name__}")
-    cen = tuple(np.array(_float_list(f"centers[{i}]", c)) for i, c in enumerate(centers))
-    wid = tuple(np.array(_float_list(f"log_widths[{i}]", c)) for i, c in enumerate(widths))
-    try:
-        raw = np.array(data["consequents"])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"`consequents` must be a nested (R, d+1, m) list: {exc}") from exc
-    if raw.dtype.kind not in "if":
-        raise ValueError(f"`consequents` must contain only numbers, got dtype {raw.dtype}")
-    cons = raw.astype(np.float64)
-    return CanfisParams(tuple(n_mfs), cen, wid, cons)

@@ -18,7 +18,7 @@ from . import canfis
 from .structure import NarxStructure
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
-           "NarxModel"]
+           "NarxModel", "params_to_dict", "params_from_dict"]
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
@@ -207,7 +207,7 @@ class NarxModel:
             "units": {
                 k: self.units.get(k, "") for k in self.structure.inputs + self.structure.outputs
             },
-            "canfis": canfis.params_to_dict(self.params),
+            "canfis": params_to_dict(self.params),
             "training_range": {
                 "lower": [float(v) for v in self.lower],
                 "upper": [float(v) for v in self.upper],
@@ -216,7 +216,7 @@ class NarxModel:
             "output_range": out_range,
             "guard_margin": float(self.guard_margin),
             "state_margin": float(self.state_margin),
-            "arx": None if self.arx is None else canfis.params_to_dict(self.arx),
+            "arx": None if self.arx is None else params_to_dict(self.arx),
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
@@ -268,11 +268,11 @@ class NarxModel:
         except (TypeError, ValueError):
             raise ValueError("`guard_margin` or `state_margin` is not a number") from None
         arx_doc = doc.get("arx")
-        arx = None if arx_doc is None else canfis.params_from_dict(arx_doc)
+        arx = None if arx_doc is None else params_from_dict(arx_doc)
         return cls(
             name=str(doc["name"]),
             structure=NarxStructure.from_dict(doc["structure"]),
-            params=canfis.params_from_dict(doc["canfis"]),
+            params=params_from_dict(doc["canfis"]),
             sample_time=sample_time,
             lower=np.asarray(rng["lower"], dtype=float),
             upper=np.asarray(rng["upper"], dtype=float),
@@ -288,3 +288,59 @@ class NarxModel:
             arx=arx,
         )
 
+
+def _float_list(name: str, value: Any) -> list[float]:
+    if not isinstance(value, list):
+        raise ValueError(f"`{name}` must be a list of numbers, got {type(value).__name__}")
+    for k, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ValueError(f"`{name}[{k}]` must be a number, got {type(v).__name__}")
+    return [float(v) for v in value]
+
+
+def params_to_dict(params: canfis.CanfisParams) -> dict[str, Any]:
+    """JSON-able dict of plain Python lists/floats; inverse of :func:`params_from_dict`."""
+    return {
+        "n_mfs": list(params.n_mfs),
+        "centers": [[float(v) for v in c] for c in params.centers],
+        "log_widths": [[float(v) for v in s] for s in params.log_widths],
+        "consequents": params.consequents.tolist(),
+    }
+
+
+def params_from_dict(data: Any) -> canfis.CanfisParams:
+    """Build and validate :class:`~.canfis.CanfisParams` from :func:`params_to_dict` output.
+
+    Raises
+    ------
+    ValueError
+        On missing keys, wrong types or inconsistent shapes; the message names the field.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"CANFIS parameters must be a dict, got {type(data).__name__}")
+    keys = ("n_mfs", "centers", "log_widths", "consequents")
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise ValueError(f"CANFIS parameters miss keys {missing}; found {sorted(data)}")
+    extra = sorted(set(data) - set(keys))
+    if extra:
+        raise ValueError(f"CANFIS parameters have unknown keys {extra}")
+    n_mfs = data["n_mfs"]
+    if not isinstance(n_mfs, list) or not all(
+        isinstance(n, int) and not isinstance(n, bool) for n in n_mfs
+    ):
+        raise ValueError(f"`n_mfs` must be a list of integers, got {n_mfs!r}")
+    centers, widths = data["centers"], data["log_widths"]
+    for name, seq in (("centers", centers), ("log_widths", widths)):
+        if not isinstance(seq, list):
+            raise ValueError(f"`{name}` must be a list of lists, got {type(seq).__name__}")
+    cen = tuple(np.array(_float_list(f"centers[{i}]", c)) for i, c in enumerate(centers))
+    wid = tuple(np.array(_float_list(f"log_widths[{i}]", c)) for i, c in enumerate(widths))
+    try:
+        raw = np.array(data["consequents"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"`consequents` must be a nested (R, d+1, m) list: {exc}") from exc
+    if raw.dtype.kind not in "if":
+        raise ValueError(f"`consequents` must contain only numbers, got dtype {raw.dtype}")
+    cons = raw.astype(np.float64)
+    return canfis.CanfisParams(tuple(n_mfs), cen, wid, cons)
