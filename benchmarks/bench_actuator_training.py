@@ -18,7 +18,8 @@ import time
 import warnings
 
 from ebs_surrogate.errors import ConvergenceWarning
-from ebs_surrogate.identification.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.identification.evaluation import evaluate_model
+from ebs_surrogate.identification.identify import TrainingSettings, train_model
 from ebs_surrogate.identification.regressors import PRESETS
 from ebs_surrogate.plant import generate_default
 

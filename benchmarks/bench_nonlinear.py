@@ -13,7 +13,7 @@ Printed per system and focus: the free-run fit on the test record of CANFIS and 
 fit of a linear output-error model (:func:`linear_oe_fits`), the one-step fits, training
 time (CANFIS), whether the free run diverged, the samples where the guard
 acted, and the verdicts of
-:func:`ebs_surrogate.identification.identify.evaluate_model`.  The targets of
+:func:`ebs_surrogate.identification.evaluation.evaluate_model`.  The targets of
 issue 9: no diverged free run; CANFIS >= ARX - 2 points everywhere, above it on the clearly
 nonlinear systems.
 """
@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from systems import SYSTEMS, make_records  # noqa: E402
 
-from ebs_surrogate.identification.identify import TrainingSettings, evaluate_model, train_model  # noqa: E402
+from ebs_surrogate.identification.evaluation import evaluate_model  # noqa: E402
+from ebs_surrogate.identification.identify import TrainingSettings, train_model  # noqa: E402
 from ebs_surrogate.identification.regressors import make_structure  # noqa: E402
 from ebs_surrogate.runtime.narx import NarxStructure  # noqa: E402
 

@@ -69,7 +69,9 @@ if TYPE_CHECKING:
     )
     from .fmu.export import export_model_fmu, export_physics_fmu
     from .identification.estimator import CanfisRegressor
-    from .identification.identify import TrainingSettings, evaluate_model, select_mfs, train_model
+    from .identification.evaluation import evaluate_model
+    from .identification.identify import TrainingSettings, train_model
+    from .identification.mfs_search import select_mfs
     from .identification.modelfile import load_model, save_model
     from .identification.regressors import PRESETS, Preset, free_run
     from .identification.training import FitResult
@@ -95,8 +97,8 @@ _LAZY: dict[str, str] = {
     # identification
     "TrainingSettings": "ebs_surrogate.identification.identify",
     "train_model": "ebs_surrogate.identification.identify",
-    "evaluate_model": "ebs_surrogate.identification.identify",
-    "select_mfs": "ebs_surrogate.identification.identify",
+    "evaluate_model": "ebs_surrogate.identification.evaluation",
+    "select_mfs": "ebs_surrogate.identification.mfs_search",
     "PRESETS": "ebs_surrogate.identification.regressors",
     "Preset": "ebs_surrogate.identification.regressors",
     "free_run": "ebs_surrogate.identification.regressors",

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from ebs_surrogate.data import read_csv
-from ebs_surrogate.identification.identify import evaluate_model
+from ebs_surrogate.identification.evaluation import evaluate_model
 from ebs_surrogate.identification.modelfile import load_model
 from ebs_surrogate.identification.regressors import PRESETS
 

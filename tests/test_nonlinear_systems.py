@@ -20,7 +20,8 @@ from typing import Any
 import pytest
 
 from ebs_surrogate.errors import DataError
-from ebs_surrogate.identification.identify import TrainingSettings, evaluate_model, train_model
+from ebs_surrogate.identification.evaluation import evaluate_model
+from ebs_surrogate.identification.identify import TrainingSettings, train_model
 
 # Every test here trains models on simulated nonlinear systems.
 pytestmark = pytest.mark.slow

@@ -14,12 +14,8 @@ from ebs_surrogate.cli import main
 from ebs_surrogate.data import Dataset, write_csv
 from ebs_surrogate.errors import ConvergenceWarning
 from ebs_surrogate.identification import simfocus
-from ebs_surrogate.identification.identify import (
-    TrainingSettings,
-    evaluate_model,
-    format_fit,
-    train_model,
-)
+from ebs_surrogate.identification.evaluation import evaluate_model, format_fit
+from ebs_surrogate.identification.identify import TrainingSettings, train_model
 from ebs_surrogate.identification.modelfile import save_model
 from ebs_surrogate.identification.regressors import default_mfs, make_structure, parse_term
 from ebs_surrogate.runtime import canfis

@@ -67,7 +67,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from ..data import read_dataset
     from ..fileio import atomic_write_text
-    from ..identification.identify import evaluate_model, json_safe
+    from ..identification.evaluation import evaluate_model, json_safe
     from ..identification.modelfile import load_model
 
     if args.json:

@@ -115,7 +115,7 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
 
 def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
     """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
-    from ..identification.identify import format_fit
+    from ..identification.evaluation import format_fit
 
     head = (f"  {'data':<14} {'output':<20} {'free run':>9} {'ARX free':>9} "
             f"{'one-step':>9} {'ARX 1-st':>9}  guard")
@@ -136,7 +136,8 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..errors import DataError
-    from ..identification.identify import TrainingSettings, select_mfs, train_model
+    from ..identification.identify import TrainingSettings, train_model
+    from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
     from ..identification.regressors import RULE_BUDGET, default_mfs
 

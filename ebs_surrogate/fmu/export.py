@@ -57,6 +57,8 @@ _PACKAGE = Path(__file__).parent.parent
 #: ships), as paths relative to the ``ebs_surrogate`` package directory.  The one list to change
 #: when the runtime moves.
 RUNTIME_MODULES: tuple[str, ...] = ("runtime/canfis.py", "runtime/narx.py")
+#: The slave base every pythonfmu FMU carries next to its concrete slave (files in ``slaves/``).
+SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py")
 
 
 
@@ -119,7 +121,7 @@ def _export_pythonfmu(
     ident = model_identifier(model.name)
     package, runtime = _runtime_package(
         "ebs_surrogate_slave.py", "surrogate_slave.py",
-        [_SLAVES / "slave_base.py", *(_PACKAGE / name for name in RUNTIME_MODULES)],
+        [*(_SLAVES / name for name in SLAVE_BASE), *(_PACKAGE / name for name in RUNTIME_MODULES)],
     )
     st = model.structure
     description = model.description or (
@@ -188,7 +190,7 @@ def export_physics_fmu(
         raise DataError(f"`sample_time` must be a positive number of seconds, got {sample_time!r}")
     out = _check_out(out_path)
     package, runtime = _runtime_package(
-        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / "slave_base.py"]
+        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / name for name in SLAVE_BASE]
     )
     config: dict[str, Any] = {
         "kind": "physics",

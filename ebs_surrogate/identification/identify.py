@@ -1,11 +1,13 @@
-"""Identify a model from datasets and score it: the jobs behind ``train`` and ``evaluate``."""
+"""Identify a model from datasets: the job behind ``train``.
+
+Scoring (the ``evaluate`` job, the metrics and verdicts stored in a model file) is in
+:mod:`.evaluation`; the ``--mfs auto`` search in :mod:`.mfs_search`.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -14,40 +16,20 @@ import numpy as np
 
 from .. import __version__
 from ..data import Dataset, require_signals
-from ..errors import ConvergenceWarning, DataError
-from ..metrics import fit_percent, max_abs_error, nrmse, rmse
-from ..runtime.canfis import CanfisParams, forward
+from ..errors import DataError
+from ..runtime.canfis import CanfisParams
 from ..runtime.narx import NarxModel, NarxStructure
-from .regressors import (
-    RULE_BUDGET,
-    build_matrices,
-    free_run,
-    free_run_guarded,
-    stack_matrices,
-)
+from .evaluation import evaluate_model, free_run_score, json_safe
+from .regressors import stack_matrices
 from .simfocus import SimulationProblem
 from .training import FitResult, check_size, fit_canfis
 
 __all__ = [
     "TrainingSettings",
     "train_model",
-    "evaluate_model",
-    "output_metrics",
-    "json_safe",
-    "format_fit",
-    "select_mfs",
+    "placeholder_params",
+    "simulation_problem",
 ]
-
-
-def json_safe(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by ``None`` (strict JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 @dataclass(frozen=True)
@@ -110,141 +92,16 @@ def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
     return digest.hexdigest()
 
 
-def output_metrics(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, Any]:
-    """Fit %, RMSE, NRMSE and max abs error per output.
+def placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> CanfisParams:
+    """Zero parameters of the right shapes (the model shell the free-run selector fills in).
 
     Parameters
     ----------
-    y, yhat : ndarray of shape (n_samples, n_outputs)
-        Measured and predicted outputs.
-    outputs : sequence of str
-        Output names, in column order.
+    structure : NarxStructure
+        Regressor terms and outputs.
+    n_mfs : sequence of int
+        Membership functions per term.
     """
-    fit = np.atleast_1d(fit_percent(y, yhat))
-    err = np.atleast_1d(rmse(y, yhat))
-    nerr = np.atleast_1d(nrmse(y, yhat))
-    mx = np.atleast_1d(max_abs_error(y, yhat))
-    return {
-        name: {
-            "fit_percent": float(fit[j]),
-            "rmse": float(err[j]),
-            "nrmse": float(nerr[j]),
-            "max_abs_error": float(mx[j]),
-        }
-        for j, name in enumerate(outputs)
-    }
-
-
-def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, Any]:
-    with np.errstate(over="ignore", invalid="ignore"):
-        return output_metrics(y, yhat, outputs)
-
-
-def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
-    """Free-run and one-step metrics of one model on one record.
-
-    ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
-    the guard's output bounds (the training range widened by ``guard_margin`` spans); the
-    guarded run reported beside it stays finite by construction, so this is what tells a
-    model that runs away from one the guard merely trimmed.
-    """
-    st = model.structure
-    y = dataset.matrix(st.outputs)
-    with np.errstate(over="ignore", invalid="ignore"):
-        yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
-        runaway = False
-        if guarded.any():  # else the unguarded run is this very run, inside the bounds
-            unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
-                                            state_margin=_NO_GUARD)
-            yfree, _ = free_run(unguarded, dataset, clamp=clamp)
-            _, _, ylo, yhi = model.guard_bounds()
-            runaway = bool(not np.all(np.isfinite(yfree))
-                           or np.any((yfree < ylo) | (yfree > yhi)))
-    finite = bool(np.all(np.isfinite(yhat)))
-    X, Yk = build_matrices(dataset, st)
-    with np.errstate(over="ignore", invalid="ignore"):
-        one = forward(model.params, X)
-    return {
-        "outputs": _fits(y, yhat, st.outputs),
-        "one_step": _fits(Yk, one, st.outputs),
-        "extrapolating_fraction": float(np.mean(flags)),
-        "guarded_samples": int(np.sum(guarded)),
-        "diverged": bool(not finite or runaway),
-    }
-
-
-#: Guard margin that disables the guard (the unguarded run behind ``diverged``).
-_NO_GUARD = 1e300
-
-
-def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -> dict[str, Any]:
-    """Free-run ``model`` over ``dataset`` and score every output against the measurement.
-
-    Returns
-    -------
-    dict
-        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
-        "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
-        "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
-        ``diverged`` means the model's free run without the guard becomes non-finite or runs
-        out of the guard's output bounds (the guarded run in ``outputs`` stays finite);
-        ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
-        the ARX, negative fit).
-    """
-    st = model.structure
-    require_signals(dataset, st.outputs, option="outputs")
-    rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
-    rep.update(_score(model, dataset, clamp))
-    rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
-    rep["verdicts"] = _verdicts(rep)
-    return rep
-
-
-def _verdicts(rep: dict[str, Any]) -> list[str]:
-    """Plain-language reasons not to trust a fit (empty when there are none)."""
-    lines = []
-    where = rep["data"] or "the data"
-    if rep["diverged"]:
-        lines.append(
-            f"the CANFIS free run on {where} DIVERGES: without the guard it runs away from the "
-            f"training range (the guarded run was bounded on {rep['guarded_samples']} samples); "
-            "do not use this model"
-        )
-    elif rep["guarded_samples"]:
-        lines.append(
-            f"the CANFIS free run on {where} left the training range: the guard bounded it on "
-            f"{rep['guarded_samples']} of {rep['n_samples']} samples (the model is "
-            "extrapolating there)"
-        )
-    neg = [k for k, v in rep["outputs"].items() if not v["fit_percent"] >= 0]
-    if neg:
-        lines.append(f"the CANFIS free run on {where} has a negative fit for {', '.join(neg)}: "
-                     "it is worse than predicting the mean")
-    arx = rep.get("arx")
-    if arx is not None:
-        worse = [
-            f"{k} {format_fit(v['fit_percent']).strip()} vs ARX "
-            f"{format_fit(arx['outputs'][k]['fit_percent']).strip()}"
-            for k, v in rep["outputs"].items()
-            if not v["fit_percent"] >= arx["outputs"][k]["fit_percent"]
-        ]
-        if worse:
-            lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
-                         f"same regressors ({'; '.join(worse)})")
-    return lines
-
-
-def format_fit(value: float | None) -> str:
-    """A fit in percent in a fixed width of 9: ``' 97.36 %'``, ``'< -1e3 %'``, ``'diverged'``."""
-    if value is None or not math.isfinite(value):
-        return " diverged"
-    if value < -1000:
-        return " < -1e3 %"
-    return f"{value:7.2f} %"
-
-
-def _placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> CanfisParams:
-    """Zero parameters of the right shapes (the model shell the free-run selector fills in)."""
     d, m = len(structure.terms), len(structure.outputs)
     rules = int(np.prod(n_mfs))
     return CanfisParams(
@@ -253,86 +110,6 @@ def _placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> Canfi
         tuple(np.zeros(int(n)) for n in n_mfs),
         np.zeros((rules, d + 1, m)),
     )
-
-
-def _free_run_score(
-    shell: NarxModel, records: Sequence[Dataset]
-) -> Callable[[CanfisParams], float]:
-    """Score of an iterate: mean over records and outputs of ``1 - fit/100`` in free run."""
-    outputs = shell.structure.outputs
-    targets = [(ds, ds.matrix(outputs)) for ds in records]
-
-    def score(params: CanfisParams) -> float:
-        model = dataclasses.replace(shell, params=params)
-        losses: list[float] = []
-        with np.errstate(all="ignore"):
-            for ds, y in targets:
-                yhat, _ = free_run(model, ds)
-                losses.extend(1.0 - np.atleast_1d(fit_percent(y, yhat)) / 100.0)
-        value = float(np.mean(losses))
-        return value if np.isfinite(value) else math.inf
-
-    return score
-
-
-def select_mfs(
-    datasets: Sequence[Dataset],
-    structure: NarxStructure,
-    *,
-    validation: Sequence[Dataset] = (),
-    budget: int = RULE_BUDGET,
-    max_mfs: int = 4,
-    max_iter: int = 8,
-    callback: Callable[[tuple[int, ...], float], None] | None = None,
-) -> tuple[int, ...]:
-    """Choose the MFs per term greedily on free-run error, within a rule budget (``--mfs auto``).
-
-    Start from one MF on every term (the ARX).  Each round tries one more MF on each term in
-    turn (up to ``max_mfs``, keeping at most ``budget`` rules), fits every candidate for the
-    one-step error (``max_iter`` LM iterations, GCV shrinkage: a cheap proxy of the final fit)
-    and scores its guarded free run on ``validation`` (else the training records) as the mean
-    of ``1 - fit/100`` over records and outputs.  The best candidate is kept while it lowers
-    the score by more than 0.1 point of fit; otherwise the search stops.
-
-    Returns
-    -------
-    tuple of int
-        MFs per term, in term order.
-    """
-    d = len(structure.terms)
-    check_size((1,) * d, d, len(structure.outputs), sum(ds.n_samples for ds in datasets))
-    X, Y = stack_matrices(datasets, structure)
-    shell = NarxModel(
-        name="candidate", structure=structure, params=_placeholder_params(structure, (1,) * d),
-        sample_time=float(datasets[0].sample_time), lower=X.min(axis=0), upper=X.max(axis=0),
-        initial_outputs=Y[0], output_lower=Y.min(axis=0), output_upper=Y.max(axis=0),
-    )
-    score = _free_run_score(shell, list(validation) or list(datasets))
-
-    def fit_score(n_mfs: tuple[int, ...]) -> float:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            res = fit_canfis(X, Y, n_mfs, max_iter=max_iter, focus="prediction")
-        return score(res.params)
-
-    best = (1,) * d
-    best_score = fit_score(best)
-    if callback is not None:
-        callback(best, best_score)
-    while True:
-        round_best: tuple[tuple[int, ...], float] | None = None
-        for i in range(d):
-            cand = tuple(n + 1 if k == i else n for k, n in enumerate(best))
-            if cand[i] > max_mfs or math.prod(cand) > budget:
-                continue
-            sc = fit_score(cand)
-            if callback is not None:
-                callback(cand, sc)
-            if round_best is None or sc < round_best[1]:
-                round_best = (cand, sc)
-        if round_best is None or not round_best[1] < best_score - 1e-3:
-            return best
-        best, best_score = round_best
 
 
 def simulation_problem(
@@ -413,7 +190,7 @@ def train_model(
     shell = NarxModel(
         name=name,
         structure=structure,
-        params=_placeholder_params(structure, settings.n_mfs),
+        params=placeholder_params(structure, settings.n_mfs),
         sample_time=float(ts),
         lower=X.min(axis=0),
         upper=X.max(axis=0),
@@ -433,7 +210,7 @@ def train_model(
                    for ds in validation]
     elif structure.feeds_back:
         # Prediction focus of a NARX model: keep the iterate with the lowest free-run error.
-        select = _free_run_score(shell, list(validation) or list(datasets))
+        select = free_run_score(shell, list(validation) or list(datasets))
     elif validation:
         X_val, Y_val = stack_matrices(validation, structure)
     result = fit_canfis(

@@ -117,7 +117,8 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from ..data import write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
     from ..fmu.export import export_model_fmu, export_physics_fmu
-    from ..identification.identify import TrainingSettings, evaluate_model, train_model
+    from ..identification.evaluation import evaluate_model
+    from ..identification.identify import TrainingSettings, train_model
     from ..identification.modelfile import save_model
     from ..identification.regressors import PRESETS, free_run
     from ..plant import generate_default, generate_ident

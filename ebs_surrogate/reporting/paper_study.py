@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from ..data import Dataset
-from ..identification.identify import TrainingSettings, evaluate_model, train_model
+from ..identification.evaluation import evaluate_model
+from ..identification.identify import TrainingSettings, train_model
 from ..identification.regressors import PRESETS, free_run
 from ..runtime.narx import NarxModel
 

@@ -285,7 +285,7 @@ def render_report(summary: dict[str, Any]) -> str:
 
 def write_report(root: Path, summary: dict[str, Any]) -> Path:
     """Write ``root/report.md`` and ``root/summary.json``; return the report path."""
-    from ..identification.identify import json_safe
+    from ..identification.evaluation import json_safe
 
     atomic_write_text(root / "summary.json", json.dumps(json_safe(summary), indent=2,
                                                         sort_keys=True, default=str) + "\n")

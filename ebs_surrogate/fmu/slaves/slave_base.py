@@ -15,12 +15,8 @@ so that the concrete slaves only load their model and advance it by whole sample
   forward jumps, beyond the clock tolerance); a step of more than :data:`MAX_STEP_SAMPLES`
   samples; non-finite inputs; non-finite or runaway outputs (the model state is rolled back to
   the start of the step, so the instance stays usable).
-* **Accessors.**  Every ``get``/``set`` of Real, Integer, Boolean and String validates each value
-  reference (exists, has that type, may be set in the current state: inputs in every state
-  before ``terminate``, parameters only before ``exitInitializationMode``, outputs never).
-  pythonfmu 0.7 turns any exception into ``fmi2Fatal`` and gives accessors no other failure
-  status, so an invalid reference is logged as an error and the call returns ``fmi2OK`` with a
-  defined value (``0.0``, ``0``, ``False``, ``""``) and changes nothing.
+* **Accessors.**  Every ``get``/``set`` validates each value reference and never raises
+  (:mod:`.slave_variables`, the variable table of :class:`GuardedSlave`).
 * **FMU state.**  A state carries a format tag and the FMU's identity; ``setFMUstate`` with a
   state of another FMU, or with bytes that do not deserialize, logs an error and restores
   nothing (``fmi2OK``: pythonfmu has no other status for it).
@@ -32,24 +28,24 @@ import json
 import math
 from typing import Any
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu.enums import Fmi2Status
+
+from .slave_variables import (
+    FAILED,
+    INITIALIZING,
+    INSTANTIATED,
+    MODES,
+    STEPPING,
+    TERMINATED,
+    VariableSlave,
+)
 
 #: Largest number of samples one ``doStep`` may advance (longer steps are refused).
 MAX_STEP_SAMPLES = 100_000
 #: ``format`` tag of a saved FMU state.
 STATE_FORMAT = "ebs-fmu-state-1"
 
-INSTANTIATED, INITIALIZING, STEPPING, TERMINATED = "instantiated", "initialization", "step", \
-    "terminated"
-#: State after a step whose outputs would have been non-finite or runaway (see ``_fail``).
-FAILED = "failed"
-_MODES = {m: m for m in (INSTANTIATED, INITIALIZING, STEPPING, TERMINATED, FAILED)}
-
 _DRIFT = 2.0**-49  # clock drift per addition and sample, with a safety factor 16
-_DEFAULTS: dict[type, Any] = {float: 0.0, int: 0, bool: False, str: ""}
-_TYPE_NAMES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
-_VAR_CLASSES: dict[type, Any] = {float: Real, int: Integer, bool: Boolean, str: String}
 
 
 def clock_tolerance(k: float, t0_samples: float = 0.0) -> float:
@@ -74,7 +70,7 @@ def sample_target(t_end: float, t0: float, ts: float) -> int:
     return math.floor(pos)
 
 
-class GuardedSlave(Fmi2Slave):
+class GuardedSlave(VariableSlave):
     """pythonfmu slave base enforcing the FMI 2.0 call rules (see the module docstring).
 
     Subclasses call :meth:`_add_variable` to declare variables, set ``self._ts``, and implement
@@ -84,171 +80,12 @@ class GuardedSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self._mode = INSTANTIATED
         self._ts = 1.0
         self._t0 = 0.0
         self._t_end = 0.0
         self._k = 0  # sample instants advanced since t0
         self._identity = ""
         self._failure = ""  # why the instance is FAILED
-        self._vals: list[Any] = []  # value by value reference
-        self._types: list[type] = []
-        self._roles: list[str] = []  # "input", "parameter" or "output"
-        self._gettable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
-        self._settable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
-        self._real_inputs_fast: frozenset[int] = frozenset()  # Real inputs while stepping
-
-    # -- variables ----------------------------------------------------------------------------
-
-    def _add_variable(
-        self, name: str, kind: type, role: str, value: Any, description: str = ""
-    ) -> int:
-        """Register a variable; ``role`` is "input", "parameter" or "output"; return its vr."""
-        vr = len(self.vars)
-        self._vals.append(kind(value))
-        self._types.append(kind)
-        self._roles.append(role)
-        getter = lambda: self._vals[vr]  # noqa: E731 - pythonfmu wants a callable
-        setter = lambda v: self._vals.__setitem__(vr, kind(v))  # noqa: E731
-        cls = _VAR_CLASSES[kind]
-        discrete = kind is not float
-        if role == "output":
-            var = cls(name, causality=Fmi2Causality.output, getter=getter,
-                      variability=Fmi2Variability.discrete if discrete
-                      else Fmi2Variability.continuous,
-                      initial=Fmi2Initial.exact if discrete else Fmi2Initial.calculated,
-                      description=description or None)
-        elif role == "input":
-            var = cls(name, causality=Fmi2Causality.input, getter=getter, setter=setter,
-                      variability=Fmi2Variability.discrete if discrete
-                      else Fmi2Variability.continuous, description=description or None)
-        else:
-            var = cls(name, causality=Fmi2Causality.parameter, getter=getter, setter=setter,
-                      variability=Fmi2Variability.fixed, initial=Fmi2Initial.exact,
-                      description=description or None)
-        self.register_variable(var)
-        self._gettable[kind] = self._gettable[kind] | {vr}
-        self._update_settable()
-        return vr
-
-    def _update_settable(self) -> None:
-        roles = {
-            INSTANTIATED: ("input", "parameter"),
-            INITIALIZING: ("input", "parameter"),
-            STEPPING: ("input",),
-            FAILED: ("input",),
-            TERMINATED: (),
-        }[self._mode]
-        self._settable = {
-            kind: frozenset(vr for vr, (t, r) in enumerate(zip(self._types, self._roles,
-                                                                strict=True))
-                            if t is kind and r in roles)
-            for kind in _DEFAULTS
-        }
-        self._real_inputs_fast = (self._settable[float] if self._mode == STEPPING
-                                  else frozenset())
-
-    def _set_mode(self, mode: str) -> None:
-        self._mode = mode
-        self._update_settable()
-
-    def _get(self, kind: type, vrs: list[int]) -> list[Any]:
-        if self._gettable[kind].issuperset(vrs):
-            vals = self._vals
-            return [vals[vr] for vr in vrs]
-        out = []
-        for vr in vrs:
-            if vr in self._gettable[kind]:
-                out.append(self._vals[vr])
-            else:
-                self._bad_reference("get", kind, vr)
-                out.append(_DEFAULTS[kind])
-        return out
-
-    def _set(self, kind: type, vrs: list[int], values: list[Any]) -> None:
-        if len(vrs) != len(values):
-            self.log(f"set{_TYPE_NAMES[kind]}: {len(vrs)} value references but {len(values)} "
-                     "values; nothing set", Fmi2Status.error)
-            return
-        settable = self._settable[kind]
-        vals = self._vals
-        if settable.issuperset(vrs):
-            for vr, v in zip(vrs, values, strict=True):
-                vals[vr] = v if kind is float else kind(v)
-        else:
-            for vr, v in zip(vrs, values, strict=True):
-                if vr in settable:
-                    vals[vr] = kind(v)
-                else:
-                    self._bad_reference("set", kind, vr)
-        if self._mode is INSTANTIATED or self._mode is INITIALIZING:
-            self._on_parameters_set()
-
-    def _bad_reference(self, what: str, kind: type, vr: int) -> None:
-        ref = vr & 0xFFFFFFFF  # the binary passes value references as signed C ints
-        call = f"{what}{_TYPE_NAMES[kind]}"
-        if not 0 <= vr < len(self._types):
-            reason = "no such value reference"
-        elif self._types[vr] is not kind:
-            reason = (f"`{self.vars[vr].name}` is a {_TYPE_NAMES[self._types[vr]]}, "
-                      f"not a {_TYPE_NAMES[kind]}")
-        else:
-            role = self._roles[vr]
-            reason = (f"`{self.vars[vr].name}` is an {role}" if role in ("input", "output")
-                      else f"`{self.vars[vr].name}` is a {role}")
-            reason += f" and cannot be set in the {self._mode} state"
-        self.log(f"{call}: value reference {ref}: {reason}; ignored", Fmi2Status.error)
-
-    def _get_safe(self, kind: type, vrs: list[int]) -> list[Any]:
-        try:
-            return self._get(kind, vrs)
-        except Exception as exc:  # the binary needs one value per reference, never an exception
-            self.log(f"get{_TYPE_NAMES[kind]}: {exc!r}", Fmi2Status.error)
-            return [_DEFAULTS[kind]] * len(vrs)
-
-    def get_real(self, vrs: list[int]) -> list[float]:
-        if self._gettable[float].issuperset(vrs):  # fast path of every step
-            vals = self._vals
-            return [vals[vr] for vr in vrs]
-        return self._get_safe(float, vrs)
-
-    def get_integer(self, vrs: list[int]) -> list[int]:
-        return self._get_safe(int, vrs)
-
-    def get_boolean(self, vrs: list[int]) -> list[bool]:
-        return self._get_safe(bool, vrs)
-
-    def get_string(self, vrs: list[int]) -> list[str]:
-        return self._get_safe(str, vrs)
-
-    def set_real(self, vrs: list[int], values: list[float]) -> None:
-        try:
-            if self._real_inputs_fast.issuperset(vrs) and len(vrs) == len(values):
-                vals = self._vals  # fast path of every step: inputs while stepping
-                for vr, v in zip(vrs, values):  # noqa: B905 - lengths checked
-                    vals[vr] = v
-                return
-            self._set(float, vrs, values)
-        except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
-            self.log(f"setReal: {exc!r}", Fmi2Status.error)
-
-    def set_integer(self, vrs: list[int], values: list[int]) -> None:
-        try:
-            self._set(int, vrs, values)
-        except Exception as exc:
-            self.log(f"setInteger: {exc!r}", Fmi2Status.error)
-
-    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
-        try:
-            self._set(bool, vrs, values)
-        except Exception as exc:
-            self.log(f"setBoolean: {exc!r}", Fmi2Status.error)
-
-    def set_string(self, vrs: list[int], values: list[str]) -> None:
-        try:
-            self._set(str, vrs, values)
-        except Exception as exc:
-            self.log(f"setString: {exc!r}", Fmi2Status.error)
 
     # -- state machine ------------------------------------------------------------------------
 
@@ -369,9 +206,6 @@ class GuardedSlave(Fmi2Slave):
     def _on_initialized(self) -> None:
         """Called by ``exitInitializationMode``."""
 
-    def _on_parameters_set(self) -> None:
-        """Called after a ``set*`` call before ``exitInitializationMode``."""
-
     def _payload(self) -> dict[str, Any]:
         """Model state of the subclass (JSON-serialisable plain values)."""
         raise NotImplementedError
@@ -415,7 +249,7 @@ class GuardedSlave(Fmi2Slave):
         if not isinstance(values, list) or len(values) != len(self._vals):
             raise ValueError("the state has the wrong number of values")
         vals = [kind(v) for kind, v in zip(self._types, values, strict=True)]
-        mode = _MODES.get(state["mode"])
+        mode = MODES.get(state["mode"])
         if mode is None or mode is FAILED:
             raise ValueError(f"the state has an unusable mode {state['mode']!r}")
         k, t0, t_end = int(state["k"]), float(state["t0"]), float(state["t_end"])

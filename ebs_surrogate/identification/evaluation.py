@@ -1,0 +1,206 @@
+"""Score a model on a record: free-run and one-step metrics, verdicts, the ``evaluate`` job.
+
+:func:`evaluate_model` is what ``ebs-surrogate evaluate`` runs and what
+:func:`~.identify.train_model` stores in a model file's ``metrics``; :func:`free_run_score` is
+the free-run loss the training and the ``--mfs auto`` search select iterates and candidates on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..data import Dataset, require_signals
+from ..metrics import fit_percent, max_abs_error, nrmse, rmse
+from ..runtime.canfis import CanfisParams, forward
+from ..runtime.narx import NarxModel
+from .regressors import build_matrices, free_run, free_run_guarded
+
+__all__ = [
+    "evaluate_model",
+    "output_metrics",
+    "free_run_score",
+    "json_safe",
+    "format_fit",
+]
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def output_metrics(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, Any]:
+    """Fit %, RMSE, NRMSE and max abs error per output.
+
+    Parameters
+    ----------
+    y, yhat : ndarray of shape (n_samples, n_outputs)
+        Measured and predicted outputs.
+    outputs : sequence of str
+        Output names, in column order.
+    """
+    fit = np.atleast_1d(fit_percent(y, yhat))
+    err = np.atleast_1d(rmse(y, yhat))
+    nerr = np.atleast_1d(nrmse(y, yhat))
+    mx = np.atleast_1d(max_abs_error(y, yhat))
+    return {
+        name: {
+            "fit_percent": float(fit[j]),
+            "rmse": float(err[j]),
+            "nrmse": float(nerr[j]),
+            "max_abs_error": float(mx[j]),
+        }
+        for j, name in enumerate(outputs)
+    }
+
+
+def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, Any]:
+    with np.errstate(over="ignore", invalid="ignore"):
+        return output_metrics(y, yhat, outputs)
+
+
+def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
+    """Free-run and one-step metrics of one model on one record.
+
+    ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
+    the guard's output bounds (the training range widened by ``guard_margin`` spans); the
+    guarded run reported beside it stays finite by construction, so this is what tells a
+    model that runs away from one the guard merely trimmed.
+    """
+    st = model.structure
+    y = dataset.matrix(st.outputs)
+    with np.errstate(over="ignore", invalid="ignore"):
+        yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
+        runaway = False
+        if guarded.any():  # else the unguarded run is this very run, inside the bounds
+            unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
+                                            state_margin=_NO_GUARD)
+            yfree, _ = free_run(unguarded, dataset, clamp=clamp)
+            _, _, ylo, yhi = model.guard_bounds()
+            runaway = bool(not np.all(np.isfinite(yfree))
+                           or np.any((yfree < ylo) | (yfree > yhi)))
+    finite = bool(np.all(np.isfinite(yhat)))
+    X, Yk = build_matrices(dataset, st)
+    with np.errstate(over="ignore", invalid="ignore"):
+        one = forward(model.params, X)
+    return {
+        "outputs": _fits(y, yhat, st.outputs),
+        "one_step": _fits(Yk, one, st.outputs),
+        "extrapolating_fraction": float(np.mean(flags)),
+        "guarded_samples": int(np.sum(guarded)),
+        "diverged": bool(not finite or runaway),
+    }
+
+
+#: Guard margin that disables the guard (the unguarded run behind ``diverged``).
+_NO_GUARD = 1e300
+
+
+def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -> dict[str, Any]:
+    """Free-run ``model`` over ``dataset`` and score every output against the measurement.
+
+    Returns
+    -------
+    dict
+        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
+        "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
+        "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
+        ``diverged`` means the model's free run without the guard becomes non-finite or runs
+        out of the guard's output bounds (the guarded run in ``outputs`` stays finite);
+        ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
+        the ARX, negative fit).
+    """
+    st = model.structure
+    require_signals(dataset, st.outputs, option="outputs")
+    rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
+    rep.update(_score(model, dataset, clamp))
+    rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
+    rep["verdicts"] = _verdicts(rep)
+    return rep
+
+
+def _verdicts(rep: dict[str, Any]) -> list[str]:
+    """Plain-language reasons not to trust a fit (empty when there are none)."""
+    lines = []
+    where = rep["data"] or "the data"
+    if rep["diverged"]:
+        lines.append(
+            f"the CANFIS free run on {where} DIVERGES: without the guard it runs away from the "
+            f"training range (the guarded run was bounded on {rep['guarded_samples']} samples); "
+            "do not use this model"
+        )
+    elif rep["guarded_samples"]:
+        lines.append(
+            f"the CANFIS free run on {where} left the training range: the guard bounded it on "
+            f"{rep['guarded_samples']} of {rep['n_samples']} samples (the model is "
+            "extrapolating there)"
+        )
+    neg = [k for k, v in rep["outputs"].items() if not v["fit_percent"] >= 0]
+    if neg:
+        lines.append(f"the CANFIS free run on {where} has a negative fit for {', '.join(neg)}: "
+                     "it is worse than predicting the mean")
+    arx = rep.get("arx")
+    if arx is not None:
+        worse = [
+            f"{k} {format_fit(v['fit_percent']).strip()} vs ARX "
+            f"{format_fit(arx['outputs'][k]['fit_percent']).strip()}"
+            for k, v in rep["outputs"].items()
+            if not v["fit_percent"] >= arx["outputs"][k]["fit_percent"]
+        ]
+        if worse:
+            lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
+                         f"same regressors ({'; '.join(worse)})")
+    return lines
+
+
+def format_fit(value: float | None) -> str:
+    """A fit in percent in a fixed width of 9: ``' 97.36 %'``, ``'< -1e3 %'``, ``'diverged'``."""
+    if value is None or not math.isfinite(value):
+        return " diverged"
+    if value < -1000:
+        return " < -1e3 %"
+    return f"{value:7.2f} %"
+
+
+def free_run_score(
+    shell: NarxModel, records: Sequence[Dataset]
+) -> Callable[[CanfisParams], float]:
+    """The free-run loss of a parameter set: mean over records and outputs of ``1 - fit/100``.
+
+    Parameters
+    ----------
+    shell : NarxModel
+        The model whose ``params`` each call replaces (structure, bounds, guard).
+    records : sequence of Dataset
+        Records to free-run over.
+
+    Returns
+    -------
+    callable
+        ``score(params) -> float``; ``inf`` when the free run is not finite.
+    """
+    outputs = shell.structure.outputs
+    targets = [(ds, ds.matrix(outputs)) for ds in records]
+
+    def score(params: CanfisParams) -> float:
+        model = dataclasses.replace(shell, params=params)
+        losses: list[float] = []
+        with np.errstate(all="ignore"):
+            for ds, y in targets:
+                yhat, _ = free_run(model, ds)
+                losses.extend(1.0 - np.atleast_1d(fit_percent(y, yhat)) / 100.0)
+        value = float(np.mean(losses))
+        return value if np.isfinite(value) else math.inf
+
+    return score
