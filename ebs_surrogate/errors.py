@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 __all__ = [
     "EbsError",
+    "naming_argument",
     "DataError",
     "ModelFileError",
     "ScenarioError",
@@ -21,8 +25,10 @@ class EbsError(Exception):
     message : str
         One line naming the file, column, row or argument at fault.
     argument : str, optional
-        The function argument at fault when the message starts with its name (e.g.
-        ``"plant"``); the command line replaces that name with its flag (``--plant``).
+        The function argument the message names: either the message starts with it
+        (``"plant x.fmu: FMU not found"``) or names it in backticks (``"... pass
+        `sample_time`"``).  The command line replaces that name with its flag (``--plant``,
+        ``--sample-time``), so library messages never spell command-line flags.
     """
 
     def __init__(self, message: str = "", *, argument: str | None = None) -> None:
@@ -30,10 +36,29 @@ class EbsError(Exception):
         self.argument = argument
 
 
-class DataError(EbsError, ValueError):
-    """A data file, array or option describing data is invalid.
+@contextlib.contextmanager
+def naming_argument(argument: str) -> Iterator[None]:
+    """Mark errors raised inside the block whose message starts with ``argument`` as naming it.
 
-    The message names the file, column, row or option at fault.
+    For code that labels a thing in messages by the argument it came from (``"plant x.fmu"``)
+    and hands the label to helpers that raise plain :class:`EbsError`: an error without an
+    :attr:`EbsError.argument` whose message starts with ``argument`` followed by a space or a
+    colon gets ``argument`` set; every other exception passes unchanged.
+    """
+    try:
+        yield
+    except EbsError as exc:
+        text = str(exc)
+        if exc.argument is None and text.startswith(argument) and \
+                text[len(argument):len(argument) + 1] in (" ", ":"):
+            exc.argument = argument
+        raise
+
+
+class DataError(EbsError, ValueError):
+    """A data file, array or argument describing data is invalid.
+
+    The message names the file, column, row or argument at fault.
     """
 
 

@@ -61,25 +61,35 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         cast(IO[bytes], fh).write(data)
 
 
-def ensure_writable_dir(path: str | os.PathLike[str], *, option: str = "--out") -> Path:
+def ensure_writable_dir(path: str | os.PathLike[str], *, argument: str = "path") -> Path:
     """Create directory ``path`` if needed and check that it can be written.
+
+    Parameters
+    ----------
+    path : path-like
+        The directory.
+    argument : str
+        Name of the caller's argument the directory came from, used as the message prefix
+        and as :attr:`~ebs_surrogate.errors.EbsError.argument` (e.g. ``"out_dir"``).
 
     Raises
     ------
     DataError
-        Naming ``option`` and the directory when it cannot be created or written.
+        Naming ``argument`` and the directory when it cannot be created or written.
     """
     directory = Path(path)
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise DataError(f"{option} {directory}: cannot create directory ({exc.strerror})") from None
+        raise DataError(f"{argument} {directory}: cannot create directory ({exc.strerror})",
+                        argument=argument) from None
     if not directory.is_dir():
-        raise DataError(f"{option} {directory}: not a directory")
+        raise DataError(f"{argument} {directory}: not a directory", argument=argument)
     try:
         fd, tmp = tempfile.mkstemp(prefix=".write-test.", dir=directory)
     except OSError as exc:
-        raise DataError(f"{option} {directory}: directory not writable ({exc.strerror})") from None
+        raise DataError(f"{argument} {directory}: directory not writable ({exc.strerror})",
+                        argument=argument) from None
     os.close(fd)
     os.unlink(tmp)
     return directory

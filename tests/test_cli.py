@@ -60,7 +60,7 @@ def test_generate_unwritable_out(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     code, _, err = run(capsys, "generate", "--out", str(blocker / "sub"))
-    assert_one_line_error(code, err, "--out")
+    assert_one_line_error(code, err, f"--out {blocker / 'sub'}: cannot create directory")
 
 
 def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, capsys):
@@ -96,8 +96,29 @@ def test_train_unknown_signal(short_dir, tmp_path, capsys):
     code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
                        "--inputs", "pedal_travel,brake_light", "--outputs", "actuator_pressure",
                        "--out", str(tmp_path / "m.json"))
-    assert_one_line_error(code, err, "brake_light", "train.csv")
+    assert_one_line_error(code, err, "--inputs: unknown signal `brake_light`; train.csv has")
     assert not (tmp_path / "m.json").exists()
+
+
+def test_library_errors_show_the_flag(tmp_path, capsys):
+    """A library error names its argument (`sample_time`, `resample`, `out_dir`); the command
+    line shows the flag that sets it."""
+    jitter = tmp_path / "jitter.csv"
+    jitter.write_text("time,pedal_travel,mc_pressure\n0,1,1\n0.001,1,1\n0.002,1,1\n"
+                      "0.0035,1,1\n0.0045,1,1\n")
+    code, _, err = run(capsys, "train", "--data", str(jitter), "--preset", "paper",
+                       "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "non-uniform sampling", "with --resample (a rate in Hz)")
+    assert "`resample`" not in err
+    uniform = tmp_path / "uniform.csv"
+    uniform.write_text("time,pedal_travel,mc_pressure\n0,1,1\n0.001,1,1\n0.002,1,1\n")
+    code, _, err = run(capsys, "train", "--data", str(uniform), "--preset", "paper",
+                       "--sample-time", "0.002", "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "differs from --sample-time (0.002 s)")
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run(capsys, "demo", "--out", str(blocker))
+    assert_one_line_error(code, err, f"--out {blocker}: exists and is not a directory")
 
 
 def test_train_bad_mfs(short_dir, tmp_path, capsys):
@@ -146,7 +167,7 @@ def test_predict_missing_input_column(paper_model: Path, tmp_path, capsys):
     data.write_text("time,pedal_travel\n0.000,1\n0.001,2\n0.002,3\n")
     code, _, err = run(capsys, "predict", str(paper_model), str(data), "--out",
                        str(tmp_path / "p.csv"))
-    assert_one_line_error(code, err, "mc_pressure")
+    assert_one_line_error(code, err, "model inputs: unknown signal `mc_pressure`; d.csv has")
     assert not (tmp_path / "p.csv").exists()
 
 
@@ -200,3 +221,26 @@ def test_library_errors_name_arguments_and_the_cli_names_flags(tmp_path, capsys)
     assert code == 2
     assert f"--plant {missing}: FMU not found" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_error_message_maps_the_named_argument_to_its_flag():
+    from ebs_surrogate.cli.common import error_message
+    from ebs_surrogate.errors import DataError, FmuError, naming_argument
+
+    lead = DataError("plant x.fmu: FMU not found", argument="plant")
+    assert error_message(lead) == "--plant x.fmu: FMU not found"
+    quoted = DataError("a.csv: no `time`; pass `sample_time` in seconds", argument="sample_time")
+    assert error_message(quoted) == "a.csv: no `time`; pass --sample-time in seconds"
+    # only the named argument, only as a whole word or in backticks
+    assert error_message(DataError("planted x", argument="plant")) == "planted x"
+    assert error_message(DataError("`path` x", argument="path")) == "`path` x"  # no flag
+    assert error_message(DataError("plant x")) == "plant x"
+    # naming_argument tags untagged errors that start with the argument, and nothing else
+    for text, expected in (("plant x.fmu: bad", "plant"), ("plant_map: bad", None),
+                           ("planted: bad", None)):
+        with pytest.raises(FmuError) as info, naming_argument("plant"):
+            raise FmuError(text)
+        assert info.value.argument == expected
+    with pytest.raises(FmuError) as info, naming_argument("plant"):
+        raise FmuError("plant x: bad", argument="reference")
+    assert info.value.argument == "reference"

@@ -11,6 +11,7 @@ import control
 import numpy as np
 import pytest
 
+from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.closedloop.control_design import NominalHydraulics
 from ebs_surrogate.closedloop.controller_file import PIDDesign, TableFeedforward
 from ebs_surrogate.closedloop.controller_io import FmuController, open_controller
@@ -165,10 +166,14 @@ def test_factory_errors(tmp_path, monkeypatch):
 
 
 def test_unknown_controller_and_misplaced_map():
-    with pytest.raises(ScenarioError, match="unknown controller; give one of nominal, detuned"):
+    with pytest.raises(ScenarioError, match="^controller pid9: unknown controller; give one of "
+                       "nominal, detuned") as info:
         open_controller("pid9")
-    with pytest.raises(ScenarioError, match="--controller-map: only applies to a controller FMU"):
+    assert error_message(info.value).startswith("--controller pid9: unknown controller")
+    with pytest.raises(ScenarioError,
+                       match="^controller_map: only applies to a controller FMU") as info:
         open_controller("nominal", controller_map="ref=x")
+    assert error_message(info.value) == "--controller-map: only applies to a controller FMU"
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.data import (
     Dataset,
     read_csv,
@@ -93,10 +94,13 @@ def test_empty_column_name(write_text: WriteText) -> None:
 
 def test_missing_required_column(write_text: WriteText) -> None:
     ds = read_csv(write_text("req.csv", GOOD))
-    msg = "--inputs: unknown signal `motor_current`; req.csv has: pedal_travel, mc_pressure"
-    with pytest.raises(DataError, match=re.escape(msg)):
-        require_signals(ds, ["pedal_travel", "motor_current"], option="--inputs")
-    require_signals(ds, ["mc_pressure"], option="--inputs")  # no error
+    msg = "inputs: unknown signal `motor_current`; req.csv has: pedal_travel, mc_pressure"
+    with pytest.raises(DataError, match=re.escape(msg)) as info:
+        require_signals(ds, ["pedal_travel", "motor_current"], argument="inputs")
+    # the library names the argument; the command line names its flag
+    assert info.value.argument == "inputs"
+    assert error_message(info.value) == "--" + msg
+    require_signals(ds, ["mc_pressure"], argument="inputs")  # no error
 
 
 def test_read_dataset_channels_missing(write_text: WriteText) -> None:
@@ -148,9 +152,11 @@ def test_duplicate_time(write_text: WriteText) -> None:
 def test_non_uniform_sampling(write_text: WriteText) -> None:
     path = write_text("jitter.csv", "time,a\n0,1\n0.001,1\n0.002,1\n0.0035,1\n0.0045,1\n")
     with pytest.raises(
-        DataError, match=f"{esc(path)}: column `time` row 5: non-uniform sampling.*--resample"
-    ):
+        DataError, match=f"{esc(path)}: column `time` row 5: non-uniform sampling.*`resample`"
+    ) as info:
         read_csv(path)
+    assert "--" not in str(info.value) and info.value.argument == "resample"
+    assert error_message(info.value).endswith("uniform grid with --resample (a rate in Hz)")
     ds = read_csv(path, resample=1000)  # accepted when resampling is asked for
     np.testing.assert_allclose(ds.time, [0, 0.001, 0.002, 0.003, 0.004], atol=1e-15)
 
@@ -289,11 +295,13 @@ def test_write_manifest_mixed_sample_times(tmp_path: Path, ramp_dataset: Dataset
 def test_output_dir_not_writable(tmp_path: Path, ramp_dataset: Dataset, writer: object) -> None:
     (tmp_path / "afile").write_text("x")
     target = tmp_path / "afile" / "sub"
-    with pytest.raises(DataError, match=f"--out {esc(target)}"):
+    argument = "directory" if writer is write_manifest else "path"
+    with pytest.raises(DataError, match=f"^{argument} {esc(target)}: ") as info:
         if writer is write_manifest:
             write_manifest(target, ramp_dataset)
         else:
             writer(ramp_dataset, target / "out.csv")  # type: ignore[operator]
+    assert info.value.argument == argument
 
 
 def test_write_csv_refuses_nan(tmp_path: Path, ramp_dataset: Dataset) -> None:

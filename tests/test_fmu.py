@@ -10,6 +10,7 @@ import ctypes
 import gc
 import json
 import math
+import re
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,6 +29,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
+from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.fmu.export import export_model_fmu, model_identifier
 from ebs_surrogate.runtime import narx
@@ -206,8 +208,9 @@ def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
         export_model_fmu(bad, tmp_path / "x.fmu")
     blocker = tmp_path / "file"
     blocker.write_text("")
-    with pytest.raises(DataError, match="--out"):
+    with pytest.raises(DataError, match=f"^out_path {re.escape(str(blocker))}: ") as info:
         export_model_fmu(fmus["paper"]["json"], blocker / "x.fmu")
+    assert error_message(info.value).startswith(f"--out {blocker}: ")
     with pytest.raises(DataError, match=r"\.fmu"):
         export_model_fmu(fmus["paper"]["json"], tmp_path / "x.zip")
     assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.closedloop.controller_io import open_controller
 from ebs_surrogate.closedloop.job import run_scenario
 from ebs_surrogate.closedloop.plant_io import open_plant
@@ -87,8 +88,10 @@ def test_unmapped_plant_lists_every_missing_variable(si_plant):
     msg = str(info.value)
     for name in ("input `plunger_cmd`", "output `actuator_pressure`", "output `actuator_volume`"):
         assert f"missing {name}" in msg
-    with pytest.raises(FmuError, match="--plant-map: unknown role `pressure`"):
+    with pytest.raises(FmuError, match="^plant_map: unknown role `pressure`") as info:
         open_plant(str(si_plant), plant_map="pressure=p_sys")
+    assert info.value.argument == "plant_map"
+    assert error_message(info.value).startswith("--plant-map: unknown role `pressure`")
     with pytest.raises(FmuError, match="expected ROLE=VARIABLE"):
         open_plant(str(si_plant), plant_map="x_cmd")
 

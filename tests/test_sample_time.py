@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.cli import build_parser, main
+from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.data import read_csv, read_dataset, rounded_step
 from ebs_surrogate.errors import DataError
 
@@ -52,19 +53,32 @@ def test_file_without_time_column_takes_sample_time(tmp_path: Path) -> None:
     assert ds.columns == ("pedal_travel",)
     assert ds.sample_time == 2e-3
     np.testing.assert_array_equal(ds.time, np.arange(3000) * 2e-3)
-    with pytest.raises(DataError, match="missing `time` column.*--sample-time"):
+    with pytest.raises(DataError, match="missing `time` column.*pass `sample_time` in s") as info:
         read_csv(path)
+    assert info.value.argument == "sample_time"
+    assert error_message(info.value).endswith("pass --sample-time in seconds")
 
 
 def test_sample_time_must_agree(tmp_path: Path) -> None:
-    with pytest.raises(DataError, match="differs from --sample-time"):
+    # The library names the argument `sample_time`; the command line names --sample-time.
+    with pytest.raises(DataError, match=r"differs from `sample_time` \(0.002 s\)") as info:
         read_csv(_write(tmp_path / "a.csv"), sample_time=2e-3)
+    assert error_message(info.value).endswith("differs from --sample-time (0.002 s)")
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "manifest.json").write_text(json.dumps({"sample_time": 0.001}))
-    with pytest.raises(DataError, match="--sample-time 0.002 s differs from `sample_time`"):
+    with pytest.raises(DataError, match="`sample_time` 0.002 s differs from the manifest's "
+                       "sample time 0.001 s") as info:
         read_csv(_write(tmp_path / "b" / "a.csv", time=False), sample_time=2e-3)
-    with pytest.raises(DataError, match="--sample-time must be a positive"):
+    assert "a.csv: --sample-time 0.002 s differs from" in error_message(info.value)
+    with pytest.raises(DataError, match="^`sample_time` must be a positive") as info:
         read_csv(_write(tmp_path / "a.csv"), sample_time=-1.0)
+    assert error_message(info.value).startswith("--sample-time must be a positive")
+    # the manifest's own `sample_time` key is not the argument: no flag there
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "manifest.json").write_text(json.dumps({"sample_time": 0.002}))
+    with pytest.raises(DataError, match="differs from `sample_time` in ") as info:
+        read_csv(_write(tmp_path / "c" / "a.csv"))
+    assert info.value.argument is None and "--" not in error_message(info.value)
 
 
 def test_cli_train_without_time_column(tmp_path: Path, capsys: pytest.CaptureFixture[str]

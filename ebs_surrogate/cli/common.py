@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -22,6 +23,9 @@ PROG = "ebs-surrogate"
 #: Library argument -> the command-line flag that sets it (see :func:`error_message`).
 ARGUMENT_FLAGS: dict[str, str] = {
     "plant": "--plant",
+    "plant_map": "--plant-map",
+    "controller": "--controller",
+    "controller_map": "--controller-map",
     "surrogate_fmu": "--plant",
     "reference": "--reference",
     "suite_dir": "--suite",
@@ -30,22 +34,36 @@ ARGUMENT_FLAGS: dict[str, str] = {
     "update_baseline": "--update-baseline",
     "for_writing": "--update-baseline",
     "grid": "--grid",
+    "out": "--out",
+    "out_dir": "--out",
     "out_path": "--out",
     "runtime": "--runtime",
+    "sample_time": "--sample-time",
+    "resample": "--resample",
+    "rate": "--resample",
+    "preset": "--preset",
+    "inputs": "--inputs",
+    "outputs": "--outputs",
 }
 
 
 def error_message(exc: EbsError) -> str:
-    """The message of a library error, its leading argument name replaced by the flag.
+    """The message of a library error, the argument it names replaced by its flag.
 
-    A library error names the function argument at fault (``plant x.fmu: FMU not found``, with
-    ``exc.argument == "plant"``); on the command line that is ``--plant x.fmu: ...``.
+    A library error names the function argument at fault, at the start of the message
+    (``plant x.fmu: FMU not found``, with ``exc.argument == "plant"``) or in backticks
+    (``... pass `sample_time` in seconds``); on the command line that is
+    ``--plant x.fmu: ...`` and ``... pass --sample-time in seconds``.  Messages without a
+    known argument are returned as they are.
     """
     text = str(exc)
-    flag = ARGUMENT_FLAGS.get(exc.argument or "")
-    if flag and exc.argument and text.startswith(exc.argument):
-        return flag + text[len(exc.argument):]
-    return text
+    name = exc.argument or ""
+    flag = ARGUMENT_FLAGS.get(name)
+    if not flag:
+        return text
+    if text.startswith(name) and text[len(name):len(name) + 1] in ("", " ", ":"):
+        return flag + text[len(name):]
+    return text.replace(f"`{name}`", flag, 1)
 
 
 class Parser(argparse.ArgumentParser):
@@ -127,12 +145,14 @@ def progress_bar(total: int, desc: str) -> Any:
 
 
 def check_out_file(path: str, option: str) -> None:
-    """Refuse an output path whose folder does not exist, before any work is done."""
+    """Refuse an output path whose folder does not exist or cannot be written, before any work."""
     from ..errors import DataError
 
     parent = Path(path).expanduser().resolve().parent
     if not parent.is_dir():
         raise DataError(f"{option}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise DataError(f"{option}: folder {parent} is not writable")
     if Path(path).is_dir():
         raise DataError(f"{option}: {path} is a folder, expected a file name")
 

@@ -23,7 +23,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from ..fileio import ensure_writable_dir
     from ..plant import generate_default, generate_ident
 
-    out = ensure_writable_dir(args.out, option="--out")
+    out = ensure_writable_dir(args.out, argument="out")
     extra: dict[str, Any] = {"seed": args.seed, "generator": f"{PROG} {__version__}"}
     if args.experiment == "ident":
         sets = generate_ident(seed=args.seed)

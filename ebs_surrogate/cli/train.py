@@ -113,6 +113,19 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
     return structure, None, description, args.name or Path(args.out or "model").stem
 
 
+def _check_signals(args: argparse.Namespace, structure: Any, records: Sequence[Any]) -> None:
+    """Refuse records that lack a signal of the structure, naming ``--preset`` or the list."""
+    from ..data import require_signals
+
+    for ds in records:
+        if args.preset is not None:
+            require_signals(ds, [*structure.inputs, *structure.outputs], argument="preset",
+                            what=f"preset {args.preset}")
+        else:
+            require_signals(ds, structure.inputs, argument="inputs")
+            require_signals(ds, structure.outputs, argument="outputs")
+
+
 def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
     """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
     from ..identification.evaluation import format_fit
@@ -159,6 +172,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print(f"  {i + 1:>3}  {term:<40} default MFs {n}")
         return 0
     val = read_all(args.validation or [], args.resample, args.sample_time)
+    _check_signals(args, structure, train + val)
     if args.mfs == "auto":
         print(f"choosing MFs per term on {'validation' if val else 'training'} data "
               f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)

@@ -1,4 +1,7 @@
-"""The controller under test: ``--controller NAME|CTRL.fmu|CTRL.toml|module:factory``.
+"""The controller under test, from ``controller`` (a name, an FMU, a file or a factory).
+
+On the command line that is ``--controller`` (and ``--controller-map`` for ``controller_map``);
+messages name the arguments and the command line shows the flags.
 
 * a **name** -- ``nominal`` or ``detuned`` (:mod:`ebs_surrogate.closedloop.controllers`);
 * an **FMU** -- any FMI 2.0 co-simulation FMU with Real inputs for the pressure reference and the
@@ -31,7 +34,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, naming_argument
 from ..fmu.host import CoSimFmu, FmuCallError, Port, parse_map
 from ..units import SAMPLE_TIME
 from .controller_file import build_controller, read_controller_file
@@ -173,7 +176,7 @@ def _sample_time(obj: Any, label: str) -> float:
 
 
 class ControllerSource:
-    """An opened ``--controller`` specification.
+    """An opened ``controller`` specification.
 
     Attributes
     ----------
@@ -208,8 +211,8 @@ class ControllerSource:
         self.close()
 
 
-def _open_fmu(spec: str, path: Path, names: Mapping[str, str], option: str) -> ControllerSource:
-    ctrl = FmuController(path, names=names, what=f"{option} {path}")
+def _open_fmu(spec: str, path: Path, names: Mapping[str, str], label: str) -> ControllerSource:
+    ctrl = FmuController(path, names=names, what=f"{label} {path}")
     fixed = ctrl._host.step_size is not None
 
     def make(ts: float) -> Controller:
@@ -220,7 +223,7 @@ def _open_fmu(spec: str, path: Path, names: Mapping[str, str], option: str) -> C
     return ControllerSource(spec, "fmu", make, ctrl.close)
 
 
-def _open_factory(spec: str, option: str) -> ControllerSource:
+def _open_factory(spec: str, label: str) -> ControllerSource:
     module_name, func_name = spec.split(":")
     added = False
     cwd = os.getcwd()
@@ -231,29 +234,29 @@ def _open_factory(spec: str, option: str) -> ControllerSource:
         module = importlib.import_module(module_name)
     except Exception as exc:  # ImportError, or whatever the module raises on import
         raise ScenarioError(
-            f"{option} {spec}: cannot import module `{module_name}`: {exc!r}"
+            f"{label} {spec}: cannot import module `{module_name}`: {exc!r}"
         ) from None
     finally:
         if added:
             sys.path.remove(cwd)
     factory = getattr(module, func_name, None)
     if not callable(factory):
-        raise ScenarioError(f"{option} {spec}: module `{module_name}` has no function "
+        raise ScenarioError(f"{label} {spec}: module `{module_name}` has no function "
                             f"`{func_name}`")
     try:
         obj = factory()
     except Exception as exc:
-        raise ScenarioError(f"{option} {spec}: the factory raised {exc!r}") from None
+        raise ScenarioError(f"{label} {spec}: the factory raised {exc!r}") from None
     missing = [m for m in ("update", "reset") if not callable(getattr(obj, m, None))]
     if missing:
-        raise ScenarioError(f"{option} {spec}: the factory's object has no "
+        raise ScenarioError(f"{label} {spec}: the factory's object has no "
                             f"{' or '.join(f'`{m}()`' for m in missing)}")
-    checked = CheckedController(obj, f"{option} {spec}")
+    checked = CheckedController(obj, f"{label} {spec}")
     return ControllerSource(spec, "factory", lambda ts: checked)
 
 
 def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None = None,
-                    option: str = "--controller") -> ControllerSource:
+                    argument: str = "controller") -> ControllerSource:
     """Open the controller named by ``spec`` (see the module docstring).
 
     Parameters
@@ -262,8 +265,9 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
         ``nominal``, ``detuned``, ``PATH.fmu``, ``PATH.toml`` or ``module:function``.
     controller_map : str or mapping, optional
         ``ref=...,measured=...,command=...`` for an FMU (overrides a file's ``[map]``).
-    option : str
-        Option name used in messages.
+    argument : str
+        The caller's argument ``spec`` came from, named in messages (``controller x.fmu: ...``)
+        and as :attr:`~ebs_surrogate.errors.EbsError.argument`.
 
     Raises
     ------
@@ -273,11 +277,12 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
         not return a controller -- with a one-line message.
     """
     defaults = DEFAULT_CONTROLLER_NAMES
-    cmap_option = "--controller-map"
     text = str(spec)
     if text.endswith(".fmu"):
-        names = parse_map(controller_map, defaults, option=cmap_option)
-        return _open_fmu(text, Path(text), names, option)
+        with naming_argument("controller_map"):
+            names = parse_map(controller_map, defaults, option="controller_map")
+        with naming_argument(argument):
+            return _open_fmu(text, Path(text), names, argument)
     if text.endswith(".toml"):
         path = Path(text)
         doc = read_controller_file(path)
@@ -286,21 +291,25 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
             fmu = Path(doc["fmu"])
             fmu = fmu if fmu.is_absolute() else path.parent / fmu
             names = parse_map(doc.get("map"), defaults, option=f"{where} [map]")
-            names = parse_map(controller_map, names, option=cmap_option)
+            with naming_argument("controller_map"):
+                names = parse_map(controller_map, names, option="controller_map")
             return _open_fmu(text, fmu, names, f"{where}: fmu")
         if controller_map is not None:
-            raise ScenarioError(f"{cmap_option}: only applies to a controller FMU")
+            raise ScenarioError("controller_map: only applies to a controller FMU",
+                                argument="controller_map")
         # check now
         build_controller(doc, sample_time=SAMPLE_TIME, where=where, default_name=path.stem)
         return ControllerSource(text, "file", lambda ts: build_controller(
             doc, sample_time=ts, where=where, default_name=path.stem))
     if controller_map is not None:
-        raise ScenarioError(f"{cmap_option}: only applies to a controller FMU")
+        raise ScenarioError("controller_map: only applies to a controller FMU",
+                            argument="controller_map")
     if _FACTORY.match(text):
-        return _open_factory(text, option)
+        with naming_argument(argument):
+            return _open_factory(text, argument)
     if text in CONTROLLERS:
         return ControllerSource(text, "name", lambda ts: make_controller(text, sample_time=ts))
     raise ScenarioError(
-        f"{option} {text}: unknown controller; give one of {', '.join(CONTROLLERS)}, a "
-        f"CONTROLLER.fmu, a CONTROLLER.toml or module:function"
+        f"{argument} {text}: unknown controller; give one of {', '.join(CONTROLLERS)}, a "
+        f"CONTROLLER.fmu, a CONTROLLER.toml or module:function", argument=argument
     )

@@ -1,6 +1,6 @@
 """The job behind ``ebs-surrogate fidelity``: run the envelope, write the files, print the table.
 
-Files written to ``--out`` (each atomically, once the runs are done):
+Files written to ``out_dir`` (each atomically, once the runs are done):
 
 * ``fidelity.json`` -- every scenario and grid cell with both plants' metrics, the targets and
   the verdict (:func:`ebs_surrogate.closedloop.fidelity.run_fidelity`);
@@ -111,7 +111,7 @@ def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
     from ..reporting.envelope_plots import plot_envelope_maps, plot_ramp_maps
     from ..reporting.plots import new_figure, plot_fidelity_overlay, save_figure
 
-    out = ensure_writable_dir(out_dir, option="--out")
+    out = ensure_writable_dir(out_dir, argument="out_dir")
     doc = run.doc
     figures: dict[str, str] = {}
     for name, (r_ref, r_sur) in run.scenario_runs.items():
@@ -189,7 +189,7 @@ def run_fidelity_job(
     if grid not in GRIDS:
         raise DataError(f"grid: must be one of {', '.join(GRIDS)}, got {grid!r}", argument="grid")
     check_inputs(plant, reference, controller, scenarios, GRIDS[grid])
-    ensure_writable_dir(out_dir, option="--out")
+    ensure_writable_dir(out_dir, argument="out_dir")
     run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,
                        grid=GRIDS[grid], seed=seed, progress=progress)
     write_fidelity(run, out_dir)

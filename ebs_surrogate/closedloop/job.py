@@ -275,7 +275,7 @@ def run_closed_loop_job(
         source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(_first_sample_time(ctrl, sc))
-        out = ensure_writable_dir(out_dir, option="--out")
+        out = ensure_writable_dir(out_dir, argument="out_dir")
         run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
                            baseline_file=None if base_path is None else str(base_path))
     if base_path is not None and update_baseline:

@@ -1,14 +1,17 @@
-"""The plant under test, from ``--plant PLANT.fmu|physics|PLANT.toml`` and ``--plant-map``.
+"""The plant under test, from ``plant`` (an FMU, ``physics`` or a plant file) and ``plant_map``.
+
+On the command line these are ``--plant`` and ``--plant-map``; messages name the arguments
+(``plant x.fmu: ...``) and the command line shows the flags.
 
 * ``physics`` -- the reference physics plant, built as an FMU into a temporary directory;
 * an **FMU** -- any FMI 2.0 co-simulation FMU with a Real input for the plunger command and Real
   outputs for the system pressure and the displaced volume; the variables are found by name
   (roles ``plunger_cmd``, ``actuator_pressure``, ``actuator_volume``, each defaulting to its own
-  name; ``--plant-map plunger_cmd=x_cmd,actuator_pressure=p_sys,actuator_volume=v_disp``), and
+  name; ``plant_map="plunger_cmd=x_cmd,actuator_pressure=p_sys,actuator_volume=v_disp"``), and
   their units, read from the model description, are converted exactly to mm, bar and cm3
   (:mod:`ebs_surrogate.units`; an FMU without a unit is taken to use the harness unit);
 * a **plant file** (TOML) -- ``fmu = "plant.fmu"`` (relative to the file) and an optional
-  ``[map]`` table with the same roles (``--plant-map`` overrides single entries).
+  ``[map]`` table with the same roles (``plant_map`` overrides single entries).
 
 :func:`open_plant` checks everything at once and returns a :class:`PlantSource`: the FMU is
 instantiated once per sample time and re-initialised (``fmi2Reset``) for every run.
@@ -22,7 +25,7 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-from ..errors import EbsError, FmuError
+from ..errors import EbsError, FmuError, naming_argument
 from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
 from .harness import INPUT, OUTPUTS, FmuPlant
@@ -49,7 +52,7 @@ def build_physics_fmu() -> Iterator[Path]:
 
 
 class PlantSource:
-    """An opened ``--plant``: one :class:`FmuPlant` per sample time, reused across runs.
+    """An opened ``plant``: one :class:`FmuPlant` per sample time, reused across runs.
 
     Attributes
     ----------
@@ -76,12 +79,13 @@ class PlantSource:
         Raises
         ------
         FmuError
-            If the FMU's step size does not divide ``sample_time``.
+            If the FMU's step size does not divide ``sample_time`` (naming ``plant``).
         """
         key = round(float(sample_time), 15)
         if key not in self._plants:
-            self._plants[key] = FmuPlant(self.path, sample_time=sample_time, names=self.names,
-                                         what=self.what)
+            with naming_argument("plant"):
+                self._plants[key] = FmuPlant(self.path, sample_time=sample_time,
+                                             names=self.names, what=self.what)
         return self._plants[key]
 
     def close(self) -> None:
@@ -121,7 +125,7 @@ def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
 
 def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = None,
                check_sample_time: float | None = SAMPLE_TIME) -> PlantSource:
-    """Open ``--plant`` (see the module docstring) and check its variables and units.
+    """Open the plant ``spec`` (see the module docstring) and check its variables and units.
 
     Parameters
     ----------
@@ -143,7 +147,8 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
     ------
     EbsError
         Missing file, an FMU without the mapped variables or with units that cannot be
-        converted, a bad plant file -- one line each.
+        converted, a bad plant file -- one line each, naming ``plant`` or ``plant_map``
+        (:attr:`~ebs_surrogate.errors.EbsError.argument`).
     """
     text = str(spec)
     stack = contextlib.ExitStack()
@@ -151,20 +156,22 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
         names = dict(PLANT_ROLES)
         if text == "physics":
             path = stack.enter_context(build_physics_fmu())
-            what = "--plant physics"
+            what = "plant physics"
         elif text.endswith(".toml"):
             path, table = _plant_file(Path(text))
-            names = parse_map(table, names, option=f"--plant {text} [map]")
-            what = f"--plant {text}: fmu {path}"
+            with naming_argument("plant"):
+                names = parse_map(table, names, option=f"plant {text} [map]")
+            what = f"plant {text}: fmu {path}"
         else:
             path = Path(text)
-            what = f"--plant {text}"
+            what = f"plant {text}"
             if not path.is_file():
                 raise FmuError(f"plant {path}: FMU not found (give an .fmu file, a plant "
                                ".toml or `physics`)", argument="plant")
-        names = parse_map(plant_map, names, option="--plant-map")
+        with naming_argument("plant_map"):
+            names = parse_map(plant_map, names, option="plant_map")
         if not path.is_file():
-            raise FmuError(f"{what}: FMU not found")
+            raise FmuError(f"{what}: FMU not found", argument="plant")
         source = PlantSource(text, path, names, what, stack)
         if check_sample_time is not None:
             source.plant(check_sample_time)

@@ -187,14 +187,14 @@ def run_suite(
         source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(ctrl.controller(scs[0].sample_time).sample_time)
-        out = ensure_writable_dir(out_dir, option="--out")
+        out = ensure_writable_dir(out_dir, argument="out_dir")
         for sc, base in zip(scs, bases, strict=True):
             t0 = time.perf_counter()
             run = run_scenario(sc, ctrl, source, seed=seed,
                                baseline=None if base is None else base[0],
                                baseline_file=None if base is None else base[1])
             times.append(time.perf_counter() - t0)
-            scenario_dir = ensure_writable_dir(out / sc.name, option="--out")
+            scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
             write_run(run, scenario_dir, plot=plot)
             runs.append(run)
             if progress is not None:

@@ -35,8 +35,8 @@ class Dataset:
     name : str
         Short name used in messages and reports (e.g. the file stem).
     nominal_sample_time : float, optional
-        The sample time the data were taken with (a manifest's ``sample_time``,
-        ``--sample-time``, or ``1 / rate`` after resampling); see :attr:`sample_time`.
+        The sample time the data were taken with (a manifest's ``sample_time``, the readers'
+        ``sample_time``, or ``1 / rate`` after resampling); see :attr:`sample_time`.
     """
 
     time: np.ndarray
@@ -205,7 +205,8 @@ def split(dataset: Dataset, fraction: float) -> tuple[Dataset, Dataset]:
     return dataset.slice(0, k), dataset.slice(k)
 
 
-def require_signals(dataset: Dataset, names: Iterable[str], *, option: str) -> None:
+def require_signals(dataset: Dataset, names: Iterable[str], *, argument: str,
+                    what: str | None = None) -> None:
     """Raise unless every name is a signal of ``dataset``.
 
     Parameters
@@ -214,13 +215,17 @@ def require_signals(dataset: Dataset, names: Iterable[str], *, option: str) -> N
         Data to check.
     names : iterable of str (or a single str)
         Required signal names.
-    option : str
-        Option or argument the names came from, used as the message prefix (``"--inputs"``).
+    argument : str
+        The caller's argument the names came from, used as the message prefix and as
+        :attr:`~ebs_surrogate.errors.EbsError.argument` (``"inputs"``).
+    what : str, optional
+        The message prefix instead of ``argument``; it starts with ``argument``
+        (``"preset actuator"``).
 
     Raises
     ------
     DataError
-        ``"{option}: unknown signal `x`; {dataset.name} has: a, b, c"``.
+        ``"{what}: unknown signal `x`; {dataset.name} has: a, b, c"``.
     """
     wanted = [names] if isinstance(names, str) else list(names)
     missing = [n for n in wanted if n not in dataset.signals]
@@ -228,6 +233,6 @@ def require_signals(dataset: Dataset, names: Iterable[str], *, option: str) -> N
         label = "signal" if len(missing) == 1 else "signals"
         listed = ", ".join(f"`{m}`" for m in missing)
         raise DataError(
-            f"{option}: unknown {label} {listed}; {dataset._where()} has: "
-            f"{', '.join(dataset.columns)}"
+            f"{what or argument}: unknown {label} {listed}; {dataset._where()} has: "
+            f"{', '.join(dataset.columns)}", argument=argument
         )

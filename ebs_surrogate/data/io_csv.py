@@ -49,7 +49,7 @@ def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[s
         if require_time:
             raise DataError(
                 f"{path}: row 1: missing `time` column; found: {', '.join(names)}; "
-                "for files without one pass --sample-time SECONDS"
+                "for files without one pass `sample_time` in seconds", argument="sample_time"
             )
     return names
 
@@ -204,5 +204,5 @@ def check_time_column(
         raise DataError(
             f"{where}: column `time` row {k + 3}: non-uniform sampling (step {steps[k]:.6g} s, "
             f"median {median:.6g} s, {100 * jitter[k]:.3g} % off > {100 * tolerance:g} %); "
-            f"resample onto a uniform grid with `--resample RATE` (read_csv(..., resample=RATE))"
+            "resample onto a uniform grid with `resample` (a rate in Hz)", argument="resample"
         )

@@ -50,7 +50,7 @@ def read_csv(
     resample : float, optional
         Resample onto a uniform grid of this rate in Hz (then non-uniform input is accepted).
     sample_time : float, optional
-        Sample time in seconds (``--sample-time``).  A file without a ``time`` column gets the
+        Sample time in seconds.  A file without a ``time`` column gets the
         time stamps ``k * sample_time``; with one, the column must agree with it.
 
     Returns
@@ -86,17 +86,18 @@ def read_csv(
     manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
     if has_time and rate is None:
         step = float(np.median(np.diff(time)))
-        for given, source in ((manifest_ts, f"`sample_time` in {mpath}"),
-                              (sample_time, "--sample-time")):
+        for given, source, argument in ((manifest_ts, f"`sample_time` in {mpath}", None),
+                                        (sample_time, "`sample_time`", "sample_time")):
             if given is not None and abs(step - given) > JITTER_TOLERANCE * given:
                 raise DataError(
                     f"{path}: column `time`: sample time {step:.6g} s differs from "
-                    f"{source} ({given:.6g} s)"
+                    f"{source} ({given:.6g} s)", argument=argument
                 )
     elif not has_time and manifest_ts is not None:
         if abs(float(sample_time) - manifest_ts) > JITTER_TOLERANCE * manifest_ts:  # type: ignore[arg-type]
-            raise DataError(f"{path}: --sample-time {sample_time:g} s differs from "
-                            f"`sample_time` {manifest_ts:g} s in {mpath}")
+            raise DataError(f"{path}: `sample_time` {sample_time:g} s differs from the "
+                            f"manifest's sample time {manifest_ts:g} s ({mpath})",
+                            argument="sample_time")
     first = 1 if has_time else 0
     units = {n: manifest_units.get(n, unit_of(n)) for n in names[first:]}
     signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
@@ -107,10 +108,12 @@ def read_csv(
 
 def _check_sample_time(value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+        raise DataError(f"`sample_time` must be a positive number of seconds, got {value!r}",
+                        argument="sample_time")
     ts = float(value)
     if not (math.isfinite(ts) and ts > 0):
-        raise DataError(f"--sample-time must be a positive number of seconds, got {value!r}")
+        raise DataError(f"`sample_time` must be a positive number of seconds, got {value!r}",
+                        argument="sample_time")
     return ts
 
 
@@ -143,10 +146,12 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
     path = Path(path)
     names = [channels] if isinstance(channels, str) else list(channels)
     if not names:
-        raise DataError(f"{path}: `channels` is empty; name at least one channel")
+        raise DataError(f"{path}: `channels` is empty; name at least one channel",
+                        argument="channels")
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
-        raise DataError(f"{path}: `channels` lists `{dupes[0]}` more than once")
+        raise DataError(f"{path}: `channels` lists `{dupes[0]}` more than once",
+                        argument="channels")
     raw = io_mdf.load_channels(path, names)
     start = max(float(ts[0]) for ts, _, _ in raw.values())
     stop = min(float(ts[-1]) for ts, _, _ in raw.values())
@@ -193,18 +198,19 @@ def read_dataset(
         dataset = read_csv(path, resample=rate, sample_time=sample_time)
         if channels is None:
             return dataset
-        require_signals(dataset, channels, option="channels")
+        require_signals(dataset, channels, argument="channels")
         return dataset.select(channels)
     if suffix in (".mf4", ".mdf"):
         if rate is None:
-            raise DataError(f"{path}: MDF data needs a sample rate; pass `rate` in Hz")
+            raise DataError(f"{path}: MDF data needs a sample rate; pass `rate` in Hz",
+                            argument="rate")
         if channels is None:
             available = io_mdf.list_channels(path)
             channels = [n for n in SIGNAL_NAMES if n in available]
             if not channels:
                 raise DataError(
                     f"{path}: no channel named like a known signal; pass `channels`; "
-                    f"available: {', '.join(available[:8])}"
+                    f"available: {', '.join(available[:8])}", argument="channels"
                 )
         return read_mdf(path, channels, rate=rate)
     raise DataError(f"{path}: unsupported file type `{path.suffix}`; expected .csv, .mf4 or .mdf")

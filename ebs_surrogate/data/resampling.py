@@ -15,13 +15,15 @@ from ..errors import DataError
 __all__ = ["check_rate", "rounded_step", "uniform_grid"]
 
 
-def check_rate(rate: object, option: str) -> float:
-    """Return ``rate`` as a positive finite float of Hz, else raise naming ``option``."""
+def check_rate(rate: object, argument: str) -> float:
+    """Return ``rate`` as a positive finite float of Hz, else raise naming ``argument``."""
     if isinstance(rate, bool) or not isinstance(rate, int | float | np.floating | np.integer):
-        raise DataError(f"`{option}` must be a positive number of Hz, got {rate!r}")
+        raise DataError(f"`{argument}` must be a positive number of Hz, got {rate!r}",
+                        argument=argument)
     value = float(rate)
     if not (math.isfinite(value) and value > 0):
-        raise DataError(f"`{option}` must be a positive number of Hz, got {rate!r}")
+        raise DataError(f"`{argument}` must be a positive number of Hz, got {rate!r}",
+                        argument=argument)
     return value
 
 

@@ -58,7 +58,7 @@ def _clean(x: float) -> float:
 
 
 
-def write_csv(dataset: Dataset, path: PathLike, *, option: str = "--out") -> Path:
+def write_csv(dataset: Dataset, path: PathLike) -> Path:
     """Write a dataset as CSV, atomically and deterministically.
 
     ``time`` is written with ``%.6f`` (more decimals for sample times below 0.1 ms), the
@@ -70,16 +70,20 @@ def write_csv(dataset: Dataset, path: PathLike, *, option: str = "--out") -> Pat
         Finite data with at least one sample.
     path : path-like
         Target file.
-    option : str
-        Option named in the message when the directory is not writable.
 
     Returns
     -------
     Path
         ``path``.
+
+    Raises
+    ------
+    DataError
+        Naming ``path`` when its directory cannot be created or written, an empty dataset,
+        or a column that cannot be written (bad name, non-finite value).
     """
     path = Path(path)
-    ensure_writable_dir(path.parent, option=option)
+    ensure_writable_dir(path.parent, argument="path")
     _check_writable(dataset, path)
     names = ["time", *dataset.columns]
     values = np.column_stack([dataset.time, *dataset.signals.values()])
@@ -88,7 +92,7 @@ def write_csv(dataset: Dataset, path: PathLike, *, option: str = "--out") -> Pat
     return path
 
 
-def write_mdf(dataset: Dataset, path: PathLike, *, option: str = "--out") -> Path:
+def write_mdf(dataset: Dataset, path: PathLike) -> Path:
     """Write a dataset as an MDF 4.10 file (one group, float64 channels with units), atomically.
 
     Parameters
@@ -97,16 +101,20 @@ def write_mdf(dataset: Dataset, path: PathLike, *, option: str = "--out") -> Pat
         Finite data with at least one sample.
     path : path-like
         Target file, conventionally ``.mf4``.
-    option : str
-        Option named in the message when the directory is not writable.
 
     Returns
     -------
     Path
         ``path``.
+
+    Raises
+    ------
+    DataError
+        Naming ``path`` when its directory cannot be created or written, an empty dataset,
+        or a column that cannot be written (bad name, non-finite value).
     """
     path = Path(path)
-    ensure_writable_dir(path.parent, option=option)
+    ensure_writable_dir(path.parent, argument="path")
     _check_writable(dataset, path)
     atomic_write_bytes(path, io_mdf.mdf_bytes(path, dataset.time, dataset.signals, dataset.units))
     return path
@@ -117,7 +125,6 @@ def write_manifest(
     datasets: Mapping[str, Dataset] | Dataset,
     *,
     extra: dict[str, Any] | None = None,
-    option: str = "--out",
 ) -> Path:
     """Write ``manifest.json`` describing data files in ``directory``, atomically.
 
@@ -131,8 +138,6 @@ def write_manifest(
     extra : dict, optional
         More top-level JSON entries (e.g. ``{"seed": 0}``); may not replace
         ``sample_time``, ``signals`` or ``files``.
-    option : str
-        Option named in the message when the directory is not writable.
 
     Returns
     -------
@@ -141,19 +146,21 @@ def write_manifest(
         for known signals, ``description``), ``files`` (name -> ``columns``, ``duration``,
         ``n_samples``), plus ``extra``; keys sorted, 2-space indent.
     """
-    directory = ensure_writable_dir(directory, option=option)
+    directory = ensure_writable_dir(directory, argument="directory")
     if isinstance(datasets, Dataset):
         stem = datasets.name or "data"
         datasets = {stem if Path(stem).suffix else f"{stem}.csv": datasets}
     if not datasets:
-        raise DataError(f"{option} {directory}: no datasets to describe in {MANIFEST_NAME}")
+        raise DataError(f"datasets: none given to describe in {directory / MANIFEST_NAME}",
+                        argument="datasets")
     steps = {fname: ds.sample_time for fname, ds in datasets.items()}
     first_name, first = next(iter(steps.items()))
     for fname, step in steps.items():
         if abs(step - first) > 1e-6 * first:
             raise DataError(
-                f"{option} {directory}: {fname} has sample time {step:.6g} s but "
-                f"{first_name} has {first:.6g} s; one manifest needs one sample time"
+                f"datasets: {fname} has sample time {step:.6g} s but "
+                f"{first_name} has {first:.6g} s; one manifest needs one sample time",
+                argument="datasets",
             )
     signals: dict[str, dict[str, str]] = {}
     for fname, ds in datasets.items():
@@ -161,8 +168,9 @@ def write_manifest(
             unit = ds.units.get(name, "")
             if name in signals and signals[name]["unit"] != unit:
                 raise DataError(
-                    f"{option} {directory}: {fname}: signal `{name}` has unit {unit!r}, "
-                    f"another file has {signals[name]['unit']!r}"
+                    f"datasets: {fname}: signal `{name}` has unit {unit!r}, "
+                    f"another file has {signals[name]['unit']!r}",
+                    argument="datasets",
                 )
             entry = {"unit": unit}
             if name in SIGNALS:

@@ -45,13 +45,13 @@ def model_identifier(name: str) -> str:
 
 
 def check_out_path(out_path: str | os.PathLike[str]) -> Path:
-    """Check that ``out_path`` is a writable ``.fmu`` path (``DataError`` naming ``--out``)."""
+    """Check that ``out_path`` is a writable ``.fmu`` path (``DataError`` naming ``out_path``)."""
     out = Path(out_path)
     if out.suffix != ".fmu":
         raise DataError(f"out_path {out}: an FMU file name must end in .fmu", argument="out_path")
     if out.is_dir():
         raise DataError(f"out_path {out}: is a directory", argument="out_path")
-    ensure_writable_dir(out.parent if str(out.parent) else Path("."), option="--out")
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), argument="out_path")
     return out
 
 

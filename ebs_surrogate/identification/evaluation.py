@@ -122,7 +122,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
         the ARX, negative fit).
     """
     st = model.structure
-    require_signals(dataset, st.outputs, option="outputs")
+    require_signals(dataset, st.outputs, argument="model", what="model outputs")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
     rep.update(_score(model, dataset, clamp))
     rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)

@@ -166,7 +166,7 @@ def train_model(
         raise DataError("`datasets`: at least one training record is needed")
     names = list(structure.inputs) + list(structure.outputs)
     for ds in list(datasets) + list(validation):
-        require_signals(ds, names, option="signals")
+        require_signals(ds, names, argument="structure")
     ts = datasets[0].sample_time
     for ds in list(datasets[1:]) + list(validation):
         if abs(ds.sample_time - ts) > 1e-9 * ts:

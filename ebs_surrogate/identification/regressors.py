@@ -103,11 +103,12 @@ def plunger_gain(datasets: Sequence[Dataset]) -> float:
     """
     num = den = 0.0
     for ds in datasets:
-        require_signals(ds, [CMD, VOLUME], option="--preset actuator")
+        require_signals(ds, [CMD, VOLUME], argument="preset", what="preset actuator")
         num += float(np.dot(ds[CMD], ds[VOLUME]))
         den += float(np.dot(ds[CMD], ds[CMD]))
     if not den > 0:
-        raise DataError("--preset actuator: `plunger_cmd` is zero throughout the training data")
+        raise DataError("preset actuator: `plunger_cmd` is zero throughout the training data",
+                        argument="preset")
     return num / den
 
 
@@ -165,7 +166,8 @@ def build_matrices(dataset: Dataset, structure: NarxStructure) -> tuple[np.ndarr
     Y : ndarray of shape (n_samples - max_lag, n_outputs)
         Measured outputs at ``k``.
     """
-    require_signals(dataset, list(structure.inputs) + list(structure.outputs), option="signals")
+    require_signals(dataset, list(structure.inputs) + list(structure.outputs),
+                    argument="structure")
     lag = structure.max_lag
     n = dataset.n_samples
     if n <= lag:
@@ -194,7 +196,7 @@ def free_run_guarded(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`free_run` that also returns where the free-run guard acted (bool per sample)."""
     st = model.structure
-    require_signals(dataset, st.inputs, option="inputs")
+    require_signals(dataset, st.inputs, argument="model", what="model inputs")
     if y0 is None and all(s in dataset for s in st.outputs):
         y0 = np.array([dataset[s][0] for s in st.outputs])
     return simulate_guarded(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)

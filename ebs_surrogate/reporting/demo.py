@@ -31,6 +31,8 @@ DEMO_STEPS = (
 @contextlib.contextmanager
 def _staging(out: Path) -> Iterator[Path]:
     """A fresh folder beside ``out`` that replaces ``out`` only when the block succeeds."""
+    if out.exists() and not out.is_dir():  # checked before the work too, not only after it
+        raise DataError(f"out_dir {out}: exists and is not a directory", argument="out_dir")
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -38,7 +40,8 @@ def _staging(out: Path) -> Iterator[Path]:
             raise NotADirectoryError(20, "not a directory")
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".new", dir=parent))
     except OSError as exc:
-        raise DataError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+        raise DataError(f"out_dir {out}: cannot write there ({exc.strerror or exc})",
+                        argument="out_dir") from None
     try:
         yield stage
     except BaseException:
@@ -46,7 +49,7 @@ def _staging(out: Path) -> Iterator[Path]:
         raise
     if out.exists() and not out.is_dir():
         shutil.rmtree(stage, ignore_errors=True)
-        raise DataError(f"--out {out}: exists and is not a directory")
+        raise DataError(f"out_dir {out}: exists and is not a directory", argument="out_dir")
     old = None
     if out.exists():
         old = parent / f".{out.name}.old-{os.getpid()}"
