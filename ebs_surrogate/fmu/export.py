@@ -75,7 +75,7 @@ def export_model_fmu(
     Parameters
     ----------
     model_path : path-like
-        Model file written by :func:`ebs_surrogate.modelfile.save_model`.
+        Model file written by :func:`ebs_surrogate.identification.modelfile.save_model`.
     out_path : path-like
         Target ``.fmu`` file; its directory is created if needed.
     validate : bool

@@ -2,11 +2,11 @@
 
 The hand-written C runtime in ``ebs_surrogate/fmu/native/`` (``ebs_freerun.c``, ``ebs_fmi2.c``)
 reads every model-specific number from the two generated files: the premises folded as
-:class:`ebs_surrogate.canfis.Evaluator` folds them (``inv_s = exp(-log_width)``, ``offset =
--centre * inv_s``), the rule grid, the consequents, the regressor plan of
-:class:`ebs_surrogate.narx.FreeRun` (including combined terms), the training ranges, the guard
-bounds of :meth:`ebs_surrogate.narx.NarxModel.guard_bounds`, the initial outputs and the sample
-time.  Doubles are printed with :func:`repr` (17 significant digits at most, shortest
+:class:`ebs_surrogate.runtime.canfis.Evaluator` folds them (``inv_s = exp(-log_width)``,
+``offset = -centre * inv_s``), the rule grid, the consequents, the regressor plan of
+:class:`ebs_surrogate.runtime.narx.FreeRun` (including combined terms), the training ranges,
+the guard bounds of :meth:`ebs_surrogate.runtime.narx.NarxModel.guard_bounds`, the initial outputs
+and the sample time. Doubles are printed with :func:`repr` (17 significant digits at most, shortest
 round-trip), so the C compiler reads back exactly the doubles Python computed.
 """
 

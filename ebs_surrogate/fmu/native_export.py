@@ -4,9 +4,9 @@ The FMU holds
 
 * ``sources/``: the generated constants of the model (:mod:`ebs_surrogate.fmu.native_codegen`), the
   hand-written C runtime of the package (``ebs_surrogate/fmu/native/ebs_freerun.c`` — the guarded
-  free run, the C twin of :class:`ebs_surrogate.narx.FreeRun` — and ``ebs_fmi2.c``, the FMI 2.0
-  wrapper), the FMI 2.0 headers (BSD-2-Clause, Modelica Association) and a ``README.txt`` with
-  the commands to rebuild; all listed in ``<SourceFiles>``;
+  free run, the C twin of :class:`ebs_surrogate.runtime.narx.FreeRun` — and ``ebs_fmi2.c``,
+  the FMI 2.0 wrapper), the FMI 2.0 headers (BSD-2-Clause, Modelica Association) and a
+  ``README.txt`` with the commands to rebuild; all listed in ``<SourceFiles>``;
 * ``binaries/linux64``, ``win64`` and ``darwin64`` (universal x86_64 + arm64), cross-compiled by
   :mod:`ebs_surrogate.fmu.native_build` (zig), or the host platform alone without zig;
 * ``resources/model.json``: the model file it was generated from (for provenance only);
@@ -66,7 +66,7 @@ def export_native_fmu(
     Parameters
     ----------
     model_path : path-like
-        Model file written by :func:`ebs_surrogate.modelfile.save_model`.
+        Model file written by :func:`ebs_surrogate.identification.modelfile.save_model`.
     out_path : path-like
         Target ``.fmu`` file; written only once complete (and validated).
     validate : bool

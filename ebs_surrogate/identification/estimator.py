@@ -37,8 +37,9 @@ from .training import Callback, FitResult, _check_n_mfs, _to_original, fit_canfi
 __all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]
 
 #: Constructor parameters passed unchanged, under the same name, to
-#: :func:`ebs_surrogate.training.fit_canfis` (``n_mfs`` is passed positionally). A new training
-#: option becomes an estimator parameter by adding it to ``__init__`` and to this tuple.
+#: :func:`ebs_surrogate.identification.training.fit_canfis` (``n_mfs`` is passed positionally).
+#: A new training option becomes an estimator parameter by adding it to ``__init__`` and to
+#: this tuple.
 FIT_CANFIS_PARAMS: tuple[str, ...] = ("max_iter", "tol", "gtol", "ridge", "min_width_fraction")
 
 #: Checks of :func:`sklearn.utils.estimator_checks.check_estimator` that are expected to fail,
@@ -51,7 +52,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
 
     A first-order Takagi-Sugeno fuzzy model on a grid partition: ``n_mfs[i]`` Gaussian
     membership functions on input ``i``, one rule per combination (``prod(n_mfs)`` rules), and
-    per rule and output an affine consequent. See :mod:`ebs_surrogate.training`.
+    per rule and output an affine consequent. See :mod:`ebs_surrogate.identification.training`.
 
     Parameters
     ----------
@@ -66,14 +67,15 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         Stop when the cosine gradient test falls below ``gtol``.
     ridge : float or "gcv"
         Shrinkage of every rule's consequents towards the linear model of the same inputs
-        (:func:`~ebs_surrogate.training.fit_canfis`): ``"gcv"`` (default) chooses it by
-        generalised cross-validation, ``0`` is plain least squares.
+        (:func:`~ebs_surrogate.identification.training.fit_canfis`): ``"gcv"`` (default)
+        chooses it by generalised cross-validation, ``0`` is plain least squares.
     min_width_fraction : float
         Lower bound of each membership-function width, as a fraction of the input's range.
     guard_margin : float or None
         :meth:`predict` bounds every input to its training range widened by this many spans
-        and every output likewise (the free-run guard of :mod:`ebs_surrogate.narx`, so that a
-        free run a user builds from ``predict`` calls cannot run away); ``None`` turns it off.
+        and every output likewise (the free-run guard of :mod:`ebs_surrogate.runtime.narx`, so
+        that a free run a user builds from ``predict`` calls cannot run away); ``None`` turns
+        it off.
 
     Attributes
     ----------
@@ -233,7 +235,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         Xa = validate_data(self, X, reset=False, dtype=np.float64)
         hit = np.zeros(Xa.shape[0], dtype=bool)
         margin = self.guard_margin
-        if margin is not None:  # the free-run guard of ebs_surrogate.narx, for a static map
+        if margin is not None:  # the free-run guard of ebs_surrogate.runtime.narx, for a static map
             (xlo, xhi), (ylo, yhi) = self.x_range_, self.y_range_
             xg = np.clip(Xa, xlo - margin * (xhi - xlo), xhi + margin * (xhi - xlo))
             hit = np.any(xg != Xa, axis=1)

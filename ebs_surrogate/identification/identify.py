@@ -44,8 +44,9 @@ class TrainingSettings:
         Levenberg-Marquardt iterations at most of the prediction-focus fit; default 60, or 15
         when it is only the start of the simulation focus.
     ridge : float or "gcv"
-        Shrinkage of every rule towards the ARX (:func:`ebs_surrogate.training.fit_canfis`);
-        ``"gcv"`` chooses it by generalised cross-validation.
+        Shrinkage of every rule towards the ARX
+        (:func:`ebs_surrogate.identification.training.fit_canfis`); ``"gcv"`` chooses it by
+        generalised cross-validation.
     focus : {"simulation", "prediction"}, optional
         What training minimises; default ``"simulation"`` for structures with fed-back outputs,
         ``"prediction"`` (the only one there is) for static maps.
@@ -148,13 +149,15 @@ def train_model(
     """Identify a CANFIS model of ``structure`` from ``datasets``.
 
     Consequents by least squares with shrinkage towards the ARX, antecedents by
-    Levenberg-Marquardt (:func:`ebs_surrogate.training.fit_canfis`).  With fed-back outputs
-    the default focus is the free run (simulation focus, started from the one-step solution);
-    ``validation`` records then pick the iterate with the lowest windowed free-run error.  A
-    static map is fitted for the one-step error (the paper's method), with ``validation``
-    picking the iterate of the best one-step validation error.  Free-run and one-step
-    metrics, beside those of the linear ARX of the same regressors, on every training and
-    validation record go into the model's ``metrics``, with plain-language ``verdicts``.
+    Levenberg-Marquardt (:func:`ebs_surrogate.identification.training.fit_canfis`).  With
+    fed-back outputs the default focus is the free run (simulation focus, started from the
+    one-step solution); ``validation`` records then pick the iterate with the lowest windowed
+    free-run error.  With the prediction focus a NARX model keeps the iterate with the lowest
+    free-run error on ``validation`` (else the training records). A static map is fitted for the
+    one-step error (the paper's method), with ``validation`` picking the iterate of the best
+    one-step validation error. Free-run and one-step metrics, beside those of the linear ARX of the
+    same regressors, on every training and validation record go into the model's ``metrics``, with
+    plain-language ``verdicts``.
 
     Raises
     ------

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .actuator import STATE_NAMES, ActuatorPlant
-from .controller import BoostController
+from .controller import ModuleController
 from .generate import (
     DEFAULT_SETS,
     EXPERIMENTS,
@@ -21,7 +21,7 @@ from .pedal import BrakeCharacteristic, PedalSimulator
 
 __all__ = [
     "ActuatorPlant",
-    "BoostController",
+    "ModuleController",
     "BrakeCharacteristic",
     "BrakeModule",
     "DEFAULT_SETS",

@@ -1,4 +1,8 @@
-"""The production boost controller: pressure demand -> plunger command (1 kHz).
+"""The brake module's production boost controller: pressure demand -> plunger command (1 kHz).
+
+It is part of the reference plant (it closes the loop when :mod:`.generate` records data); the
+controllers under test in the closed-loop harness are
+:class:`ebs_surrogate.closedloop.controllers.BoostController` and its kin.
 
 ``plunger_cmd = V_total(p_ref) / A_p + kp e + I``, ``e = p_ref - p_meas`` [bar], clamped to the
 stroke. Conditional integration: ``I`` integrates ``ki e`` only while ``|e|`` is below
@@ -9,10 +13,10 @@ from __future__ import annotations
 
 from .params import PlantParams, volume_demand_m3
 
-__all__ = ["BoostController"]
+__all__ = ["ModuleController"]
 
 
-class BoostController:
+class ModuleController:
     """Discrete PI + volume feed-forward pressure controller (bar in, mm out)."""
 
     def __init__(self, params: PlantParams) -> None:

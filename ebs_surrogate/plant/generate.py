@@ -11,7 +11,7 @@ from ..errors import DataError
 from ..signals import SIGNAL_NAMES, unit_of
 from ..units import SAMPLE_TIME
 from .actuator import ActuatorPlant
-from .controller import BoostController
+from .controller import ModuleController
 from .excitation import ident_demand
 from .maneuvers import pedal_profile
 from .module import BrakeModule
@@ -239,7 +239,7 @@ def simulate_pressure_demand(
     n = dem.shape[0]
     err = _noise(p, n, seed, noise)
     act = ActuatorPlant(p)
-    ctrl = BoostController(p)
+    ctrl = ModuleController(p)
     e_p = err[2].tolist()
     cmd = np.empty(n)
     pos = np.empty(n)

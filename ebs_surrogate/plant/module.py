@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from ..units import SAMPLE_TIME
 from .actuator import ActuatorPlant
-from .controller import BoostController
+from .controller import ModuleController
 from .params import PlantParams
 from .pedal import BrakeCharacteristic, PedalSimulator
 
@@ -38,7 +38,7 @@ class BrakeModule:
         self.actuator = ActuatorPlant(self.params)
         self.pedal = PedalSimulator(self.params)
         self.characteristic = BrakeCharacteristic(self.params)
-        self.controller = BoostController(self.params)
+        self.controller = ModuleController(self.params)
         self.mc_pressure = 0.0
         self.pressure_demand = 0.0
         self.plunger_cmd = 0.0
