@@ -42,7 +42,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ..reporting.demo import run_demo
 
-    return int(run_demo(args.out, seed=args.seed))
+    run = run_demo(args.out, seed=args.seed)
+    print(f"report: {run.report}  (summary: {run.out_dir / 'summary.json'})")
+    return run.exit_code
 
 
 def _cmd_conformance(args: argparse.Namespace) -> int:

@@ -105,13 +105,7 @@ def write_mdf(dataset: Dataset, path: PathLike) -> Path:
     Returns
     -------
     Path
-        ``path``.
-
-    Raises
-    ------
-    DataError
-        Naming ``path`` when its directory cannot be created or written, an empty dataset,
-        or a column that cannot be written (bad name, non-finite value).
+        ``path``; a :class:`~ebs_surrogate.errors.DataError` as for :func:`write_csv`.
     """
     path = Path(path)
     ensure_writable_dir(path.parent, argument="path")

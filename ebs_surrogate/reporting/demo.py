@@ -10,12 +10,13 @@ import tempfile
 import time
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConvergenceWarning, DataError
 
-__all__ = ["run_demo", "DEMO_STEPS"]
+__all__ = ["run_demo", "DemoRun", "DEMO_STEPS"]
 
 #: The demo's steps, in order (the progress bar counts them).
 DEMO_STEPS = (
@@ -59,7 +60,33 @@ def _staging(out: Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool = True) -> int:
+@dataclass(frozen=True)
+class DemoRun:
+    """A finished demo.
+
+    Attributes
+    ----------
+    out_dir : Path
+        The folder with ``report.md`` and ``summary.json``.
+    summary : dict
+        Every number of the report (the content of ``summary.json``).
+    """
+
+    out_dir: Path
+    summary: dict[str, Any]
+
+    @property
+    def report(self) -> Path:
+        """``report.md``."""
+        return self.out_dir / "report.md"
+
+    @property
+    def exit_code(self) -> int:
+        """0 if the FMUs passed their checks (validation, FMU vs Python identity), else 1."""
+        return 0 if self.summary["fmu_checks_passed"] else 1
+
+
+def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool = True) -> DemoRun:
     """Run every stage on the reference brake module and write ``out_dir/report.md``.
 
     Steps: generate the training and three validation sets; train the paper model (n = 2 ... 5)
@@ -70,10 +97,10 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
 
     Returns
     -------
-    int
-        0 if the run completed and the FMUs passed their checks (validation, FMU vs Python
-        identity); 1 if an FMU check failed.  Closed-loop fidelity targets are study results:
-        met or missed, they are reported in ``report.md``, not turned into an exit code.
+    DemoRun
+        The folder and the summary; its ``exit_code`` is 1 if an FMU check failed (validation,
+        FMU vs Python identity), else 0.  Closed-loop fidelity targets are study results: met
+        or missed, they are reported in ``report.md``, not turned into an exit code.
     """
     from tqdm import tqdm
 
@@ -109,8 +136,7 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
             done(DEMO_STEPS[-1], t0)
         finally:
             bar.close()
-    print(f"report: {out / 'report.md'}  (summary: {out / 'summary.json'})")
-    return 0 if summary["fmu_checks_passed"] else 1
+    return DemoRun(out, summary)
 
 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
