@@ -73,7 +73,7 @@ if TYPE_CHECKING:
     from .identification.identify import TrainingSettings, train_model
     from .identification.mfs_search import select_mfs
     from .identification.modelfile import load_model, save_model
-    from .identification.regressors import PRESETS, Preset, free_run
+    from .identification.regressors import PRESETS, Preset, free_run, resolve_mfs
     from .identification.training import FitResult
     from .runtime.narx import NarxModel, NarxStructure, Term
 
@@ -100,6 +100,7 @@ _LAZY: dict[str, str] = {
     "evaluate_model": "ebs_surrogate.identification.evaluation",
     "select_mfs": "ebs_surrogate.identification.mfs_search",
     "PRESETS": "ebs_surrogate.identification.regressors",
+    "resolve_mfs": "ebs_surrogate.identification.regressors",
     "Preset": "ebs_surrogate.identification.regressors",
     "free_run": "ebs_surrogate.identification.regressors",
     "FitResult": "ebs_surrogate.identification.training",
@@ -175,6 +176,7 @@ __all__ = [
     "evaluate_model",
     "select_mfs",
     "PRESETS",
+    "resolve_mfs",
     "Preset",
     "free_run",
     "FitResult",

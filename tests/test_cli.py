@@ -132,6 +132,40 @@ def test_train_bad_mfs(short_dir, tmp_path, capsys):
     assert not (tmp_path / "m.json").exists()
 
 
+def test_resolve_mfs_is_the_library_rule_and_the_cli_names_mfs(tmp_path, capsys):
+    from ebs_surrogate.cli.common import error_message
+    from ebs_surrogate.errors import DataError
+    from ebs_surrogate.identification.regressors import (
+        PRESETS,
+        default_mfs,
+        make_structure,
+        resolve_mfs,
+    )
+
+    actuator = make_structure(["plunger_cmd"], ["actuator_pressure", "actuator_volume"],
+                              [1, 2], [1, 2])
+    base = PRESETS["actuator"].n_mfs + (1, 1)  # a preset's MFs, 1 on two added terms
+    assert resolve_mfs(actuator, None, base=base) == base
+    assert resolve_mfs(actuator, None) == default_mfs(actuator)
+    # one number: on every term the preset partitions, else on every term
+    n_terms = len(actuator.terms)
+    assert resolve_mfs(actuator, [5], base=(3, 1, 4, 1, 1, 1)) == (5, 1, 5, 1, 1, 1)
+    assert resolve_mfs(actuator, 2) == (2,) * n_terms
+    assert resolve_mfs(actuator, list(range(1, n_terms + 1))) == tuple(range(1, n_terms + 1))
+    with pytest.raises(DataError, match=f"^n_mfs: 2 values for {n_terms} regressor terms") as e:
+        resolve_mfs(actuator, [2, 3])
+    assert error_message(e.value).startswith(f"--mfs: 2 values for {n_terms} regressor terms")
+    with pytest.raises(DataError, match="^n_mfs: membership functions must be >= 1"):
+        resolve_mfs(actuator, [0])
+    data = tmp_path / "d.csv"
+    data.write_text("time,pedal_travel,mc_pressure,actuator_volume,actuator_pressure\n"
+                    + "".join(f"{k / 1000:.3f},{k},1,2,3\n" for k in range(20)))
+    code, _, err = run(capsys, "train", "--data", str(data), "--preset", "paper",
+                       "--mfs", "2,3,4", "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "--mfs: 3 values for 2 regressor terms",
+                          "see train --list-terms")
+
+
 def test_train_preset_and_inputs_conflict(short_dir, tmp_path, capsys):
     code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
                        "--preset", "paper", "--inputs", "pedal_travel",

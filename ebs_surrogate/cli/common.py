@@ -42,6 +42,7 @@ ARGUMENT_FLAGS: dict[str, str] = {
     "resample": "--resample",
     "rate": "--resample",
     "preset": "--preset",
+    "n_mfs": "--mfs",
     "inputs": "--inputs",
     "outputs": "--outputs",
 }

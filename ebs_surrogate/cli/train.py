@@ -16,6 +16,7 @@ from .common import (
     add_sample_time,
     check_out_file,
     csv_list,
+    error_message,
     lag_list,
     mfs_arg,
     positive_float,
@@ -152,7 +153,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
-    from ..identification.regressors import RULE_BUDGET, default_mfs
+    from ..identification.regressors import RULE_BUDGET, default_mfs, resolve_mfs
 
     if args.list_terms and not args.data and args.preset == "actuator":
         raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")
@@ -183,22 +184,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         n_mfs = list(select_mfs(train, structure, validation=val, callback=report))
         print(f"--mfs auto chose {','.join(map(str, n_mfs))}", file=sys.stderr)
-    elif args.mfs is not None:
-        if len(args.mfs) == 1:
-            # One number: that many MFs on every term the preset partitions (or on all terms).
-            if n_mfs is not None:
-                n_mfs = [args.mfs[0] if n > 1 else 1 for n in n_mfs]
-            else:
-                n_mfs = [args.mfs[0]] * len(structure.terms)
-        else:
-            n_mfs = list(args.mfs)
-            if len(n_mfs) != len(structure.terms):
-                raise DataError(
-                    f"--mfs: {len(n_mfs)} values for {len(structure.terms)} regressor terms "
-                    f"({', '.join(structure.term_names())}); see train --list-terms"
-                )
-    elif n_mfs is None:
-        n_mfs = list(default_mfs(structure))
+    else:
+        try:
+            n_mfs = list(resolve_mfs(structure, args.mfs, base=n_mfs))
+        except DataError as exc:
+            raise DataError(f"{error_message(exc)}; see train --list-terms") from None
     settings = TrainingSettings(
         n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge, focus=args.focus,
         sim_max_iter=args.sim_max_iter, window=args.window,

@@ -24,6 +24,7 @@ __all__ = [
     "free_run_guarded",
     "RULE_BUDGET",
     "default_mfs",
+    "resolve_mfs",
     "parse_term",
     "add_terms",
 ]
@@ -237,6 +238,55 @@ def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[in
             n[i] = 2
             rules *= 2
     return tuple(n)
+
+
+def resolve_mfs(
+    structure: NarxStructure,
+    n_mfs: int | Sequence[int] | None = None,
+    *,
+    base: Sequence[int] | None = None,
+) -> tuple[int, ...]:
+    """Membership functions per term of ``structure`` from what a user gave.
+
+    Parameters
+    ----------
+    structure : NarxStructure
+        Regressor terms.
+    n_mfs : int, sequence of int or None
+        ``None``: ``base``, else :func:`default_mfs`.  One number (an int or a sequence of
+        one): that many MFs on every term ``base`` partitions (has more than 1 MF in), or on
+        every term without ``base``.  Several numbers: one per term, in term order.
+    base : sequence of int, optional
+        MFs per term of a preset (its ``n_mfs``, with 1 for terms added to it).
+
+    Returns
+    -------
+    tuple of int
+        MFs per term, in term order.
+
+    Raises
+    ------
+    DataError
+        Naming ``n_mfs`` if there are several numbers but not one per term, or a number is
+        below 1.
+    """
+    d = len(structure.terms)
+    if n_mfs is None:
+        return tuple(int(n) for n in base) if base is not None else default_mfs(structure)
+    values = [int(n_mfs)] if isinstance(n_mfs, int) else [int(n) for n in n_mfs]
+    if not values or any(n < 1 for n in values):
+        raise DataError(f"n_mfs: membership functions must be >= 1, got {values}",
+                        argument="n_mfs")
+    if len(values) == 1:
+        if base is not None:
+            return tuple(values[0] if n > 1 else 1 for n in base)
+        return (values[0],) * d
+    if len(values) != d:
+        raise DataError(
+            f"n_mfs: {len(values)} values for {d} regressor terms "
+            f"({', '.join(structure.term_names())})", argument="n_mfs"
+        )
+    return tuple(values)
 
 
 _PART = re.compile(
