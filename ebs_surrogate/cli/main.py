@@ -23,7 +23,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from ..fileio import ensure_writable_dir
     from ..plant import generate_default, generate_ident
 
-    out = ensure_writable_dir(args.out, option="--out")
+    out = ensure_writable_dir(args.out, argument="out")
     extra: dict[str, Any] = {"seed": args.seed, "generator": f"{PROG} {__version__}"}
     if args.experiment == "ident":
         sets = generate_ident(seed=args.seed)
@@ -42,7 +42,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ..reporting.demo import run_demo
 
-    return int(run_demo(args.out, seed=args.seed))
+    run = run_demo(args.out, seed=args.seed)
+    print(f"report: {run.report}  (summary: {run.out_dir / 'summary.json'})")
+    return run.exit_code
 
 
 def _cmd_conformance(args: argparse.Namespace) -> int:

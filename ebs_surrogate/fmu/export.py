@@ -59,6 +59,8 @@ _PACKAGE = Path(__file__).parent.parent
 RUNTIME_MODULES: tuple[str, ...] = (
     "runtime/canfis.py", "runtime/structure.py", "runtime/model.py", "runtime/narx.py",
 )
+#: The slave base every pythonfmu FMU carries next to its concrete slave (files in ``slaves/``).
+SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py")
 
 
 
@@ -75,7 +77,7 @@ def export_model_fmu(
     Parameters
     ----------
     model_path : path-like
-        Model file written by :func:`ebs_surrogate.modelfile.save_model`.
+        Model file written by :func:`ebs_surrogate.identification.modelfile.save_model`.
     out_path : path-like
         Target ``.fmu`` file; its directory is created if needed.
     validate : bool
@@ -121,7 +123,7 @@ def _export_pythonfmu(
     ident = model_identifier(model.name)
     package, runtime = _runtime_package(
         "ebs_surrogate_slave.py", "surrogate_slave.py",
-        [_SLAVES / "slave_base.py", *(_PACKAGE / name for name in RUNTIME_MODULES)],
+        [*(_SLAVES / name for name in SLAVE_BASE), *(_PACKAGE / name for name in RUNTIME_MODULES)],
     )
     st = model.structure
     description = model.description or (
@@ -190,7 +192,7 @@ def export_physics_fmu(
         raise DataError(f"`sample_time` must be a positive number of seconds, got {sample_time!r}")
     out = _check_out(out_path)
     package, runtime = _runtime_package(
-        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / "slave_base.py"]
+        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / name for name in SLAVE_BASE]
     )
     config: dict[str, Any] = {
         "kind": "physics",
