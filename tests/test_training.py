@@ -325,3 +325,20 @@ def test_select_and_validation_are_exclusive():
     X = np.random.default_rng(0).uniform(size=(50, 1))
     with pytest.raises(DataError, match="exclusive"):
         fit_canfis(X, X, 2, X_val=X, Y_val=X, select=lambda p: 0.0)
+
+
+@pytest.mark.parametrize(("options", "status"), [
+    ({"max_iter": 1}, 0), ({"max_iter": 50, "gtol": 10.0}, 1), ({"max_iter": 50, "tol": 0.5}, 2),
+])
+def test_stop_message_comes_from_the_table(options, status):
+    from ebs_surrogate.identification.stopping import STOP_MESSAGES
+
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-1, 1, (300, 2))
+    Y = np.sin(2 * X[:, :1]) * X[:, 1:] + 0.01 * rng.normal(size=(300, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = fit_canfis(X, Y, 2, **options)
+    assert res.status == status
+    full = {"max_iter": 100, "tol": 1e-7, "gtol": 1e-9, **options}
+    assert res.message == STOP_MESSAGES[status].format(**full)

@@ -3,7 +3,7 @@
 Why
 ---
 A NARX model is used in free run: its fed-back regressors are its own past predictions.  The
-prediction-focus fit (:func:`ebs_surrogate.training.fit_canfis`) minimises the one-step error,
+prediction-focus fit (:func:`.training.fit_canfis`) minimises the one-step error,
 where the fed-back regressors are measured values; nothing there sees how errors propagate
 through the recursion.  This module minimises the free-run error itself, as MATLAB's ``nlarx``
 does with ``Focus = 'simulation'``.
@@ -12,7 +12,7 @@ The cost
 --------
 The records are cut into windows of at most ``window`` predicted samples.  Each window starts
 from the *measured* history (inputs and outputs over ``max_lag`` samples before it) and is then
-simulated in free run, guarded exactly as :class:`ebs_surrogate.narx.FreeRun` guards it.  With
+simulated in free run, guarded exactly as :class:`~..runtime.narx.FreeRun` guards it.  With
 ``e_j`` the free-run error of output ``j`` over all windows and ``sigma_j`` its standard
 deviation in the training data::
 
@@ -21,7 +21,7 @@ deviation in the training data::
 ``phi`` holds every parameter: premises (centres and log-widths on [0, 1]-scaled regressors, as
 in the prediction fit) and consequents ``theta``.  ``theta0`` is the consequent shrink target (the
 linear ARX of the same regressors, repeated for every rule) and ``lam`` the regularisation weight
-chosen for the prediction fit (see :mod:`ebs_surrogate.training`): the same penalty, so a rule
+chosen for the prediction fit (see :mod:`.training`): the same penalty, so a rule
 with little data stays close to the ARX in both fits.
 
 The windowed free run and its forward sensitivities are in :mod:`.simwindows`.
@@ -50,6 +50,7 @@ from .simwindows import (
     run_windows,
     sensitivities,
 )
+from .stopping import sim_stop_message
 
 __all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation"]
 
@@ -162,7 +163,7 @@ def fit_simulation(
         callback(0, cost, vv)
     mu, nu = -1.0, 2.0
     it = 0
-    message = f"reached max_iter={max_iter}"
+    message = sim_stop_message("max_iter", max_iter=max_iter)
     while it < max_iter:
         assert jtj is not None and jte is not None
         diag = np.diag(jtj)
@@ -197,7 +198,7 @@ def fit_simulation(
             mu, nu = mu * nu, 2.0 * nu
         it += 1
         if not accepted:
-            message = "mu blew up: no step lowers the free-run cost (a local minimum)"
+            message = sim_stop_message("mu")
             hist.append(cost)
             break
         cost = c_try
@@ -212,7 +213,7 @@ def fit_simulation(
         if callback is not None:
             callback(it, cost, vv)
         if rel < tol:
-            message = f"relative free-run cost reduction below tol={tol:g}"
+            message = sim_stop_message("tol", tol=tol)
             break
     phi_best = unpack(best[1])
     theta = phi_best[n_prem:].reshape(m, mdl.K).T

@@ -72,11 +72,11 @@ class SimulationProblem:
         Predicted samples per window at most.
     x_lo, x_span : ndarray of shape (d,)
         The scaling of the regressors, ``x_s = (x - x_lo) / x_span`` (set by
-        :func:`ebs_surrogate.training.fit_canfis` from the training range).
+        :func:`.training.fit_canfis` from the training range).
     arx : ndarray of shape (d + 1, m), optional
         The ARX of the same regressors on scaled regressors (set by ``fit_canfis``): it
         predicts the fed-back outputs while a state term is outside its bounds, as in
-        :class:`ebs_surrogate.narx.FreeRun`.
+        :class:`ebs_surrogate.runtime.narx.FreeRun`.
     """
 
     terms: tuple[tuple[Part, ...], ...]

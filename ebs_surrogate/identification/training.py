@@ -9,9 +9,9 @@ ARX chosen by GCV), and with a simulation problem continues on the free-run erro
 Focus
 -----
 ``focus="prediction"`` (the paper's; the only one for static maps) minimises the one-step error.
-``focus="simulation"`` (default when a :class:`~ebs_surrogate.simfocus.SimulationProblem` is
+``focus="simulation"`` (default when a :class:`.simfocus.SimulationProblem` is
 given: a NARX structure with fed-back outputs) starts from the prediction solution and minimises
-the free-run error by output-error LM (:mod:`ebs_surrogate.simfocus`).
+the free-run error by output-error LM (:mod:`.simfocus`).
 
 Stopping (``FitResult.status``)
 -------------------------------
@@ -44,6 +44,7 @@ from .fitchecks import validate_fit_args
 from .jacobians import premise_vector
 from .partition import initial_premises, project_premises
 from .simfocus import SimulationProblem, fit_simulation
+from .stopping import stop_message
 from .varpro import (
     Point,
     Problem,
@@ -284,7 +285,8 @@ def _fit_canfis(
     status, message, it, mu, nu = 0, "", 0, -1.0, 2.0
     while it < max_iter:
         if pt.cost == 0.0:
-            status, message = 4, "the residual is exactly zero"
+            status = 4
+            message = stop_message(status)
             break
         r_j, qtr = lm_factor(pt, fac, prob)
         del fac  # N-sized; the accepted trial brings its own
@@ -295,7 +297,8 @@ def _fit_canfis(
         r_norm = math.sqrt(2.0 * pt.cost)
         cosines = np.abs(free) / np.where(col_norm > 0, col_norm * r_norm, np.inf)
         if float(cosines.max()) < gtol:
-            status, message = 1, f"gradient test below gtol={gtol:g}"
+            status = 1
+            message = stop_message(status, gtol=gtol)
             break
         scale = float(np.max(col_norm**2)) if np.any(col_norm > 0) else 1.0
         if mu < 0:
@@ -326,7 +329,7 @@ def _fit_canfis(
         it += 1
         if new_pt is None:
             status = 3
-            message = "mu blew up: no step reduces the cost (a minimum to working precision)"
+            message = stop_message(status)
             cost_hist.append(pt.cost)
             if val_hist:
                 val_hist.append(val_hist[-1])
@@ -343,10 +346,11 @@ def _fit_canfis(
         if callback is not None:
             callback(it, pt.cost, vv)
         if rel < tol:
-            status, message = 2, f"relative cost reduction below tol={tol:g}"
+            status = 2
+            message = stop_message(status, tol=tol)
             break
     if status == 0:
-        message = f"reached max_iter={max_iter} without meeting tol or gtol"
+        message = stop_message(0, max_iter=max_iter)
         if not selecting and focus == "prediction":
             warnings.warn(
                 f"CANFIS training stopped at max_iter={max_iter} without meeting tol={tol:g} "

@@ -2,7 +2,7 @@
 
 The problem
 -----------
-With the premises ``V`` (centres and log-widths, see :mod:`ebs_surrogate.canfis`) fixed, the
+With the premises ``V`` (centres and log-widths, see :mod:`ebs_surrogate.runtime.canfis`) fixed, the
 outputs are linear in the consequents: ``O = M(V) theta`` (paper eq. 5-6). The training cost
 (paper: ``T = 0.5 sum_j e_j' e_j``) is therefore *separable*::
 

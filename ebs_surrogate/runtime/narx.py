@@ -10,7 +10,7 @@ The free-run guard
 ------------------
 A first-order TSK model extrapolates linearly, and a free run feeds its own outputs back, so one
 excursion outside the training data can grow without bound.  Every free run here (``predict``,
-``evaluate``, :class:`ebs_surrogate.estimator.CanfisRegressor`, the closed loop, the FMU, and
+``evaluate``, ``CanfisRegressor``, the closed loop, the FMU, and
 the simulation-focus training itself) applies the same guard at every sample, with ``margin``
 ``= model.guard_margin`` (default :data:`GUARD_MARGIN`):
 
