@@ -472,6 +472,66 @@ def test_instantiate_free_cycles_do_not_grow_memory(fmus: dict) -> None:
 # -- physics plant FMU --------------------------------------------------------------------------
 
 
+_BLOCKED_HOST = """
+import sys
+import numpy as np
+from importlib.abc import MetaPathFinder
+
+class _NoPackage(MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "ebs_surrogate" or name.startswith("ebs_surrogate."):
+            raise ImportError(f"{name} is blocked: the FMU must carry its own code")
+        return None
+
+if sys.argv[2] == "block":
+    sys.meta_path.insert(0, _NoPackage())
+from fmpy import simulate_fmu
+
+u = np.array([(0.0, 0.0), (0.02, 8.0), (0.1, 8.0)], dtype=[("time", float), ("plunger_cmd", float)])
+r = simulate_fmu(sys.argv[1], stop_time=0.1, step_size=1e-3, output_interval=1e-3, input=u,
+                 output=["actuator_pressure"])
+print(repr(float(r["actuator_pressure"][40])))
+"""
+
+
+@pytest.mark.parametrize("custom", [False, True])
+def test_physics_fmu_carries_the_plant(tmp_path: Path, custom: bool) -> None:
+    # In a process where `import ebs_surrogate` fails, the physics FMU still runs (its plant
+    # code ships in resources/), also with parameters of the shipped PlantParams class.
+    import dataclasses
+    import subprocess
+    import sys
+
+    from ebs_surrogate.fmu.export import export_physics_fmu
+    from ebs_surrogate.plant import PlantParams
+
+    params = dataclasses.replace(PlantParams(), i_max_A=50.0) if custom else None
+    fmu = export_physics_fmu(tmp_path / "p.fmu", params=params, validate=False)
+    finals = []
+    for mode in ("block", "allow"):
+        out = subprocess.run([sys.executable, "-c", _BLOCKED_HOST, str(fmu), mode],
+                             capture_output=True, text=True, timeout=120, check=False)
+        assert out.returncode == 0, out.stderr[-2000:]
+        finals.append(float(out.stdout.strip().splitlines()[-1]))
+    assert finals[0] == finals[1] > 1.0  # same plant with or without the package
+    # and the parameters reached the shipped plant: 20 ms into the apply the weak motor lags
+    assert (finals[0] < _default_final(tmp_path, _BLOCKED_HOST)) == custom
+
+
+def _default_final(tmp_path: Path, script: str) -> float:
+    import subprocess
+    import sys
+
+    from ebs_surrogate.fmu.export import export_physics_fmu
+
+    fmu = tmp_path / "default.fmu"
+    if not fmu.exists():
+        export_physics_fmu(fmu, validate=False)
+    out = subprocess.run([sys.executable, "-c", script, str(fmu), "block"], capture_output=True,
+                         text=True, timeout=120, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def test_physics_fmu_validates_and_matches_plant(physics_fmu: Path, slave_factory: Any) -> None:
     from ebs_surrogate.plant import ActuatorPlant
 

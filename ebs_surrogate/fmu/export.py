@@ -61,6 +61,10 @@ RUNTIME_MODULES: tuple[str, ...] = (
 )
 #: The slave base every pythonfmu FMU carries next to its concrete slave (files in ``slaves/``).
 SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py")
+#: The package's own modules the physics FMU carries, as paths relative to the ``ebs_surrogate``
+#: package directory: the actuator plant and the two modules it imports.  They keep their places
+#: in the FMU's private package, so their relative imports resolve there.
+PLANT_MODULES: tuple[str, ...] = ("errors.py", "units.py", "plant/params.py", "plant/actuator.py")
 
 
 
@@ -185,20 +189,22 @@ def export_physics_fmu(
 
     Notes
     -----
-    The plant code is *not* in the FMU: the host process must be able to
-    ``import ebs_surrogate.plant`` (ebs-surrogate installed in the host's Python).
+    The plant code ships in the FMU (:data:`PLANT_MODULES`, standard library only), so the host
+    needs pythonfmu's runtime but not ebs-surrogate.  Parameters of
+    :class:`~ebs_surrogate.plant.params.PlantParams` use the shipped copy of that class; a
+    parameter class of another module is imported from the host's Python.
     """
     if not (isinstance(sample_time, int | float) and sample_time > 0):
         raise DataError(f"`sample_time` must be a positive number of seconds, got {sample_time!r}")
     out = _check_out(out_path)
     package, runtime = _runtime_package(
-        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / name for name in SLAVE_BASE]
+        "ebs_physics_slave.py", "physics_slave.py", [_SLAVES / name for name in SLAVE_BASE],
+        {name: _PACKAGE / name for name in PLANT_MODULES},
     )
     config: dict[str, Any] = {
         "kind": "physics",
         "model_identifier": "ebs_physics_plant",
-        "description": "Physics reference actuator plant of ebs-surrogate (needs the package "
-        "installed in the host's Python)",
+        "description": "Physics reference actuator plant of ebs-surrogate",
         "version": __version__,
         "sample_time": float(sample_time),
         "inputs": list(PHYSICS_INPUTS),
@@ -221,16 +227,27 @@ def export_physics_fmu(
 
 
 def _runtime_package(
-    entry: str, slave_module: str, extra: list[Path]
+    entry: str, slave_module: str, extra: list[Path], nested: Mapping[str, Path] | None = None,
 ) -> tuple[str, dict[str, bytes]]:
-    """Name (content hash) and files of the FMU's private runtime package."""
-    sources = [_SLAVES / slave_module, *extra]
+    """Name (content hash) and files of the FMU's private runtime package.
+
+    ``extra`` files sit at the package's top level; ``nested`` maps a relative path inside the
+    package (``"plant/actuator.py"``) to its source, and every folder it names gets an
+    ``__init__.py``.
+    """
+    members = {p.name: p for p in [_SLAVES / slave_module, *extra]}
+    members.update(nested or {})
     h = hashlib.sha256((_SLAVES / entry).read_bytes())
-    for path in sources:
-        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    for name, path in members.items():
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     package = f"ebs_runtime_{h.hexdigest()[:12]}"
-    files = {f"{package}/{p.name}": p.read_bytes() for p in sources}
-    files[f"{package}/__init__.py"] = b'"""Private runtime of one ebs-surrogate FMU."""\n'
+    files = {f"{package}/{name}": path.read_bytes() for name, path in members.items()}
+    init = b'"""Private runtime of one ebs-surrogate FMU."""\n'
+    files[f"{package}/__init__.py"] = init
+    for name in members:
+        parts = name.split("/")[:-1]
+        for k in range(1, len(parts) + 1):
+            files.setdefault(f"{package}/{'/'.join(parts[:k])}/__init__.py", init)
     return package, files
 
 
@@ -244,7 +261,10 @@ def _params_document(params: Any) -> dict[str, Any]:
         raise DataError(
             f"`params` must be a dataclass or have to_dict(), got {cls.__name__}"
         )
-    return {"class": f"{cls.__module__}:{cls.__qualname__}", "values": values}
+    module = cls.__module__
+    if module == "ebs_surrogate.plant.params":  # the FMU ships this module: use its copy
+        module = ".plant.params"
+    return {"class": f"{module}:{cls.__qualname__}", "values": values}
 
 
 def _build(

@@ -1,12 +1,13 @@
 """FMI slave class running the physics actuator plant (shipped in the FMU's runtime package).
 
-Unlike the surrogate FMU, this one imports ``ebs_surrogate.plant`` from the Python environment
-that loads it: the plant code is not copied into the FMU, so the host needs ebs-surrogate
-installed.  ``resources/ebs_fmu.json`` names the signals, units, sample time and (optionally) the
-plant parameters.  The FMI call rules (sample clock, refused steps, accessor checks, FMU state) are
-those of :class:`slave_base.GuardedSlave`: ``doStep(t, h)`` advances the plant by one fixed step
-``Ts`` for every sample instant in ``(t, t + h]``, holding the input; a step that ends with a
-non-finite output is discarded and the plant rolled back to the start of the step.
+The plant ships with it: ``plant/actuator.py`` and ``plant/params.py`` (with the ``errors`` and
+``units`` modules they import) sit in the same private package, so the host needs pythonfmu's
+runtime and the standard library, not ebs-surrogate.  ``resources/ebs_fmu.json`` names the
+signals, units, sample time and (optionally) the plant parameters.  The FMI call rules (sample
+clock, refused steps, accessor checks, FMU state) are those of :class:`slave_base.GuardedSlave`:
+``doStep(t, h)`` advances the plant by one fixed step ``Ts`` for every sample instant in
+``(t, t + h]``, holding the input; a step that ends with a non-finite output is discarded and
+the plant rolled back to the start of the step.
 """
 
 from __future__ import annotations
@@ -25,18 +26,19 @@ from .slave_base import GuardedSlave
 
 
 def _make_plant(config: dict[str, Any]) -> Any:
-    from ebs_surrogate.plant import ActuatorPlant  # noqa: PLC0415 - environment dependency
-
+    # the shipped plant, next to this file in the FMU's private package
+    plant_class: Any = importlib.import_module(f"{__package__}.plant.actuator").ActuatorPlant
     spec = config.get("params")
     if spec is None:
-        return ActuatorPlant()
+        return plant_class()
     module_name, _, qualname = spec["class"].partition(":")
-    cls: Any = importlib.import_module(module_name)
+    # ".plant.params": the shipped copy; any other module comes from the host's Python
+    cls: Any = importlib.import_module(module_name, __package__ if module_name[:1] == "." else None)
     for part in qualname.split("."):
         cls = getattr(cls, part)
     values = spec["values"]
     params = cls.from_dict(values) if hasattr(cls, "from_dict") else cls(**values)
-    return ActuatorPlant(params=params)
+    return plant_class(params=params)
 
 
 class PhysicsSlave(GuardedSlave):
