@@ -191,3 +191,26 @@ def test_float_update_equals_python_control_matrices(make):
     got = np.array([ctrl.update(float(r), float(m)) for r, m in zip(refs, meas, strict=True)])
     ref = _matrix_reference(make(), refs.tolist(), meas.tolist())
     assert np.allclose(got, ref, rtol=1e-11, atol=1e-12)
+
+
+def test_held_demand_reuses_the_feedforward_bit_for_bit():
+    """The nominal curve is evaluated once per distinct shaped reference; a map of another
+    class is called every sample; the commands are the same bit for bit."""
+    calls = []
+
+    class Counted(NominalHydraulics):
+        def plunger_position(self, p_bar: float) -> float:
+            calls.append(p_bar)
+            return super().plunger_position(p_bar)
+
+    rng = np.random.default_rng(1)
+    refs = np.repeat([0.0, 60.0, 20.0, 150.0], 1500)
+    meas = refs + rng.normal(0.0, 0.5, refs.size)
+    fast, counted = nominal_controller(), BoostController(design_pi(), hydraulics=Counted())
+    u_fast = [fast.update(float(r), float(m)) for r, m in zip(refs, meas, strict=True)]
+    u_counted = [counted.update(float(r), float(m)) for r, m in zip(refs, meas, strict=True)]
+    assert len(calls) == refs.size
+    assert len(set(calls)) < refs.size // 2  # the shaped reference settles on a held demand
+    assert u_fast == u_counted
+    fast.reset()
+    assert [fast.update(float(r), float(m)) for r, m in zip(refs, meas, strict=True)] == u_fast

@@ -39,8 +39,12 @@ def native(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"model": load_model(path), "fmu": export_native_fmu(path, root / "act.fmu")}
 
 
-def _reference_run(fmu_path: Path, u: np.ndarray) -> np.ndarray:
-    """The same steps through fmpy's own setReal/doStep/getReal (lists)."""
+def _reference_run(fmu_path: Path, u: np.ndarray, flags: list[bool] | None = None
+                   ) -> np.ndarray:
+    """The same steps through fmpy's own setReal/doStep/getReal (lists).
+
+    ``flags`` (if given) gets the ``extrapolating`` output after initialisation and each step.
+    """
     md = read_model_description(str(fmu_path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
@@ -50,10 +54,14 @@ def _reference_run(fmu_path: Path, u: np.ndarray) -> np.ndarray:
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     out = [fmu.getReal([vr[n] for n in OUTPUTS])]
+    if flags is not None:
+        flags.append(bool(fmu.getBoolean([vr["extrapolating"]])[0]))
     for k, v in enumerate(u):
         fmu.setReal([vr[INPUT]], [float(v)])
         fmu.doStep(currentCommunicationPoint=k * TS, communicationStepSize=TS)
         out.append(fmu.getReal([vr[n] for n in OUTPUTS]))
+        if flags is not None:
+            flags.append(bool(fmu.getBoolean([vr["extrapolating"]])[0]))
     fmu.terminate()
     fmu.freeInstance()
     return np.array(out)
@@ -67,6 +75,26 @@ def test_fmu_plant_steps_like_fmpy_list_api(native):
         assert np.array_equal(np.array(got), ref)
         again = [plant.reset()] + [plant.step(float(v)) for v in u]  # fmi2Reset path
     assert np.array_equal(np.array(again), ref)
+
+
+def test_fmu_plant_extrapolated_is_any_step_flag(native):
+    """``extrapolated`` is True once any step set the flag (the plant stops reading it then);
+    the outputs stay those of the list API, and a reset clears it."""
+    model = native["model"]
+    inside = _inputs(model, 200, seed=2)[:, 0]
+    beyond = np.concatenate([inside[:100], _inputs(model, 100, seed=3, spread=4.0)[:, 0],
+                             inside[100:]])
+    with FmuPlant(native["fmu"]) as plant:
+        for u in (beyond, inside, beyond):
+            flags: list[bool] = []
+            ref = _reference_run(native["fmu"], u, flags)
+            got = [plant.reset()] + [plant.step(float(v)) for v in u]
+            assert np.array_equal(np.array(got), ref)
+            assert plant.extrapolated == any(flags)
+            if u is beyond:
+                assert any(flags) and not all(flags[-50:] + flags[:50])
+            else:
+                assert not any(flags)
 
 
 def test_real_calls_check_every_status(native):

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import ScenarioError
 from ..units import SAMPLE_TIME
@@ -103,30 +104,19 @@ class BoostController:
             raise ValueError(f"`prefilter_tau` must be >= 0, got {self.prefilter_tau}")
         # python-control designs and discretises; the matrices are then kept as Python floats
         # so that a sample costs float arithmetic only (numpy on 1x1 and 2x2 arrays costs
-        # microseconds per operation).
-        self._pre: tuple[float, ...] | None = None
-        if self.prefilter_tau > 0:
-            pre = control.tf([1.0], [self.prefilter_tau**2, 2 * self.prefilter_tau, 1.0])
-            fd = control.c2d(control.ss(pre), self.sample_time, method="zoh")
-            fa = np.asarray(fd.A, dtype=float)
-            fb = np.asarray(fd.B, dtype=float)[:, 0]
-            fc = np.asarray(fd.C, dtype=float)[0, :]
-            f_dc = np.linalg.solve(np.eye(fa.shape[0]) - fa, fb)
-            # a second-order transfer function has two states
-            self._pre = (*fa.ravel().tolist(), *fb.tolist(), *fc.tolist(),
-                         float(np.asarray(fd.D, dtype=float)[0, 0]), *f_dc.tolist())
-        sysd = control.c2d(control.ss(self.design.transfer_function()), self.sample_time,
-                           method="tustin")
-        # (A, B, C, D) of the discrete controller: nested lists of floats (n states: 1 for a
-        # PI, 0 for a P, 2 for a PID); the common one-state case runs on scalars in update()
-        self._ss = (np.asarray(sysd.A, dtype=float).tolist(),
-                    np.asarray(sysd.B, dtype=float)[:, 0].tolist(),
-                    np.asarray(sysd.C, dtype=float)[0, :].tolist(),
-                    float(np.asarray(sysd.D, dtype=float)[0, 0]))
+        # microseconds per operation).  On one BLAS thread: c2d's matrix exponential otherwise
+        # wakes OpenBLAS's workers, which spin for about 0.1 s afterwards and take a core from
+        # the closed loop that follows (on two cores, the loop ran ~1.6x slower).
+        with threadpool_limits(limits=1, user_api="blas"):
+            self._pre, self._ss = _discretise(self.design, self.sample_time, self.prefilter_tau)
         self._n = len(self._ss[1])
         ff: Callable[[float], float] = self.hydraulics.plunger_position
+        # the nominal curve is a pure function (and gives 0.0 for -0.0): its value for an
+        # unchanged argument is reused; another map (a subclass, a user's) is called every sample
+        self._ff_reuse = False
         if type(self.hydraulics) is NominalHydraulics:  # not a subclass with its own map
             ff = self.hydraulics.plunger_position_function()
+            self._ff_reuse = True
         self._ff = ff if self.feedforward else None
         self._cmd_step = (self.command_rate_limit * self.sample_time
                           if math.isfinite(self.command_rate_limit) else None)
@@ -137,14 +127,11 @@ class BoostController:
     @property
     def state(self) -> np.ndarray:
         """Copy of the discrete controller state (the integrator)."""
-        return np.array(self._x, dtype=float)
+        return np.array(self._state(), dtype=float)
 
     def reset(self) -> None:
         """Zero the controller state; the reference path restarts from the next measurement."""
-        self._x: list[float] = [0.0] * self._n
-        self._r: float | None = None
-        self._u: float | None = None
-        self._xf0 = self._xf1 = 0.0
+        self._update, self._state = _sample_function(self)
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """One controller sample: return the plunger command (mm) for the coming interval.
@@ -156,54 +143,148 @@ class BoostController:
         measured_bar : float
             Measured system pressure (bar).
         """
+        return self._update(reference_bar, measured_bar)
+
+    @property
+    def update_function(self) -> Callable[[float, float], float]:
+        """:meth:`update` without the method call (for a loop); valid until :meth:`reset`."""
+        return self._update
+
+
+_StateSpace = tuple[list[list[float]], list[float], list[float], float]
+
+
+def _discretise(design: PIDesign, sample_time: float, prefilter_tau: float
+                ) -> tuple[tuple[float, ...] | None, _StateSpace]:
+    """The prefilter and controller of :class:`BoostController` discretised, as Python floats.
+
+    Returns
+    -------
+    pre : tuple of float or None
+        ZOH prefilter ``1/(tau s + 1)^2``: ``A`` (4, row-major), ``B`` (2), ``C`` (2), ``D`` and
+        the state per unit of a settled input (2); None without a prefilter.
+    ss : tuple
+        ``(A, B, C, D)`` of ``c2d(design, sample_time, "tustin")`` as nested lists of floats
+        (n states: 1 for a PI, 0 for a P, 2 for a PID).
+    """
+    pre_coef: tuple[float, ...] | None = None
+    if prefilter_tau > 0:
+        pre = control.tf([1.0], [prefilter_tau**2, 2 * prefilter_tau, 1.0])
+        fd = control.c2d(control.ss(pre), sample_time, method="zoh")
+        fa = np.asarray(fd.A, dtype=float)
+        fb = np.asarray(fd.B, dtype=float)[:, 0]
+        fc = np.asarray(fd.C, dtype=float)[0, :]
+        f_dc = np.linalg.solve(np.eye(fa.shape[0]) - fa, fb)
+        # a second-order transfer function has two states
+        pre_coef = (*fa.ravel().tolist(), *fb.tolist(), *fc.tolist(),
+                    float(np.asarray(fd.D, dtype=float)[0, 0]), *f_dc.tolist())
+    sysd = control.c2d(control.ss(design.transfer_function()), sample_time, method="tustin")
+    ss = (np.asarray(sysd.A, dtype=float).tolist(),
+          np.asarray(sysd.B, dtype=float)[:, 0].tolist(),
+          np.asarray(sysd.C, dtype=float)[0, :].tolist(),
+          float(np.asarray(sysd.D, dtype=float)[0, 0]))
+    return pre_coef, ss
+
+
+def _sample_function(ctl: BoostController
+                     ) -> tuple[Callable[[float, float], float], Callable[[], list[float]]]:
+    """The controller sample of ``ctl`` from a zero state, and a reader of its PI state.
+
+    Every coefficient is read once into a local of the closure and the state lives in its
+    cells, so a sample costs float arithmetic and no attribute look-up.  The nominal
+    feed-forward of an unchanged shaped reference (a held demand once the prefilter has
+    settled) is not evaluated again: it is a pure function of that reference, so the command is
+    the same bit for bit.
+    """
+    pre = ctl._pre
+    has_pre = pre is not None
+    p00, p01, p10, p11, pb0, pb1, pc0, pc1, pd, pdc0, pdc1 = pre if pre is not None else (0.0,) * 11
+    ref_step = ctl._ref_step
+    ss_a, ss_b, ss_c, ss_d = ctl._ss
+    n_x = ctl._n
+    a00 = ss_a[0][0] if n_x == 1 else 0.0
+    b0 = ss_b[0] if n_x == 1 else 0.0
+    c0 = ss_c[0] if n_x == 1 else 0.0
+    d = ss_d
+    ff = ctl._ff
+    reuse = ctl._ff_reuse
+    cmd_step = ctl._cmd_step
+    u_max, u_min = ctl.u_max, ctl.u_min
+    window = ctl.integration_window
+    x0 = 0.0                      # the one PI state (n_x == 1)
+    xs = [0.0] * n_x              # the states otherwise
+    r_prev: float | None = None   # the rate-limited reference of the last sample
+    u_prev: float | None = None   # the last command
+    xf0 = xf1 = 0.0               # prefilter state
+    ff_r, ff_u = math.nan, 0.0    # the last feed-forward argument and value
+
+    def update(reference_bar: float, measured_bar: float) -> float:
+        nonlocal x0, xs, r_prev, u_prev, xf0, xf1, ff_r, ff_u
         r = float(reference_bar)
         p = float(measured_bar)
-        pre = self._pre
-        r_prev = self._r
-        if r_prev is None:  # start the reference path from where the plant is
-            r_prev = p
-            if pre is not None:
-                self._xf0, self._xf1 = pre[9] * p, pre[10] * p
-        step = self._ref_step
-        r_l = r if step is None else r_prev + min(max(r - r_prev, -step), step)
-        self._r = r_l
-        if pre is not None:
-            x0, x1 = self._xf0, self._xf1
-            self._xf0 = pre[0] * x0 + pre[1] * x1 + pre[4] * r_l
-            self._xf1 = pre[2] * x0 + pre[3] * x1 + pre[5] * r_l
-            r_l = pre[6] * x0 + pre[7] * x1 + pre[8] * r_l
+        r_0 = r_prev
+        if r_0 is None:  # start the reference path from where the plant is
+            r_0 = p
+            if has_pre:
+                xf0, xf1 = pdc0 * p, pdc1 * p
+        if ref_step is None:
+            r_l = r
+        else:  # r_0 + min(max(r - r_0, -ref_step), ref_step)
+            dr = r - r_0
+            if dr > ref_step:
+                dr = ref_step
+            elif dr < -ref_step:
+                dr = -ref_step
+            r_l = r_0 + dr
+        r_prev = r_l
+        if has_pre:
+            f0, f1 = xf0, xf1
+            xf0 = p00 * f0 + p01 * f1 + pb0 * r_l
+            xf1 = p10 * f0 + p11 * f1 + pb1 * r_l
+            r_l = pc0 * f0 + pc1 * f1 + pd * r_l
         e = r_l - p
-        ff = self._ff
-        u_ff = ff(r_l) if ff is not None else 0.0
-        a, b, c, d = self._ss
-        x = self._x
-        if self._n == 1:
-            x0 = x[0]
-            u = u_ff + c[0] * x0 + d * e
-            x_next = [a[0][0] * x0 + b[0] * e]
-            delta = c[0] * (x_next[0] - x0)
+        if ff is None:
+            u_ff = 0.0
+        elif r_l == ff_r and reuse:
+            u_ff = ff_u
         else:
-            n = range(self._n)
-            u = u_ff + sum(c[j] * x[j] for j in n) + d * e
-            x_next = [sum(a[i][j] * x[j] for j in n) + b[i] * e for i in n]
-            delta = sum(c[j] * (x_next[j] - x[j]) for j in n)
-        hi, lo = self.u_max, self.u_min
-        du = self._cmd_step
-        if du is not None and self._u is not None:
-            hi, lo = min(hi, self._u + du), max(lo, self._u - du)
-        if abs(e) > self.integration_window:
-            x_next = x
+            u_ff = ff_u = ff(r_l)
+            ff_r = r_l
+        if n_x == 1:
+            x = x0
+            u = u_ff + c0 * x + d * e
+            x_next = a00 * x + b0 * e
+            delta = c0 * (x_next - x)
+        else:
+            xl = xs
+            n = range(n_x)
+            u = u_ff + sum(ss_c[j] * xl[j] for j in n) + d * e
+            xl_next = [sum(ss_a[i][j] * xl[j] for j in n) + ss_b[i] * e for i in n]
+            delta = sum(ss_c[j] * (xl_next[j] - xl[j]) for j in n)
+        hi, lo = u_max, u_min
+        if cmd_step is not None and u_prev is not None:
+            hi, lo = min(hi, u_prev + cmd_step), max(lo, u_prev - cmd_step)
+        keep = abs(e) > window
         if u > hi:
             u = hi
             if delta > 0:
-                x_next = x
+                keep = True
         elif u < lo:
             u = lo
             if delta < 0:
-                x_next = x
-        self._x = x_next
-        self._u = u
+                keep = True
+        if not keep:
+            if n_x == 1:
+                x0 = x_next
+            else:
+                xs = xl_next
+        u_prev = u
         return u
+
+    def state() -> list[float]:
+        return [x0] if n_x == 1 else list(xs)
+
+    return update, state
 
 
 def nominal_controller(sample_time: float = SAMPLE_TIME) -> BoostController:

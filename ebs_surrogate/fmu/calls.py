@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["FmuCallError", "RealCalls"]
+__all__ = ["FmuCallError", "RealCalls", "status_label"]
 
 
 class FmuCallError(RuntimeError):
@@ -29,6 +29,11 @@ class FmuCallError(RuntimeError):
 
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def status_label(status: int) -> str:
+    """Name of an FMI 2.0 status code (``"ok"`` ... ``"pending"``), else the number itself."""
+    return _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
 
 
 class RealCalls:
@@ -121,7 +126,6 @@ class RealCalls:
         if st > 1:
             raise FmuCallError("fmi2GetBoolean", st)
         return self.f
-
 
     def bound(self) -> tuple[Any, Any, Any, Any]:
         """The four calls with their arguments bound, for a hot loop; each returns the status.
