@@ -148,13 +148,13 @@ def _breakdown(path: Path, scenario: str, repeat: int) -> list[tuple[str, float]
 
         def ctl() -> None:
             controller.reset()
-            update = controller.update_function
+            update = getattr(controller, "update_function", controller.update)
             for r, m in zip(refs, meas, strict=True):
                 update(r, m)
 
         def step() -> None:
             plant.reset()
-            fn = plant.step_function
+            fn = getattr(plant, "step_function", plant.step)
             for u in cmds:
                 fn(u)
 

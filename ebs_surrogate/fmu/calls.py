@@ -1,4 +1,4 @@
-"""Per-sample FMI calls of one fmpy ``FMU2Slave``: ``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``.
+"""Per-sample FMI calls of one fmpy ``FMU2Slave``: ``fmi2SetReal``, ``fmi2DoStep``, ``fmi2Get*``.
 
 Part of the one FMU host (:mod:`ebs_surrogate.fmu.host`).  :class:`RealCalls` calls the
 ``FMU2Slave``'s shared library with value references, values and scalars allocated once as

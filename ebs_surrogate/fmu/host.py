@@ -1,11 +1,11 @@
 """The one FMU host: FMI 2.0 co-simulation FMUs stepped through fmpy's ``FMU2Slave``.
 
 Every place of the package that steps an FMU goes through this module: the closed-loop plants
-(:class:`ebs_surrogate.harness.FmuPlant`, and with it ``closed-loop --plant`` and ``fidelity``)
-and controllers (:class:`ebs_surrogate.controller_io.FmuController`), the output check of an
-exported FMU (:func:`ebs_surrogate.fmu.check.step_fmu`, used by the demo) and the conformance
-suite (:mod:`ebs_surrogate.fmu.conformance`, which makes its instances with
-:func:`instantiate_slave`).
+(:class:`ebs_surrogate.closedloop.fmu_plant.FmuPlant`, and with it ``closed-loop --plant`` and
+``fidelity``) and controllers (:class:`ebs_surrogate.closedloop.controller_io.FmuController`),
+the output check of an exported FMU (:func:`ebs_surrogate.fmu.check.step_fmu`, used by the
+demo) and the conformance suite (:mod:`ebs_surrogate.fmu.conformance`, which makes its
+instances with :func:`instantiate_slave`).
 
 * :func:`read_cosim_description` reads a model description with fmpy and checks it is FMI 2.0
   co-simulation; :func:`instantiate_slave` makes and instantiates fmpy's ``FMU2Slave`` from an
