@@ -87,7 +87,7 @@ class PhysicsPlant:
 
 
 class NarxPlant:
-    """In-process surrogate model (free run of a :class:`~ebs_surrogate.narx.NarxModel`).
+    """In-process surrogate model (free run of a :class:`~ebs_surrogate.runtime.narx.NarxModel`).
 
     The model must have the single input ``plunger_cmd`` and the outputs of :data:`OUTPUTS`
     (in any order, others allowed).
