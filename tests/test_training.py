@@ -85,10 +85,9 @@ def test_sinc_benchmark_accuracy():
     res = fit_canfis(X, Y, 4, max_iter=200)
     assert res.success, res.message
     rmse = float(np.sqrt(np.mean((canfis.forward(res.params, Xt) - Yt) ** 2)))
-    # Reached: 0.0066 (the published best is 0.0065; a popular Python ANFIS 0.053). The training
-    # RMSE is ~1e-12: the 121 grid values are interpolated, and which interpolant LM lands on
-    # (hence the 3rd digit of the test RMSE) depends on rounding, not on convergence.
-    assert rmse < 0.0075, rmse
+    # The target of the identification issue is 0.0070; reached: 0.0067 (the published best is
+    # 0.0065; a popular Python ANFIS 0.053).
+    assert rmse <= 0.0070, rmse
 
 
 def _problem(seed: int, n: int, n_mfs: tuple[int, ...], m: int, ridge: float):
