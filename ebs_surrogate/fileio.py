@@ -7,9 +7,9 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, cast
+from typing import IO, Any, cast
 
-from .errors import DataError
+from .errors import DataError, EbsError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_open", "ensure_writable_dir"]
 
@@ -93,3 +93,26 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, argument: str = "path")
     os.close(fd)
     os.unlink(tmp)
     return directory
+
+
+def read_toml(path: Path, what: str, error: type[EbsError], argument: str | None = None
+              ) -> dict[str, Any]:
+    """Parse the TOML file ``path``; a read or syntax failure raises ``error`` naming ``what``.
+
+    Parameters
+    ----------
+    path : Path
+        An existing file (callers say "not found" in their own words).
+    what : str
+        How the message names the file (``"controller file x.toml"``).
+    error : type of EbsError
+        The error class to raise; ``argument`` is passed to it.
+    """
+    import tomllib  # noqa: PLC0415 - only the closed loop reads TOML
+
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what}: malformed TOML: {exc}", argument=argument) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{what}: cannot read: {exc}", argument=argument) from None

@@ -82,6 +82,16 @@ def test_plant_file_with_map(si_plant, tmp_path):
         open_plant(str(cfg))
 
 
+def test_bad_plant_file_names_the_file(tmp_path):
+    cfg = tmp_path / "plant.toml"
+    cfg.write_text("[fmu\n")
+    with pytest.raises(FmuError, match=r"^plant .*plant\.toml: malformed TOML") as info:
+        open_plant(str(cfg))
+    assert error_message(info.value).startswith("--plant ")
+    with pytest.raises(FmuError, match="plant file not found"):
+        open_plant(str(tmp_path / "none.toml"))
+
+
 def test_unmapped_plant_lists_every_missing_variable(si_plant):
     with pytest.raises(FmuError) as info:
         open_plant(str(si_plant))

@@ -42,7 +42,6 @@ with an optional ``[map]`` table ``ref``, ``measured``, ``command``
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +51,7 @@ import control
 import numpy as np
 
 from ..errors import ScenarioError
+from ..fileio import read_toml
 from .control_design import PIDesign
 from .controllers import BoostController
 
@@ -131,13 +131,8 @@ def read_controller_file(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise ScenarioError(f"controller file {p} not found")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"controller file {p}: malformed TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"controller file {p}: cannot read: {exc}") from None
     where = f"controller file {p}"
+    doc = read_toml(p, where, ScenarioError)
     unknown = sorted(set(doc) - _TOP)
     if unknown:
         raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: {sorted(_TOP)}")

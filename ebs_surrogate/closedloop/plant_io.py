@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
-import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from ..errors import EbsError, FmuError, naming_argument
+from ..fileio import read_toml
 from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
 from .harness import INPUT, OUTPUTS, FmuPlant
@@ -103,12 +103,9 @@ class PlantSource:
 
 
 def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FmuError(f"plant {path}: plant file not found", argument="plant") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise FmuError(f"plant {path}: cannot read: {exc}", argument="plant") from None
+    if not path.is_file():
+        raise FmuError(f"plant {path}: plant file not found", argument="plant")
+    doc = read_toml(path, f"plant {path}", FmuError, argument="plant")
     extra = sorted(set(doc) - {"fmu", "map"})
     if extra:
         raise FmuError(f"plant {path}: unknown key `{extra[0]}`; allowed: fmu, map",

@@ -51,7 +51,6 @@ profile holds its first value):
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -60,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
+from ..fileio import read_toml
 from .metrics import STEP_METRICS, TRACKING_METRICS
 from .scenario_model import REFERENCE_KINDS, Limit, SampledReference, Scenario
 
@@ -112,13 +112,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             raise ScenarioError(
                 f"unknown scenario `{text}`; known: {', '.join(known_scenarios())}"
             )
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    return _parse(doc, path)
+    return _parse(read_toml(path, str(path), ScenarioError), path)
 
 
 def _typed(doc: Mapping[str, Any], key: str, typ: type, where: str) -> Any:
