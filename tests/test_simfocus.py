@@ -17,7 +17,12 @@ from ebs_surrogate.identification import simfocus, simwindows
 from ebs_surrogate.identification.evaluation import evaluate_model, format_fit
 from ebs_surrogate.identification.identify import TrainingSettings, train_model
 from ebs_surrogate.identification.modelfile import save_model
-from ebs_surrogate.identification.regressors import default_mfs, make_structure, parse_term
+from ebs_surrogate.identification.regressors import (
+    continue_free_run,
+    default_mfs,
+    make_structure,
+    parse_term,
+)
 from ebs_surrogate.runtime import canfis
 from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
 
@@ -138,6 +143,25 @@ def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():
     with np.errstate(over="ignore", invalid="ignore"):
         Y_free, _, _ = simulate_guarded(_unstable_model(1e300, 1e300), U, y0=[0.0])
     assert not np.all(np.isfinite(Y_free[-1])) or np.abs(Y_free[-1]).max() > 1e100
+
+
+def test_continued_free_run_equals_the_run_from_the_start():
+    # Lags 1 and 2 of an input and an output, two MFs on y(k-1): the rebuilt history must hold
+    # the right inputs and outputs in the right slots, also right after the start.
+    rng = np.random.default_rng(3)
+    st = NarxStructure(("u",), ("y",), (Term("u", 1), Term("u", 2), Term("y", 1), Term("y", 2)))
+    cons = rng.normal(0.0, 0.2, (2, 5, 1))
+    cons[:, 2, 0] = [0.7, 0.5]
+    params = canfis.CanfisParams(
+        (1, 1, 2, 1), (np.zeros(1), np.zeros(1), np.array([-1.0, 1.0]), np.zeros(1)),
+        (np.zeros(1), np.zeros(1), np.zeros(2), np.zeros(1)), cons)
+    model = NarxModel("lags", st, params, 0.01, -np.ones(4), np.ones(4), np.array([0.3]),
+                      output_lower=np.array([-1.0]), output_upper=np.array([1.0]))
+    U = rng.uniform(-1.0, 1.0, (300, 1))
+    Y, _, guarded = simulate_guarded(model, U, y0=[0.3])
+    assert guarded.any() and not guarded.all()  # the guard acts somewhere, not everywhere
+    for k0 in (1, 2, 3, 4, 150, 299, 300):
+        np.testing.assert_array_equal(continue_free_run(model, U, Y[:k0]), Y)
 
 
 def test_guard_hands_a_state_outside_its_bounds_to_the_arx():

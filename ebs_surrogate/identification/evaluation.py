@@ -18,7 +18,7 @@ from ..data import Dataset, require_signals
 from ..metrics import fit_percent, max_abs_error, nrmse, rmse
 from ..runtime.canfis import CanfisParams, forward
 from ..runtime.narx import NarxModel
-from .regressors import build_matrices, free_run, free_run_guarded
+from .regressors import build_matrices, continue_free_run, free_run, free_run_guarded
 
 __all__ = [
     "evaluate_model",
@@ -86,7 +86,10 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
         if guarded.any():  # else the unguarded run is this very run, inside the bounds
             unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
                                             state_margin=_NO_GUARD)
-            yfree, _ = free_run(unguarded, dataset, clamp=clamp)
+            # Both runs are the same up to the first guarded sample.
+            k0 = int(np.argmax(guarded))
+            yfree = continue_free_run(unguarded, dataset.matrix(st.inputs), yhat[:k0],
+                                      clamp=clamp)
             _, _, ylo, yhi = model.guard_bounds()
             runaway = bool(not np.all(np.isfinite(yfree))
                            or np.any((yfree < ylo) | (yfree > yhi)))

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..data import Dataset, require_signals
 from ..errors import DataError
-from ..runtime.narx import NarxModel, NarxStructure, Term, simulate_guarded
+from ..runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
 
 __all__ = [
     "Preset",
@@ -22,6 +22,7 @@ __all__ = [
     "stack_matrices",
     "free_run",
     "free_run_guarded",
+    "continue_free_run",
     "RULE_BUDGET",
     "default_mfs",
     "resolve_mfs",
@@ -218,6 +219,48 @@ def free_run(
     """
     Y, flags, _ = free_run_guarded(model, dataset, clamp=clamp, y0=y0)
     return Y, flags
+
+
+def continue_free_run(
+    model: NarxModel, U: np.ndarray, Y_head: np.ndarray, *, clamp: bool = False
+) -> np.ndarray:
+    """The free run of ``model`` over inputs ``U`` whose first outputs are already known.
+
+    Parameters
+    ----------
+    model : NarxModel
+    U : ndarray of shape (n_samples, n_inputs)
+    Y_head : ndarray of shape (k0, n_outputs), k0 >= 1
+        ``Y[:k0]`` of a run of this model over ``U`` (for instance the part of another run
+        before the first sample where the two can differ).
+
+    Returns
+    -------
+    ndarray of shape (n_samples, n_outputs)
+        ``Y_head`` followed by the outputs :func:`~ebs_surrogate.runtime.narx.simulate_guarded`
+        computes from sample ``k0`` on: the state at ``k0`` is rebuilt from the last ``max_lag``
+        inputs and outputs, which is all a NARX free run remembers, so the result equals the run
+        from sample 0 bit for bit.
+    """
+    k0, n = Y_head.shape[0], U.shape[0]
+    if k0 < 2:  # no step taken yet: nothing to rebuild
+        Y, _, _ = simulate_guarded(model, U, y0=Y_head[0], clamp=clamp)
+        return Y
+    lag = model.structure.max_lag
+    run = FreeRun(model, clamp=clamp, y0=Y_head[0])
+    # Before Y[k0] is computed the histories hold u(k0 - 2), ... and y(k0 - 1), ... newest first;
+    # samples before the start repeat the first input and the initial outputs.
+    uh = [U[max(k0 - 2 - i, 0)] for i in range(lag)]
+    yh = [Y_head[max(k0 - 1 - i, 0)] for i in range(lag)]
+    state = list(Y_head[k0 - 1]) + [float(v) for row in uh for v in row]
+    state += [float(v) for row in yh for v in row] + [1.0, 0.0, 0.0, 0.0]
+    run.set_state(state)
+    Y = np.empty((n, Y_head.shape[1]))
+    Y[:k0] = Y_head
+    ulist = U.tolist()
+    for k in range(k0, n):
+        Y[k] = run.step(ulist[k - 1])
+    return Y
 
 
 def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[int, ...]:

@@ -3,7 +3,8 @@
 :class:`SimulationProblem` holds the NARX recursion and the training records;
 :func:`forward_windows` runs every window at once (guarded as
 :class:`ebs_surrogate.runtime.narx.FreeRun`), :func:`sensitivities` accumulates ``J'J`` and
-``J'e`` (:mod:`.simfocus` runs the Levenberg-Marquardt iteration on them).
+``J'e`` (:mod:`.simfocus` runs the Levenberg-Marquardt iteration on them); the map and its
+derivatives over many points at once are :class:`.windowmodel.WindowModel`'s.
 
 Windows (rather than one free run of each whole record) make the problem better conditioned --
 an error can only accumulate over one window -- and let every window run at once: the recursion
@@ -21,29 +22,22 @@ CANFIS map and ``S(k) = d yhat(k) / d phi``::
     dx_t(k)/dphi = (1 / span_t) sum_{parts (output j, lag l, gain g) of term t} g S_j(k - l)
 
 with ``S = 0`` on measured history, and zero wherever the guard bounded the value (the bounded
-value does not depend on ``phi``).  ``J'J`` and ``J'e`` are accumulated window block by window
-block; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J + mu I`` (Cholesky, with
+value does not depend on ``phi``).  ``J'J`` and ``J'e`` are accumulated over blocks of whole
+windows of about :data:`BLOCK_BYTES` of sensitivities, so memory stays bounded however long the
+records are; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J + mu I`` (Cholesky, with
 ``lstsq`` as a fall-back), every trial scored by a free run of all windows.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..runtime.canfis import (
-    CanfisParams,
-    FloatArray,
-    _rule_mf_indicator,
-)
-from .jacobians import (
-    _output_jacobian,
-    premises_from_vector,
-)
+from ..runtime.canfis import CanfisParams, FloatArray
+from .windowmodel import WindowModel
 
 __all__ = ["Part", "BoolArray", "SimulationProblem", "Windows", "WindowModel", "Gather", "Forward",
            "forward_windows", "sensitivities", "run_windows"]
@@ -137,89 +131,6 @@ class Windows:
             self.mask[w, :length] = True
         self.lag, self.L, self.W = lag, L, W
         self.n_samples = int(self.mask.sum())
-
-
-class WindowModel:
-    """CANFIS maths on scaled regressors, vectorised over windows (training only)."""
-
-    def __init__(self, n_mfs: tuple[int, ...], m: int) -> None:
-        self.n_mfs = n_mfs
-        self.d = len(n_mfs)
-        self.m = m
-        self.R = math.prod(n_mfs)
-        self.K = self.R * (self.d + 1)
-        self.n_prem = 2 * sum(n_mfs)
-        self.P = self.n_prem + self.K * m
-        self.grid = np.indices(n_mfs).reshape(self.d, -1)  # (d, R)
-        self.sel = _rule_mf_indicator(n_mfs)
-
-    def params(self, phi: FloatArray) -> CanfisParams:
-        prem = premises_from_vector(self.n_mfs, phi[: self.n_prem])
-        theta = phi[self.n_prem :].reshape(self.m, self.K).T  # (K, m)
-        cons = theta.reshape(self.R, self.d + 1, self.m)
-        return CanfisParams(prem.n_mfs, prem.centers, prem.log_widths, cons)
-
-    def stepper(self, p: CanfisParams) -> Callable[[FloatArray], FloatArray]:
-        """A lean ``xs (W, d) -> outputs (W, m)`` for the free-run loop (constants folded)."""
-        d, m, R = self.d, self.m, self.R
-        cen = [c[None, :] for c in p.centers]
-        inv = [np.exp(-lw)[None, :] for lw in p.log_widths]
-        theta = p.consequents
-        tx = theta[:, :d, :].transpose(1, 2, 0).reshape(d, m * R)  # (d, m R)
-        tc = theta[:, d, :].T.reshape(1, m * R)
-
-        def run(xs: FloatArray) -> FloatArray:
-            W = xs.shape[0]
-            z = (xs[:, 0:1] - cen[0]) * inv[0]
-            logw = -0.5 * z * z
-            for i in range(1, d):
-                z = (xs[:, i : i + 1] - cen[i]) * inv[i]
-                logw = (logw[:, :, None] - 0.5 * (z * z)[:, None, :]).reshape(W, -1)
-            logw -= logw.max(axis=1, keepdims=True)
-            w = np.exp(logw)
-            w /= w.sum(axis=1, keepdims=True)
-            c = (xs @ tx + tc).reshape(W, m, R)
-            return np.einsum("wjr,wr->wj", c, w)
-
-        return run
-
-    def evaluate(
-        self, p: CanfisParams, xs: FloatArray, grad: bool
-    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
-        """Outputs (W, m); with ``grad`` also d out / d phi (W, m, P) and d out / d xs (W, m, d)."""
-        W = xs.shape[0]
-        d, m, R = self.d, self.m, self.R
-        z_parts = []
-        logw = np.zeros((W, 1))
-        for i in range(d):
-            z = (xs[:, i : i + 1] - p.centers[i]) * np.exp(-p.log_widths[i])  # (W, n_i)
-            z_parts.append(z)
-            logw = (logw[:, :, None] - 0.5 * (z * z)[:, None, :]).reshape(W, -1)
-        logw -= logw.max(axis=1, keepdims=True)
-        w = np.exp(logw)
-        w /= w.sum(axis=1, keepdims=True)  # (W, R)
-        theta = p.consequents  # (R, d+1, m)
-        c = np.einsum("wi,rij->wjr", xs, theta[:, :d, :]) + theta[:, d, :].T[None]  # (W, m, R)
-        out = np.einsum("wr,wjr->wj", w, c)
-        if not grad:
-            return out, None, None
-        dphi = np.zeros((W, m, self.P))
-        dphi[:, :, : self.n_prem] = _output_jacobian(p, xs, w)
-        mrow = np.empty((W, R, d + 1))
-        np.multiply(w[:, :, None], xs[:, None, :], out=mrow[:, :, :d])
-        mrow[:, :, d] = w
-        mrow2 = mrow.reshape(W, self.K)
-        for j in range(m):
-            off = self.n_prem + j * self.K
-            dphi[:, j, off : off + self.K] = mrow2
-        # d out_j / d x_i = sum_r w_r p_rij + sum_r w_r g_ri (C_rj - out_j),
-        # g_ri = d log mu_{i, k_i(r)} / d x_i = -z / s.
-        dx = np.einsum("wr,rij->wji", w, theta[:, :d, :])
-        dev = (c - out[:, :, None]) * w[:, None, :]  # (W, m, R)
-        for i in range(d):
-            g = -z_parts[i] * np.exp(-p.log_widths[i])  # (W, n_i)
-            dx[:, :, i] += np.einsum("wjr,wr->wj", dev, g[:, self.grid[i]])
-        return out, dphi, dx
 
 
 class Gather:
@@ -320,50 +231,67 @@ def forward_windows(
     return Forward(p, cost, hits, e, xs_all, xhit_all, yhit_all)
 
 
+#: Bytes of sensitivities processed at a time (a block of whole windows; windows are
+#: independent).  Small enough to stay in the processor's cache, large enough that the per-sample
+#: numpy calls of the recursion stay cheap against their work.
+BLOCK_BYTES = 64 << 20
+
+
 def sensitivities(
     prob: SimulationProblem, mdl: WindowModel, fw: Forward, win: Windows, sigma: FloatArray,
     col_scale: FloatArray | None = None, collect: list[FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """``J'J`` and ``J'e`` of the free run ``fw`` (forward sensitivities, module docstring).
 
-    The derivatives of the map at every visited point are computed in one vectorised pass;
-    only the linear sensitivity recursion runs sample by sample.  ``col_scale`` maps the
+    Windows are processed in blocks of about :data:`BLOCK_BYTES`: per block the derivatives of
+    the map at every visited point in one vectorised pass, then the linear sensitivity recursion
+    sample by sample, then the block's share of ``J'J`` and ``J'e``.  ``col_scale`` maps the
     sensitivities to the optimiser's parameters; ``collect`` (tests) receives the weighted
-    residuals and Jacobian rows, ``[e | J]``.
+    residuals and Jacobian rows, ``[e | J]``, block by block in window order.
     """
     L, W, m, P, d = win.L, win.W, mdl.m, mdl.P, mdl.d
     inv_span = 1.0 / prob.x_span
-    _, dphi_flat, dx_flat = mdl.evaluate(fw.p, fw.xs_all.reshape(W * L, d), True)
-    assert dphi_flat is not None and dx_flat is not None
-    S = dphi_flat.reshape(W, L, m, P)  # becomes the sensitivities, in place
-    if col_scale is not None:
-        S *= col_scale
-    dx = dx_flat.reshape(W, L, m, d) * (~fw.xhit_all * inv_span)[:, :, None, :]
     # Feedback paths: d x_t / d yhat_j(k - l) = gain / span_t for every output part (j, l).
-    paths: dict[tuple[int, int], FloatArray] = {}
+    paths: dict[tuple[int, int], list[tuple[int, float]]] = {}
     for ti, parts in enumerate(prob.terms):
         for is_y, j, tlag, gain in parts:
             if is_y:
-                c = gain * dx[:, :, :, ti]  # (W, L, m)
-                key = (j, tlag)
-                paths[key] = c if key not in paths else paths[key] + c
-    mask = win.mask
-    keep = (~fw.yhit_all & mask[:, :, None])[..., None]  # (W, L, m, 1)
+                paths.setdefault((j, tlag), []).append((ti, gain))
     plan = sorted(paths.items())
-    for t in range(L):
-        st = S[:, t]
-        for (j, tlag), c in plan:
-            if t - tlag >= 0:
-                st += c[:, t, :, None] * S[:, t - tlag, j, None, :]
-        st *= keep[:, t]
-    S *= (1.0 / sigma)[None, None, :, None]
-    J = S.reshape(W * L * m, P)
-    ev = fw.e.reshape(W * L * m)
-    jtj = J.T @ J
-    jte = J.T @ ev
-    if collect is not None:
-        rows = np.repeat(mask.reshape(-1), m)
-        collect.append(np.hstack([ev[rows, None], J[rows]]))
+    # Rows of J: output j of every sample weighted by 1 / sigma_j, columns by col_scale.
+    scale = (1.0 / sigma)[:, None] * (np.ones(P) if col_scale is None else col_scale)[None, :]
+    per_block = max(1, BLOCK_BYTES // (L * m * P * 8))
+    jtj = np.zeros((P, P))
+    jte = np.zeros(P)
+    for w0 in range(0, W, per_block):
+        blk = slice(w0, min(W, w0 + per_block))
+        Wb = blk.stop - w0
+        # Time-major (L, Wb, ...): the recursion's per-sample slices are contiguous.
+        xs = np.ascontiguousarray(fw.xs_all[blk].transpose(1, 0, 2)).reshape(L * Wb, d)
+        _, dphi_flat, dx_flat = mdl.evaluate(fw.p, xs, True)
+        assert dphi_flat is not None and dx_flat is not None
+        S = dphi_flat.reshape(L, Wb, m, P)  # becomes the sensitivities, in place
+        free = (~fw.xhit_all[blk] * inv_span).transpose(1, 0, 2)  # (L, Wb, d)
+        dx = dx_flat.reshape(L, Wb, m, d) * free[:, :, None, :]
+        coef = []
+        for (j, tlag), tparts in plan:
+            c = sum(gain * dx[:, :, :, ti] for ti, gain in tparts)  # (L, Wb, m)
+            coef.append((j, tlag, np.asarray(c)[..., None]))
+        keep = (~fw.yhit_all[blk] & win.mask[blk, :, None]).transpose(1, 0, 2)[..., None]
+        for t in range(L):
+            st = S[t]
+            for j, tlag, c in coef:
+                if t - tlag >= 0:
+                    st += c[t] * S[t - tlag, :, j, None, :]
+            st *= keep[t]
+        S *= scale
+        J = S.reshape(L * Wb * m, P)
+        ev = np.ascontiguousarray(fw.e[blk].transpose(1, 0, 2)).reshape(L * Wb * m)
+        jtj += J.T @ J
+        jte += J.T @ ev
+        if collect is not None:
+            rows = np.repeat(win.mask[blk].T.reshape(-1), m)
+            collect.append(np.hstack([ev[rows, None], J[rows]]))
     return jtj, jte
 
 
