@@ -1,13 +1,13 @@
 """Benchmark: CANFIS (prediction and simulation focus) against the same-regressor ARX in free run.
 
 Run with ``python benchmarks/bench_nonlinear.py`` (options: ``--quick`` for 1/4-length records,
-``--seed N``, ``--systems a,b``, ``--partition out1|in1``, ``--validation`` to pass the
+``--seed N``, ``--systems a,b``, ``--partition default|out1|in1``, ``--validation`` to pass the
 validation record to training).  The systems are the simulated benchmarks of
 ``benchmarks/systems.py`` (cascaded tanks with overflow, Silverbox-like Duffing oscillator,
 Wiener-Hammerstein, friction drive, two coupled tanks).
 
 Every system gets the same structure -- lags 1 and 2 on every input and output -- and a
-small partition from :func:`partition` (one function, so the package default can replace it).
+small partition from :func:`partition` (by default the package's own default partition).
 Printed per system and focus: the free-run fit on the test record of CANFIS and of the ARX
 (the baseline measured in the same run, from the same model file), the difference, the
 fit of a linear output-error model (:func:`linear_oe_fits`), the one-step fits, training
@@ -35,7 +35,7 @@ from systems import SYSTEMS, make_records  # noqa: E402
 
 from ebs_surrogate.identification.evaluation import evaluate_model  # noqa: E402
 from ebs_surrogate.identification.identify import TrainingSettings, train_model  # noqa: E402
-from ebs_surrogate.identification.regressors import make_structure  # noqa: E402
+from ebs_surrogate.identification.regressors import default_mfs, make_structure  # noqa: E402
 from ebs_surrogate.runtime.narx import NarxStructure  # noqa: E402
 
 LAGS = (1, 2)
@@ -47,16 +47,21 @@ def structure_of(name: str) -> NarxStructure:
     return make_structure(s.inputs, s.outputs, LAGS, LAGS)
 
 
-def partition(structure: NarxStructure, kind: str = "out1") -> tuple[int, ...]:
+def partition(structure: NarxStructure, kind: str = "default") -> tuple[int, ...]:
     """MFs per regressor term.
 
-    ``"out1"``: 2 MFs on every output's lag-1 term, 1 elsewhere; ``"in1"``: 2 on every input's
-    and output's lag-1 term.  (Replace by the package's default partition once it exists.)
+    ``"default"``: the package's default partition
+    (:func:`ebs_surrogate.identification.regressors.default_mfs`: 2 MFs on the lag-1 terms,
+    outputs first, within the rule budget) -- what ``train`` uses without ``--mfs``;
+    ``"out1"``: 2 MFs on every output's lag-1 term only; ``"in1"``: 2 on every input's and
+    output's lag-1 term.
     """
-    outs = set(structure.outputs)
-    two = outs if kind == "out1" else outs | set(structure.inputs)
+    if kind == "default":
+        return default_mfs(structure)
     if kind not in ("out1", "in1"):
         raise ValueError(f"unknown partition {kind!r}")
+    outs = set(structure.outputs)
+    two = outs if kind == "out1" else outs | set(structure.inputs)
     return tuple(2 if (t.signal in two and t.lag == 1 and not t.plus) else 1
                  for t in structure.terms)
 
@@ -120,7 +125,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--quick", action="store_true", help="1/4-length records")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--systems", default=",".join(SYSTEMS))
-    ap.add_argument("--partition", default="out1", choices=("out1", "in1"))
+    ap.add_argument("--partition", default="default", choices=("default", "out1", "in1"))
     ap.add_argument("--validation", action="store_true", help="pass the validation record")
     ap.add_argument("--no-oe", action="store_true", help="skip the linear output-error column")
     args = ap.parse_args(argv)
