@@ -70,6 +70,15 @@ def test_output_error_jacobian_matches_finite_differences():
         return a[:, 0], a[:, 1:]
 
     _, jac = residual_and_jacobian(phi)
+    # Window blocks (one window each here) accumulate the same normal equations.
+    _, jtj, jte, _ = simwindows.run_windows(prob, mdl, phi, win, sigma, True)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(simwindows, "BLOCK_BYTES", 1)
+        _, jtj1, jte1, _ = simwindows.run_windows(prob, mdl, phi, win, sigma, True)
+    assert win.W == 3
+    np.testing.assert_allclose(jtj1, jtj, rtol=1e-12, atol=1e-12 * np.abs(jtj).max())
+    np.testing.assert_allclose(jte1, jte, rtol=1e-12, atol=1e-12 * np.abs(jte).max())
+    np.testing.assert_allclose(jtj, jac.T @ jac, rtol=1e-10, atol=1e-10 * np.abs(jtj).max())
     fd = np.empty_like(jac)
     h = 1e-6
     for i in range(mdl.P):

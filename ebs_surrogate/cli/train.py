@@ -64,8 +64,8 @@ def register(sub: Any) -> None:
     p.add_argument("--max-iter", type=int, default=None,
                    help="LM iterations of the one-step fit (default 60; 15 as the start of "
                         "the simulation focus)")
-    p.add_argument("--sim-max-iter", type=int, default=20,
-                   help="LM iterations of the free-run fit (default 20)")
+    p.add_argument("--sim-max-iter", type=int, default=12,
+                   help="LM iterations of the free-run fit (default 12)")
     p.add_argument("--window", type=int, default=500,
                    help="samples per free-run window of the simulation focus (default 500)")
     p.add_argument("--ridge", type=ridge_arg, default="gcv", metavar="gcv|X",

@@ -61,7 +61,7 @@ class TrainingSettings:
     max_iter: int | None = None
     ridge: float | str = "gcv"
     focus: str | None = None
-    sim_max_iter: int = 20
+    sim_max_iter: int = 12
     window: int = 500
 
     def resolved_max_iter(self, structure: NarxStructure) -> int:

@@ -55,6 +55,11 @@ from .stopping import sim_stop_message
 __all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation"]
 
 _MU_MAX = 1e12
+#: Initial damping over the largest diagonal entry of ``J'J``: Madsen, Nielsen & Tingleff's
+#: ``tau = 1e-6`` for a start believed close to the optimum, as the one-step solution is (with
+#: ``1e-3`` the first iterations are damped to a crawl: rho stays near 1 while mu falls by 3
+#: per iteration, and 20 iterations end where 12 do now).
+_TAU = 1e-6
 
 
 @dataclass(frozen=True)
@@ -168,8 +173,8 @@ def fit_simulation(
         assert jtj is not None and jte is not None
         diag = np.diag(jtj)
         scale = float(diag.max()) if diag.size and diag.max() > 0 else 1.0
-        if mu < 0:
-            mu = 1e-3 * scale
+        if mu < 0:  # tau = 1e-6: the start (the one-step solution) is close to the optimum
+            mu = _TAU * scale
         accepted = False
         c_try = cost
         while mu <= _MU_MAX * scale:

@@ -24,8 +24,8 @@ CANFIS map and ``S(k) = d yhat(k) / d phi``::
 with ``S = 0`` on measured history, and zero wherever the guard bounded the value (the bounded
 value does not depend on ``phi``).  ``J'J`` and ``J'e`` are accumulated over blocks of whole
 windows of about :data:`BLOCK_BYTES` of sensitivities, so memory stays bounded however long the
-records are; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J + mu I`` (Cholesky, with
-``lstsq`` as a fall-back), every trial scored by a free run of all windows.
+records are; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J + mu I``
+(Cholesky, with ``lstsq`` as a fall-back), every trial scored by a free run of all windows.
 """
 
 from __future__ import annotations

@@ -135,7 +135,7 @@ def fit_canfis(
     select: Callable[[CanfisParams], float] | None = None,
     focus: str | None = None,
     simulation: SimulationProblem | None = None,
-    sim_max_iter: int = 20,
+    sim_max_iter: int = 12,
     sim_validation: Sequence[tuple[FloatArray, FloatArray]] = (),
     sim_callback: Callback | None = None,
 ) -> FitResult:
