@@ -58,7 +58,7 @@ _MU_MAX = 1e12
 #: Initial damping over the largest diagonal entry of ``J'J``: Madsen, Nielsen & Tingleff's
 #: ``tau = 1e-6`` for a start believed close to the optimum, as the one-step solution is (with
 #: ``1e-3`` the first iterations are damped to a crawl: rho stays near 1 while mu falls by 3
-#: per iteration, and 20 iterations end where 12 do now).
+#: per iteration, and 20 iterations end about where 12 do now).
 _TAU = 1e-6
 
 
