@@ -100,6 +100,19 @@ def test_train_unknown_signal(short_dir, tmp_path, capsys):
     assert not (tmp_path / "m.json").exists()
 
 
+def test_train_constant_signal_names_file_and_term(tmp_path, capsys):
+    n = 200
+    t = np.arange(n) * 0.01
+    y = np.sin(t)
+    data = tmp_path / "flat.csv"
+    np.savetxt(data, np.column_stack([t, np.full(n, 3.0), y]), delimiter=",",
+               header="time,valve,y", comments="")
+    code, _, err = run(capsys, "train", "--data", str(data), "--inputs", "valve",
+                       "--outputs", "y", "--output-lags", "1", "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "flat.csv: regressor term valve(k-1) is constant (3)")
+    assert not (tmp_path / "m.json").exists()
+
+
 def test_library_errors_show_the_flag(tmp_path, capsys):
     """A library error names its argument (`sample_time`, `resample`, `out_dir`); the command
     line shows the flag that sets it."""

@@ -94,6 +94,22 @@ def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
     return digest.hexdigest()
 
 
+def _check_terms_vary(X: np.ndarray, structure: NarxStructure,
+                      datasets: Sequence[Dataset]) -> None:
+    """Refuse a regressor term that is constant over the training data (it has no range to
+    partition), naming the term and the files."""
+    if not X.shape[0]:
+        return  # too short for the lags: the size checks name it
+    span = X.max(axis=0) - X.min(axis=0)
+    for i, term in enumerate(structure.term_names()):
+        if not span[i] > 0:
+            files = ", ".join(d.name or "the data" for d in datasets)
+            raise DataError(
+                f"{files}: regressor term {term} is constant ({float(X[0, i]):g}) over the "
+                "training data; leave its signal out or train on data in which it varies"
+            )
+
+
 def placeholder_params(structure: NarxStructure, n_mfs: Sequence[int]) -> CanfisParams:
     """Zero parameters of the right shapes (the model shell the free-run selector fills in).
 
@@ -163,8 +179,8 @@ def train_model(
     Raises
     ------
     DataError
-        If the records lack a signal, differ in sample time, ``n_mfs`` does not match, or the
-        model would be too large to train.
+        If the records lack a signal, differ in sample time, ``n_mfs`` does not match, a
+        regressor term is constant over them, or the model would be too large to train.
     """
     if not datasets:
         raise DataError("`datasets`: at least one training record is needed")
@@ -187,6 +203,7 @@ def train_model(
     n_total = sum(ds.n_samples for ds in datasets)
     check_size(settings.n_mfs, len(structure.terms), len(structure.outputs), n_total)
     X, Y = stack_matrices(datasets, structure)
+    _check_terms_vary(X, structure, datasets)
     first = datasets[0]
     head = min(100, first.n_samples)
     y0 = np.array([float(np.mean(first[s][:head])) for s in structure.outputs])
