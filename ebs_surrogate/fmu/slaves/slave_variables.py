@@ -183,22 +183,20 @@ class VariableSlave(Fmi2Slave):
             self.log(f"setReal: {exc!r}", Fmi2Status.error)
 
     def set_integer(self, vrs: list[int], values: list[int]) -> None:
-        try:
-            self._set(int, vrs, values)
-        except Exception as exc:
-            self.log(f"setInteger: {exc!r}", Fmi2Status.error)
+        self._set_logged("setInteger", int, vrs, values)
 
     def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
-        try:
-            self._set(bool, vrs, values)
-        except Exception as exc:
-            self.log(f"setBoolean: {exc!r}", Fmi2Status.error)
+        self._set_logged("setBoolean", bool, vrs, values)
 
     def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set_logged("setString", str, vrs, values)
+
+    def _set_logged(self, call: str, kind: type, vrs: list[int], values: list[Any]) -> None:
+        """``_set`` for the FMI call ``call``: an error is logged, never raised."""
         try:
-            self._set(str, vrs, values)
-        except Exception as exc:
-            self.log(f"setString: {exc!r}", Fmi2Status.error)
+            self._set(kind, vrs, values)
+        except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
+            self.log(f"{call}: {exc!r}", Fmi2Status.error)
 
     # -- hooks ----------------------------------------------------------------------------------
 
