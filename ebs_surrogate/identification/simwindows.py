@@ -232,8 +232,9 @@ def forward_windows(
 
 
 #: Bytes of sensitivities processed at a time (a block of whole windows; windows are
-#: independent).  Small enough to stay in the processor's cache, large enough that the per-sample
-#: numpy calls of the recursion stay cheap against their work.
+#: independent).  The block bounds the memory of a long record; it is far larger than any
+#: processor cache on purpose, so that the per-sample numpy calls of the recursion stay cheap
+#: against their work (blocks of 1-16 MiB measured slower on the actuator benchmark).
 BLOCK_BYTES = 64 << 20
 
 
