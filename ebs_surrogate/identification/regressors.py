@@ -250,11 +250,8 @@ def continue_free_run(
     run = FreeRun(model, clamp=clamp, y0=Y_head[0])
     # Before Y[k0] is computed the histories hold u(k0 - 2), ... and y(k0 - 1), ... newest first;
     # samples before the start repeat the first input and the initial outputs.
-    uh = [U[max(k0 - 2 - i, 0)] for i in range(lag)]
-    yh = [Y_head[max(k0 - 1 - i, 0)] for i in range(lag)]
-    state = list(Y_head[k0 - 1]) + [float(v) for row in uh for v in row]
-    state += [float(v) for row in yh for v in row] + [1.0, 0.0, 0.0, 0.0]
-    run.set_state(state)
+    run.resume([U[max(k0 - 2 - i, 0)] for i in range(lag)],
+               [Y_head[max(k0 - 1 - i, 0)] for i in range(lag)])
     Y = np.empty((n, Y_head.shape[1]))
     Y[:k0] = Y_head
     ulist = U.tolist()

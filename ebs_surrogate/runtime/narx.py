@@ -226,6 +226,22 @@ class FreeRun:
         self.extrapolating = outside or guarded
         return y
 
+    def resume(self, inputs: Any, outputs: Any) -> None:
+        """Continue a run whose last inputs and outputs are known (guard count restarts at 0).
+
+        Parameters
+        ----------
+        inputs : array_like of shape (max_lag, n_inputs)
+            The inputs of the last ``max_lag`` steps taken, newest first (``u(k - 2)``, ...
+            when the next :meth:`step` takes ``u(k - 1)``).
+        outputs : array_like of shape (max_lag, n_outputs)
+            The outputs of those steps, newest first (``y(k - 1)``, ...).
+        """
+        uh = np.asarray(inputs, dtype=float).reshape(self._lag, self._n_u)
+        yh = np.asarray(outputs, dtype=float).reshape(self._lag, self._n_y)
+        self.set_state(yh[0].tolist() + uh.ravel().tolist() + yh.ravel().tolist()
+                       + [1.0, 0.0, 0.0, 0.0])
+
     def get_state(self) -> list[float]:
         """The whole state as a list of floats (for FMU state save and serialisation)."""
         flat = [float(v) for v in self._y]
