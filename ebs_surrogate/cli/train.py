@@ -77,7 +77,8 @@ def register(sub: Any) -> None:
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if the model diverges, is worse than the ARX, has a negative "
-                        "fit, or kept its untrained start")
+                        "fit, kept its untrained start, or (a plant model) leaves the physical "
+                        "range in closed loop")
     p.add_argument("--out", metavar="MODEL.json", help="model file to write")
 
 
@@ -149,7 +150,9 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from ..closedloop.model_check import closed_loop_check
     from ..errors import DataError
+    from ..identification.evaluation import json_safe
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
@@ -229,6 +232,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for w in caught:
         if issubclass(w.category, ConvergenceWarning):
             print(f"{PROG} train: note: {w.message}", file=sys.stderr)
+    check = closed_loop_check(model)
+    if "skipped" not in check:
+        model.metrics["closed_loop_check"] = json_safe(check)
+        model.metrics["verdicts"] = [*model.metrics.get("verdicts", []), *check["verdicts"]]
     save_model(model, args.out)
     fit = model.provenance["fit"]
     how = " (GCV)" if args.ridge == "gcv" else ""
@@ -241,6 +248,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     elif result.best_iter != result.n_iter:
         stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
     print(stage)
+    if "skipped" not in check:
+        print(f"closed loop ({check['controller']} controller, {check['runs']} runs around the "
+              f"model): lowest pressure {check['lowest_pressure']:.2f} bar ({check['lowest_run']})")
     print(f"wrote {args.out}")
     for line in fit_table(model.metrics["training"] + model.metrics["validation"], model.units):
         print(line)

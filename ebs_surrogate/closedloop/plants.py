@@ -115,6 +115,11 @@ class NarxPlant:
         y = self._run.outputs
         return float(y[self._ip]), float(y[self._iv])
 
+    @property
+    def guard_count(self) -> int:
+        """Samples since the last :meth:`reset` where the free-run guard acted."""
+        return self._run.guard_count
+
     def step(self, plunger_cmd_mm: float) -> tuple[float, float]:
         """One model sample."""
         self._u[0] = plunger_cmd_mm

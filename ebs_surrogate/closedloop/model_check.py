@@ -1,0 +1,112 @@
+"""Closed-loop check of a trained plant model: does it stay physical under a boost controller?
+
+The fit on recorded data scores the model in open loop, on the commands the recording holds.
+In a closed loop the controller answers the model's own outputs, and a model that is wrong in a
+combination of regressors no recording visits (a large servo error at a mid volume, say) can
+run away there although every validation fit looks good.  :func:`closed_loop_check` runs the
+shipped scenarios and the coarse envelope grid (:data:`~.fidelity.COARSE_GRID`) with the nominal
+controller around the model itself (in process, :class:`~.plants.NarxPlant`, the same guarded
+free run as the FMU) and reports two things a physical brake circuit never does:
+
+* its pressure falls below :data:`PRESSURE_FLOOR` (−1 bar: below that the fluid would be in
+  tension; the reference physics stays above −0.5 bar);
+* an output reaches the free-run guard's bound (the training range widened by the guard margin):
+  the model ran away and the guard holds it there.
+
+It needs no reference plant, so it also applies to a model of a real actuator; it checks that
+the model is physically plausible in closed loop, not that it agrees with the plant (that is
+``ebs-surrogate fidelity``).  ``train`` runs it for every model with the plant interface and
+stores the result in the model's metrics; each finding is a plain-language verdict.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..errors import FmuError
+from ..units import SAMPLE_TIME
+from .controllers import make_controller
+from .fidelity import COARSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
+from .harness import run_closed_loop
+from .plants import OUTPUTS, NarxPlant
+from .scenarios import known_scenarios, load_scenario
+
+__all__ = ["PRESSURE_FLOOR", "closed_loop_check"]
+
+#: Lowest pressure a physical brake circuit can show, bar (the fidelity target's floor).
+PRESSURE_FLOOR = ENVELOPE_TARGETS["min_pressure_bar"]
+
+
+def closed_loop_check(
+    model: Any, *, controller: str = "nominal", grid: EnvelopeGrid = COARSE_GRID, seed: int = 0,
+) -> dict[str, Any]:
+    """Run the model as the plant of a closed loop and report where it stops being physical.
+
+    Parameters
+    ----------
+    model : NarxModel
+        A model with the plant interface (input ``plunger_cmd``, outputs ``actuator_pressure``
+        and ``actuator_volume``) sampled at the scenarios' 1 ms.
+    controller : str
+        Controller name (:func:`~.controllers.make_controller`).
+    grid : EnvelopeGrid
+        Envelope cells run after the shipped scenarios.
+    seed : int
+        Measurement-noise seed.
+
+    Returns
+    -------
+    dict
+        ``{"skipped": reason}`` for a model without the plant interface or sample time; else
+        ``controller``, ``runs`` (count), ``lowest_pressure`` and ``lowest_run``,
+        ``below_floor`` (runs whose pressure fell below :data:`PRESSURE_FLOOR`), ``at_bound``
+        (runs where an output reached its guard bound), ``guarded_runs`` (runs where the guard
+        acted at all) and ``verdicts`` (plain lines, empty when the model stayed physical).
+    """
+    try:
+        plant = NarxPlant(model)
+    except FmuError as exc:
+        return {"skipped": str(exc)}
+    if not math.isclose(plant.sample_time, SAMPLE_TIME, rel_tol=1e-9):
+        return {"skipped": f"the model samples at {plant.sample_time:g} s, the scenarios at "
+                           f"{SAMPLE_TIME:g} s"}
+    st = model.structure
+    idx = [st.outputs.index(name) for name in OUTPUTS]
+    ylo, yhi = (b[idx] for b in model.guard_bounds()[2:])
+    cases = [load_scenario(name) for name in known_scenarios()]
+    cases += [sc for _, sc in grid.scenarios()]
+    lowest, lowest_run = math.inf, ""
+    below: list[str] = []
+    at_bound: list[str] = []
+    guarded = 0
+    for sc in cases:
+        run = run_closed_loop(make_controller(controller, sample_time=SAMPLE_TIME), plant, sc,
+                              seed=seed, plant_name=model.name)
+        y = np.column_stack([run.outputs[name] for name in OUTPUTS])
+        p_min = float(np.min(y[:, 0]))
+        if p_min < lowest:
+            lowest, lowest_run = p_min, sc.name
+        if p_min < PRESSURE_FLOOR:
+            below.append(sc.name)
+        if np.any((y <= ylo) | (y >= yhi)):
+            at_bound.append(sc.name)
+        guarded += plant.guard_count > 0
+    n = len(cases)
+    verdicts = []
+    where = f"in closed loop with the {controller} boost controller"
+    if at_bound:
+        verdicts.append(
+            f"{where} the model RUNS AWAY: an output reached its guard bound in "
+            f"{len(at_bound)} of {n} runs (first: {at_bound[0]}); do not use it as a plant"
+        )
+    if below:
+        verdicts.append(
+            f"{where} the model's pressure fell below {PRESSURE_FLOOR:g} bar in {len(below)} of "
+            f"{n} runs (lowest {lowest:.2f} bar, {lowest_run}); a brake circuit stays above it"
+        )
+    return {"controller": controller, "runs": n, "lowest_pressure": lowest,
+            "lowest_run": lowest_run, "below_floor": below, "at_bound": at_bound,
+            "guarded_runs": int(guarded), "verdicts": verdicts}

@@ -1,0 +1,88 @@
+"""The closed-loop check of a trained plant model (no reference plant needed)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.closedloop.model_check import PRESSURE_FLOOR, closed_loop_check
+from ebs_surrogate.data import Dataset, write_csv
+from ebs_surrogate.runtime import canfis
+from ebs_surrogate.runtime.narx import NarxModel, NarxStructure, Term
+
+from .models import paper_model
+
+GAIN = 2.63  # mm of plunger per cm3 of volume
+ALPHA = 0.05  # volume lag per 1 ms sample
+STIFF = 15.0  # bar per cm3
+
+
+def _plant_model(offset: float, *, p_upper: float = 225.0) -> NarxModel:
+    """One rule: V(k) = V(k-1) + ALPHA (cmd(k-1) / GAIN - V(k-1)), p(k) = STIFF V(k-1) + offset."""
+    st = NarxStructure(("plunger_cmd",), ("actuator_pressure", "actuator_volume"),
+                       (Term("plunger_cmd", 1), Term("actuator_volume", 1)))
+    cons = np.array([[[0.0, ALPHA / GAIN], [STIFF, 1.0 - ALPHA], [offset, 0.0]]])
+    params = canfis.CanfisParams((1, 1), (np.zeros(1), np.zeros(1)),
+                                 (np.log([40.0]), np.log([15.0])), cons)
+    return NarxModel("plant", st, params, 1e-3, np.array([-40.0, -1.0]), np.array([40.0, 15.0]),
+                     np.array([offset, 0.0]), output_lower=np.array([min(offset, 0.0), 0.0]),
+                     output_upper=np.array([p_upper, 15.0]))
+
+
+def test_a_physical_model_passes_the_closed_loop_check():
+    rep = closed_loop_check(_plant_model(0.0))
+    assert rep["runs"] == 24 and rep["verdicts"] == []
+    assert rep["below_floor"] == [] and rep["at_bound"] == []
+    assert -1e-9 < rep["lowest_pressure"] < 1.0
+
+
+def test_a_model_below_the_physical_floor_is_reported():
+    rep = closed_loop_check(_plant_model(-30.0))
+    assert rep["lowest_pressure"] == pytest.approx(-30.0)
+    assert len(rep["below_floor"]) == rep["runs"]
+    assert len(rep["verdicts"]) == 1 and f"fell below {PRESSURE_FLOOR:g} bar" in rep["verdicts"][0]
+
+
+def test_a_model_held_at_its_guard_bound_runs_away():
+    # Trained pressures up to 20 bar only: a 100 bar demand drives the output into its bound.
+    rep = closed_loop_check(_plant_model(0.0, p_upper=20.0))
+    assert "step_100bar" in rep["at_bound"] and rep["guarded_runs"] > 0
+    assert any("RUNS AWAY" in v for v in rep["verdicts"])
+
+
+def test_a_model_without_the_plant_interface_is_skipped():
+    assert "skipped" in closed_loop_check(paper_model())
+
+
+def _offset_plant_data(n: int = 20000) -> Dataset:
+    """Records of the offset plant above, driven by random plunger command steps."""
+    rng = np.random.default_rng(3)
+    cmd = np.repeat(rng.uniform(0.0, 20.0, n // 400 + 1), 400)[:n]
+    v = np.zeros(n)
+    for k in range(1, n):
+        v[k] = v[k - 1] + ALPHA * (cmd[k - 1] / GAIN - v[k - 1])
+    p = STIFF * np.concatenate([[0.0], v[:-1]]) - 30.0
+    return Dataset(np.arange(n) * 1e-3, {"plunger_cmd": cmd, "actuator_pressure": p,
+                                         "actuator_volume": v},
+                   {"plunger_cmd": "mm", "actuator_pressure": "bar", "actuator_volume": "cm3"},
+                   name="offset.csv")
+
+
+@pytest.mark.slow
+def test_train_reports_a_plant_model_that_leaves_the_physical_range(tmp_path: Path, capsys):
+    write_csv(_offset_plant_data(), tmp_path / "offset.csv")
+    args = ["train", "--data", str(tmp_path / "offset.csv"), "--inputs", "plunger_cmd",
+            "--outputs", "actuator_pressure,actuator_volume", "--output-lags", "1",
+            "--mfs", "1", "--out", str(tmp_path / "m.json")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "closed loop (nominal controller, 24 runs around the model)" in out
+    assert "WARNING: in closed loop with the nominal boost controller" in out
+    doc = json.loads((tmp_path / "m.json").read_text())
+    check = doc["metrics"]["closed_loop_check"]
+    assert check["lowest_pressure"] < -25.0 and check["verdicts"][0] in doc["metrics"]["verdicts"]
+    assert main([*args, "--strict"]) == 1
