@@ -8,8 +8,8 @@ Problems (all with ``fit_canfis`` defaults: ``max_iter=100``, ``tol=1e-7``, ``gt
 * ``paper``: the real ``--preset paper`` matrices (pedal travel, master-cylinder pressure ->
   actuator volume and pressure; d = 2, n = 4 x 4 = 16 rules, m = 2) from
   ``ebs_surrogate.plant.generate_default()``;
-* ``actuator (n)``: the actuator NARX regressors (d = 4, m = 2) of the same data with
-  ``n = (1, 1, 4, 1)`` and ``(3, 1, 4, 1)``;
+* ``actuator (n)``: the actuator NARX regressors (d = 3, m = 2) of the same data with
+  ``n = (1, 4, 1)`` and ``(3, 4, 1)``;
 * ``pv-map``: a synthetic, smooth pressure-volume-like 2-input map plus 0.3 % noise, N = 60k
   and 600k (d = 2, n = 4, m = 2).
 
@@ -64,8 +64,8 @@ def real_problems() -> list[Problem]:
     except ImportError:  # older regressor module
         act = PRESETS["actuator"].structure()
     Xa, Ya = stack_matrices(train, act)
-    if Xa.shape[1] == 4:
-        out += [(f"actuator {n}", Xa, Ya, n) for n in ((1, 1, 4, 1), (3, 1, 4, 1))]
+    if Xa.shape[1] == 3:
+        out += [(f"actuator {n}", Xa, Ya, n) for n in ((1, 4, 1), (3, 4, 1))]
     return out
 
 

@@ -149,7 +149,6 @@ def test_resolve_mfs_is_the_library_rule_and_the_cli_names_mfs(tmp_path, capsys)
     from ebs_surrogate.cli.common import error_message
     from ebs_surrogate.errors import DataError
     from ebs_surrogate.identification.regressors import (
-        PRESETS,
         default_mfs,
         make_structure,
         resolve_mfs,
@@ -157,7 +156,7 @@ def test_resolve_mfs_is_the_library_rule_and_the_cli_names_mfs(tmp_path, capsys)
 
     actuator = make_structure(["plunger_cmd"], ["actuator_pressure", "actuator_volume"],
                               [1, 2], [1, 2])
-    base = PRESETS["actuator"].n_mfs + (1, 1)  # a preset's MFs, 1 on two added terms
+    base = (3, 1, 4, 1, 1, 1)  # MFs as a preset gives them, 1 on the last two terms
     assert resolve_mfs(actuator, None, base=base) == base
     assert resolve_mfs(actuator, None) == default_mfs(actuator)
     # one number: on every term the preset partitions, else on every term

@@ -86,9 +86,9 @@ PRESETS: dict[str, Preset] = {
     "actuator": Preset(
         inputs=("plunger_cmd",),
         outputs=("actuator_pressure", "actuator_volume"),
-        input_lags=(1, 2),
+        input_lags=(1,),
         output_lags=(1, 2),
-        n_mfs=(3, 1, 4, 1),
+        n_mfs=(3, 4, 1),
         description="actuator: plunger_cmd -> actuator_pressure, actuator_volume (NARX)",
         servo_error=True,
     ),
@@ -115,17 +115,26 @@ def plunger_gain(datasets: Sequence[Dataset]) -> float:
 
 
 def servo_error_structure(
-    datasets: Sequence[Dataset], *, lags: Sequence[int] = (1, 2)
+    datasets: Sequence[Dataset], *, lags: Sequence[int] = (1,)
 ) -> NarxStructure:
-    """The actuator model's regressors: servo errors and past volumes.
+    """The actuator model's regressors: the servo error and past volumes.
 
-    Terms: ``e(k-l) = plunger_cmd(k-l) - actuator_volume(k-l) / a`` for each lag ``l``, then
-    ``actuator_volume(k-1)``, ``actuator_volume(k-2)``.  The servo error is the argument of the
-    actuator's strongest nonlinearity, the motor speed limit that caps the plunger speed on fast
-    applies and hard releases; the volume is the argument of the pressure-volume curve.  The
-    chamber pressure is not fed back: with the valves open it follows the volume (and its rate)
-    within a few ms, and leaving it out removes the feedback path that made free runs of the
-    plain NARX structure diverge on panic stops.
+    Terms: ``e(k-l) = plunger_cmd(k-l) - actuator_volume(k-l) / a`` for each lag ``l`` (the
+    preset: ``l = 1`` only), then ``actuator_volume(k-1)``, ``actuator_volume(k-2)``.  The servo
+    error is the argument of the actuator's strongest nonlinearity, the motor speed limit that
+    caps the plunger speed on fast applies and hard releases; the volume is the argument of the
+    pressure-volume curve.  The chamber pressure is not fed back: with the valves open it
+    follows the volume (and its rate) within a few ms, and leaving it out removes the feedback
+    path that made free runs of the plain NARX structure diverge on panic stops.
+
+    Why one servo-error lag: records made in closed loop have smooth commands, so ``e(k-1)``
+    and ``e(k-2)`` move together and the data fix only the sum of their weights.  With both as
+    terms, the fits put 5 to 21 bar/mm (seed-dependent, of either sign) on their difference,
+    i.e. on how the pressure answers a command that changes from one sample to the next; the
+    reference plant answers with 0.25 bar/mm (its piston cannot move in 1 ms).  A boost
+    controller excites exactly that direction: the seed-0 and seed-4 models, whose validation
+    fits are 97-98 %, ran into a two-sample limit cycle in closed loop and ended at -97 bar.
+    With ``e(k-1)`` alone the answer is 0 to 1.4 bar/mm and no model of seeds 0-6 ran away.
     """
     a = plunger_gain(datasets) if datasets else 0.38
     terms = [Term(CMD, int(lag), ((VOLUME, int(lag), -1.0 / a),)) for lag in lags]
