@@ -54,8 +54,11 @@ def test_a_model_held_at_its_guard_bound_runs_away():
     assert any("RUNS AWAY" in v for v in rep["verdicts"])
 
 
-def test_a_model_without_the_plant_interface_is_skipped():
+def test_a_model_without_the_plant_interface_or_units_is_skipped():
     assert "skipped" in closed_loop_check(paper_model())
+    kpa = _plant_model(0.0)
+    kpa.units["actuator_pressure"] = "kPa"
+    assert "kPa" in closed_loop_check(kpa)["skipped"]
 
 
 def _offset_plant_data(n: int = 20000) -> Dataset:

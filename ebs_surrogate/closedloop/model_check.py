@@ -27,11 +27,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import FmuError
+from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .controllers import make_controller
 from .fidelity import COARSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
 from .harness import run_closed_loop
-from .plants import OUTPUTS, NarxPlant
+from .plants import INPUT, OUTPUTS, NarxPlant
 from .scenarios import known_scenarios, load_scenario
 
 __all__ = ["PRESSURE_FLOOR", "closed_loop_check"]
@@ -73,6 +74,10 @@ def closed_loop_check(
     if not math.isclose(plant.sample_time, SAMPLE_TIME, rel_tol=1e-9):
         return {"skipped": f"the model samples at {plant.sample_time:g} s, the scenarios at "
                            f"{SAMPLE_TIME:g} s"}
+    for name in (INPUT, *OUTPUTS):
+        unit = model.units.get(name, "")
+        if unit.strip() and unit.strip() != unit_of(name):
+            return {"skipped": f"`{name}` is in {unit}, the closed loop runs in {unit_of(name)}"}
     st = model.structure
     idx = [st.outputs.index(name) for name in OUTPUTS]
     ylo, yhi = (b[idx] for b in model.guard_bounds()[2:])
