@@ -131,10 +131,12 @@ def servo_error_structure(
     and ``e(k-2)`` move together and the data fix only the sum of their weights.  With both as
     terms, the fits put 5 to 21 bar/mm (seed-dependent, of either sign) on their difference,
     i.e. on how the pressure answers a command that changes from one sample to the next; the
-    reference plant answers with 0.25 bar/mm (its piston cannot move in 1 ms).  A boost
-    controller excites exactly that direction: the seed-0 and seed-4 models, whose validation
-    fits are 97-98 %, ran into a two-sample limit cycle in closed loop and ended at -97 bar.
-    With ``e(k-1)`` alone the answer is 0 to 1.4 bar/mm and no model of seeds 0-6 ran away.
+    reference plant answers with 0.25 bar/mm (its plunger hardly moves in 1 ms).  A boost
+    controller excites exactly that direction: with validation fits of 97-98 %, the seed-4
+    model ran away to -97 bar on a step to 50 bar, and the seed-0 model trained with
+    ``--ridge 0.01`` fell into a two-sample limit cycle with the controller.  With ``e(k-1)``
+    alone the answer is 0 to 1.4 bar/mm and no model of seeds 0-6 ran away
+    (``docs/identification.md``, "The actuator structure and the closed loop").
     """
     a = plunger_gain(datasets) if datasets else 0.38
     terms = [Term(CMD, int(lag), ((VOLUME, int(lag), -1.0 / a),)) for lag in lags]
