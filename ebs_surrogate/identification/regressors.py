@@ -135,8 +135,9 @@ def servo_error_structure(
     controller excites exactly that direction: with validation fits of 97-98 %, the seed-4
     model ran away to -97 bar on a step to 50 bar, and the seed-0 model trained with
     ``--ridge 0.01`` fell into a two-sample limit cycle with the controller.  With ``e(k-1)``
-    alone the answer is 0 to 1.4 bar/mm and no model of seeds 0-6 ran away
-    (``docs/identification.md``, "The actuator structure and the closed loop").
+    alone the answer is 0 to 1.4 bar/mm and no model of seeds 0-6 with the preset's MFs ran
+    away; other MF counts still can (``docs/identification.md``, "The actuator structure and
+    the closed loop").
     """
     a = plunger_gain(datasets) if datasets else 0.38
     terms = [Term(CMD, int(lag), ((VOLUME, int(lag), -1.0 / a),)) for lag in lags]
