@@ -42,6 +42,11 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     # Numbers in the report come from the summary.
     fit = summary["actuator"]["fit"]["val2"]["actuator_pressure"]["fit_percent"]
     assert f"{fit:.2f}" in report
+    # The actuator model file carries the closed-loop check, as one from `train` does.
+    model = json.loads((demo_dir / "models" / "actuator.json").read_text())
+    check = model["metrics"]["closed_loop_check"]
+    assert check["runs"] == 24
+    assert summary["actuator"]["closed_loop_lowest_pressure"] == check["lowest_pressure"]
 
 
 @pytest.mark.slow

@@ -150,9 +150,8 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from ..closedloop.model_check import closed_loop_check
+    from ..closedloop.model_check import record_closed_loop_check
     from ..errors import DataError
-    from ..identification.evaluation import json_safe
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
@@ -232,10 +231,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for w in caught:
         if issubclass(w.category, ConvergenceWarning):
             print(f"{PROG} train: note: {w.message}", file=sys.stderr)
-    check = closed_loop_check(model)
-    if "skipped" not in check:
-        model.metrics["closed_loop_check"] = json_safe(check)
-        model.metrics["verdicts"] = [*model.metrics.get("verdicts", []), *check["verdicts"]]
+    check = record_closed_loop_check(model)
     save_model(model, args.out)
     fit = model.provenance["fit"]
     how = " (GCV)" if args.ridge == "gcv" else ""

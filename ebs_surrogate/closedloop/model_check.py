@@ -35,7 +35,7 @@ from .harness import run_closed_loop
 from .plants import INPUT, OUTPUTS, NarxPlant
 from .scenarios import known_scenarios, load_scenario
 
-__all__ = ["PRESSURE_FLOOR", "closed_loop_check"]
+__all__ = ["PRESSURE_FLOOR", "closed_loop_check", "record_closed_loop_check"]
 
 #: Lowest pressure a physical brake circuit can show, bar (the fidelity target's floor).
 PRESSURE_FLOOR = ENVELOPE_TARGETS["min_pressure_bar"]
@@ -115,3 +115,17 @@ def closed_loop_check(
     return {"controller": controller, "runs": n, "lowest_pressure": lowest,
             "lowest_run": lowest_run, "below_floor": below, "at_bound": at_bound,
             "guarded_runs": int(guarded), "verdicts": verdicts}
+
+
+def record_closed_loop_check(model: Any) -> dict[str, Any]:
+    """:func:`closed_loop_check` with the defaults, stored in the model's metrics.
+
+    Unless the check was skipped, the result goes to ``model.metrics["closed_loop_check"]``
+    and its verdicts are appended to ``model.metrics["verdicts"]`` (what ``train`` and the
+    demo write to the model file).  Returns the result.
+    """
+    check = closed_loop_check(model)
+    if "skipped" not in check:
+        model.metrics["closed_loop_check"] = check
+        model.metrics["verdicts"] = [*model.metrics.get("verdicts", []), *check["verdicts"]]
+    return check

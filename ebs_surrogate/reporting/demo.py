@@ -142,6 +142,7 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from ..closedloop.fidelity import COARSE_GRID, run_fidelity
     from ..closedloop.fidelity_job import write_fidelity
+    from ..closedloop.model_check import record_closed_loop_check
     from ..closedloop.scenarios import known_scenarios
     from ..data import write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
@@ -217,6 +218,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         [train], preset.structure([train]), TrainingSettings(n_mfs=preset.n_mfs),
         name="actuator", description=preset.description,
     )
+    check = record_closed_loop_check(act)
     act_path = save_model(act, models_dir / "actuator.json")
     act_summary: dict[str, Any] = {
         "model": "models/actuator.json",
@@ -250,6 +252,8 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
             key = f"actuator_{name}"
             save_figure(fig, figs / f"{key}.png")
             act_summary["figures"][key] = f"figures/{key}.png"
+    act_summary["verdicts"] += check.get("verdicts", [])
+    act_summary["closed_loop_lowest_pressure"] = check.get("lowest_pressure")
     act_summary["train_seconds"] = time.perf_counter() - t0
     summary["actuator"] = act_summary
     done(DEMO_STEPS[2], t0)
