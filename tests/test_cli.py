@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
-from ebs_surrogate.data import read_csv
+from ebs_surrogate.data import Dataset, read_csv, write_csv
 from ebs_surrogate.identification.modelfile import load_model
 
 
@@ -83,6 +83,22 @@ def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, ca
     err = truth - ds["actuator_pressure"]
     rmse = float(np.sqrt(np.mean(err**2)))
     assert metrics["actuator_pressure"]["rmse"] == pytest.approx(rmse, rel=1e-6)
+
+
+def test_evaluate_names_the_terms_a_record_takes_beyond_the_training_data(
+        paper_model: Path, short_dir: Path, tmp_path, capsys):
+    ds = read_csv(short_dir / "val1.csv")
+    deeper = Dataset(ds.time, {**{c: ds[c] for c in ds.columns},
+                               "pedal_travel": 3.0 * ds["pedal_travel"]},
+                     ds.units, name="deeper")
+    write_csv(deeper, tmp_path / "deeper.csv")
+    code, out, _ = run(capsys, "evaluate", str(paper_model), str(tmp_path / "deeper.csv"),
+                       "--json", str(tmp_path / "r.json"))
+    assert code == 0
+    terms = [e["term"] for e in json.loads((tmp_path / "r.json").read_text())["excursions"]]
+    assert "pedal_travel(k-1)" in terms
+    line = next(x for x in out.splitlines() if x.strip().startswith("pedal_travel(k-1):"))
+    assert "in the data, trained on" in line and "% above" in line
 
 
 def test_train_same_settings_same_bytes(paper_model: Path, short_dir: Path, tmp_path):

@@ -22,6 +22,7 @@ from .regressors import build_matrices, continue_free_run, free_run, free_run_gu
 
 __all__ = [
     "evaluate_model",
+    "range_excursions",
     "output_metrics",
     "free_run_score",
     "json_safe",
@@ -118,7 +119,9 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     dict
         ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
-        "arx": {the same for the model's ARX baseline} or None, "verdicts": [plain lines]}``.
+        "arx": {the same for the model's ARX baseline} or None, "excursions": [...],
+        "verdicts": [plain lines]}``; ``excursions`` is :func:`range_excursions` of the
+        record.
         ``diverged`` means the model's free run without the guard becomes non-finite or runs
         out of the guard's output bounds (the guarded run in ``outputs`` stays finite);
         ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
@@ -129,8 +132,52 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
     rep.update(_score(model, dataset, clamp))
     rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
+    rep["excursions"] = range_excursions(model, dataset)
     rep["verdicts"] = _verdicts(rep)
     return rep
+
+
+def range_excursions(model: NarxModel, dataset: Dataset) -> list[dict[str, Any]]:
+    """Regressor terms whose values in a record leave the model's training range.
+
+    The terms are built from the record's measured signals (as in the one-step prediction), so
+    this says what the *data* ask of the model, whatever its free run does: a record that goes
+    beyond the training data makes every model extrapolate there, and the cure is training data
+    that cover it.
+
+    Parameters
+    ----------
+    model : NarxModel
+        Model with training ranges ``lower`` and ``upper`` per term.
+    dataset : Dataset
+        Record with the model's inputs and outputs.
+
+    Returns
+    -------
+    list of dict
+        One entry per term with a value outside ``[lower, upper]``, the largest excursion
+        first: ``term`` (its name), ``min`` and ``max`` in the record, ``lower`` and ``upper``
+        (the training range), ``below`` and ``above`` (fractions of the record's regressor rows
+        under and over it) and ``beyond`` (the largest distance outside, in spans of the
+        training range).
+    """
+    X, _ = build_matrices(dataset, model.structure)
+    if X.shape[0] == 0:
+        return []
+    lo, hi = np.asarray(model.lower, dtype=float), np.asarray(model.upper, dtype=float)
+    found = []
+    for i, term in enumerate(model.structure.terms):
+        x = X[:, i]
+        below, above = int(np.count_nonzero(x < lo[i])), int(np.count_nonzero(x > hi[i]))
+        if below or above:
+            xmin, xmax = float(np.min(x)), float(np.max(x))
+            span = max(float(hi[i] - lo[i]), 1e-300)
+            found.append({"term": term.name, "min": xmin, "max": xmax, "lower": float(lo[i]),
+                          "upper": float(hi[i]), "below": below / X.shape[0],
+                          "above": above / X.shape[0],
+                          "beyond": max(lo[i] - xmin, xmax - hi[i], 0.0) / span})
+    found.sort(key=lambda e: -e["beyond"])
+    return found
 
 
 def _verdicts(rep: dict[str, Any]) -> list[str]:
