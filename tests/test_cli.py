@@ -98,7 +98,13 @@ def test_evaluate_names_the_terms_a_record_takes_beyond_the_training_data(
     terms = [e["term"] for e in json.loads((tmp_path / "r.json").read_text())["excursions"]]
     assert "pedal_travel(k-1)" in terms
     line = next(x for x in out.splitlines() if x.strip().startswith("pedal_travel(k-1):"))
-    assert "in the data, trained on" in line and "% above" in line
+    assert "in deeper.csv, trained on" in line and "% above" in line
+    code, out, _ = run(capsys, "train", "--data", str(short_dir / "train.csv"), "--preset",
+                       "paper", "--mfs", "2", "--max-iter", "2", "--validation",
+                       str(tmp_path / "deeper.csv"), "--out", str(tmp_path / "m.json"))
+    assert code == 0
+    assert "deeper.csv goes beyond the training data:" in out
+    assert any(x.strip().startswith("pedal_travel(k-1):") for x in out.splitlines())
 
 
 def test_train_same_settings_same_bytes(paper_model: Path, short_dir: Path, tmp_path):

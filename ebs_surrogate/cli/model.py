@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .common import add_command, add_sample_time, check_out_file, positive_float
-from .train import fit_table
+from .train import excursion_lines, fit_table
 
 __all__ = ["register"]
 
@@ -89,11 +89,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  regressors outside the training range on "
               f"{100 * report['extrapolating_fraction']:.2f} % of samples; the guard acted on "
               f"{report['guarded_samples']} samples")
-    for e in report["excursions"]:
-        print(f"    {e['term']}: {e['min']:.4g} to {e['max']:.4g} in the data, trained on "
-              f"{e['lower']:.4g} to {e['upper']:.4g} ({100 * e['below']:.2f} % of samples below, "
-              f"{100 * e['above']:.2f} % above; at most {100 * e['beyond']:.1f} % of the span "
-              "outside)")
+    for line in excursion_lines(report):
+        print(line)
     for v in report["verdicts"]:
         print(f"WARNING: {v}")
     if args.json:

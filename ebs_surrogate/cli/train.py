@@ -25,7 +25,7 @@ from .common import (
     ridge_arg,
 )
 
-__all__ = ["register", "fit_table"]
+__all__ = ["register", "fit_table", "excursion_lines"]
 
 
 def register(sub: Any) -> None:
@@ -149,6 +149,16 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
     return lines
 
 
+def excursion_lines(record: dict[str, Any]) -> list[str]:
+    """One line per regressor term that a scored record takes outside the training range."""
+    return [
+        f"    {e['term']}: {e['min']:.4g} to {e['max']:.4g} in {record['data']}, trained on "
+        f"{e['lower']:.4g} to {e['upper']:.4g} ({100 * e['below']:.2f} % of samples below, "
+        f"{100 * e['above']:.2f} % above; at most {100 * e['beyond']:.1f} % of the span outside)"
+        for e in record.get("excursions", ())
+    ]
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..closedloop.model_check import record_closed_loop_check
     from ..errors import DataError
@@ -250,6 +260,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}")
     for line in fit_table(model.metrics["training"] + model.metrics["validation"], model.units):
         print(line)
+    for rec in model.metrics["validation"]:
+        if rec.get("excursions"):
+            print(f"  {rec['data']} goes beyond the training data:")
+            for line in excursion_lines(rec):
+                print(line)
     verdicts = model.metrics.get("verdicts", [])
     for v in verdicts:
         print(f"WARNING: {v}")
