@@ -220,3 +220,25 @@ def test_readme_example_physics_with_controller_fmu_in_a_fresh_process(suite_fmu
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.startswith("PASS  step_small") and "baseline matches" in proc.stdout
     _validate(tmp_path / "r.xml")
+
+
+def test_closed_loop_and_test_say_when_the_plant_fmu_extrapolated(surrogate_fmu, suite_fmus,
+                                                                   tmp_path, capsys):
+    # The surrogate is trained on 8 s of data; a demand of 190 bar takes it beyond them.
+    scenario = tmp_path / "deep.toml"
+    scenario.write_text('description = "0 -> 190 bar"\nduration = 0.4\nsample_time = 0.001\n'
+                        '[reference]\nkind = "step"\ninitial = 0.0\nfinal = 190.0\n'
+                        't_step = 0.05\n')
+    code, out, _ = run(capsys, "closed-loop", "--plant", str(surrogate_fmu), "--scenario",
+                       str(scenario), "--out", str(tmp_path / "cl"))
+    assert code in (0, 1)
+    doc = json.loads((tmp_path / "cl" / "metrics.json").read_text())
+    assert doc["info"]["extrapolated"] is True
+    assert "WARNING: the plant FMU extrapolated in this run" in out
+    code, out, _ = run(capsys, "test", "--plant", str(surrogate_fmu), "--scenario",
+                       str(scenario), "--out", str(tmp_path / "suite"))
+    assert "the plant extrapolated" in out
+    # The physics plant FMU has no training range: never flagged.
+    code, out, _ = run(capsys, "closed-loop", "--plant", str(suite_fmus["physics"]),
+                       "--scenario", str(scenario), "--out", str(tmp_path / "phys"))
+    assert "extrapolated" not in out

@@ -11,6 +11,11 @@ from .common import add_command
 __all__ = ["register"]
 
 
+#: Said when a plant FMU set its ``extrapolating`` output during a run.
+EXTRAPOLATED = ("the plant FMU extrapolated in this run (its regressors left the training range, "
+                "e.g. a pressure above the highest one in its training data): the result there is "
+                "not backed by data")
+
 def register(sub: Any) -> None:
     """Add the ``closed-loop``, ``test`` and ``fidelity`` commands to the sub-parsers ``sub``."""
     p = add_command(sub, "closed-loop", _cmd_closed_loop,
@@ -90,6 +95,8 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         state = "updated" if base.get("updated") else (
             "matches" if base.get("passed") else "regressed")
         print(f"  baseline {base.get('file')}: {state}")
+    if doc.get("info", {}).get("extrapolated"):
+        print(f"WARNING: {EXTRAPOLATED}")
     return run.exit_code
 
 
@@ -107,6 +114,8 @@ def _suite_line(run: Any) -> str:
         off = [k for k, c in base["checks"].items() if not c["pass"]]
         parts.append(f"baseline: {len(off)} metric(s) off ({', '.join(off)})" if off
                      else "baseline matches")
+    if doc.get("info", {}).get("extrapolated"):
+        parts.append("the plant extrapolated")
     return f"{'PASS' if run.passed else 'FAIL'}  {run.scenario:<20} {'; '.join(parts)}".rstrip()
 
 
