@@ -47,6 +47,22 @@ def test_identical_plants_meet_every_target(physics_fmu):
         if cell["within"] is not None:
             assert cell["t90_error_pct"] == 0.0 and cell["overshoot_error_pp"] == 0.0
     assert not doc["scenarios"]["step_small"]["limits_failed_by_surrogate_only"]
+    assert doc["summary"]["surrogate_extrapolated_runs"] == []  # a physics FMU never does
+
+
+def test_fidelity_lists_the_runs_where_the_surrogate_extrapolated(fmus):
+    from ebs_surrogate.closedloop.fidelity_job import target_lines
+
+    # The random actuator model was "trained" on pressures of -2 to 2 bar: every run leaves it.
+    run = run_fidelity(fmus["actuator"]["fmu"], reference="physics", scenarios=["step_small"],
+                       grid=EnvelopeGrid(step_from=(0.0,), step_to=(30.0,), ramp_rates=()))
+    doc = run.doc
+    assert doc["scenarios"]["step_small"]["surrogate_extrapolated"] is True
+    assert doc["grid"]["step_0_to_30"]["surrogate_extrapolated"] is True
+    assert doc["summary"]["surrogate_extrapolated_runs"] == ["step_small", "step_0_to_30"]
+    assert target_lines(doc)[-1].startswith(
+        "the surrogate extrapolated (left its training range) in 2 of 2 runs: step_small, "
+        "step_0_to_30;")
 
 
 def test_slower_plant_misses_the_grid(slow_fmu, tmp_path):

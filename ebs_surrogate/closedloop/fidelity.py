@@ -133,7 +133,8 @@ def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenari
         in bar), ``t90_error_pct`` (100 (t90_s − t90_r) / t90_r),
         ``overshoot_error_pp``, ``rms_difference`` (bar, RMS of the pressure difference from
         the step or ramp on), ``within`` (step cells: t90 and overshoot inside the targets;
-        ``None`` for ramps) and ``completed``.
+        ``None`` for ramps), ``completed`` and ``surrogate_extrapolated`` (the surrogate FMU
+        set its ``extrapolating`` output during the run).
     """
     e_ref, e_sur = evaluate(ref, scenario), evaluate(sur, scenario)
     keys = ("t90", "rise_time", "overshoot", "settling_time", "rms_error")
@@ -141,6 +142,7 @@ def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenari
         "reference": {k: e_ref["metrics"].get(k) for k in keys if k in e_ref["metrics"]},
         "surrogate": {k: e_sur["metrics"].get(k) for k in keys if k in e_sur["metrics"]},
         "completed": bool(ref.ok and sur.ok),
+        "surrogate_extrapolated": bool(sur.info.get("extrapolated", False)),
     }
     for key, res in (("reference", ref), ("surrogate", sur)):
         after = res.pressure[res.time >= scenario.eval_start - 1e-12]
@@ -365,6 +367,9 @@ def _summarise(doc: dict[str, Any]) -> None:
             + [s["surrogate_min_pressure"] for s in doc["scenarios"].values()]
             if v is not None and v < ENVELOPE_TARGETS["min_pressure_bar"]),
         "incomplete_runs": incomplete,
+        "surrogate_extrapolated_runs": [
+            name for name, s in doc["scenarios"].items() if s["surrogate_extrapolated"]]
+        + [c["cell"] for c in cells if c.get("surrogate_extrapolated")],
     }
     targets = {
         "scenarios": {"value": doc["summary"]["scenarios_passed"],

@@ -103,7 +103,18 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
         f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}) -- "
         f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
         f"runs completed: {'all' if t['completed']['pass'] else 'NOT all'}",
-    ]
+    ] + _extrapolated_line(s)
+
+
+def _extrapolated_line(summary: dict[str, Any]) -> list[str]:
+    """Where the surrogate left its training range (its verdict there is not backed by data)."""
+    runs = summary.get("surrogate_extrapolated_runs") or []
+    if not runs:
+        return []
+    n = summary["scenarios"] + summary["step_cells"] + summary["ramp_cells"]
+    shown = ", ".join(runs[:4]) + (f" and {len(runs) - 4} more" if len(runs) > 4 else "")
+    return [f"the surrogate extrapolated (left its training range) in {len(runs)} of {n} runs: "
+            f"{shown}; its verdict there is not backed by data"]
 
 
 def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
