@@ -47,6 +47,14 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     check = model["metrics"]["closed_loop_check"]
     assert check["runs"] == 24
     assert summary["actuator"]["closed_loop_lowest_pressure"] == check["lowest_pressure"]
+    # Every validation term beyond the training data by more than 1 % of its range is named.
+    far = [(name, e["term"]) for name, found in summary["actuator"]["excursions"].items()
+           for e in found if e["beyond"] >= 0.01]
+    if far:
+        line = next(x for x in report.splitlines()
+                    if x.startswith("**Validation data beyond the training data**"))
+        for name, term in far:
+            assert f"{name}: `{term}`" in line
 
 
 @pytest.mark.slow

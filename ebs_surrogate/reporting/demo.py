@@ -234,6 +234,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "fit": {},
         "arx_fit": {},
         "guarded_samples": {},
+        "excursions": {},
         "verdicts": [],
         "figures": {},
     }
@@ -244,6 +245,8 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         act_summary["arx_fit"][name] = {k: v["fit_percent"]
                                         for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
         act_summary["guarded_samples"][name] = rep["guarded_samples"]
+        if rep["excursions"] and name != "train":
+            act_summary["excursions"][name] = rep["excursions"]
         act_summary["verdicts"] += rep["verdicts"]
         if name != "train":
             Y, _ = free_run(act, ds)

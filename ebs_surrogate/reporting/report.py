@@ -176,6 +176,15 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
     ]
     if a.get("verdicts"):
         lines += ["**Warnings:** " + "; ".join(a["verdicts"]) + ".", ""]
+    beyond = [
+        f"{name}: `{e['term']}` reaches {e['min']:.3g} to {e['max']:.3g}, trained on "
+        f"{e['lower']:.3g} to {e['upper']:.3g}"
+        for name, found in a.get("excursions", {}).items() for e in found
+        if e["beyond"] >= 0.01  # the rest is sensor noise at the ends of the range
+    ]
+    if beyond:
+        lines += ["**Validation data beyond the training data** (the model extrapolates there; "
+                  "terms more than 1 % of their range outside): " + "; ".join(beyond) + ".", ""]
     for key, path in a["figures"].items():
         lines += [_fig(path, key), ""]
     return lines
