@@ -16,6 +16,7 @@ EXTRAPOLATED = ("the plant FMU extrapolated in this run (its regressors left the
                 "e.g. a pressure above the highest one in its training data): the result there is "
                 "not backed by data")
 
+
 def register(sub: Any) -> None:
     """Add the ``closed-loop``, ``test`` and ``fidelity`` commands to the sub-parsers ``sub``."""
     p = add_command(sub, "closed-loop", _cmd_closed_loop,
