@@ -52,7 +52,7 @@ from .simwindows import (
 )
 from .stopping import sim_stop_message
 
-__all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation"]
+__all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation", "windowed_costs"]
 
 _MU_MAX = 1e12
 #: Initial damping over the largest diagonal entry of ``J'J``: Madsen, Nielsen & Tingleff's
@@ -73,6 +73,38 @@ class SimFitResult:
     best_iter: int
     message: str
     val_history: list[float]
+    kept_arx: bool = False
+
+
+def _output_sigma(prob: SimulationProblem) -> FloatArray:
+    """Standard deviation of each output over the training records (1 where constant)."""
+    sigma = np.vstack([y for _, y in prob.records]).std(axis=0)
+    return np.where(sigma > 0, sigma, 1.0)
+
+
+def windowed_costs(
+    prob: SimulationProblem,
+    n_mfs: tuple[int, ...],
+    v: FloatArray,
+    thetas: Sequence[FloatArray],
+    records: Sequence[tuple[FloatArray, FloatArray]],
+) -> FloatArray:
+    """Guarded free-run cost on each window of ``records`` of the models ``(v, theta)`` for
+    every ``theta`` in ``thetas``: shape (len(thetas), windows), inf where not finite.
+
+    The cost of :func:`fit_simulation` without the shrinkage term, with the same windows and
+    output weights, on records the fit may not have seen.  The models share their premises, so
+    one free run of the windows tiled once per model scores them all.
+    """
+    m = prob.records[0][1].shape[1]
+    mdl = WindowModel(n_mfs, m)
+    win = Windows(records, prob.max_lag, prob.window)
+    stack = np.stack([np.asarray(t, dtype=np.float64) for t in thetas])  # (G, K, m)
+    phi = np.concatenate([v, stack[0].T.ravel()])
+    step = mdl.stepper_per_window(mdl.params(phi), stack, win.W)
+    fw = forward_windows(prob, mdl, phi, win.tiled(len(thetas)), _output_sigma(prob), step)
+    per = 0.5 * np.sum(fw.e * fw.e, axis=(1, 2)).reshape(len(thetas), win.W)
+    return np.where(np.isfinite(per), per, np.inf)
 
 
 def fit_simulation(
@@ -111,15 +143,15 @@ def fit_simulation(
         Iterations at most; stop when an accepted step lowers the cost by less than ``tol``
         (relative).
     validation : sequence of (U, Y)
-        Records whose windowed free-run cost picks the returned iterate (else the training cost).
+        Records whose windowed free-run cost picks the returned iterate (else the training
+        cost).  With them, the ARX embedded in the grid is one more candidate: it is returned
+        when its validation cost is lower than every iterate's (``kept_arx``).
     callback : callable, optional
         ``callback(iteration, cost, val_cost_or_None)``.
     """
     m = prob.records[0][1].shape[1]
     mdl = WindowModel(n_mfs, m)
-    allY = np.vstack([y for _, y in prob.records])
-    sigma = allY.std(axis=0)
-    sigma = np.where(sigma > 0, sigma, 1.0)
+    sigma = _output_sigma(prob)
     win = Windows(prob.records, prob.max_lag, prob.window)
     vwin = Windows(validation, prob.max_lag, prob.window) if validation else None
     n_prem = mdl.n_prem
@@ -164,6 +196,12 @@ def fit_simulation(
     vv = val_cost(phi)
     vhist = [] if vv is None else [vv]
     best = (vv if vv is not None else cost, phi, 0)
+    if vwin is not None and phi is not phi_arx:
+        v_arx = val_cost(phi_arx)
+        assert v_arx is not None
+        arx_best = (v_arx, phi_arx, -1)
+    else:
+        arx_best = None
     if callback is not None:
         callback(0, cost, vv)
     mu, nu = -1.0, 2.0
@@ -220,9 +258,13 @@ def fit_simulation(
         if rel < tol:
             message = sim_stop_message("tol", tol=tol)
             break
+    if arx_best is not None and arx_best[0] < best[0]:
+        best = (arx_best[0], arx_best[1], 0)
+    kept_arx = best[1] is phi_arx
     phi_best = unpack(best[1])
     theta = phi_best[n_prem:].reshape(m, mdl.K).T
     return SimFitResult(
         v=phi_best[:n_prem].copy(), theta=np.ascontiguousarray(theta), n_iter=it,
         cost_history=hist, best_iter=best[2], message=message, val_history=vhist,
+        kept_arx=kept_arx,
     )

@@ -30,7 +30,7 @@ records are; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J +
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -132,6 +132,16 @@ class Windows:
         self.lag, self.L, self.W = lag, L, W
         self.n_samples = int(self.mask.sum())
 
+    def tiled(self, copies: int) -> Windows:
+        """These windows ``copies`` times over (copy ``c`` is windows ``c W .. (c + 1) W - 1``)."""
+        out = object.__new__(Windows)
+        out.U = np.tile(self.U, (copies, 1, 1))
+        out.Y = np.tile(self.Y, (copies, 1, 1))
+        out.mask = np.tile(self.mask, (copies, 1))
+        out.lag, out.L, out.W = self.lag, self.L, self.W * copies
+        out.n_samples = self.n_samples * copies
+        return out
+
 
 class Gather:
     """The regressors of predicted sample ``t`` of every window, ``x(t) = xu[:, t] + ...``.
@@ -185,8 +195,13 @@ class Forward:
 
 def forward_windows(
     prob: SimulationProblem, mdl: WindowModel, phi: FloatArray, win: Windows, sigma: FloatArray,
+    step: Callable[[FloatArray], FloatArray] | None = None,
 ) -> Forward:
-    """Free run of every window (phi in model units): cost ``0.5 sum (e / sigma)^2``."""
+    """Free run of every window (phi in model units): cost ``0.5 sum (e / sigma)^2``.
+
+    ``step`` replaces the map of ``phi`` (``xs (W, d) -> outputs (W, m)``), e.g.
+    :meth:`WindowModel.stepper_per_window`; ``phi`` still gives the recorded parameters.
+    """
     p = mdl.params(phi)
     lag, L, W, m, d = win.lag, win.L, win.W, mdl.m, mdl.d
     yhat = win.Y.copy()  # history measured; predictions overwrite from `lag` on
@@ -196,7 +211,8 @@ def forward_windows(
     xs_all = np.empty((W, L, d))
     xhit_all = np.empty((W, L, d), dtype=bool)
     yhit_all = np.empty((W, L, m), dtype=bool)
-    step = mdl.stepper(p)
+    if step is None:
+        step = mdl.stepper(p)
     gather = Gather(prob, win)
     states = prob.state_terms if prob.arx is not None else []
     fed = prob.fed_back

@@ -80,6 +80,28 @@ class WindowModel:
 
         return run
 
+    def stepper_per_window(
+        self, p: CanfisParams, thetas: FloatArray, group: int,
+    ) -> Callable[[FloatArray], FloatArray]:
+        """:meth:`stepper` with the premises of ``p`` and consequents per group of windows.
+
+        ``thetas`` (G, K, m) holds ``G`` consequent sets (in :meth:`params`' (K, m) layout);
+        window ``w`` uses set ``w // group``.  One free run then scores ``G`` models that share
+        their premises (the candidates of :mod:`.ridgechoice`).
+        """
+        d, m, R = self.d, self.m, self.R
+        cen, inv_s = self._mf_constants(p)
+        th = thetas.reshape(-1, R, d + 1, m)
+        tx = np.repeat(th[:, :, :d, :].transpose(0, 2, 3, 1).reshape(-1, d, m * R), group, axis=0)
+        tc = np.repeat(th[:, :, d, :].transpose(0, 2, 1).reshape(-1, m * R), group, axis=0)
+
+        def run(xs: FloatArray) -> FloatArray:
+            w, _ = self._firing(cen, inv_s, xs)
+            local = (np.einsum("wd,wdk->wk", xs, tx) + tc).reshape(xs.shape[0], m, R)
+            return np.einsum("wjr,wr->wj", local, w)
+
+        return run
+
     def evaluate(
         self, p: CanfisParams, xs: FloatArray, grad: bool
     ) -> tuple[FloatArray, FloatArray | None, FloatArray | None]:
