@@ -127,14 +127,15 @@ def mfs_arg(text: str) -> list[int] | str:
 
 
 def ridge_arg(text: str) -> float | str:
-    if text.strip() == "gcv":
-        return "gcv"
+    if text.strip() in ("auto", "gcv"):
+        return text.strip()
+    expected = f"expected 'auto', 'gcv' or a number >= 0, got {text!r}"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}") from None
+        raise argparse.ArgumentTypeError(expected) from None
     if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected 'gcv' or a number >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(expected)
     return value
 
 

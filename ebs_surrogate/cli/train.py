@@ -68,8 +68,11 @@ def register(sub: Any) -> None:
                    help="LM iterations of the free-run fit (default 12)")
     p.add_argument("--window", type=int, default=500,
                    help="samples per free-run window of the simulation focus (default 500)")
-    p.add_argument("--ridge", type=ridge_arg, default="gcv", metavar="gcv|X",
-                   help="shrinkage of every rule towards the ARX: 'gcv' (default) or a weight; "
+    p.add_argument("--ridge", type=ridge_arg, default="auto", metavar="auto|gcv|X",
+                   help="shrinkage of every rule towards the ARX: 'auto' (default: with the "
+                        "simulation focus, the weight whose free run is best on data the fit "
+                        "does not see -- the --validation files, else a held-out fifth of the "
+                        "training data; with the prediction focus GCV), 'gcv', or a weight; "
                         "0 is plain least squares")
     p.add_argument("--resample", type=positive_float, metavar="HZ",
                    help="resample every file to this rate")
@@ -244,7 +247,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     check = record_closed_loop_check(model)
     save_model(model, args.out)
     fit = model.provenance["fit"]
-    how = " (GCV)" if args.ridge == "gcv" else ""
+    how = {"GCV": " (GCV)", "free run on unseen data": f" (free run: {fit['chosen_on']})",
+           }.get(fit["ridge_rule"], "")
+    if "too short" in fit["chosen_on"]:
+        how = f" (GCV: {fit['chosen_on']})"
     print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
           f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
     stage = f"one-step fit: {result.message} after {result.n_iter} iterations"

@@ -53,11 +53,11 @@ def validate_fit_args(
     for name, val in (("tol", tol), ("gtol", gtol)):
         if not (math.isfinite(val) and val >= 0):
             raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}")
-    if ridge != "gcv" and (
+    if ridge not in ("gcv", "holdout") and (
         isinstance(ridge, bool) or not isinstance(ridge, int | float)
         or not (math.isfinite(ridge) and ridge >= 0)
     ):
-        raise DataError(f"`ridge` must be 'gcv' or a finite number >= 0, got {ridge!r}")
+        raise DataError(f"`ridge` must be 'gcv', 'holdout' or a finite number >= 0, got {ridge!r}")
     if not (0 < min_width_fraction < 1):
         raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
     Xa = check_array("X", X)

@@ -21,6 +21,7 @@ from ..runtime.canfis import CanfisParams
 from ..runtime.narx import NarxModel, NarxStructure
 from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size
+from .holdout import N_FOLDS, block_folds
 from .regressors import stack_matrices
 from .simfocus import SimulationProblem
 from .training import FitResult, fit_canfis
@@ -44,10 +45,13 @@ class TrainingSettings:
     max_iter : int, optional
         Levenberg-Marquardt iterations at most of the prediction-focus fit; default 60, or 15
         when it is only the start of the simulation focus.
-    ridge : float or "gcv"
+    ridge : float, "auto" or "gcv"
         Shrinkage of every rule towards the ARX
-        (:func:`ebs_surrogate.identification.training.fit_canfis`); ``"gcv"`` chooses it by
-        generalised cross-validation.
+        (:func:`ebs_surrogate.identification.training.fit_canfis`).  ``"auto"`` (default):
+        with the simulation focus, chosen on data the fit does not see (the validation
+        records, else every fifth block of the training records, :mod:`.holdout`), which
+        also pick the iterate kept; with the prediction focus, ``"gcv"``: generalised
+        cross-validation.
     focus : {"simulation", "prediction"}, optional
         What training minimises; default ``"simulation"`` for structures with fed-back outputs,
         ``"prediction"`` (the only one there is) for static maps.
@@ -59,7 +63,7 @@ class TrainingSettings:
 
     n_mfs: tuple[int, ...]
     max_iter: int | None = None
-    ridge: float | str = "gcv"
+    ridge: float | str = "auto"
     focus: str | None = None
     sim_max_iter: int = 12
     window: int = 500
@@ -77,6 +81,12 @@ class TrainingSettings:
         if not structure.feeds_back:
             return "prediction"
         return self.focus or "simulation"
+
+    def resolved_ridge(self, structure: NarxStructure) -> float | str:
+        """``ridge`` with ``"auto"`` resolved: ``"holdout"`` or ``"gcv"`` (see the class)."""
+        if self.ridge != "auto":
+            return self.ridge
+        return "holdout" if self.resolved_focus(structure) == "simulation" else "gcv"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form, stored in the model file's provenance."""
@@ -225,10 +235,22 @@ def train_model(
     select = None
     sim = None
     sim_val: list[tuple[np.ndarray, np.ndarray]] = []
+    ridge = settings.resolved_ridge(structure)
+    chosen_on = "validation records" if validation else "training records"
+    fold = None
     if focus == "simulation":
         sim = simulation_problem(structure, datasets, shell.guard_bounds(), settings.window)
         sim_val = [(ds.matrix(structure.inputs), ds.matrix(structure.outputs))
                    for ds in validation]
+        if ridge == "holdout" and not validation:
+            fold, block = block_folds([d.n_samples for d in datasets], structure.max_lag,
+                                      settings.window)
+            if block:
+                chosen_on = (f"training records, {N_FOLDS}-fold blocked cross-validation "
+                             f"(blocks of {block} samples)")
+            else:
+                ridge, fold = "gcv", None
+                chosen_on = "training records (too short for cross-validation)"
     elif structure.feeds_back:
         # Prediction focus of a NARX model: keep the iterate with the lowest free-run error.
         select = free_run_score(shell, list(validation) or list(datasets))
@@ -239,7 +261,7 @@ def train_model(
         Y,
         settings.n_mfs,
         max_iter=settings.resolved_max_iter(structure),
-        ridge=settings.ridge,
+        ridge=ridge,
         X_val=X_val,
         Y_val=Y_val,
         callback=callback,
@@ -249,6 +271,7 @@ def train_model(
         sim_max_iter=settings.sim_max_iter,
         sim_validation=sim_val,
         sim_callback=sim_callback,
+        folds=fold,
     )
     kept_start = result.kept_start
     model = dataclasses.replace(
@@ -265,6 +288,11 @@ def train_model(
             "fit": {
                 "focus": focus,
                 "ridge": float(result.ridge),
+                "ridge_rule": ("fixed" if not isinstance(ridge, str) else
+                               "GCV" if ridge == "gcv" else "free run on unseen data"),
+                "ridge_scores": [[float(a), float(b)] for a, b in result.ridge_scores],
+                "chosen_on": chosen_on,
+                "kept_arx": bool(result.kept_arx),
                 "status": int(result.status),
                 "message": str(result.message),
                 "n_iter": int(result.n_iter),
@@ -281,6 +309,10 @@ def train_model(
     training = [evaluate_model(model, d) for d in datasets]
     val = [evaluate_model(model, d) for d in validation]
     verdicts = [v for rec in training + val for v in rec["verdicts"]]
+    if result.kept_arx:
+        verdicts.insert(0, f"training KEPT THE ARX: on the {chosen_on} no iterate ran freer "
+                           "than the linear ARX embedded in the rule grid, so every rule is "
+                           "that ARX and the model adds nothing to it")
     if kept_start:
         verdicts.insert(0, "training KEPT ITS UNTRAINED START (the grid partition with "
                            "least-squares consequents): no iteration improved the cost it "

@@ -4,7 +4,7 @@
 variable-projection Levenberg-Marquardt on the one-step error (:mod:`.varpro`, which also holds
 the maths: the separable cost, Kaufman's Jacobian, the blocked QR and the shrinkage towards the
 ARX chosen by GCV), and with a simulation problem continues on the free-run error
-(:mod:`.simfocus`).
+(:mod:`.simfocus`), with the shrinkage weight chosen on unseen data (:mod:`.ridgechoice`).
 
 Focus
 -----
@@ -43,6 +43,7 @@ from ..runtime.canfis import (
 from .fitchecks import validate_fit_args
 from .jacobians import premise_vector
 from .partition import initial_premises, project_premises
+from .ridgechoice import ridge_by_folds, ridge_on_validation
 from .simfocus import SimulationProblem, fit_simulation
 from .stopping import stop_message
 from .varpro import (
@@ -98,6 +99,13 @@ class FitResult:
     kept_start : bool
         Iterations ran, yet every stage kept its start (iteration 0): the returned model is
         the untrained grid partition with (regularised) least-squares consequents.
+    ridge_scores : list of (float, float)
+        With ``ridge="holdout"``: every shrinkage weight tried and the windowed free-run cost
+        of the least-squares consequents it gives, on the validation records or summed over
+        the cross-validation folds.
+    kept_arx : bool
+        The simulation stage returned the ARX embedded in the grid (every rule equal to it):
+        no iterate had a lower free-run cost on the records that pick the iterate.
     """
 
     params: CanfisParams
@@ -114,6 +122,8 @@ class FitResult:
     sim_cost_history: list[float] = field(default_factory=list)
     sim_message: str = ""
     kept_start: bool = False
+    ridge_scores: list[tuple[float, float]] = field(default_factory=list)
+    kept_arx: bool = False
 
 
 # ----------------------------------------------------------------------------- driver
@@ -138,6 +148,7 @@ def fit_canfis(
     sim_max_iter: int = 12,
     sim_validation: Sequence[tuple[FloatArray, FloatArray]] = (),
     sim_callback: Callback | None = None,
+    folds: Any = None,
 ) -> FitResult:
     """Fit a CANFIS model by variable-projection Levenberg-Marquardt (see module docstring).
 
@@ -155,11 +166,15 @@ def fit_canfis(
         Stop when an accepted step reduces the cost by less than ``tol`` (relative).
     gtol : float
         Stop when the cosine gradient test falls below ``gtol``.
-    ridge : float or "gcv"
+    ridge : float, "gcv" or "holdout"
         Weight ``lam`` of the shrinkage ``0.5 lam sum_r ||theta_r - theta_ARX||^2`` of every
         rule's consequents towards the linear ARX (in the internally [0, 1]-scaled inputs);
-        ``"gcv"`` (default) chooses it by generalised cross-validation, ``0`` is plain least
-        squares (module docstring).
+        ``"gcv"`` (default) chooses it by generalised cross-validation, ``"holdout"`` (the
+        simulation focus only) by the free-run cost on ``sim_validation`` (else by blocked
+        cross-validation over ``folds``) of the least-squares consequents of each of GCV's
+        choice and :data:`.ridgechoice.HOLDOUT_RIDGES` at the premises of the one-step fit
+        (GCV's is kept unless the free run says otherwise by more than one standard error,
+        :mod:`.ridgechoice`); ``0`` is plain least squares (module docstring).
     X_val, Y_val : array_like, shapes (N_val, d), (N_val, m), optional
         Checking data; the iteration with the lowest validation RMSE is returned.
     min_width_fraction : float
@@ -184,6 +199,11 @@ def fit_canfis(
         Records whose windowed free-run cost picks the returned simulation iterate.
     sim_callback : callable, optional
         ``callback(iteration, cost, val_cost_or_None)`` of the simulation stage.
+    folds : array_like of int, shape (N,), optional
+        With ``ridge="holdout"`` and no ``sim_validation``: the cross-validation fold
+        (``0 .. F - 1``) of every row; each candidate weight is fitted without each fold and
+        scored by the free run over that fold's rows (of ``simulation.records``, from their
+        measured history).  Every fit after the choice uses every row (:mod:`.holdout`).
 
     Returns
     -------
@@ -203,6 +223,7 @@ def fit_canfis(
             Y_val=Y_val, min_width_fraction=min_width_fraction, callback=callback,
             select=select, focus=focus, simulation=simulation, sim_max_iter=sim_max_iter,
             sim_validation=sim_validation, sim_callback=sim_callback,
+            folds=folds,
         )
 
 
@@ -225,6 +246,7 @@ def _fit_canfis(
     sim_max_iter: int,
     sim_validation: Sequence[tuple[FloatArray, FloatArray]],
     sim_callback: Callback | None,
+    folds: Any,
 ) -> FitResult:
     """:func:`fit_canfis` without the BLAS thread limit."""
     if select is not None and X_val is not None:
@@ -237,9 +259,17 @@ def _fit_canfis(
         raise DataError("`focus='simulation'` needs `simulation` (the NARX recursion)")
     if isinstance(sim_max_iter, bool) or not isinstance(sim_max_iter, int) or sim_max_iter < 0:
         raise DataError(f"`sim_max_iter` must be an integer >= 0, got {sim_max_iter!r}")
+    fold = None if folds is None else np.asarray(folds, dtype=np.int64)
+    if ridge == "holdout" and (focus != "simulation" or (
+            not sim_validation and (fold is None or fold.size == 0 or fold.min() < 0
+                                    or fold.max() < 1))):
+        raise DataError("`ridge='holdout'` needs the simulation focus and `sim_validation` "
+                        "records or `folds` (at least two, every row in one) to choose on")
     Xa, Ya, nm, Xv, Yv = validate_fit_args(
         X, Y, n_mfs, X_val, Y_val, max_iter, tol, gtol, ridge, min_width_fraction
     )
+    if fold is not None and fold.shape != (Xa.shape[0],):
+        raise DataError(f"`folds` has shape {fold.shape}, expected ({Xa.shape[0]},)")
     n, d = Xa.shape
     lo = Xa.min(axis=0)
     span = Xa.max(axis=0) - lo
@@ -265,7 +295,7 @@ def _fit_canfis(
     target = np.tile(arx, (math.prod(nm), 1))  # every rule's consequents = the ARX
     Xt = np.ascontiguousarray(Xs.T)
     Z = None
-    if ridge == "gcv":
+    if ridge in ("gcv", "holdout"):
         sig = Ya.std(axis=0)
         Z = (Ya - Xs @ arx[:d] - arx[d]) / np.where(sig > 0, sig, 1.0)
         lam = 0.0  # the premises are fitted unregularised; GCV picks lam at the result
@@ -362,12 +392,25 @@ def _fit_canfis(
             )
     if not selecting:
         best_pt, best_iter = pt, it
+    sim = None if simulation is None else dataclasses.replace(
+        simulation, x_lo=lo, x_span=span, arx=arx)
+    scores: list[tuple[float, float]] = []
     if Z is not None:
         # GCV at the fitted premises, then the consequents again with that shrinkage.
         lam = gcv_ridge(best_pt.v, nm, Xt, Z)
         del Z
         prob = dataclasses.replace(prob, ridge=lam, target=target)
         best_pt = solve_point(best_pt.v, prob)[0]
+        if ridge == "holdout":
+            assert sim is not None
+            if sim_validation:
+                lam, scores = ridge_on_validation(best_pt.v, lam, prob, sim, sim_validation)
+            else:
+                assert fold is not None
+                lam, scores = ridge_by_folds(best_pt.v, lam, prob, Ya, sim, fold)
+            if lam != prob.ridge:
+                prob = dataclasses.replace(prob, ridge=lam)
+                best_pt = solve_point(best_pt.v, prob)[0]
     arx_params = to_original((1,) * d, premise_vector(initial_premises(
         (1,) * d, np.zeros(d), np.ones(d))), arx, lo, span)
     if focus == "prediction" or simulation is None:
@@ -377,7 +420,7 @@ def _fit_canfis(
             val_history=val_hist, best_iter=best_iter, focus=focus, ridge=lam, arx=arx_params,
             kept_start=it > 0 and best_iter == 0,
         )
-    sim = dataclasses.replace(simulation, x_lo=lo, x_span=span, arx=arx)
+    assert sim is not None
     res = fit_simulation(
         sim, nm, best_pt.v, best_pt.theta, shrink_target=target, lam=lam, lw_min=lw_min,
         max_iter=sim_max_iter, validation=sim_validation, callback=sim_callback,
@@ -387,5 +430,7 @@ def _fit_canfis(
         message=message, n_iter=it, cost_history=cost_hist, val_history=res.val_history,
         best_iter=res.best_iter, sim_cost_history=res.cost_history, sim_message=res.message,
         focus=focus, ridge=lam, arx=arx_params,
-        kept_start=it + res.n_iter > 0 and best_iter == 0 and res.best_iter == 0,
+        kept_start=(it + res.n_iter > 0 and best_iter == 0 and res.best_iter == 0
+                    and not res.kept_arx),
+        ridge_scores=scores, kept_arx=res.kept_arx,
     )
