@@ -290,7 +290,7 @@ def test_rejects_bad_options(xy):
     X, Y = xy
     with pytest.raises(DataError, match="`max_iter` must be an integer >= 0"):
         fit_canfis(X, Y, 2, max_iter=-1)
-    with pytest.raises(DataError, match="`ridge` must be 'gcv' or a finite number >= 0"):
+    with pytest.raises(DataError, match="`ridge` must be 'gcv', 'holdout' or a finite number >= 0"):
         fit_canfis(X, Y, 2, ridge=-1.0)
     with pytest.raises(DataError, match=r"`min_width_fraction` must be in \(0, 1\)"):
         fit_canfis(X, Y, 2, min_width_fraction=0.0)
