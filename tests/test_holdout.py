@@ -23,7 +23,12 @@ from ebs_surrogate.identification.identify import (
     simulation_problem,
     train_model,
 )
-from ebs_surrogate.identification.regressors import default_mfs, make_structure, stack_matrices
+from ebs_surrogate.identification.regressors import (
+    default_mfs,
+    free_run,
+    make_structure,
+    stack_matrices,
+)
 from ebs_surrogate.identification.ridgechoice import HOLDOUT_RIDGES
 from ebs_surrogate.identification.training import fit_canfis
 from ebs_surrogate.runtime.narx import NarxModel
@@ -180,3 +185,25 @@ def test_train_says_how_the_shrinkage_was_chosen(tmp_path: Path, capsys):
     assert exc.value.code == 2
     assert "expected 'auto', 'gcv' or a number >= 0, got 'often'" in capsys.readouterr().err
     assert not (tmp_path / "d.json").exists()
+
+
+def test_validation_records_the_arx_runs_best_on_keep_the_arx_and_say_so():
+    """Validation outputs made by the training data's own ARX: no CANFIS iterate can match
+    the ARX embedded in the rule grid there (its validation cost is zero)."""
+    train = _first_order(1500, 3)
+    st = make_structure(["u"], ["y"], [1], [1])
+    settings = TrainingSettings(n_mfs=(2, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first, _ = train_model([train], st, settings, name="m")
+        drive = _first_order(800, 4)
+        y_arx, _ = free_run(first.arx_model(), drive)
+        val = Dataset(drive.time, {"u": drive["u"], "y": y_arx[:, 0]}, drive.units, "arx.csv")
+        model, res = train_model([train], st, settings, name="m", validation=[val])
+    assert res.kept_arx and model.provenance["fit"]["kept_arx"]
+    assert not res.kept_start
+    assert any("KEPT THE ARX" in v for v in model.metrics["verdicts"])
+    y_model, _ = free_run(model, val)
+    np.testing.assert_allclose(y_model, y_arx, rtol=0, atol=1e-9 * np.ptp(y_arx))
+    # Without the validation records the same data give a model that is not the ARX.
+    assert not first.provenance["fit"]["kept_arx"]
