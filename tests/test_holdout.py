@@ -29,7 +29,7 @@ from ebs_surrogate.identification.regressors import (
     make_structure,
     stack_matrices,
 )
-from ebs_surrogate.identification.ridgechoice import HOLDOUT_RIDGES
+from ebs_surrogate.identification.ridgechoice import HOLDOUT_RIDGES, candidates, pick_ridge
 from ebs_surrogate.identification.training import fit_canfis
 from ebs_surrogate.runtime.narx import NarxModel
 
@@ -207,3 +207,25 @@ def test_validation_records_the_arx_runs_best_on_keep_the_arx_and_say_so():
     np.testing.assert_allclose(y_model, y_arx, rtol=0, atol=1e-9 * np.ptp(y_arx))
     # Without the validation records the same data give a model that is not the ARX.
     assert not first.provenance["fit"]["kept_arx"]
+
+
+def test_gcv_is_kept_unless_a_larger_weight_wins_by_one_standard_error():
+    cands = candidates(1e-9)
+    assert cands == [1e-9, *HOLDOUT_RIDGES] and candidates(1e3) == [1e3, 1e4]
+    rng = np.random.default_rng(0)
+    base = rng.uniform(1.0, 2.0, 40)
+    noise = rng.normal(0.0, 0.1, 40)
+    noise -= noise.mean()
+    costs = [base + 0.1 for _ in cands]
+    costs[0] = base  # GCV's
+    # 1e-2 lower in total (by 0.2) but by less than one standard error (about 0.63): GCV stays.
+    costs[cands.index(1e-2)] = base - 0.005 + noise
+    lam, scores = pick_ridge(cands, 1e-9, costs)
+    assert lam == 1e-9 and min(scores, key=lambda s: s[1])[0] == 1e-2
+    # Lower in every window by more than its scatter: it wins.
+    costs[cands.index(1e-2)] = base - 0.5 + 0.01 * noise
+    assert pick_ridge(cands, 1e-9, costs)[0] == 1e-2
+    # GCV's free run not finite: the best finite candidate wins whatever the scatter.
+    costs[0] = np.full(40, np.inf)
+    costs[cands.index(1e-2)] = base + noise
+    assert pick_ridge(cands, 1e-9, costs)[0] == 1e-2

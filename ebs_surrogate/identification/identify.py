@@ -48,9 +48,9 @@ class TrainingSettings:
     ridge : float, "auto" or "gcv"
         Shrinkage of every rule towards the ARX
         (:func:`ebs_surrogate.identification.training.fit_canfis`).  ``"auto"`` (default):
-        with the simulation focus, chosen on data the fit does not see (the validation
-        records, else every fifth block of the training records, :mod:`.holdout`), which
-        also pick the iterate kept; with the prediction focus, ``"gcv"``: generalised
+        with the simulation focus, chosen by the free run on data the fit does not see (the
+        validation records, else blocked five-fold cross-validation of the training records,
+        :mod:`.ridgechoice`); with the prediction focus, ``"gcv"``: generalised
         cross-validation.
     focus : {"simulation", "prediction"}, optional
         What training minimises; default ``"simulation"`` for structures with fed-back outputs,
@@ -290,7 +290,9 @@ def train_model(
                 "ridge": float(result.ridge),
                 "ridge_rule": ("fixed" if not isinstance(ridge, str) else
                                "GCV" if ridge == "gcv" else "free run on unseen data"),
-                "ridge_scores": [[float(a), float(b)] for a, b in result.ridge_scores],
+                # A candidate whose free run was not finite scores None (JSON has no inf).
+                "ridge_scores": [[float(a), float(b) if np.isfinite(b) else None]
+                                 for a, b in result.ridge_scores],
                 "chosen_on": chosen_on,
                 "kept_arx": bool(result.kept_arx),
                 "status": int(result.status),
