@@ -71,8 +71,9 @@ def register(sub: Any) -> None:
     p.add_argument("--ridge", type=ridge_arg, default="auto", metavar="auto|gcv|X",
                    help="shrinkage of every rule towards the ARX: 'auto' (default: with the "
                         "simulation focus, the weight whose free run is best on data the fit "
-                        "does not see -- the --validation files, else a held-out fifth of the "
-                        "training data; with the prediction focus GCV), 'gcv', or a weight; "
+                        "does not see -- the --validation files, else five-fold blocked "
+                        "cross-validation of the training data; with the prediction focus "
+                        "GCV), 'gcv', or a weight; "
                         "0 is plain least squares")
     p.add_argument("--resample", type=positive_float, metavar="HZ",
                    help="resample every file to this rate")

@@ -26,7 +26,7 @@ __all__ = ["N_FOLDS", "MIN_BLOCKS", "MIN_BLOCK_LAGS", "block_folds", "held_recor
 
 #: Folds of the blocked cross-validation.
 N_FOLDS = 5
-#: Blocks wanted at least (two per fold): shorter records get shorter blocks, down to
+#: Blocks wanted at least (one per fold): shorter records get shorter blocks, down to
 #: :data:`MIN_BLOCK_LAGS` times the largest lag.
 MIN_BLOCKS = 5
 MIN_BLOCK_LAGS = 10
