@@ -81,8 +81,8 @@ def register(sub: Any) -> None:
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if the model diverges, is worse than the ARX, has a negative "
-                        "fit, kept its untrained start, or (a plant model) leaves the physical "
-                        "range in closed loop")
+                        "fit, kept its untrained start or the ARX, or (a plant model) leaves "
+                        "the physical range in closed loop")
     p.add_argument("--out", metavar="MODEL.json", help="model file to write")
 
 
