@@ -42,8 +42,9 @@ def candidates(lam_gcv: float) -> list[float]:
     return [lam_gcv, *(lam for lam in HOLDOUT_RIDGES if lam > lam_gcv)]
 
 
-def pick_ridge(cands: list[float], lam_gcv: float,
-          costs: list[FloatArray]) -> tuple[float, list[tuple[float, float]]]:
+def pick_ridge(
+    cands: list[float], lam_gcv: float, costs: list[FloatArray],
+) -> tuple[float, list[tuple[float, float]]]:
     """GCV's weight, unless a candidate's free run is better by more than one standard error.
 
     ``costs[i]`` holds candidate ``cands[i]``'s cost on every unseen window.  With ``d`` the
@@ -67,13 +68,15 @@ def pick_ridge(cands: list[float], lam_gcv: float,
 
 
 def ridge_on_validation(
-    v: FloatArray, lam_gcv: float, prob: Problem, sim: SimulationProblem,
-    records: Sequence[tuple[FloatArray, FloatArray]],
+    v: FloatArray, lam_gcv: float, theta_gcv: FloatArray, prob: Problem,
+    sim: SimulationProblem, records: Sequence[tuple[FloatArray, FloatArray]],
 ) -> tuple[float, list[tuple[float, float]]]:
     """The weight chosen (:func:`pick_ridge`) by the windowed free-run cost on the validation
-    ``records`` of each candidate's least-squares consequents at ``v`` (all training rows)."""
+    ``records`` of each candidate's least-squares consequents at ``v`` (all training rows;
+    ``theta_gcv`` is GCV's, already solved)."""
     cands = candidates(lam_gcv)
-    thetas = [solve_point(v, dataclasses.replace(prob, ridge=lam))[0].theta for lam in cands]
+    thetas = [theta_gcv] + [solve_point(v, dataclasses.replace(prob, ridge=lam))[0].theta
+                            for lam in cands[1:]]
     return pick_ridge(cands, lam_gcv, list(windowed_costs(sim, prob.n_mfs, v, thetas, records)))
 
 
@@ -89,15 +92,16 @@ def ridge_by_folds(
     fold's blocks.  The design matrix is factorised once per fold (``R`` of its rows of
     ``[M | Y]``); a candidate then costs one small QR of the other folds' factors stacked.
     """
+    cands = candidates(lam_gcv)
+    if len(cands) == 1:
+        return lam_gcv, []
     k, m = prob.n_cons, prob.Yt.shape[0]
+    rcond = max(prob.Xt.shape[1], k) * np.finfo(np.float64).eps
     n_folds = int(fold.max()) + 1
     rows = [fold == f for f in range(n_folds)]
     r_of = [solve_point(v, dataclasses.replace(
         prob, Xt=np.ascontiguousarray(prob.Xt[:, sel]), Yt=np.ascontiguousarray(prob.Yt[:, sel]),
         ridge=0.0, target=None))[1].r for sel in rows]
-    cands = candidates(lam_gcv)
-    if len(cands) == 1:
-        return lam_gcv, []
     costs: list[list[FloatArray]] = [[] for _ in cands]
     for f, sel in enumerate(rows):
         arx_f = arx_scaled(prob.Xt[:, ~sel].T, Ya[~sel])
@@ -109,7 +113,6 @@ def ridge_by_folds(
         for lam in cands:
             ridge_rows = np.hstack([math.sqrt(lam) * np.eye(k), math.sqrt(lam) * target_f])
             r = r_factor(np.vstack(others + [ridge_rows]))
-            rcond = max(prob.Xt.shape[1], k) * np.finfo(np.float64).eps
             thetas.append(np.asarray(np.linalg.lstsq(r[:k, :k], r[:k, k:k + m], rcond=rcond)[0],
                                      dtype=np.float64))
         for i, c in enumerate(windowed_costs(sim_f, prob.n_mfs, v, thetas, held)):

@@ -196,12 +196,7 @@ def fit_simulation(
     vv = val_cost(phi)
     vhist = [] if vv is None else [vv]
     best = (vv if vv is not None else cost, phi, 0)
-    if vwin is not None and phi is not phi_arx:
-        v_arx = val_cost(phi_arx)
-        assert v_arx is not None
-        arx_best = (v_arx, phi_arx, -1)
-    else:
-        arx_best = None
+    v_arx = val_cost(phi_arx) if phi is not phi_arx else None  # None without validation
     if callback is not None:
         callback(0, cost, vv)
     mu, nu = -1.0, 2.0
@@ -258,8 +253,8 @@ def fit_simulation(
         if rel < tol:
             message = sim_stop_message("tol", tol=tol)
             break
-    if arx_best is not None and arx_best[0] < best[0]:
-        best = (arx_best[0], arx_best[1], 0)
+    if v_arx is not None and v_arx < best[0]:
+        best = (v_arx, phi_arx, 0)
     kept_arx = best[1] is phi_arx
     phi_best = unpack(best[1])
     theta = phi_best[n_prem:].reshape(m, mdl.K).T

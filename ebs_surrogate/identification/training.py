@@ -404,7 +404,8 @@ def _fit_canfis(
         if ridge == "holdout":
             assert sim is not None
             if sim_validation:
-                lam, scores = ridge_on_validation(best_pt.v, lam, prob, sim, sim_validation)
+                lam, scores = ridge_on_validation(best_pt.v, lam, best_pt.theta, prob, sim,
+                                                  sim_validation)
             else:
                 assert fold is not None
                 lam, scores = ridge_by_folds(best_pt.v, lam, prob, Ya, sim, fold)
