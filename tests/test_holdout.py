@@ -76,6 +76,24 @@ def test_holdout_needs_records_to_choose_on():
         fit_canfis(X, Y, 2, ridge="holdout")
 
 
+def test_folds_of_the_wrong_shape_or_a_single_fold_are_refused():
+    train, _, _ = _tanks(3, 0.25)
+    st = make_structure(["pump1", "pump2"], ["level1", "level2"], [1], [1])
+    X, Y = stack_matrices([train], st)
+    folds, _ = block_folds([train.n_samples], st.max_lag, 500)
+    shell = NarxModel(name="s", structure=st, params=placeholder_params(st, (2, 1, 1, 1)),
+                      sample_time=train.sample_time, lower=X.min(0), upper=X.max(0),
+                      initial_outputs=Y[0], output_lower=Y.min(0), output_upper=Y.max(0))
+    sim = simulation_problem(st, [train], shell.guard_bounds(), 500)
+    kw = dict(ridge="holdout", focus="simulation", simulation=sim, max_iter=0, sim_max_iter=0)
+    with pytest.raises(DataError, match=r"`folds` has shape \(\d+,\), expected"):
+        fit_canfis(X, Y, (2, 1, 1, 1), folds=folds[:-1], **kw)
+    with pytest.raises(DataError, match="at least two, every row in one"):
+        fit_canfis(X, Y, (2, 1, 1, 1), folds=np.zeros_like(folds), **kw)
+    with pytest.raises(DataError, match="at least two, every row in one"):
+        fit_canfis(X, Y, (2, 1, 1, 1), folds=np.full_like(folds, -1), **kw)
+
+
 def _tanks(seed: int, scale: float) -> tuple[Dataset, Dataset, Dataset]:
     return make_records("coupled_tanks", seed, scale=scale)
 
