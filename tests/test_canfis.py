@@ -126,6 +126,41 @@ def test_evaluator_matches_forward(n_mfs):
         np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("n_mfs", [(3, 4, 1), (2, 2, 2, 2, 2, 2), (1, 1, 1)])
+def test_straight_line_and_numpy_paths_agree(n_mfs):
+    """Small models run as generated Python, large ones through numpy; both equal `forward`."""
+    params = _random_params(11, n_mfs, 2)
+    ev = canfis.Evaluator(params)
+    coeffs = params.n_rules * 2 * (len(n_mfs) + 1)
+    assert (ev._straight is not None) == (coeffs <= canfis.STRAIGHT_LINE_LIMIT)
+    xs = np.random.default_rng(3).uniform(-3, 3, (200, len(n_mfs)))
+    want = canfis.forward(params, xs)
+    tol = 1e-12 * np.abs(want).max()
+    for x, w in zip(xs.tolist(), want, strict=True):  # plain lists, as a free run passes
+        got = ev.values(x)
+        assert isinstance(got, list) and len(got) == 2
+        np.testing.assert_allclose(got, w, rtol=1e-12, atol=tol)
+        np.testing.assert_allclose(ev._numpy(x), w, rtol=1e-12, atol=tol)
+
+
+def test_straight_line_falls_back_where_it_cannot_work():
+    params = _random_params(5, (3, 2), 1)
+    # A width so small that its folded constant overflows: no straight line, the numpy path.
+    narrow = canfis.CanfisParams(params.n_mfs, params.centers,
+                                 (np.array([-400.0, 0.0, 0.0]), params.log_widths[1]),
+                                 params.consequents)
+    ev = canfis.Evaluator(narrow)
+    assert ev._straight is None
+    with np.errstate(all="ignore"):  # that path overflows on such a width, as it always did
+        np.testing.assert_array_equal(ev.values([0.3, 0.1]), ev._numpy([0.3, 0.1]))
+    # Far outside (every firing underflows) the straight line hands over to the shifted path.
+    ev = canfis.Evaluator(params)
+    far = [1e5, -1e5]
+    np.testing.assert_allclose(ev.values(far), canfis.forward(params, np.array([far]))[0],
+                               rtol=1e-12)
+    assert math.isnan(ev.values([math.nan, 0.0])[0])  # NaN in, NaN out, no exception
+
+
 def test_params_shape_validation_message():
     good = _random_params(0, (4, 4), 2)
     with pytest.raises(ValueError, match=r"`consequents` has shape \(15, 3, 2\), expected "

@@ -101,6 +101,21 @@ def test_free_run_state_roundtrip_is_bit_identical():
     assert np.array_equal(other.step([0.3]), first[0])
 
 
+def test_step_values_is_step_without_the_arrays():
+    """The FMU's per-sample call gives the same numbers and flags as `step`, and a new list."""
+    model = dynamic_model()
+    a, b = FreeRun(model), FreeRun(model)
+    rng = np.random.default_rng(8)
+    for u in rng.uniform(-4, 4, 200).tolist():  # beyond the range too: the guard acts
+        ya = a.step([u])
+        yb = b.step_values([u])
+        assert ya.tolist() == yb
+        assert (a.extrapolating, a.guarded) == (b.extrapolating, b.guarded)
+        yb[0] = 1e9  # the caller's list is not the run's history
+    assert a.guard_count == b.guard_count > 0
+    assert a.get_state() == b.get_state()
+
+
 def test_clamp_and_extrapolation_flag():
     model = static_model()
     U = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 0.0]])

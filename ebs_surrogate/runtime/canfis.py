@@ -281,10 +281,69 @@ def _rule_mf_indicator(n_mfs: tuple[int, ...]) -> FloatArray:
     return s
 
 
-class Evaluator:
-    """Fast single-sample CANFIS evaluation (for the FMU's per-step call).
+#: Largest model, in consequent coefficients ``R m (d + 1)``, that :class:`Evaluator` runs as
+#: straight-line Python.  A sample there costs about 75 ns per coefficient; the numpy path's
+#: ten array calls cost 14-26 us whatever the size, so the two meet between 250 and 400
+#: coefficients (``benchmarks/bench_evaluator.py``).  The actuator's default model has 96.
+STRAIGHT_LINE_LIMIT = 320
 
-    All index bookkeeping is folded into precomputed matrices, with ``x1 = [x, 1]``::
+
+def _straight_line_source(params: CanfisParams) -> str | None:
+    """Source of ``f(x) -> list | None``: one sample of ``params`` as straight-line Python.
+
+    Every constant is a ``repr`` of a finite float (so the source is plain arithmetic on
+    ``x`` and ``exp``); ``None`` is returned when the sum of firing strengths is below
+    ``1e-12`` (the caller then takes the log-sum-exp path), or instead of a source when a
+    folded constant is not finite.
+    """
+    d, m, r = params.n_inputs, params.n_outputs, params.n_rules
+    theta = params.consequents.tolist()  # [r][i][j]
+    names = [f"x{i}" for i in range(d)]
+    lines = ["def f(x):", f"    {', '.join(names)}, = x"]
+
+    def lin(rule: int, j: int) -> str:
+        row = theta[rule]
+        return " + ".join([f"{row[i][j]!r} * x{i}" for i in range(d)] + [repr(row[d][j])])
+
+    if r == 1:  # the ARX baseline: linear, the normalised firing is 1
+        lines.append(f"    return [{', '.join(lin(0, j) for j in range(m))}]")
+        return "\n".join(lines) + "\n"
+    consts: list[float] = []
+    for i in range(d):
+        centres = params.centers[i].tolist()
+        inv_s = np.exp(-params.log_widths[i]).tolist()
+        if len(centres) == 1:  # one MF: a common factor of every rule, it cancels
+            continue
+        for k, (c, a) in enumerate(zip(centres, inv_s, strict=True)):
+            h = -0.5 * a * a  # mu = exp(-0.5 ((x - c) / s)^2) = exp(h (x - c)^2)
+            consts += [c, h]
+            lines.append(f"    z = x{i} - {c!r}")
+            lines.append(f"    m{i}_{k} = exp({h!r} * z * z)")
+    if not all(math.isfinite(v) for v in consts):
+        return None
+    grid = np.indices(params.n_mfs).reshape(d, -1).T.tolist()  # rule -> MF per input, C order
+    for rule, ks in enumerate(grid):
+        factors = [f"m{i}_{k}" for i, k in enumerate(ks) if params.n_mfs[i] > 1]
+        lines.append(f"    w{rule} = {' * '.join(factors)}")
+    lines.append("    s = " + " + ".join(f"w{rule}" for rule in range(r)))
+    lines.append("    if not s >= 1e-12:")
+    lines.append("        return None")
+    for j in range(m):  # one statement per rule: long sums would nest deep in the compiler
+        lines.append(f"    n{j} = w0 * ({lin(0, j)})")
+        lines += [f"    n{j} += w{rule} * ({lin(rule, j)})" for rule in range(1, r)]
+    lines.append(f"    return [{', '.join(f'n{j} / s' for j in range(m))}]")
+    return "\n".join(lines) + "\n"
+
+
+class Evaluator:
+    """Fast single-sample CANFIS evaluation (for the free run's per-sample call).
+
+    Small models (at most :data:`STRAIGHT_LINE_LIMIT` consequent coefficients) are evaluated
+    by straight-line Python generated from the parameters when the evaluator is built: one
+    ``exp`` per membership function, one product per rule, one multiply-add per coefficient,
+    all constants inlined.  For a handful of scalars this is three times faster than numpy,
+    whose every call costs 1-3 us.  Larger models take the numpy path.  With
+    ``x1 = [x, 1]``::
 
         z    = x1 @ A                    (A = [selection / s; -c / s]; shape (sum n_i,))
         logW = (z * z) @ G               (G = -0.5 * rule-selection; shape (R,))
@@ -294,8 +353,8 @@ class Evaluator:
         out  = t[:m] / t[m]
 
     Folding ``sum(e)`` into the consequent product saves the max-shift and the separate sum of
-    :func:`normalized_firing`; when ``sum(e) < 1e-12`` (every rule nearly or completely
-    underflowed, e.g. far outside the data) the log-sum-exp shift is applied after all, so the
+    :func:`normalized_firing`.  When ``sum(e) < 1e-12`` (every rule nearly or completely
+    underflowed, e.g. far outside the data) both paths apply the log-sum-exp shift, so the
     result stays finite and agrees with :func:`forward` to rounding.
 
     Parameters
@@ -303,7 +362,7 @@ class Evaluator:
     params : CanfisParams
     """
 
-    __slots__ = ("_a", "_g", "_theta", "_x1", "_m", "_linear")
+    __slots__ = ("_a", "_g", "_theta", "_x1", "_m", "_linear", "_straight")
 
     def __init__(self, params: CanfisParams) -> None:
         d, m, r = params.n_inputs, params.n_outputs, params.n_rules
@@ -323,26 +382,43 @@ class Evaluator:
         self._m = m
         # A one-rule model (the ARX baseline) is linear: skip the firing altogether.
         self._linear = theta[:, 0, :m].copy() if r == 1 else None
+        self._straight: Any = None
+        source = _straight_line_source(params) if r * m * (d + 1) <= STRAIGHT_LINE_LIMIT else None
+        if source is not None:
+            namespace: dict[str, Any] = {"exp": math.exp}
+            exec(compile(source, "<canfis straight line>", "exec"), namespace)  # noqa: S102
+            self._straight = namespace["f"]
 
-    def __call__(self, x: FloatArray) -> FloatArray:
+    def __call__(self, x: Any) -> FloatArray:
         """Evaluate one sample.
 
         Parameters
         ----------
-        x : ndarray, shape (d,)
+        x : sequence of float or ndarray, shape (d,)
 
         Returns
         -------
         ndarray, shape (m,)
         """
+        return np.array(self.values(x))
+
+    def values(self, x: Any) -> list[float]:
+        """:meth:`__call__` as a list of floats (what a free run feeds back)."""
+        if self._straight is not None:
+            out = self._straight(x)
+            if out is not None:
+                return out
+        return self._numpy(x).tolist()
+
+    def _numpy(self, x: Any) -> FloatArray:
         x1 = self._x1
         x1[:-1] = x
         if self._linear is not None:  # one rule: the normalised firing is 1
-            return np.dot(x1, self._linear)
-        z = np.dot(x1, self._a)
-        logw = np.dot(z * z, self._g)
-        t = np.dot(x1, np.dot(np.exp(logw), self._theta))
+            return x1 @ self._linear
+        z = x1 @ self._a
+        logw = (z * z) @ self._g
+        t = x1 @ (np.exp(logw) @ self._theta)
         m = self._m
         if not t[m] >= 1e-12:  # near-total underflow: shift by max(logW) (log-sum-exp)
-            t = np.dot(x1, np.dot(np.exp(logw - logw.max()), self._theta))
+            t = x1 @ (np.exp(logw - logw.max()) @ self._theta)
         return t[:m] / t[m]

@@ -157,7 +157,7 @@ class FreeRun:
         y = self.model.initial_outputs if y0 is None else np.asarray(y0, dtype=float)
         if y.shape != (self._n_y,):
             raise ValueError(f"`y0` has shape {y.shape}, expected ({self._n_y},)")
-        self._y = y.copy()
+        self._y: list[float] = y.tolist()
         self._uh: list[list[float]] = [[0.0] * self._n_u for _ in range(self._lag)]
         self._yh: list[list[float]] = [y.tolist() for _ in range(self._lag)]
         self._started = False
@@ -167,8 +167,8 @@ class FreeRun:
 
     @property
     def outputs(self) -> np.ndarray:
-        """Current outputs, shape (n_outputs,)."""
-        return self._y
+        """Current outputs, shape (n_outputs,) (a new array at every access)."""
+        return np.array(self._y)
 
     def step(self, u: Any) -> np.ndarray:
         """Advance one sample holding input ``u`` (shape (n_inputs,)); return the new outputs.
@@ -178,53 +178,61 @@ class FreeRun:
         uvals = [float(v) for v in u]
         if len(uvals) != self._n_u:
             raise ValueError(f"`u` has {len(uvals)} values, expected {self._n_u}")
+        return np.array(self.step_values(uvals))
+
+    def step_values(self, u: list[float]) -> list[float]:
+        """:meth:`step` for a list of ``n_inputs`` floats, unchecked; returns a new list.
+
+        The per-sample call of the FMU and of :func:`simulate`: it skips the conversion and
+        the length check of :meth:`step` and the array around the result.  ``u`` is kept in
+        the input history: do not change it afterwards.
+        """
         uh, yh = self._uh, self._yh
         if not self._started:
-            uh[:] = [uvals] * self._lag
+            uh[:] = [u] * self._lag
             self._started = True
         else:
             uh.pop()
-            uh.insert(0, uvals)
+            uh.insert(0, u)
         x = [uh[slot][j] if is_u else yh[slot][j] for is_u, slot, j in self._plan]
         for i, is_u, slot, j, gain in self._extra:
             x[i] += gain * (uh[slot][j] if is_u else yh[slot][j])
         outside = guarded = False
-        x0 = x[:]
+        x0 = x
         for i, (lo, hi, blo, bhi) in enumerate(self._xb):
             v = x[i]
             if v < lo or v > hi:
-                outside = True
+                if not outside:
+                    outside, x = True, x[:]  # keep the unbounded regressors in x0
                 if v < blo:
                     x[i] = blo
                     guarded = guarded or not self._clamp
                 elif v > bhi:
                     x[i] = bhi
                     guarded = guarded or not self._clamp
-        y = self._eval(x)  # type: ignore[arg-type]  # a list fills the evaluator's buffer
-        yl = y.tolist()
-        if self._arx is not None:
+        y = self._eval.values(x)
+        if outside and self._arx is not None:
             for i in self._state_terms:
                 if not self._xb[i][2] <= x0[i] <= self._xb[i][3]:
-                    ya = self._arx(x).tolist()  # type: ignore[arg-type]
+                    ya = self._arx.values(x)
                     for j in self._fed_back:
-                        yl[j] = ya[j]
+                        y[j] = ya[j]
                     guarded = True
                     break
         prev = yh[0]
         for j, (lo, hi) in enumerate(self._yb):
-            v = yl[j]
+            v = y[j]
             if not lo <= v <= hi:
                 guarded = True
-                yl[j] = prev[j] if v != v else (lo if v < lo else hi)
+                y[j] = prev[j] if v != v else (lo if v < lo else hi)
         if guarded:
-            y = np.array(yl)
             self.guard_count += 1
         yh.pop()
-        yh.insert(0, yl)
+        yh.insert(0, y)
         self._y = y
         self.guarded = guarded
         self.extrapolating = outside or guarded
-        return y
+        return y[:]
 
     def resume(self, inputs: Any, outputs: Any) -> None:
         """Continue a run whose last inputs and outputs are known (guard count restarts at 0).
@@ -261,7 +269,7 @@ class FreeRun:
             raise ValueError(f"state has {len(s)} values, expected {size}")
         if not all(math.isfinite(v) for v in s):
             raise ValueError("state contains NaN or inf")
-        self._y = np.array(s[:n_y])
+        self._y = s[:n_y]
         pos = n_y
         self._uh = [s[pos + k * n_u : pos + (k + 1) * n_u] for k in range(lag)]
         pos += lag * n_u
@@ -327,8 +335,9 @@ def simulate_guarded(
         # Static map: evaluate the whole record at once (same arithmetic row by row).
         return _simulate_static(model, U, Y, flags, guarded, clamp)
     ulist = U.tolist()
+    step = run.step_values
     for k in range(1, n):
-        Y[k] = run.step(ulist[k - 1])
+        Y[k] = step(ulist[k - 1])
         flags[k] = run.extrapolating
         guarded[k] = run.guarded
     return Y, flags, guarded
