@@ -166,6 +166,9 @@ class VariableSlave(Fmi2Slave):
         return self._get_safe(int, vrs)
 
     def get_boolean(self, vrs: list[int]) -> list[bool]:
+        if self._gettable[bool].issuperset(vrs):  # fast path of every step (the flag)
+            vals = self._vals
+            return [vals[vr] for vr in vrs]
         return self._get_safe(bool, vrs)
 
     def get_string(self, vrs: list[int]) -> list[str]:

@@ -95,7 +95,6 @@ class SurrogateSlave(GuardedSlave):
         ]
         self._bounds = [model.runaway_bounds(name) for name in st.outputs]
         self._run = narx.FreeRun(model, clamp=False)
-        self._u = [0.0] * len(self._in_vrs)  # input buffer reused by every sample
 
     # -- hooks of GuardedSlave ------------------------------------------------------------------
 
@@ -124,18 +123,17 @@ class SurrogateSlave(GuardedSlave):
             if v - v != 0.0:  # NaN or inf: refuse before touching the state
                 return self._check_finite(t, self._in_names, self._in_vrs, "input")
         run = self._run
-        step = run.step
+        step = run.step_values
         any_ext = False
         for _ in range(n):
-            step(u)
+            y = step(u)
             if run.extrapolating:
                 any_ext = True
                 if not self._excursion:  # one warning per excursion
                     self._excursion = True
-                    self._warn_excursion(t)
+                    self._warn_excursion(t, u)
             elif self._excursion:
                 self._excursion = False
-        y = run.outputs.tolist()
         for v, (lo, hi) in zip(y, self._bounds):  # noqa: B905 - one bound per output
             if not lo <= v <= hi:  # also False for NaN
                 return self._diverged(t, y)
@@ -151,15 +149,15 @@ class SurrogateSlave(GuardedSlave):
                 return self._fail(t, f"output `{name}` would be {v!r} ({what})")
         return self._fail(t, "outputs out of bounds")
 
-    def _warn_excursion(self, t: float) -> None:
+    def _warn_excursion(self, t: float, u: list[float]) -> None:
         m = self._model
         parts = []
         for j, term in enumerate(m.structure.terms):
-            if term.signal in self._in_names:
-                v = float(self._u[self._in_names.index(term.signal)])
+            if term.signal in self._in_names and not term.plus:  # a plain input term
+                v = float(u[self._in_names.index(term.signal)])
                 if not m.lower[j] <= v <= m.upper[j]:
                     parts.append(f"{term.signal}={v:g} (range [{m.lower[j]:g}, {m.upper[j]:g}])")
-        what = ", ".join(dict.fromkeys(parts)) or "fed-back outputs"
+        what = ", ".join(dict.fromkeys(parts)) or "regressors"
         action = "clamped" if self._run.clamp else "extrapolating"
         self.log(f"t={t:g}: {what} outside the training range; {action}", Fmi2Status.warning)
 
