@@ -18,7 +18,9 @@ output, so its cost is pythonfmu's own per-call overhead.  The FMUs take turns b
 (``--rounds``), so a shared, loaded machine slows them alike; each figure is the median over
 the blocks.  Each surrogate is exported with the pythonfmu runtime and with the native C
 runtime (``--runtime native``); the ratio pythonfmu / native per step is printed for both
-measures (target: native >= 10x cheaper per step with ``fmi2 calls``).
+measures (target: native >= 10x cheaper per step with ``fmi2 calls``; the native FMU met it
+against the numpy evaluation, about 100 us a step; since small models run as straight-line
+Python, pythonfmu costs about 30 us and the ratio is 6-7x, the native FMU unchanged).
 
 Usage::
 
