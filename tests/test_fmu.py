@@ -252,6 +252,12 @@ def test_clamp_parameter(fmus: dict, slave_factory: Any, key: str, clamp: bool) 
     warnings = [m for st, m in s.messages if st == 1 and "training range" in m]
     assert len(warnings) == excursions > 0
     assert ("clamped" if clamp else "extrapolating") in warnings[0]
+    if key == "paper":  # plain input terms: the warning names each one outside, with its value
+        st, k = model.structure, int(np.argmax(flags))
+        held = {t.signal: U[k - 1, st.inputs.index(t.signal)] for t in st.terms}
+        outside = [f"{t.signal}={held[t.signal]:g} " for j, t in enumerate(st.terms)
+                   if not model.lower[j] <= held[t.signal] <= model.upper[j]]
+        assert outside and all(o in warnings[0] for o in outside), warnings[0]
 
 
 def test_initial_output_parameters(fmus: dict, slave_factory: Any) -> None:
