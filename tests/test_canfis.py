@@ -161,6 +161,21 @@ def test_straight_line_falls_back_where_it_cannot_work():
     assert math.isnan(ev.values([math.nan, 0.0])[0])  # NaN in, NaN out, no exception
 
 
+def test_straight_line_function_is_freed_with_its_evaluator():
+    """No reference cycle: an FMU instance's generated code goes when the instance goes."""
+    import gc
+    import weakref
+
+    ev = canfis.Evaluator(_random_params(2, (3, 4, 1), 2))
+    ref = weakref.ref(ev._straight)
+    gc.disable()
+    try:
+        del ev
+        assert ref() is None
+    finally:
+        gc.enable()
+
+
 def test_params_shape_validation_message():
     good = _random_params(0, (4, 4), 2)
     with pytest.raises(ValueError, match=r"`consequents` has shape \(15, 3, 2\), expected "

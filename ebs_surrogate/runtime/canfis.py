@@ -385,9 +385,13 @@ class Evaluator:
         self._straight: Any = None
         source = _straight_line_source(params) if r * m * (d + 1) <= STRAIGHT_LINE_LIMIT else None
         if source is not None:
-            namespace: dict[str, Any] = {"exp": math.exp}
-            exec(compile(source, "<canfis straight line>", "exec"), namespace)  # noqa: S102
-            self._straight = namespace["f"]
+            # The function lands in `local`, not in its own globals: no reference cycle to wait
+            # for the garbage collector (an FMU instance frees it on fmi2FreeInstance), and no
+            # builtins: the source is arithmetic and `exp` only.
+            local: dict[str, Any] = {}
+            exec(compile(source, "<canfis straight line>", "exec"),  # noqa: S102
+                 {"exp": math.exp, "__builtins__": {}}, local)
+            self._straight = local["f"]
 
     def __call__(self, x: Any) -> FloatArray:
         """Evaluate one sample.
