@@ -13,6 +13,7 @@ both printed.  The issue's targets: >= 98.5 % on val1-3 for both outputs; traini
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 import warnings
@@ -25,11 +26,12 @@ from ebs_surrogate.plant import generate_default
 
 
 def main(argv: list[str]) -> None:
-    seeds = [0]
-    for a in argv:
-        if a.startswith("--seeds"):
-            seeds = [int(s) for s in a.split("=", 1)[1].split(",")]
-    use_val = "--validation" in argv
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0", help="comma-separated data seeds (default 0)")
+    ap.add_argument("--validation", action="store_true", help="train with --validation val1")
+    args = ap.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    use_val = bool(args.validation)
     preset = PRESETS["actuator"]
     print(f"--preset actuator, {'with' if use_val else 'without'} --validation val1")
     print(f"  {'seed':>4} {'focus':<11}{'time [s]':>9}{'CPU [s]':>9}{'ratio':>7}   free-run fit % "
