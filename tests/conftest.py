@@ -63,15 +63,16 @@ def physics_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """Random paper and actuator models: loaded model, model file and pythonfmu FMU, once per
-    session."""
+    """Random paper, actuator and large models: loaded model, model file and pythonfmu FMU,
+    once per session."""
     from ebs_surrogate.fmu.export import export_model_fmu
     from ebs_surrogate.identification.modelfile import load_model, save_model
     from tests import models
 
     root = tmp_path_factory.mktemp("fmu")
     out: dict[str, Any] = {}
-    for key, model in (("paper", models.paper_model()), ("actuator", models.actuator_model())):
+    for key, model in (("paper", models.paper_model()), ("actuator", models.actuator_model()),
+                       ("large", models.large_model())):
         path = save_model(model, root / f"{key}.json")
         out[key] = {
             "model": load_model(path),

@@ -45,6 +45,17 @@ def paper_model() -> narx.NarxModel:
     )
 
 
+def large_model() -> narx.NarxModel:
+    """The actuator's signals with 32 rules: 384 consequent coefficients, above
+    ``canfis.STRAIGHT_LINE_LIMIT``, so the free run evaluates it through numpy."""
+    return random_model(
+        "large", (4, 4, 2, 1, 1), ACT_IN, ACT_OUT,
+        [("plunger_cmd", 1), ("plunger_cmd", 2), ("actuator_pressure", 1),
+         ("actuator_pressure", 2), ("actuator_volume", 1)],
+        seed=3, lo=[0.0, 0.0, -2.0, -2.0, -2.0], hi=[10.0, 10.0, 2.0, 2.0, 2.0],
+    )
+
+
 def actuator_model() -> narx.NarxModel:
     # A contracting map (small consequents) keeps the free run bounded.
     return random_model(

@@ -32,7 +32,7 @@ from fmpy.validation import validate_fmu
 from ebs_surrogate.cli.common import error_message
 from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.fmu.export import export_model_fmu, model_identifier
-from ebs_surrogate.runtime import narx
+from ebs_surrogate.runtime import canfis, narx
 from tests.models import ACT_IN, ACT_OUT, PAPER_IN, PAPER_OUT, UNITS
 
 # Every test here builds or runs FMUs.
@@ -226,6 +226,18 @@ def test_fmpy_stepping_equals_simulate(fmus: dict, slave_factory: Any, key: str)
     Y_ref, flags = narx.simulate(model, U)
     s = slave_factory(fmus[key]["fmu"])
     _close(_run_fmpy(s, model, U), Y_ref)
+
+
+@pytest.mark.parametrize("key", ["actuator", "large"])
+def test_both_evaluator_paths_step_as_simulate(fmus: dict, slave_factory: Any, key: str) -> None:
+    """Straight-line Python (the actuator) and numpy (the large model), beyond the range too."""
+    model = fmus[key]["model"]
+    coeffs = model.params.n_rules * model.params.n_outputs * (model.params.n_inputs + 1)
+    assert (coeffs <= canfis.STRAIGHT_LINE_LIMIT) == (key == "actuator")
+    U = _inputs(model, 300, seed=9, spread=2.0)
+    Y_ref, flags = narx.simulate(model, U)
+    assert flags.any()
+    _close(_run_fmpy(slave_factory(fmus[key]["fmu"]), model, U), Y_ref)
 
 
 @pytest.mark.parametrize("key", ["paper", "actuator"])
