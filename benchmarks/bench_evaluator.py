@@ -66,10 +66,8 @@ def main(argv: list[str] | None = None) -> None:
     for k, (n_mfs, m) in enumerate(SIZES):
         params = _params(n_mfs, m, seed=k)
         ev = canfis.Evaluator(params)
-        straight = canfis._straight_line_source(params)
-        ns: dict = {"exp": math.exp}
-        exec(compile(straight or "", "<bench>", "exec"), ns)  # noqa: S102
-        f_straight, f_numpy = ns["f"], ev._numpy
+        f_straight, f_numpy = canfis._straight_line_function(params), ev._numpy
+        assert f_straight is not None
         xs = np.random.default_rng(100 + k).uniform(-1, 1, (args.samples, len(n_mfs))).tolist()
         got = np.array([f_straight(x) for x in xs[:50]])
         want = canfis.forward(params, np.array(xs[:50]))

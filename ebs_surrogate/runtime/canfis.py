@@ -1,7 +1,7 @@
 """CANFIS model maths: Gaussian grid-partition premises, first-order TSK consequents, Jacobians.
 
-This module is shipped inside the FMU, so it imports only :mod:`numpy`, :mod:`math`,
-:mod:`dataclasses` and :mod:`typing`.
+This module is shipped inside the FMU, so it imports only :mod:`numpy` and the standard
+library (:mod:`math`, :mod:`collections.abc`, :mod:`dataclasses`, :mod:`typing`).
 
 Model
 -----
@@ -32,6 +32,7 @@ log-widths, ``P = 2 sum(n_i)`` values.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -270,9 +271,14 @@ def forward(params: CanfisParams, X: FloatArray) -> FloatArray:
     return np.einsum("nr,njr->nj", w, c)
 
 
+def _rule_grid(n_mfs: tuple[int, ...]) -> np.ndarray:
+    """``G[i, r]``: the MF of input ``i`` that rule ``r`` uses; shape (d, R), rules in C order."""
+    return np.indices(n_mfs).reshape(len(n_mfs), -1)
+
+
 def _rule_mf_indicator(n_mfs: tuple[int, ...]) -> FloatArray:
     """``S[r, off_i + k] = 1`` if rule ``r`` uses MF ``k`` of input ``i``; shape (R, sum n_i)."""
-    grid = np.indices(n_mfs).reshape(len(n_mfs), -1)  # (d, R), C order
+    grid = _rule_grid(n_mfs)
     offsets = np.concatenate([[0], np.cumsum(n_mfs)[:-1]])
     s = np.zeros((grid.shape[1], sum(n_mfs)))
     rows = np.arange(grid.shape[1])
@@ -321,7 +327,7 @@ def _straight_line_source(params: CanfisParams) -> str | None:
             lines.append(f"    m{i}_{k} = exp({h!r} * z * z)")
     if not all(math.isfinite(v) for v in consts):
         return None
-    grid = np.indices(params.n_mfs).reshape(d, -1).T.tolist()  # rule -> MF per input, C order
+    grid = _rule_grid(params.n_mfs).T.tolist()  # rule -> MF per input
     for rule, ks in enumerate(grid):
         factors = [f"m{i}_{k}" for i, k in enumerate(ks) if params.n_mfs[i] > 1]
         lines.append(f"    w{rule} = {' * '.join(factors)}")
@@ -333,6 +339,22 @@ def _straight_line_source(params: CanfisParams) -> str | None:
         lines += [f"    n{j} += w{rule} * ({lin(rule, j)})" for rule in range(1, r)]
     lines.append(f"    return [{', '.join(f'n{j} / s' for j in range(m))}]")
     return "\n".join(lines) + "\n"
+
+
+def _straight_line_function(params: CanfisParams) -> Callable[[Any], list[float] | None] | None:
+    """:func:`_straight_line_source` compiled (whatever the model's size), or None.
+
+    The function lands in a locals mapping, not in its own globals: no reference cycle to wait
+    for the garbage collector (an FMU instance frees it on fmi2FreeInstance), and no builtins:
+    the source is arithmetic and ``exp`` only.
+    """
+    source = _straight_line_source(params)
+    if source is None:
+        return None
+    local: dict[str, Any] = {}
+    exec(compile(source, "<canfis straight line>", "exec"),  # noqa: S102
+         {"exp": math.exp, "__builtins__": {}}, local)
+    return local["f"]
 
 
 class Evaluator:
@@ -382,16 +404,8 @@ class Evaluator:
         self._m = m
         # A one-rule model (the ARX baseline) is linear: skip the firing altogether.
         self._linear = theta[:, 0, :m].copy() if r == 1 else None
-        self._straight: Any = None
-        source = _straight_line_source(params) if r * m * (d + 1) <= STRAIGHT_LINE_LIMIT else None
-        if source is not None:
-            # The function lands in `local`, not in its own globals: no reference cycle to wait
-            # for the garbage collector (an FMU instance frees it on fmi2FreeInstance), and no
-            # builtins: the source is arithmetic and `exp` only.
-            local: dict[str, Any] = {}
-            exec(compile(source, "<canfis straight line>", "exec"),  # noqa: S102
-                 {"exp": math.exp, "__builtins__": {}}, local)
-            self._straight = local["f"]
+        self._straight = (_straight_line_function(params)
+                          if r * m * (d + 1) <= STRAIGHT_LINE_LIMIT else None)
 
     def __call__(self, x: Any) -> FloatArray:
         """Evaluate one sample.
