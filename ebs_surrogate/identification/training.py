@@ -62,6 +62,16 @@ __all__ = ["FitResult", "fit_canfis", "fit_arx", "initial_premises", "gcv_ridge"
 
 _MU_MAX_REL = 1e12
 
+#: Shrinkage weight (towards the ARX, in samples) of the premise fit when ``ridge`` is chosen at
+#: the result (``"gcv"``, ``"holdout"``).  Not a regulariser: it gives the consequent least
+#: squares one solution where the rules are nearly collinear (a flat MF, rules that see almost
+#: no data).  Without it, which minimum-norm solution ``lstsq`` returns there depends on the
+#: rounding of the BLAS kernel, and so does the whole LM path: on the sinc benchmark the same
+#: code and data ended at 0.0081, 0.0100 and 0.0105 test RMSE on three OpenBLAS kernels of one
+#: machine (0.0067 on another), and the paper preset's LM stopped after 2 of 60 iterations.
+#: With it the three agree (0.0080) and the paper preset's LM runs on to a 0.16 % lower cost.
+PREMISE_RIDGE = 1e-12
+
 Callback = Callable[[int, float, float | None], Any]
 
 
@@ -298,7 +308,7 @@ def _fit_canfis(
     if ridge in ("gcv", "holdout"):
         sig = Ya.std(axis=0)
         Z = (Ya - Xs @ arx[:d] - arx[d]) / np.where(sig > 0, sig, 1.0)
-        lam = 0.0  # the premises are fitted unregularised; GCV picks lam at the result
+        lam = PREMISE_RIDGE  # GCV (or the free run) picks the shrinkage at the result
     else:
         lam = float(ridge)
     prob = Problem(nm, Xt, np.ascontiguousarray(Ya.T), lam, target if lam > 0 else None)
