@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import numpy as np
@@ -77,8 +78,9 @@ def test_deterministic(truth_data):
     assert a.cost_history == b.cost_history
 
 
+@functools.cache
 def _sinc_fit() -> tuple[float, float]:
-    """Test RMSE and chosen shrinkage of the sinc benchmark (default settings)."""
+    """Test RMSE and chosen shrinkage of the sinc benchmark (default settings; fitted once)."""
     X = _grid(11)
     Xt = _grid(41)
     Y = _sinc2(X[:, 0], X[:, 1])[:, None]
