@@ -536,6 +536,49 @@ def test_physics_fmu_carries_the_plant(tmp_path: Path, custom: bool) -> None:
     assert (finals[0] < _default_final(tmp_path, _BLOCKED_HOST)) == custom
 
 
+def test_python_host_releases_the_pythonfmu_state_before_exit(
+    fmus: dict[str, Any], slave_factory: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # pythonfmu 0.7.0 releases its interpreter state twice at exit; in a Python host the slave
+    # registers the binary's own release to run first (fmu/slaves/exit_release.py).
+    from ebs_surrogate.fmu.slaves import exit_release
+
+    s = slave_factory(fmus["actuator"]["fmu"])  # the FMU library is loaded in this process now
+    unzipped = Path(Slave._unzipped[fmus["actuator"]["fmu"]])
+    lib = next((unzipped / "binaries" / "linux64").glob("*.so")).resolve()
+    assert s.fmu.component is not None
+    assert exit_release.release_at_exit(unzipped / "resources") == [str(lib)]
+    assert exit_release.release_at_exit(unzipped / "resources") == [str(lib)]  # once only
+    # A library this process has not loaded is not touched, and a C host registers nothing.
+    other = tmp_path / "binaries" / "linux64"
+    other.mkdir(parents=True)
+    (other / "x.so").write_bytes((unzipped / "binaries" / "linux64" / lib.name).read_bytes())
+    assert exit_release.release_at_exit(tmp_path / "resources") == []
+    monkeypatch.setattr(exit_release.sys, "orig_argv", [])
+    assert exit_release.release_at_exit(unzipped / "resources") == []
+
+
+@pytest.mark.slow
+def test_python_host_exit_has_no_double_release(physics_fmu: Path) -> None:
+    # Without the early release valgrind reports an invalid read in pythonfmu's
+    # finalizePythonInterpreter at exit (a block the static destructors freed before), which
+    # glibc turns into an abort ("corrupted double-linked list") when the heap lies unluckily.
+    import shutil
+    import subprocess
+    import sys
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind is not installed")
+    out = subprocess.run([valgrind, "--num-callers=12", sys.executable, "-c", _BLOCKED_HOST,
+                          str(physics_fmu), "allow"],
+                         capture_output=True, text=True, timeout=600, check=False,
+                         env={**__import__("os").environ, "PYTHONMALLOC": "malloc"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert float(out.stdout.strip().splitlines()[-1]) > 1.0
+    assert "finalizePythonInterpreter" not in out.stderr
+
+
 def _default_final(tmp_path: Path, script: str) -> float:
     import subprocess
     import sys

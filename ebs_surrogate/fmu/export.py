@@ -60,7 +60,7 @@ RUNTIME_MODULES: tuple[str, ...] = (
     "runtime/canfis.py", "runtime/structure.py", "runtime/model.py", "runtime/narx.py",
 )
 #: The slave base every pythonfmu FMU carries next to its concrete slave (files in ``slaves/``).
-SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py")
+SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py", "exit_release.py")
 #: The package's own modules the physics FMU carries, as paths relative to the ``ebs_surrogate``
 #: package directory: the actuator plant and the two modules it imports.  They keep their places
 #: in the FMU's private package, so their relative imports resolve there.

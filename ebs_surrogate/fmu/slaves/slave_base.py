@@ -30,6 +30,7 @@ from typing import Any
 
 from pythonfmu.enums import Fmi2Status
 
+from .exit_release import release_at_exit
 from .slave_variables import (
     FAILED,
     INITIALIZING,
@@ -80,6 +81,11 @@ class GuardedSlave(VariableSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        try:  # pythonfmu 0.7.0's double release at exit (see exit_release)
+            release_at_exit(kwargs.get("resources"))
+        except Exception as exc:
+            self.log(f"could not register the interpreter-state release at exit: {exc!r}",
+                     Fmi2Status.warning)
         self._ts = 1.0
         self._t0 = 0.0
         self._t_end = 0.0
