@@ -107,6 +107,31 @@ def test_pressure_never_below_limit(kind):
     assert d["plunger_position"].max() <= PlantParams().stroke_m * 1e3
 
 
+def test_closed_circuit_returns_to_the_same_pressure():
+    """Fast releases into cavitation with the port closed lose no fluid.
+
+    Five cycles: hold the plunger at 10 mm, then pull it back fast to 2 mm (the chamber goes to
+    about -0.45 bar, the port at 0.3 mm stays closed).  The fluid in the circuit is then the same
+    at every 10 mm hold, so the pressure is too.  The linear chamber step of earlier versions
+    froze the cavitation compliance over a sub-step and lost fluid on every such release: the
+    hold pressure fell from 37.7 to 33.5 bar over the same five cycles.
+    """
+    plant = ActuatorPlant()
+    held, lowest = [], []
+    for _ in range(5):
+        for _ in range(400):
+            plant.step(10.0, TS)
+        held.append(plant.outputs()["actuator_pressure"])
+        low = np.inf
+        for _ in range(150):
+            plant.step(2.0, TS)
+            low = min(low, plant.outputs()["actuator_pressure"])
+        lowest.append(low)
+    assert max(lowest) < -0.3  # every release reached cavitation
+    assert held[0] > 30.0
+    assert max(held) - min(held) < 0.01  # bar
+
+
 def test_pressure_tracks_demand_in_module():
     pedal = pedal_profile("normal", 10.0, np.random.default_rng(5))
     d = simulate_module(pedal, noise=False)

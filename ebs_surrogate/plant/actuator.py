@@ -21,7 +21,8 @@ One sub-step of length ``h`` (default 0.25 ms, four per 1 ms sample):
    ``G = dQ/d(dp)`` (the chamber time constant is about 70 us, shorter than ``h``):
    ``Q = C dp / (dp^2 + dp_tr^2)^(1/4)``, caliper compliance from the P-V curve (constant
    below 0), chamber compliance ``(V_0 + A_p (s_max - s)) / beta`` plus a cavitation compliance
-   below 0 that keeps ``p_c > -p_cav``.
+   below 0 that keeps ``p_c > -p_cav``; the calipers and the chamber then take up exactly the
+   volumes of the linear step (mass conserving, see ``_chamber_take_up``).
 """
 
 from __future__ import annotations
@@ -120,6 +121,29 @@ def _caliper_take_up(p: float, dv: float, c: float, c0: float, vg: float, ig: fl
     return vt / c0
 
 
+def _chamber_take_up(p: float, dv: float, c_new: float, c_old: float, pcav: float,
+                     vcav: float) -> float:
+    """Chamber pressure after taking up ``dv`` m3 (mass conserving).
+
+    The chamber holds the volume ``W(p) = c p + V(p)``: ``c = (V_0 + A_p (s_max - s)) / beta``
+    for the fluid (``c_old`` before the plunger moved, ``c_new`` after) and the cavitation part
+    ``V(p) = v_cav p / (p + p_cav)`` below zero (minus the void volume).  The new pressure solves
+    ``c_new p' + V(p') = c_old p + V(p) + dv`` exactly: linear above zero, a quadratic below, whose
+    root lies in ``(-p_cav, 0)`` because ``V`` falls to minus infinity at ``-p_cav``.  A linear
+    step with the compliance frozen at the start of the sub-step lost fluid on every release
+    into cavitation, so the volume needed for a pressure crept up over a run.
+    """
+    target = c_old * p + dv
+    if p < 0.0:
+        target += vcav * p / (p + pcav)
+    if target >= 0.0:
+        return target / c_new
+    # c p^2 + b p + q = 0 with b, q > 0: the root nearer zero, in the cancellation-free form
+    b = c_new * pcav + vcav - target
+    q = -target * pcav
+    return -2.0 * q / (b + math.sqrt(b * b - 4.0 * c_new * q))
+
+
 def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     """Advance the actuator state by ``n_sub`` sub-steps holding the command ``cmd_m`` [m].
 
@@ -133,7 +157,7 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
     exp = math.exp
     sqrt = math.sqrt
     inv_sport = 1.0 / sport
-    pmin = -0.99 * pcav
+    vcav = vcav_pcav / pcav
     cf0 = cgf + vsf / psf
     cr0 = cgr + vsr / psr
     jh = jr / h
@@ -200,7 +224,7 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
         s = sn
         w = wn
         # 4. hydraulics (linearly implicit)
-        cc = (v0 + ap * (smax - s)) * inv_beta
+        cf_new = cc = (v0 + ap * (smax - s)) * inv_beta
         if pc < 0.0:
             d = pc + pcav
             if d < 0.01 * pcav:
@@ -235,11 +259,9 @@ def advance(x: State, cmd_m: float, n_sub: int, k: tuple[float, ...]) -> State:
         dpc = h * (qp - qres - 2.0 * (qf * af + qr * ar)) / (
             cc + h * (gres + 2.0 * (gf * af + gr * ar))
         )
-        pcn = pc + dpc
-        if pcn < pmin:
-            pcn = pmin
-            dpc = pcn - pc
-        pc = pcn
+        # the chamber takes up cc * dpc; the new pressure holds exactly that volume
+        # (mass conserving through cavitation and the moving plunger)
+        pc = _chamber_take_up(pc, cc * dpc, cf_new, cf_new + qp * h * inv_beta, pcav, vcav)
         # calipers: linear step, then one Newton step on the P-V curve so that each caliper
         # takes up exactly the volume the chamber gave away (mass conserving)
         dvf = h * (qf + gf * dpc) * bf * cf

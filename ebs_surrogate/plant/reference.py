@@ -2,7 +2,7 @@
 
 The same equations as :mod:`.actuator`, in continuous time (servo included), for checking the
 fast fixed-step integrator. Requires the smooth apply/back-drive switch (``w_eta_rad_s > 0``);
-the end stops and the ``-p_cav`` safety clamp are left out, so keep the command inside the
+the end stops are left out, so keep the command inside the
 stroke. The command is held over each sample and ``solve_ivp`` restarts at every sample.
 """
 
@@ -62,7 +62,8 @@ def actuator_rhs(x: np.ndarray, cmd_m: float, p: PlantParams) -> list[float]:
     cc = (p.v_dead_m3 + ap * (p.stroke_m - s)) / p.beta_Pa
     if pc < 0.0:
         cc += p.v_cav_m3 * p.p_cav_Pa / max(pc + p.p_cav_Pa, 0.01 * p.p_cav_Pa) ** 2
-    dpc = (ap * ds - qres - 2.0 * (qf + qr)) / cc
+    # the chamber fluid shrinks with the plunger: d(c p)/dt = c dp/dt - p A_p ds / beta
+    dpc = (ap * ds * (1.0 + pc / p.beta_Pa) - qres - 2.0 * (qf + qr)) / cc
     dpf = qf / compliance(pf, p.front_v_g_m3, p.front_p_g_Pa, p.front_v_s_m3, p.front_p_s_Pa)
     dpr = qr / compliance(pr, p.rear_v_g_m3, p.rear_p_g_Pa, p.rear_v_s_m3, p.rear_p_s_Pa)
     return [ds, dw, di, dxi, dpc, dpf, dpr]
