@@ -41,7 +41,8 @@ def paper_model(short_dir: Path, tmp_path_factory) -> Path:
 
 def test_generate_writes_the_default_set(reference_dir: Path):
     names = sorted(p.name for p in reference_dir.iterdir())
-    assert names == ["manifest.json", "train.csv", "val1.csv", "val2.csv", "val3.csv"]
+    assert names == ["manifest.json", "steps.csv", "train.csv", "val1.csv", "val2.csv",
+                     "val3.csv"]
     manifest = json.loads((reference_dir / "manifest.json").read_text())
     assert manifest["signals"]["actuator_pressure"]["unit"] == "bar"
     train = read_csv(reference_dir / "train.csv")
@@ -52,7 +53,7 @@ def test_generate_writes_the_default_set(reference_dir: Path):
 def test_generate_is_deterministic(tmp_path, capsys, reference_dir):
     code, _, _ = run(capsys, "generate", "--out", str(tmp_path), "--seed", "0")
     assert code == 0
-    for name in ("train.csv", "val2.csv", "manifest.json"):
+    for name in ("train.csv", "steps.csv", "val2.csv", "manifest.json"):
         assert (tmp_path / name).read_bytes() == (reference_dir / name).read_bytes()
 
 

@@ -11,8 +11,8 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import read_csv, write_csv
 from ebs_surrogate.errors import DataError
-from ebs_surrogate.plant import generate_ident
-from ebs_surrogate.plant.excitation import MAX_DEMAND_BAR, ident_demand
+from ebs_surrogate.plant import generate_ident, generate_steps
+from ebs_surrogate.plant.excitation import MAX_DEMAND_BAR, SEGMENT_KINDS, ident_demand
 from ebs_surrogate.reporting.envelope_plots import coverage_stats, demand_transitions, plot_coverage
 
 
@@ -32,6 +32,44 @@ def test_demand_is_seeded_bounded_and_starts_and_ends_at_rest():
     assert np.all(a[:200] == 0.0) and np.all(a[-300:] == 0.0)
     with pytest.raises(DataError, match="duration_s"):
         ident_demand(1.0, np.random.default_rng(0))
+
+
+def test_demand_of_chosen_segment_kinds():
+    rng = np.random.default_rng
+    assert np.array_equal(ident_demand(20.0, rng(3), kinds=SEGMENT_KINDS),
+                          ident_demand(20.0, rng(3)))
+    d = ident_demand(60.0, rng(3), kinds=("step", "fast_apply"))
+    # Only held levels and the shaped transitions between them: no oscillation or slow ramp.
+    tr = demand_transitions(np.arange(d.size) * 1e-3, d)
+    big = np.abs(tr[:, 1]) >= 20.0
+    assert np.sum(big) >= 40 and np.all(tr[big, 2] >= 2000.0)
+    spec = np.abs(np.fft.rfft(d - d.mean())) ** 2
+    freq = np.fft.rfftfreq(d.size, 1e-3)
+    full = ident_demand(60.0, rng(3))
+    spec_full = np.abs(np.fft.rfft(full - full.mean())) ** 2
+    share = spec[(freq > 5.0) & (freq < 25.0)].sum() / spec[freq > 0.1].sum()
+    share_full = spec_full[(freq > 5.0) & (freq < 25.0)].sum() / spec_full[freq > 0.1].sum()
+    assert share < share_full
+    with pytest.raises(DataError, match="unknown segment kind 'sine'"):
+        ident_demand(20.0, rng(0), kinds=("step", "sine"))
+    with pytest.raises(DataError, match="`kinds` is empty"):
+        ident_demand(20.0, rng(0), kinds=())
+
+
+def test_steps_record_of_the_default_experiment(reference_dir: Path):
+    steps = read_csv(reference_dir / "steps.csv")
+    assert steps.duration == pytest.approx(60.0) and steps.sample_time == pytest.approx(1e-3)
+    assert {"plunger_cmd", "actuator_pressure", "actuator_volume", "pressure_demand"} <= set(
+        steps.signals)
+    cov = coverage_stats(steps)
+    assert cov["fast_applies_20_80"] >= 5
+    # Steps from rest drive the servo error beyond what the pedal maneuvers of train.csv reach.
+    train = read_csv(reference_dir / "train.csv")
+    def servo_error(ds):
+        return ds["plunger_cmd"] - ds["plunger_position"]
+    assert servo_error(steps).max() > servo_error(train).max()
+    other = generate_steps(1)
+    assert not np.array_equal(other["pressure_demand"], steps["pressure_demand"])
 
 
 def test_demand_covers_the_envelope():

@@ -21,7 +21,7 @@ __all__ = ["main", "build_parser"]
 def _cmd_generate(args: argparse.Namespace) -> int:
     from ..data import write_csv, write_manifest
     from ..fileio import ensure_writable_dir
-    from ..plant import generate_default, generate_ident
+    from ..plant import generate_default, generate_ident, generate_steps
 
     out = ensure_writable_dir(args.out, argument="out")
     extra: dict[str, Any] = {"seed": args.seed, "generator": f"{PROG} {__version__}"}
@@ -29,7 +29,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         sets = generate_ident(seed=args.seed)
         extra["experiment"] = "ident"
     else:
-        sets = generate_default(seed=args.seed)
+        default = generate_default(seed=args.seed)
+        sets = {"train": default.pop("train"), "steps": generate_steps(seed=args.seed), **default}
     for key, ds in sets.items():
         write_csv(ds, out / f"{key}.csv")
     write_manifest(out, sets, extra=extra)
@@ -71,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     p = add_command(sub, "generate", _cmd_generate,
-            "write train.csv, val1-3.csv and manifest.json from the reference brake module")
+            "write train.csv, steps.csv, val1-3.csv and manifest.json from the reference brake "
+            "module")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="default",

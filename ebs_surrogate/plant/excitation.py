@@ -29,7 +29,7 @@ generator state gives the same profile.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -138,7 +138,11 @@ SEGMENT_KINDS: tuple[str, ...] = tuple(_SEGMENTS)
 
 
 def ident_demand(
-    duration_s: float, rng: np.random.Generator, sample_time: float = SAMPLE_TIME
+    duration_s: float,
+    rng: np.random.Generator,
+    sample_time: float = SAMPLE_TIME,
+    *,
+    kinds: Sequence[str] | None = None,
 ) -> np.ndarray:
     """Draw a random pressure-demand profile that covers the operating envelope.
 
@@ -151,6 +155,9 @@ def ident_demand(
         Source of all randomness.
     sample_time : float
         Sample time in s.
+    kinds : sequence of str, optional
+        Segment kinds to draw from (default all of :data:`SEGMENT_KINDS`), with their relative
+        weights among themselves.
 
     Returns
     -------
@@ -168,7 +175,12 @@ def ident_demand(
     n = int(round(duration_s / sample_time)) + 1
     head = int(np.ceil(0.2 / sample_time))
     tail = int(np.ceil(0.3 / sample_time))
-    funcs, weights = zip(*_SEGMENTS.values(), strict=True)
+    chosen = SEGMENT_KINDS if kinds is None else tuple(kinds)
+    unknown = [k for k in chosen if k not in _SEGMENTS]
+    if unknown or not chosen:
+        raise DataError(f"`kinds`: unknown segment kind {unknown[0]!r}; known: "
+                        f"{', '.join(SEGMENT_KINDS)}" if unknown else "`kinds` is empty")
+    funcs, weights = zip(*(_SEGMENTS[k] for k in chosen), strict=True)
     prob = np.asarray(weights) / np.sum(weights)
     parts = [np.zeros(head)]
     filled, level = head, 0.0

@@ -23,7 +23,9 @@ __all__ = [
     "simulate_pressure_demand",
     "generate_default",
     "generate_ident",
+    "generate_steps",
     "DEFAULT_SETS",
+    "STEPS_SET",
     "IDENT_SETS",
     "EXPERIMENTS",
 ]
@@ -35,6 +37,12 @@ DEFAULT_SETS: dict[str, tuple[str, float]] = {
     "val2": ("panic", 20.0),
     "val3": ("modulated", 20.0),
 }
+
+#: The default experiment's second training record, ``steps.csv``: (segment kinds of
+#: :func:`~ebs_surrogate.plant.excitation.ident_demand`, duration in s).  Pressure-demand steps
+#: from held levels, releases, fast applies and ramps through the production controller: the
+#: pedal maneuvers of ``train.csv`` never drive the servo error as far as a step from rest does.
+STEPS_SET: tuple[tuple[str, ...], float] = (("step", "fast_apply", "ramp"), 60.0)
 
 #: Identification experiment (``generate --experiment ident``): key -> (source, duration in s).
 #: ``ident`` sets are envelope-covering pressure demands (:mod:`.excitation`) through the
@@ -49,7 +57,8 @@ IDENT_SETS: dict[str, tuple[str, float]] = {
 
 #: Experiments of ``generate --experiment``: name -> one-line description.
 EXPERIMENTS: dict[str, str] = {
-    "default": "train.csv (60 s mixed pedal maneuvers), val1-3.csv (20 s each)",
+    "default": "train.csv (60 s mixed pedal maneuvers), steps.csv (60 s of pressure-demand "
+               "steps, fast applies and ramps), val1-3.csv (20 s each)",
     "ident": "train.csv (90 s envelope excitation in closed loop), val1-3.csv (as default), "
              "val4.csv (20 s held-out envelope excitation)",
 }
@@ -328,3 +337,28 @@ def generate_ident(seed: int = 0, *, only: Sequence[str] | None = None) -> dict[
         noise_seed = int(ss_noise.generate_state(1)[0])
         out[key] = simulate_pressure_demand(demand, seed=noise_seed, noise=True, name=key)
     return out
+
+
+def generate_steps(seed: int = 0) -> Dataset:
+    """Generate ``steps.csv``, the default experiment's second training record.
+
+    Parameters
+    ----------
+    seed : int
+        Root seed: the record uses the child of ``numpy.random.SeedSequence(seed)`` after those
+        of :func:`generate_ident`, so every other set stays the same.
+
+    Returns
+    -------
+    Dataset
+        60 s at 1 kHz with the sensor noise of the default data: pressure-demand steps from held
+        levels to random levels (releases included), fast applies from rest ending at 20-80 bar
+        and ramps at 100-3000 bar/s (:data:`STEPS_SET`), through the production boost
+        controller and the actuator; the columns of :func:`generate_ident`'s envelope sets.
+    """
+    child = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS) + 3)[-1]
+    kinds, duration = STEPS_SET
+    ss_demand, ss_noise = child.spawn(2)
+    demand = ident_demand(duration, np.random.default_rng(ss_demand), kinds=kinds)
+    noise_seed = int(ss_noise.generate_state(1)[0])
+    return simulate_pressure_demand(demand, seed=noise_seed, noise=True, name="steps")
