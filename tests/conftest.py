@@ -86,15 +86,17 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def trained_presets(reference_dir: Path, tmp_path_factory: pytest.TempPathFactory
                     ) -> dict[str, Path]:
     """Model files of the ``paper`` and ``actuator`` presets trained with the defaults of
-    ``ebs-surrogate train`` on the reference training set, once per session (slow)."""
+    ``ebs-surrogate train`` on the reference training data as the demo trains them (the
+    actuator on ``train.csv`` and ``steps.csv``), once per session (slow)."""
     from ebs_surrogate.cli import main
 
     root = tmp_path_factory.mktemp("presets")
     out = {}
-    for preset in ("paper", "actuator"):
+    records = {"paper": ["train.csv"], "actuator": ["train.csv", "steps.csv"]}
+    for preset, files in records.items():
         path = root / f"{preset}.json"
-        assert main(["train", "--data", str(reference_dir / "train.csv"), "--preset", preset,
-                     "--out", str(path)]) == 0
+        data = [arg for f in files for arg in ("--data", str(reference_dir / f))]
+        assert main(["train", *data, "--preset", preset, "--out", str(path)]) == 0
         out[preset] = path
     return out
 

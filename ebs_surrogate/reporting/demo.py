@@ -151,7 +151,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.modelfile import save_model
     from ..identification.regressors import PRESETS, free_run
-    from ..plant import generate_default, generate_ident
+    from ..plant import generate_default, generate_ident, generate_steps
     from ..runtime.narx import NarxModel
     from .envelope_plots import coverage_stats, plot_coverage
     from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
@@ -183,10 +183,23 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         }
         for key, ds in sets.items()
     }
+    steps = generate_steps(seed=seed)
+    write_csv(steps, root / "data" / "steps.csv")
+    summary["data"]["steps"] = {
+        "file": "data/steps.csv",
+        "duration_s": steps.duration,
+        "n_samples": steps.n_samples,
+        "sample_time_s": steps.sample_time,
+        "max_pressure_bar": float(steps["actuator_pressure"].max()),
+        "max_pedal_travel_mm": None,  # driven by a pressure demand, no pedal
+        "max_volume_cm3": float(steps["actuator_volume"].max()),
+    }
     ident = generate_ident(seed=seed, only=("train",))["train"]
     write_csv(ident, root / "data" / "ident_train.csv")
-    write_manifest(root / "data", {**sets, "ident_train": ident}, extra={"seed": seed})
-    covered = {"train (default)": sets["train"], "ident_train (--experiment ident)": ident}
+    write_manifest(root / "data", {**sets, "steps": steps, "ident_train": ident},
+                   extra={"seed": seed})
+    covered = {"train (default)": sets["train"], "steps (default)": steps,
+               "ident_train (--experiment ident)": ident}
     save_png(plot_coverage(covered), figs / "coverage.png")
     summary["coverage"] = {
         "figure": "figures/coverage.png",
@@ -215,7 +228,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     stage(DEMO_STEPS[2])
     preset = PRESETS["actuator"]
     act, act_fit = train_model(
-        [train], preset.structure([train]), TrainingSettings(n_mfs=preset.n_mfs),
+        [train, steps], preset.structure([train, steps]), TrainingSettings(n_mfs=preset.n_mfs),
         name="actuator", description=preset.description,
     )
     check = record_closed_loop_check(act)
@@ -238,17 +251,17 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "verdicts": [],
         "figures": {},
     }
-    for name, ds in {"train": train, **val}.items():
+    for name, ds in {"train": train, "steps": steps, **val}.items():
         rep = evaluate_model(act, ds)
         act_summary["fit"][name] = rep["outputs"]
         act_summary["fit"][name]["extrapolating_fraction"] = rep["extrapolating_fraction"]
         act_summary["arx_fit"][name] = {k: v["fit_percent"]
                                         for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
         act_summary["guarded_samples"][name] = rep["guarded_samples"]
-        if rep["excursions"] and name != "train":
+        if rep["excursions"] and name not in ("train", "steps"):
             act_summary["excursions"][name] = rep["excursions"]
         act_summary["verdicts"] += rep["verdicts"]
-        if name != "train":
+        if name not in ("train", "steps"):
             Y, _ = free_run(act, ds)
             fig = plot_model_vs_data(ds, act.structure.outputs, {"CANFIS actuator": Y},
                                      title=f"Actuator model, {name} (free run)")

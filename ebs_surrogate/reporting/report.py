@@ -14,6 +14,7 @@ __all__ = ["write_report", "render_report"]
 
 _DATA_ROLE = {
     "train": "training (mixed maneuvers)",
+    "steps": "training of the actuator model: pressure-demand steps, fast applies, ramps",
     "val1": "validation 1: normal stops",
     "val2": "validation 2: panic stops and hard releases",
     "val3": "validation 3: modulated braking and pumping",
@@ -160,13 +161,17 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
     lines = [
         "## 3. Actuator model (the closed-loop plant)",
         "",
-        "`plunger_cmd` → `actuator_pressure`, `actuator_volume`, a NARX CANFIS with regressors "
+        "`plunger_cmd` → `actuator_pressure`, `actuator_volume`, trained on `train.csv` and "
+        "`steps.csv`, a NARX CANFIS with regressors "
         + ", ".join(f"`{t}`" for t in a["terms"])
         + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules), trained for the "
         f"{a.get('focus', 'prediction')} (free-run) error: {a['n_iter']} one-step LM iterations "
         f"as the start, then {a.get('sim_n_iter', 0)} output-error iterations "
         f"({a.get('sim_message', '')}); every rule shrunk towards the ARX with weight "
-        f"{_num(a.get('shrinkage'), '.3g')} (GCV). Free-run fit (outputs fed back from the "
+        f"{_num(a.get('shrinkage'), '.3g')} ("
+        + ("the free-run error on data the fit does not see" if a.get("focus") == "simulation"
+           else "GCV")
+        + "). Free-run fit (outputs fed back from the "
         "model's own predictions) beside the linear ARX of the same regressors, and the samples "
         "where the free-run guard acted (see docs/identification.md):",
         "",
