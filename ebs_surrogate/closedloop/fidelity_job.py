@@ -127,7 +127,7 @@ def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
     figures: dict[str, str] = {}
     for name, (r_ref, r_sur) in run.scenario_runs.items():
         fig, axes = new_figure(1)
-        plot_fidelity_overlay({"reference": r_ref, "surrogate": r_sur}, axes[0],
+        plot_fidelity_overlay({"reference plant": r_ref, "surrogate": r_sur}, axes[0],
                               title=f"{name}: surrogate vs reference ({doc['controller']})")
         save_figure(fig, out / f"fidelity_{name}.png")
         figures[name] = f"fidelity_{name}.png"

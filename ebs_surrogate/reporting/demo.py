@@ -312,8 +312,10 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     stage(DEMO_STEPS[4])
     fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
                            scenarios=known_scenarios(), grid=COARSE_GRID, seed=seed)
-    figures = write_fidelity(fid_run, root / "closed_loop")
     fid = fid_run.doc
+    # The run saw the FMUs in the unfinished output folder; name them as the report does.
+    fid["surrogate"], fid["reference"] = "fmus/actuator.fmu", "fmus/physics.fmu"
+    figures = write_fidelity(fid_run, root / "closed_loop")
     fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
     fid["grid_name"] = "coarse"
     summary["closed_loop"] = fid

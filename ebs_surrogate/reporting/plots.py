@@ -86,7 +86,8 @@ def plot_fidelity_overlay(
     Parameters
     ----------
     results : mapping of label to ClosedLoopResult
-        E.g. ``{"physics": r1, "surrogate": r2}``; the first one's reference is drawn too.
+        E.g. ``{"physics": r1, "surrogate": r2}``; the first one's reference (the pressure
+        demand) is drawn too.
     ax : Axes, optional
         Where to draw.
     title : str
@@ -98,7 +99,7 @@ def plot_fidelity_overlay(
     first = True
     for label, res in results.items():
         if first:
-            ax.plot(res.time, res.reference, "k--", lw=1.0, label="reference")
+            ax.plot(res.time, res.reference, "k--", lw=1.0, label="demand")
             first = False
         ax.plot(res.time, res.pressure, lw=1.2, label=label)
     ax.set_xlabel("time [s]")
