@@ -2,13 +2,14 @@
 
 Run with ``python benchmarks/bench_actuator_training.py [--seeds 0,1,2] [--validation]``.
 
-Both fits run in the same process on the same data (``ebs_surrogate.plant.generate_default``
-for each seed): the default simulation focus (one-step start, then output-error LM) and the
-prediction focus (one-step LM, iterate picked by free-run error on the training record -- the
-method before simulation focus existed).  Printed per seed and focus: training time, the ratio
-of the two, and the free-run fit on val1-3 of both outputs beside the ARX of the same
-regressors.  Wall time and the process's CPU time (the better guide on a loaded machine) are
-both printed.  The issue's targets: >= 98.5 % on val1-3 for both outputs; training <= 20 s.
+Both fits run in the same process on the same data (``train.csv`` and ``steps.csv`` of
+``ebs-surrogate generate`` for each seed, as the demo trains it): the default simulation focus
+(one-step start, then output-error LM) and the prediction focus (one-step LM, iterate picked by
+free-run error on the training records -- the method before simulation focus existed).
+Printed per seed and focus: training time, the ratio of the two, and the free-run fit on
+val1-3 of both outputs beside the ARX of the same regressors.  Wall time and the process's CPU
+time (the better guide on a loaded machine) are both printed.  The issue's targets: >= 98.5 %
+on val1-3 for both outputs; training <= 20 s.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from ebs_surrogate.errors import ConvergenceWarning
 from ebs_surrogate.identification.evaluation import evaluate_model
 from ebs_surrogate.identification.identify import TrainingSettings, train_model
 from ebs_surrogate.identification.regressors import PRESETS
-from ebs_surrogate.plant import generate_default
+from ebs_surrogate.plant import generate_default, generate_steps
 
 
 def main(argv: list[str]) -> None:
@@ -38,8 +39,8 @@ def main(argv: list[str]) -> None:
           "(pressure/volume; ARX in brackets) on val1, val2, val3")
     for seed in seeds:
         sets = generate_default(seed=seed)
-        train = sets["train"]
-        structure = preset.structure([train])
+        records = [sets["train"], generate_steps(seed=seed)]
+        structure = preset.structure(records)
         times: dict[str, float] = {}
         cpu: dict[str, float] = {}
         for focus in ("prediction", "simulation"):
@@ -47,7 +48,7 @@ def main(argv: list[str]) -> None:
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 t0, c0 = time.perf_counter(), time.process_time()
                 model, _ = train_model(
-                    [train], structure, TrainingSettings(n_mfs=preset.n_mfs, focus=focus),
+                    records, structure, TrainingSettings(n_mfs=preset.n_mfs, focus=focus),
                     name="actuator", validation=[sets["val1"]] if use_val else [],
                 )
                 times[focus] = time.perf_counter() - t0
