@@ -76,7 +76,10 @@ def _coverage_lines(s: dict[str, Any]) -> list[str]:
         "start level × step size, colour = rate). `ident_train` is "
         "`ebs-surrogate generate --experiment ident` (random steps from random held levels over "
         "0–200 bar, releases, ramps 100–3000 bar/s, multisines and chirps, ABS-like modulation, "
-        "fast applies ending at 20–80 bar, all through the production controller).",
+        "fast applies ending at 20–80 bar, all through the production controller). `steps` "
+        "keeps its steps, releases, fast applies and ramps alone: with `train` it is what the "
+        "actuator model is trained on (the full experiment's multisines, chirps and ABS cycles "
+        "made worse closed-loop plants, docs/identification.md).",
         "",
         _table(["data", "duration [s]", "occupied p × speed cells [%]", "speed range [mm/s]",
                 "transitions", "releases", "from > 20 bar", "fast applies 0 → 20–80 bar"], rows),
