@@ -176,10 +176,12 @@ def ident_demand(
     head = int(np.ceil(0.2 / sample_time))
     tail = int(np.ceil(0.3 / sample_time))
     chosen = SEGMENT_KINDS if kinds is None else tuple(kinds)
+    if not chosen:
+        raise DataError("`kinds` is empty")
     unknown = [k for k in chosen if k not in _SEGMENTS]
-    if unknown or not chosen:
+    if unknown:
         raise DataError(f"`kinds`: unknown segment kind {unknown[0]!r}; known: "
-                        f"{', '.join(SEGMENT_KINDS)}" if unknown else "`kinds` is empty")
+                        f"{', '.join(SEGMENT_KINDS)}")
     funcs, weights = zip(*(_SEGMENTS[k] for k in chosen), strict=True)
     prob = np.asarray(weights) / np.sum(weights)
     parts = [np.zeros(head)]

@@ -332,11 +332,17 @@ def generate_ident(seed: int = 0, *, only: Sequence[str] | None = None) -> dict[
         if source == "default":
             out[key] = _default_set(key, child)
             continue
-        ss_demand, ss_noise = child.spawn(2)
-        demand = ident_demand(duration, np.random.default_rng(ss_demand))
-        noise_seed = int(ss_noise.generate_state(1)[0])
-        out[key] = simulate_pressure_demand(demand, seed=noise_seed, noise=True, name=key)
+        out[key] = _envelope_set(key, child, duration)
     return out
+
+
+def _envelope_set(key: str, child: np.random.SeedSequence, duration: float,
+                  kinds: Sequence[str] | None = None) -> Dataset:
+    """A random pressure demand through the production controller, with sensor noise."""
+    ss_demand, ss_noise = child.spawn(2)
+    demand = ident_demand(duration, np.random.default_rng(ss_demand), kinds=kinds)
+    noise_seed = int(ss_noise.generate_state(1)[0])
+    return simulate_pressure_demand(demand, seed=noise_seed, noise=True, name=key)
 
 
 def generate_steps(seed: int = 0) -> Dataset:
@@ -358,7 +364,4 @@ def generate_steps(seed: int = 0) -> Dataset:
     """
     child = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS) + 3)[-1]
     kinds, duration = STEPS_SET
-    ss_demand, ss_noise = child.spawn(2)
-    demand = ident_demand(duration, np.random.default_rng(ss_demand), kinds=kinds)
-    noise_seed = int(ss_noise.generate_state(1)[0])
-    return simulate_pressure_demand(demand, seed=noise_seed, noise=True, name="steps")
+    return _envelope_set("steps", child, duration, kinds)

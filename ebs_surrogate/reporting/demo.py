@@ -169,7 +169,9 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     t0 = time.perf_counter()
     stage(DEMO_STEPS[0])
     sets = generate_default(seed=seed)
-    for key, ds in sets.items():
+    steps = generate_steps(seed=seed)
+    written = {**sets, "steps": steps}
+    for key, ds in written.items():
         write_csv(ds, root / "data" / f"{key}.csv")
     summary["data"] = {
         key: {
@@ -178,26 +180,16 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
             "n_samples": ds.n_samples,
             "sample_time_s": ds.sample_time,
             "max_pressure_bar": float(ds["actuator_pressure"].max()),
-            "max_pedal_travel_mm": float(ds["pedal_travel"].max()),
+            # steps.csv is driven by a pressure demand: no pedal
+            "max_pedal_travel_mm": (float(ds["pedal_travel"].max())
+                                    if "pedal_travel" in ds.signals else None),
             "max_volume_cm3": float(ds["actuator_volume"].max()),
         }
-        for key, ds in sets.items()
-    }
-    steps = generate_steps(seed=seed)
-    write_csv(steps, root / "data" / "steps.csv")
-    summary["data"]["steps"] = {
-        "file": "data/steps.csv",
-        "duration_s": steps.duration,
-        "n_samples": steps.n_samples,
-        "sample_time_s": steps.sample_time,
-        "max_pressure_bar": float(steps["actuator_pressure"].max()),
-        "max_pedal_travel_mm": None,  # driven by a pressure demand, no pedal
-        "max_volume_cm3": float(steps["actuator_volume"].max()),
+        for key, ds in written.items()
     }
     ident = generate_ident(seed=seed, only=("train",))["train"]
     write_csv(ident, root / "data" / "ident_train.csv")
-    write_manifest(root / "data", {**sets, "steps": steps, "ident_train": ident},
-                   extra={"seed": seed})
+    write_manifest(root / "data", {**written, "ident_train": ident}, extra={"seed": seed})
     covered = {"train (default)": sets["train"], "steps (default)": steps,
                "ident_train (--experiment ident)": ident}
     save_png(plot_coverage(covered), figs / "coverage.png")
