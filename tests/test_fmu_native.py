@@ -75,7 +75,9 @@ def servo_model() -> narx.NarxModel:
     return narx.NarxModel("servo", st, model.params, TS, model.lower, model.upper,
                           model.initial_outputs, units=model.units,
                           output_lower=np.array([-1.0, -1.0]), output_upper=np.array([1.0, 1.0]),
-                          arx=arx)
+                          arx=arx,
+                          # The pressure is not fed back: limits on it run in both runtimes.
+                          output_limits=(np.array([-0.05, -np.inf]), np.array([0.05, np.inf])))
 
 
 @pytest.fixture(scope="session")
@@ -302,6 +304,8 @@ def test_fmpy_stepping_equals_python_free_run(native: dict, slave: Any, key: str
     _assert_close_to_range(Y, Y_ref)
     np.testing.assert_array_equal(ext, flags)
     assert flags.any()
+    if model.output_limits is not None:  # the limits held the output on the way
+        assert model.limited_samples(Y_ref[1:]).any()
     if model.arx is not None:  # the guard handed fed-back outputs to the ARX on the way
         no_arx = dataclasses.replace(model, arx=None)
         assert not np.allclose(narx.simulate(no_arx, U, clamp=clamp)[0], Y_ref)

@@ -47,10 +47,10 @@ def test_tampered_shapes(tmp_path):
 
 def test_other_version(tmp_path):
     doc = json.loads(dumps_model(dynamic_model()))
-    doc["version"] = 3
-    path = tmp_path / "v3.json"
+    doc["version"] = 4
+    path = tmp_path / "v4.json"
     path.write_text(json.dumps(doc))
-    with pytest.raises(ModelFileError, match=r"v3\.json: `version` is 3"):
+    with pytest.raises(ModelFileError, match=r"v4\.json: `version` is 4"):
         load_model(path)
 
 

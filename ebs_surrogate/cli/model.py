@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .common import add_command, add_sample_time, check_out_file, positive_float
-from .train import excursion_lines, fit_table
+from .train import excursion_lines, fit_table, limits_line
 
 __all__ = ["register"]
 
@@ -89,6 +89,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  regressors outside the training range on "
               f"{100 * report['extrapolating_fraction']:.2f} % of samples; the guard acted on "
               f"{report['guarded_samples']} samples")
+    limits = limits_line(model, [report])
+    if limits:
+        print(f"  {limits}")
     for line in excursion_lines(report):
         print(line)
     for v in report["verdicts"]:

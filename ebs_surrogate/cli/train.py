@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from collections.abc import Sequence
@@ -153,6 +154,23 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
     return lines
 
 
+def limits_line(model: Any, records: Sequence[dict[str, Any]]) -> str | None:
+    """The model's output limits and how many samples of ``records`` they held (or None)."""
+    if model.output_limits is None:
+        return None
+    parts = []
+    for name, lo, hi in zip(model.structure.outputs, *model.output_limits, strict=True):
+        unit = model.units.get(name, "")
+        if lo > -math.inf:
+            parts.append(f"{name} >= {lo:.4g} {unit}".rstrip())
+        if hi < math.inf:
+            parts.append(f"{name} <= {hi:.4g} {unit}".rstrip())
+    held = sum(int(r.get("limited_samples", 0)) for r in records)
+    total = sum(int(r.get("n_samples", 0)) for r in records)
+    return (f"output limits (a saturation estimated on the training records, part of the "
+            f"model): {', '.join(parts)}; they held {held} of {total} samples here")
+
+
 def excursion_lines(record: dict[str, Any]) -> list[str]:
     """One line per regressor term that a scored record takes outside the training range."""
     return [
@@ -263,10 +281,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     print(stage)
     if "skipped" not in check:
         print(f"closed loop ({check['controller']} controller, {check['runs']} runs around the "
-              f"model): lowest pressure {check['lowest_pressure']:.2f} bar ({check['lowest_run']})")
+              f"model): lowest pressure {check['lowest_pressure']:.2f} bar ({check['lowest_run']})"
+              + (f"; an output limit held the model in {len(check['limited_runs'])} of them"
+                 if check.get("limited_runs") else ""))
     print(f"wrote {args.out}")
     for line in fit_table(model.metrics["training"] + model.metrics["validation"], model.units):
         print(line)
+    limits = limits_line(model, model.metrics["training"] + model.metrics["validation"])
+    if limits:
+        print(limits)
     for rec in model.metrics["validation"]:
         if rec.get("excursions"):
             print(f"  {rec['data']} goes beyond the training data:")

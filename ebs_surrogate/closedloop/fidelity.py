@@ -190,6 +190,38 @@ def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: st
     return result
 
 
+def surrogate_limits(fmu: str | Path) -> dict[str, tuple[float, float]]:
+    """Output limits of the model an ebs-surrogate FMU was exported from, by output name.
+
+    Both runtimes ship the model file as ``resources/model.json``; an FMU without it (from
+    another tool), or a model without limits, gives an empty dict.
+    """
+    import json
+    import zipfile
+
+    from ..runtime.model import NarxModel
+
+    try:
+        with zipfile.ZipFile(fmu) as zf:
+            model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return {}
+    if model.output_limits is None:
+        return {}
+    return {name: (float(lo), float(hi)) for name, lo, hi in
+            zip(model.structure.outputs, *model.output_limits, strict=True)
+            if math.isfinite(lo) or math.isfinite(hi)}
+
+
+def _held(result: ClosedLoopResult, limits: dict[str, tuple[float, float]]) -> bool:
+    """Whether an output limit held the surrogate at some sample of ``result``."""
+    for name, (lo, hi) in limits.items():
+        y = result.outputs.get(name)
+        if y is not None and np.any((np.asarray(y) == lo) | (np.asarray(y) == hi)):
+            return True
+    return False
+
+
 def _limits_kept(ref: dict[str, Any], sur: dict[str, Any]) -> dict[str, Any]:
     """Limits the reference passes and the surrogate fails (the verdicts differ)."""
     return {name: {"reference": lim["value"], "surrogate": sur["limits"][name]["value"],
@@ -304,6 +336,9 @@ def run_fidelity(
                            "controller": controller, "seed": seed, "scenarios": {}, "grid": {}}
     run = FidelityRun(doc)
     tick = progress if progress is not None else (lambda name: None)
+    limits = surrogate_limits(path)
+    doc["surrogate_limits"] = {name: {"lower": _num(lo), "upper": _num(hi)}
+                               for name, (lo, hi) in limits.items()}
     with _reference_plant(reference, dt) as (ref_plant, ref_label), \
             FmuPlant(path, sample_time=dt) as sur_plant:
         for sc in scs:
@@ -318,6 +353,7 @@ def run_fidelity(
                 "surrogate": e_sur,
                 "surrogate_completed": r_sur.ok,
                 "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
+                "surrogate_limited": _held(r_sur, limits),
                 "reference_min_pressure": _num(np.min(r_ref.pressure)),
                 "surrogate_min_pressure": _num(np.min(r_sur.pressure)) if r_sur.n_samples
                 else None,
@@ -331,7 +367,8 @@ def run_fidelity(
         for desc, sc in cases:
             r_ref = _run(ref_plant, controller, sc, seed, ref_label)
             r_sur = _run(sur_plant, controller, sc, seed, path.name)
-            doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc)}
+            doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc),
+                                         "surrogate_limited": _held(r_sur, limits)}
             tick(desc["cell"])
     _summarise(doc)
     return run
@@ -370,6 +407,9 @@ def _summarise(doc: dict[str, Any]) -> None:
         "surrogate_extrapolated_runs": [
             name for name, s in doc["scenarios"].items() if s["surrogate_extrapolated"]]
         + [c["cell"] for c in cells if c.get("surrogate_extrapolated")],
+        "surrogate_limited_runs": [
+            name for name, s in doc["scenarios"].items() if s.get("surrogate_limited")]
+        + [c["cell"] for c in cells if c.get("surrogate_limited")],
     }
     targets = {
         "scenarios": {"value": doc["summary"]["scenarios_passed"],

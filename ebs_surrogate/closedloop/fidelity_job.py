@@ -103,7 +103,23 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
         f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}) -- "
         f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
         f"runs completed: {'all' if t['completed']['pass'] else 'NOT all'}",
-    ] + _extrapolated_line(s)
+    ] + _extrapolated_line(s) + _limited_line(doc)
+
+
+def _limited_line(doc: dict[str, Any]) -> list[str]:
+    """Where an output limit of the surrogate's model held it (part of the model, counted)."""
+    runs = doc["summary"].get("surrogate_limited_runs") or []
+    if not runs:
+        return []
+    s = doc["summary"]
+    n = s["scenarios"] + s["step_cells"] + s["ramp_cells"]
+    limits = ", ".join(
+        " and ".join(f"{name} {op} {v:.3g}" for op, v in ((">=", b["lower"]), ("<=", b["upper"]))
+                     if v is not None)
+        for name, b in doc.get("surrogate_limits", {}).items())
+    shown = ", ".join(runs[:4]) + (f" and {len(runs) - 4} more" if len(runs) > 4 else "")
+    return [f"the surrogate's output limits ({limits}) held it in {len(runs)} of {n} runs: "
+            f"{shown}"]
 
 
 def _extrapolated_line(summary: dict[str, Any]) -> list[str]:

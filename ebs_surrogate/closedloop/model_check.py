@@ -64,8 +64,10 @@ def closed_loop_check(
         ``{"skipped": reason}`` for a model without the plant interface or sample time; else
         ``controller``, ``runs`` (count), ``lowest_pressure`` and ``lowest_run``,
         ``below_floor`` (runs whose pressure fell below :data:`PRESSURE_FLOOR`), ``at_bound``
-        (runs where an output reached its guard bound), ``guarded_runs`` (runs where the guard
-        acted at all) and ``verdicts`` (plain lines, empty when the model stayed physical).
+        (runs where an output reached its guard bound), ``limited_runs`` (runs where an output
+        limit of the model held an output, :mod:`ebs_surrogate.identification.limits`),
+        ``guarded_runs`` (runs where the guard acted at all) and ``verdicts`` (plain lines,
+        empty when the model stayed physical).
     """
     try:
         plant = NarxPlant(model)
@@ -81,11 +83,13 @@ def closed_loop_check(
     st = model.structure
     idx = [st.outputs.index(name) for name in OUTPUTS]
     ylo, yhi = (b[idx] for b in model.guard_bounds()[2:])
+    limits = None if model.output_limits is None else [b[idx] for b in model.output_limits]
     cases = [load_scenario(name) for name in known_scenarios()]
     cases += [sc for _, sc in grid.scenarios()]
     lowest, lowest_run = math.inf, ""
     below: list[str] = []
     at_bound: list[str] = []
+    limited: list[str] = []
     guarded = 0
     for sc in cases:
         run = run_closed_loop(make_controller(controller, sample_time=SAMPLE_TIME), plant, sc,
@@ -98,6 +102,8 @@ def closed_loop_check(
             below.append(sc.name)
         if np.any((y <= ylo) | (y >= yhi)):
             at_bound.append(sc.name)
+        if limits is not None and np.any((y == limits[0]) | (y == limits[1])):
+            limited.append(sc.name)
         guarded += plant.guard_count > 0
     n = len(cases)
     verdicts = []
@@ -114,7 +120,7 @@ def closed_loop_check(
         )
     return {"controller": controller, "runs": n, "lowest_pressure": lowest,
             "lowest_run": lowest_run, "below_floor": below, "at_bound": at_bound,
-            "guarded_runs": int(guarded), "verdicts": verdicts}
+            "limited_runs": limited, "guarded_runs": int(guarded), "verdicts": verdicts}
 
 
 def record_closed_loop_check(model: Any) -> dict[str, Any]:

@@ -5,9 +5,10 @@ reads every model-specific number from the two generated files: the premises fol
 :class:`ebs_surrogate.runtime.canfis.Evaluator` folds them (``inv_s = exp(-log_width)``,
 ``offset = -centre * inv_s``), the rule grid, the consequents, the regressor plan of
 :class:`ebs_surrogate.runtime.narx.FreeRun` (including combined terms), the training ranges,
-the guard bounds of :meth:`ebs_surrogate.runtime.narx.NarxModel.guard_bounds`, the initial outputs
-and the sample time. Doubles are printed with :func:`repr` (17 significant digits at most, shortest
-round-trip), so the C compiler reads back exactly the doubles Python computed.
+the guard bounds of :meth:`ebs_surrogate.runtime.narx.NarxModel.guard_bounds`, the output
+limits, the initial outputs and the sample time. Doubles are printed with :func:`repr` (17
+significant digits at most, shortest round-trip), so the C compiler reads back exactly the
+doubles Python computed.
 """
 
 from __future__ import annotations
@@ -97,6 +98,9 @@ def generate_model_sources(
     starts = np.concatenate([[0], np.cumsum(p.n_mfs)[:-1]])
     rule_mf = (grid + starts[:, None]).T  # (R, d): global MF index per rule and regressor
     xlo, xhi, ylo, yhi = model.guard_bounds()
+    n_y = len(st.outputs)
+    limit_lo, limit_hi = (model.output_limits if model.output_limits is not None
+                          else (np.full(n_y, -np.inf), np.full(n_y, np.inf)))
 
     def slot(sig: str) -> tuple[int, int]:
         return (1, st.inputs.index(sig)) if sig in st.inputs else (0, st.outputs.index(sig))
@@ -161,6 +165,8 @@ extern const double ebs_x_guard_lower[];
 extern const double ebs_x_guard_upper[];
 extern const double ebs_y_guard_lower[];
 extern const double ebs_y_guard_upper[];
+extern const double ebs_y_limit_lower[];
+extern const double ebs_y_limit_upper[];
 extern const double ebs_y_runaway_lower[];
 extern const double ebs_y_runaway_upper[];
 extern const double ebs_arx[EBS_NX + 1][EBS_NY];
@@ -211,6 +217,8 @@ extern const int ebs_fed_back[];
         _array("double", "ebs_x_guard_upper", xhi.tolist(), dbl),
         _array("double", "ebs_y_guard_lower", ylo.tolist(), dbl),
         _array("double", "ebs_y_guard_upper", yhi.tolist(), dbl),
+        _array("double", "ebs_y_limit_lower", limit_lo.tolist(), dbl),
+        _array("double", "ebs_y_limit_upper", limit_hi.tolist(), dbl),
         _array("double", "ebs_y_runaway_lower", list(run_lo), dbl),
         _array("double", "ebs_y_runaway_upper", list(run_hi), dbl),
         "const double ebs_arx[EBS_NX + 1][EBS_NY] = {\n    "

@@ -103,6 +103,7 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
         "one_step": _fits(Yk, one, st.outputs),
         "extrapolating_fraction": float(np.mean(flags)),
         "guarded_samples": int(np.sum(guarded)),
+        "limited_samples": int(np.sum(model.limited_samples(yhat[1:]))),
         "diverged": bool(not finite or runaway),
     }
 
@@ -117,13 +118,16 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     Returns
     -------
     dict
-        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples", "diverged",
+        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples",
+        "limited_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
         "arx": {the same for the model's ARX baseline} or None, "excursions": [...],
         "verdicts": [plain lines]}``; ``excursions`` is :func:`range_excursions` of the
         record.
-        ``diverged`` means the model's free run without the guard becomes non-finite or runs
-        out of the guard's output bounds (the guarded run in ``outputs`` stays finite);
+        ``limited_samples`` counts the samples an output limit held (the model's saturation,
+        see :mod:`.limits`; not a guard action).  ``diverged`` means the model's free run
+        without the guard becomes non-finite or runs out of the guard's output bounds (the
+        guarded run in ``outputs`` stays finite);
         ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
         the ARX, negative fit).
     """

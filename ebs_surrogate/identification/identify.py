@@ -22,6 +22,7 @@ from ..runtime.narx import NarxModel, NarxStructure
 from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size
 from .holdout import N_FOLDS, block_folds
+from .limits import estimate_limits
 from .regressors import stack_matrices
 from .simfocus import SimulationProblem
 from .training import FitResult, fit_canfis
@@ -182,9 +183,11 @@ def train_model(
     free-run error.  With the prediction focus a NARX model keeps the iterate with the lowest
     free-run error on ``validation`` (else the training records). A static map is fitted for the
     one-step error (the paper's method), with ``validation`` picking the iterate of the best
-    one-step validation error. Free-run and one-step metrics, beside those of the linear ARX of the
-    same regressors, on every training and validation record go into the model's ``metrics``, with
-    plain-language ``verdicts``.
+    one-step validation error. A NARX model's outputs that no term feeds back then get the
+    output limits :func:`~.limits.estimate_limits` finds on the training records (a saturation,
+    e.g. a pressure that cannot fall below its cavitation pressure). Free-run and one-step
+    metrics, beside those of the linear ARX of the same regressors, on every training and
+    validation record go into the model's ``metrics``, with plain-language ``verdicts``.
 
     Raises
     ------
@@ -308,6 +311,9 @@ def train_model(
             },
         },
     )
+    limits = estimate_limits(model, datasets)
+    if limits is not None:
+        model = dataclasses.replace(model, output_limits=limits)
     training = [evaluate_model(model, d) for d in datasets]
     val = [evaluate_model(model, d) for d in validation]
     verdicts = [v for rec in training + val for v in rec["verdicts"]]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import sys
@@ -239,6 +240,12 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "fit": {},
         "arx_fit": {},
         "guarded_samples": {},
+        "limited_samples": {},
+        "output_limits": {} if act.output_limits is None else {
+            name: {"lower": float(lo) if math.isfinite(lo) else None,
+                   "upper": float(hi) if math.isfinite(hi) else None}
+            for name, lo, hi in zip(act.structure.outputs, *act.output_limits, strict=True)
+            if math.isfinite(lo) or math.isfinite(hi)},
         "excursions": {},
         "verdicts": [],
         "figures": {},
@@ -250,6 +257,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         act_summary["arx_fit"][name] = {k: v["fit_percent"]
                                         for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
         act_summary["guarded_samples"][name] = rep["guarded_samples"]
+        act_summary["limited_samples"][name] = rep["limited_samples"]
         if rep["excursions"] and name not in ("train", "steps"):
             act_summary["excursions"][name] = rep["excursions"]
         act_summary["verdicts"] += rep["verdicts"]
@@ -262,6 +270,8 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
             act_summary["figures"][key] = f"figures/{key}.png"
     act_summary["verdicts"] += check.get("verdicts", [])
     act_summary["closed_loop_lowest_pressure"] = check.get("lowest_pressure")
+    act_summary["closed_loop_limited_runs"] = len(check.get("limited_runs", []))
+    act_summary["closed_loop_runs"] = check.get("runs")
     act_summary["train_seconds"] = time.perf_counter() - t0
     summary["actuator"] = act_summary
     done(DEMO_STEPS[2], t0)

@@ -160,7 +160,9 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
             rows.append([name, out, _num(m["fit_percent"]), _num(arx),
                          _num(m["rmse"], ".3g"), _num(m["nrmse"], ".4f"),
                          _num(m["max_abs_error"], ".3g"),
-                         str(a.get("guarded_samples", {}).get(name, 0))])
+                         str(a.get("guarded_samples", {}).get(name, 0)),
+                         str(a.get("limited_samples", {}).get(name, 0))
+                         if out in a.get("output_limits", {}) else "–"])
     lines = [
         "## 3. Actuator model (the closed-loop plant)",
         "",
@@ -176,12 +178,30 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
            else "GCV")
         + "). Free-run fit (outputs fed back from the "
         "model's own predictions) beside the linear ARX of the same regressors, and the samples "
-        "where the free-run guard acted (see docs/identification.md):",
+        "where the free-run guard acted and where an output limit held the model (see "
+        "docs/identification.md):",
         "",
         _table(["data", "output", "fit %", "ARX fit %", "RMSE", "NRMSE", "max abs error",
-                "guarded"], rows),
+                "guarded", "at limit"], rows),
         "",
     ]
+    limits = a.get("output_limits") or {}
+    if limits:
+        text = ", ".join(
+            " and ".join(f"`{name}` {op} {v:.3g}" for op, v in (("≥", b["lower"]),
+                                                                  ("≤", b["upper"]))
+                         if v is not None)
+            for name, b in limits.items())
+        runs = a.get("closed_loop_limited_runs")
+        lines += [
+            f"**Output limits.** Training estimated {text} (bar) as a saturation of the "
+            "model: the least-squares limit of its free run on the training records, kept "
+            "because a likelihood-ratio test accepts it. A CANFIS blends smooth local models "
+            "and cannot reproduce the hard floor of a cavitating chamber by itself. The free "
+            "run holds the output there; the table counts the samples"
+            + (f", and it held the model in {runs} of the {a.get('closed_loop_runs')} "
+               "closed-loop check runs" if runs else "")
+            + ".", ""]
     if a.get("verdicts"):
         lines += ["**Warnings:** " + "; ".join(a["verdicts"]) + ".", ""]
     beyond = [

@@ -22,9 +22,10 @@ __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUN
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
-#: Version of the model document layout this code writes (it also reads version 1, whose models
-#: carry no output range: their free run is guarded on the regressors only).
-MODEL_VERSION = 2
+#: Version of the model document layout this code writes.  It also reads version 1, whose models
+#: carry no output range (their free run is guarded on the regressors only), and version 2, whose
+#: models carry no output limits.
+MODEL_VERSION = 3
 #: Default free-run guard margin of outputs and input-only terms, in spans of the training range.
 GUARD_MARGIN = 0.5
 #: Default free-run guard margin of terms with a fed-back output, in spans of the training range.
@@ -60,6 +61,11 @@ class NarxModel:
         (module docstring).
     state_margin : float
         Free-run guard margin of terms that contain a fed-back output.
+    output_limits : (ndarray, ndarray), optional
+        Lower and upper limit of each output (``-inf`` / ``inf`` where it has none): the free
+        run holds an output at its limit (a saturation, part of the model; see
+        :mod:`.narx`).  Only outputs that no term feeds back may have limits; ``None`` (the
+        default, and every file before version 3) means none.
     arx : canfis.CanfisParams, optional
         The linear ARX of the same regressors (a one-rule model), the baseline every report
         prints beside the model.
@@ -87,6 +93,7 @@ class NarxModel:
     guard_margin: float = GUARD_MARGIN
     arx: canfis.CanfisParams | None = None
     state_margin: float = STATE_MARGIN
+    output_limits: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         n_terms = len(self.structure.terms)
@@ -133,6 +140,40 @@ class NarxModel:
                 raise ValueError(f"`{key}` must be a number >= 0, got {val}")
         if not (math.isfinite(self.sample_time) and self.sample_time > 0):
             raise ValueError(f"`sample_time` must be a positive number, got {self.sample_time}")
+        if self.output_limits is not None:
+            object.__setattr__(self, "output_limits", self._checked_limits(self.output_limits))
+
+    def _checked_limits(self, limits: Any) -> tuple[np.ndarray, np.ndarray]:
+        st = self.structure
+        n_y = len(st.outputs)
+        try:
+            lo, hi = (np.asarray(b, dtype=float) for b in limits)
+        except (TypeError, ValueError):
+            raise ValueError("`output_limits` must be a pair of number lists") from None
+        for key, arr in (("lower", lo), ("upper", hi)):
+            if arr.shape != (n_y,) or np.any(np.isnan(arr)):
+                raise ValueError(f"`output_limits.{key}` has shape {arr.shape}, expected "
+                                 f"({n_y},) without NaN")
+        if np.any(lo > hi):
+            raise ValueError("`output_limits`: `lower` exceeds `upper`")
+        fed = {sig for t in st.terms for sig, _, _ in t.parts() if sig in st.outputs}
+        for j, name in enumerate(st.outputs):
+            if name in fed and (lo[j] > -np.inf or hi[j] < np.inf):
+                raise ValueError(f"`output_limits`: `{name}` is fed back; only outputs that "
+                                 "no term feeds back can have limits")
+        return lo, hi
+
+    def limited_samples(self, Y: Any) -> np.ndarray:
+        """Where a free run's outputs ``Y`` (n_samples, n_outputs) sit at an output limit.
+
+        The free run sets a limited output to the limit itself, so equality marks every
+        sample the limit held (an unlimited output lands exactly on it with probability 0).
+        """
+        Y = np.asarray(Y, dtype=float)
+        if self.output_limits is None:
+            return np.zeros(Y.shape[0], dtype=bool)
+        lo, hi = self.output_limits
+        return np.any((Y == lo) | (Y == hi), axis=1)
 
     def guard_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds of the free-run guard: regressor lower/upper, output lower/upper.
@@ -187,7 +228,8 @@ class NarxModel:
         """
         if self.arx is None:
             raise ValueError("the model carries no ARX baseline")
-        return dataclasses.replace(self, name=f"{self.name}-arx", params=self.arx, arx=None)
+        return dataclasses.replace(self, name=f"{self.name}-arx", params=self.arx, arx=None,
+                                   output_limits=None)
 
     def to_document(self) -> dict[str, Any]:
         """The JSON-able model document (format and version first)."""
@@ -217,6 +259,10 @@ class NarxModel:
             "guard_margin": float(self.guard_margin),
             "state_margin": float(self.state_margin),
             "arx": None if self.arx is None else params_to_dict(self.arx),
+            "output_limits": None if self.output_limits is None else {
+                key: [float(v) if math.isfinite(v) else None for v in arr]
+                for key, arr in zip(("lower", "upper"), self.output_limits, strict=True)
+            },
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
@@ -235,7 +281,7 @@ class NarxModel:
         if doc.get("format") != MODEL_FORMAT:
             raise ValueError(f"`format` is {doc.get('format')!r}, expected {MODEL_FORMAT!r}")
         version = doc.get("version")
-        if version not in (1, MODEL_VERSION) or isinstance(version, bool):
+        if version not in (1, 2, MODEL_VERSION) or isinstance(version, bool):
             raise ValueError(
                 f"`version` is {version!r}; this tool reads versions 1 to {MODEL_VERSION}"
             )
@@ -269,6 +315,13 @@ class NarxModel:
             raise ValueError("`guard_margin` or `state_margin` is not a number") from None
         arx_doc = doc.get("arx")
         arx = None if arx_doc is None else params_from_dict(arx_doc)
+        limits = None
+        lim_doc = doc.get("output_limits") if version >= 3 else None
+        if lim_doc is not None:
+            if not isinstance(lim_doc, dict) or set(lim_doc) != {"lower", "upper"}:
+                raise ValueError("`output_limits` needs exactly `lower` and `upper`")
+            limits = (_limit_list("output_limits.lower", lim_doc["lower"], -math.inf),
+                      _limit_list("output_limits.upper", lim_doc["upper"], math.inf))
         return cls(
             name=str(doc["name"]),
             structure=NarxStructure.from_dict(doc["structure"]),
@@ -286,7 +339,15 @@ class NarxModel:
             guard_margin=margin,
             state_margin=state_margin,
             arx=arx,
+            output_limits=limits,
         )
+
+
+def _limit_list(name: str, value: Any, none: float) -> np.ndarray:
+    """A list of numbers or nulls (no limit: ``none``) as an array."""
+    if not isinstance(value, list):
+        raise ValueError(f"`{name}` must be a list of numbers or nulls")
+    return np.array(_float_list(name, [none if v is None else v for v in value]))
 
 
 def _float_list(name: str, value: Any) -> list[float]:

@@ -32,6 +32,12 @@ the simulation-focus training itself) applies the same guard at every sample, wi
 3. each output is bounded to its training range widened by ``margin`` times its span; a
    non-finite output (possible only with absurd parameters) holds the previous output.
 
+After the guard, an output with *limits* (``model.output_limits``: a saturation estimated in
+training for outputs that no term feeds back, e.g. a chamber pressure that cannot fall below
+its cavitation pressure) is held at its limit.  The limits are part of the model, not of the
+guard: a sample they hold is not guarded, and since no term feeds such an output back they
+never change the recursion.  :meth:`NarxModel.limited_samples` finds the samples they held.
+
 A sample where 1, 2 or 3 changed a value is *guarded*: it is counted (:attr:`FreeRun.guard_count`,
 ``guarded_samples`` in the metrics) and flagged as extrapolating.  Inside the widened ranges the
 guard never acts, so a model that stays near its data runs exactly as trained.
@@ -135,6 +141,12 @@ class FreeRun:
         self._fed_back = tuple(sorted({st.outputs.index(sig) for t in st.terms
                                        for sig, _, _ in t.parts() if sig in st.outputs}))
         self._yb = tuple(zip(*(b.tolist() for b in model.guard_bounds()[2:]), strict=True))
+        lim = model.output_limits
+        self._limits = () if lim is None else tuple(
+            (j, lo, hi) for j, (lo, hi) in enumerate(zip(lim[0].tolist(), lim[1].tolist(),
+                                                         strict=True))
+            if lo > -math.inf or hi < math.inf
+        )
         self.clamp = bool(clamp)
         self.reset(y0)
 
@@ -227,6 +239,12 @@ class FreeRun:
                 y[j] = prev[j] if v != v else (lo if v < lo else hi)
         if guarded:
             self.guard_count += 1
+        for j, lo, hi in self._limits:
+            v = y[j]
+            if v < lo:
+                y[j] = lo
+            elif v > hi:
+                y[j] = hi
         yh.pop()
         yh.insert(0, y)
         self._y = y
@@ -372,6 +390,8 @@ def _simulate_static(
     hit |= np.any((Yg != out) & ~bad, axis=1) | bad.any(axis=1)
     for row in np.flatnonzero(bad.any(axis=1)).tolist():  # hold the previous output (FreeRun)
         Yg[row] = np.where(bad[row], Y[0] if row == 0 else Yg[row - 1], Yg[row])
+    if model.output_limits is not None:
+        Yg = np.clip(Yg, *model.output_limits)
     Y[1:] = Yg
     flags[1:] = outside | hit
     guarded[1:] = hit

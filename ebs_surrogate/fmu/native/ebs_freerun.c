@@ -12,7 +12,8 @@
  * range widened by the model's guard margin; with clamping, the training range); while a state
  * term (fed-back outputs only) was outside its bounds, the fed-back outputs come from the ARX
  * baseline at the bounded regressors; every output is bounded to its guard bounds, a NaN output
- * holds the previous output.
+ * holds the previous output.  Then an output with limits (model.output_limits, a saturation of
+ * an output no term feeds back) is held at its limit; that is part of the model, not guarded.
  *
  * Part of ebs-surrogate (MIT licence).
  */
@@ -145,6 +146,10 @@ void ebs_run_step(ebs_run *run, const double *u, int clamp)
         }
     }
     if (guarded) run->guard_count += 1.0;
+    for (j = 0; j < EBS_NY; j++) {  /* output limits: part of the model, not the guard */
+        if (y[j] < ebs_y_limit_lower[j]) y[j] = ebs_y_limit_lower[j];
+        else if (y[j] > ebs_y_limit_upper[j]) y[j] = ebs_y_limit_upper[j];
+    }
     for (l = EBS_LAG - 1; l > 0; l--) memcpy(run->yh[l], run->yh[l - 1], sizeof run->yh[l]);
     for (j = 0; j < EBS_NY; j++) {
         run->yh[0][j] = y[j];
