@@ -71,7 +71,11 @@ def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, 
         return output_metrics(y, yhat, outputs)
 
 
-def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
+Run = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = None
+           ) -> dict[str, Any]:
     """Free-run and one-step metrics of one model on one record.
 
     ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
@@ -82,7 +86,8 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
     st = model.structure
     y = dataset.matrix(st.outputs)
     with np.errstate(over="ignore", invalid="ignore"):
-        yhat, flags, guarded = free_run_guarded(model, dataset, clamp=clamp)
+        yhat, flags, guarded = (free_run_guarded(model, dataset, clamp=clamp) if run is None
+                                else run)
         runaway = False
         if guarded.any():  # else the unguarded run is this very run, inside the bounds
             unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
@@ -112,8 +117,13 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool) -> dict[str, Any]:
 _NO_GUARD = 1e300
 
 
-def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -> dict[str, Any]:
+def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
+                   run: Run | None = None) -> dict[str, Any]:
     """Free-run ``model`` over ``dataset`` and score every output against the measurement.
+
+    ``run`` is the model's guarded free run over the record, ``(Y, extrapolating, guarded)`` of
+    :func:`~.regressors.free_run_guarded` with the same ``clamp``, when the caller has it
+    already (training does); it is used as given.
 
     Returns
     -------
@@ -134,7 +144,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False) -
     st = model.structure
     require_signals(dataset, st.outputs, argument="model", what="model outputs")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
-    rep.update(_score(model, dataset, clamp))
+    rep.update(_score(model, dataset, clamp, run))
     rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
     rep["excursions"] = range_excursions(model, dataset)
     rep["verdicts"] = _verdicts(rep)

@@ -23,7 +23,7 @@ from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size
 from .holdout import N_FOLDS, block_folds
 from .limits import estimate_limits
-from .regressors import stack_matrices
+from .regressors import free_run_guarded, stack_matrices
 from .simfocus import SimulationProblem
 from .training import FitResult, fit_canfis
 
@@ -161,6 +161,13 @@ def simulation_problem(
     records = tuple((ds.matrix(st.inputs), ds.matrix(st.outputs)) for ds in datasets)
     return SimulationProblem(terms=terms, records=records, guard_x=(guard[0], guard[1]),
                              guard_y=(guard[2], guard[3]), window=int(window))
+
+
+def _clip_after_start(Y: np.ndarray, limits: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """``Y`` with every row but the first (the initial outputs) held inside ``limits``."""
+    out = Y.copy()
+    out[1:] = np.clip(Y[1:], *limits)
+    return out
 
 
 def train_model(
@@ -311,10 +318,13 @@ def train_model(
             },
         },
     )
-    limits = estimate_limits(model, datasets)
+    runs = [free_run_guarded(model, d) for d in datasets]
+    limits = estimate_limits(model, datasets, [y for y, _, _ in runs])
     if limits is not None:
         model = dataclasses.replace(model, output_limits=limits)
-    training = [evaluate_model(model, d) for d in datasets]
+        # The limited outputs are fed back nowhere: the limited run is the run, clipped.
+        runs = [(_clip_after_start(y, limits), f, g) for y, f, g in runs]
+    training = [evaluate_model(model, d, run=r) for d, r in zip(datasets, runs, strict=True)]
     val = [evaluate_model(model, d) for d in validation]
     verdicts = [v for rec in training + val for v in rec["verdicts"]]
     if result.kept_arx:

@@ -91,9 +91,12 @@ def _running_sq_dev(ys: np.ndarray, mean: np.ndarray) -> np.ndarray:
 
 
 def estimate_limits(
-    model: NarxModel, datasets: Sequence[Dataset]
+    model: NarxModel, datasets: Sequence[Dataset], runs: Sequence[np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Lower limits of the outputs no term feeds back, from the free run on ``datasets``.
+
+    ``runs`` are the model's guarded free-run outputs over ``datasets`` (without limits), when
+    the caller has them already.
 
     Returns
     -------
@@ -109,7 +112,8 @@ def estimate_limits(
     free = [j for j, name in enumerate(st.outputs) if name not in fed]
     if not free:
         return None
-    runs = [free_run_guarded(model, ds)[0] for ds in datasets]
+    if runs is None:
+        runs = [free_run_guarded(model, ds)[0] for ds in datasets]
     Y = np.vstack([ds.matrix(st.outputs) for ds in datasets])
     Yhat = np.vstack(runs)
     n_y = len(st.outputs)
