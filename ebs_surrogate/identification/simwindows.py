@@ -24,13 +24,15 @@ CANFIS map and ``S(k) = d yhat(k) / d phi``::
 with ``S = 0`` on measured history, and zero wherever the guard bounded the value (the bounded
 value does not depend on ``phi``).  ``J'J`` and ``J'e`` are accumulated over blocks of whole
 windows of about :data:`BLOCK_BYTES` of sensitivities, so memory stays bounded however long the
-records are; the Levenberg-Marquardt step uses Nielsen's damping rule on ``J'J + mu I``
-(Cholesky, with ``lstsq`` as a fall-back), every trial scored by a free run of all windows.
+records are (:data:`WORKERS` blocks at a time, summed in block order); the Levenberg-Marquardt
+step uses Nielsen's damping rule on ``J'J + mu I`` (Cholesky, with ``lstsq`` as a fall-back),
+every trial scored by a free run of all windows.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -253,6 +255,11 @@ def forward_windows(
 #: against their work (blocks of 1-16 MiB measured slower on the actuator benchmark).
 BLOCK_BYTES = 64 << 20
 
+#: Threads that compute blocks at once (numpy and BLAS release the GIL in the block's large
+#: array operations).  The blocks and the order in which their shares are summed do not depend
+#: on it, so neither does the result: the same model file on any number of cores.
+WORKERS = 2
+
 
 def sensitivities(
     prob: SimulationProblem, mdl: WindowModel, fw: Forward, win: Windows, sigma: FloatArray,
@@ -278,9 +285,8 @@ def sensitivities(
     # Rows of J: output j of every sample weighted by 1 / sigma_j, columns by col_scale.
     scale = (1.0 / sigma)[:, None] * (np.ones(P) if col_scale is None else col_scale)[None, :]
     per_block = max(1, BLOCK_BYTES // (L * m * P * 8))
-    jtj = np.zeros((P, P))
-    jte = np.zeros(P)
-    for w0 in range(0, W, per_block):
+
+    def block(w0: int) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         blk = slice(w0, min(W, w0 + per_block))
         Wb = blk.stop - w0
         # Time-major (L, Wb, ...): the recursion's per-sample slices are contiguous.
@@ -304,11 +310,22 @@ def sensitivities(
         S *= scale
         J = S.reshape(L * Wb * m, P)
         ev = np.ascontiguousarray(fw.e[blk].transpose(1, 0, 2)).reshape(L * Wb * m)
-        jtj += J.T @ J
-        jte += J.T @ ev
+        rows_out = None
         if collect is not None:
             rows = np.repeat(win.mask[blk].T.reshape(-1), m)
-            collect.append(np.hstack([ev[rows, None], J[rows]]))
+            rows_out = np.hstack([ev[rows, None], J[rows]])
+        return J.T @ J, J.T @ ev, rows_out
+
+    jtj = np.zeros((P, P))
+    jte = np.zeros(P)
+    starts = range(0, W, per_block)
+    with ThreadPoolExecutor(max_workers=min(WORKERS, len(starts))) as pool:
+        for bj, be, rows_out in pool.map(block, starts):  # summed in block order
+            jtj += bj
+            jte += be
+            if collect is not None:
+                assert rows_out is not None
+                collect.append(rows_out)
     return jtj, jte
 
 
