@@ -133,3 +133,25 @@ def test_fidelity_reads_the_limits_shipped_in_an_fmu(tmp_path) -> None:
     with zipfile.ZipFile(tmp_path / "other.fmu", "w") as zf:
         zf.writestr("modelDescription.xml", "<x/>")
     assert surrogate_limits(tmp_path / "other.fmu") == {}
+
+
+@pytest.mark.parametrize("floors", [True, False])
+def test_training_estimates_the_floor_unless_told_not_to(floors) -> None:
+    from ebs_surrogate.identification.identify import TrainingSettings, train_model
+
+    truth = pressure_model()
+    p_free = simulate_guarded(truth, np.linspace(-1, 1, 50)[:, None])[0][:, 0]
+    floor = float(np.quantile(p_free, 0.3))
+    data = [record(truth, floor, 0.2, seed) for seed in (1, 2)]
+    # One rule: a linear model, which cannot bend to the floor by itself (a CANFIS of 3 x 2
+    # rules can on these records, and then gets none: the test keeps only what helps).
+    settings = TrainingSettings(n_mfs=(1, 1), focus="prediction", max_iter=5, floors=floors)
+    model, _ = train_model(data, truth.structure, settings, name="t")
+    assert model.provenance["settings"]["floors"] is floors
+    if not floors:
+        assert model.output_limits is None
+        assert all(r["limited_samples"] == 0 for r in model.metrics["training"])
+        return
+    assert model.output_limits is not None
+    assert model.output_limits[0][0] == pytest.approx(floor, abs=0.05)
+    assert all(r["limited_samples"] > 0 for r in model.metrics["training"])

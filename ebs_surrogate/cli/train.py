@@ -69,6 +69,11 @@ def register(sub: Any) -> None:
                    help="LM iterations of the free-run fit (default 12)")
     p.add_argument("--window", type=int, default=500,
                    help="samples per free-run window of the simulation focus (default 500)")
+    p.add_argument("--no-floors", action="store_true",
+                   help="do not estimate output floors (by default an output that no term feeds "
+                        "back, such as the actuator's pressure, gets the lower limit least "
+                        "squares find on the training free run, if a likelihood-ratio test "
+                        "keeps it)")
     p.add_argument("--ridge", type=ridge_arg, default="auto", metavar="auto|gcv|X",
                    help="shrinkage of every rule towards the ARX: 'auto' (default: with the "
                         "simulation focus, the weight whose free run is best on data the fit "
@@ -225,7 +230,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise DataError(f"{error_message(exc)}; see train --list-terms") from None
     settings = TrainingSettings(
         n_mfs=tuple(n_mfs), max_iter=args.max_iter, ridge=args.ridge, focus=args.focus,
-        sim_max_iter=args.sim_max_iter, window=args.window,
+        sim_max_iter=args.sim_max_iter, window=args.window, floors=not args.no_floors,
     )
     focus = settings.resolved_focus(structure)
     bar = progress_bar(settings.resolved_max_iter(structure), f"training {name} (one-step)")

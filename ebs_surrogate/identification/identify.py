@@ -60,6 +60,9 @@ class TrainingSettings:
         Output-error LM iterations at most (simulation focus).
     window : int
         Samples per free-run window of the simulation focus.
+    floors : bool
+        Estimate output floors (:mod:`.limits`) for the outputs no term feeds back (default);
+        ``False`` leaves every output without.
     """
 
     n_mfs: tuple[int, ...]
@@ -68,6 +71,7 @@ class TrainingSettings:
     focus: str | None = None
     sim_max_iter: int = 12
     window: int = 500
+    floors: bool = True
 
     def resolved_max_iter(self, structure: NarxStructure) -> int:
         """LM iterations of the one-step fit for ``structure``."""
@@ -92,7 +96,8 @@ class TrainingSettings:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form, stored in the model file's provenance."""
         return {"n_mfs": list(self.n_mfs), "max_iter": self.max_iter, "ridge": self.ridge,
-                "focus": self.focus, "sim_max_iter": self.sim_max_iter, "window": self.window}
+                "focus": self.focus, "sim_max_iter": self.sim_max_iter, "window": self.window,
+                "floors": self.floors}
 
 
 def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
@@ -319,7 +324,7 @@ def train_model(
         },
     )
     runs = [free_run_guarded(model, d) for d in datasets]
-    limits = estimate_limits(model, datasets, [y for y, _, _ in runs])
+    limits = estimate_limits(model, datasets, [y for y, _, _ in runs]) if settings.floors else None
     if limits is not None:
         model = dataclasses.replace(model, output_limits=limits)
         # The limited outputs are fed back nowhere: the limited run is the run, clipped.
