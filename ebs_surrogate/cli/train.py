@@ -161,10 +161,11 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
 
 def limits_line(model: Any, records: Sequence[dict[str, Any]]) -> str | None:
     """The model's output limits and how many samples of ``records`` they held (or None)."""
-    if model.output_limits is None:
+    limits = model.limits_by_output()
+    if not limits:
         return None
     parts = []
-    for name, lo, hi in zip(model.structure.outputs, *model.output_limits, strict=True):
+    for name, (lo, hi) in limits.items():
         unit = model.units.get(name, "")
         if lo > -math.inf:
             parts.append(f"{name} >= {lo:.4g} {unit}".rstrip())

@@ -206,11 +206,7 @@ def surrogate_limits(fmu: str | Path) -> dict[str, tuple[float, float]]:
             model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return {}
-    if model.output_limits is None:
-        return {}
-    return {name: (float(lo), float(hi)) for name, lo, hi in
-            zip(model.structure.outputs, *model.output_limits, strict=True)
-            if math.isfinite(lo) or math.isfinite(hi)}
+    return model.limits_by_output()
 
 
 def _held(result: ClosedLoopResult, limits: dict[str, tuple[float, float]]) -> bool:

@@ -241,11 +241,10 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
         "arx_fit": {},
         "guarded_samples": {},
         "limited_samples": {},
-        "output_limits": {} if act.output_limits is None else {
-            name: {"lower": float(lo) if math.isfinite(lo) else None,
-                   "upper": float(hi) if math.isfinite(hi) else None}
-            for name, lo, hi in zip(act.structure.outputs, *act.output_limits, strict=True)
-            if math.isfinite(lo) or math.isfinite(hi)},
+        "output_limits": {
+            name: {"lower": lo if math.isfinite(lo) else None,
+                   "upper": hi if math.isfinite(hi) else None}
+            for name, (lo, hi) in act.limits_by_output().items()},
         "excursions": {},
         "verdicts": [],
         "figures": {},

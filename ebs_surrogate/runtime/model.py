@@ -163,6 +163,15 @@ class NarxModel:
                                  "no term feeds back can have limits")
         return lo, hi
 
+    def limits_by_output(self) -> dict[str, tuple[float, float]]:
+        """``{output name: (lower, upper)}`` of every output that has a limit (``-inf`` /
+        ``inf`` on a side without one); empty without limits."""
+        if self.output_limits is None:
+            return {}
+        return {name: (float(lo), float(hi)) for name, lo, hi in
+                zip(self.structure.outputs, *self.output_limits, strict=True)
+                if lo > -math.inf or hi < math.inf}
+
     def limited_samples(self, Y: Any) -> np.ndarray:
         """Where a free run's outputs ``Y`` (n_samples, n_outputs) sit at an output limit.
 
