@@ -7,14 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ebs_surrogate.data import read_csv
+from ebs_surrogate.data import read_csv, write_csv
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.plant import (
     DEFAULT_SETS,
     MANEUVER_KINDS,
     ActuatorPlant,
     PlantParams,
-    generate_default,
+    generate_ident,
     pedal_profile,
     simulate_actuator,
     simulate_module,
@@ -156,14 +156,16 @@ def test_default_sets_signals_units_lengths(default_sets):
 
 
 @pytest.mark.slow
-def test_generate_default_deterministic():
-    first = generate_default(0)
-    again = generate_default(0)
-    other = generate_default(1)
-    for key in first:
-        for name in SIGNAL_NAMES:
-            np.testing.assert_array_equal(first[key][name], again[key][name])
-        assert not np.array_equal(first[key]["pedal_travel"], other[key]["pedal_travel"])
+def test_generate_default_depends_on_the_seed_alone(reference_dir, tmp_path):
+    # The whole default set of seed 0 is compared byte for byte with a second `generate` in
+    # test_cli; here one record of it (20 s instead of 120 s of simulation): the same child
+    # seed gives the same record in another process and through generate_ident, which
+    # documents the same children; another seed gives another record.
+    again = generate_ident(0, only=("val2",))["val2"]
+    other = generate_ident(1, only=("val2",))["val2"]
+    write_csv(again, tmp_path / "val2.csv")
+    assert (tmp_path / "val2.csv").read_bytes() == (reference_dir / "val2.csv").read_bytes()
+    assert not np.array_equal(again["pedal_travel"], other["pedal_travel"])
 
 
 def test_pedal_profile_shape_and_rest():
