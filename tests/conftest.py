@@ -108,9 +108,35 @@ SLOW_FIXTURES = frozenset({"reference_dir", "short_dir", "physics_fmu", "fmus", 
                            "native", "ident_dir", "narx_fits", "fitted"})
 
 
+#: Modules that share the costliest session fixtures: the trained presets (about 45 s) and zig's
+#: MinGW C runtime, which the first win64 build on a machine compiles (about 3.5 min on an empty
+#: zig cache, as on CI).  With pytest-xdist (``-n``, see ``pyproject.toml``) one worker runs them
+#: all, so each is built once per run, and they start first so that the other workers fill the
+#: time around them.
+SHARED_WORKER = frozenset({"test_fmu_native.py", "test_fmu_host.py", "test_identify.py"})
+#: Modules scheduled right after the shared group: the single longest test (the whole demo).
+EARLY = ("test_demo.py",)
+
+
+def _group(item: pytest.Item) -> str:
+    name = item.path.name
+    return "shared-fixtures" if name in SHARED_WORKER else name
+
+
+def _rank(item: pytest.Item) -> int:
+    name = item.path.name
+    if name in SHARED_WORKER:
+        return 0
+    return 1 if name in EARLY else 2
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every test that needs one of :data:`SLOW_FIXTURES` as ``slow``."""
+    """Mark every test that needs one of :data:`SLOW_FIXTURES` as ``slow``; group the tests
+    for pytest-xdist's ``loadgroup`` scheduling (a module per worker, :data:`SHARED_WORKER`
+    together) and put the long groups first.  The order within a module is kept."""
     for item in items:
         if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    items.sort(key=_rank)
