@@ -157,10 +157,9 @@ def test_default_sets_signals_units_lengths(default_sets):
 
 @pytest.mark.slow
 def test_generate_default_depends_on_the_seed_alone(reference_dir, tmp_path):
-    # The whole default set of seed 0 is compared byte for byte with a second `generate` in
-    # test_cli; here one record of it (20 s instead of 120 s of simulation): the same child
-    # seed gives the same record in another process and through generate_ident, which
-    # documents the same children; another seed gives another record.
+    # test_cli compares a second `generate` of seed 0 byte for byte with the first; here one
+    # record (20 s instead of 120 s of simulation): generate_ident, which documents the same
+    # child seeds, writes the same val2 as `generate`, and another seed another record.
     again = generate_ident(0, only=("val2",))["val2"]
     other = generate_ident(1, only=("val2",))["val2"]
     write_csv(again, tmp_path / "val2.csv")
