@@ -83,6 +83,10 @@ def test_csv_relative_to_toml_and_closed_loop(tmp_path):
         ('kind = "csv"\n', "missing key `reference.file`"),
         ('kind = "csv"\nfile = 3\n', "`file` must be str"),
         ('kind = "csv"\nfile = "nope.csv"\n', "nope.csv not found"),
+        ('kind = "table"\ntime = [0.3, 0.4]\nvalue = [1.0, 2.0]\n',
+         "the demand samples start at 0.3 s, after the end of the run"),
+        ('kind = "table"\ntime = [0.0, 0.1]\nvalue = [0.0, -5.0]\n',
+         "the pressure demand is -5 bar at 0.1 s"),
     ],
 )
 def test_bad_table_and_csv_references(tmp_path, body, message):
@@ -95,7 +99,8 @@ def test_bad_table_and_csv_references(tmp_path, body, message):
     ("csv_text", "message"),
     [
         ("time,demand\n0,1\n0.1,2\n", "no column `pressure_demand`"),
-        ("t,pressure_demand\n0,1\n0.1,2\n", "missing `time` column"),
+        ("t,pressure_demand\n0,1\n0.1,2\n",
+         r"missing `time` column \(s, the first column\); found: t"),
         ("time,pressure_demand\n0,1\n0.1,x\n", "row 3"),
         ("time,pressure_demand\n0,1\n0,2\n", "duplicate time stamp"),
         ("time,pressure_demand\n0,1\n", "at least 2 samples"),
@@ -118,3 +123,10 @@ def test_cli_bad_csv_scenario_exits_2_one_line(tmp_path, capsys):
     assert code == 2
     assert err.count("\n") == 1 and "d.csv" in err and "row 3" in err
     assert "Traceback" not in err and not out.exists()
+
+
+def test_a_recorded_demand_may_dip_below_zero(tmp_path):
+    # a recording carries sensor noise around 0 bar: replayed as it is
+    (tmp_path / "d.csv").write_text("time,pressure_demand\n0,-0.2\n0.1,50\n", encoding="utf-8")
+    sc = load_scenario(_write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n'))
+    assert sc.reference_signal()[0] == pytest.approx(-0.2)

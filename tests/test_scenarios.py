@@ -138,6 +138,13 @@ def test_malformed_toml_names_file_and_line(tmp_path):
          "`delay_samples` must be int, got float"),
         ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\njitter = 1",
          "unknown key `options.jitter`"),
+        # times outside the run: the metrics would be empty or null
+        ("t_step = 0.05", "t_step = 0.2", r"`reference.t_step` \(0.2 s\) must lie in the run"),
+        ("t_step = 0.05", "t_step = -0.01", r"`reference.t_step` \(-0.01 s\) must lie in the run"),
+        ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\neval_start = 5.0",
+         r"`options.eval_start` \(5 s\) must lie in the run"),
+        # a demand below 0 bar
+        ("final = 10.0", "final = -100.0", r"the pressure demand is -100 bar at 0.05 s"),
     ],
 )
 def test_bad_scenarios(tmp_path, old, new, match):
@@ -157,3 +164,23 @@ def test_step_metric_limits_refused_for_other_kinds(tmp_path):
                         'kind = "ramp"\ninitial = 0.0\nfinal = 10.0\nrate = 100.0\nt_start = 0.0')
     with pytest.raises(ScenarioError, match="unknown limit metric `t90` for kind 'ramp'"):
         load_scenario(_write(tmp_path, text))
+
+
+def test_description_defaults_to_the_file_name(tmp_path):
+    sc = load_scenario(_write(tmp_path, GOOD.replace('description = "test"\n', "")))
+    assert sc.description == "case"
+
+
+def test_a_sine_sweep_dipping_below_zero_is_refused(tmp_path):
+    text = GOOD.split("[reference]")[0] + (
+        '[reference]\nkind = "sine_sweep"\nmean = 10.0\namplitude = 15.0\n'
+        "f_start = 1.0\nf_end = 20.0\nt_start = 0.0\n")
+    with pytest.raises(ScenarioError, match="demands are gauge pressures, 0 bar or more"):
+        load_scenario(_write(tmp_path, text))
+
+
+def test_a_directory_names_the_suite_option(tmp_path, monkeypatch):
+    (tmp_path / "suite").mkdir()
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ScenarioError, match=r"`suite` is a directory; .*--suite suite"):
+        load_scenario("suite")

@@ -3,7 +3,7 @@
 A scenario file (``ebs_surrogate/closedloop/builtin_scenarios/<name>.toml`` for the shipped
 ones; ``sims/scenarios`` links there)::
 
-    description = "0 -> 100 bar demand step"
+    description = "0 -> 100 bar demand step"   # optional, default the file name
     duration = 0.6            # s
     sample_time = 0.001       # s, must equal the controller's
 
@@ -23,7 +23,8 @@ ones; ``sims/scenarios`` links there)::
     overshoot = { max = 5.0 }
 
 Reference kinds (all pressures in bar, times in s, frequencies in Hz; before its start every
-profile holds its first value):
+profile holds its first value; ``t_step``, ``t_start`` and ``eval_start`` lie in the run, and
+every kind but ``csv`` -- a recording may carry sensor noise around 0 -- asks for 0 bar or more):
 
 * ``step``: ``initial``, ``final``, ``t_step``;
 * ``ramp``: ``initial``, ``final``, ``rate`` (bar/s), ``t_start``;
@@ -73,6 +74,10 @@ _SAMPLED_OPTIONAL: dict[str, dict[str, str]] = {
 _INTERPOLATIONS = ("linear", "hold")
 _OPTIONS: dict[str, type] = {"noise_rms": float, "delay_samples": int, "eval_start": float}
 _TOP: dict[str, type] = {"description": str, "duration": float, "sample_time": float}
+#: Top-level keys that may be left out (``description`` then is the file name).
+_TOP_OPTIONAL = ("description",)
+#: Keys of the parametric kinds that are times within the run.
+_TIME_KEYS = ("t_step", "t_start")
 
 
 
@@ -106,6 +111,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(name_or_path)
         if not path.is_file():
             raise ScenarioError(f"scenario file {path} not found")
+    elif Path(text).is_dir():
+        raise ScenarioError(
+            f"`{text}` is a directory; a scenario is one .toml file (`ebs-surrogate test "
+            f"--suite {text}` runs every scenario in a directory)"
+        )
     else:
         path = scenario_dir() / f"{text}.toml"
         if not path.is_file():
@@ -152,9 +162,11 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: {sorted(allowed)}")
     top: dict[str, Any] = {}
     for key, typ in _TOP.items():
-        if key not in doc:
+        if key in doc:
+            top[key] = _typed(doc, key, typ, where)
+        elif key not in _TOP_OPTIONAL:
             raise ScenarioError(f"{where}: missing key `{key}`")
-        top[key] = _typed(doc, key, typ, where)
+    top.setdefault("description", path.stem)
     if top["duration"] <= 0 or top["sample_time"] <= 0:
         raise ScenarioError(f"{where}: `duration` and `sample_time` must be positive")
     if top["sample_time"] > top["duration"]:
@@ -184,6 +196,12 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         for key in needed:
             ref[key] = _typed(ref_doc, key, float, f"{where} [reference]")
         _check_reference(kind, ref, where)
+        _check_times(ref, top["duration"], where)
+    if samples is not None and not samples.time[0] < top["duration"]:
+        raise ScenarioError(
+            f"{where}: the demand samples start at {samples.time[0]:g} s, after the end of the "
+            f"run (`duration` {top['duration']:g} s)"
+        )
 
     opt_doc = _table(doc, "options", where, required=False)
     extra = sorted(set(opt_doc) - set(_OPTIONS))
@@ -196,8 +214,15 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
             f"{where}: `options.noise_rms` and `options.delay_samples` must be >= 0"
         )
 
+    eval_start = float(opts.get("eval_start", 0.0))
+    if not 0.0 <= eval_start < top["duration"]:
+        raise ScenarioError(
+            f"{where}: `options.eval_start` ({eval_start:g} s) must lie in the run, from 0 to "
+            f"before `duration` ({top['duration']:g} s)"
+        )
+
     limits = _parse_limits(_table(doc, "limits", where, required=False), kind, where)
-    return Scenario(
+    scenario = Scenario(
         name=path.stem,
         description=top["description"],
         duration=top["duration"],
@@ -206,11 +231,14 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         reference=ref,
         noise_rms=float(opts.get("noise_rms", 0.0)),
         delay_samples=int(opts.get("delay_samples", 0)),
-        eval_start=float(opts.get("eval_start", 0.0)),
+        eval_start=eval_start,
         limits=limits,
         source=path,
         samples=samples,
     )
+    if kind != "csv":  # a recorded demand may carry sensor noise around 0 bar
+        _check_demand(scenario, where)
+    return scenario
 
 
 def _float_array(doc: Mapping[str, Any], key: str, where: str) -> np.ndarray:
@@ -271,7 +299,12 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
     if not csv_path.is_file():
         raise ScenarioError(f"{where}: `reference.file` {csv_path} not found")
     try:
-        names, values = parse_csv(csv_path)
+        names, values = parse_csv(csv_path, require_time=False)
+        if names[0] != "time":
+            raise ScenarioError(
+                f"{where}: `reference.file` {csv_path}: row 1: missing `time` column (s, the "
+                f"first column); found: {', '.join(names)}"
+            )
         check_time_column(csv_path, values[:, 0], uniform=False)
     except DataError as exc:
         raise ScenarioError(f"{where}: `reference.file`: {exc}") from None
@@ -294,6 +327,26 @@ def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:
         raise ScenarioError(f"{where}: `reference.f_start` and `f_end` must be positive")
     if kind == "pedal" and ref["ramp_time"] <= 0:
         raise ScenarioError(f"{where}: `reference.ramp_time` must be positive")
+
+
+def _check_times(ref: Mapping[str, float], duration: float, where: str) -> None:
+    for key in _TIME_KEYS:
+        if key in ref and not 0.0 <= ref[key] < duration:
+            raise ScenarioError(
+                f"{where}: `reference.{key}` ({ref[key]:g} s) must lie in the run, from 0 to "
+                f"before `duration` ({duration:g} s)"
+            )
+
+
+def _check_demand(scenario: Scenario, where: str) -> None:
+    """Refuse a demand below 0 bar (a gauge pressure the actuator cannot be asked for)."""
+    demand = scenario.reference_signal()
+    k = int(np.argmin(demand))
+    if demand[k] < 0.0:
+        raise ScenarioError(
+            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} s; "
+            "demands are gauge pressures, 0 bar or more"
+        )
 
 
 def _parse_limits(doc: Mapping[str, Any], kind: str, where: str) -> tuple[Limit, ...]:
