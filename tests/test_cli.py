@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -268,6 +269,9 @@ def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
     code, out, _ = run(capsys, "closed-loop", "--plant", "physics", "--scenario", "step_small",
                        "--out", str(tmp_path / "ok"), "--baseline")
     assert code == 0 and "PASS" in out and "matches" in out
+    # step_small runs 0.8 s at 1 kHz; the wall time is printed, not written
+    assert re.search(r"^  0\.8 s simulated in [0-9.e-]+ s \([0-9]+x real time\)$", out, re.M)
+    assert "simulated" not in (tmp_path / "ok" / "metrics.json").read_text()
     names = sorted(p.name for p in (tmp_path / "ok").iterdir())
     assert names == ["metrics.json", "response.png", "result.csv"]
     header = (tmp_path / "ok" / "result.csv").read_text().splitlines()[0]

@@ -91,6 +91,11 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
           f"({doc['message']}); results in {run.out_dir}")
     for line in run.failures():
         print(f"  {line}")
+    if run.wall_time:
+        t = run.result.time
+        simulated = float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0
+        print(f"  {simulated:.3g} s simulated in {run.wall_time:.3g} s "
+              f"({simulated / run.wall_time:.0f}x real time)")
     base = doc.get("baseline")
     if isinstance(base, dict):
         state = "updated" if base.get("updated") else (

@@ -19,6 +19,7 @@ import dataclasses
 import io
 import json
 import math
+import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -276,8 +277,10 @@ def run_closed_loop_job(
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(_first_sample_time(ctrl, sc))
         out = ensure_writable_dir(out_dir, argument="out_dir")
+        t0 = time.perf_counter()
         run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
                            baseline_file=None if base_path is None else str(base_path))
+        run.wall_time = time.perf_counter() - t0
     if base_path is not None and update_baseline:
         write_baseline(base_path, scenario=sc.name, controller=str(controller),
                        plant=str(plant), seed=seed, metrics=run.document["metrics"])

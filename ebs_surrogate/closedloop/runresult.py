@@ -32,11 +32,14 @@ class ClosedLoopRun:
         The samples.
     out_dir : Path or None
         Where the files were written.
+    wall_time : float or None
+        Wall time of the run in s (printed, not written: the files stay reproducible).
     """
 
     document: dict[str, Any]
     result: ClosedLoopResult
     out_dir: Path | None = None
+    wall_time: float | None = None
 
     @property
     def scenario(self) -> str:
