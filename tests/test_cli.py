@@ -317,3 +317,56 @@ def test_error_message_maps_the_named_argument_to_its_flag():
     with pytest.raises(FmuError) as info, naming_argument("plant"):
         raise FmuError("plant x: bad", argument="reference")
     assert info.value.argument == "reference"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--window", "0"], "argument --window: expected an integer >= 2, got '0'"),
+        (["--window", "-5"], "argument --window: expected an integer >= 2"),
+        (["--max-iter", "-1"], "argument --max-iter: expected an integer >= 0"),
+        (["--output-lags", "0"], "argument --output-lags: lags must be >= 1, got '0'"),
+        (["--input-lags", "1,,2"], "argument --input-lags: empty item in the comma-separated"),
+    ],
+)
+def test_train_refuses_bad_numbers_up_front(short_dir, tmp_path, capsys, args, needle):
+    # --window 0 used to build windows without end until the OS killed the process
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", str(short_dir / "train.csv"), "--inputs", "plunger_cmd",
+              "--outputs", "actuator_volume", "--out", str(tmp_path / "m.json"), *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and needle in err
+    assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--output-lags", "1", "--term", "actuator_volume(k-1)"],
+         "--term: the regressor term `actuator_volume(k-1)` appears twice"),
+        (["--output-lags", "1", "--term", "brake_light(k-1)"],
+         "--term: term `brake_light` is neither an input nor an output"),
+        (["--output-lags", "1,2", "--input-lags", "1,2", "--mfs", "9"],
+         "--mfs 9,9,9,9 gives 6561 rules (at most 4096)"),
+        (["--output-lags", "1,2", "--window", "2"],
+         "--window 2 must exceed the largest lag (2)"),
+    ],
+)
+def test_train_structure_errors_name_the_option(short_dir, tmp_path, capsys, args, needle):
+    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"), "--inputs",
+                       "plunger_cmd", "--outputs", "actuator_volume",
+                       "--out", str(tmp_path / "m.json"), *args)
+    assert_one_line_error(code, err, needle)
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_evaluate_and_predict_refuse_data_at_another_rate(paper_model: Path, short_dir: Path,
+                                                          tmp_path, capsys):
+    # the paper model runs at 1 kHz; its lags are samples
+    for cmd in (["evaluate"], ["predict", "--out", str(tmp_path / "p.csv")]):
+        code, _, err = run(capsys, *cmd[:1], str(paper_model), str(short_dir / "val1.csv"),
+                           "--resample", "500", *cmd[1:])
+        assert_one_line_error(code, err, "val1.csv: sample time 0.002 s differs from the "
+                              "model's 0.001 s; resample the data to 1000 Hz (--resample)")
+    assert not (tmp_path / "p.csv").exists()

@@ -13,7 +13,7 @@ from ..errors import EbsError
 
 __all__ = [
     "PROG", "ARGUMENT_FLAGS", "error_message", "Parser", "add_command", "csv_list", "int_list",
-    "lag_list", "positive_float",
+    "lag_list", "positive_float", "int_at_least",
     "mfs_arg", "ridge_arg", "progress_bar", "check_out_file", "read_all", "add_sample_time",
 ]
 
@@ -43,6 +43,7 @@ ARGUMENT_FLAGS: dict[str, str] = {
     "rate": "--resample",
     "preset": "--preset",
     "n_mfs": "--mfs",
+    "window": "--window",
     "inputs": "--inputs",
     "outputs": "--outputs",
 }
@@ -85,10 +86,25 @@ def add_command(sub: Any, name: str, func: Callable[[argparse.Namespace], int],
 
 
 def csv_list(text: str) -> list[str]:
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if not items:
+    items = [t.strip() for t in text.split(",")]
+    if not any(items):
         raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+    if not all(items):
+        raise argparse.ArgumentTypeError(f"empty item in the comma-separated list {text!r}")
     return items
+
+
+def int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer ``>= low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}")
+        return value
+    return parse
 
 
 def int_list(text: str) -> list[int]:
@@ -104,7 +120,10 @@ def int_list(text: str) -> list[int]:
 def lag_list(text: str) -> list[int]:
     if text.strip() in ("", "none"):
         return []
-    return int_list(text)
+    lags = int_list(text)
+    if min(lags) < 1:
+        raise argparse.ArgumentTypeError(f"lags must be >= 1, got {text!r}")
+    return lags
 
 
 def positive_float(text: str) -> float:

@@ -18,6 +18,7 @@ from .common import (
     check_out_file,
     csv_list,
     error_message,
+    int_at_least,
     lag_list,
     mfs_arg,
     positive_float,
@@ -62,12 +63,12 @@ def register(sub: Any) -> None:
                         "one-step error (the only focus of a static map)")
     p.add_argument("--validation", action="append", metavar="FILE",
                    help="validation file (keeps the best parameters); repeat for several")
-    p.add_argument("--max-iter", type=int, default=None,
+    p.add_argument("--max-iter", type=int_at_least(0), default=None,
                    help="LM iterations of the one-step fit (default 60; 15 as the start of "
                         "the simulation focus)")
-    p.add_argument("--sim-max-iter", type=int, default=12,
+    p.add_argument("--sim-max-iter", type=int_at_least(0), default=12,
                    help="LM iterations of the free-run fit (default 12)")
-    p.add_argument("--window", type=int, default=500,
+    p.add_argument("--window", type=int_at_least(2), default=500,
                    help="samples per free-run window of the simulation focus (default 500)")
     p.add_argument("--no-floors", action="store_true",
                    help="do not estimate output floors (by default an output that no term feeds "
@@ -96,7 +97,7 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
                                                                             str, str]:
     """Structure, preset MFs (or None), description and name of a ``train`` call."""
     from ..errors import DataError
-    from ..identification.regressors import PRESETS, add_terms, make_structure, parse_term
+    from ..identification.regressors import PRESETS, make_structure, parse_term
 
     extra = []
     for text in args.term or []:
@@ -113,16 +114,27 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
         structure = preset.structure(train)
         n_mfs: list[int] | None = list(preset.n_mfs)
         if extra:
-            structure = add_terms(structure, extra)
+            structure = _with_terms(structure, extra)
             n_mfs = None if n_mfs is None else n_mfs + [1] * len(extra)
         return structure, n_mfs, preset.description, args.name or args.preset
     if not args.inputs or not args.outputs:
         raise DataError("--inputs/--outputs: both are needed when no --preset is given")
     structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
     if extra:
-        structure = add_terms(structure, extra)
+        structure = _with_terms(structure, extra)
     description = f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
     return structure, None, description, args.name or Path(args.out or "model").stem
+
+
+def _with_terms(structure: Any, extra: Sequence[Any]) -> Any:
+    """``add_terms`` with its errors put on ``--term`` (the terms the user wrote)."""
+    from ..errors import DataError
+    from ..identification.regressors import add_terms
+
+    try:
+        return add_terms(structure, extra)
+    except DataError as exc:
+        raise DataError(f"--term: {exc}") from None
 
 
 def _check_signals(args: argparse.Namespace, structure: Any, records: Sequence[Any]) -> None:
@@ -266,9 +278,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
             bar.close()
             for b in sim_bar:
                 b.close()
-    for w in caught:
-        if issubclass(w.category, ConvergenceWarning):
-            print(f"{PROG} train: note: {w.message}", file=sys.stderr)
+    if any(issubclass(w.category, ConvergenceWarning) for w in caught):
+        # the library's warning names its own arguments (max_iter, tol, X_val)
+        print(f"{PROG} train: note: the one-step fit stopped after --max-iter "
+              f"{settings.resolved_max_iter(structure)} iterations before it converged; raise "
+              "--max-iter, use fewer --mfs, or pass --validation to keep the best iteration",
+              file=sys.stderr)
     check = record_closed_loop_check(model)
     save_model(model, args.out)
     fit = model.provenance["fit"]

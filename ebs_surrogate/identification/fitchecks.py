@@ -122,8 +122,8 @@ def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
     rules = math.prod(int(v) for v in n_mfs)
     if rules > MAX_RULES:
         raise DataError(
-            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules (at most {MAX_RULES}); use fewer "
-            "membership functions per term, 1 on most terms"
+            f"`n_mfs` {','.join(map(str, n_mfs))} gives {rules} rules (at most {MAX_RULES}); "
+            "use fewer membership functions per term, 1 on most terms", argument="n_mfs"
         )
     k = rules * (d + 1)
     p = k * m + 2 * sum(n_mfs)
@@ -131,7 +131,8 @@ def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
     need = 8 * ((k + m) * min(n, CHUNK) * 3 + p * p * 4 + 2 * m * p * min(n, CHUNK))
     if need > MEMORY_BUDGET:
         raise DataError(
-            f"`n_mfs`={tuple(n_mfs)} gives {rules} rules and {p} parameters; training would "
-            f"need about {need / 1024**3:.1f} GiB (at most {MEMORY_BUDGET / 1024**3:.0f} GiB); "
-            "use fewer membership functions"
+            f"`n_mfs` {','.join(map(str, n_mfs))} gives {rules} rules and {p} parameters; "
+            f"training would need about {need / 1024**3:.1f} GiB (at most "
+            f"{MEMORY_BUDGET / 1024**3:.0f} GiB); use fewer membership functions",
+            argument="n_mfs"
         )

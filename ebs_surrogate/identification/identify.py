@@ -225,6 +225,10 @@ def train_model(
             f"regressor terms ({', '.join(structure.term_names())})"
         )
     focus = settings.resolved_focus(structure)
+    if focus == "simulation" and not settings.window > structure.max_lag:
+        raise DataError(
+            f"`window` {settings.window} must exceed the largest lag ({structure.max_lag}): a "
+            "shorter free-run window has no step of its own", argument="window")
     n_total = sum(ds.n_samples for ds in datasets)
     check_size(settings.n_mfs, len(structure.terms), len(structure.outputs), n_total)
     X, Y = stack_matrices(datasets, structure)

@@ -18,6 +18,7 @@ __all__ = [
     "plunger_gain",
     "servo_error_structure",
     "make_structure",
+    "require_model_rate",
     "build_matrices",
     "stack_matrices",
     "free_run",
@@ -208,12 +209,31 @@ def stack_matrices(
 def free_run_guarded(
     model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`free_run` that also returns where the free-run guard acted (bool per sample)."""
+    """:func:`free_run` that also returns where the free-run guard acted (bool per sample).
+
+    Raises
+    ------
+    DataError
+        If ``dataset`` lacks a model input or is sampled at another rate than the model (a
+        NARX model's lags are samples: run at another rate it is another model).
+    """
     st = model.structure
     require_signals(dataset, st.inputs, argument="model", what="model inputs")
+    require_model_rate(model, dataset)
     if y0 is None and all(s in dataset for s in st.outputs):
         y0 = np.array([dataset[s][0] for s in st.outputs])
     return simulate_guarded(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)
+
+
+def require_model_rate(model: NarxModel, dataset: Dataset) -> None:
+    """Refuse ``dataset`` if its sample time differs from the model's (by more than 1e-6)."""
+    if dataset.n_samples < 2:
+        return
+    ts, tm = dataset.sample_time, model.sample_time
+    if abs(ts - tm) > 1e-6 * tm:
+        raise DataError(
+            f"{dataset.name or 'data'}: sample time {ts:g} s differs from the model's {tm:g} s; "
+            f"resample the data to {1.0 / tm:g} Hz (`rate`)", argument="rate")
 
 
 def free_run(
@@ -396,4 +416,4 @@ def add_terms(structure: NarxStructure, terms: Sequence[Term]) -> NarxStructure:
         return NarxStructure(structure.inputs, structure.outputs,
                              structure.terms + tuple(terms))
     except ValueError as exc:
-        raise DataError(str(exc)) from None
+        raise DataError(str(exc), argument="terms") from None

@@ -100,7 +100,8 @@ class NarxStructure:
                 if not math.isfinite(gain):
                     raise ValueError(f"term `{term.name}` has a non-finite gain")
         if len(set(self.terms)) != len(self.terms):
-            raise ValueError("a regressor term appears twice")
+            twice = next(t for i, t in enumerate(self.terms) if t in self.terms[:i])
+            raise ValueError(f"the regressor term `{twice.name}` appears twice")
 
     @property
     def max_lag(self) -> int:
