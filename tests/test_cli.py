@@ -370,3 +370,36 @@ def test_evaluate_and_predict_refuse_data_at_another_rate(paper_model: Path, sho
         assert_one_line_error(code, err, "val1.csv: sample time 0.002 s differs from the "
                               "model's 0.001 s; resample the data to 1000 Hz (--resample)")
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_fit_table_keeps_long_names_apart():
+    from ebs_surrogate.cli.train import fit_table
+
+    fit = {"fit_percent": 90.0}
+    recs = [{"data": f"plant_run_2024_{k}.csv", "outputs": {"pressure": fit},
+             "one_step": {"pressure": fit}, "guarded_samples": 3,
+             "arx": {"outputs": {"pressure": fit}, "one_step": {"pressure": fit},
+                     "guarded_samples": 7}} for k in ("train", "check")]
+    lines = fit_table(recs, {})
+    assert lines[0].endswith("guard (ARX)")
+    assert lines[1].split()[0] == "plant_run_2024_train.csv"
+    assert lines[2].split()[0] == "plant_run_2024_check.csv"
+    assert lines[1].endswith("3 (7)")
+
+
+def test_evaluate_repeats_what_training_found_about_the_model(paper_model: Path, short_dir: Path,
+                                                            tmp_path, capsys):
+    import dataclasses
+
+    from ebs_surrogate.identification.modelfile import save_model
+
+    kept = ("training KEPT ITS UNTRAINED START (the grid partition with least-squares "
+            "consequents): no iteration improved the cost it selects on")
+    m = load_model(paper_model)
+    model = tmp_path / "m.json"
+    save_model(dataclasses.replace(m, metrics={**m.metrics, "verdicts": [kept, "other"]}), model)
+    code, out, _ = run(capsys, "evaluate", str(model), str(short_dir / "val1.csv"),
+                       "--json", str(tmp_path / "r.json"))
+    assert code == 0
+    assert f"WARNING: {kept}" in out and "other" not in out
+    assert json.loads((tmp_path / "r.json").read_text())["model_verdicts"] == [kept]

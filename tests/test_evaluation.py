@@ -44,3 +44,50 @@ def test_a_record_inside_the_training_range_has_no_excursions_and_evaluate_repor
     rep = evaluate_model(model, wide)
     assert [e["term"] for e in rep["excursions"]] == ["mc_pressure(k-1)"]
     assert rep["excursions"][0]["below"] > 0.4
+
+
+def _fits(value: float) -> dict:
+    return {"y": {"fit_percent": value}}
+
+
+def test_the_arx_baseline_is_the_better_of_its_guarded_and_plain_run():
+    """Data far outside the training range: the guard can cost a linear ARX more than it saves
+    (a helper measured 19.1 % guarded, 66.9 % plain); CANFIS is compared with the stronger."""
+    from ebs_surrogate.identification.evaluation import _verdicts
+
+    rep = {"data": "far.csv", "n_samples": 1000, "diverged": False, "guarded_samples": 0,
+           "outputs": _fits(19.48),
+           "arx": {"outputs": _fits(19.09), "unguarded_outputs": _fits(66.87)}}
+    worse = [v for v in _verdicts(rep) if "WORSE" in v]
+    assert worse == ["the CANFIS free run on far.csv is WORSE than the linear ARX of the same "
+                     "regressors (y 19.48 % vs ARX 66.87 % (its run without the guard))"]
+    # a plain run that is worse, or diverged (None in JSON), leaves the guarded baseline
+    for plain in (_fits(5.0), _fits(float("nan")), None):
+        rep["arx"]["unguarded_outputs"] = plain
+        assert not any("WORSE" in v for v in _verdicts(rep))
+    rep["outputs"] = _fits(19.0)
+    assert any("y 19.00 % vs ARX 19.09 %)" in v for v in _verdicts(rep))
+
+
+def test_evaluate_scores_the_arx_without_its_guard_where_it_acted():
+    import dataclasses
+
+    from ebs_surrogate.runtime import canfis
+
+    arx = canfis.CanfisParams((1, 1), (np.zeros(1),) * 2, (np.ones(1),) * 2,
+                              np.random.default_rng(8).normal(size=(1, 3, 2)))
+    model = dataclasses.replace(paper_model(), arx=arx)
+    inside = _record(np.linspace(1, 9, 300), np.linspace(0.5, 4.5, 300))
+    far = _record(np.linspace(-40, 80, 300), np.linspace(-40, 200, 300))
+    rng = np.random.default_rng(2)
+    far = Dataset(far.time, {**far.signals, "actuator_volume": rng.normal(size=300),
+                             "actuator_pressure": rng.normal(size=300)}, far.units, name="far")
+    rep = evaluate_model(model, inside)
+    assert "unguarded_outputs" not in rep  # only the baseline gets it
+    assert rep["arx"]["guarded_samples"] == 0 and rep["arx"]["unguarded_outputs"] is None
+    rep = evaluate_model(model, far)
+    base = rep["arx"]
+    assert base["guarded_samples"] > 0
+    plain = base["unguarded_outputs"]
+    assert set(plain) == set(model.structure.outputs)
+    assert all(plain[o]["fit_percent"] != base["outputs"][o]["fit_percent"] for o in plain)

@@ -76,6 +76,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     ds = read_dataset(args.data, rate=args.resample, sample_time=args.sample_time)
     report = evaluate_model(model, ds, clamp=args.clamp)
     report["model"] = model.name
+    # What training found about the model itself holds on any record.
+    report["model_verdicts"] = [v for v in (model.metrics or {}).get("verdicts", [])
+                                if str(v).startswith("training KEPT")]
     print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
           "|y - mean y|))")
     for line in fit_table([report], model.units):
@@ -94,7 +97,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  {limits}")
     for line in excursion_lines(report):
         print(line)
-    for v in report["verdicts"]:
+    for v in report["model_verdicts"] + report["verdicts"]:
         print(f"WARNING: {v}")
     if args.json:
         atomic_write_text(args.json, json.dumps(json_safe(report), indent=2, sort_keys=True) + "\n")

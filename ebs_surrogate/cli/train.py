@@ -151,22 +151,31 @@ def _check_signals(args: argparse.Namespace, structure: Any, records: Sequence[A
 
 
 def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
-    """Rows of fits: CANFIS and ARX, free run and one step, per record and output."""
+    """Rows of fits: CANFIS and ARX, free run and one step, per record and output.
+
+    ``guard`` counts the samples where the free-run guard acted, on the model and on its ARX
+    (whose free-run fit is that of its guarded run too).
+    """
     from ..identification.evaluation import format_fit
 
-    head = (f"  {'data':<14} {'output':<20} {'free run':>9} {'ARX free':>9} "
-            f"{'one-step':>9} {'ARX 1-st':>9}  guard")
+    wd = max([4] + [len(str(rec["data"])) for rec in records])
+    wo = max([6] + [len(name) for rec in records for name in rec["outputs"]])
+    head = (f"  {'data':<{wd}} {'output':<{wo}} {'free run':>9} {'ARX free':>9} "
+            f"{'one-step':>9} {'ARX 1-st':>9}  guard (ARX)")
     lines = [head]
     for rec in records:
         arx = rec.get("arx") or {}
+        guard = f"{rec.get('guarded_samples', 0)}"
+        if arx:
+            guard += f" ({arx.get('guarded_samples', 0)})"
         for name, m in rec["outputs"].items():
             a_free = arx.get("outputs", {}).get(name, {}).get("fit_percent") if arx else None
             a_one = arx.get("one_step", {}).get(name, {}).get("fit_percent") if arx else None
             one = rec.get("one_step", {}).get(name, {}).get("fit_percent")
             lines.append(
-                f"  {str(rec['data'])[:14]:<14} {name[:20]:<20} {format_fit(m['fit_percent'])}"
+                f"  {str(rec['data']):<{wd}} {name:<{wo}} {format_fit(m['fit_percent'])}"
                 f" {format_fit(a_free) if arx else '      n/a'} {format_fit(one)}"
-                f" {format_fit(a_one) if arx else '      n/a'}  {rec.get('guarded_samples', 0)}"
+                f" {format_fit(a_one) if arx else '      n/a'}  {guard}"
             )
     return lines
 

@@ -74,14 +74,16 @@ def _fits(y: np.ndarray, yhat: np.ndarray, outputs: Sequence[str]) -> dict[str, 
 Run = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
-def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = None
-           ) -> dict[str, Any]:
+def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = None,
+           *, plain: bool = False) -> dict[str, Any]:
     """Free-run and one-step metrics of one model on one record.
 
     ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
     the guard's output bounds (the training range widened by ``guard_margin`` spans); the
     guarded run reported beside it stays finite by construction, so this is what tells a
-    model that runs away from one the guard merely trimmed.
+    model that runs away from one the guard merely trimmed.  ``plain`` adds
+    ``unguarded_outputs``, the fits of that unguarded run (None where the guard did not act:
+    the run is the guarded one).
     """
     st = model.structure
     y = dataset.matrix(st.outputs)
@@ -89,6 +91,7 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
         yhat, flags, guarded = (free_run_guarded(model, dataset, clamp=clamp) if run is None
                                 else run)
         runaway = False
+        yfree = None
         if guarded.any():  # else the unguarded run is this very run, inside the bounds
             unguarded = dataclasses.replace(model, guard_margin=_NO_GUARD,
                                             state_margin=_NO_GUARD)
@@ -103,7 +106,7 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
     X, Yk = build_matrices(dataset, st)
     with np.errstate(over="ignore", invalid="ignore"):
         one = forward(model.params, X)
-    return {
+    score = {
         "outputs": _fits(y, yhat, st.outputs),
         "one_step": _fits(Yk, one, st.outputs),
         "extrapolating_fraction": float(np.mean(flags)),
@@ -111,6 +114,9 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
         "limited_samples": int(np.sum(model.limited_samples(yhat[1:]))),
         "diverged": bool(not finite or runaway),
     }
+    if plain:
+        score["unguarded_outputs"] = None if yfree is None else _fits(y, yfree, st.outputs)
+    return score
 
 
 #: Guard margin that disables the guard (the unguarded run behind ``diverged``).
@@ -131,7 +137,8 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
         ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples",
         "limited_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
-        "arx": {the same for the model's ARX baseline} or None, "excursions": [...],
+        "arx": {the same for the model's ARX baseline, with "unguarded_outputs"} or None,
+        "excursions": [...],
         "verdicts": [plain lines]}``; ``excursions`` is :func:`range_excursions` of the
         record.
         ``limited_samples`` counts the samples an output limit held (the model's saturation,
@@ -139,13 +146,14 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
         without the guard becomes non-finite or runs out of the guard's output bounds (the
         guarded run in ``outputs`` stays finite);
         ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
-        the ARX, negative fit).
+        the ARX -- the better of the ARX's guarded and plain free run --, negative fit).
     """
     st = model.structure
     require_signals(dataset, st.outputs, argument="model", what="model outputs")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
     rep.update(_score(model, dataset, clamp, run))
-    rep["arx"] = None if model.arx is None else _score(model.arx_model(), dataset, clamp)
+    rep["arx"] = (None if model.arx is None
+                  else _score(model.arx_model(), dataset, clamp, plain=True))
     rep["excursions"] = range_excursions(model, dataset)
     rep["verdicts"] = _verdicts(rep)
     return rep
@@ -217,15 +225,35 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     arx = rep.get("arx")
     if arx is not None:
         worse = [
-            f"{k} {format_fit(v['fit_percent']).strip()} vs ARX "
-            f"{format_fit(arx['outputs'][k]['fit_percent']).strip()}"
+            f"{k} {format_fit(v['fit_percent']).strip()} vs ARX {_arx_fit_text(arx, k)}"
             for k, v in rep["outputs"].items()
-            if not v["fit_percent"] >= arx["outputs"][k]["fit_percent"]
+            if not v["fit_percent"] >= _arx_best_fit(arx, k)
         ]
         if worse:
             lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
                          f"same regressors ({'; '.join(worse)})")
     return lines
+
+
+def _arx_best_fit(arx: dict[str, Any], output: str) -> float:
+    """The ARX baseline's free-run fit: the better of its guarded and its plain run.
+
+    The ARX's guard can cost it more than it saves where the data leave the training range (a
+    linear model extrapolates gracefully); the comparison is with the stronger baseline.
+    """
+    fit = arx["outputs"][output]["fit_percent"]
+    plain = (arx.get("unguarded_outputs") or {}).get(output, {}).get("fit_percent")
+    if plain is not None and math.isfinite(plain) and not plain <= fit:
+        return float(plain)
+    return float(fit)
+
+
+def _arx_fit_text(arx: dict[str, Any], output: str) -> str:
+    best = _arx_best_fit(arx, output)
+    text = format_fit(best).strip()
+    if best != arx["outputs"][output]["fit_percent"]:
+        text += " (its run without the guard)"
+    return text
 
 
 def format_fit(value: float | None) -> str:
