@@ -8,6 +8,7 @@ pythonfmu FMU shows that the suite fails when it should.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import textwrap
@@ -219,7 +220,9 @@ def test_foreign_and_garbage_states_are_refused(infos: dict[str, fch.FmuInfo]) -
     try:
         st = p.fmu.getFMUstate()
         blob = p.fmu.serializeFMUstate(st)
-        assert json.loads(blob)["format"] == "ebs-fmu-state-1"
+        digest, _, payload = blob.partition(b"\n")
+        assert json.loads(payload)["format"] == "ebs-fmu-state-1"
+        assert digest == hashlib.sha256(payload).hexdigest().encode()
         for data in (blob, blob[: len(blob) // 2], b"\x00\xff" * 40, b"[1, 2]"):
             s_ok, s = a.call("deSerializeFMUstate", data)
             assert s_ok == fch.OK

@@ -405,7 +405,21 @@ def test_state_save_restore_and_serialize(fmus: dict, slave_factory: Any) -> Non
     b.fmu.setFMUstate(st_b)
     b.fmu.freeFMUstate(st_b)
     np.testing.assert_array_equal(cont(b), first)
-    assert json.loads(blob.decode())["k"] == 99
+    assert json.loads(blob.partition(b"\n")[2])["k"] == 99
+    # one digit of the model state changed: refused (checksum), logged, nothing restored
+    digest, _, payload = blob.partition(b"\n")
+    at = payload.index(b'"model"') + 40
+    while not payload[at:at + 1].isdigit():
+        at += 1
+    digit = b"7" if payload[at:at + 1] != b"7" else b"3"
+    damaged = digest + b"\n" + payload[:at] + digit + payload[at + 1:]
+    c = slave_factory(fmus["actuator"]["fmu"], "c")
+    before = c.get(ACT_OUT)
+    st_c = c.fmu.deSerializeFMUstate(damaged)
+    c.fmu.setFMUstate(st_c)
+    c.fmu.freeFMUstate(st_c)
+    assert c.get(ACT_OUT) == before
+    assert any(st == 3 and "SHA-256 does not match" in m for st, m in c.messages)
 
 
 # -- robustness ---------------------------------------------------------------------------------
@@ -425,8 +439,24 @@ def test_non_finite_input_discards_and_names_variable(
     assert "status 2" in str(info.value)  # fmi2Discard, not fatal
     assert any(st == 3 and "mc_pressure" in m for st, m in s.messages)
     assert s.get(PAPER_OUT) == before and all(math.isfinite(v) for v in before)
+    # what a master asks after a Discard (FMI 2.0.5, 4.2.3); pythonfmu answers it itself
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+    assert s.fmu.getBooleanStatus(fmi2Terminated) is True
+    assert s.fmu.getRealStatus(fmi2LastSuccessfulTime) == TS
     s.set(PAPER_IN, [1.0, 1.0])
     s.fmu.doStep(TS, TS)  # usable again
+
+
+def test_simulate_fmu_keeps_the_run_up_to_a_nan_input(fmus: dict) -> None:
+    u = np.zeros(301, dtype=[("time", float)] + [(n, float) for n in PAPER_IN])
+    u["time"] = np.arange(301) * TS
+    u[PAPER_IN[0]], u[PAPER_IN[1]] = 1.0, 1.0
+    u[PAPER_IN[1]][100:] = math.nan
+    res = simulate_fmu(str(fmus["paper"]["fmu"]), stop_time=0.3, output_interval=TS, input=u,
+                       output=list(PAPER_OUT))
+    assert res["time"][-1] == pytest.approx(100 * TS)
+    assert all(np.all(np.isfinite(res[name])) for name in PAPER_OUT)
 
 
 def test_reset_gives_fresh_instance(fmus: dict, slave_factory: Any) -> None:

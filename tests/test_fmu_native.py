@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
 from fmpy.validation import validate_fmu
 
 from ebs_surrogate.cli import main
@@ -466,9 +467,28 @@ def test_non_finite_input_discards_and_keeps_state(native: dict, slave: Any, bad
     assert _status(s.fmu.doStep, TS, TS) == FMI2_DISCARD
     assert any("plunger_cmd" in m for _, m in s.messages)
     assert s.get(ACT_OUT) == before
+    # what a master asks after a Discard (FMI 2.0.5, 4.2.3), answered as the pythonfmu FMU does
+    assert s.fmu.getBooleanStatus(fmi2Terminated) is True
+    assert s.fmu.getRealStatus(fmi2LastSuccessfulTime) == TS
     s.set(ACT_IN, [1.0])
     s.fmu.doStep(TS, TS)
     assert all(math.isfinite(v) for v in s.get(ACT_OUT))
+    assert s.fmu.getBooleanStatus(fmi2Terminated) is False
+
+
+def test_simulate_fmu_keeps_the_run_up_to_a_nan_input(native: dict) -> None:
+    """fmpy's simulate_fmu asks fmi2Terminated after a Discard: the native FMU used to answer
+    Discard there, and fmpy raised and lost the whole result."""
+    from fmpy import simulate_fmu
+
+    u = np.zeros(301, dtype=[("time", float), ("plunger_cmd", float)])
+    u["time"] = np.arange(301) * TS
+    u["plunger_cmd"] = 1.0
+    u["plunger_cmd"][100:] = math.nan
+    res = simulate_fmu(str(native["servo"]["fmu"]), stop_time=0.3, output_interval=TS,
+                       input=u, output=list(ACT_OUT))
+    assert res["time"][-1] == pytest.approx(100 * TS)
+    assert all(np.all(np.isfinite(res[name])) for name in ACT_OUT)
 
 
 def test_hostile_inputs_never_give_nan_with_ok(native: dict, slave: Any) -> None:

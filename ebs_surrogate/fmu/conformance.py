@@ -14,7 +14,9 @@ takes the next one.  Episode kinds, in turn:
     a legal random call sequence: setup (random start time), random parameters, inputs around
     their start values and hostile ones (NaN, +-inf, +-1e308, 1e200, far outside), step sizes
     ``Ts``, multiples, tiny, odd and large, time accumulated ``t += h``; after every ``fmi2OK``
-    all Real outputs must be finite; a refused step is followed by a reset or by more steps.
+    all Real outputs must be finite; after a ``fmi2Discard`` the statuses a master then asks
+    (``fmi2Terminated``, ``fmi2LastSuccessfulTime`` = the step's start) must be answered; a
+    refused step is followed by a reset or by more steps.
 ``state``
     get/set and serialize/deserialize round trips: the steps after a restore (in the same and in
     a second instance) must repeat bit for bit.
@@ -76,7 +78,8 @@ class FmuReport:
     rss_kb_per_cycle: float | None = None
     exit_codes: Counter[str] = field(default_factory=Counter)
 
-    VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "state_mismatch", "reset_mismatch",
+    VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "status_after_discard",
+                  "state_mismatch", "reset_mismatch",
                   "clock_mismatch", "interleave_mismatch", "illegal_accepted", "illegal_status",
                   "illegal_silent", "illegal_changed_state", "host_exception", "memory")
 

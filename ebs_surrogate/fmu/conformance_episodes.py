@@ -108,6 +108,8 @@ class Run:
     def step_checked(self, inst: Instance, t: float, h: float) -> tuple[int, list[float]]:
         """doStep; after OK every Real output must be finite."""
         st = self.check(inst, inst.call("doStep", t, h)[0], f"doStep({t!r}, {h!r})")
+        if st == DISCARD:
+            self.status_after_discard(inst, t, h)
         if st > WARNING:
             self.ep.counts[f"doStep {STATUS.get(st, st)}"] += 1
             return st, []
@@ -117,6 +119,26 @@ class Run:
         if bad:
             self.ep.fail("nan_after_ok", f"doStep({t!r}, {h!r}) returned OK, outputs {y}")
         return st, y
+
+    def status_after_discard(self, inst: Instance, t: float, h: float) -> None:
+        """What a master asks after a discarded step (FMI 2.0.5, 4.2.3, as fmpy's
+        ``simulate_fmu`` does): ``fmi2Terminated`` and ``fmi2LastSuccessfulTime`` must be
+        answered; the last successful time is the start of the discarded step."""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+        for kind, name in ((fmi2Terminated, "fmi2Terminated"),
+                           (fmi2LastSuccessfulTime, "fmi2LastSuccessfulTime")):
+            getter = "getBooleanStatus" if kind == fmi2Terminated else "getRealStatus"
+            st, value = inst.call(getter, kind)
+            if st > WARNING:
+                self.ep.fail("status_after_discard",
+                             f"after doStep({t!r}, {h!r}) returned Discard, {getter}({name}) "
+                             f"returned {STATUS.get(st, st)}")
+            elif kind == fmi2LastSuccessfulTime and not abs(float(value) - t) <= 1e-9 * (
+                    1.0 + abs(t)):
+                self.ep.fail("status_after_discard",
+                             f"after doStep({t!r}, {h!r}) returned Discard, "
+                             f"fmi2LastSuccessfulTime is {value!r}, not the step's start")
 
     def set_inputs(self, inst: Instance, values: list[float]) -> None:
         if self.inputs:

@@ -61,6 +61,7 @@ typedef struct {
 typedef struct {
     uint32_t magic;
     int logging_on;
+    int discarded; /* the last fmi2DoStep returned fmi2Discard (fmi2Terminated) */
     ebs_core core;
     fmi2CallbackFunctions cb;
     char name[128];
@@ -341,6 +342,7 @@ fmi2Status fmi2Reset(fmi2Component c)
     ebs_instance *inst = as_instance(c);
     if (inst == NULL) return fmi2Error;
     set_defaults(&inst->core);
+    inst->discarded = 0;
     return fmi2OK;
 }
 
@@ -497,6 +499,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
     (void)noSetFMUStatePriorToCurrentPoint;
     if (inst == NULL) return fmi2Error;
     core = &inst->core;
+    inst->discarded = 0;
     if (core->mode != M_STEPPING) {
         logf_(inst, fmi2Error, "fmi2DoStep(t=%.17g, h=%.17g) refused: not allowed in the %s state",
               t, h, MODE_NAMES[core->mode]);
@@ -528,6 +531,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
                 logf_(inst, fmi2Discard,
                       "input `%s` is %g at t=%.17g; step discarded, outputs unchanged",
                       ebs_input_names[j], u[j], t);
+                inst->discarded = 1;
                 return fmi2Discard;
             }
         }
@@ -554,6 +558,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
                       "output `%s` would be %g (%s) after t=%.17g; step discarded, state and "
                       "outputs unchanged", ebs_output_names[j], v,
                       isfinite(v) ? "runaway" : "not finite", t);
+                inst->discarded = 1;
                 return fmi2Discard;
             }
         }
@@ -607,8 +612,14 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
 {
-    (void)s;
-    (void)value;
+    /* fmi2Terminated, asked after a discarded step (FMI 2.0.5, 4.2.3): the host should end the
+     * run at fmi2LastSuccessfulTime, as the pythonfmu FMU answers too; the instance itself
+     * stays usable. */
+    ebs_instance *inst = as_instance(c);
+    if (inst != NULL && s == fmi2Terminated && value != NULL) {
+        *value = inst->discarded ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
     return no_status(c, "fmi2GetBooleanStatus");
 }
 

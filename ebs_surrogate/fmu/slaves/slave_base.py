@@ -17,13 +17,15 @@ so that the concrete slaves only load their model and advance it by whole sample
   the start of the step, so the instance stays usable).
 * **Accessors.**  Every ``get``/``set`` validates each value reference and never raises
   (:mod:`.slave_variables`, the variable table of :class:`GuardedSlave`).
-* **FMU state.**  A state carries a format tag and the FMU's identity; ``setFMUstate`` with a
-  state of another FMU, or with bytes that do not deserialize, logs an error and restores
-  nothing (``fmi2OK``: pythonfmu has no other status for it).
+* **FMU state.**  A state carries a format tag and the FMU's identity, and its serialized bytes
+  a SHA-256 of the rest; ``setFMUstate`` with a state of another FMU, or with bytes that are
+  damaged or do not deserialize, logs an error and restores nothing (``fmi2OK``: pythonfmu has
+  no other status for it).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from typing import Any
@@ -266,15 +268,22 @@ class GuardedSlave(VariableSlave):
 
     @staticmethod
     def _fmu_state_to_bytes(state: Any) -> bytes:
+        """The SHA-256 of the JSON (64 hex digits), a newline, the JSON of the state."""
         try:
-            return json.dumps(state, separators=(",", ":")).encode("utf-8")
+            payload = json.dumps(state, separators=(",", ":")).encode("utf-8")
         except Exception as exc:
-            return json.dumps({"format": "invalid", "reason": repr(exc)}).encode("utf-8")
+            payload = json.dumps({"format": "invalid", "reason": repr(exc)}).encode("utf-8")
+        return hashlib.sha256(payload).hexdigest().encode("ascii") + b"\n" + payload
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes) -> Any:
+        raw = bytes(state)
+        digest, newline, payload = raw.partition(b"\n")
+        if not newline or hashlib.sha256(payload).hexdigest().encode("ascii") != digest:
+            return {"format": "invalid", "reason": "the serialized state is damaged or not an "
+                    "FMU state (its SHA-256 does not match)"}
         try:
-            doc = json.loads(bytes(state).decode("utf-8"))
+            doc = json.loads(payload.decode("utf-8"))
         except Exception as exc:
             return {"format": "invalid",
                     "reason": f"the serialized state does not deserialize ({exc})"}
