@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import json
 import re
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -223,7 +224,25 @@ def test_manifest_units_picked_up(write_text: WriteText) -> None:
     )
     path = write_text("m.csv", "time,pedal_travel,mc_pressure,x,y\n0,1,2,3,4\n0.001,1,2,3,4\n")
     ds = read_csv(path)
-    assert ds.units == {"pedal_travel": "cm", "mc_pressure": "bar", "x": "V", "y": ""}
+    # a known signal comes in the package's unit, converted exactly; others as declared
+    assert ds.units == {"pedal_travel": "mm", "mc_pressure": "bar", "x": "V", "y": ""}
+    np.testing.assert_array_equal(ds["pedal_travel"], [10.0, 10.0])
+    np.testing.assert_array_equal(ds["x"], [3.0, 3.0])
+
+
+def test_manifest_units_converted_exactly_or_refused(write_text: WriteText) -> None:
+    path = write_text("m.csv", "time,actuator_pressure,actuator_volume\n0,1234.5,2e-6\n"
+                               "0.001,0.1,3e-6\n")
+    units = {"actuator_pressure": {"unit": "kPa"}, "actuator_volume": {"unit": "m3"}}
+    write_text("manifest.json", json.dumps({"signals": units}))
+    ds = read_csv(path)
+    assert ds.units == {"actuator_pressure": "bar", "actuator_volume": "cm3"}
+    np.testing.assert_array_equal(ds["actuator_pressure"], [1234.5 / 100.0, 0.1 / 100.0])
+    np.testing.assert_array_equal(ds["actuator_volume"], [2e-6 * 1e6, 3e-6 * 1e6])
+    write_text("manifest.json", json.dumps({"signals": {"actuator_pressure": {"unit": "mm"}}}))
+    with pytest.raises(DataError, match=r"m\.csv: column `actuator_pressure` has unit `mm`, "
+                                        r"which cannot be converted exactly to `bar`"):
+        read_csv(path)
 
 
 def test_explicit_manifest_missing(write_text: WriteText, tmp_path: Path) -> None:
@@ -374,8 +393,29 @@ def test_mdf_corrupt(tmp_path: Path) -> None:
     pytest.importorskip("asammdf")
     path = tmp_path / "bad.mf4"
     path.write_bytes(b"garbage!" * 64)
-    with pytest.raises(DataError, match=f"{esc(path)}: not a readable MDF file"):
-        read_mdf(path, ["a"], rate=1000)
+    seen: list[object] = []
+    hook = sys.unraisablehook
+    sys.unraisablehook = seen.append
+    try:
+        with pytest.raises(DataError, match=f"{esc(path)}: not a readable MDF file"):
+            read_mdf(path, ["a"], rate=1000)
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    assert seen == []  # asammdf's half-built object used to print a traceback on exit
+
+
+def test_mdf_units_come_in_the_package_units(tmp_path: Path) -> None:
+    asammdf = pytest.importorskip("asammdf")
+    path = tmp_path / "kpa.mf4"
+    t = np.arange(50) / 1000.0
+    mdf = asammdf.MDF(version="4.10")
+    mdf.append([asammdf.Signal(1000.0 + t, t, name="actuator_pressure", unit="kPa")])
+    mdf.save(path)
+    mdf.close()
+    ds = read_mdf(path, ["actuator_pressure"], rate=1000)
+    assert ds.units == {"actuator_pressure": "bar"}
+    np.testing.assert_allclose(ds["actuator_pressure"], (1000.0 + ds.time) / 100.0, rtol=1e-12)
 
 
 # asammdf's __del__ fails on a half-opened file; that is its noise, not ours

@@ -18,18 +18,22 @@ def register(sub: Any) -> None:
     """Add the ``predict``, ``evaluate`` and ``export`` commands to the sub-parsers ``sub``."""
     p = add_command(sub, "predict", _cmd_predict, "free-run prediction of a model over a data file")
     p.add_argument("model", metavar="MODEL.json")
-    p.add_argument("data", metavar="DATA.csv")
+    p.add_argument("data", metavar="DATA", help="data file (CSV or MDF4; an MDF4 file needs "
+                   "--resample)")
     p.add_argument("--out", required=True, metavar="PRED.csv")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
-    p.add_argument("--resample", type=positive_float, metavar="HZ")
+    p.add_argument("--resample", type=positive_float, metavar="HZ",
+                   help="resample the data to HZ first (at the model's rate)")
     add_sample_time(p)
 
     p = add_command(sub, "evaluate", _cmd_evaluate, "fit %, RMSE, NRMSE and max error per output")
     p.add_argument("model", metavar="MODEL.json")
-    p.add_argument("data", metavar="DATA.csv")
+    p.add_argument("data", metavar="DATA", help="data file (CSV or MDF4; an MDF4 file needs "
+                   "--resample)")
     p.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
-    p.add_argument("--resample", type=positive_float, metavar="HZ")
+    p.add_argument("--resample", type=positive_float, metavar="HZ",
+                   help="resample the data to HZ first (at the model's rate)")
     add_sample_time(p)
 
     p = add_command(sub, "export", _cmd_export,

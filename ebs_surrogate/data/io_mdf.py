@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import io
-from collections.abc import Mapping, Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -42,10 +44,29 @@ def _open(path: Path) -> Any:
         raise DataError(f"{path}: is a directory, expected an MDF file")
     if path.stat().st_size == 0:
         raise DataError(f"{path}: empty file, expected an MDF file")
+    hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_asammdf(hook)
     try:
-        return asammdf.MDF(path)
-    except Exception as exc:  # asammdf raises many types on corrupt input
-        raise DataError(f"{path}: not a readable MDF file ({_one_line(exc)})") from None
+        try:
+            return asammdf.MDF(path)
+        except Exception as exc:  # asammdf raises many types on corrupt input
+            message = _one_line(exc)
+        # The half-built MDF object goes here, and its __del__ fails on the file it never
+        # opened: asammdf's noise, kept off the user's terminal (the error below says it all).
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    raise DataError(f"{path}: not a readable MDF file ({message})")
+
+
+def _quiet_asammdf(hook: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """An unraisable-exception hook that drops those of asammdf objects, forwards the rest."""
+    def quiet(info: Any) -> Any:
+        owner = getattr(info, "object", None)
+        if str(getattr(owner, "__module__", "") or "").startswith("asammdf"):
+            return None
+        return hook(info)
+    return quiet
 
 
 def _names(mdf: Any) -> list[str]:

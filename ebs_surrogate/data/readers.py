@@ -19,6 +19,7 @@ from ..signals import SIGNAL_NAMES, unit_of
 from . import io_csv, io_mdf
 from .container import JITTER_TOLERANCE, Dataset, require_signals
 from .container import resample as resample_dataset
+from .house_units import to_house_units
 from .resampling import check_rate, uniform_grid
 
 __all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "MANIFEST_NAME"]
@@ -102,7 +103,7 @@ def read_csv(
     units = {n: manifest_units.get(n, unit_of(n)) for n in names[first:]}
     signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
     nominal = sample_time if sample_time is not None else manifest_ts
-    dataset = Dataset(time, signals, units, path.name, nominal)
+    dataset = to_house_units(Dataset(time, signals, units, path.name, nominal), str(path))
     return dataset if rate is None else resample_dataset(dataset, rate)
 
 
@@ -163,7 +164,7 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
         )
     signals = {n: np.interp(grid, ts, vals) for n, (ts, vals, _) in raw.items()}
     units = {n: unit or unit_of(n) for n, (_, _, unit) in raw.items()}
-    return Dataset(grid, signals, units, path.name, 1.0 / fs)
+    return to_house_units(Dataset(grid, signals, units, path.name, 1.0 / fs), str(path))
 
 
 def read_dataset(
