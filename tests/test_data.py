@@ -75,6 +75,20 @@ def test_missing_time_column(write_text: WriteText) -> None:
         read_csv(path)
 
 
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("time;pedal_travel\n0;1\n0,001;2\n", "the columns are separated by semicolons"),
+        ("time\tpedal_travel\n0\t1\n0.001\t2\n", "the columns are separated by tabs"),
+        ('"time","pedal_travel"\n0,1\n0.001,2\n', "quoted names; write the file without"),
+    ],
+)
+def test_other_csv_dialects_are_named(write_text: WriteText, text: str, needle: str) -> None:
+    path = write_text("dialect.csv", text)
+    with pytest.raises(DataError, match=f"{esc(path)}: row 1: {needle}"):
+        read_csv(path)
+
+
 def test_time_not_first(write_text: WriteText) -> None:
     path = write_text("order.csv", "pedal_travel,time\n1,0\n2,1\n")
     with pytest.raises(DataError, match=f"{esc(path)}: row 1: first column must be `time`"):

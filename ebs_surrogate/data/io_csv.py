@@ -31,6 +31,14 @@ def _read_text(path: Path) -> str:
 
 
 def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
+    if "," not in line:
+        for mark, name in ((";", "semicolons"), ("\t", "tabs")):
+            if mark in line:
+                raise DataError(f"{path}: row 1: the columns are separated by {name}; write "
+                                "the file with commas (and decimal points)")
+    if line.lstrip().startswith('"'):
+        raise DataError(f"{path}: row 1: quoted names; write the file without quotes "
+                        "(names and numbers as plain text)")
     names = [cell.strip() for cell in line.split(",")]
     for j, name in enumerate(names, start=1):
         if not name:
