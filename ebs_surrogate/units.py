@@ -19,8 +19,15 @@ volume    ``m3`` (0), ``l`` / ``dm3`` (-3), ``cm3`` / ``ml`` (-6), ``mm3`` (-9)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeVar
 
 from .errors import FmuError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+#: A value or an array of values (the same arithmetic element by element).
+_V = TypeVar("_V", float, "np.ndarray")
 
 __all__ = ["Conversion", "conversion", "UNITS", "SAMPLE_TIME"]
 
@@ -75,8 +82,9 @@ class Conversion:
         """True if no scaling is needed."""
         return self.exponent == 0
 
-    def forward(self, value: float) -> float:
-        """``value`` in :attr:`source` units expressed in :attr:`target` units."""
+    def forward(self, value: _V) -> _V:
+        """``value`` (a float or an array) in :attr:`source` units expressed in :attr:`target`
+        units."""
         k = self.exponent
         if k == 0:
             return value

@@ -37,11 +37,7 @@ def to_house_units(dataset: Dataset, where: str) -> Dataset:
             conv = conversion(declared, house, variable=f"column `{name}`")
         except FmuError as exc:
             raise DataError(f"{where}: {exc}") from None
-        k = conv.exponent  # one exact multiplication or division per sample, as Conversion
-        if k > 0:
-            signals[name] = dataset.signals[name] * 10.0**k
-        elif k < 0:
-            signals[name] = dataset.signals[name] / 10.0**-k
+        signals[name] = conv.forward(dataset.signals[name])
         units[name] = house
         changed = True
     if not changed:
