@@ -396,10 +396,22 @@ def test_evaluate_repeats_what_training_found_about_the_model(paper_model: Path,
     kept = ("training KEPT ITS UNTRAINED START (the grid partition with least-squares "
             "consequents): no iteration improved the cost it selects on")
     m = load_model(paper_model)
+    assert m.metrics["model_verdicts"] == []  # a trained model file carries the key
     model = tmp_path / "m.json"
-    save_model(dataclasses.replace(m, metrics={**m.metrics, "verdicts": [kept, "other"]}), model)
+    save_model(dataclasses.replace(m, metrics={**m.metrics, "verdicts": [kept, "other"],
+                                               "model_verdicts": [kept]}), model)
     code, out, _ = run(capsys, "evaluate", str(model), str(short_dir / "val1.csv"),
                        "--json", str(tmp_path / "r.json"))
     assert code == 0
     assert f"WARNING: {kept}" in out and "other" not in out
     assert json.loads((tmp_path / "r.json").read_text())["model_verdicts"] == [kept]
+
+    # A file written before the key existed: picked out of its verdicts and closed-loop check.
+    loop = "in closed loop its pressure falls below -1 bar"
+    legacy = {k: v for k, v in m.metrics.items() if k != "model_verdicts"}
+    legacy.update(verdicts=[kept, "other", loop], closed_loop_check={"verdicts": [loop]})
+    save_model(dataclasses.replace(m, metrics=legacy), model)
+    code, out, _ = run(capsys, "evaluate", str(model), str(short_dir / "val1.csv"),
+                       "--json", str(tmp_path / "r.json"))
+    assert code == 0 and f"WARNING: {loop}" in out and "other" not in out
+    assert json.loads((tmp_path / "r.json").read_text())["model_verdicts"] == [kept, loop]

@@ -88,4 +88,8 @@ def test_train_reports_a_plant_model_that_leaves_the_physical_range(tmp_path: Pa
     doc = json.loads((tmp_path / "m.json").read_text())
     check = doc["metrics"]["closed_loop_check"]
     assert check["lowest_pressure"] < -25.0 and check["verdicts"][0] in doc["metrics"]["verdicts"]
+    # A property of the model, not of a record: evaluate repeats it on any data.
+    assert doc["metrics"]["model_verdicts"] == check["verdicts"]
+    assert main(["evaluate", str(tmp_path / "m.json"), str(tmp_path / "offset.csv")]) == 0
+    assert f"WARNING: {check['verdicts'][0]}" in capsys.readouterr().out
     assert main([*args, "--strict"]) == 1

@@ -71,7 +71,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from ..data import read_dataset
     from ..fileio import atomic_write_text
-    from ..identification.evaluation import evaluate_model, json_safe
+    from ..identification.evaluation import evaluate_model, json_safe, model_verdicts
     from ..identification.modelfile import load_model
 
     if args.json:
@@ -81,8 +81,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     report = evaluate_model(model, ds, clamp=args.clamp)
     report["model"] = model.name
     # What training found about the model itself holds on any record.
-    report["model_verdicts"] = [v for v in (model.metrics or {}).get("verdicts", [])
-                                if str(v).startswith("training KEPT")]
+    report["model_verdicts"] = model_verdicts(model.metrics or {})
     print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
           "|y - mean y|))")
     for line in fit_table([report], model.units):

@@ -127,11 +127,13 @@ def record_closed_loop_check(model: Any) -> dict[str, Any]:
     """:func:`closed_loop_check` with the defaults, stored in the model's metrics.
 
     Unless the check was skipped, the result goes to ``model.metrics["closed_loop_check"]``
-    and its verdicts are appended to ``model.metrics["verdicts"]`` (what ``train`` and the
-    demo write to the model file).  Returns the result.
+    and its verdicts are appended to ``model.metrics["verdicts"]`` and
+    ``model.metrics["model_verdicts"]`` (what ``train`` and the demo write to the model file;
+    ``evaluate`` repeats the latter on every record).  Returns the result.
     """
     check = closed_loop_check(model)
     if "skipped" not in check:
         model.metrics["closed_loop_check"] = check
-        model.metrics["verdicts"] = [*model.metrics.get("verdicts", []), *check["verdicts"]]
+        for key in ("verdicts", "model_verdicts"):
+            model.metrics[key] = [*model.metrics.get(key, []), *check["verdicts"]]
     return check

@@ -27,6 +27,7 @@ __all__ = [
     "free_run_score",
     "json_safe",
     "format_fit",
+    "model_verdicts",
 ]
 
 
@@ -157,6 +158,21 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     rep["excursions"] = range_excursions(model, dataset)
     rep["verdicts"] = _verdicts(rep)
     return rep
+
+
+def model_verdicts(metrics: dict[str, Any]) -> list[str]:
+    """The verdicts of a model's ``metrics`` about the model itself, not about one record.
+
+    Training kept its untrained start or the ARX, and the closed-loop check of a plant model:
+    these hold on any record, so ``evaluate`` repeats them.  Model files written before
+    ``metrics["model_verdicts"]`` existed have them only among ``metrics["verdicts"]``; they
+    are picked out of those.
+    """
+    if "model_verdicts" in metrics:
+        return [str(v) for v in metrics["model_verdicts"]]
+    check = metrics.get("closed_loop_check") or {}
+    return [str(v) for v in metrics.get("verdicts", []) if str(v).startswith("training KEPT")
+            ] + [str(v) for v in check.get("verdicts", [])]
 
 
 def range_excursions(model: NarxModel, dataset: Dataset) -> list[dict[str, Any]]:

@@ -335,15 +335,18 @@ def train_model(
         runs = [(_clip_after_start(y, limits), f, g) for y, f, g in runs]
     training = [evaluate_model(model, d, run=r) for d, r in zip(datasets, runs, strict=True)]
     val = [evaluate_model(model, d) for d in validation]
-    verdicts = [v for rec in training + val for v in rec["verdicts"]]
-    if result.kept_arx:
-        verdicts.insert(0, f"training KEPT THE ARX: on the {chosen_on} no iterate ran freer "
-                           "than the linear ARX embedded in the rule grid, so every rule is "
-                           "that ARX and the model adds nothing to it")
+    # What training found about the model itself holds on any record (``evaluate`` repeats it).
+    model_verdicts = []
     if kept_start:
-        verdicts.insert(0, "training KEPT ITS UNTRAINED START (the grid partition with "
-                           "least-squares consequents): no iteration improved the cost it "
-                           "selects on")
-    metrics = json_safe({"training": training, "validation": val, "verdicts": verdicts})
+        model_verdicts.append("training KEPT ITS UNTRAINED START (the grid partition with "
+                              "least-squares consequents): no iteration improved the cost it "
+                              "selects on")
+    if result.kept_arx:
+        model_verdicts.append(f"training KEPT THE ARX: on the {chosen_on} no iterate ran freer "
+                              "than the linear ARX embedded in the rule grid, so every rule is "
+                              "that ARX and the model adds nothing to it")
+    verdicts = model_verdicts + [v for rec in training + val for v in rec["verdicts"]]
+    metrics = json_safe({"training": training, "validation": val, "verdicts": verdicts,
+                         "model_verdicts": model_verdicts})
     model = dataclasses.replace(model, metrics=metrics)
     return model, result
