@@ -194,6 +194,11 @@ def test_train_says_how_the_shrinkage_was_chosen(tmp_path: Path, capsys):
                  str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
     assert "(GCV: training records (too short for cross-validation))" in out
+    # A long record with a window shorter than a block names the window, not the record.
+    assert main([*base, "--data", str(tmp_path / "long.csv"), "--window", "3", "--out",
+                 str(tmp_path / "w.json")]) == 0
+    assert ("(GCV: training records (the free-run window of 3 samples is shorter than the 10 "
+            "a cross-validation block needs))") in capsys.readouterr().out
     assert main([*base, "--data", str(tmp_path / "long.csv"), "--validation",
                  str(tmp_path / "short.csv"), "--out", str(tmp_path / "c.json")]) == 0
     assert "(free run: validation records)" in capsys.readouterr().out

@@ -298,8 +298,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     fit = model.provenance["fit"]
     how = {"GCV": " (GCV)", "free run on unseen data": f" (free run: {fit['chosen_on']})",
            }.get(fit["ridge_rule"], "")
-    if "too short" in fit["chosen_on"]:
-        how = f" (GCV: {fit['chosen_on']})"
+    if fit.get("gcv_because"):
+        how = f" (GCV: {fit['chosen_on']} ({fit['gcv_because']}))"
     print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
           f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
     stage = f"one-step fit: {result.message} after {result.n_iter} iterations"

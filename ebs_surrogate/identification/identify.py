@@ -21,7 +21,7 @@ from ..runtime.canfis import CanfisParams
 from ..runtime.narx import NarxModel, NarxStructure
 from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size
-from .holdout import N_FOLDS, block_folds
+from .holdout import MIN_BLOCK_LAGS, N_FOLDS, block_folds
 from .limits import estimate_limits
 from .regressors import free_run_guarded, stack_matrices
 from .simfocus import SimulationProblem
@@ -256,6 +256,7 @@ def train_model(
     sim_val: list[tuple[np.ndarray, np.ndarray]] = []
     ridge = settings.resolved_ridge(structure)
     chosen_on = "validation records" if validation else "training records"
+    gcv_because = None  # why the simulation focus fell back to GCV
     fold = None
     if focus == "simulation":
         sim = simulation_problem(structure, datasets, shell.guard_bounds(), settings.window)
@@ -269,7 +270,11 @@ def train_model(
                              f"(blocks of {block} samples)")
             else:
                 ridge, fold = "gcv", None
-                chosen_on = "training records (too short for cross-validation)"
+                need = max(1, MIN_BLOCK_LAGS * structure.max_lag)
+                gcv_because = (f"the free-run window of {settings.window} samples is shorter "
+                               f"than the {need} a cross-validation block needs"
+                               if settings.window < need else
+                               "too short for cross-validation")
     elif structure.feeds_back:
         # Prediction focus of a NARX model: keep the iterate with the lowest free-run error.
         select = free_run_score(shell, list(validation) or list(datasets))
@@ -313,6 +318,7 @@ def train_model(
                 "ridge_scores": [[float(a), float(b) if np.isfinite(b) else None]
                                  for a, b in result.ridge_scores],
                 "chosen_on": chosen_on,
+                "gcv_because": gcv_because,
                 "kept_arx": bool(result.kept_arx),
                 "status": int(result.status),
                 "message": str(result.message),
