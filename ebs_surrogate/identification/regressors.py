@@ -287,8 +287,9 @@ def continue_free_run(
     Y = np.empty((n, Y_head.shape[1]))
     Y[:k0] = Y_head
     ulist = U.tolist()
+    step = run.step_values  # the unchecked step of simulate_guarded: the same arithmetic
     for k in range(k0, n):
-        Y[k] = run.step(ulist[k - 1])
+        Y[k] = step(ulist[k - 1])
     return Y
 
 
