@@ -392,6 +392,20 @@ def test_mdf_resampled_and_float32(tmp_path: Path) -> None:
     assert ds.units == {"a": "V", "motor_current": "A"}  # fallback to the signal table
 
 
+def test_mdf_channel_in_several_groups_is_read_where_it_is_densest(tmp_path: Path) -> None:
+    asammdf = pytest.importorskip("asammdf")
+    path = tmp_path / "twice.mf4"
+    t_slow, t_fast = np.arange(11) / 10.0, np.arange(1001) / 1000.0
+    mdf = asammdf.MDF(version="4.10")
+    # The same name logged twice: first at 10 Hz (a bus copy), then at 1 kHz with other values.
+    mdf.append([asammdf.Signal(np.zeros(11), t_slow, name="mc_pressure", unit="bar")])
+    mdf.append([asammdf.Signal(5 * t_fast, t_fast, name="mc_pressure", unit="bar")])
+    mdf.save(path)
+    mdf.close()
+    ds = read_mdf(path, ["mc_pressure"], rate=1000)
+    np.testing.assert_allclose(ds["mc_pressure"], 5 * ds.time, rtol=1e-12)
+
+
 def test_mdf_missing_channel(tmp_path: Path, ramp_dataset: Dataset) -> None:
     pytest.importorskip("asammdf")
     path = write_mdf(ramp_dataset, tmp_path / "log.mf4")

@@ -96,7 +96,8 @@ def load_channels(path: Path, channels: Sequence[str]) -> dict[str, RawChannel]:
     path : Path
         MDF 3 or 4 file.
     channels : sequence of str
-        Channel names; the first occurrence is used when a name is in several groups.
+        Channel names.  A name in several groups (a signal logged at two rates, say) is read
+        from the group with the most samples, the first of those on a tie.
 
     Returns
     -------
@@ -120,7 +121,7 @@ def load_channels(path: Path, channels: Sequence[str]) -> dict[str, RawChannel]:
                 raise DataError(
                     f"{path}: channel `{name}` not found; available ({len(names)}): {shown}"
                 )
-            group, index = mdf.channels_db[name][0]
+            group, index = _densest(mdf, name)
             try:
                 sig = mdf.get(name, group=group, index=index)
             except Exception as exc:  # corrupt data blocks surface here
@@ -131,6 +132,15 @@ def load_channels(path: Path, channels: Sequence[str]) -> dict[str, RawChannel]:
         return out
     finally:
         mdf.close()
+
+
+def _densest(mdf: Any, name: str) -> tuple[int, int]:
+    """``(group, index)`` of the occurrence of ``name`` whose group has the most samples."""
+    places = list(mdf.channels_db[name])
+    if len(places) == 1:
+        return places[0]
+    cycles = [int(getattr(mdf.groups[g].channel_group, "cycles_nr", 0)) for g, _ in places]
+    return places[cycles.index(max(cycles))]
 
 
 def _check_channel(path: Path, name: str, sig: Any) -> RawChannel:

@@ -126,7 +126,8 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
     path : path-like
         MDF 4 (``.mf4``) or MDF 3 file; needs the optional dependency asammdf.
     channels : sequence of str
-        Channel names to read (first occurrence if a name is in several groups).
+        Channel names to read; a name in several groups is read from the group with the
+        most samples (the first of those on a tie).
     rate : float
         Sample rate of the result in Hz. The grid starts at the first time common to all
         channels and ends at or before the last common time; values are linearly
