@@ -50,7 +50,7 @@ def _started(info: fch.FmuInfo, t0: float = 0.0) -> fch.Instance:
 # -- the sample clock ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("t0", [0.0, 11.0, 1000.0])
+@pytest.mark.parametrize("t0", [0.0, 11.0, 1000.0, 2e5, -2e5])
 @pytest.mark.parametrize("ratio", [1.0, 0.5, 0.1, 0.3, 2.0, 10.0])
 def test_accumulated_time_reaches_the_same_samples(t0: float, ratio: float) -> None:
     """`t += h` over 60 s (and from large start times) hits the instants `t0 + i h` does."""

@@ -78,8 +78,8 @@ class Slave:
         if start:
             self.start()
 
-    def start(self, **params: Any) -> None:
-        self.fmu.setupExperiment(startTime=0.0)
+    def start(self, start_time: float = 0.0, **params: Any) -> None:
+        self.fmu.setupExperiment(startTime=start_time)
         self.fmu.enterInitializationMode()
         for key, value in params.items():
             if isinstance(value, bool):

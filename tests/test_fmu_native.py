@@ -121,14 +121,14 @@ def _status(call: Any, *args: Any) -> int:
 
 
 def _run(s: Slave, model: narx.NarxModel, U: np.ndarray, *, accumulate: bool = False,
-         ext: np.ndarray | None = None) -> np.ndarray:
+         ext: np.ndarray | None = None, t0: float = 0.0) -> np.ndarray:
     st = model.structure
     Y = np.empty((len(U), len(st.outputs)))
     Y[0] = s.get(st.outputs)
-    t = 0.0
+    t = t0
     for k in range(1, len(U)):
         s.set(st.inputs, U[k - 1])
-        s.fmu.doStep(t if accumulate else (k - 1) * TS, TS)
+        s.fmu.doStep(t if accumulate else t0 + (k - 1) * TS, TS)
         t += TS
         Y[k] = s.get(st.outputs)
         if ext is not None:
@@ -335,6 +335,20 @@ def test_accumulated_time_equals_integer_steps_bit_for_bit(native: dict, slave: 
     b = _run(slave("actuator", "b"), model, U)
     np.testing.assert_array_equal(a, b)
     _assert_close_to_range(a, narx.simulate(model, U)[0])
+
+
+@pytest.mark.parametrize("t0", [2e5, -2e5])
+def test_accumulated_time_from_a_large_start_time(native: dict, slave: Any, t0: float) -> None:
+    """From t0 = +-2e5 s a host summing ``t += h`` drifts by about 1e-6 samples within the
+    first hundred steps; it must still reach the samples of ``t = t0 + k h``."""
+    model = native["actuator"]["model"]
+    U = _inputs(model, 3001, seed=9)
+    a, b = slave("actuator", "a", start=False), slave("actuator", "b", start=False)
+    a.start(start_time=t0)
+    b.start(start_time=t0)
+    Y = _run(a, model, U, accumulate=True, t0=t0)
+    np.testing.assert_array_equal(Y, _run(b, model, U, t0=t0))
+    _assert_close_to_range(Y, narx.simulate(model, U)[0])
 
 
 @pytest.mark.parametrize("factor", [10, 0.5, 0.3])

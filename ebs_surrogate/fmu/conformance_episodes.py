@@ -226,7 +226,7 @@ def episode_state(run: Run, n_steps: int) -> None:
 def episode_clock(run: Run, n_steps: int) -> None:
     ts = run.info.ts
     h = ts * float(run.rng.choice([1.0, 1.0, 0.5, 0.25, 0.1, 2.0, 10.0, 0.3, 1.7]))
-    t0 = float(run.rng.choice([0.0, 1.5, 11.0, 1000.0]))
+    t0 = float(run.rng.choice([0.0, 1.5, 11.0, 1000.0, 2e5, -2e5]))
     n_steps *= 5  # cheap steps; drift needs many of them
     a, b = run.new(name="acc"), run.new(name="idx")
     run.check(a, a.start(t0), "initialization")

@@ -9,7 +9,7 @@
  *
  * Rules (the FMU contract of ebs-surrogate, see the README):
  *   * Sample clock: doStep(t, h) advances over every instant t0 + k Ts in (t, t + h]; an instant
- *     counts as reached when (t + h - t0) / Ts is within clock_tolerance(k) samples of it, so a
+ *     counts as reached when (t + h - t0) / Ts is within clock_tolerance(k, t0) samples of it, so a
  *     host summing t += h gets the same samples as one computing t = k h.
  *   * Every illegal call (wrong state, unknown or wrong-typed value reference, setting an output
  *     or a fixed parameter after initialisation, negative, non-finite or discontinuous steps, a
@@ -187,11 +187,13 @@ static void set_defaults(ebs_core *core)
 
 /* ---- sample clock ------------------------------------------------------------------------- */
 
-/* Tolerance in samples within which a step end reaches instant k: 1e-6 + 2^-49 k^2, at most
- * 0.1 (the quadratic term covers the rounding drift of a host summing t += h). */
-static double clock_tolerance(double k)
+/* Tolerance in samples within which a step end reaches instant k of a run that started at t0:
+ * 1e-6 + 2^-49 k (k + |t0| / Ts), at most 0.1.  The second term is the rounding drift of a
+ * host summing t += h from t0: each of the k additions rounds by up to half an ulp of t, about
+ * (|t0| + k Ts) 2^-53, with a safety factor 16 (the Python runtime's rule). */
+static double clock_tolerance(double k, double t0)
 {
-    const double tol = 1e-6 + 1.7763568394002505e-15 * k * k;
+    const double tol = 1e-6 + 1.7763568394002505e-15 * k * (k + fabs(t0) / EBS_SAMPLE_TIME);
     return tol < 0.1 ? tol : 0.1;
 }
 
@@ -200,7 +202,7 @@ static double sample_target(double t_end, double t0)
 {
     const double pos = (t_end - t0) / EBS_SAMPLE_TIME;
     const double k = nearbyint(pos);
-    if (fabs(pos - k) <= clock_tolerance(k)) return k;
+    if (fabs(pos - k) <= clock_tolerance(k, t0)) return k;
     return floor(pos);
 }
 
@@ -510,7 +512,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
               h < 0.0 ? "negative step size" : "the time and step size must be finite");
         return fmi2Error;
     }
-    if (fabs(t - core->t_end) > clock_tolerance((double)core->k) * EBS_SAMPLE_TIME) {
+    if (fabs(t - core->t_end) > clock_tolerance((double)core->k, core->t0) * EBS_SAMPLE_TIME) {
         logf_(inst, fmi2Error,
               "fmi2DoStep(t=%.17g, h=%.17g) refused: the communication point does not "
               "continue from the end of the last step (t=%.17g)", t, h, core->t_end);
