@@ -216,6 +216,31 @@ def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
     assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
 
 
+@pytest.mark.parametrize("runtime", ["pythonfmu", "native"])
+@pytest.mark.parametrize(("inputs", "outputs", "why"), [
+    (("in-1",), ("y",), "cannot be an FMU variable name"),
+    (("u",), ("2y",), "cannot be an FMU variable name"),
+    (("u",), ("extrapolating",), "clashes with the FMU variable"),
+    (("y_initial",), ("y",), "clashes with the FMU variable"),
+])
+def test_export_refuses_signal_names_that_cannot_be_variables(
+        tmp_path: Path, runtime: str, inputs: tuple[str, ...], outputs: tuple[str, ...],
+        why: str) -> None:
+    from ebs_surrogate.errors import FmuError
+    from ebs_surrogate.identification.modelfile import save_model
+    from tests.models import random_model
+
+    model = random_model("names", (2, 2), inputs, outputs, [(inputs[0], 1), (outputs[0], 1)],
+                         seed=2, lo=[0.0, 0.0], hi=[1.0, 1.0])
+    save_model(model, tmp_path / "m.json")
+    with pytest.raises(FmuError, match=why) as info:  # before anything is compiled
+        export_model_fmu(tmp_path / "m.json", tmp_path / "x.fmu", runtime=runtime)
+    bad = next(n for n in (*inputs, *outputs) if n in ("in-1", "2y", "extrapolating",
+                                                        "y_initial"))
+    assert "\n" not in str(info.value) and repr(bad) in str(info.value)
+    assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
+
+
 # -- numerical equivalence with narx.simulate -------------------------------------------------
 
 

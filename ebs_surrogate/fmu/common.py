@@ -16,7 +16,8 @@ from xml.etree import ElementTree as ET
 from ..errors import DataError, FmuError
 from ..fileio import ensure_writable_dir
 
-__all__ = ["BASE_UNITS", "check_out_path", "finish_fmu", "model_identifier", "xml_fixer"]
+__all__ = ["BASE_UNITS", "check_out_path", "check_variable_names", "finish_fmu",
+           "model_identifier", "xml_fixer"]
 
 # SI base-unit exponents and factor of the units the signal table uses.
 BASE_UNITS: dict[str, dict[str, str]] = {
@@ -29,6 +30,42 @@ BASE_UNITS: dict[str, dict[str, str]] = {
     "s": {"s": "1"},
 }
 
+
+
+# A variable name of FMI 2.0's "structured" convention (section 2.2.9) without quoted parts:
+# identifiers of letters, digits and "_", optional array indices, joined by ".".
+_PART = r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+(,[0-9]+)*\])?"
+_STRUCTURED = re.compile(rf"{_PART}(\.{_PART})*")
+#: The variables every surrogate FMU has besides its signals.
+FIXED_VARIABLES = ("extrapolating", "clamp_inputs")
+
+
+def check_variable_names(inputs: tuple[str, ...], outputs: tuple[str, ...], model: str) -> None:
+    """Refuse, before anything is built, signals that cannot be FMU variables as named.
+
+    Every input and output becomes a variable of that name, and every output ``y`` also the
+    parameter ``y_initial``; with ``extrapolating`` and ``clamp_inputs`` they must be legal
+    "structured" names (letters, digits, ``_``, parts joined by ``.``) and all different.
+
+    Raises
+    ------
+    FmuError
+        Naming the first signal that is illegal or clashes, and what to do.
+    """
+    names = [*inputs, *outputs]
+    for name in names:
+        if not _STRUCTURED.fullmatch(name):
+            raise FmuError(
+                f"{model}: signal {name!r} cannot be an FMU variable name (FMI 2.0 structured "
+                "names: letters, digits and `_`, not starting with a digit, parts joined by "
+                "`.`); rename the column and train again")
+    derived = [*FIXED_VARIABLES, *(f"{y}_initial" for y in outputs)]
+    for name in names:
+        if name in derived:
+            raise FmuError(
+                f"{model}: signal {name!r} clashes with the FMU variable of that name "
+                f"({', '.join(FIXED_VARIABLES)} and <output>_initial are the FMU's own); "
+                "rename the column and train again")
 
 
 def model_identifier(name: str) -> str:
@@ -141,7 +178,9 @@ def finish_fmu(final: Path, out: Path, *, validate: bool) -> Path:
 
         problems = validate_fmu(str(final))
         if problems:
-            raise FmuError(f"{out.name} does not validate: " + "; ".join(map(str, problems)))
+            # One line: fmpy's messages can carry a parser's multi-line context.
+            first = [str(p).strip().splitlines()[0] if str(p).strip() else "" for p in problems]
+            raise FmuError(f"{out.name} does not validate: " + "; ".join(first))
     try:
         os.replace(final, out)
     except OSError as exc:

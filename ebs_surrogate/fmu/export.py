@@ -32,7 +32,7 @@ from ..identification.modelfile import load_model
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .common import check_out_path as _check_out
-from .common import finish_fmu, model_identifier
+from .common import check_variable_names, finish_fmu, model_identifier
 from .common import xml_fixer as _xml_fixer
 
 __all__ = [
@@ -123,6 +123,7 @@ def _export_pythonfmu(
     """:func:`export_model_fmu` with the pythonfmu runtime."""
     source = Path(model_path)
     model = load_model(source)  # raises ModelFileError with a one-line message
+    check_variable_names(model.structure.inputs, model.structure.outputs, str(source))
     out = _check_out(out_path)
     ident = model_identifier(model.name)
     package, runtime = _runtime_package(

@@ -32,7 +32,13 @@ from ..errors import DataError
 from ..identification.modelfile import load_model
 from ..runtime.narx import NarxModel
 from ..signals import unit_of
-from .common import check_out_path, finish_fmu, model_identifier, xml_fixer
+from .common import (
+    check_out_path,
+    check_variable_names,
+    finish_fmu,
+    model_identifier,
+    xml_fixer,
+)
 from .native_build import PLATFORMS, build_binaries, compile_flags
 from .native_codegen import generate_model_sources, model_guid
 
@@ -93,6 +99,7 @@ def export_native_fmu(
     """
     source = Path(model_path)
     model = load_model(source)
+    check_variable_names(model.structure.inputs, model.structure.outputs, str(source))
     out = check_out_path(out_path)
     ident = model_identifier(model.name)
     runtime = {name: (_NATIVE / name).read_bytes() for name in RUNTIME_SOURCES}
