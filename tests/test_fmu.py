@@ -216,6 +216,16 @@ def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
     assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
 
 
+def test_the_guid_is_the_same_at_every_export_of_one_model(tmp_path: Path, fmus: dict) -> None:
+    """pythonfmu draws a time-based GUID; a host or SSP file pinning it must survive a
+    re-export of the same model file, and two models must never share one."""
+    again = export_model_fmu(fmus["paper"]["json"], tmp_path / "again.fmu")
+    guids = {key: read_model_description(str(f["fmu"])).guid for key, f in fmus.items()}
+    assert read_model_description(str(again)).guid == guids["paper"]
+    assert len(set(guids.values())) == len(guids)
+    assert b"generationDateAndTime" not in zipfile.ZipFile(again).read("modelDescription.xml")
+
+
 @pytest.mark.parametrize("runtime", ["pythonfmu", "native"])
 @pytest.mark.parametrize(("inputs", "outputs", "why"), [
     (("in-1",), ("y",), "cannot be an FMU variable name"),

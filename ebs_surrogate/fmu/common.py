@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Mapping
+import uuid
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -17,7 +18,7 @@ from ..errors import DataError, FmuError
 from ..fileio import ensure_writable_dir
 
 __all__ = ["BASE_UNITS", "check_out_path", "check_variable_names", "finish_fmu",
-           "model_identifier", "xml_fixer"]
+           "model_guid", "model_identifier", "xml_fixer"]
 
 # SI base-unit exponents and factor of the units the signal table uses.
 BASE_UNITS: dict[str, dict[str, str]] = {
@@ -68,6 +69,19 @@ def check_variable_names(inputs: tuple[str, ...], outputs: tuple[str, ...], mode
                 "rename the column and train again")
 
 
+_GUID_NAMESPACE = uuid.UUID("6f1f3a8e-2f64-5c7e-9d0b-4d3b5e8a1c20")
+
+
+def model_guid(model_bytes: bytes, runtime: Iterable[bytes]) -> str:
+    """Deterministic GUID of an FMU: a UUID5 of the model file and the runtime it ships, so the
+    same model file exported again by the same package gets the same GUID, and any change of
+    either gets another."""
+    h = uuid.uuid5(_GUID_NAMESPACE, model_bytes.hex())
+    for blob in runtime:
+        h = uuid.uuid5(h, blob.hex())
+    return "{" + str(h) + "}"
+
+
 def model_identifier(name: str) -> str:
     """Sanitise a model name into a C identifier usable as FMI ``modelIdentifier``.
 
@@ -99,18 +113,24 @@ def xml_fixer(
     units: Mapping[str, str],
     starts: Mapping[str, float],
     initial_deps: Mapping[str, str],
+    guid: str | None = None,
 ) -> Callable[[bytes], bytes]:
     """Return a function completing pythonfmu's modelDescription.xml.
 
     Adds ``UnitDefinitions`` and ``unit`` attributes, exact (repr) start values, the display
     model name, and a complete ``ModelStructure``: every output with ``dependencies=""`` (no
     direct feedthrough: all lags are >= 1) and ``InitialUnknowns`` for the calculated outputs,
-    depending on their initial-value parameter if any.
+    depending on their initial-value parameter if any.  ``guid``, when given, replaces the GUID
+    pythonfmu drew at random (and drops the optional ``generationDateAndTime``), so the model
+    description of one model file is the same at every export.
     """
 
     def fix(data: bytes) -> bytes:
         root = ET.fromstring(data)
         root.set("modelName", model_name)
+        if guid is not None:
+            root.set("guid", guid)
+            root.attrib.pop("generationDateAndTime", None)
         variables = root.find("ModelVariables")
         if variables is None:
             raise FmuError("pythonfmu wrote a modelDescription.xml without ModelVariables")

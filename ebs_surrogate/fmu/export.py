@@ -32,7 +32,7 @@ from ..identification.modelfile import load_model
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .common import check_out_path as _check_out
-from .common import check_variable_names, finish_fmu, model_identifier
+from .common import check_variable_names, finish_fmu, model_guid, model_identifier
 from .common import xml_fixer as _xml_fixer
 
 __all__ = [
@@ -155,6 +155,7 @@ def _export_pythonfmu(
         units=units,
         starts=starts,
         initial_deps={name: f"{name}_initial" for name in st.outputs},
+        guid=_files_guid(files),
     )
     return _build("ebs_surrogate_slave.py", package, files, out, fix, validate)
 
@@ -217,14 +218,19 @@ def export_physics_fmu(
         text = json.dumps(config, indent=1, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise DataError(f"`params` cannot be stored as JSON: {exc}") from None
-    fix = _xml_fixer(
-        model_name="ebs_physics_plant", units=config["units"], starts={}, initial_deps={}
-    )
     files = {"ebs_fmu.json": text.encode(), **runtime}
+    fix = _xml_fixer(model_name="ebs_physics_plant", units=config["units"], starts={},
+                     initial_deps={}, guid=_files_guid(files))
     return _build("ebs_physics_slave.py", package, files, out, fix, validate)
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _files_guid(files: Mapping[str, bytes]) -> str:
+    """GUID of a pythonfmu FMU from everything it ships besides pythonfmu's own binary."""
+    return model_guid(__version__.encode(),
+                      [name.encode() + b"\0" + files[name] for name in sorted(files)])
 
 
 def _runtime_package(

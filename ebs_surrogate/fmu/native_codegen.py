@@ -14,8 +14,7 @@ doubles Python computed.
 from __future__ import annotations
 
 import math
-import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -23,8 +22,6 @@ import numpy as np
 from ..runtime.narx import NarxModel
 
 __all__ = ["c_double", "c_string", "generate_model_sources"]
-
-_GUID_NAMESPACE = uuid.UUID("6f1f3a8e-2f64-5c7e-9d0b-4d3b5e8a1c20")
 
 
 def c_double(value: float) -> str:
@@ -50,14 +47,6 @@ def c_string(text: str) -> str:
         else:
             out.append(f"\\{byte:03o}")
     return '"' + "".join(out) + '"'
-
-
-def model_guid(model_bytes: bytes, runtime: Iterable[bytes]) -> str:
-    """Deterministic GUID of a native FMU: a UUID5 of the model file and the C runtime."""
-    h = uuid.uuid5(_GUID_NAMESPACE, model_bytes.hex())
-    for blob in runtime:
-        h = uuid.uuid5(h, blob.hex())
-    return "{" + str(h) + "}"
 
 
 def _array(ctype: str, name: str, values: Sequence[Any], fmt: Any) -> str:

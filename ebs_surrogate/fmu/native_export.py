@@ -36,11 +36,12 @@ from .common import (
     check_out_path,
     check_variable_names,
     finish_fmu,
+    model_guid,
     model_identifier,
     xml_fixer,
 )
 from .native_build import PLATFORMS, build_binaries, compile_flags
-from .native_codegen import generate_model_sources, model_guid
+from .native_codegen import generate_model_sources
 
 __all__ = ["RUNTIME_SOURCES", "export_native_fmu"]
 
