@@ -1,12 +1,14 @@
 /* Minimal FMI 2.0 co-simulation host (reproducer of the pythonfmu 0.7.0 abort at exit).
  *
- * usage: host LIB.so GUID RESOURCE_URI STEPS [unload]
+ * usage: host LIB.so GUID RESOURCE_URI STEPS [OUTPUT_VR] [unload]
  *
  * Instantiates the FMU, steps it STEPS times with time accumulated t += 1 ms (as C masters do),
- * setting value reference 0 (the first input) and reading value reference 1 (the first output of
- * this project's FMUs), prints the output, terminates, frees the instance and returns 0 from
- * main (optionally after dlclose).  With a pythonfmu FMU whose Python code imports numpy the
- * process then aborts inside exit() ("free(): corrupted unsorted chunks").
+ * setting value reference 0 (the first input) and reading value reference OUTPUT_VR, prints
+ * it, terminates, frees the instance and returns 0 from main (optionally after dlclose).  The
+ * FMUs of this project number their inputs 0 .. n-1 and their outputs from n on, so the first
+ * output of a model with n inputs is OUTPUT_VR = n (the default, 1, fits one input; the FMU's
+ * modelDescription.xml lists every valueReference).  With a pythonfmu FMU whose Python code
+ * imports numpy the process then aborts inside exit() ("free(): corrupted unsorted chunks").
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -35,9 +37,12 @@ static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status sta
 
 int main(int argc, char **argv) {
     if (argc < 5) {
-        fprintf(stderr, "usage: host LIB.so GUID RESOURCE_URI STEPS [unload]\n");
+        fprintf(stderr, "usage: host LIB.so GUID RESOURCE_URI STEPS [OUTPUT_VR] [unload]\n");
         return 2;
     }
+    int unload = strcmp(argv[argc - 1], "unload") == 0;
+    fmi2ValueReference in = 0, out = 1;
+    if (argc > 5 + unload) out = (fmi2ValueReference)strtoul(argv[5], NULL, 10);
     void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!lib) {
         fprintf(stderr, "%s\n", dlerror());
@@ -64,7 +69,6 @@ int main(int argc, char **argv) {
     fmi2ExitInitializationMode(c);
     int steps = atoi(argv[4]);
     double t = 0.0, h = 1e-3, y = 0.0;
-    fmi2ValueReference in = 0, out = 1;
     for (int k = 0; k < steps; k++) {
         double u = 1.0 + (k % 100) * 0.05;
         fmi2SetReal(c, &in, 1, &u);
@@ -76,10 +80,10 @@ int main(int argc, char **argv) {
         t += h;
     }
     fmi2GetReal(c, &out, 1, &y);
-    printf("output vr 1 after %d steps: %.17g\n", steps, y);
+    printf("output vr %u after %d steps: %.17g\n", (unsigned)out, steps, y);
     fflush(stdout);
     fmi2Terminate(c);
     fmi2FreeInstance(c);
-    if (argc > 5 && strcmp(argv[5], "unload") == 0) dlclose(lib);
+    if (unload) dlclose(lib);
     return 0;
 }
