@@ -314,6 +314,28 @@ def test_fmpy_stepping_equals_python_free_run(native: dict, slave: Any, key: str
     assert len(warnings) == int(np.sum(flags[1:] & ~flags[:-1]))
 
 
+@pytest.mark.parametrize("runtime", ["native", "pythonfmu"])
+def test_the_excursion_warning_names_each_input_once(tmp_path: Path, runtime: str) -> None:
+    """Three lags of one input, each with its own training range: an input beyond all three is
+    one excursion of that input, and the warning names it once."""
+    from ebs_surrogate.fmu.export import export_model_fmu
+    from tests.models import random_model
+
+    model = random_model("lags", (2, 1, 1, 1), ("u",), ("y",),
+                         [("u", 1), ("u", 2), ("u", 3), ("y", 1)], seed=5,
+                         lo=[0.0, 0.1, 0.2, -1.0], hi=[1.0, 1.1, 1.2, 1.0])
+    path = save_model(model, tmp_path / "lags.json")
+    s = Slave(export_model_fmu(path, tmp_path / "lags.fmu", runtime=runtime), "w")
+    try:
+        for k in range(5):
+            s.set(("u",), [5.0])
+            s.fmu.doStep(k * TS, TS)
+        warnings = [m for st, m in s.messages if st == 1 and "training range" in m]
+    finally:
+        s.close()
+    assert warnings and all(m.count("u=5 ") == 1 for m in warnings), warnings
+
+
 def test_initial_outputs_and_reset(native: dict, slave: Any) -> None:
     model = native["actuator"]["model"]
     y0 = [1.25, -0.5]

@@ -475,15 +475,18 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 static void warn_excursion(ebs_instance *inst, double t, const double *u)
 {
     char what[256] = "";
+    char named[EBS_NU_ALLOC] = {0}; /* each input once, with the first term range it leaves */
     size_t used = 0;
     int i;
     for (i = 0; i < EBS_NX && used < sizeof what; i++) {
         const int col = ebs_plan_column[i];
-        if (!ebs_plan_is_input[i] || ebs_extra_count[i] > 0) continue;
-        if (u[col] < ebs_x_lower[i] || u[col] > ebs_x_upper[i])
+        if (!ebs_plan_is_input[i] || ebs_extra_count[i] > 0 || named[col]) continue;
+        if (u[col] < ebs_x_lower[i] || u[col] > ebs_x_upper[i]) {
+            named[col] = 1;
             used += (size_t)snprintf(what + used, sizeof what - used, "%s%s=%g (range [%g, %g])",
                                      used ? ", " : "", ebs_input_names[col], u[col],
                                      ebs_x_lower[i], ebs_x_upper[i]);
+        }
     }
     logf_(inst, fmi2Warning, "t=%g: %s outside the training range; %s", t,
           used ? what : "regressors", inst->core.clamp ? "clamped" : "extrapolating");

@@ -151,13 +151,14 @@ class SurrogateSlave(GuardedSlave):
 
     def _warn_excursion(self, t: float, u: list[float]) -> None:
         m = self._model
-        parts = []
+        parts: dict[str, str] = {}  # each input once, with the first term range it leaves
         for j, term in enumerate(m.structure.terms):
-            if term.signal in self._in_names and not term.plus:  # a plain input term
+            if term.signal in self._in_names and not term.plus and term.signal not in parts:
                 v = float(u[self._in_names.index(term.signal)])
                 if not m.lower[j] <= v <= m.upper[j]:
-                    parts.append(f"{term.signal}={v:g} (range [{m.lower[j]:g}, {m.upper[j]:g}])")
-        what = ", ".join(dict.fromkeys(parts)) or "regressors"
+                    parts[term.signal] = (f"{term.signal}={v:g} (range [{m.lower[j]:g}, "
+                                          f"{m.upper[j]:g}])")
+        what = ", ".join(parts.values()) or "regressors"
         action = "clamped" if self._run.clamp else "extrapolating"
         self.log(f"t={t:g}: {what} outside the training range; {action}", Fmi2Status.warning)
 
