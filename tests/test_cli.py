@@ -14,6 +14,7 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.data import Dataset, read_csv, write_csv
 from ebs_surrogate.identification.modelfile import load_model
+from ebs_surrogate.identification.regressors import free_run
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -75,6 +76,9 @@ def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, ca
     assert code == 0 and "wrote" in out
     ds = read_csv(pred)
     assert ds.columns == ("actuator_volume", "actuator_pressure")
+    # Every bit of the free run: the file reads back to the doubles the model computed.
+    Y, _ = free_run(model, read_csv(short_dir / "val1.csv"))
+    np.testing.assert_array_equal(np.column_stack([ds[c] for c in ds.columns]), Y)
     report = tmp_path / "m.json"
     code, out, _ = run(capsys, "evaluate", str(paper_model), str(short_dir / "val1.csv"),
                        "--json", str(report))

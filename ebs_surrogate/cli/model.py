@@ -57,7 +57,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     outs = model.structure.outputs
     pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
                    {s: model.units.get(s, "") for s in outs}, name=Path(args.out).stem)
-    write_csv(pred, args.out)
+    write_csv(pred, args.out, exact=True)
     msg = f"wrote {args.out} ({ds.n_samples} samples)"
     if flags.any():
         msg += f"; regressors outside the training range on {int(flags.sum())} samples"

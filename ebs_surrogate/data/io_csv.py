@@ -139,7 +139,8 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
     return names, values
 
 
-def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6) -> str:
+def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6,
+               exact: bool = False) -> str:
     """Format a header and a float matrix as deterministic CSV text.
 
     Parameters
@@ -151,6 +152,9 @@ def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6) 
     time_decimals : int
         Digits after the decimal point for the time column (``%.6f`` suits 1 kHz);
         the other columns use ``%.9g``.
+    exact : bool
+        Write the other columns as the shortest text that reads back to the same double
+        (Python's ``repr``) instead of ``%.9g``.
 
     Returns
     -------
@@ -158,7 +162,7 @@ def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6) 
         The file content, ``\\n`` line endings, trailing newline.
     """
     n_rows, n_cols = values.shape
-    row = f"%.{time_decimals}f" + ",%.9g" * (n_cols - 1) + "\n"
+    row = f"%.{time_decimals}f" + (",%r" if exact else ",%.9g") * (n_cols - 1) + "\n"
     parts = [",".join(names) + "\n"]
     for start in range(0, n_rows, _CHUNK):
         block = values[start : start + _CHUNK]

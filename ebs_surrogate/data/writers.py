@@ -58,11 +58,12 @@ def _clean(x: float) -> float:
 
 
 
-def write_csv(dataset: Dataset, path: PathLike) -> Path:
+def write_csv(dataset: Dataset, path: PathLike, *, exact: bool = False) -> Path:
     """Write a dataset as CSV, atomically and deterministically.
 
     ``time`` is written with ``%.6f`` (more decimals for sample times below 0.1 ms), the
-    signals with ``%.9g``. The parent directory is created if needed.
+    signals with ``%.9g``, or with ``exact`` as the shortest text that reads back to the same
+    double. The parent directory is created if needed.
 
     Parameters
     ----------
@@ -70,6 +71,8 @@ def write_csv(dataset: Dataset, path: PathLike) -> Path:
         Finite data with at least one sample.
     path : path-like
         Target file.
+    exact : bool
+        Keep every bit of the signals (``predict``'s model outputs), not nine digits.
 
     Returns
     -------
@@ -87,7 +90,7 @@ def write_csv(dataset: Dataset, path: PathLike) -> Path:
     _check_writable(dataset, path)
     names = ["time", *dataset.columns]
     values = np.column_stack([dataset.time, *dataset.signals.values()])
-    text = io_csv.format_csv(names, values, time_decimals=_time_decimals(dataset))
+    text = io_csv.format_csv(names, values, time_decimals=_time_decimals(dataset), exact=exact)
     atomic_write_text(path, text)
     return path
 
