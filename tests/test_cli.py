@@ -419,3 +419,15 @@ def test_evaluate_repeats_what_training_found_about_the_model(paper_model: Path,
                        "--json", str(tmp_path / "r.json"))
     assert code == 0 and f"WARNING: {loop}" in out and "other" not in out
     assert json.loads((tmp_path / "r.json").read_text())["model_verdicts"] == [kept, loop]
+
+
+def test_an_excursion_of_a_signal_with_a_large_offset_tells_its_ends_apart():
+    from ebs_surrogate.cli.train import excursion_lines
+
+    offset = {"term": "u(k-1)", "min": 99991.23, "max": 100009.87, "lower": 99992.5,
+              "upper": 100008.1, "below": 0.01, "above": 0.02, "beyond": 0.1}
+    [line] = excursion_lines({"data": "d.csv", "excursions": [offset]})
+    assert "99991.23 to 100009.87 in d.csv, trained on 99992.5 to 100008.1" in line
+    plain = {**offset, "min": -8.8412, "max": 3.1, "lower": -5.99, "upper": 3.83}
+    assert "-8.841 to 3.1 in d.csv" in excursion_lines({"data": "d.csv",
+                                                        "excursions": [plain]})[0]

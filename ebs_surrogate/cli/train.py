@@ -198,14 +198,27 @@ def limits_line(model: Any, records: Sequence[dict[str, Any]]) -> str | None:
             f"model): {', '.join(parts)}; they held {held} of {total} samples here")
 
 
+def _range_digits(e: dict[str, Any]) -> int:
+    """Significant digits that tell the four ends of an excursion apart: 4, more for a signal
+    whose span is small against its offset (1e5 +- 8 needs 7)."""
+    ends = [abs(float(e[k])) for k in ("min", "max", "lower", "upper")]
+    span = float(e["upper"]) - float(e["lower"])
+    if not (span > 0 and all(math.isfinite(v) for v in ends)) or max(ends) == 0:
+        return 4
+    return min(15, max(4, 4 + math.ceil(math.log10(max(ends) / span))))
+
+
 def excursion_lines(record: dict[str, Any]) -> list[str]:
     """One line per regressor term that a scored record takes outside the training range."""
-    return [
-        f"    {e['term']}: {e['min']:.4g} to {e['max']:.4g} in {record['data']}, trained on "
-        f"{e['lower']:.4g} to {e['upper']:.4g} ({100 * e['below']:.2f} % of samples below, "
-        f"{100 * e['above']:.2f} % above; at most {100 * e['beyond']:.1f} % of the span outside)"
-        for e in record.get("excursions", ())
-    ]
+    lines = []
+    for e in record.get("excursions", ()):
+        g = f".{_range_digits(e)}g"
+        lines.append(
+            f"    {e['term']}: {e['min']:{g}} to {e['max']:{g}} in {record['data']}, trained on "
+            f"{e['lower']:{g}} to {e['upper']:{g}} ({100 * e['below']:.2f} % of samples below, "
+            f"{100 * e['above']:.2f} % above; at most {100 * e['beyond']:.1f} % of the span "
+            "outside)")
+    return lines
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
