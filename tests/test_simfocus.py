@@ -282,6 +282,11 @@ def test_parse_term():
     for bad in ["2*y(k-1)", "y(k-1) y(k-2)", "y(k+1)", ""]:
         with pytest.raises(ValueError):
             parse_term(bad)
+    # A part that changes nothing, or a signal and lag named twice (a copy of another term).
+    with pytest.raises(ValueError, match=r"u\(k-1\) has gain 0"):
+        parse_term("y(k-1) + 0*u(k-1)")
+    with pytest.raises(ValueError, match=r"y\(k-2\) appears twice"):
+        parse_term("y(k-2) + 1e-3*y(k-2)")
 
 
 @pytest.mark.slow
@@ -291,7 +296,7 @@ def test_cli_terms_listing_and_combined_term(tmp_path: Path, capsys):
             "--output-lags", "1,2", "--term", "y(k-1) - y(k-2)"]
     assert main([*base, "--list-terms"]) == 0
     out = capsys.readouterr().out
-    assert "u(k-1)" in out and "y(k-2)" in out and "y(k-1) - 1*y(k-2)" in out
+    assert "u(k-1)" in out and "y(k-2)" in out and "y(k-1) - y(k-2)" in out
     assert main([*base, "--mfs", "1,2,1,1", "--out", str(tmp_path / "m.json")]) == 0
     doc = json.loads((tmp_path / "m.json").read_text())
     assert doc["structure"]["terms"][-1] == {

@@ -402,6 +402,15 @@ def parse_term(text: str) -> Term:
     sig0, lag0, gain0 = parts[0]
     if gain0 != 1.0:
         raise ValueError(f"term {text!r}: the first part must have gain +1 (it names the term)")
+    seen: set[tuple[str, int]] = set()
+    for sig, lag, gain in parts:
+        if gain == 0.0:
+            raise ValueError(f"term {text!r}: the part {sig}(k-{lag}) has gain 0 and changes "
+                             "nothing; leave it out")
+        if (sig, lag) in seen:
+            raise ValueError(f"term {text!r}: {sig}(k-{lag}) appears twice; write each "
+                             "signal and lag once")
+        seen.add((sig, lag))
     return Term(sig0, lag0, tuple(parts[1:]))
 
 

@@ -43,7 +43,8 @@ class Term:
         """Readable name such as ``plunger_cmd(k-1)``."""
         text = f"{self.signal}(k-{self.lag})"
         for sig, lag, gain in self.plus:
-            text += f" {'-' if gain < 0 else '+'} {abs(gain):.4g}*{sig}(k-{lag})"
+            scale = "" if abs(gain) == 1.0 else f"{abs(gain):.4g}*"
+            text += f" {'-' if gain < 0 else '+'} {scale}{sig}(k-{lag})"
         return text
 
     def to_dict(self) -> dict[str, Any]:
