@@ -32,10 +32,19 @@ def test_six_decimal_time_column_gives_the_exact_sample_time(tmp_path: Path) -> 
     assert ds.sample_time == 0.001
 
 
-@pytest.mark.parametrize("ts", [1e-3, 2e-3, 5e-4, 1e-2, 1.0 / 3.0])
+@pytest.mark.parametrize("ts", [1e-3, 2e-3, 5e-4, 1e-2, 7e-4])
 def test_rounded_step(ts: float) -> None:
     time = np.round(np.arange(10_000) * ts, 6)  # what a 6-decimal CSV holds
     assert rounded_step(time) == round(ts, 6)
+
+
+@pytest.mark.parametrize("hz", [3, 30, 300])
+@pytest.mark.parametrize("decimals", [6, None])
+def test_a_whole_number_of_hertz_is_its_exact_sample_time(hz: int, decimals: int | None) -> None:
+    """30 Hz stamped to 6 decimals (steps of 0.033333 s, which drift from the stamps by 3.3e-7 s
+    per sample) or at full precision is 1/30 s, not 0.033333 or 0.0333333333333."""
+    time = np.arange(10_000) / hz
+    assert rounded_step(time if decimals is None else np.round(time, decimals)) == 1.0 / hz
 
 
 def test_manifest_sample_time_is_used(tmp_path: Path) -> None:

@@ -33,7 +33,10 @@ def rounded_step(time: np.ndarray) -> float:
 
     The resolution is the coarsest decimal grid ``10**-d`` (``d <= 12``) that holds every time
     stamp to rounding; the median step is rounded to ``d`` decimals.  Time stamps on no such
-    grid (e.g. jittered logs) give the median rounded to 12 significant digits.
+    grid (e.g. jittered logs) give the median rounded to 12 significant digits.  Either way, a
+    whole number of hertz ``N`` whose ``1 / N`` lies within that rounding of the step is taken
+    instead: 30 Hz stamped to 6 decimals (steps of 0.033333 s) or at full precision is
+    ``1 / 30``, not ``0.033333`` or ``0.0333333333333``.
 
     Parameters
     ----------
@@ -51,8 +54,22 @@ def rounded_step(time: np.ndarray) -> float:
         if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
             step = round(median, d)
             if step > 0:
-                return step
-    return float(f"{median:.12g}")
+                return _whole_hertz(time, step, 10.0**-d, slack * 10.0**-d)
+    step = float(f"{median:.12g}")
+    return _whole_hertz(time, step, 0.0, 8 * np.finfo(float).eps * scale)
+
+
+def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> float:
+    """``step``, unless it does not hold the time stamps (``time[0] + k step`` off by more than
+    ``slack``) and ``1 / N``, the whole number of hertz nearest ``1 / step``, does (off by at
+    most the stamps' rounding ``stamp`` plus ``slack``)."""
+    k = np.arange(time.shape[0], dtype=float)
+    if float(np.max(np.abs(time - (time[0] + k * step)))) <= slack:
+        return step
+    hz = round(1.0 / step)
+    if hz >= 1 and float(np.max(np.abs(time - (time[0] + k / hz)))) <= stamp + slack:
+        return 1.0 / hz
+    return step
 
 
 def uniform_grid(start: float, stop: float, rate: float) -> np.ndarray:
