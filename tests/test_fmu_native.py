@@ -18,6 +18,7 @@ import zipfile
 from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
@@ -161,22 +162,12 @@ def test_native_fmu_validates_and_lists_sources(native: dict, key: str) -> None:
     assert platforms == ({"linux64", "win64", "darwin64"} if HAVE_ZIG else {"linux64"})
 
 
-def _start(value: Any) -> Any:
-    """A start value compared by meaning ("0" and "0.0" alike)."""
-    if value is None:
-        return None
-    try:
-        return float(value)
-    except ValueError:
-        return str(value).lower()
-
-
 def _description(fmu: Path) -> tuple[Any, ...]:
     md = read_model_description(str(fmu))
     cs = md.coSimulation
     variables = [
         (v.name, v.valueReference, v.type, v.causality, v.variability, v.initial,
-         v.description, _start(v.start), v.declaredType, getattr(v, "unit", None))
+         v.description, v.start, v.declaredType, getattr(v, "unit", None))
         for v in md.modelVariables
     ]
     units = [(u.name, str(u.baseUnit)) for u in md.unitDefinitions]
@@ -188,7 +179,13 @@ def _description(fmu: Path) -> tuple[Any, ...]:
              cs.canGetAndSetFMUstate, cs.canSerializeFMUstate, cs.canInterpolateInputs,
              cs.canBeInstantiatedOnlyOncePerProcess)
     exp = (md.defaultExperiment.startTime, md.defaultExperiment.stepSize)
-    return (md.modelName, md.description, variables, units, structure, flags, exp)
+    # The raw attributes too: fmpy reads "0" and "0.0" alike, a host may not.
+    variables_xml = ET.fromstring(zipfile.ZipFile(fmu).read("modelDescription.xml")).find(
+        "ModelVariables")
+    assert variables_xml is not None
+    raw = [sorted(sv.attrib.items()) + [sorted(c.attrib.items()) for c in sv]
+           for sv in variables_xml]
+    return (md.modelName, md.description, variables, units, structure, flags, exp, raw)
 
 
 @pytest.mark.slow

@@ -12,13 +12,14 @@ import re
 import uuid
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree as ET
 
 from ..errors import DataError, FmuError
 from ..fileio import ensure_writable_dir
 
-__all__ = ["BASE_UNITS", "check_out_path", "check_variable_names", "finish_fmu",
-           "model_guid", "model_identifier", "xml_fixer"]
+__all__ = ["BASE_UNITS", "check_out_path", "check_variable_names", "fmu_description",
+           "finish_fmu", "model_guid", "model_identifier", "xml_fixer"]
 
 # SI base-unit exponents and factor of the units the signal table uses.
 BASE_UNITS: dict[str, dict[str, str]] = {
@@ -67,6 +68,16 @@ def check_variable_names(inputs: tuple[str, ...], outputs: tuple[str, ...], mode
                 f"{model}: signal {name!r} clashes with the FMU variable of that name "
                 f"({', '.join(FIXED_VARIABLES)} and <output>_initial are the FMU's own); "
                 "rename the column and train again")
+
+
+def fmu_description(model: Any) -> str:
+    """The FMU's description: the model file's (else its signals), then its structure and
+    sample time, which a host user otherwise finds only in the model file."""
+    st = model.structure
+    head = model.description or (
+        f"CANFIS surrogate {model.name}: {', '.join(st.inputs)} -> {', '.join(st.outputs)}")
+    return (f"{head}; {len(st.terms)} regressor terms ({', '.join(st.term_names())}), "
+            f"{model.params.n_rules} rules, sample time {model.sample_time:g} s")
 
 
 _GUID_NAMESPACE = uuid.UUID("6f1f3a8e-2f64-5c7e-9d0b-4d3b5e8a1c20")

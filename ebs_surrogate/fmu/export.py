@@ -32,7 +32,13 @@ from ..identification.modelfile import load_model
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .common import check_out_path as _check_out
-from .common import check_variable_names, finish_fmu, model_guid, model_identifier
+from .common import (
+    check_variable_names,
+    finish_fmu,
+    fmu_description,
+    model_guid,
+    model_identifier,
+)
 from .common import xml_fixer as _xml_fixer
 
 __all__ = [
@@ -131,9 +137,7 @@ def _export_pythonfmu(
         [*(_SLAVES / name for name in SLAVE_BASE), *(_PACKAGE / name for name in RUNTIME_MODULES)],
     )
     st = model.structure
-    description = model.description or (
-        f"CANFIS surrogate {model.name}: {', '.join(st.inputs)} -> {', '.join(st.outputs)}"
-    )
+    description = fmu_description(model)
     config = {
         "kind": "surrogate",
         "model_identifier": ident,
@@ -150,6 +154,7 @@ def _export_pythonfmu(
     units.update({f"{name}_initial": units[name] for name in st.outputs})
     starts = {f"{n}_initial": float(v) for n, v in zip(st.outputs, model.initial_outputs,
                                                       strict=True)}
+    starts.update({n: float(model.input_start(n)) for n in st.inputs})  # as the native FMU
     fix = _xml_fixer(
         model_name=model.name,
         units=units,

@@ -36,6 +36,7 @@ from .common import (
     check_out_path,
     check_variable_names,
     finish_fmu,
+    fmu_description,
     model_guid,
     model_identifier,
     xml_fixer,
@@ -147,9 +148,7 @@ def model_description(model: NarxModel, ident: str, guid: str, compiler: str) ->
     ``ModelStructure`` are completed by the same :func:`ebs_surrogate.fmu.common.xml_fixer`.
     """
     st = model.structure
-    description = model.description or (
-        f"CANFIS surrogate {model.name}: {', '.join(st.inputs)} -> {', '.join(st.outputs)}"
-    )
+    description = fmu_description(model)
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
         "modelName": model.name,
@@ -200,7 +199,7 @@ def model_description(model: NarxModel, ident: str, guid: str, compiler: str) ->
     add("extrapolating", "output", "discrete", "Boolean", initial="exact", start="false",
         description="a regressor left the training range (or the free-run guard acted) "
         "during the last step")  # the text of the pythonfmu slave, word for word
-    add("clamp_inputs", "parameter", "fixed", "Boolean", start="false",
+    add("clamp_inputs", "parameter", "fixed", "Boolean", initial="exact", start="false",
         description="clamp regressors to the training range (else extrapolate)")
     for name, y0 in zip(st.outputs, model.initial_outputs.tolist(), strict=True):
         add(f"{name}_initial", "parameter", "fixed", "Real", initial="exact", start=repr(y0),
