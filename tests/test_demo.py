@@ -42,6 +42,14 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     # Numbers in the report come from the summary.
     fit = summary["actuator"]["fit"]["val2"]["actuator_pressure"]["fit_percent"]
     assert f"{fit:.2f}" in report
+    # The verdict leads, and nothing bad about the paper models is left out.
+    assert f"**Overall: {'PASSED' if summary['checks_passed'] else 'FAILED'}**" in report
+    arx = summary["paper"]["arx_fit_percent"]["val2"]["actuator_pressure"]
+    assert "| ARX (linear, same regressors) | 1 |" in report and f"{arx:.2f}" in report
+    for verdicts in summary["paper"]["verdicts"].values():
+        assert all(v in report for v in verdicts)
+    for n, message in summary["paper"]["not_converged"].items():
+        assert f"n = {n}: {message}" in report
     # The actuator model file carries the closed-loop check, as one from `train` does.
     model = json.loads((demo_dir / "models" / "actuator.json").read_text())
     check = model["metrics"]["closed_loop_check"]

@@ -87,7 +87,7 @@ def test_cli_exit_1_when_a_scenario_target_is_missed(slow_fmu, physics_fmu, tmp_
     code = main(["fidelity", "--plant", str(slow_fmu), "--reference", str(physics_fmu),
                  "--scenario", "step_100bar", "--grid", "none", "--out", str(out)])
     printed = capsys.readouterr().out
-    assert code == 1 and "scenarios meeting every target: 0/1 -- MISSED" in printed
+    assert code == 1 and "scenarios meeting every target: 0 of 1 (target: all) -- MISSED" in printed
     doc = json.loads((out / "fidelity.json").read_text())
     assert not doc["scenarios"]["step_100bar"]["fidelity"]["t90"]["pass"]
     assert (out / "fidelity_step_100bar.png").is_file() and (out / "fidelity.md").is_file()

@@ -92,18 +92,40 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
     t = doc["targets"]
     frac = t["cells_within_fraction"]["value"]
     s = doc["summary"]
+    floor = ""
+    if s.get("surrogate_limited_runs"):
+        floor = ("; the model's output floor held it in "
+                 f"{len(s['surrogate_limited_runs'])} runs, so this target cannot see the model "
+                 "fall below that floor (see the last line)")
     return [
-        f"scenarios meeting every target: {t['scenarios']['value']}/{t['scenarios']['target']}"
-        f" -- {'met' if t['scenarios']['pass'] else 'MISSED'}",
+        f"scenarios meeting every target: {t['scenarios']['value']} of {t['scenarios']['target']}"
+        f" (target: all) -- {'met' if t['scenarios']['pass'] else 'MISSED'}",
         f"grid step cells within t90 ±10 % and overshoot ±2 points: "
-        f"{s['step_cells_within']}/{s['step_cells']}"
+        f"{s['step_cells_within']} of {s['step_cells']}"
         + (f" ({100 * frac:.1f} %, target ≥ 95 %)" if frac is not None else "")
         + f" -- {'met' if t['cells_within_fraction']['pass'] else 'MISSED'}",
+        *_missed_cells(doc),
         f"lowest surrogate pressure in any run: {_f(s['surrogate_min_pressure'], '.2f')} bar "
-        f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}) -- "
+        f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}{floor}) -- "
         f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
         f"runs completed: {'all' if t['completed']['pass'] else 'NOT all'}",
     ] + _extrapolated_line(s) + _limited_line(doc)
+
+
+def _missed_cells(doc: dict[str, Any]) -> list[str]:
+    """The step cells outside the targets, each with what it misses by."""
+    missed = []
+    for cell in doc.get("grid", {}).values():
+        if cell.get("type") == "ramp" or cell.get("within") is not False:
+            continue
+        why = []
+        t90, ovs = cell.get("t90_error_pct"), cell.get("overshoot_error_pp")
+        if t90 is None or abs(t90) > 10.0:
+            why.append(f"t90 {_f(t90, '+.1f')} %")
+        if ovs is None or abs(ovs) > 2.0:
+            why.append(f"overshoot {_f(ovs, '+.1f')} points")
+        missed.append(f"{cell['cell']} ({', '.join(why) or 'pressure'})")
+    return [f"cells outside: {', '.join(missed)} (surrogate minus physics)"] if missed else []
 
 
 def _limited_line(doc: dict[str, Any]) -> list[str]:

@@ -35,6 +35,14 @@ class PaperStudy:
     figures : dict of str to Path
         Figure files written (empty until
         :func:`ebs_surrogate.reporting.paper_plots.write_paper_figures` ran).
+    arx_fits : dict of str to dict of str to float
+        ``arx_fits[data_name][output]``: free-run fit % of the linear ARX of the same
+        regressors (the same for every ``n``).
+    verdicts : dict of int to list of str
+        Per ``n``: every reason not to trust the model on the validation records (worse than
+        the ARX, diverged, ...), as ``evaluate`` prints them.
+    fit_messages : dict of int to str
+        Per ``n``: how the Levenberg-Marquardt fit stopped, with "" when it converged.
     """
 
     models: dict[int, NarxModel]
@@ -44,6 +52,9 @@ class PaperStudy:
     validation: dict[str, Dataset]
     train_seconds: dict[int, float] = field(default_factory=dict)
     figures: dict[str, Path] = field(default_factory=dict)
+    arx_fits: dict[str, dict[str, float]] = field(default_factory=dict)
+    verdicts: dict[int, list[str]] = field(default_factory=dict)
+    fit_messages: dict[int, str] = field(default_factory=dict)
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -62,6 +73,9 @@ class PaperStudy:
             }
             if 2 in self.fits and 4 in self.fits
             else {},
+            "arx_fit_percent": self.arx_fits,
+            "verdicts": {str(n): v for n, v in self.verdicts.items()},
+            "not_converged": {str(n): m for n, m in self.fit_messages.items() if m},
         }
 
 
@@ -96,6 +110,9 @@ def run_paper_study(
     fits: dict[int, dict[str, dict[str, float]]] = {}
     preds: dict[int, dict[str, np.ndarray]] = {}
     seconds: dict[int, float] = {}
+    arx: dict[str, dict[str, float]] = {}
+    verdicts: dict[int, list[str]] = {}
+    messages: dict[int, str] = {}
     records = {"train": train, **dict(validation)}
     for n in n_values:
         if progress is not None:
@@ -112,11 +129,19 @@ def run_paper_study(
         models[n] = model
         fits[n] = {}
         preds[n] = {}
+        verdicts[n] = list(model.metrics.get("model_verdicts", []))
+        fit = model.provenance["fit"]
+        messages[n] = "" if int(fit["status"]) > 0 else str(fit["message"])
         for name, ds in records.items():
             rep = evaluate_model(model, ds)
             fits[n][name] = {k: v["fit_percent"] for k, v in rep["outputs"].items()}
+            if rep["arx"] is not None:
+                arx[name] = {k: v["fit_percent"] for k, v in rep["arx"]["outputs"].items()}
+            if name != "train":
+                verdicts[n] += rep["verdicts"]
             preds[n][name] = free_run(model, ds)[0]
-    return PaperStudy(models, fits, preds, train, dict(validation), seconds)
+    return PaperStudy(models, fits, preds, train, dict(validation), seconds, arx_fits=arx,
+                      verdicts=verdicts, fit_messages=messages)
 
 
 def fit_table_markdown(fits: Mapping[Any, Mapping[str, Mapping[str, float]]],

@@ -81,8 +81,13 @@ def _coverage_lines(s: dict[str, Any]) -> list[str]:
         "actuator model is trained on (the full experiment's multisines, chirps and ABS cycles "
         "made worse closed-loop plants, docs/identification.md).",
         "",
-        _table(["data", "duration [s]", "occupied p × speed cells [%]", "speed range [mm/s]",
-                "transitions", "releases", "from > 20 bar", "fast applies 0 → 20–80 bar"], rows),
+        "Occupied cells: the share of a 20 × 20 grid over 0–200 bar × ±200 mm/s holding at "
+        "least 20 samples; plunger speed: the 0.5 to 99.5 percentiles (the figure shows every "
+        "sample).",
+        "",
+        _table(["data", "duration [s]", "occupied p × speed cells [%]",
+                "plunger speed, 0.5–99.5 % [mm/s]", "transitions", "releases", "from > 20 bar",
+                "fast applies 0 → 20–80 bar"], rows),
         "",
         _fig(cov["figure"], "data coverage"),
         "",
@@ -98,6 +103,10 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
                                             for r in records for o in outputs]
     rows = [[n, str(int(n) ** 2)] + [_num(f[r][o]) for r in records for o in outputs]
             for n, f in fits.items()]
+    arx = p.get("arx_fit_percent") or {}
+    if arx:
+        rows.append(["ARX (linear, same regressors)", "1"]
+                    + [_num(arx.get(r, {}).get(o)) for r in records for o in outputs])
     verdict = p.get("n4_not_worse_than_n2_pressure", {})
     lines = [
         "## 2. Paper reproduction",
@@ -113,12 +122,26 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
     ]
     if verdict:
         ok = all(verdict.values())
+        diffs = {k: fits["4"][k]["actuator_pressure"] - fits["2"][k]["actuator_pressure"]
+                 for k in verdict}
         lines += [
             "n = 4 versus n = 2 on `actuator_pressure`: "
-            + ", ".join(f"{k} {'not worse' if v else '**worse**'}" for k, v in verdict.items())
-            + (" — the paper's choice of n = 4 holds." if ok else "."),
+            + ", ".join(f"{k} {d:+.2f} points" for k, d in diffs.items())
+            + (" — not worse on any validation set, as in the paper" if ok else
+               " — **worse** on " + ", ".join(k for k, v in verdict.items() if not v))
+            + ("; differences this small (below 0.5 points) do not tell the partitions apart"
+               if max(abs(d) for d in diffs.values()) < 0.5 else "") + ".",
             "",
         ]
+    stopped = p.get("not_converged") or {}
+    if stopped:
+        lines += ["**Not converged:** " + "; ".join(
+            f"n = {n}: {msg}" for n, msg in stopped.items())
+            + " (the model is the last iterate; `--max-iter` raises the budget).", ""]
+    warned = {n: v for n, v in (p.get("verdicts") or {}).items() if v}
+    if warned:
+        lines += ["**Warnings:** " + " ".join(
+            f"n = {n}: " + "; ".join(v) + "." for n, v in warned.items()), ""]
     lines += [
         "What the static structure can and cannot capture: the paper's model is a map from the "
         "driver's inputs to the actuator state one sample later. It captures the module's "
@@ -172,11 +195,11 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules), trained for the "
         f"{a.get('focus', 'prediction')} (free-run) error: {a['n_iter']} one-step LM iterations "
         f"as the start, then {a.get('sim_n_iter', 0)} output-error iterations "
-        f"({a.get('sim_message', '')}); every rule shrunk towards the ARX with weight "
-        f"{_num(a.get('shrinkage'), '.3g')} ("
-        + ("the free-run error on data the fit does not see" if a.get("focus") == "simulation"
-           else "GCV")
-        + "). Free-run fit (outputs fed back from the "
+        f"({a.get('sim_message', '')}: the iteration budget, not convergence); every rule "
+        f"shrunk towards the ARX with weight {_num(a.get('shrinkage'), '.3g')} samples, chosen "
+        + ("by the free-run error on data the fit does not see (blocked cross-validation)"
+           if a.get("focus") == "simulation" else "by GCV")
+        + ". Free-run fit (outputs fed back from the "
         "model's own predictions) beside the linear ARX of the same regressors, and the samples "
         "where the free-run guard acted and where an output limit held the model (see "
         "docs/identification.md):",
@@ -254,7 +277,9 @@ def _closed_loop_section(s: dict[str, Any]) -> list[str]:
         "(`ebs-surrogate fidelity`). Cells: physics / surrogate. Fidelity targets: rise time "
         "and t90 within 10 %, overshoot within 2 points, RMS tracking error within 20 % or "
         "0.5 bar, and the surrogate passes every scenario limit the physics passes; ✗ marks a "
-        "miss. `min p` is the lowest pressure of the whole run (target ≥ −1 bar).",
+        "miss. `min p` is the lowest pressure of the whole run; the envelope's target is "
+        "≥ −1 bar in every run, while a scenario's own `min_pressure` limit (−0.5 bar in the "
+        "shipped scenarios) applies from its scoring start on and counts under `limits`.",
         "",
         markdown_table(SCENARIO_HEAD, scenario_rows(cl)),
         "",
@@ -298,6 +323,25 @@ def _timing_section(s: dict[str, Any]) -> list[str]:
     ]
 
 
+def _overall_lines(summary: dict[str, Any]) -> list[str]:
+    """The verdict first, with what it is made of; then any note the run raised."""
+    cl = summary["closed_loop"]
+    t = cl.get("targets", {})
+    parts = [f"FMU checks {'passed' if summary.get('fmu_checks_passed') else '**failed**'}"]
+    if "scenarios" in t:
+        parts.append(f"scenarios meeting every fidelity target {t['scenarios']['value']} of "
+                     f"{t['scenarios']['target']} (target: all)")
+    frac = t.get("cells_within_fraction", {}).get("value")
+    if frac is not None:
+        parts.append(f"envelope cells within {100 * frac:.0f} % (target ≥ 95 %)")
+    ok = bool(summary.get("checks_passed", summary.get("fmu_checks_passed") and cl["passed"]))
+    lines = [f"**Overall: {'PASSED' if ok else 'FAILED'}** — " + "; ".join(parts)
+             + ("." if ok else " (sections 4 and 5)."), ""]
+    if summary.get("notes"):
+        lines += ["**Notes from the run:** " + "; ".join(summary["notes"]), ""]
+    return lines
+
+
 def render_report(summary: dict[str, Any]) -> str:
     """The markdown text of the report."""
     lines = [
@@ -305,14 +349,10 @@ def render_report(summary: dict[str, Any]) -> str:
         "",
         "CANFIS neuro-fuzzy surrogate of an electrohydraulic brake module, identified from "
         "reference-plant data, exported as FMI 2.0 co-simulation FMUs and tested in closed loop "
-        "with a boost controller. Every number here is also in `summary.json`.",
+        "with a boost controller. The numbers come from `summary.json` and the files it "
+        "names.",
         "",
-        f"Overall: FMU checks {'passed' if summary.get('fmu_checks_passed') else '**failed**'}; "
-        f"closed-loop fidelity {'met' if summary['closed_loop']['passed'] else '**not met**'} "
-        "on every scenario." if summary["closed_loop"]["passed"] else
-        f"Overall: FMU checks {'passed' if summary.get('fmu_checks_passed') else '**failed**'}; "
-        "closed-loop fidelity targets **not all met** (see section 5).",
-        "",
+        *_overall_lines(summary),
     ]
     for section in (_data_section, _paper_section, _actuator_section, _fmu_section,
                     _closed_loop_section, _timing_section):
