@@ -164,6 +164,15 @@ def test_fewer_samples_than_parameters_gives_minimum_norm_interpolation():
     assert np.max(np.abs(est_r.predict(X) - y)) > 1e-3  # ridge no longer interpolates
 
 
+@pytest.mark.parametrize(("d", "n"), [(7, 200), (7, 5000), (10, 200)])
+def test_a_partition_too_large_is_refused_before_anything_is_allocated(d: int, n: int):
+    """Seven features at the default 4 MFs are 16 384 rules: refused whether the samples are
+    fewer than the parameters (the minimum-norm path) or not, never a MemoryError."""
+    X = np.random.default_rng(3).uniform(size=(n, d))
+    with pytest.raises(DataError, match=r"rules \(at most 4096\)"):
+        CanfisRegressor().fit(X, X.sum(axis=1))
+
+
 def test_underdetermined_fit_refuses_validation_data():
     X = np.random.default_rng(2).uniform(size=(10, 2))
     with pytest.raises(DataError, match="minimum-norm fit has no iterations"):

@@ -27,7 +27,7 @@ from ..runtime.canfis import (
     forward,
 )
 from ..runtime.narx import GUARD_MARGIN
-from .fitchecks import check_n_mfs
+from .fitchecks import check_n_mfs, check_size
 from .jacobians import (
     design_matrix,
     premise_vector,
@@ -190,6 +190,8 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             yv = check_array(Y_val, dtype=np.float64, ensure_2d=False, input_name="Y_val")
             yv = yv[:, None] if yv.ndim == 1 else yv
         kwargs = self._fit_canfis_kwargs()
+        # The size limits of fit_canfis, before either path allocates anything.
+        check_size(check_n_mfs(self.n_mfs, Xa.shape[1]), Xa.shape[1], y2.shape[1], Xa.shape[0])
         if _underdetermined(self.n_mfs, Xa.shape[1], y2.shape):
             if xv is not None:
                 raise DataError(
