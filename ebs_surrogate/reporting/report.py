@@ -175,17 +175,22 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
 def _actuator_section(s: dict[str, Any]) -> list[str]:
     a = s["actuator"]
     rows = []
+    units = {"actuator_pressure": "bar", "actuator_volume": "cm³"}
     for name, per in a["fit"].items():
+        first = True
         for out, m in per.items():
             if out == "extrapolating_fraction":
                 continue
             arx = a.get("arx_fit", {}).get(name, {}).get(out)
-            rows.append([name, out, _num(m["fit_percent"]), _num(arx),
-                         _num(m["rmse"], ".3g"), _num(m["nrmse"], ".4f"),
-                         _num(m["max_abs_error"], ".3g"),
-                         str(a.get("guarded_samples", {}).get(name, 0)),
+            unit = units.get(out, "")
+            rows.append([name if first else "", out, _num(m["fit_percent"]), _num(arx),
+                         f"{_num(m['rmse'], '.3g')} {unit}", _num(m["nrmse"], ".4f"),
+                         f"{_num(m['max_abs_error'], '.3g')} {unit}",
+                         # per record: the guard bounds a sample, not an output
+                         str(a.get("guarded_samples", {}).get(name, 0)) if first else "",
                          str(a.get("limited_samples", {}).get(name, 0))
                          if out in a.get("output_limits", {}) else "–"])
+            first = False
     lines = [
         "## 3. Actuator model (the closed-loop plant)",
         "",
@@ -202,7 +207,8 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         + ". Free-run fit (outputs fed back from the "
         "model's own predictions) beside the linear ARX of the same regressors, and the samples "
         "where the free-run guard acted and where an output limit held the model (see "
-        "docs/identification.md):",
+        "docs/identification.md). Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) (negative: worse than "
+        "the record's mean); NRMSE = RMSE / range of the measurement:",
         "",
         _table(["data", "output", "fit %", "ARX fit %", "RMSE", "NRMSE", "max abs error",
                 "guarded", "at limit"], rows),
@@ -279,7 +285,11 @@ def _closed_loop_section(s: dict[str, Any]) -> list[str]:
         "0.5 bar, and the surrogate passes every scenario limit the physics passes; ✗ marks a "
         "miss. `min p` is the lowest pressure of the whole run; the envelope's target is "
         "≥ −1 bar in every run, while a scenario's own `min_pressure` limit (−0.5 bar in the "
-        "shipped scenarios) applies from its scoring start on and counts under `limits`.",
+        "shipped scenarios) applies from its scoring start on and counts under `limits`. A "
+        "scenario's rise time, t90 and overshoot are those of its first demand change "
+        "(`hold_50bar`: the apply from rest to 50 bar at its start); a grid cell holds its "
+        "start level 0.5 s before the step, a scenario 50 ms, so `step_100bar` and the cell "
+        "0 → 100 bar differ a little.",
         "",
         markdown_table(SCENARIO_HEAD, scenario_rows(cl)),
         "",
