@@ -190,9 +190,10 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             yv = check_array(Y_val, dtype=np.float64, ensure_2d=False, input_name="Y_val")
             yv = yv[:, None] if yv.ndim == 1 else yv
         kwargs = self._fit_canfis_kwargs()
-        # The size limits of fit_canfis, before either path allocates anything.
-        check_size(check_n_mfs(self.n_mfs, Xa.shape[1]), Xa.shape[1], y2.shape[1], Xa.shape[0])
         if _underdetermined(self.n_mfs, Xa.shape[1], y2.shape):
+            # fit_canfis checks its own size; this path must not allocate beyond it either.
+            check_size(check_n_mfs(self.n_mfs, Xa.shape[1]), Xa.shape[1], y2.shape[1],
+                       Xa.shape[0], min_norm=True)
             if xv is not None:
                 raise DataError(
                     f"`X` has {Xa.shape[0]} samples, fewer than the model's parameters: "

@@ -111,8 +111,13 @@ MAX_RULES = 4096
 MEMORY_BUDGET = 4 * 1024**3
 
 
-def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
+def check_size(n_mfs: Sequence[int], d: int, m: int, n: int, *,
+               min_norm: bool = False) -> None:
     """Refuse, before allocating anything, a model too large to train.
+
+    ``min_norm``: the closed-form fit of fewer samples than parameters
+    (:class:`~.estimator.CanfisRegressor`), which holds the ``n x K`` design matrix a few
+    times instead of the Levenberg-Marquardt fit's blocks and normal matrix.
 
     Raises
     ------
@@ -127,8 +132,11 @@ def check_size(n_mfs: Sequence[int], d: int, m: int, n: int) -> None:
         )
     k = rules * (d + 1)
     p = k * m + 2 * sum(n_mfs)
-    # One QR block of [M | Y], the Jacobian block, the LM normal matrix, the sensitivities.
-    need = 8 * ((k + m) * min(n, CHUNK) * 3 + p * p * 4 + 2 * m * p * min(n, CHUNK))
+    if min_norm:
+        need = 8 * (4 * n * k + 2 * n * n)
+    else:
+        # One QR block of [M | Y], the Jacobian block, the LM normal matrix, the sensitivities.
+        need = 8 * ((k + m) * min(n, CHUNK) * 3 + p * p * 4 + 2 * m * p * min(n, CHUNK))
     if need > MEMORY_BUDGET:
         raise DataError(
             f"`n_mfs` {','.join(map(str, n_mfs))} gives {rules} rules and {p} parameters; "
