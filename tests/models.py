@@ -19,6 +19,21 @@ UNITS = {
 }
 
 
+def zero_arx(lower: object, upper: object, n_outputs: int) -> canfis.CanfisParams:
+    """A one-rule ARX baseline with zero consequents (a model file needs an ARX): while a
+    state term is outside its training range, the guard feeds back zeros."""
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    d = lo.size
+    return canfis.CanfisParams(
+        (1,) * d, tuple(np.array([0.5 * (a + b)]) for a, b in zip(lo, hi, strict=True)),
+        tuple(np.array([math.log(b - a)]) for a, b in zip(lo, hi, strict=True)),
+        np.zeros((1, d + 1, n_outputs)))
+
+
+#: Output range of the random models: wide enough that the output guard never acts.
+WIDE = 1e3
+
+
 def random_model(
     name: str, n_mfs: tuple[int, ...], inputs: tuple[str, ...], outputs: tuple[str, ...],
     terms: list[tuple[str, int]], seed: int, lo: list[float], hi: list[float],
@@ -34,7 +49,9 @@ def random_model(
     )
     st = narx.NarxStructure(inputs, outputs, tuple(narx.Term(s, lag) for s, lag in terms))
     return narx.NarxModel(
-        name, st, params, TS, lo_a, hi_a, rng.uniform(0.1, 0.5, m), units=dict(UNITS)
+        name, st, params, TS, lo_a, hi_a, rng.uniform(0.1, 0.5, m), units=dict(UNITS),
+        output_lower=np.full(m, -WIDE), output_upper=np.full(m, WIDE),
+        arx=zero_arx(lo_a, hi_a, m),
     )
 
 

@@ -304,7 +304,7 @@ def test_fmpy_stepping_equals_python_free_run(native: dict, slave: Any, key: str
     assert flags.any()
     if model.output_limits is not None:  # the limits held the output on the way
         assert model.limited_samples(Y_ref[1:]).any()
-    if model.arx is not None:  # the guard handed fed-back outputs to the ARX on the way
+    if key == "servo":  # its ARX (built for this) took the fed-back outputs over on the way
         no_arx = dataclasses.replace(model, arx=None)
         assert not np.allclose(narx.simulate(no_arx, U, clamp=clamp)[0], Y_ref)
     warnings = [m for st, m in s.messages if st == 1 and "training range" in m]

@@ -16,6 +16,7 @@ from ebs_surrogate.identification.evaluation import evaluate_model
 from ebs_surrogate.identification.limits import estimate_limits, lower_limit
 from ebs_surrogate.identification.modelfile import dumps_model, load_model, save_model
 from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
+from tests.models import zero_arx
 from tests.test_narx import random_params
 
 
@@ -29,7 +30,8 @@ def pressure_model(limits: tuple[np.ndarray, np.ndarray] | None = None) -> NarxM
     params = dataclasses.replace(params, consequents=cons)
     return NarxModel("lim", st, params, 0.001, -np.ones(2), np.ones(2), np.zeros(2),
                      output_lower=np.array([-20.0, -2.0]), output_upper=np.array([20.0, 2.0]),
-                     units={"u": "mm", "p": "bar", "v": "cm3"}, output_limits=limits)
+                     units={"u": "mm", "p": "bar", "v": "cm3"}, output_limits=limits,
+                     arx=zero_arx(-np.ones(2), np.ones(2), 2))
 
 
 def record(model: NarxModel, floor: float | None, noise: float, seed: int) -> Dataset:

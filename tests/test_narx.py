@@ -9,6 +9,7 @@ import pytest
 
 from ebs_surrogate.runtime import canfis
 from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate
+from tests.models import WIDE, zero_arx
 
 
 def random_params(n_mfs: tuple[int, ...], n_out: int, seed: int = 0) -> canfis.CanfisParams:
@@ -40,6 +41,9 @@ def dynamic_model(seed: int = 0) -> NarxModel:
         np.ones(5),
         np.zeros(2),
         units={"u": "mm", "y1": "bar", "y2": "cm3"},
+        output_lower=np.full(2, -WIDE),
+        output_upper=np.full(2, WIDE),
+        arx=zero_arx(-np.ones(5), np.ones(5), 2),
     )
 
 
@@ -53,6 +57,9 @@ def static_model() -> NarxModel:
         -np.ones(2),
         np.ones(2),
         np.array([0.5, -0.5]),
+        output_lower=np.full(2, -WIDE),
+        output_upper=np.full(2, WIDE),
+        arx=zero_arx(-np.ones(2), np.ones(2), 2),
     )
 
 

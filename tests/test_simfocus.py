@@ -131,7 +131,7 @@ def _unstable_model(margin: float = 0.5, state_margin: float = 0.0) -> NarxModel
     return NarxModel("unstable", st, params, 0.01, np.array([-1.0, -2.0]),
                      np.array([1.0, 2.0]), np.array([0.0]), output_lower=np.array([-2.0]),
                      output_upper=np.array([2.0]), guard_margin=margin,
-                     state_margin=state_margin)
+                     state_margin=state_margin, arx=params)  # its own ARX: one linear rule
 
 
 def test_guard_keeps_an_unstable_model_finite_and_counts_its_actions():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 from ..errors import ModelFileError
 from ..fileio import atomic_write_text
@@ -18,7 +19,21 @@ def dumps_model(model: NarxModel) -> str:
 
     The text is deterministic: keys keep the document order, floats use Python's shortest
     round-tripping repr, so the same model always gives the same bytes.
+
+    Raises
+    ------
+    ModelFileError
+        If the model has no ARX baseline or no output range: a version-3 file has both (the
+        free-run guard uses them; training always gives them), and :func:`load_model` refuses
+        a file without them.
     """
+    missing = [what for what, absent in (("an ARX baseline (`arx`)", model.arx is None),
+                                         ("an output range", model.output_lower is None))
+               if absent]
+    if missing:
+        raise ModelFileError(f"model {model.name!r} lacks {' and '.join(missing)}; a "
+                             f"version-{MODEL_VERSION} model file needs both (training gives "
+                             "them)")
     return json.dumps(model.to_document(), indent=1, allow_nan=False, ensure_ascii=True) + "\n"
 
 
@@ -27,6 +42,8 @@ def save_model(model: NarxModel, path: str | os.PathLike[str]) -> Path:
 
     Raises
     ------
+    ModelFileError
+        If the model lacks what a model file needs (:func:`dumps_model`); nothing is written.
     DataError
         If the directory cannot be written.
     """
@@ -42,7 +59,9 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     ------
     ModelFileError
         One line naming the file and what is wrong: missing, not JSON (with line and column),
-        another format or version, missing fields, inconsistent shapes.
+        nested too deeply, a key twice in one object, another format or version, missing or
+        unknown fields, wrong types, inconsistent shapes, implausible values
+        (:meth:`~ebs_surrogate.runtime.model.NarxModel.from_document`).
     """
     source = Path(path)
     try:
@@ -54,13 +73,31 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     if not text.strip():
         raise ModelFileError(f"{source}: model file is empty")
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise ModelFileError(
             f"{source}: not a valid model file (JSON error at line {exc.lineno} column "
             f"{exc.colno}: {exc.msg}; truncated?)"
         ) from None
+    except RecursionError:
+        raise ModelFileError(f"{source}: not a valid model file (JSON nested too deeply)") from None
+    except _DuplicateKey as exc:
+        raise ModelFileError(f"{source}: not a valid model file (key {exc} appears twice in "
+                             "one JSON object)") from None
     try:
         return NarxModel.from_document(doc)
     except (ValueError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{source}: {exc}") from None
+
+
+class _DuplicateKey(Exception):
+    """A JSON object names a key twice (JSON would silently keep the last)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(repr(key))
+        out[key] = value
+    return out

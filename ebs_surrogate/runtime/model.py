@@ -18,6 +18,7 @@ from . import canfis
 from .structure import NarxStructure
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
+           "DOCUMENT_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS", "MAX_CENTER_SPANS",
            "NarxModel", "params_to_dict", "params_from_dict"]
 
 #: ``format`` field of every model document.
@@ -109,12 +110,14 @@ class NarxModel:
         for key, size in (("lower", n_terms), ("upper", n_terms)):
             arr = np.asarray(getattr(self, key), dtype=float)
             if arr.shape != (size,) or not np.all(np.isfinite(arr)):
-                raise ValueError(f"`{key}` has shape {arr.shape}, expected ({size},) finite")
+                raise ValueError(f"`training_range.{key}` must be {size} finite numbers, got "
+                                 f"shape {arr.shape}{_nonfinite_text(arr)}")
             object.__setattr__(self, key, arr)
         y0 = np.asarray(self.initial_outputs, dtype=float)
         if y0.shape != (len(self.structure.outputs),) or not np.all(np.isfinite(y0)):
             raise ValueError(
-                f"`initial_outputs` has shape {y0.shape}, expected ({len(self.structure.outputs)},)"
+                f"`initial_outputs` must be {len(self.structure.outputs)} finite numbers, got "
+                f"shape {y0.shape}{_nonfinite_text(y0)}"
             )
         object.__setattr__(self, "initial_outputs", y0)
         n_y = len(self.structure.outputs)
@@ -124,7 +127,8 @@ class NarxModel:
             for key in ("output_lower", "output_upper"):
                 arr = np.asarray(getattr(self, key), dtype=float)
                 if arr.shape != (n_y,) or not np.all(np.isfinite(arr)):
-                    raise ValueError(f"`{key}` has shape {arr.shape}, expected ({n_y},) finite")
+                    raise ValueError(f"`{key}` must be {n_y} finite numbers, got shape "
+                                     f"{arr.shape}{_nonfinite_text(arr)}")
                 object.__setattr__(self, key, arr)
             if np.any(self.output_lower > self.output_upper):
                 raise ValueError("`output_lower` exceeds `output_upper`")
@@ -278,52 +282,73 @@ class NarxModel:
 
     @classmethod
     def from_document(cls, doc: Any) -> NarxModel:
-        """Build a model from a document, checking format, version and shapes.
+        """Build a model from a document, checking format, version, keys, types and ranges.
+
+        Every key of the document is known (:data:`DOCUMENT_KEYS`); a version-3 document has
+        all of them, with an ``arx`` and an ``output_range`` (the writer always writes them);
+        versions 1 and 2 may lack the fields they predate.  Numbers are JSON numbers (not
+        strings or booleans), lags integers from 1 to :data:`~.structure.MAX_LAG`, the sample
+        time within :data:`SAMPLE_TIME_RANGE`, every training range non-empty, and every MF
+        width and centre plausible for its term's training range (:data:`MIN_WIDTH_SPANS`,
+        :data:`MAX_CENTER_SPANS`).
 
         Raises
         ------
         ValueError
-            With a message naming the field at fault.
+            One line naming the field at fault (e.g. ``structure.terms[2].lag``) and what is
+            wrong with it.
         """
         if not isinstance(doc, dict):
             raise ValueError("model document is not a JSON object")
         if doc.get("format") != MODEL_FORMAT:
             raise ValueError(f"`format` is {doc.get('format')!r}, expected {MODEL_FORMAT!r}")
         version = doc.get("version")
-        if version not in (1, 2, MODEL_VERSION) or isinstance(version, bool):
+        if type(version) is not int or version not in (1, 2, MODEL_VERSION):
             raise ValueError(
                 f"`version` is {version!r}; this tool reads versions 1 to {MODEL_VERSION}"
             )
-        missing = [
-            k
-            for k in ("name", "sample_time", "structure", "canfis", "training_range",
-                      "initial_outputs")
-            if k not in doc
-        ]
+        unknown = [k for k in doc if k not in DOCUMENT_KEYS]
+        if unknown:
+            raise ValueError(f"unknown field(s) {', '.join(map(repr, unknown))}")
+        required = DOCUMENT_KEYS if version >= 3 else (
+            "name", "sample_time", "structure", "canfis", "training_range", "initial_outputs")
+        missing = [k for k in required if k not in doc]
         if missing:
             raise ValueError(f"missing field(s): {', '.join(missing)}")
-        rng = doc["training_range"]
-        if not isinstance(rng, dict) or "lower" not in rng or "upper" not in rng:
-            raise ValueError("`training_range` needs `lower` and `upper`")
-        try:
-            sample_time = float(doc["sample_time"])
-        except (TypeError, ValueError):
-            raise ValueError("`sample_time` is not a number") from None
+        structure = NarxStructure.from_dict(doc["structure"])
+        n_terms, n_y = len(structure.terms), len(structure.outputs)
+        sample_time = _number("sample_time", doc["sample_time"])
+        lo_t, hi_t = SAMPLE_TIME_RANGE
+        if not lo_t <= sample_time <= hi_t:
+            raise ValueError(f"`sample_time` must be from {lo_t:g} to {hi_t:g} s, "
+                             f"got {sample_time!r}")
+        lower, upper = _range_pair("training_range", doc["training_range"], n_terms)
+        for j, term in enumerate(structure.terms):
+            if not lower[j] < upper[j]:
+                raise ValueError(
+                    f"`training_range` of term {j} `{term.name}` is empty (lower "
+                    f"{float(lower[j])!r} >= upper {float(upper[j])!r}); a trained term "
+                    "always varies")
+        y0 = np.array(_float_list("initial_outputs", doc["initial_outputs"], n_y))
         out_lo = out_hi = None
-        if version >= 2:
-            orng = doc.get("output_range")
-            if orng is not None:
-                if not isinstance(orng, dict) or "lower" not in orng or "upper" not in orng:
-                    raise ValueError("`output_range` needs `lower` and `upper`")
-                out_lo = np.asarray(orng["lower"], dtype=float)
-                out_hi = np.asarray(orng["upper"], dtype=float)
-        try:
-            margin = float(doc.get("guard_margin", GUARD_MARGIN))
-            state_margin = float(doc.get("state_margin", STATE_MARGIN if version >= 2 else margin))
-        except (TypeError, ValueError):
-            raise ValueError("`guard_margin` or `state_margin` is not a number") from None
+        orng = doc.get("output_range") if version >= 2 else None
+        if orng is None and version >= 3:
+            raise ValueError("`output_range` is null; a version-3 file has the outputs' "
+                             "training range (the output guard)")
+        if orng is not None:
+            out_lo, out_hi = _range_pair("output_range", orng, n_y)
+        margin = _number("guard_margin", doc.get("guard_margin", GUARD_MARGIN))
+        state_margin = _number("state_margin", doc.get(
+            "state_margin", STATE_MARGIN if version >= 2 else margin))
+        params = params_from_dict(doc["canfis"], "canfis")
         arx_doc = doc.get("arx")
-        arx = None if arx_doc is None else params_from_dict(arx_doc)
+        if arx_doc is None and version >= 3:
+            raise ValueError("`arx` is null; a version-3 file has the ARX baseline (the free "
+                             "run's guard uses it)")
+        arx = None if arx_doc is None else params_from_dict(arx_doc, "arx")
+        for key, par in (("canfis", params), ("arx", arx)):
+            if par is not None and par.n_inputs == n_terms:
+                _check_premise_ranges(key, par, lower, upper)
         limits = None
         lim_doc = doc.get("output_limits") if version >= 3 else None
         if lim_doc is not None:
@@ -331,18 +356,26 @@ class NarxModel:
                 raise ValueError("`output_limits` needs exactly `lower` and `upper`")
             limits = (_limit_list("output_limits.lower", lim_doc["lower"], -math.inf),
                       _limit_list("output_limits.upper", lim_doc["upper"], math.inf))
+        signals = structure.inputs + structure.outputs
+        units = _object("units", doc.get("units", {}))
+        for key, val in units.items():
+            if key not in signals:
+                raise ValueError(f"`units` names `{key}`, which is neither an input nor an "
+                                 "output")
+            if not isinstance(val, str):
+                raise ValueError(f"`units.{key}` must be a string, got {val!r}")
         return cls(
-            name=str(doc["name"]),
-            structure=NarxStructure.from_dict(doc["structure"]),
-            params=params_from_dict(doc["canfis"]),
+            name=_text("name", doc["name"]),
+            structure=structure,
+            params=params,
             sample_time=sample_time,
-            lower=np.asarray(rng["lower"], dtype=float),
-            upper=np.asarray(rng["upper"], dtype=float),
-            initial_outputs=np.asarray(doc["initial_outputs"], dtype=float),
-            units={str(k): str(v) for k, v in dict(doc.get("units", {})).items()},
-            metrics=dict(doc.get("metrics", {})),
-            provenance=dict(doc.get("provenance", {})),
-            description=str(doc.get("description", "")),
+            lower=lower,
+            upper=upper,
+            initial_outputs=y0,
+            units=dict(units),
+            metrics=dict(_object("metrics", doc.get("metrics", {}))),
+            provenance=dict(_object("provenance", doc.get("provenance", {}))),
+            description=_text("description", doc.get("description", "")),
             output_lower=out_lo,
             output_upper=out_hi,
             guard_margin=margin,
@@ -352,19 +385,101 @@ class NarxModel:
         )
 
 
+#: Every key of a model document, in the order the writer writes them.
+DOCUMENT_KEYS = ("format", "version", "name", "description", "sample_time", "structure",
+                 "units", "canfis", "training_range", "initial_outputs", "output_range",
+                 "guard_margin", "state_margin", "arx", "output_limits", "metrics", "provenance")
+#: Smallest and largest sample time a model file may have, in seconds.
+SAMPLE_TIME_RANGE = (1e-9, 1e6)
+#: Smallest MF width a model file may have, in spans of its term's training range.  Training
+#: keeps every width at or above ``min_width_fraction`` (default 1e-3) spans; a hundredth of
+#: that still loads, a narrower width is a damaged file.
+MIN_WIDTH_SPANS = 1e-5
+#: Largest distance of an MF centre from the middle of its term's training range, in spans.
+#: Trained centres stay within a few spans; this is generous on purpose.
+MAX_CENTER_SPANS = 1e3
+
+
+def _check_premise_ranges(key: str, params: canfis.CanfisParams, lower: np.ndarray,
+                          upper: np.ndarray) -> None:
+    """Refuse MF widths and centres that no training gives for the terms' ranges."""
+    for i, (cen, lw) in enumerate(zip(params.centers, params.log_widths, strict=True)):
+        span = float(upper[i] - lower[i])
+        mid = 0.5 * (float(lower[i]) + float(upper[i]))
+        for k, (c, w) in enumerate(zip(cen.tolist(), lw.tolist(), strict=True)):
+            width = math.exp(w) if w < 709.0 else math.inf
+            if not (math.isfinite(width) and width >= MIN_WIDTH_SPANS * span):
+                raise ValueError(
+                    f"`{key}.log_widths[{i}][{k}]` is {w!r}: width {width:.3g} is not a finite "
+                    f"number of at least {MIN_WIDTH_SPANS:g} times the term's training range "
+                    f"({span:.6g})")
+            if not abs(c - mid) <= MAX_CENTER_SPANS * span:
+                raise ValueError(
+                    f"`{key}.centers[{i}][{k}]` is {c!r}: more than {MAX_CENTER_SPANS:g} times "
+                    f"the term's training range ({span:.6g}) from its middle ({mid:.6g})")
+
+
+def _number(name: str, value: Any) -> float:
+    """A finite JSON number (not a bool, not a string) as a float."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"`{name}` must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"`{name}` must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _text(name: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"`{name}` must be a string, got {value!r}")
+    return value
+
+
+def _object(name: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        shown = "null" if value is None else type(value).__name__
+        raise ValueError(f"`{name}` must be a JSON object, got {shown}")
+    return value
+
+
+def _range_pair(name: str, value: Any, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``{"lower": [...], "upper": [...]}`` of ``size`` finite numbers each, lower <= upper."""
+    if not isinstance(value, dict) or set(value) != {"lower", "upper"}:
+        raise ValueError(f"`{name}` must be a JSON object with exactly `lower` and `upper`")
+    lo = np.array(_float_list(f"{name}.lower", value["lower"], size))
+    hi = np.array(_float_list(f"{name}.upper", value["upper"], size))
+    bad = np.flatnonzero(lo > hi)
+    if bad.size:
+        raise ValueError(f"`{name}`: `lower[{bad[0]}]` exceeds `upper[{bad[0]}]`")
+    return lo, hi
+
+
+def _nonfinite_text(arr: np.ndarray) -> str:
+    """`` with NaN or inf`` if ``arr`` has a non-finite value, else nothing."""
+    return "" if np.all(np.isfinite(arr)) else " with NaN or inf"
+
+
 def _limit_list(name: str, value: Any, none: float) -> np.ndarray:
     """A list of numbers or nulls (no limit: ``none``) as an array."""
     if not isinstance(value, list):
         raise ValueError(f"`{name}` must be a list of numbers or nulls")
-    return np.array(_float_list(name, [none if v is None else v for v in value]))
+    return np.array(_float_list(name, [none if v is None else v for v in value],
+                                finite=False))
 
 
-def _float_list(name: str, value: Any) -> list[float]:
+def _float_list(name: str, value: Any, size: int | None = None, *,
+                finite: bool = True) -> list[float]:
+    """A JSON list of numbers (of length ``size`` if given; finite if ``finite``)."""
     if not isinstance(value, list):
-        raise ValueError(f"`{name}` must be a list of numbers, got {type(value).__name__}")
+        shown = "null" if value is None else type(value).__name__
+        raise ValueError(f"`{name}` must be a list of numbers, got {shown}")
+    if size is not None and len(value) != size:
+        raise ValueError(f"`{name}` has {len(value)} values, expected {size}")
     for k, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ValueError(f"`{name}[{k}]` must be a number, got {type(v).__name__}")
+            shown = "null" if v is None else type(v).__name__
+            raise ValueError(f"`{name}[{k}]` must be a number, got {shown}")
+        if finite and not math.isfinite(v):
+            raise ValueError(f"`{name}[{k}]` must be a finite number, got {v!r}")
     return [float(v) for v in value]
 
 
@@ -378,39 +493,69 @@ def params_to_dict(params: canfis.CanfisParams) -> dict[str, Any]:
     }
 
 
-def params_from_dict(data: Any) -> canfis.CanfisParams:
+def params_from_dict(data: Any, where: str = "canfis") -> canfis.CanfisParams:
     """Build and validate :class:`~.canfis.CanfisParams` from :func:`params_to_dict` output.
+
+    Parameters
+    ----------
+    data : dict
+        ``{"n_mfs", "centers", "log_widths", "consequents"}``.
+    where : str
+        Name of the parameters in messages (``canfis`` or ``arx``).
 
     Raises
     ------
     ValueError
-        On missing keys, wrong types or inconsistent shapes; the message names the field.
+        On missing or unknown keys, wrong types or inconsistent shapes; the message names the
+        field (e.g. ``canfis.log_widths[0][1]``).
     """
     if not isinstance(data, dict):
-        raise ValueError(f"CANFIS parameters must be a dict, got {type(data).__name__}")
+        raise ValueError(f"`{where}`: CANFIS parameters must be a dict, got "
+                         f"{type(data).__name__}")
     keys = ("n_mfs", "centers", "log_widths", "consequents")
     missing = [k for k in keys if k not in data]
     if missing:
-        raise ValueError(f"CANFIS parameters miss keys {missing}; found {sorted(data)}")
+        raise ValueError(f"`{where}`: CANFIS parameters miss keys {missing}; found "
+                         f"{sorted(data)}")
     extra = sorted(set(data) - set(keys))
     if extra:
-        raise ValueError(f"CANFIS parameters have unknown keys {extra}")
+        raise ValueError(f"`{where}`: CANFIS parameters have unknown keys {extra}")
     n_mfs = data["n_mfs"]
-    if not isinstance(n_mfs, list) or not all(
-        isinstance(n, int) and not isinstance(n, bool) for n in n_mfs
+    if not isinstance(n_mfs, list) or not n_mfs or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in n_mfs
     ):
-        raise ValueError(f"`n_mfs` must be a list of integers, got {n_mfs!r}")
-    centers, widths = data["centers"], data["log_widths"]
-    for name, seq in (("centers", centers), ("log_widths", widths)):
-        if not isinstance(seq, list):
-            raise ValueError(f"`{name}` must be a list of lists, got {type(seq).__name__}")
-    cen = tuple(np.array(_float_list(f"centers[{i}]", c)) for i, c in enumerate(centers))
-    wid = tuple(np.array(_float_list(f"log_widths[{i}]", c)) for i, c in enumerate(widths))
+        raise ValueError(f"`{where}.n_mfs` must be a non-empty list of integers >= 1, got "
+                         f"{n_mfs!r}")
+    seqs = {}
+    for name in ("centers", "log_widths"):
+        seq = data[name]
+        if not isinstance(seq, list) or len(seq) != len(n_mfs):
+            raise ValueError(f"`{where}.{name}` must be a list of {len(n_mfs)} lists (one per "
+                             f"input), got {_shape_text(seq)}")
+        seqs[name] = tuple(np.array(_float_list(f"{where}.{name}[{i}]", c, n))
+                           for i, (c, n) in enumerate(zip(seq, n_mfs, strict=True)))
+    n_rules = math.prod(n_mfs)
+    if n_rules > MAX_FILE_RULES:
+        raise ValueError(f"`{where}.n_mfs` gives {n_rules} rules; a model file has at most "
+                         f"{MAX_FILE_RULES}")
     try:
         raw = np.array(data["consequents"])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"`consequents` must be a nested (R, d+1, m) list: {exc}") from exc
+    except (TypeError, ValueError):
+        raise ValueError(f"`{where}.consequents` must be a nested list of shape "
+                         f"({n_rules}, {len(n_mfs) + 1}, n_outputs) of numbers") from None
     if raw.dtype.kind not in "if":
-        raise ValueError(f"`consequents` must contain only numbers, got dtype {raw.dtype}")
-    cons = raw.astype(np.float64)
-    return canfis.CanfisParams(tuple(n_mfs), cen, wid, cons)
+        raise ValueError(f"`{where}.consequents` must contain only numbers, got dtype "
+                         f"{raw.dtype}")
+    try:
+        return canfis.CanfisParams(tuple(n_mfs), seqs["centers"], seqs["log_widths"],
+                                   raw.astype(np.float64))
+    except ValueError as exc:
+        raise ValueError(f"`{where}`: {exc}") from None
+
+
+#: Largest number of rules a model file may have (training allows at most 4096).
+MAX_FILE_RULES = 4096
+
+
+def _shape_text(seq: Any) -> str:
+    return f"{len(seq)} entries" if isinstance(seq, list) else type(seq).__name__

@@ -10,7 +10,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Term", "NarxStructure"]
+__all__ = ["MAX_LAG", "Term", "NarxStructure"]
+
+#: Largest lag, in samples, of any part of a term.  Training needs records longer than the
+#: largest lag (and a free-run window longer still), and a free run, an FMU and its saved state
+#: hold ``max_lag`` samples of every signal; 10 000 samples (10 s at 1 kHz) is far beyond any
+#: dynamics here, while a lag from a damaged file could otherwise ask for gigabytes.
+MAX_LAG = 10_000
 
 
 @dataclass(frozen=True)
@@ -58,12 +64,65 @@ class Term:
         return doc
 
     @classmethod
-    def from_dict(cls, doc: Any) -> Term:
-        """Inverse of :meth:`to_dict`."""
-        plus = tuple(
-            (str(p["signal"]), int(p["lag"]), float(p["gain"])) for p in doc.get("plus", [])
-        )
-        return cls(str(doc["signal"]), int(doc["lag"]), plus)
+    def from_dict(cls, doc: Any, where: str = "term") -> Term:
+        """Inverse of :meth:`to_dict`, checking every key and type.
+
+        Parameters
+        ----------
+        doc : dict
+            ``{"signal": str, "lag": int, "plus": [{"signal", "lag", "gain"}, ...]}`` (``plus``
+            optional).
+        where : str
+            Name of the term in messages, e.g. ``structure.terms[2]``.
+
+        Raises
+        ------
+        ValueError
+            Naming the field (``structure.terms[2].lag``) and what is wrong with it.
+        """
+        _check_keys(where, doc, ("signal", "lag"), ("plus",))
+        plus_doc = doc.get("plus", [])
+        if not isinstance(plus_doc, list):
+            raise ValueError(f"`{where}.plus` must be a list of parts, got "
+                             f"{type(plus_doc).__name__}")
+        plus = []
+        for k, part in enumerate(plus_doc):
+            name = f"{where}.plus[{k}]"
+            _check_keys(name, part, ("signal", "lag", "gain"), ())
+            gain = part["gain"]
+            if isinstance(gain, bool) or not isinstance(gain, int | float) \
+                    or not math.isfinite(gain):
+                raise ValueError(f"`{name}.gain` must be a finite number, got {gain!r}")
+            plus.append((_signal(f"{name}.signal", part["signal"]),
+                         _lag(f"{name}.lag", part["lag"]), float(gain)))
+        return cls(_signal(f"{where}.signal", doc["signal"]), _lag(f"{where}.lag", doc["lag"]),
+                   tuple(plus))
+
+
+def _check_keys(where: str, doc: Any, required: tuple[str, ...],
+                optional: tuple[str, ...]) -> None:
+    """Refuse a non-object ``doc``, a missing required key and any key not listed."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"`{where}` must be a JSON object, got {type(doc).__name__}")
+    missing = [k for k in required if k not in doc]
+    if missing:
+        raise ValueError(f"`{where}` misses {', '.join(f'`{k}`' for k in missing)}")
+    unknown = sorted(set(doc) - set(required) - set(optional))
+    if unknown:
+        raise ValueError(f"`{where}` has unknown key(s) {', '.join(map(repr, unknown))}")
+
+
+def _signal(where: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"`{where}` must be a non-empty string, got {value!r}")
+    return value
+
+
+def _lag(where: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_LAG:
+        raise ValueError(f"`{where}` must be an integer from 1 to {MAX_LAG} (samples), "
+                         f"got {value!r}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -98,6 +157,9 @@ class NarxStructure:
                     raise ValueError(f"term `{sig}` is neither an input nor an output")
                 if int(lag) != lag or lag < 1:
                     raise ValueError(f"term `{sig}` has lag {lag}; lags must be >= 1")
+                if lag > MAX_LAG:
+                    raise ValueError(f"term `{sig}` has lag {lag}; lags must be at most "
+                                     f"{MAX_LAG} samples")
                 if not math.isfinite(gain):
                     raise ValueError(f"term `{term.name}` has a non-finite gain")
         if len(set(self.terms)) != len(self.terms):
@@ -127,11 +189,22 @@ class NarxStructure:
         }
 
     @classmethod
-    def from_dict(cls, doc: dict[str, Any]) -> NarxStructure:
-        """Inverse of :meth:`to_dict`; raises ``ValueError`` on a malformed description."""
+    def from_dict(cls, doc: Any, where: str = "structure") -> NarxStructure:
+        """Inverse of :meth:`to_dict`; raises ``ValueError`` naming the field at fault."""
+        _check_keys(where, doc, ("inputs", "outputs", "terms"), ())
+        names: dict[str, tuple[str, ...]] = {}
+        for key in ("inputs", "outputs"):
+            seq = doc[key]
+            if not isinstance(seq, list):
+                raise ValueError(f"`{where}.{key}` must be a list of signal names, got "
+                                 f"{type(seq).__name__}")
+            names[key] = tuple(_signal(f"{where}.{key}[{i}]", v) for i, v in enumerate(seq))
+        terms = doc["terms"]
+        if not isinstance(terms, list):
+            raise ValueError(f"`{where}.terms` must be a list of terms, got "
+                             f"{type(terms).__name__}")
+        parsed = tuple(Term.from_dict(t, f"{where}.terms[{i}]") for i, t in enumerate(terms))
         try:
-            terms = tuple(Term.from_dict(t) for t in doc["terms"])
-            return cls(tuple(map(str, doc["inputs"])), tuple(map(str, doc["outputs"])), terms)
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"malformed `structure`: {exc!r}") from None
-
+            return cls(names["inputs"], names["outputs"], parsed)
+        except ValueError as exc:
+            raise ValueError(f"`{where}`: {exc}") from None
