@@ -195,3 +195,29 @@ def test_predict_guard_bounds_a_free_run_built_from_predict_calls():
     assert np.isfinite(yk) and t.min() - 0.5 * span - 1e-12 <= yk <= t.max() + 0.5 * span + 1e-12
     assert guarded == 200
     assert est.predict(X[:10]).shape == (10,) and est.n_guarded_ == 0
+
+
+@pytest.mark.parametrize(("params", "match"), [
+    ({"guard_margin": -1.0}, r"`guard_margin` must be a finite number >= 0 or None, got -1\.0"),
+    ({"guard_margin": float("nan")}, r"`guard_margin` .* got nan"),
+    ({"guard_margin": "abc"}, r"`guard_margin` .* got 'abc'"),
+    ({"guard_margin": True}, r"`guard_margin`"),
+    ({"n_mfs": 2.5}, r"`n_mfs` must be an integer >= 1 or a sequence .* got 2\.5"),
+    ({"n_mfs": "3"}, r"`n_mfs` must be an integer >= 1 or a sequence .* got '3'"),
+    ({"n_mfs": [2, 0]}, r"`n_mfs\[1\]` must be an integer >= 1"),
+    ({"ridge": "holdout"}, r"`ridge` must be 'gcv' or a finite number >= 0, got 'holdout'"),
+    ({"ridge": -1.0}, r"`ridge` must be 'gcv' or a finite number >= 0"),
+])
+def test_fit_checks_every_parameter_by_name(params, match):
+    rng = np.random.default_rng(0)
+    X = rng.uniform(size=(60, 2))
+    y = X[:, 0] - X[:, 1]
+    with pytest.raises(DataError, match=match) as info:
+        CanfisRegressor(**{"n_mfs": 2, "max_iter": 2, **params}).fit(X, y)
+    assert info.value.argument == next(iter(params))
+
+
+def test_ridge_docstring_lists_what_fit_allows():
+    doc = inspect.getdoc(CanfisRegressor) or ""
+    section = doc[doc.index("ridge : "):doc.index("min_width_fraction : ")]
+    assert '"gcv"' in section and "finite number >= 0" in section

@@ -59,8 +59,9 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
     Parameters
     ----------
     n_mfs : int or sequence of int
-        Gaussian membership functions per input (one int for every input, or one per input).
-        The number of rules grows as the product, so keep it small with many inputs.
+        Gaussian membership functions per input: one integer >= 1 for every input, or a
+        sequence of one integer >= 1 per input column.  The number of rules grows as the
+        product, so keep it small with many inputs.
     max_iter : int
         Maximum number of Levenberg-Marquardt iterations.
     tol : float
@@ -70,14 +71,19 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
     ridge : float or "gcv"
         Shrinkage of every rule's consequents towards the linear model of the same inputs
         (:func:`~ebs_surrogate.identification.training.fit_canfis`): ``"gcv"`` (default)
-        chooses it by generalised cross-validation, ``0`` is plain least squares.
+        chooses it by generalised cross-validation, a finite number >= 0 fixes it (``0`` is
+        plain least squares).  (``fit_canfis``'s ``"holdout"`` needs records, which an
+        estimator does not have.)
     min_width_fraction : float
         Lower bound of each membership-function width, as a fraction of the input's range.
     guard_margin : float or None
-        :meth:`predict` bounds every input to its training range widened by this many spans
-        and every output likewise (the free-run guard of :mod:`ebs_surrogate.runtime.narx`, so
-        that a free run a user builds from ``predict`` calls cannot run away); ``None`` turns
-        it off.
+        A finite number >= 0: :meth:`predict` bounds every input to its training range widened
+        by this many spans and every output likewise (the free-run guard of
+        :mod:`ebs_surrogate.runtime.narx`, so that a free run a user builds from ``predict``
+        calls cannot run away); ``None`` turns it off.
+
+    All parameters are checked by :meth:`fit` (the scikit-learn convention), which raises a
+    :class:`~ebs_surrogate.errors.DataError` naming the parameter and what it allows.
 
     Attributes
     ----------
@@ -140,6 +146,34 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         tags.target_tags.single_output = True
         return tags
 
+    def _check_params(self, d: int) -> None:
+        """Refuse a constructor parameter outside what the class docstring allows.
+
+        Raises
+        ------
+        DataError
+            Naming the parameter, what it allows and the value given.
+        """
+        n_mfs = self.n_mfs
+        if isinstance(n_mfs, bool) or not (
+            isinstance(n_mfs, int | np.integer)
+            or (isinstance(n_mfs, Sequence | np.ndarray) and not isinstance(n_mfs, str | bytes))
+        ):
+            raise DataError(f"`n_mfs` must be an integer >= 1 or a sequence of one integer >= 1 "
+                            f"per input column, got {n_mfs!r}", argument="n_mfs")
+        check_n_mfs(n_mfs, d)
+        ridge = self.ridge
+        if ridge != "gcv" and (isinstance(ridge, bool) or not isinstance(ridge, int | float)
+                               or not (math.isfinite(ridge) and ridge >= 0)):
+            raise DataError(f"`ridge` must be 'gcv' or a finite number >= 0, got {ridge!r}",
+                            argument="ridge")
+        margin = self.guard_margin
+        if margin is not None and (isinstance(margin, bool)
+                                   or not isinstance(margin, int | float)
+                                   or not (math.isfinite(margin) and margin >= 0)):
+            raise DataError(f"`guard_margin` must be a finite number >= 0 or None, got "
+                            f"{margin!r}", argument="guard_margin")
+
     def _fit_canfis_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`fit_canfis` taken from the constructor parameters."""
         return {name: getattr(self, name) for name in FIT_CANFIS_PARAMS}
@@ -180,6 +214,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             self, X, y, multi_output=True, y_numeric=True, dtype=np.float64,
             ensure_min_samples=2,
         )
+        self._check_params(Xa.shape[1])
         single = ya.ndim == 1
         y2 = ya[:, None] if single else ya
         xv = yv = None

@@ -37,10 +37,11 @@ def check_array(name: str, a: Any) -> FloatArray:
 def check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
     seq = [n_mfs] * d if isinstance(n_mfs, int | np.integer) else list(n_mfs)
     if len(seq) != d:
-        raise DataError(f"`n_mfs` has length {len(seq)}, expected {d} (one per input column)")
+        raise DataError(f"`n_mfs` has length {len(seq)}, expected {d} (one per input column)",
+                        argument="n_mfs")
     for i, n in enumerate(seq):
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-            raise DataError(f"`n_mfs[{i}]` must be an integer >= 1, got {n!r}")
+            raise DataError(f"`n_mfs[{i}]` must be an integer >= 1, got {n!r}", argument="n_mfs")
     return tuple(int(n) for n in seq)
 
 
