@@ -431,3 +431,28 @@ def test_an_excursion_of_a_signal_with_a_large_offset_tells_its_ends_apart():
     plain = {**offset, "min": -8.8412, "max": 3.1, "lower": -5.99, "upper": 3.83}
     assert "-8.841 to 3.1 in d.csv" in excursion_lines({"data": "d.csv",
                                                         "excursions": [plain]})[0]
+
+
+def test_export_terminated_leaves_no_build_folder(tmp_path, capsys, monkeypatch):
+    """SIGTERM during the build unwinds: exit 143, no hidden temp folder, no FMU, and the
+    previous SIGTERM handler is back."""
+    import os
+    import signal
+
+    from pythonfmu import FmuBuilder
+
+    from ebs_surrogate.identification.modelfile import save_model
+    from tests.test_narx import dynamic_model
+
+    save_model(dynamic_model(1), tmp_path / "m.json")
+
+    def terminated(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not interrupt the build")
+
+    monkeypatch.setattr(FmuBuilder, "build_FMU", staticmethod(terminated))
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["export", str(tmp_path / "m.json"), "--out", str(tmp_path / "m.fmu")]) == 143
+    assert "export: terminated" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+    assert signal.getsignal(signal.SIGTERM) is before

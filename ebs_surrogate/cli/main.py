@@ -1,14 +1,19 @@
 """The ``ebs-surrogate`` command: a thin argparse layer over the package.
 
 Exit codes: 0 success, 1 a check or regression failed, 2 bad input (one line on stderr naming the
-file, column, row or option; no traceback).
+file, column, row or option; no traceback), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+An interrupted or terminated command unwinds like an error, so the temporary files of a half-done
+write (e.g. an export's hidden build folder beside the FMU) are removed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from .. import __version__
@@ -97,12 +102,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(BaseException):
+    """SIGTERM arrived: unwind (running every cleanup) and exit 143."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise _Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds() -> Iterator[None]:
+    """Turn SIGTERM into :class:`_Terminated` inside the block (main thread only), restoring
+    the previous handler after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args))
+        with _sigterm_unwinds():
+            return int(args.func(args))
+    except _Terminated:
+        print(f"{PROG} {args.command}: terminated", file=sys.stderr)
+        return 143
     except EbsError as exc:
         print(f"{PROG} {args.command}: error: {error_message(exc)}", file=sys.stderr)
         return 2
