@@ -1,6 +1,6 @@
 """ebs-surrogate: CANFIS neuro-fuzzy surrogate models of electrohydraulic brake modules.
 
-The workflow a script needs, in order::
+The workflow a script needs, in order (``data/`` from ``ebs-surrogate generate --out data``)::
 
     import ebs_surrogate as ebs
 
@@ -11,8 +11,15 @@ The workflow a script needs, in order::
     ebs.save_model(model, "paper.json")
     report = ebs.evaluate_model(model, ebs.read_csv("data/val1.csv"))
     ebs.export_model_fmu("paper.json", "paper.fmu")
-    run = ebs.run_closed_loop_job("plant.fmu", "step_100bar", "results")
-    fidelity = ebs.run_fidelity_job("plant.fmu", "fidelity")
+    # The closed loop needs a plant: the actuator preset (plunger command in).
+    records = [train, ebs.read_csv("data/steps.csv")]
+    act = ebs.PRESETS["actuator"]
+    plant, _ = ebs.train_model(records, act.structure(records),
+                               ebs.TrainingSettings(n_mfs=act.n_mfs), name="actuator")
+    ebs.save_model(plant, "actuator.json")
+    ebs.export_model_fmu("actuator.json", "actuator.fmu")
+    run = ebs.run_closed_loop_job("actuator.fmu", "step_100bar", "results")
+    fidelity = ebs.run_fidelity_job("actuator.fmu", "fidelity", grid="coarse")
 
 Names load on first use, so ``import ebs_surrogate`` stays cheap (scikit-learn, fmpy,
 python-control and matplotlib are imported only by the parts that need them).  The

@@ -109,3 +109,28 @@ def test_the_shipped_runtime_imports_only_numpy_and_the_standard_library(tmp_pat
     out = subprocess.run([sys.executable, "-I", "-S", "-c", script], capture_output=True,
                          text=True, check=True)
     assert out.stdout.strip() == "", out.stdout
+
+
+def test_the_workflow_example_uses_only_files_it_makes_or_generate_writes():
+    """Every file the package docstring's example reads is under ``data/`` (what ``generate``
+    writes) or written by an earlier line of the example (it once ran a closed loop on a
+    ``plant.fmu`` it never made).  The example ran as written when this test was added."""
+    import ast
+    import re
+    import textwrap
+
+    doc = ebs_surrogate.__doc__ or ""
+    code = textwrap.dedent(doc.split("::", 1)[1].split("\nNames load on first use")[0])
+    made: set[str] = set()
+    for stmt in ast.parse(code).body:
+        for call in (n for n in ast.walk(stmt) if isinstance(n, ast.Call)):
+            func = ast.unparse(call.func)
+            files = [a.value for a in call.args if isinstance(a, ast.Constant)
+                     and isinstance(a.value, str) and re.search(r"\.(csv|json|fmu)$", a.value)]
+            writes = files[-1:] if func in ("ebs.save_model", "ebs.export_model_fmu") else []
+            for name in files:
+                if name in writes:
+                    made.add(name)
+                else:
+                    assert name.startswith("data/") or name in made, f"{func} reads {name}"
+    assert {"actuator.fmu", "paper.fmu"} <= made
