@@ -192,13 +192,13 @@ def test_params_from_dict_rejects_bad_input():
     data = runtime_model.params_to_dict(_random_params(0, (2, 2), 1))
     with pytest.raises(ValueError, match="miss keys"):
         runtime_model.params_from_dict({k: v for k, v in data.items() if k != "centers"})
-    with pytest.raises(ValueError, match=r"`centers\[0\]\[1\]` must be a number"):
+    with pytest.raises(ValueError, match=r"`canfis\.centers\[0\]\[1\]` must be a number"):
         runtime_model.params_from_dict({**data, "centers": [[0.0, "x"], [0.0, 1.0]]})
-    with pytest.raises(ValueError, match="`consequents` must contain only numbers"):
+    with pytest.raises(ValueError, match=r"`canfis\.consequents` must contain only numbers"):
         runtime_model.params_from_dict({**data, "consequents": [[["a"]]]})
     with pytest.raises(ValueError, match=r"`consequents` has shape"):
         runtime_model.params_from_dict({**data, "consequents": [[[1.0]]]})
-    with pytest.raises(ValueError, match="`n_mfs` must be a list of integers"):
+    with pytest.raises(ValueError, match=r"`canfis\.n_mfs` must be a non-empty list of integers"):
         runtime_model.params_from_dict({**data, "n_mfs": [2.0, 2]})
 
 
