@@ -93,6 +93,11 @@ class FmuPlant:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @property
+    def fatal(self) -> bool:
+        """True once a call answered ``fmi2Fatal`` (the FMU is then never called again)."""
+        return self._host.fatal
+
     def close(self) -> None:
         """Terminate and free the FMU instance and delete the unpacked files."""
         self._fmu = None
@@ -115,6 +120,7 @@ class FmuPlant:
         try:
             y = self._outputs()
         except FmuCallError as exc:
+            self._host.note_status(exc.status)
             raise FmuError(f"{self._host.what}: {exc}") from None
         self._step = self._sample_function()
         return y
@@ -154,7 +160,12 @@ class FmuPlant:
         scaled = self._scaled
         read_flag = self._has_flag and not self.extrapolated
         plant = self
-        failed = _failed
+        host = self._host
+
+        def failed(function: str, status: int) -> None:
+            host.note_status(status)
+            _failed(function, status)
+
         k = 0  # FMU steps done: the next communication point is k * h
 
         def step(plunger_cmd_mm: float) -> tuple[float, float]:

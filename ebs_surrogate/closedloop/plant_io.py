@@ -88,6 +88,14 @@ class PlantSource:
                                              names=self.names, what=self.what)
         return self._plants[key]
 
+    @property
+    def fatal(self) -> bool:
+        """True once an instance answered ``fmi2Fatal``: the FMU cannot run again.
+
+        FMI 2.0 says the computations of every instance of the FMU are then corrupted.
+        """
+        return any(plant.fatal for plant in self._plants.values())
+
     def close(self) -> None:
         """Free every instance and a temporary physics FMU."""
         for plant in self._plants.values():

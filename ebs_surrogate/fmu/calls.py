@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["FmuCallError", "RealCalls", "status_label"]
+__all__ = ["FATAL", "FmuCallError", "RealCalls", "status_label"]
 
 
 class FmuCallError(RuntimeError):
@@ -23,12 +23,19 @@ class FmuCallError(RuntimeError):
 
     def __init__(self, function: str, status: int) -> None:
         label = _STATUS[status] if 0 <= status < len(_STATUS) else "illegal return code"
-        super().__init__(f"{function} failed with status {status} ({label}).")
+        if status == FATAL:
+            super().__init__(f"{function} returned fmi2Fatal (status 4); the FMU is not "
+                             "called again.")
+        else:
+            super().__init__(f"{function} failed with status {status} ({label}).")
         self.function = function
         self.status = int(status)
 
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+#: The status ``fmi2Fatal``: after it no function of the FMU may be called (FMI 2.0.5, 2.1.3),
+#: not even ``fmi2Terminate``, ``fmi2Reset`` or ``fmi2FreeInstance``.
+FATAL = 4
 
 
 def status_label(status: int) -> str:

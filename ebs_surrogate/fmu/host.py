@@ -31,9 +31,10 @@ from typing import Any
 
 from ..errors import FmuError
 from ..units import Conversion, conversion
-from .calls import FmuCallError, RealCalls
+from .calls import FATAL, FmuCallError, RealCalls
 
 __all__ = [
+    "FATAL",
     "Port",
     "CoSimFmu",
     "RealCalls",
@@ -43,6 +44,11 @@ __all__ = [
     "parse_map",
     "variable_unit",
 ]
+
+
+#: fmpy slaves whose FMU answered ``fmi2Fatal``: kept referenced until the process ends, never
+#: freed, so that their shared libraries stay loaded (see :meth:`CoSimFmu.note_status`).
+FATAL_INSTANCES: list[Any] = []
 
 
 @dataclass(frozen=True)
@@ -178,6 +184,8 @@ class CoSimFmu:
         self._tmp = tempfile.mkdtemp(prefix="ebs-fmu-")
         self.fmu: Any = None
         self.initialised = False
+        #: True once a call of this instance answered fmi2Fatal (see :meth:`note_status`)
+        self.fatal = False
         try:
             unzip = extract(str(self.path), unzipdir=self._tmp)
             self.fmu = instantiate_slave(unzip, md.guid, md.coSimulation.modelIdentifier,
@@ -225,18 +233,32 @@ class CoSimFmu:
             )
         return int(round(ratio))
 
+    def note_status(self, status: int) -> None:
+        """Record the status of a call of this instance: after ``fmi2Fatal`` it is never called.
+
+        FMI 2.0.5 (section 2.1.3): after ``fmi2Fatal`` no function of the FMU may be called,
+        not ``fmi2Terminate``, ``fmi2Reset`` or ``fmi2FreeInstance`` either.  :meth:`close` then
+        keeps the instance (and so its shared library) referenced for the life of the process
+        instead of freeing it; :meth:`initialise` refuses.
+        """
+        if status == FATAL:
+            self.fatal = True
+
     def initialise(self, start_values: Mapping[int, float] | None = None) -> None:
         """(Re-)initialise at time 0 (``fmi2Reset`` first if it ran before).
 
         Raises
         ------
         FmuError
-            If the FMU refuses to initialise.
+            If the FMU refuses to initialise, or an earlier call answered ``fmi2Fatal``.
         """
         from fmpy.fmi1 import FMICallException
 
         if self.fmu is None:
             raise FmuError(f"{self.what}: the FMU is closed")
+        if self.fatal:
+            raise FmuError(f"{self.what} returned fmi2Fatal earlier: it cannot be "
+                           "re-initialised (FMI 2.0 allows no further call)")
         try:
             if self.initialised:
                 self.fmu.reset()
@@ -246,13 +268,22 @@ class CoSimFmu:
                 self.fmu.setReal(list(start_values), list(start_values.values()))
             self.fmu.exitInitializationMode()
         except FMICallException as exc:
+            self.note_status(int(getattr(exc, "status", 3)))
             raise FmuError(f"{self.what} failed to initialise: {exc}") from None
         self.initialised = True
 
     def close(self) -> None:
-        """Terminate and free the instance; delete the unpacked files."""
+        """Terminate and free the instance; delete the unpacked files.
+
+        An instance that answered ``fmi2Fatal`` is neither terminated nor freed: it goes to
+        :data:`FATAL_INSTANCES` (see :meth:`note_status`).  fmpy's ``freeInstance`` also
+        unloads the shared library, and Python objects a pythonfmu FMU made (its exception
+        and traceback) would then crash the garbage collector later in the process.
+        """
         fmu, self.fmu = self.fmu, None
-        if fmu is not None:
+        if fmu is not None and self.fatal:
+            FATAL_INSTANCES.append(fmu)
+        elif fmu is not None:
             try:
                 if self.initialised:
                     fmu.terminate()
