@@ -96,10 +96,13 @@ class TableFeedforward:
         return 10.0 * float(np.interp(p_bar, self.pressure, self.volume)) / self.piston_area
 
 
-def _number(table: Mapping[str, Any], key: str, where: str, *, positive: bool = False) -> float:
+def _number(table: Mapping[str, Any], key: str, where: str, *, positive: bool = False,
+            finite: bool = False) -> float:
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
         raise ScenarioError(f"{where}: `{key}` must be a number, got {value!r}")
+    if finite and not math.isfinite(value):
+        raise ScenarioError(f"{where}: `{key}` must be finite, got {value!r}")
     if positive and not value > 0:
         raise ScenarioError(f"{where}: `{key}` must be positive, got {value!r}")
     return float(value)
@@ -187,17 +190,17 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
     """
     pid = doc["pid"]
     w = f"{where} [pid]"
-    kp, ki = _number(pid, "kp", w), _number(pid, "ki", w)
-    kd = _number(pid, "kd", w) if "kd" in pid else 0.0
+    kp, ki = _number(pid, "kp", w, finite=True), _number(pid, "ki", w, finite=True)
+    kd = _number(pid, "kd", w, finite=True) if "kd" in pid else 0.0
     tau_d = 0.0
     if kd != 0.0:
         if "derivative_filter" not in pid:
             raise ScenarioError(f"{w}: `kd` needs `derivative_filter` (s)")
-        tau_d = _number(pid, "derivative_filter", w, positive=True)
+        tau_d = _number(pid, "derivative_filter", w, positive=True, finite=True)
     if min(kp, ki) < 0 or kd < 0 or kp == ki == 0.0:
         raise ScenarioError(f"{w}: gains must be >= 0 and `kp` or `ki` non-zero")
-    dt = _number(doc, "sample_time", where, positive=True) if "sample_time" in doc \
-        else float(sample_time)
+    dt = (_number(doc, "sample_time", where, positive=True, finite=True)
+          if "sample_time" in doc else float(sample_time))
     kwargs: dict[str, Any] = {"feedforward": False, "rate_limit": math.inf,
                               "u_min": -math.inf, "u_max": math.inf,
                               "integration_window": math.inf, "prefilter_tau": 0.0}
@@ -208,11 +211,11 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
             raise ScenarioError(f"{w}: `pressure` and `volume` differ in length")
         if any(b <= a for a, b in zip(pressure, pressure[1:], strict=False)):
             raise ScenarioError(f"{w}: `pressure` must be strictly increasing")
-        area = _number(ff, "piston_area", w, positive=True)
+        area = _number(ff, "piston_area", w, positive=True, finite=True)
         kwargs["feedforward"] = True
         kwargs["hydraulics"] = TableFeedforward(pressure, volume, area)
     if "prefilter" in doc:
-        tau = _number(doc["prefilter"], "tau", f"{where} [prefilter]")
+        tau = _number(doc["prefilter"], "tau", f"{where} [prefilter]", finite=True)
         if tau < 0:
             raise ScenarioError(f"{where} [prefilter]: `tau` must be >= 0")
         kwargs["prefilter_tau"] = tau
@@ -233,5 +236,9 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
     name = doc.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{where}: `name` must be a non-empty string")
-    return BoostController(PIDDesign(kp, ki, kd=kd, tau_d=tau_d), sample_time=dt, name=name,
-                           **kwargs)
+    try:
+        return BoostController(PIDDesign(kp, ki, kd=kd, tau_d=tau_d), sample_time=dt, name=name,
+                               **kwargs)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # c2d of extreme values
+        raise ScenarioError(f"{where}: cannot discretise the controller at sample time "
+                            f"{dt:g} s: {exc}") from None

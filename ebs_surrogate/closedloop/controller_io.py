@@ -16,7 +16,8 @@ messages name the arguments and the command line shows the flags.
   an FMU (``fmu = "..."`` and a ``[map]`` table);
 * a **factory** ``package.module:function`` returning an object with ``update(reference,
   measured) -> command``, ``reset()`` and ``sample_time``.  The current directory is searched
-  too, as ``python -m`` would.
+  first, as ``python -m`` would.  ``update`` must take two numbers and return a number (checked
+  with one call when the controller is opened).
 
 :func:`open_controller` checks the specification at once (bad input raises an
 :class:`~ebs_surrogate.errors.EbsError` with a one-line message) and returns a
@@ -26,13 +27,17 @@ messages name the arguments and the command line shows the flags.
 from __future__ import annotations
 
 import importlib
+import inspect
 import math
+import numbers
 import os
 import re
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..errors import ScenarioError, naming_argument
 from ..fmu.host import CoSimFmu, FmuCallError, Port, parse_map
@@ -117,12 +122,14 @@ class FmuController:
             calls.do_step(self._t, self.sample_time)
             u = calls.get_outputs()[0]
         except FmuCallError as exc:
-            raise ControllerStepError(f"{self._host.what}: {exc}") from None
+            self._host.note_status(exc.status)
+            raise ControllerStepError(f"{self._host.what}: {exc}", status=exc.status) from None
         self._k += 1
         self._t = self._k * self.sample_time
         u = self._c_cmd.forward(float(u))
         if not math.isfinite(u):
-            raise ControllerStepError(f"{self._host.what} returned a non-finite command {u}")
+            raise ControllerStepError(f"{self._host.what} returned a non-finite command {u}",
+                                      command=u)
         return u
 
     def close(self) -> None:
@@ -155,12 +162,34 @@ class CheckedController:
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """The wrapped controller's command (mm), checked to be a finite number."""
         try:
-            u = float(self.inner.update(reference_bar, measured_bar))
-        except Exception as exc:
+            out = self.inner.update(reference_bar, measured_bar)
+        except (Exception, SystemExit) as exc:  # sys.exit() in a controller ends its run only
             raise ControllerStepError(f"{self._label}: update() raised {exc!r}") from None
+        try:
+            u = _command(out)
+        except TypeError:
+            raise ControllerStepError(f"{self._label}: update() returned {out!r}, not a "
+                                      "number") from None
         if not math.isfinite(u):
-            raise ControllerStepError(f"{self._label}: update() returned {u}")
+            raise ControllerStepError(f"{self._label}: update() returned {u}", command=u)
         return u
+
+
+def _command(value: Any) -> float:
+    """``value`` as a float if it is a real number (a numpy scalar or one-element array too).
+
+    Raises
+    ------
+    TypeError
+        For anything else (a string, a bool, a list, None, an array of several numbers).
+    """
+    if isinstance(value, bool | str | bytes) or not isinstance(value, numbers.Real | np.ndarray):
+        raise TypeError(type(value).__name__)
+    if isinstance(value, np.ndarray):
+        if value.size != 1 or value.dtype.kind not in "fiu":
+            raise TypeError("array")
+        return float(value.reshape(()))
+    return float(value)
 
 
 def _sample_time(obj: Any, label: str) -> float:
@@ -187,9 +216,16 @@ class ControllerSource:
     """
 
     def __init__(self, spec: str, kind: str, make: Callable[[float], Controller],
-                 close: Callable[[], None] | None = None) -> None:
+                 close: Callable[[], None] | None = None,
+                 fatal: Callable[[], bool] | None = None) -> None:
         self.spec, self.kind = spec, kind
         self._make, self._close = make, close
+        self._fatal = fatal
+
+    @property
+    def fatal(self) -> bool:
+        """True once a controller FMU answered ``fmi2Fatal``: it cannot run again."""
+        return self._fatal is not None and self._fatal()
 
     def controller(self, sample_time: float) -> Controller:
         """The controller for a scenario whose own sample time is ``sample_time`` (s).
@@ -220,7 +256,7 @@ def _open_fmu(spec: str, path: Path, names: Mapping[str, str], label: str) -> Co
             ctrl.sample_time = float(ts)
         return ctrl
 
-    return ControllerSource(spec, "fmu", make, ctrl.close)
+    return ControllerSource(spec, "fmu", make, ctrl.close, lambda: ctrl._host.fatal)
 
 
 def _open_factory(spec: str, label: str) -> ControllerSource:
@@ -228,10 +264,13 @@ def _open_factory(spec: str, label: str) -> ControllerSource:
     added = False
     cwd = os.getcwd()
     if cwd not in sys.path and "" not in sys.path:
-        sys.path.append(cwd)
+        sys.path.insert(0, cwd)  # first, as `python -m` does: the user's module wins
         added = True
     try:
+        _check_not_shadowed(module_name.split(".")[0], cwd, f"{label} {spec}")
         module = importlib.import_module(module_name)
+    except ScenarioError:
+        raise
     except Exception as exc:  # ImportError, or whatever the module raises on import
         raise ScenarioError(
             f"{label} {spec}: cannot import module `{module_name}`: {exc!r}"
@@ -252,7 +291,60 @@ def _open_factory(spec: str, label: str) -> ControllerSource:
         raise ScenarioError(f"{label} {spec}: the factory's object has no "
                             f"{' or '.join(f'`{m}()`' for m in missing)}")
     checked = CheckedController(obj, f"{label} {spec}")
+    _try_controller(obj, f"{label} {spec}")
     return ControllerSource(spec, "factory", lambda ts: checked)
+
+
+def _check_not_shadowed(top: str, cwd: str, label: str) -> None:
+    """Refuse a module of the current directory whose name a loaded module already has.
+
+    The current directory is searched first, but a module this process has already imported
+    (``control`` is python-control, which ebs-surrogate uses) would be returned instead.
+    """
+    loaded = sys.modules.get(top)
+    if loaded is None:
+        return
+    from importlib.machinery import PathFinder
+
+    own = PathFinder.find_spec(top, [cwd])
+    origin = getattr(own, "origin", None)
+    if own is None or origin is None:
+        return
+    if Path(origin).resolve() != Path(str(getattr(loaded, "__file__", "") or "")).resolve():
+        raise ScenarioError(f"{label}: module `{top}` in {cwd} has the name of the module "
+                            f"`{top}` ebs-surrogate has already loaded "
+                            f"({getattr(loaded, '__file__', None) or 'built in'}); rename it")
+
+
+def _try_controller(obj: Any, label: str) -> None:
+    """Refuse a factory's object whose ``update`` cannot take two numbers or returns no number.
+
+    ``reset()`` and one ``update(0.0, 0.0)`` are called (the run resets the controller again).
+    An exception there is left to the run, which reports it as a controller failure.
+
+    Raises
+    ------
+    ScenarioError
+        If ``update`` does not take ``(reference, measured)`` or returns something other than
+        a real number.
+    """
+    try:
+        inspect.signature(obj.update).bind(0.0, 0.0)
+    except TypeError as exc:
+        raise ScenarioError(f"{label}: update() must take (reference_bar, measured_bar): "
+                            f"{exc}") from None
+    except ValueError:  # no signature to inspect (a builtin): the call below tells
+        pass
+    try:
+        obj.reset()
+        out = obj.update(0.0, 0.0)
+    except (Exception, SystemExit):
+        return
+    try:
+        _command(out)
+    except TypeError:
+        raise ScenarioError(f"{label}: update() returned {out!r}, not a number "
+                            "(the plunger command in mm)") from None
 
 
 def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None = None,

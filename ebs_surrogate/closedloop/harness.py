@@ -54,7 +54,19 @@ __all__ = [
 
 
 class ControllerStepError(RuntimeError):
-    """A controller could not compute a command (an FMU step failed, a non-finite command...)."""
+    """A controller could not compute a command (an FMU step failed, a non-finite command...).
+
+    ``command`` is what the controller returned, if it returned anything (recorded in the
+    result); ``status`` is the FMI status of a controller FMU's failed call (3 otherwise).
+    """
+
+    def __init__(self, message: str, *, command: float | None = None, status: int = 3) -> None:
+        super().__init__(message)
+        self.command = command
+        self.status = int(status)
+
+
+_INF = math.inf
 
 
 class Controller(Protocol):
@@ -134,7 +146,13 @@ def run_closed_loop(
     meas: list[float] = []
     add_p, add_v, add_m, add_u = hist.append, v_out.append, meas.append, cmd.append
     failure: tuple[int, int, str] | None = None
-    for k in range(n):
+    failure = _non_finite_output(p, v, plant_name, "after initialisation", 0)
+    if failure is not None:  # the one row: the plant's outputs, no measurement, no command
+        add_p(p)
+        add_v(v)
+        add_m(math.nan)
+        add_u(math.nan)
+    for k in range(n if failure is None else 0):
         add_p(p)
         add_v(v)
         m = hist[k] + noise_l[k]
@@ -142,17 +160,35 @@ def run_closed_loop(
         try:
             u = update(ref_l[k], m)
         except ControllerStepError as exc:
-            add_u(0.0)
-            failure = (k, 3, f"controller step at t = {time[k]:.3f} s failed: {exc}")
+            add_u(math.nan if exc.command is None else exc.command)
+            failure = (k, exc.status, f"controller step at t = {time[k]:.3f} s failed: {exc}")
             break
         add_u(u)
+        if not -_INF < u < _INF:  # nan fails both comparisons
+            failure = (k, 3, f"controller step at t = {time[k]:.3f} s failed: the controller "
+                       f"returned a non-finite command {u}")
+            break
         try:
             p, v = step(u)
         except PlantStepError as exc:
             failure = (k, exc.status, f"plant step at t = {time[k]:.3f} s failed "
                        f"({status_label(exc.status)}): {exc}")
             break
+        if not (-_INF < p < _INF and -_INF < v < _INF):
+            failure = _non_finite_output(p, v, plant_name, f"at t = {time[k]:.3f} s", k)
+            break
     return assemble_result(
         time, ref, (cmd, hist[delay:], v_out, meas), failure, scenario=scenario.name,
         plant=plant_name, controller=str(getattr(controller, "name", type(controller).__name__)),
     )
+
+
+def _non_finite_output(p: float, v: float, plant: str, when: str, k: int
+                       ) -> tuple[int, int, str] | None:
+    """The failure of a plant whose outputs ``p`` (pressure) or ``v`` (volume) are not finite."""
+    bad = [f"{name} = {value}" for name, value in zip(OUTPUTS, (p, v), strict=True)
+           if not math.isfinite(value)]
+    if not bad:
+        return None
+    return (k, 3, f"plant step {when} failed: the plant{f' {plant}' if plant else ''} gave a "
+            f"non-finite output ({', '.join(bad)})")
