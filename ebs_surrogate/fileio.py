@@ -11,7 +11,13 @@ from typing import IO, Any, cast
 
 from .errors import DataError, EbsError
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_open", "ensure_writable_dir"]
+__all__ = [
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "atomic_open",
+    "ensure_writable_dir",
+    "check_writable_dir",
+]
 
 
 @contextlib.contextmanager
@@ -92,6 +98,40 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, argument: str = "path")
                         argument=argument) from None
     os.close(fd)
     os.unlink(tmp)
+    return directory
+
+
+def check_writable_dir(path: str | os.PathLike[str], *, argument: str = "path") -> Path:
+    """Check that directory ``path`` exists and is writable, or could be created; create nothing.
+
+    For checking an output directory before a run that may still fail on its input, so that
+    such a run leaves no empty directory behind (:func:`ensure_writable_dir` creates it later).
+
+    Parameters
+    ----------
+    path : path-like
+        The directory.
+    argument : str
+        Named in the message and as :attr:`~ebs_surrogate.errors.EbsError.argument`.
+
+    Raises
+    ------
+    DataError
+        If ``path`` is not a directory, or it and its nearest existing parent are not writable.
+    """
+    directory = Path(path)
+    probe = directory
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        what = "not a directory" if probe == directory else f"{probe} is not a directory"
+        raise DataError(f"{argument} {directory}: {what}", argument=argument)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        what = "directory not writable" if probe == directory else \
+            f"cannot create it: {probe} is not writable"
+        raise DataError(f"{argument} {directory}: {what}", argument=argument)
     return directory
 
 

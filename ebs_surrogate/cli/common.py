@@ -46,6 +46,7 @@ ARGUMENT_FLAGS: dict[str, str] = {
     "window": "--window",
     "inputs": "--inputs",
     "outputs": "--outputs",
+    "seed": "--seed",
 }
 
 

@@ -91,19 +91,26 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
           f"({doc['message']}); results in {run.out_dir}")
     for line in run.failures():
         print(f"  {line}")
-    if run.wall_time:
-        t = run.result.time
-        simulated = float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0
+    t = run.result.time
+    simulated = float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0
+    if run.wall_time and simulated > 0:
         print(f"  {simulated:.3g} s simulated in {run.wall_time:.3g} s "
-              f"({simulated / run.wall_time:.0f}x real time)")
+              f"({_two_digits(simulated / run.wall_time)}x real time)")
     base = doc.get("baseline")
     if isinstance(base, dict):
-        state = "updated" if base.get("updated") else (
-            "matches" if base.get("passed") else "regressed")
+        if "updated" in base:
+            state = "updated" if base["updated"] else str(base.get("message", "not updated"))
+        else:
+            state = "matches" if base.get("passed") else "regressed"
         print(f"  baseline {base.get('file')}: {state}")
     if doc.get("info", {}).get("extrapolated"):
         print(f"WARNING: {EXTRAPOLATED}")
     return run.exit_code
+
+
+def _two_digits(x: float) -> str:
+    """``x`` to 2 significant digits without an exponent (``0.46``, ``14``, ``1200``)."""
+    return f"{float(f'{x:.2g}'):g}" if abs(x) < 1e6 else f"{x:.2g}"
 
 
 def _suite_line(run: Any) -> str:

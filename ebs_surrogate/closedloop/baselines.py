@@ -6,7 +6,8 @@ A baseline file (``ebs_surrogate/closedloop/builtin_baselines/<scenario>.json`` 
      "metrics": {"t90": 0.086, ...},
      "tolerances": {"default": {"rel": 0.05, "abs": 0.0}, "t90": {"rel": 0.05, "abs": 0.003}}}
 
-A metric passes when ``|value - baseline| <= max(abs, rel * |baseline|)``; a metric that is
+A metric passes when ``|value - baseline| <= max(abs, rel * |baseline|)`` (plus
+:data:`~.scenario_model.TOLERANCE`, 1e-12, as for the scenario limits); a metric that is
 ``null`` (nan/inf) passes only if the baseline is ``null`` too.
 
 Where a baseline comes from (:func:`resolve_baseline`): ``True`` means the shipped baselines
@@ -17,12 +18,14 @@ user override -- ``DIR/<scenario>.json`` if it exists, else the shipped baseline
 from __future__ import annotations
 
 import json
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from ..errors import DataError
 from ..fileio import atomic_write_text
+from .scenario_model import TOLERANCE
 
 __all__ = [
     "DEFAULT_TOLERANCES",
@@ -90,9 +93,11 @@ def resolve_baseline(baseline: BaselineSpec, scenario: str, *, for_writing: bool
         raise DataError("baseline: expected a directory or file", argument="baseline")
     path = Path(baseline)
     if path.suffix == ".json" and not path.is_dir():
-        return path
+        return _writable(path, path.parent) if for_writing else path
     own = path / f"{scenario}.json"
-    if for_writing or own.is_file():
+    if for_writing:
+        return _writable(own, path)
+    if own.is_file():
         return own
     if not path.is_dir():
         raise DataError(f"baseline {path}: directory not found", argument="baseline")
@@ -102,13 +107,30 @@ def resolve_baseline(baseline: BaselineSpec, scenario: str, *, for_writing: bool
                     f"({own.name} not found, and none is shipped)", argument="baseline")
 
 
+def _writable(file: Path, directory: Path) -> Path:
+    """``file`` if a new baseline may be written there: not a shipped one, in a directory."""
+    shipped = baseline_dir().resolve()
+    where = directory if str(directory) else Path(".")
+    if where.resolve() == shipped or file.resolve().parent == shipped:
+        raise DataError(f"baseline {directory if file.parent == directory else file}: the "
+                        "shipped baselines are read-only; give another baseline directory or "
+                        "file", argument="baseline")
+    if not where.is_dir():
+        raise DataError(f"baseline {where}: directory not found (create it first)",
+                        argument="baseline")
+    if file.is_dir():
+        raise DataError(f"baseline {file}: is a directory", argument="baseline")
+    return file
+
+
 def load_baseline(path: str | Path) -> dict[str, Any]:
-    """Read a baseline file.
+    """Read a baseline file and check its ``metrics`` and ``tolerances``.
 
     Raises
     ------
     DataError
-        Missing, unreadable or not a JSON object.
+        Missing, unreadable, not a JSON object, no (or an empty) ``metrics`` object, a metric
+        that is not a number or ``null``, or a malformed tolerance -- naming the file.
     """
     p = Path(path)
     try:
@@ -119,7 +141,43 @@ def load_baseline(path: str | Path) -> dict[str, Any]:
         raise DataError(f"baseline {p}: cannot read: {exc}") from None
     if not isinstance(doc, dict):
         raise DataError(f"baseline {p}: expected a JSON object")
+    metrics = doc.get("metrics")
+    if not isinstance(metrics, dict) or not metrics:
+        raise DataError(f"baseline {p}: `metrics` must be a non-empty object (metric -> value); "
+                        "a baseline without metrics would pass every run")
+    for name, value in metrics.items():
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise DataError(f"baseline {p}: metric `{name}` must be a number or null, got "
+                            f"{value!r}")
+    try:
+        _tolerances(doc)
+    except DataError as exc:
+        raise DataError(f"baseline {p}: {exc}") from None
     return doc
+
+
+def _tolerances(baseline: dict[str, Any]) -> dict[str, tuple[float, float]]:
+    """``(rel, abs)`` of each metric of ``baseline`` (with the default where none is given)."""
+    ref = baseline.get("metrics")
+    if not isinstance(ref, dict):
+        raise DataError("baseline has no `metrics` object")
+    tols = baseline.get("tolerances", {})
+    if not isinstance(tols, dict):
+        raise DataError("`tolerances` must be an object")
+    default = tols.get("default", DEFAULT_TOLERANCES["default"])
+    out: dict[str, tuple[float, float]] = {}
+    for name in ref:
+        tol: Any = tols.get(name, default)
+        try:
+            rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
+        except (AttributeError, TypeError, ValueError):
+            raise DataError(
+                f"tolerance of `{name}` must be {{'rel': x, 'abs': y}}"
+            ) from None
+        if not (math.isfinite(rel) and math.isfinite(abs_) and rel >= 0 and abs_ >= 0):
+            raise DataError(f"tolerance of `{name}` must be finite numbers >= 0")
+        out[name] = rel, abs_
+    return out
 
 
 def compare_baseline(metrics: dict[str, float | None], baseline: dict[str, Any]) -> dict[str, Any]:
@@ -135,42 +193,39 @@ def compare_baseline(metrics: dict[str, float | None], baseline: dict[str, Any])
     DataError
         If the baseline lacks ``metrics`` or has malformed tolerances.
     """
-    ref = baseline.get("metrics")
-    if not isinstance(ref, dict):
-        raise DataError("baseline has no `metrics` object")
-    tols = baseline.get("tolerances", {})
-    if not isinstance(tols, dict):
-        raise DataError("baseline `tolerances` must be an object")
-    default = tols.get("default", DEFAULT_TOLERANCES["default"])
     checks: dict[str, Any] = {}
-    for name, b in ref.items():
-        tol: Any = tols.get(name, default)
-        try:
-            rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
-        except (AttributeError, TypeError, ValueError):
-            raise DataError(
-                f"baseline tolerance of `{name}` must be {{'rel': x, 'abs': y}}"
-            ) from None
+    for name, (rel, abs_) in _tolerances(baseline).items():
+        b = baseline["metrics"][name]
         value = metrics.get(name)
         if b is None or value is None:
             ok = b is None and value is None
             bound = None
         else:
             bound = max(abs_, rel * abs(float(b)))
-            ok = abs(float(value) - float(b)) <= bound + 1e-12
+            ok = abs(float(value) - float(b)) <= bound + TOLERANCE
         checks[name] = {"value": value, "baseline": b, "tolerance": bound, "pass": bool(ok)}
     return {"checks": checks, "passed": all(c["pass"] for c in checks.values())}
 
 
 def write_baseline(path: str | Path, *, scenario: str, controller: str, plant: str, seed: int,
                    metrics: dict[str, float | None]) -> None:
-    """Write a new baseline atomically, keeping the tolerances of the file it replaces."""
+    """Write a new baseline atomically, keeping the tolerances of the file it replaces.
+
+    Raises
+    ------
+    DataError
+        If ``metrics`` is empty (a run that did not complete has none to keep).
+    """
     p = Path(path)
+    if not metrics:
+        raise DataError(f"baseline {p}: no metrics to write", argument="baseline")
     tolerances: Any = DEFAULT_TOLERANCES
-    if p.is_file():
-        old = load_baseline(p)
-        if isinstance(old.get("tolerances"), dict):
-            tolerances = old["tolerances"]
+    try:  # the old file may be one this check now refuses (e.g. without metrics)
+        old = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+    except (OSError, UnicodeDecodeError, ValueError):
+        old = None
+    if isinstance(old, dict) and isinstance(old.get("tolerances"), dict):
+        tolerances = old["tolerances"]
     doc = {"scenario": scenario, "controller": controller, "plant": plant, "seed": seed,
            "metrics": metrics, "tolerances": tolerances}
     atomic_write_text(p, json.dumps(doc, indent=2) + "\n")

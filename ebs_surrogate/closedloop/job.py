@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, FmuError
-from ..fileio import atomic_write_text, ensure_writable_dir
+from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
 from .baselines import (
     DEFAULT_TOLERANCES,
     BaselineSpec,
@@ -49,6 +49,9 @@ __all__ = [
     "ClosedLoopRun",
     "run_closed_loop_job",
     "run_scenario",
+    "skipped_run",
+    "at_sample_time",
+    "check_seed",
     "write_run",
     "failure_lines",
     "limit_failures",
@@ -130,7 +133,8 @@ def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
 
 
 
-def _check_sample_time(scenario: Scenario, dt: float) -> Scenario:
+def at_sample_time(scenario: Scenario, dt: float) -> Scenario:
+    """``scenario`` run at the controller's sample time ``dt`` (s): itself if that is its own."""
     if math.isclose(scenario.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
         return scenario
     return dataclasses.replace(scenario, sample_time=float(dt))
@@ -165,10 +169,12 @@ def run_scenario(
     Raises
     ------
     EbsError
-        If the plant's step size does not fit the controller's sample time.
+        If the plant's step size does not fit the controller's sample time, or the run would
+        have too many samples at the controller's (:meth:`~.scenario_model.Scenario.check_length`).
     """
     ctrl = controller.controller(scenario.sample_time)
-    sc = _check_sample_time(scenario, ctrl.sample_time)
+    sc = at_sample_time(scenario, ctrl.sample_time)
+    sc.check_length()
     fmu = plant.plant(ctrl.sample_time)
     result = run_closed_loop(ctrl, fmu, sc, seed=seed, plant_name=plant.label)
     if fmu.extrapolated:
@@ -197,12 +203,65 @@ def run_scenario(
     return ClosedLoopRun(doc, result)
 
 
+def skipped_run(scenario: Scenario, controller: ControllerSource, plant: PlantSource, *,
+                seed: int, reason: str, baseline_file: str | None = None) -> ClosedLoopRun:
+    """The document of a scenario that was not run (``completed`` false, every limit failed).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    controller, plant : ControllerSource, PlantSource
+        Named in the document.
+    seed : int
+        Measurement-noise seed.
+    reason : str
+        Why it was not run; the document's ``message``.
+    baseline_file : str, optional
+        The baseline it would have been compared with (recorded, not compared).
+    """
+    empty = np.zeros(0)
+    result = ClosedLoopResult(
+        time=empty, reference=empty, command=empty,
+        outputs={"actuator_pressure": empty, "actuator_volume": empty}, measured=empty,
+        statuses=np.zeros(0, dtype=np.int8), ok=False, message=reason,
+        scenario=scenario.name, plant=plant.label, controller=controller.spec)
+    report = evaluate(result, scenario)
+    doc: dict[str, Any] = {
+        "scenario": scenario.name, "description": scenario.description, "plant": plant.spec,
+        "controller": controller.spec, "sample_time": scenario.sample_time, "seed": seed,
+        "completed": False, "message": reason, **report,
+        "baseline": None if baseline_file is None else {"file": baseline_file,
+                                                        "compared": False},
+        "passed": False,
+    }
+    return ClosedLoopRun(doc, result)
+
+
+def check_seed(seed: int) -> int:
+    """``seed`` if it is a whole number >= 0 (what ``numpy.random.default_rng`` takes).
+
+    Raises
+    ------
+    DataError
+        Naming ``seed`` otherwise.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise DataError(f"seed: must be a whole number >= 0, got {seed!r}", argument="seed")
+    return int(seed)
+
+
 def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> None:
-    """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``."""
+    """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``.
+
+    Without ``plot``, a ``response.png`` of an earlier run is removed (it would not match).
+    """
     out = Path(out_dir)
     write_result_csv(run.result, out / "result.csv")
     atomic_write_text(out / "metrics.json", json.dumps(run.document, indent=2) + "\n")
-    if plot:
+    if not plot or not run.result.n_samples:
+        (out / "response.png").unlink(missing_ok=True)
+    else:
         from ..reporting.plots import new_figure, plot_closed_loop, save_figure
 
         fig, axes = new_figure(2)
@@ -247,9 +306,11 @@ def run_closed_loop_job(
         shipped one) or a file to compare the metrics with.
     update_baseline : bool
         Write the metrics of this run as the new baseline (keeping the file's tolerances) instead
-        of comparing.  Needs ``baseline`` (a directory or file).
+        of comparing.  Needs ``baseline`` (an existing directory, or a file in one; not the
+        shipped baselines, however the path is spelt).  A run that did not complete writes no
+        baseline (``baseline.updated`` is false and the run fails).
     seed : int
-        Seed of the measurement noise.
+        Seed of the measurement noise (a whole number >= 0).
 
     Returns
     -------
@@ -260,31 +321,40 @@ def run_closed_loop_job(
     ------
     EbsError
         Bad input (``ScenarioError``, ``FmuError``, ``DataError``) with a one-line message,
-        raised before any file is written.
+        raised before any file or directory is written.
     """
     if update_baseline and baseline is None:
         raise DataError("update_baseline needs a baseline directory or file",
                         argument="update_baseline")
+    seed = check_seed(seed)
     sc = load_scenario(scenario)
     base_doc: dict[str, Any] | None = None
     base_path = (resolve_baseline(baseline, sc.name, for_writing=update_baseline)
                  if baseline is not None else None)
     if base_path is not None and not update_baseline:
         base_doc = load_baseline(base_path)
+    check_writable_dir(out_dir, argument="out_dir")
     with contextlib.ExitStack() as stack:
         # the plant first: see the notes of open_plant
         source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
         source.plant(_first_sample_time(ctrl, sc))
-        out = ensure_writable_dir(out_dir, argument="out_dir")
         t0 = time.perf_counter()
         run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
                            baseline_file=None if base_path is None else str(base_path))
         run.wall_time = time.perf_counter() - t0
+    # created only now: a run refused on its input (exit 2) leaves no empty directory
+    out = ensure_writable_dir(out_dir, argument="out_dir")
     if base_path is not None and update_baseline:
-        write_baseline(base_path, scenario=sc.name, controller=str(controller),
-                       plant=str(plant), seed=seed, metrics=run.document["metrics"])
-        run.document["baseline"] = {"file": str(base_path), "updated": True}
+        if run.document["completed"] and run.document["metrics"]:
+            write_baseline(base_path, scenario=sc.name, controller=str(controller),
+                           plant=str(plant), seed=seed, metrics=run.document["metrics"])
+            run.document["baseline"] = {"file": str(base_path), "updated": True}
+        else:  # a run that stopped early has no metrics worth keeping
+            run.document["baseline"] = {
+                "file": str(base_path), "updated": False,
+                "message": "not updated: the run did not complete"}
+            run.document["passed"] = False
     write_run(run, out)
     return run
 

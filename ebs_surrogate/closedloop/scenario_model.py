@@ -28,7 +28,18 @@ __all__ = [
     "REFERENCE_KINDS",
     "mc_pressure",
     "brake_demand",
+    "MAX_SAMPLES",
+    "TOLERANCE",
 ]
+
+#: Absolute slack of every comparison with a bound (scenario limits and baselines): metrics
+#: computed on the sample grid are sums of float steps, e.g. a rise time of
+#: 0.12000000000000001 s must meet a limit of 0.12 s.
+TOLERANCE = 1e-12
+
+#: Most controller samples a run may have (10 million: about 3 h at 1 ms; each sample keeps
+#: a few floats, so more would not fit in memory on a small machine).
+MAX_SAMPLES = 10_000_000
 
 #: Required keys of each reference kind (all numbers).
 REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
@@ -50,12 +61,12 @@ class Limit:
     max: float | None = None
 
     def check(self, value: float) -> bool:
-        """True if ``value`` lies in the band (``nan`` never does)."""
+        """True if ``value`` lies in the band, give or take :data:`TOLERANCE` (``nan`` never)."""
         if math.isnan(value):
             return False
-        if self.min is not None and value < self.min:
+        if self.min is not None and value < self.min - TOLERANCE:
             return False
-        return not (self.max is not None and value > self.max)
+        return not (self.max is not None and value > self.max + TOLERANCE)
 
 
 @dataclass(frozen=True)
@@ -129,6 +140,31 @@ class Scenario:
     def n_samples(self) -> int:
         """Number of controller samples."""
         return int(round(self.duration / self.sample_time))
+
+    def check_length(self) -> None:
+        """Refuse a run of more than :data:`MAX_SAMPLES` samples or not longer than its delay.
+
+        Checked when the scenario is read and again at the controller's sample time, before
+        anything runs.
+
+        Raises
+        ------
+        ScenarioError
+            Naming the scenario file and the key ``duration`` or ``options.delay_samples``.
+        """
+        where = str(self.source) if self.source is not None else f"scenario `{self.name}`"
+        ratio = self.duration / self.sample_time
+        if not ratio <= MAX_SAMPLES:
+            raise ScenarioError(
+                f"{where}: `duration` {self.duration:g} s is {ratio:.3g} samples of "
+                f"{self.sample_time:g} s; at most {MAX_SAMPLES:,} are allowed"
+            )
+        if self.delay_samples >= self.n_samples:
+            raise ScenarioError(
+                f"{where}: `options.delay_samples` ({self.delay_samples}) must be less than the "
+                f"{self.n_samples} samples of the run ({self.sample_time:g} s each): the "
+                "controller would never see the plant"
+            )
 
     def time(self) -> np.ndarray:
         """Sample times ``k dt``, shape (n_samples,), in s."""

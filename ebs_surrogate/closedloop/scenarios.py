@@ -236,6 +236,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         source=path,
         samples=samples,
     )
+    scenario.check_length()
     if kind != "csv":  # a recorded demand may carry sensor noise around 0 bar
         _check_demand(scenario, where)
     return scenario

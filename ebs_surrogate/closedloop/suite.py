@@ -1,8 +1,11 @@
 """``ebs-surrogate test``: many scenarios, one controller, one plant, in one process, for CI.
 
-:func:`run_suite` checks every input first (scenarios, baselines, controller, plant, output
-paths), then runs the scenarios one after the other with the plant FMU (and a controller FMU)
-instantiated once and re-initialised between scenarios, and writes
+:func:`run_suite` checks every input first (every scenario, its baseline, its length and
+sample time with the controller, the plant FMU at each sample time, the output paths) and only
+then removes the ``summary.json`` and JUnit report of an earlier run and runs the scenarios one
+after the other with the plant FMU (and a controller FMU) instantiated once and re-initialised
+between scenarios.  If an FMU answers ``fmi2Fatal``, FMI 2.0 allows no further call of it: the
+remaining scenarios are not run and are reported as errors (``not run: ...``).  It writes
 
 * ``OUT/<scenario>/result.csv`` and ``metrics.json`` per scenario (as ``closed-loop`` does;
   ``response.png`` too with ``plot=True``);
@@ -26,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataError, ScenarioError
-from ..fileio import atomic_write_text, ensure_writable_dir
+from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
 from .controller_io import open_controller
-from .job import run_scenario, write_run
+from .job import at_sample_time, check_seed, run_scenario, skipped_run, write_run
 from .junit import write_junit
 from .plant_io import open_plant
 from .runresult import ClosedLoopRun, baseline_failures, limit_failures
@@ -109,13 +112,29 @@ def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | Non
     return loaded
 
 
-def _check_report_path(path: Path) -> None:
-    parent = path.parent if str(path.parent) else Path(".")
+def _check_report_path(path: Path, out_dir: Path) -> None:
+    """Refuse a JUnit path in a directory that neither exists nor is made with ``out_dir``."""
     if path.is_dir():
         raise DataError(f"junit {path}: is a directory", argument="junit")
+    parent = path.parent if str(path.parent) else Path(".")
+    made = parent.absolute()
+    out = out_dir.absolute()
+    if made == out or out in made.parents:  # created with the output directory
+        return
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise DataError(f"junit {path}: directory {parent} does not exist or is not writable",
                        argument="junit")
+
+
+def _remove_stale(paths: Sequence[Path]) -> None:
+    """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
+    for p in paths:
+        try:
+            p.unlink(missing_ok=True)
+        except IsADirectoryError:
+            pass
+        except OSError as exc:
+            raise DataError(f"cannot remove the old report {p}: {exc.strerror or exc}") from None
 
 
 def run_suite(
@@ -151,7 +170,7 @@ def run_suite(
         ``True`` for the shipped baselines or a directory (``DIR/<scenario>.json``, else the
         shipped one); a single ``.json`` file only for a one-scenario suite.
     junit : path-like, optional
-        JUnit XML report to write.
+        JUnit XML report to write; its directory must exist or lie in ``out_dir``.
     controller_map, plant_map : str or mapping, optional
         FMU variable names (``role=variable,...``).
     seed : int
@@ -166,6 +185,7 @@ def run_suite(
     EbsError
         Bad input, with a one-line message, before anything is written.
     """
+    seed = check_seed(seed)
     scs = collect_scenarios(scenarios, suite_dir)
     bases: list[tuple[dict[str, Any], str] | None] = []
     if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
@@ -177,31 +197,48 @@ def run_suite(
             continue
         path = resolve_baseline(baseline, sc.name)
         bases.append((load_baseline(path), str(path)))
+    out = check_writable_dir(out_dir, argument="out_dir")
     report = Path(junit) if junit is not None else None
     if report is not None:
-        _check_report_path(report)
+        _check_report_path(report, out)
     runs: list[ClosedLoopRun] = []
     times: list[float] = []
     with contextlib.ExitStack() as stack:
         # the plant first: see the notes of open_plant
         source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
         ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-        source.plant(ctrl.controller(scs[0].sample_time).sample_time)
-        out = ensure_writable_dir(out_dir, argument="out_dir")
+        # every scenario at its controller's sample time, and the plant at each: checked
+        # before the first run, so that bad input runs nothing and writes nothing
+        for sc in scs:
+            dt = ctrl.controller(sc.sample_time).sample_time
+            at_sample_time(sc, dt).check_length()
+            source.plant(dt)
+        _remove_stale([out / "summary.json", *([report] if report is not None else [])])
+        stopped: str | None = None
         for sc, base in zip(scs, bases, strict=True):
             t0 = time.perf_counter()
-            run = run_scenario(sc, ctrl, source, seed=seed,
-                               baseline=None if base is None else base[0],
-                               baseline_file=None if base is None else base[1])
+            if stopped is None:
+                run = run_scenario(sc, ctrl, source, seed=seed,
+                                   baseline=None if base is None else base[0],
+                                   baseline_file=None if base is None else base[1])
+            else:
+                run = skipped_run(sc, ctrl, source, seed=seed, reason=stopped,
+                                  baseline_file=None if base is None else base[1])
             times.append(time.perf_counter() - t0)
             scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
             write_run(run, scenario_dir, plot=plot)
             runs.append(run)
             if progress is not None:
                 progress(run)
+            if stopped is None and (source.fatal or ctrl.fatal):
+                what = "plant" if source.fatal else "controller"
+                stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
+                           f"`{sc.name}`, after which FMI 2.0 allows no call of it")
+    out = ensure_writable_dir(out, argument="out_dir")
     summary = _summary(runs, plant=plant, controller=controller, seed=seed, baseline=baseline)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report is not None:
+        report.parent.mkdir(parents=True, exist_ok=True)
         write_junit(report, [r.document for r in runs],
                     suite_name=f"{controller} on {plant}",
                     properties={"plant": plant, "controller": controller, "seed": seed,

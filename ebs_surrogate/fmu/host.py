@@ -86,7 +86,8 @@ def parse_map(text: str | Mapping[str, Any] | None, defaults: Mapping[str, str],
     Raises
     ------
     FmuError
-        Naming ``option`` on an unknown role, a missing ``=`` or an empty name.
+        Naming ``option`` on an unknown role, a missing ``=``, an empty name, or one variable
+        for two roles.
     """
     out = dict(defaults)
     roles = list(defaults)
@@ -109,6 +110,14 @@ def parse_map(text: str | Mapping[str, Any] | None, defaults: Mapping[str, str],
         if not isinstance(value, str) or not value:
             raise FmuError(f"{option}: `{key}` needs a variable name")
         out[key] = value
+    roles_of: dict[str, list[str]] = {}
+    for key, value in out.items():
+        roles_of.setdefault(value, []).append(key)
+    shared = {v: r for v, r in roles_of.items() if len(r) > 1}
+    if shared:
+        var, both = next(iter(shared.items()))
+        raise FmuError(f"{option}: `{var}` is mapped to {' and '.join(f'`{r}`' for r in both)};"
+                       " each role needs its own variable")
     return out
 
 
