@@ -15,9 +15,11 @@ advances the plant by ``sample_time``.  Plants:
 * :class:`~ebs_surrogate.closedloop.plants.NarxPlant` -- an in-process surrogate model
   (:class:`ebs_surrogate.runtime.narx.FreeRun`).
 
-A plant step that fails (an FMU returning Discard or Error) raises :class:`PlantStepError`, a
-controller that cannot compute a command raises :class:`ControllerStepError`; either way the loop
-stops, keeps the samples so far and reports the run as failed.  The samples become a
+A plant step that fails (an FMU returning Discard, Error or Fatal) raises
+:class:`PlantStepError`, a controller that cannot compute a command raises
+:class:`ControllerStepError`; a non-finite command (from any controller) and a non-finite plant
+output are failures too.  Either way the loop stops, keeps the samples so far and reports the
+run as failed, naming the controller or the plant.  The samples become a
 :class:`~ebs_surrogate.closedloop.loop_result.ClosedLoopResult` after the run.
 
 The plant and controller classes are importable from here as well as from their own modules.
@@ -111,7 +113,8 @@ def run_closed_loop(
     Returns
     -------
     ClosedLoopResult
-        ``ok`` is False (and the samples up to the failure are kept) if the plant failed a step.
+        ``ok`` is False (and the samples up to the failure are kept) if the plant or the
+        controller failed a step or gave a non-finite value.
 
     Raises
     ------
