@@ -274,7 +274,9 @@ def test_closed_loop_regression_via_cli(tmp_path, capsys, monkeypatch):
                        "--out", str(tmp_path / "ok"), "--baseline")
     assert code == 0 and "PASS" in out and "matches" in out
     # step_small runs 0.8 s at 1 kHz; the wall time is printed, not written
-    assert re.search(r"^  0\.8 s simulated in [0-9.e-]+ s \([0-9]+x real time\)$", out, re.M)
+    # the real-time factor to 2 significant digits (a short run is not "0x real time")
+    rtf = re.search(r"^  0\.8 s simulated in [0-9.e-]+ s \(([0-9.]+)x real time\)$", out, re.M)
+    assert rtf and float(rtf.group(1)) > 0 and len(rtf.group(1).replace(".", "").strip("0")) <= 2
     assert "simulated" not in (tmp_path / "ok" / "metrics.json").read_text()
     names = sorted(p.name for p in (tmp_path / "ok").iterdir())
     assert names == ["metrics.json", "response.png", "result.csv"]
