@@ -360,16 +360,23 @@ def test_suite_checks_every_input_first_and_leaves_no_stale_report(physics_fmu, 
                     junit=out / "junit.xml")
     assert res.exit_code == 0 and (out / "junit.xml").is_file()
     # a scenario the plant cannot run (step size 1 ms, sample time 1.5 ms) comes second:
-    # refused before the first runs, the earlier reports untouched
+    # refused before the first runs, nothing written, and the earlier reports are gone
     bad = tmp_path / "b_slow.toml"
     bad.write_text((scenario_dir() / "step_small.toml").read_text().replace(
         "sample_time = 0.001", "sample_time = 0.0015"))
-    before = (out / "summary.json").stat().st_mtime_ns
+    result_csv = (out / "step_small" / "result.csv").stat().st_mtime_ns
+    with pytest.raises(FmuError, match="does not divide"):
+        run_suite(str(physics_fmu), "nominal", out, scenarios=["step_small", str(bad)],
+                  junit=out / "junit.xml")
+    assert not (out / "summary.json").exists() and not (out / "junit.xml").exists()
+    assert (out / "step_small" / "result.csv").stat().st_mtime_ns == result_csv
     with pytest.raises(FmuError, match="does not divide"):
         run_suite(str(physics_fmu), "nominal", tmp_path / "out2",
                   scenarios=["step_small", str(bad)])
     assert not (tmp_path / "out2").exists()
-    assert (out / "summary.json").stat().st_mtime_ns == before
+    res = run_suite(str(physics_fmu), "nominal", out, scenarios=["step_small"],
+                    junit=out / "junit.xml")
+    assert (out / "summary.json").is_file()
     # a run that breaks half-way leaves no summary or JUnit report of the earlier run
     import ebs_surrogate.closedloop.suite as suite_mod
 

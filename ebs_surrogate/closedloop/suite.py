@@ -2,7 +2,8 @@
 
 :func:`run_suite` checks every input first (every scenario, its baseline, its length and
 sample time with the controller, the plant FMU at each sample time, the output paths) and only
-then removes the ``summary.json`` and JUnit report of an earlier run and runs the scenarios one
+then removes the ``summary.json`` and JUnit report of an earlier run (an input error removes
+them too: they would claim a result this run does not have) and runs the scenarios one
 after the other with the plant FMU (and a controller FMU) instantiated once and re-initialised
 between scenarios.  If an FMU answers ``fmi2Fatal``, FMI 2.0 allows no further call of it: the
 remaining scenarios are not run and are reported as errors (``not run: ...``).  It writes
@@ -23,12 +24,12 @@ import contextlib
 import json
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import DataError, ScenarioError
+from ..errors import DataError, EbsError, ScenarioError
 from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
 from .controller_io import open_controller
@@ -126,7 +127,7 @@ def _check_report_path(path: Path, out_dir: Path) -> None:
                        argument="junit")
 
 
-def _remove_stale(paths: Sequence[Path]) -> None:
+def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
     """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
     for p in paths:
         try:
@@ -134,7 +135,19 @@ def _remove_stale(paths: Sequence[Path]) -> None:
         except IsADirectoryError:
             pass
         except OSError as exc:
-            raise DataError(f"cannot remove the old report {p}: {exc.strerror or exc}") from None
+            if not quiet:
+                raise DataError(f"cannot remove the old report {p}: {exc.strerror or exc}"
+                                ) from None
+
+
+@contextlib.contextmanager
+def _removing_on_error(paths: Sequence[Path]) -> Iterator[None]:
+    """Remove ``paths`` (quietly) if the block raises an :class:`EbsError`; re-raise it."""
+    try:
+        yield
+    except EbsError:
+        _remove_stale(paths, quiet=True)
+        raise
 
 
 def run_suite(
@@ -183,67 +196,72 @@ def run_suite(
     Raises
     ------
     EbsError
-        Bad input, with a one-line message, before anything is written.
+        Bad input, with a one-line message, before anything is run or written; the
+        ``summary.json`` and JUnit report of an earlier run are removed then too.
     """
-    seed = check_seed(seed)
-    scs = collect_scenarios(scenarios, suite_dir)
-    bases: list[tuple[dict[str, Any], str] | None] = []
-    if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
-        raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
-                        "baseline directory", argument="baseline")
-    for sc in scs:
-        if baseline is None:
-            bases.append(None)
-            continue
-        path = resolve_baseline(baseline, sc.name)
-        bases.append((load_baseline(path), str(path)))
-    out = check_writable_dir(out_dir, argument="out_dir")
-    report = Path(junit) if junit is not None else None
-    if report is not None:
-        _check_report_path(report, out)
-    runs: list[ClosedLoopRun] = []
-    times: list[float] = []
-    with contextlib.ExitStack() as stack:
-        # the plant first: see the notes of open_plant
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
-        ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-        # every scenario at its controller's sample time, and the plant at each: checked
-        # before the first run, so that bad input runs nothing and writes nothing
+    # an error, even one on input, leaves no report of an earlier run claiming success
+    stale = [Path(out_dir) / "summary.json", *([Path(junit)] if junit is not None else [])]
+    with _removing_on_error(stale):
+        seed = check_seed(seed)
+        scs = collect_scenarios(scenarios, suite_dir)
+        bases: list[tuple[dict[str, Any], str] | None] = []
+        if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
+            raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
+                            "baseline directory", argument="baseline")
         for sc in scs:
-            dt = ctrl.controller(sc.sample_time).sample_time
-            at_sample_time(sc, dt).check_length()
-            source.plant(dt)
-        _remove_stale([out / "summary.json", *([report] if report is not None else [])])
-        stopped: str | None = None
-        for sc, base in zip(scs, bases, strict=True):
-            t0 = time.perf_counter()
-            if stopped is None:
-                run = run_scenario(sc, ctrl, source, seed=seed,
-                                   baseline=None if base is None else base[0],
-                                   baseline_file=None if base is None else base[1])
-            else:
-                run = skipped_run(sc, ctrl, source, seed=seed, reason=stopped,
-                                  baseline_file=None if base is None else base[1])
-            times.append(time.perf_counter() - t0)
-            scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
-            write_run(run, scenario_dir, plot=plot)
-            runs.append(run)
-            if progress is not None:
-                progress(run)
-            if stopped is None and (source.fatal or ctrl.fatal):
-                what = "plant" if source.fatal else "controller"
-                stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
-                           f"`{sc.name}`, after which FMI 2.0 allows no call of it")
-    out = ensure_writable_dir(out, argument="out_dir")
-    summary = _summary(runs, plant=plant, controller=controller, seed=seed, baseline=baseline)
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    if report is not None:
-        report.parent.mkdir(parents=True, exist_ok=True)
-        write_junit(report, [r.document for r in runs],
-                    suite_name=f"{controller} on {plant}",
-                    properties={"plant": plant, "controller": controller, "seed": seed,
-                                "baseline": summary["baseline"]},
-                    times=times)
+            if baseline is None:
+                bases.append(None)
+                continue
+            path = resolve_baseline(baseline, sc.name)
+            bases.append((load_baseline(path), str(path)))
+        out = check_writable_dir(out_dir, argument="out_dir")
+        report = Path(junit) if junit is not None else None
+        if report is not None:
+            _check_report_path(report, out)
+        runs: list[ClosedLoopRun] = []
+        times: list[float] = []
+        with contextlib.ExitStack() as stack:
+            # the plant first: see the notes of open_plant
+            source = stack.enter_context(open_plant(plant, plant_map=plant_map,
+                                                    check_sample_time=None))
+            ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
+            # every scenario at its controller's sample time, and the plant at each: checked
+            # before the first run, so that bad input runs nothing and writes nothing
+            for sc in scs:
+                dt = ctrl.controller(sc.sample_time).sample_time
+                at_sample_time(sc, dt).check_length()
+                source.plant(dt)
+            _remove_stale([out / "summary.json", *([report] if report is not None else [])])
+            stopped: str | None = None
+            for sc, base in zip(scs, bases, strict=True):
+                t0 = time.perf_counter()
+                if stopped is None:
+                    run = run_scenario(sc, ctrl, source, seed=seed,
+                                       baseline=None if base is None else base[0],
+                                       baseline_file=None if base is None else base[1])
+                else:
+                    run = skipped_run(sc, ctrl, source, seed=seed, reason=stopped,
+                                      baseline_file=None if base is None else base[1])
+                times.append(time.perf_counter() - t0)
+                scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
+                write_run(run, scenario_dir, plot=plot)
+                runs.append(run)
+                if progress is not None:
+                    progress(run)
+                if stopped is None and (source.fatal or ctrl.fatal):
+                    what = "plant" if source.fatal else "controller"
+                    stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
+                               f"`{sc.name}`, after which FMI 2.0 allows no call of it")
+        out = ensure_writable_dir(out, argument="out_dir")
+        summary = _summary(runs, plant=plant, controller=controller, seed=seed, baseline=baseline)
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        if report is not None:
+            report.parent.mkdir(parents=True, exist_ok=True)
+            write_junit(report, [r.document for r in runs],
+                        suite_name=f"{controller} on {plant}",
+                        properties={"plant": plant, "controller": controller, "seed": seed,
+                                    "baseline": summary["baseline"]},
+                        times=times)
     return SuiteResult(runs, summary, out, report, times)
 
 
