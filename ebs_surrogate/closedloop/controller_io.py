@@ -126,11 +126,7 @@ class FmuController:
             raise ControllerStepError(f"{self._host.what}: {exc}", status=exc.status) from None
         self._k += 1
         self._t = self._k * self.sample_time
-        u = self._c_cmd.forward(float(u))
-        if not math.isfinite(u):
-            raise ControllerStepError(f"{self._host.what} returned a non-finite command {u}",
-                                      command=u)
-        return u
+        return self._c_cmd.forward(float(u))  # run_closed_loop refuses a non-finite one
 
     def close(self) -> None:
         """Free the FMU instance."""
@@ -160,19 +156,17 @@ class CheckedController:
             raise ScenarioError(f"{self._label}: reset() raised {exc!r}") from None
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
-        """The wrapped controller's command (mm), checked to be a finite number."""
+        """The wrapped controller's command (mm), checked to be a number (``run_closed_loop``
+        stops on a non-finite one, whatever the controller)."""
         try:
             out = self.inner.update(reference_bar, measured_bar)
         except (Exception, SystemExit) as exc:  # sys.exit() in a controller ends its run only
             raise ControllerStepError(f"{self._label}: update() raised {exc!r}") from None
         try:
-            u = _command(out)
+            return _command(out)
         except TypeError:
             raise ControllerStepError(f"{self._label}: update() returned {out!r}, not a "
                                       "number") from None
-        if not math.isfinite(u):
-            raise ControllerStepError(f"{self._label}: update() returned {u}", command=u)
-        return u
 
 
 def _command(value: Any) -> float:

@@ -148,8 +148,9 @@ def run_closed_loop(
     v_out: list[float] = []
     meas: list[float] = []
     add_p, add_v, add_m, add_u = hist.append, v_out.append, meas.append, cmd.append
-    failure: tuple[int, int, str] | None = None
-    failure = _non_finite_output(p, v, plant_name, "after initialisation", 0)
+    controller_name = str(getattr(controller, "name", type(controller).__name__))
+    failure: tuple[int, int, str] | None = _non_finite_output(p, v, plant_name,
+                                                               "after initialisation", 0)
     if failure is not None:  # the one row: the plant's outputs, no measurement, no command
         add_p(p)
         add_v(v)
@@ -169,7 +170,7 @@ def run_closed_loop(
         add_u(u)
         if not -_INF < u < _INF:  # nan fails both comparisons
             failure = (k, 3, f"controller step at t = {time[k]:.3f} s failed: the controller "
-                       f"returned a non-finite command {u}")
+                       f"{controller_name} returned a non-finite command {u}")
             break
         try:
             p, v = step(u)
@@ -182,7 +183,7 @@ def run_closed_loop(
             break
     return assemble_result(
         time, ref, (cmd, hist[delay:], v_out, meas), failure, scenario=scenario.name,
-        plant=plant_name, controller=str(getattr(controller, "name", type(controller).__name__)),
+        plant=plant_name, controller=controller_name,
     )
 
 
