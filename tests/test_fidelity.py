@@ -10,6 +10,7 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.closedloop.fidelity import FULL_GRID, EnvelopeGrid, run_fidelity
+from ebs_surrogate.closedloop.fidelity_job import target_lines
 from ebs_surrogate.plant import PlantParams
 
 SMALL = EnvelopeGrid(step_from=(0.0, 50.0), step_to=(30.0, 100.0), ramp_rates=(1000.0,))
@@ -73,6 +74,9 @@ def test_slower_plant_misses_the_grid(slow_fmu, tmp_path):
     assert not run.passed and not doc["targets"]["cells_within_fraction"]["pass"]
     slow = doc["grid"]["step_0_to_100"]
     assert slow["t90_error_pct"] > 10.0 and slow["within"] is False
+    # The report names the cell and the bound it misses, by what.
+    [outside] = [line for line in target_lines(doc) if line.startswith("cells outside: ")]
+    assert f"step_0_to_100 (t90 {slow['t90_error_pct']:+.1f} %" in outside
     assert doc["grid"]["ramp_apply_1000"]["rms_difference"] > 0.5
     figures = write_fidelity(run, tmp_path)
     assert set(figures) == {"envelope_steps", "envelope_ramps"}

@@ -38,6 +38,7 @@ __all__ = [
     "FULL_GRID",
     "COARSE_GRID",
     "ENVELOPE_TARGETS",
+    "cell_misses",
     "run_fidelity",
     "check_inputs",
     "compare_cell",
@@ -158,14 +159,22 @@ def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenari
                              if t_r is not None and t_s is not None and t_r > 0 else None)
     cell["overshoot_error_pp"] = o_s - o_r if o_r is not None and o_s is not None else None
     if scenario.kind == "step":
-        t_ok = cell["t90_error_pct"] is not None and (
-            abs(cell["t90_error_pct"]) <= 100.0 * ENVELOPE_TARGETS["t90_rel"] + 1e-9)
-        o_ok = cell["overshoot_error_pp"] is not None and (
-            abs(cell["overshoot_error_pp"]) <= ENVELOPE_TARGETS["overshoot_pp"] + 1e-9)
-        cell["within"] = bool(cell["completed"] and t_ok and o_ok)
+        cell["within"] = bool(cell["completed"] and not cell_misses(cell))
     else:
         cell["within"] = None
     return cell
+
+
+def cell_misses(cell: dict[str, Any]) -> list[str]:
+    """The per-cell bounds of :data:`ENVELOPE_TARGETS` a step cell misses: ``"t90"``,
+    ``"overshoot"`` (a missing metric misses its bound); empty when both hold."""
+    t90, ovs = cell.get("t90_error_pct"), cell.get("overshoot_error_pp")
+    misses = []
+    if t90 is None or abs(t90) > 100.0 * ENVELOPE_TARGETS["t90_rel"] + 1e-9:
+        misses.append("t90")
+    if ovs is None or abs(ovs) > ENVELOPE_TARGETS["overshoot_pp"] + 1e-9:
+        misses.append("overshoot")
+    return misses
 
 
 @contextlib.contextmanager

@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from ..fileio import atomic_write_text, ensure_writable_dir
-from .fidelity import ENVELOPE_TARGETS, GRIDS, FidelityRun, check_inputs, run_fidelity
+from .fidelity import (
+    ENVELOPE_TARGETS,
+    GRIDS,
+    FidelityRun,
+    cell_misses,
+    check_inputs,
+    run_fidelity,
+)
 
 __all__ = ["run_fidelity_job", "write_fidelity", "scenario_rows", "cell_rows", "markdown_table",
            "SCENARIO_HEAD", "CELL_HEAD"]
@@ -118,13 +125,10 @@ def _missed_cells(doc: dict[str, Any]) -> list[str]:
     for cell in doc.get("grid", {}).values():
         if cell.get("type") == "ramp" or cell.get("within") is not False:
             continue
-        why = []
-        t90, ovs = cell.get("t90_error_pct"), cell.get("overshoot_error_pp")
-        if t90 is None or abs(t90) > 10.0:
-            why.append(f"t90 {_f(t90, '+.1f')} %")
-        if ovs is None or abs(ovs) > 2.0:
-            why.append(f"overshoot {_f(ovs, '+.1f')} points")
-        missed.append(f"{cell['cell']} ({', '.join(why) or 'pressure'})")
+        text = {"t90": f"t90 {_f(cell.get('t90_error_pct'), '+.1f')} %",
+                "overshoot": f"overshoot {_f(cell.get('overshoot_error_pp'), '+.1f')} points"}
+        why = [text[m] for m in cell_misses(cell)] or ["run not completed"]
+        missed.append(f"{cell['cell']} ({', '.join(why)})")
     return [f"cells outside: {', '.join(missed)} (surrogate minus physics)"] if missed else []
 
 
