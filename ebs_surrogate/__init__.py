@@ -14,10 +14,10 @@ The workflow a script needs, in order (``data/`` from ``ebs-surrogate generate -
     # The closed loop needs a plant: the actuator preset (plunger command in).
     records = [train, ebs.read_csv("data/steps.csv")]
     act = ebs.PRESETS["actuator"]
-    plant, _ = ebs.train_model(records, act.structure(records),
-                               ebs.TrainingSettings(n_mfs=act.n_mfs, floors=act.floors),
-                               name="actuator")
-    ebs.save_model(plant, "actuator.json")
+    kept = ebs.train_checked(records, act.structure(records),
+                             ebs.TrainingSettings(n_mfs=act.n_mfs, floors=act.floors),
+                             act.checked_terms, name="actuator")  # as `train --preset` does
+    ebs.save_model(kept.model, "actuator.json")
     ebs.export_model_fmu("actuator.json", "actuator.fmu")
     run = ebs.run_closed_loop_job("actuator.fmu", "step_100bar", "results")
     fidelity = ebs.run_fidelity_job("actuator.fmu", "fidelity", grid="coarse")
@@ -49,6 +49,7 @@ from .units import SAMPLE_TIME
 if TYPE_CHECKING:
     from sklearn.exceptions import NotFittedError
 
+    from .closedloop.checked_fit import CheckedFit, train_checked
     from .closedloop.control_design import design_pi
     from .closedloop.controllers import (
         BoostController,
@@ -123,6 +124,8 @@ _LAZY: dict[str, str] = {
     "export_model_fmu": "ebs_surrogate.fmu.export",
     "export_physics_fmu": "ebs_surrogate.fmu.export",
     # closed loop
+    "train_checked": "ebs_surrogate.closedloop.checked_fit",
+    "CheckedFit": "ebs_surrogate.closedloop.checked_fit",
     "BoostController": "ebs_surrogate.closedloop.controllers",
     "design_pi": "ebs_surrogate.closedloop.control_design",
     "make_controller": "ebs_surrogate.closedloop.controllers",
@@ -197,6 +200,8 @@ __all__ = [
     "NotFittedError",
     "export_model_fmu",
     "export_physics_fmu",
+    "train_checked",
+    "CheckedFit",
     "BoostController",
     "design_pi",
     "make_controller",

@@ -83,3 +83,19 @@ def actuator_model() -> narx.NarxModel:
     )
 
 
+GAIN = 2.63  # mm of plunger per cm3 of volume
+ALPHA = 0.05  # volume lag per 1 ms sample
+STIFF = 30.0  # bar per cm3
+
+
+def servo_plant_model(offset: float, *, p_upper: float = 225.0) -> narx.NarxModel:
+    """One rule: V(k) = V(k-1) + ALPHA (cmd(k-1) / GAIN - V(k-1)), p(k) = STIFF V(k-1) + offset."""
+    st = narx.NarxStructure(ACT_IN, ACT_OUT,
+                            (narx.Term("plunger_cmd", 1), narx.Term("actuator_volume", 1)))
+    cons = np.array([[[0.0, ALPHA / GAIN], [STIFF, 1.0 - ALPHA], [offset, 0.0]]])
+    params = canfis.CanfisParams((1, 1), (np.zeros(1), np.zeros(1)),
+                                 (np.log([40.0]), np.log([15.0])), cons)
+    return narx.NarxModel("plant", st, params, TS, np.array([-40.0, -1.0]),
+                          np.array([40.0, 15.0]), np.array([offset, 0.0]),
+                          output_lower=np.array([min(offset, 0.0), 0.0]),
+                          output_upper=np.array([p_upper, 15.0]))

@@ -12,37 +12,19 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.closedloop.model_check import PRESSURE_FLOOR, closed_loop_check
 from ebs_surrogate.data import Dataset, write_csv
-from ebs_surrogate.runtime import canfis
-from ebs_surrogate.runtime.narx import NarxModel, NarxStructure, Term
 
-from .models import paper_model
-
-GAIN = 2.63  # mm of plunger per cm3 of volume
-ALPHA = 0.05  # volume lag per 1 ms sample
-STIFF = 30.0  # bar per cm3
-
-
-def _plant_model(offset: float, *, p_upper: float = 225.0) -> NarxModel:
-    """One rule: V(k) = V(k-1) + ALPHA (cmd(k-1) / GAIN - V(k-1)), p(k) = STIFF V(k-1) + offset."""
-    st = NarxStructure(("plunger_cmd",), ("actuator_pressure", "actuator_volume"),
-                       (Term("plunger_cmd", 1), Term("actuator_volume", 1)))
-    cons = np.array([[[0.0, ALPHA / GAIN], [STIFF, 1.0 - ALPHA], [offset, 0.0]]])
-    params = canfis.CanfisParams((1, 1), (np.zeros(1), np.zeros(1)),
-                                 (np.log([40.0]), np.log([15.0])), cons)
-    return NarxModel("plant", st, params, 1e-3, np.array([-40.0, -1.0]), np.array([40.0, 15.0]),
-                     np.array([offset, 0.0]), output_lower=np.array([min(offset, 0.0), 0.0]),
-                     output_upper=np.array([p_upper, 15.0]))
+from .models import ALPHA, GAIN, STIFF, paper_model, servo_plant_model
 
 
 def test_a_physical_model_passes_the_closed_loop_check():
-    rep = closed_loop_check(_plant_model(0.0))
+    rep = closed_loop_check(servo_plant_model(0.0))
     assert rep["runs"] == 24 and rep["verdicts"] == []
     assert rep["below_floor"] == [] and rep["at_bound"] == [] and rep["stalled"] == []
     assert -1e-9 < rep["lowest_pressure"] < 1.0
 
 
 def test_a_model_below_the_physical_floor_is_reported():
-    rep = closed_loop_check(_plant_model(-30.0))
+    rep = closed_loop_check(servo_plant_model(-30.0))
     assert rep["lowest_pressure"] == pytest.approx(-30.0)
     assert len(rep["below_floor"]) == rep["runs"]
     assert f"fell below {PRESSURE_FLOOR:g} bar" in rep["verdicts"][0]
@@ -52,14 +34,14 @@ def test_a_model_below_the_physical_floor_is_reported():
 
 def test_a_model_held_at_its_guard_bound_runs_away():
     # Trained pressures up to 20 bar only: a 100 bar demand drives the output into its bound.
-    rep = closed_loop_check(_plant_model(0.0, p_upper=20.0))
+    rep = closed_loop_check(servo_plant_model(0.0, p_upper=20.0))
     assert "step_100bar" in rep["at_bound"] and rep["guarded_runs"] > 0
     assert any("RUNS AWAY" in v for v in rep["verdicts"])
 
 
 def test_a_model_that_cannot_reach_a_pressure_its_data_reach_stalls():
     # Trained pressures up to 225 bar, but held at 60 bar: every step above 66 bar stops short.
-    model = dataclasses.replace(_plant_model(0.0), output_limits=(
+    model = dataclasses.replace(servo_plant_model(0.0), output_limits=(
         np.array([-np.inf, -np.inf]), np.array([60.0, np.inf])))
     rep = closed_loop_check(model)
     assert "step_100bar: 0 -> 100 bar, at most 60.0 bar" in rep["stalled"]
@@ -73,7 +55,7 @@ def test_a_model_that_cannot_reach_a_pressure_its_data_reach_stalls():
 
 def test_a_model_without_the_plant_interface_or_units_is_skipped():
     assert "skipped" in closed_loop_check(paper_model())
-    kpa = _plant_model(0.0)
+    kpa = servo_plant_model(0.0)
     kpa.units["actuator_pressure"] = "kPa"
     assert "kPa" in closed_loop_check(kpa)["skipped"]
 

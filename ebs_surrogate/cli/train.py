@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import warnings
@@ -260,7 +261,7 @@ def feedback_line(model: Any, records: Sequence[Any]) -> str | None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from ..closedloop.model_check import record_closed_loop_check
+    from ..closedloop.checked_fit import fit_checked
     from ..errors import DataError
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
@@ -313,45 +314,57 @@ def _cmd_train(args: argparse.Namespace) -> int:
         floors=False if args.no_floors else PRESETS[args.preset].floors if args.preset else True,
     )
     focus = settings.resolved_focus(structure)
-    bar = progress_bar(settings.resolved_max_iter(structure), f"training {name} (one-step)")
-    sim_bar: list[Any] = []
 
-    def callback(it: int, cost: float, val_cost: float | None) -> None:
-        bar.update(1)
-        post = {"cost": f"{cost:.4g}"}
-        if val_cost is not None:
-            post["val"] = f"{val_cost:.4g}"
-        bar.set_postfix(post, refresh=False)
+    def train_once(st: Any, mfs: tuple[int, ...]) -> tuple[Any, Any]:
+        """One training run of ``st`` with progress bars."""
+        bar = progress_bar(settings.resolved_max_iter(st), f"training {name} (one-step)")
+        sim_bar: list[Any] = []
 
-    def sim_callback(it: int, cost: float, val_cost: float | None) -> None:
-        if not sim_bar:
-            bar.close()
-            sim_bar.append(progress_bar(args.sim_max_iter, f"training {name} (free run)"))
-        if it > 0:
-            sim_bar[0].update(1)
-        post = {"cost": f"{cost:.4g}"}
-        if val_cost is not None:
-            post["val"] = f"{val_cost:.4g}"
-        sim_bar[0].set_postfix(post, refresh=False)
+        def callback(it: int, cost: float, val_cost: float | None) -> None:
+            bar.update(1)
+            post = {"cost": f"{cost:.4g}"}
+            if val_cost is not None:
+                post["val"] = f"{val_cost:.4g}"
+            bar.set_postfix(post, refresh=False)
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConvergenceWarning)
+        def sim_callback(it: int, cost: float, val_cost: float | None) -> None:
+            if not sim_bar:
+                bar.close()
+                sim_bar.append(progress_bar(args.sim_max_iter, f"training {name} (free run)"))
+            if it > 0:
+                sim_bar[0].update(1)
+            post = {"cost": f"{cost:.4g}"}
+            if val_cost is not None:
+                post["val"] = f"{val_cost:.4g}"
+            sim_bar[0].set_postfix(post, refresh=False)
+
         try:
-            model, result = train_model(
-                train, structure, settings, name=name, validation=val, callback=callback,
-                description=description, sim_callback=sim_callback,
+            return train_model(
+                train, st, dataclasses.replace(settings, n_mfs=mfs), name=name,
+                validation=val, callback=callback, description=description,
+                sim_callback=sim_callback,
             )
         finally:
             bar.close()
             for b in sim_bar:
                 b.close()
+
+    checked = PRESETS[args.preset].checked_terms if args.preset else ()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        kept = fit_checked(train_once, structure, settings.n_mfs, checked)
+    model, result, check = kept.model, kept.result, kept.check
+    structure, settings = kept.structure, dataclasses.replace(settings, n_mfs=kept.n_mfs)
     if any(issubclass(w.category, ConvergenceWarning) for w in caught):
         # the library's warning names its own arguments (max_iter, tol, X_val)
         print(f"{PROG} train: note: the one-step fit stopped after --max-iter "
               f"{settings.resolved_max_iter(structure)} iterations before it converged; raise "
               "--max-iter, use fewer --mfs, or pass --validation to keep the best iteration",
               file=sys.stderr)
-    check = record_closed_loop_check(model)
+    if kept.dropped:
+        print(f"{PROG} train: note: the model with {', '.join(kept.dropped)} failed the "
+              f"closed-loop check ({kept.because[0]}); trained again without it",
+              file=sys.stderr)
     save_model(model, args.out)
     fit = model.provenance["fit"]
     how = {"GCV": " (GCV)", "free run on unseen data": f" (free run: {fit['chosen_on']})",

@@ -57,6 +57,10 @@ class Preset:
         Replace the plain input terms by the servo error ``plunger_cmd(k-l) -
         actuator_volume(k-l) / a`` (``a``, cm3 per mm, the plunger area, fitted to the training
         data) and feed back only the volume (see :func:`servo_error_structure`).
+    checked_terms : tuple of Term
+        Terms appended to the structure (their MFs are the last of ``n_mfs``) that training
+        keeps only when the model with them passes the closed-loop check; otherwise it trains
+        again without them (:mod:`ebs_surrogate.closedloop.checked_fit`).
     """
 
     inputs: tuple[str, ...]
@@ -67,12 +71,15 @@ class Preset:
     description: str
     servo_error: bool = False
     floors: bool | tuple[str, ...] = True
+    checked_terms: tuple[Term, ...] = ()
 
     def structure(self, datasets: Sequence[Dataset] = ()) -> NarxStructure:
         """The regressor structure of this preset (fitted gains come from ``datasets``)."""
         if self.servo_error:
-            return servo_error_structure(datasets, lags=self.input_lags)
-        return make_structure(self.inputs, self.outputs, self.input_lags, self.output_lags)
+            base = servo_error_structure(datasets, lags=self.input_lags)
+        else:
+            base = make_structure(self.inputs, self.outputs, self.input_lags, self.output_lags)
+        return add_terms(base, self.checked_terms)
 
 
 #: ``--preset`` choices of ``ebs-surrogate train``.
@@ -93,11 +100,13 @@ PRESETS: dict[str, Preset] = {
         outputs=("actuator_pressure", "actuator_volume"),
         input_lags=(1,),
         output_lags=(1, 2),
-        n_mfs=(3, 4, 1),
+        n_mfs=(3, 4, 1, 1),
         description="actuator: plunger_cmd -> actuator_pressure, actuator_volume (NARX)",
         servo_error=True,
         # the chamber cavitates on hard releases: a floor the pressure is driven into
         floors=("actuator_pressure",),
+        # the load the plunger feels; dropped when it lets the model stall in closed loop
+        checked_terms=(Term("actuator_pressure", 1),),
     ),
 }
 
@@ -130,12 +139,12 @@ def servo_error_structure(
     preset: ``l = 1`` only), then ``actuator_volume(k-1)``, ``actuator_volume(k-2)``.  The servo
     error is the argument of the actuator's strongest nonlinearity, the motor speed limit that
     caps the plunger speed on fast applies and hard releases; the volume is the argument of the
-    pressure-volume curve.  The chamber pressure is not fed back: with the valves open it
-    follows the volume (and its rate) within a few ms, and leaving it out removes the feedback
-    path that made free runs of the plain NARX structure diverge on panic stops.  Fed back as
-    one more linear term (``--term 'actuator_pressure(k-1)'``) it gave better closed-loop
-    fidelity on six of seven seeds and a model that stalls at 74 bar on a step to 180 bar on
-    the seventh (``docs/identification.md``, "The fed-back pressure").
+    pressure-volume curve.  The chamber pressure is not among these terms: with the valves
+    open it follows the volume (and its rate) within a few ms.  The actuator preset feeds it
+    back as one more term with one MF (:attr:`Preset.checked_terms`): it lets the volume feel
+    the load, which gave better closed-loop fidelity on most seeds, but let one model stall at
+    74 bar on a step to 180 bar, so training drops it when the closed-loop check flags the
+    model (``docs/identification.md``, "The fed-back pressure").
 
     Why one servo-error lag: records made in closed loop have smooth commands, so ``e(k-1)``
     and ``e(k-2)`` move together and the data fix only the sum of their weights.  With both as

@@ -143,15 +143,15 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
 
 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
+    from ..closedloop.checked_fit import train_checked
     from ..closedloop.fidelity import COARSE_GRID, run_fidelity
     from ..closedloop.fidelity_job import write_fidelity
-    from ..closedloop.model_check import record_closed_loop_check
     from ..closedloop.scenarios import known_scenarios
     from ..data import write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
     from ..fmu.export import export_model_fmu, export_physics_fmu
     from ..identification.evaluation import evaluate_model
-    from ..identification.identify import TrainingSettings, train_model
+    from ..identification.identify import TrainingSettings
     from ..identification.modelfile import save_model
     from ..identification.regressors import PRESETS, free_run
     from ..plant import generate_default, generate_ident, generate_steps
@@ -222,17 +222,16 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     t0 = time.perf_counter()
     stage(DEMO_STEPS[2])
     preset = PRESETS["actuator"]
-    act, act_fit = train_model(
-        [train, steps], preset.structure([train, steps]),
-        TrainingSettings(n_mfs=preset.n_mfs, floors=preset.floors),
-        name="actuator", description=preset.description,
-    )
-    check = record_closed_loop_check(act)
+    kept = train_checked([train, steps], preset.structure([train, steps]),
+                         TrainingSettings(n_mfs=preset.n_mfs, floors=preset.floors),
+                         preset.checked_terms, name="actuator", description=preset.description)
+    act, act_fit, check = kept.model, kept.result, kept.check
     act_path = save_model(act, models_dir / "actuator.json")
     act_summary: dict[str, Any] = {
         "model": "models/actuator.json",
         "terms": act.structure.term_names(),
-        "n_mfs": list(preset.n_mfs),
+        "n_mfs": list(kept.n_mfs),
+        "dropped_terms": {"terms": list(kept.dropped), "because": kept.because},
         "n_rules": act.params.n_rules,
         "n_iter": act_fit.n_iter,
         "best_iter": act_fit.best_iter,

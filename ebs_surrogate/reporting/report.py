@@ -21,6 +21,16 @@ _DATA_ROLE = {
 }
 
 
+def _dropped_text(a: dict[str, Any]) -> str:
+    """The sentence on checked terms training dropped (empty when it kept them)."""
+    dropped = (a.get("dropped_terms") or {}).get("terms") or []
+    if not dropped:
+        return ""
+    because = a["dropped_terms"]["because"]
+    return (f"**Trained without {', '.join(f'`{t}`' for t in dropped)}:** the model with it "
+            f"failed the closed-loop check ({because[0]}). ")
+
+
 def _num(value: Any, fmt: str = ".2f") -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "–"
@@ -204,7 +214,7 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         f"shrunk towards the ARX with weight {_num(a.get('shrinkage'), '.3g')} samples, chosen "
         + ("by the free-run error on data the fit does not see (blocked cross-validation)"
            if a.get("focus") == "simulation" else "by GCV")
-        + ". Free-run fit (outputs fed back from the "
+        + ". " + _dropped_text(a) + "Free-run fit (outputs fed back from the "
         "model's own predictions) beside the linear ARX of the same regressors, and the samples "
         "where the free-run guard acted and where an output limit held the model (see "
         "docs/identification.md). Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) (negative: worse than "

@@ -1,0 +1,75 @@
+"""Training that drops a checked term when the model with it fails the closed-loop check."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ebs_surrogate.closedloop.checked_fit import fit_checked
+from ebs_surrogate.identification.regressors import PRESETS
+from ebs_surrogate.runtime.narx import NarxStructure, Term
+
+from .models import ACT_IN, ACT_OUT, servo_plant_model
+
+PRESSURE_TERM = Term("actuator_pressure", 1)
+FULL = NarxStructure(ACT_IN, ACT_OUT, (Term("plunger_cmd", 1), Term("actuator_volume", 1),
+                                       PRESSURE_TERM))
+
+
+def _stalling() -> object:
+    """A plant model held at 60 bar although its training data reach 225 bar."""
+    return dataclasses.replace(servo_plant_model(0.0), output_limits=(
+        np.array([-np.inf, -np.inf]), np.array([60.0, np.inf])))
+
+
+class _Fits:
+    """A stand-in for training: the structure with the pressure term gives ``with_term``."""
+
+    def __init__(self, with_term: object) -> None:
+        self.with_term = with_term
+        self.calls: list[tuple[tuple[str, ...], tuple[int, ...]]] = []
+
+    def __call__(self, st: NarxStructure, mfs: tuple[int, ...]) -> tuple[object, str]:
+        self.calls.append((tuple(st.term_names()), mfs))
+        model = self.with_term if PRESSURE_TERM in st.terms else servo_plant_model(0.0)
+        model = dataclasses.replace(model, metrics={})  # a fresh model from every run
+        return model, f"result {len(self.calls)}"
+
+
+def test_a_checked_term_that_makes_the_model_stall_is_dropped():
+    fits = _Fits(_stalling())
+    kept = fit_checked(fits, FULL, (3, 4, 1), checked=[PRESSURE_TERM])
+    assert fits.calls == [(tuple(FULL.term_names()), (3, 4, 1)),
+                          (("plunger_cmd(k-1)", "actuator_volume(k-1)"), (3, 4))]
+    assert kept.dropped == ("actuator_pressure(k-1)",) and kept.result == "result 2"
+    assert kept.structure.term_names() == ["plunger_cmd(k-1)", "actuator_volume(k-1)"]
+    assert kept.n_mfs == (3, 4)
+    assert len(kept.because) == 1 and "STALLS" in kept.because[0]
+    assert kept.model.metrics["dropped_terms"] == {"terms": ["actuator_pressure(k-1)"],
+                                                   "because": kept.because}
+    # the kept model's own check is stored and clean
+    assert kept.check["verdicts"] == [] and kept.model.metrics["closed_loop_check"] is kept.check
+    assert kept.model.metrics["model_verdicts"] == []
+
+
+def test_a_model_that_passes_keeps_its_checked_terms():
+    fits = _Fits(servo_plant_model(0.0))
+    kept = fit_checked(fits, FULL, (3, 4, 1), checked=[PRESSURE_TERM])
+    assert len(fits.calls) == 1 and kept.dropped == () and kept.because == []
+    assert kept.structure is FULL and kept.n_mfs == (3, 4, 1)
+    assert "dropped_terms" not in kept.model.metrics
+
+
+def test_without_checked_terms_a_failing_model_is_kept_with_its_verdict():
+    fits = _Fits(_stalling())
+    kept = fit_checked(fits, FULL, (3, 4, 1))
+    assert len(fits.calls) == 1 and kept.dropped == ()
+    assert any("STALLS" in v for v in kept.model.metrics["model_verdicts"])
+
+
+def test_the_actuator_preset_checks_its_fed_back_pressure():
+    preset = PRESETS["actuator"]
+    st = preset.structure()
+    assert st.terms[-1] == PRESSURE_TERM and preset.checked_terms == (PRESSURE_TERM,)
+    assert len(preset.n_mfs) == len(st.terms) and preset.n_mfs[-1] == 1
