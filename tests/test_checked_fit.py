@@ -73,3 +73,34 @@ def test_the_actuator_preset_checks_its_fed_back_pressure():
     st = preset.structure()
     assert st.terms[-1] == PRESSURE_TERM and preset.checked_terms == (PRESSURE_TERM,)
     assert len(preset.n_mfs) == len(st.terms) and preset.n_mfs[-1] == 1
+
+
+def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_path, monkeypatch,
+                                                              capsys):
+    """The CLI wiring: a check that fails every model with the fed-back pressure."""
+    import json
+
+    from ebs_surrogate.cli import main
+    from ebs_surrogate.closedloop import checked_fit
+
+    real = checked_fit.record_closed_loop_check
+
+    def check(model):
+        rep = real(model)
+        if PRESSURE_TERM in model.structure.terms:
+            rep["verdicts"] = ["the model STALLS (a stand-in)"]
+        return rep
+
+    monkeypatch.setattr(checked_fit, "record_closed_loop_check", check)
+    out = tmp_path / "act.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
+                 "--max-iter", "2", "--sim-max-iter", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert ("the model with actuator_pressure(k-1) failed the closed-loop check (the model "
+            "STALLS (a stand-in)); trained again without it") in err
+    doc = json.loads(out.read_text())
+    assert [t["signal"] for t in doc["structure"]["terms"]] == [
+        "plunger_cmd", "actuator_volume", "actuator_volume"]
+    assert doc["canfis"]["n_mfs"] == [3, 4, 1]
+    assert doc["metrics"]["dropped_terms"] == {"terms": ["actuator_pressure(k-1)"],
+                                               "because": ["the model STALLS (a stand-in)"]}

@@ -89,9 +89,9 @@ class EnvelopeGrid:
         return out
 
 
-#: The grid of the issue: 29 step/release cells and 8 ramp cells.
+#: The envelope grid (the demo runs it): 29 step/release cells and 8 ramp cells.
 FULL_GRID = EnvelopeGrid()
-#: A coarser grid for quick runs (the demo): 12 step/release cells and 4 ramp cells.
+#: A coarser grid for quick runs: 12 step/release cells and 4 ramp cells.
 COARSE_GRID = EnvelopeGrid(step_from=(0.0, 50.0, 150.0), step_to=(10.0, 60.0, 100.0, 180.0),
                            ramp_rates=(300.0, 3000.0))
 GRIDS: dict[str, EnvelopeGrid] = {"full": FULL_GRID, "coarse": COARSE_GRID, "none": EnvelopeGrid(

@@ -144,7 +144,7 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
 
 def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     from ..closedloop.checked_fit import train_checked
-    from ..closedloop.fidelity import COARSE_GRID, run_fidelity
+    from ..closedloop.fidelity import FULL_GRID, run_fidelity
     from ..closedloop.fidelity_job import write_fidelity
     from ..closedloop.scenarios import known_scenarios
     from ..data import write_csv, write_manifest
@@ -314,13 +314,13 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     t0 = time.perf_counter()
     stage(DEMO_STEPS[4])
     fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
-                           scenarios=known_scenarios(), grid=COARSE_GRID, seed=seed)
+                           scenarios=known_scenarios(), grid=FULL_GRID, seed=seed)
     fid = fid_run.doc
     # The run saw the FMUs in the unfinished output folder; name them as the report does.
     fid["surrogate"], fid["reference"] = "fmus/actuator.fmu", "fmus/physics.fmu"
     figures = write_fidelity(fid_run, root / "closed_loop")
     fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
-    fid["grid_name"] = "coarse"
+    fid["grid_name"] = "full"
     summary["closed_loop"] = fid
     done(DEMO_STEPS[4], t0)
 

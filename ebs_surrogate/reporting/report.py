@@ -307,8 +307,8 @@ def _closed_loop_section(s: dict[str, Any]) -> list[str]:
     ]
     if "envelope_steps" in figs:
         lines += [
-            f"**Envelope grid** ({cl.get('grid_name', '')} grid: steps and releases between held "
-            "levels, ramps 0 ↔ 150 bar; the full grid is `ebs-surrogate fidelity --grid full`). "
+            f"**Envelope grid** ({cl.get('grid_name', '')} grid of `ebs-surrogate fidelity`: steps "
+            "and releases between held levels, ramps 0 ↔ 150 bar at four rates). "
             "Red outlines: cells outside t90 ±10 % / overshoot ±2 points / pressure below −1 bar. "
             "Every cell is in `closed_loop/fidelity.json`, the table in "
             "`closed_loop/fidelity.md`.",

@@ -290,7 +290,7 @@ def _rule_mf_indicator(n_mfs: tuple[int, ...]) -> FloatArray:
 #: Largest model, in consequent coefficients ``R m (d + 1)``, that :class:`Evaluator` runs as
 #: straight-line Python.  A sample there costs about 75 ns per coefficient; the numpy path's
 #: ten array calls cost 14-26 us whatever the size, so the two meet between 250 and 400
-#: coefficients (``benchmarks/bench_evaluator.py``).  The actuator's default model has 96.
+#: coefficients (``benchmarks/bench_evaluator.py``).  The actuator's default model has 120.
 STRAIGHT_LINE_LIMIT = 320
 
 
