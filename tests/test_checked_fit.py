@@ -104,3 +104,13 @@ def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_pat
     assert doc["canfis"]["n_mfs"] == [3, 4, 1]
     assert doc["metrics"]["dropped_terms"] == {"terms": ["actuator_pressure(k-1)"],
                                                "because": ["the model STALLS (a stand-in)"]}
+
+
+def test_list_terms_marks_the_checked_term(short_dir, capsys):
+    from ebs_surrogate.cli import main
+
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
+                 "--list-terms"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    marked = [ln for ln in lines if "dropped if the model with it fails" in ln]
+    assert len(marked) == 1 and "actuator_pressure(k-1)" in marked[0]
