@@ -288,10 +288,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
               "number per term in this order):")
         defaults = n_mfs or list(default_mfs(structure))
-        checked = {t.name for t in PRESETS[args.preset].checked_terms} if args.preset else set()
+        marked = {t.name for t in PRESETS[args.preset].checked_terms} if args.preset else set()
         for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
             note = " (dropped if the model with it fails the closed-loop check)" \
-                if term in checked else ""
+                if term in marked else ""
             print(f"  {i + 1:>3}  {term:<40} default MFs {n}{note}")
         return 0
     val = read_all(args.validation or [], args.resample, args.sample_time, signals)
