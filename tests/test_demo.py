@@ -57,6 +57,14 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     check = model["metrics"]["closed_loop_check"]
     assert check["runs"] == 24
     assert summary["actuator"]["closed_loop_lowest_pressure"] == check["lowest_pressure"]
+    # The preset's checked term: kept (and in the model) or dropped (and said so in the report).
+    dropped = summary["actuator"]["dropped_terms"]["terms"]
+    terms = [t["signal"] for t in model["structure"]["terms"]]
+    assert ("actuator_pressure" in terms) == (dropped == [])
+    assert ("**Trained without `actuator_pressure(k-1)`:**" in report) == bool(dropped)
+    # The closed loop runs the full envelope grid: 29 step cells and 8 ramps.
+    assert summary["closed_loop"]["grid_name"] == "full"
+    assert len(summary["closed_loop"]["grid"]) == 37
     # Every validation term beyond the training data by more than 1 % of its range is named.
     far = [(name, e["term"]) for name, found in summary["actuator"]["excursions"].items()
            for e in found if e["beyond"] >= 0.01]

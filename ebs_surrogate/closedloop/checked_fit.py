@@ -82,9 +82,9 @@ def fit_checked(fit: FitFunction, structure: NarxStructure, n_mfs: Sequence[int]
     check = record_closed_loop_check(model)
     names = {t.name for t in checked}
     keep = [i for i, t in enumerate(structure.terms) if t.name not in names]
-    if not check.get("verdicts") or len(keep) == len(structure.terms):
+    dropped = tuple(t.name for t in structure.terms if t.name in names)
+    if not check.get("verdicts") or not dropped:
         return CheckedFit(model, result, structure, mfs, check)
-    dropped = tuple(structure.terms[i].name for i in range(len(mfs)) if i not in keep)
     because = list(check["verdicts"])
     reduced = NarxStructure(structure.inputs, structure.outputs,
                             tuple(structure.terms[i] for i in keep))
