@@ -9,7 +9,9 @@ free-run error on the training records -- the method before simulation focus exi
 Printed per seed and focus: training time, the ratio of the two, and the free-run fit on
 val1-3 of both outputs beside the ARX of the same regressors.  Wall time and the process's CPU
 time (the better guide on a loaded machine) are both printed.  The issue's targets: >= 98.5 %
-on val1-3 for both outputs; training <= 20 s.
+on val1-3 for both outputs; training <= 20 s.  Timed is one training of the preset's structure
+(its checked term included); ``train``'s closed-loop check after it, and the second training
+when the check drops that term, are not.
 """
 
 from __future__ import annotations
