@@ -62,7 +62,7 @@ def feedback_gain(model: NarxModel, datasets: Sequence[Dataset]) -> FeedbackGain
     Parameters
     ----------
     model : NarxModel
-        A trained model; only its structure and sample time are used.
+        A trained model; its structure, sample time and ARX baseline are used.
     datasets : sequence of Dataset
         Its training records.
 
@@ -81,6 +81,7 @@ def feedback_gain(model: NarxModel, datasets: Sequence[Dataset]) -> FeedbackGain
     if rows <= 2 * (len(wider.terms) + 1):
         return None
     ts = float(model.sample_time)
-    static = _arx_model(datasets, st, ts)
+    # the static side is the model's own ARX baseline, when training gave it one
+    static = model.arx_model() if model.arx is not None else _arx_model(datasets, st, ts)
     fed = _arx_model(datasets, wider, ts)
     return FeedbackGain(_mean_fit(static, datasets), _mean_fit(fed, datasets))
