@@ -56,7 +56,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ..reporting.demo import run_demo
 
-    run = run_demo(args.out, seed=args.seed)
+    run = run_demo(args.out, seed=args.seed, worker=True)
     print(f"report: {run.report}  (summary: {run.out_dir / 'summary.json'})")
     return run.exit_code
 

@@ -13,9 +13,13 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import ConvergenceWarning, DataError
+
+if TYPE_CHECKING:
+    from ..data import Dataset
+    from ..runtime.narx import NarxModel
 
 __all__ = ["run_demo", "DemoRun", "DEMO_STEPS"]
 
@@ -87,14 +91,32 @@ class DemoRun:
         return 0 if self.summary["fmu_checks_passed"] else 1
 
 
-def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool = True) -> DemoRun:
+def run_demo(
+    out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool = True,
+    worker: bool = False,
+) -> DemoRun:
     """Run every stage on the reference brake module and write ``out_dir/report.md``.
 
     Steps: generate the training and three validation sets; train the paper model (n = 2 ... 5)
-    and the actuator model; export both as FMUs and check them (fmpy validation, FMU vs Python
-    identity); run every closed-loop scenario with the surrogate FMU and the physics plant FMU;
-    write ``report.md`` (figures and tables) and ``summary.json`` (every number in the report).
+    in a second process (:class:`~.worker.Beside`) while this one trains the actuator model;
+    export both as FMUs and check them (fmpy validation, FMU vs Python identity); run every
+    closed-loop scenario with the surrogate FMU and the physics plant FMU; write ``report.md``
+    (figures and tables) and ``summary.json`` (every number in the report).
     Re-running into the same folder replaces it (the new run is built beside it first).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The output folder.
+    seed : int
+        Seed of the generated data.
+    progress : bool
+        Show a progress bar on stderr.
+    worker : bool
+        Run the paper study in a second process while this one trains the actuator model
+        (``ebs-surrogate demo`` does; about 40 s shorter on two cores, the same files).  A
+        script that asks for it must keep its work under ``if __name__ == "__main__":``, as
+        for any :mod:`multiprocessing` ``spawn`` worker; without it the study runs here.
 
     Returns
     -------
@@ -111,6 +133,7 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
     seed = check_seed(seed)
     out = Path(out_dir)
     times: dict[str, float] = {}
+    start = time.perf_counter()
     with _staging(out) as root:
         bar = tqdm(total=len(DEMO_STEPS), desc="demo", unit="step", file=sys.stderr,
                    disable=not progress, dynamic_ncols=True)
@@ -118,15 +141,15 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
         def stage(name: str) -> None:
             bar.set_description(name)
 
-        def done(name: str, t0: float) -> None:
-            times[name] = time.perf_counter() - t0
+        def done(name: str, t0: float, seconds: float | None = None) -> None:
+            times[name] = time.perf_counter() - t0 if seconds is None else seconds
             bar.write(f"  {name}: {times[name]:.1f} s")
             bar.update(1)
 
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", ConvergenceWarning)
-                summary = _run(root, seed, stage, done)
+                summary = _run(root, seed, stage, done, worker)
             notes = sorted({str(w.message) for w in caught
                             if issubclass(w.category, ConvergenceWarning)})
             for note in notes:
@@ -134,7 +157,8 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
             summary["notes"] = notes
             t0 = time.perf_counter()
             stage(DEMO_STEPS[-1])
-            summary["timing_s"] = {**times, "total_before_report": sum(times.values())}
+            # Steps 2 and 3 overlap: the total is the wall time, not the sum of the steps.
+            summary["timing_s"] = {**times, "total_before_report": time.perf_counter() - start}
             report_mod.write_report(root, summary)
             done(DEMO_STEPS[-1], t0)
         finally:
@@ -142,24 +166,18 @@ def run_demo(out_dir: str | Path = "ebs-demo", *, seed: int = 0, progress: bool 
     return DemoRun(out, summary)
 
 
-def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
-    from ..closedloop.checked_fit import train_checked
+def _run(root: Path, seed: int, stage: Any, done: Any, worker: bool) -> dict[str, Any]:
     from ..closedloop.fidelity import FULL_GRID, run_fidelity
     from ..closedloop.fidelity_job import write_fidelity
     from ..closedloop.scenarios import known_scenarios
     from ..data import write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
     from ..fmu.export import export_model_fmu, export_physics_fmu
-    from ..identification.evaluation import evaluate_model
-    from ..identification.identify import TrainingSettings
-    from ..identification.modelfile import save_model
-    from ..identification.regressors import PRESETS, free_run
+    from ..identification.modelfile import load_model
     from ..plant import generate_default, generate_ident, generate_steps
-    from ..runtime.narx import NarxModel
     from .envelope_plots import coverage_stats, plot_coverage
-    from .paper_plots import plot_model_vs_data, save_figure, write_paper_figures
-    from .paper_study import run_paper_study
     from .plots import save_figure as save_png
+    from .worker import Beside
 
     summary: dict[str, Any] = {"seed": seed}
     figs = root / "figures"
@@ -204,29 +222,91 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     train = sets["train"]
     val = {k: v for k, v in sets.items() if k != "train"}
 
-    # 2. paper study
+    # 2. and 3. With `worker`, the paper study runs in a second process while this one trains
+    # the actuator model: the two are independent, and each keeps about one core busy.
     t0 = time.perf_counter()
-    stage(DEMO_STEPS[1])
-    study = run_paper_study(train, val)
-    for n, model in study.models.items():
-        save_model(model, models_dir / f"paper_n{n}.json")
-    paper_figs = write_paper_figures(study, figs)
-    summary["paper"] = {
-        **study.summary(),
-        "figures": {k: str(p.relative_to(root)) for k, p in paper_figs.items()},
-        "models": {str(n): f"models/paper_n{n}.json" for n in study.models},
-    }
-    done(DEMO_STEPS[1], t0)
+    stage(f"{DEMO_STEPS[1]} and {DEMO_STEPS[2]}")
+    with Beside(_paper_step, train, val, root, enabled=worker) as paper_step:
+        act, act_path, summary["actuator"] = _actuator_step(root, train, steps, val)
+        act_seconds = time.perf_counter() - t0
+        summary["paper"], paper_notes, paper_seconds = paper_step.result()
+    for note in paper_notes:  # raised in the worker: hand them to the run's notes
+        warnings.warn(note, ConvergenceWarning, stacklevel=1)
+    done(DEMO_STEPS[1], t0, paper_seconds)
+    done(DEMO_STEPS[2], t0, act_seconds)
 
-    # 3. actuator model
+    # 4. FMUs
     t0 = time.perf_counter()
-    stage(DEMO_STEPS[2])
+    stage(DEMO_STEPS[3])
+    paper_path = models_dir / "paper_n4.json"
+    fmu_files = {
+        "paper_n4": export_model_fmu(paper_path, fmus / "paper_n4.fmu", validate=False),
+        "actuator": export_model_fmu(act_path, fmus / "actuator.fmu", validate=False),
+        # The same model as plain C (linux64/win64/darwin64 with ziglang, else the host only).
+        "actuator_native": export_model_fmu(act_path, fmus / "actuator_native.fmu",
+                                            runtime="native", validate=False),
+        "physics": export_physics_fmu(fmus / "physics.fmu", validate=False),
+    }
+    fmu_summary: dict[str, Any] = {}
+    checked: dict[str, NarxModel] = {"paper_n4": load_model(paper_path), "actuator": act,
+                                     "actuator_native": act}
+    for key, path in fmu_files.items():
+        problems = validate(path)
+        entry: dict[str, Any] = {
+            "file": f"fmus/{path.name}",
+            "size_bytes": path.stat().st_size,
+            "validate_fmu": problems,
+            "valid": not problems,
+        }
+        found = checked.get(key)
+        if found is not None:
+            entry["identity"] = {name: compare_with_model(path, found, ds)
+                                 for name, ds in val.items()}
+            entry["identical"] = all(v["max_rel_diff"] <= 1e-12
+                                     for v in entry["identity"].values())
+        fmu_summary[key] = entry
+    summary["fmus"] = fmu_summary
+    done(DEMO_STEPS[3], t0)
+
+    # 5. closed loop
+    t0 = time.perf_counter()
+    stage(DEMO_STEPS[4])
+    fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
+                           scenarios=known_scenarios(), grid=FULL_GRID, seed=seed)
+    fid = fid_run.doc
+    # The run saw the FMUs in the unfinished output folder; name them as the report does.
+    fid["surrogate"], fid["reference"] = "fmus/actuator.fmu", "fmus/physics.fmu"
+    figures = write_fidelity(fid_run, root / "closed_loop")
+    fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
+    fid["grid_name"] = "full"
+    summary["closed_loop"] = fid
+    done(DEMO_STEPS[4], t0)
+
+    fmu_ok = all(e["valid"] and e.get("identical", True) for e in fmu_summary.values())
+    summary["checks_passed"] = bool(fmu_ok and fid["passed"])
+    summary["fmu_checks_passed"] = bool(fmu_ok)
+    return summary
+
+
+def _actuator_step(
+    root: Path, train: Dataset, steps: Dataset, val: dict[str, Dataset]
+) -> tuple[NarxModel, Path, dict[str, Any]]:
+    """Step 3: train the actuator preset (with its closed-loop check), score and plot it."""
+    from ..closedloop.checked_fit import train_checked
+    from ..identification.evaluation import evaluate_model
+    from ..identification.identify import TrainingSettings
+    from ..identification.modelfile import save_model
+    from ..identification.regressors import PRESETS, free_run
+    from .paper_plots import plot_model_vs_data, save_figure
+
+    t0 = time.perf_counter()
+    figs = root / "figures"
     preset = PRESETS["actuator"]
     kept = train_checked([train, steps], preset.structure([train, steps]),
                          TrainingSettings(n_mfs=preset.n_mfs, floors=preset.floors),
                          preset.checked_terms, name="actuator", description=preset.description)
     act, act_fit, check = kept.model, kept.result, kept.check
-    act_path = save_model(act, models_dir / "actuator.json")
+    act_path = save_model(act, root / "models" / "actuator.json")
     act_summary: dict[str, Any] = {
         "model": "models/actuator.json",
         "terms": act.structure.term_names(),
@@ -274,57 +354,35 @@ def _run(root: Path, seed: int, stage: Any, done: Any) -> dict[str, Any]:
     act_summary["closed_loop_limited_runs"] = len(check.get("limited_runs", []))
     act_summary["closed_loop_runs"] = check.get("runs")
     act_summary["train_seconds"] = time.perf_counter() - t0
-    summary["actuator"] = act_summary
-    done(DEMO_STEPS[2], t0)
+    return act, act_path, act_summary
 
-    # 4. FMUs
+
+def _paper_step(
+    train: Dataset, val: dict[str, Dataset], root: Path
+) -> tuple[dict[str, Any], list[str], float]:
+    """Step 2: the paper study, its model files and figures (run in a worker process).
+
+    Returns the report's ``paper`` section, the convergence warnings the study raised (the
+    worker's warnings do not reach the caller's filters) and the step's wall time.
+    """
+    from ..identification.modelfile import save_model
+    from .paper_plots import write_paper_figures
+    from .paper_study import run_paper_study
+
     t0 = time.perf_counter()
-    stage(DEMO_STEPS[3])
-    paper_path = models_dir / "paper_n4.json"
-    fmu_files = {
-        "paper_n4": export_model_fmu(paper_path, fmus / "paper_n4.fmu", validate=False),
-        "actuator": export_model_fmu(act_path, fmus / "actuator.fmu", validate=False),
-        # The same model as plain C (linux64/win64/darwin64 with ziglang, else the host only).
-        "actuator_native": export_model_fmu(act_path, fmus / "actuator_native.fmu",
-                                            runtime="native", validate=False),
-        "physics": export_physics_fmu(fmus / "physics.fmu", validate=False),
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        study = run_paper_study(train, val)
+        for n, model in study.models.items():
+            save_model(model, root / "models" / f"paper_n{n}.json")
+        paper_figs = write_paper_figures(study, root / "figures")
+    notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
+    for w in caught:  # anything else is shown as it would be in-process
+        if not issubclass(w.category, ConvergenceWarning):
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    section = {
+        **study.summary(),
+        "figures": {k: str(p.relative_to(root)) for k, p in paper_figs.items()},
+        "models": {str(n): f"models/paper_n{n}.json" for n in study.models},
     }
-    fmu_summary: dict[str, Any] = {}
-    checked: dict[str, NarxModel] = {"paper_n4": study.models[4], "actuator": act,
-                                     "actuator_native": act}
-    for key, path in fmu_files.items():
-        problems = validate(path)
-        entry: dict[str, Any] = {
-            "file": f"fmus/{path.name}",
-            "size_bytes": path.stat().st_size,
-            "validate_fmu": problems,
-            "valid": not problems,
-        }
-        found = checked.get(key)
-        if found is not None:
-            entry["identity"] = {name: compare_with_model(path, found, ds)
-                                 for name, ds in val.items()}
-            entry["identical"] = all(v["max_rel_diff"] <= 1e-12
-                                     for v in entry["identity"].values())
-        fmu_summary[key] = entry
-    summary["fmus"] = fmu_summary
-    done(DEMO_STEPS[3], t0)
-
-    # 5. closed loop
-    t0 = time.perf_counter()
-    stage(DEMO_STEPS[4])
-    fid_run = run_fidelity(fmu_files["actuator"], reference=fmu_files["physics"],
-                           scenarios=known_scenarios(), grid=FULL_GRID, seed=seed)
-    fid = fid_run.doc
-    # The run saw the FMUs in the unfinished output folder; name them as the report does.
-    fid["surrogate"], fid["reference"] = "fmus/actuator.fmu", "fmus/physics.fmu"
-    figures = write_fidelity(fid_run, root / "closed_loop")
-    fid["figures"] = {name: f"closed_loop/{f}" for name, f in figures.items()}
-    fid["grid_name"] = "full"
-    summary["closed_loop"] = fid
-    done(DEMO_STEPS[4], t0)
-
-    fmu_ok = all(e["valid"] and e.get("identical", True) for e in fmu_summary.values())
-    summary["checks_passed"] = bool(fmu_ok and fid["passed"])
-    summary["fmu_checks_passed"] = bool(fmu_ok)
-    return summary
+    return section, notes, time.perf_counter() - t0

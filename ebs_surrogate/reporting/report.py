@@ -336,6 +336,8 @@ def _timing_section(s: dict[str, Any]) -> list[str]:
         "",
         _table(["step", "wall time [s]"], rows),
         "",
+        "`ebs-surrogate demo` runs the paper study in a second process while the actuator "
+        "model trains: the two steps overlap, and the total is the wall time, not their sum. "
         "Speed benchmarks with baselines measured side by side are in `benchmarks/` "
         "(`python benchmarks/bench_*.py`); they are not part of the demo.",
         "",
