@@ -98,10 +98,10 @@ def run_demo(
     """Run every stage on the reference brake module and write ``out_dir/report.md``.
 
     Steps: generate the training and three validation sets; train the paper model (n = 2 ... 5)
-    in a second process (:class:`~.worker.Beside`) while this one trains the actuator model;
-    export both as FMUs and check them (fmpy validation, FMU vs Python identity); run every
-    closed-loop scenario with the surrogate FMU and the physics plant FMU; write ``report.md``
-    (figures and tables) and ``summary.json`` (every number in the report).
+    and the actuator model (with ``worker``, side by side in two processes); export both as
+    FMUs and check them (fmpy validation, FMU vs Python identity); run every closed-loop
+    scenario with the surrogate FMU and the physics plant FMU; write ``report.md`` (figures and
+    tables) and ``summary.json`` (every number in the report).
     Re-running into the same folder replaces it (the new run is built beside it first).
 
     Parameters
@@ -113,8 +113,9 @@ def run_demo(
     progress : bool
         Show a progress bar on stderr.
     worker : bool
-        Run the paper study in a second process while this one trains the actuator model
-        (``ebs-surrogate demo`` does; about 40 s shorter on two cores, the same files).  A
+        Run the paper study in a second process (:class:`~.worker.Beside`) while this one
+        trains the actuator model (``ebs-surrogate demo`` does; about 40 s shorter on two
+        cores, the same files).  A
         script that asks for it must keep its work under ``if __name__ == "__main__":``, as
         for any :mod:`multiprocessing` ``spawn`` worker; without it the study runs here.
 
@@ -157,7 +158,7 @@ def run_demo(
             summary["notes"] = notes
             t0 = time.perf_counter()
             stage(DEMO_STEPS[-1])
-            # Steps 2 and 3 overlap: the total is the wall time, not the sum of the steps.
+            # With `worker` steps 2 and 3 overlap: the total is the wall time, not their sum.
             summary["timing_s"] = {**times, "total_before_report": time.perf_counter() - start}
             report_mod.write_report(root, summary)
             done(DEMO_STEPS[-1], t0)
