@@ -74,6 +74,10 @@ class SimFitResult:
     message: str
     val_history: list[float]
     kept_arx: bool = False
+    #: The last accepted iterate (the lowest training cost), whatever picked ``best_iter``.
+    v_last: FloatArray | None = None
+    theta_last: FloatArray | None = None
+    last_iter: int = 0
 
 
 def _output_sigma(prob: SimulationProblem) -> FloatArray:
@@ -200,7 +204,7 @@ def fit_simulation(
     if callback is not None:
         callback(0, cost, vv)
     mu, nu = -1.0, 2.0
-    it = 0
+    it = last_it = 0
     message = sim_stop_message("max_iter", max_iter=max_iter)
     while it < max_iter:
         assert jtj is not None and jte is not None
@@ -239,7 +243,7 @@ def fit_simulation(
             message = sim_stop_message("mu")
             hist.append(cost)
             break
-        cost = c_try
+        cost, last_it = c_try, it
         jtj, jte = normal_eq(phi, fw)
         hist.append(cost)
         vv = val_cost(phi)
@@ -256,10 +260,15 @@ def fit_simulation(
     if v_arx is not None and v_arx < best[0]:
         best = (v_arx, phi_arx, 0)
     kept_arx = best[1] is phi_arx
-    phi_best = unpack(best[1])
-    theta = phi_best[n_prem:].reshape(m, mdl.K).T
+    phi_best, phi_last = unpack(best[1]), unpack(phi)
     return SimFitResult(
-        v=phi_best[:n_prem].copy(), theta=np.ascontiguousarray(theta), n_iter=it,
+        v=phi_best[:n_prem].copy(), theta=_consequents(phi_best, n_prem, m, mdl.K), n_iter=it,
         cost_history=hist, best_iter=best[2], message=message, val_history=vhist,
-        kept_arx=kept_arx,
+        kept_arx=kept_arx, v_last=phi_last[:n_prem].copy(),
+        theta_last=_consequents(phi_last, n_prem, m, mdl.K), last_iter=last_it,
     )
+
+
+def _consequents(phi: FloatArray, n_prem: int, m: int, k: int) -> FloatArray:
+    """The (K, m) consequents of a parameter vector (premises first, then output blocks)."""
+    return np.ascontiguousarray(phi[n_prem:].reshape(m, k).T)

@@ -116,6 +116,13 @@ class FitResult:
     kept_arx : bool
         The simulation stage returned the ARX embedded in the grid (every rule equal to it):
         no iterate had a lower free-run cost on the records that pick the iterate.
+    last_params : CanfisParams or None
+        Simulation focus: the last iterate (the lowest training cost), in original units, for
+        a caller that rejects the picked one; None for the prediction focus.
+    last_iter : int
+        Its iteration.
+    last_kept_start : bool
+        ``kept_start`` had the last iterate been returned.
     """
 
     params: CanfisParams
@@ -134,6 +141,9 @@ class FitResult:
     kept_start: bool = False
     ridge_scores: list[tuple[float, float]] = field(default_factory=list)
     kept_arx: bool = False
+    last_params: CanfisParams | None = None
+    last_iter: int = 0
+    last_kept_start: bool = False
 
 
 # ----------------------------------------------------------------------------- driver
@@ -444,4 +454,8 @@ def _fit_canfis(
         kept_start=(it + res.n_iter > 0 and best_iter == 0 and res.best_iter == 0
                     and not res.kept_arx),
         ridge_scores=scores, kept_arx=res.kept_arx,
+        last_params=(None if res.v_last is None or res.theta_last is None else
+                     to_original(nm, res.v_last, res.theta_last, lo, span)),
+        last_iter=res.last_iter,
+        last_kept_start=it + res.n_iter > 0 and best_iter == 0 and res.last_iter == 0,
     )
