@@ -380,6 +380,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if focus == "simulation":
         stage += (f"; free-run fit: {result.sim_message} after {fit['sim_n_iter']} iterations, "
                   f"kept iteration {result.best_iter}")
+        rejected = fit.get("rejected_pick")
+        if rejected:
+            pick = ("the ARX" if rejected["iteration"] == "ARX"
+                    else f"iteration {rejected['iteration']}")
+            stage += (f", the last (the validation records picked {pick}, whose free run runs "
+                      f"away on {', '.join(rejected['runs_away_on'])})")
     elif result.best_iter != result.n_iter:
         stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
     print(stage)

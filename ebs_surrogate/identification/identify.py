@@ -106,6 +106,49 @@ class TrainingSettings:
                 "floors": self.floors if isinstance(self.floors, bool) else list(self.floors)}
 
 
+def _limits_and_scores(
+    model: NarxModel, datasets: Sequence[Dataset], settings: TrainingSettings
+) -> tuple[NarxModel, list[dict[str, Any]]]:
+    """``model`` with the output limits its free runs on ``datasets`` show, and its scores there.
+    """
+    runs = [free_run_guarded(model, d) for d in datasets]
+    if settings.floors:  # True, or a non-empty tuple of names
+        named = None if settings.floors is True else tuple(settings.floors)
+        limits, runs = fit_limits(model, datasets, runs, outputs=named)
+        if limits is not None:
+            model = dataclasses.replace(model, output_limits=limits)
+    return model, [evaluate_model(model, d, run=r) for d, r in zip(datasets, runs, strict=True)]
+
+
+def _unless_it_runs_away(
+    model: NarxModel, training: list[dict[str, Any]], result: FitResult, shell: NarxModel,
+    datasets: Sequence[Dataset], settings: TrainingSettings,
+) -> tuple[NarxModel, list[dict[str, Any]], FitResult, dict[str, Any] | None]:
+    """The simulation focus's last iterate instead of the validation records' pick, when the
+    pick's free run runs away on a training record and the last iterate's does not.
+
+    The validation records choose among the iterates by their windowed free-run cost; a record
+    that lacks what the training records hold (panic stops, steps) can prefer an iterate that
+    runs away on exactly that.  Returns the model, its training scores, the fit result
+    (``params``, ``best_iter``, ``kept_arx`` and ``kept_start`` of the model kept) and what was
+    rejected (None when the pick is kept).
+    """
+    ran_away = [rec["data"] for rec in training if rec["diverged"]]
+    if (not ran_away or result.last_params is None
+            or (result.best_iter == result.last_iter and not result.kept_arx)):
+        return model, training, result, None
+    last, last_training = _limits_and_scores(
+        dataclasses.replace(shell, params=result.last_params, arx=result.arx), datasets,
+        settings)
+    if any(rec["diverged"] for rec in last_training):
+        return model, training, result, None
+    rejected = {"iteration": "ARX" if result.kept_arx else result.best_iter,
+                "runs_away_on": ran_away}
+    result = dataclasses.replace(result, params=result.last_params, best_iter=result.last_iter,
+                                 kept_arx=False, kept_start=result.last_kept_start)
+    return last, last_training, result, rejected
+
+
 def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
     digest = hashlib.sha256()
     for ds in datasets:
@@ -308,11 +351,15 @@ def train_model(
         sim_callback=sim_callback,
         folds=fold,
     )
+    model, training = _limits_and_scores(
+        dataclasses.replace(shell, params=result.params, arx=result.arx), datasets, settings)
+    rejected = None
+    if validation:
+        model, training, result, rejected = _unless_it_runs_away(
+            model, training, result, shell, datasets, settings)
     kept_start = result.kept_start
     model = dataclasses.replace(
-        shell,
-        params=result.params,
-        arx=result.arx,
+        model,
         provenance={
             "package": "ebs-surrogate",
             "package_version": __version__,
@@ -341,16 +388,10 @@ def train_model(
                 "sim_final_cost": (float(result.sim_cost_history[-1])
                                    if result.sim_cost_history else None),
                 "kept_start": bool(kept_start),
+                "rejected_pick": rejected,
             },
         },
     )
-    runs = [free_run_guarded(model, d) for d in datasets]
-    if settings.floors:  # True, or a non-empty tuple of names
-        named = None if settings.floors is True else tuple(settings.floors)
-        limits, runs = fit_limits(model, datasets, runs, outputs=named)
-        if limits is not None:
-            model = dataclasses.replace(model, output_limits=limits)
-    training = [evaluate_model(model, d, run=r) for d, r in zip(datasets, runs, strict=True)]
     val = [evaluate_model(model, d) for d in validation]
     # What training found about the model itself holds on any record (``evaluate`` repeats it).
     model_verdicts = []
