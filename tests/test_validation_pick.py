@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ebs_surrogate.cli.train import fit_stages
 from ebs_surrogate.data import Dataset
 from ebs_surrogate.identification import identify
 from ebs_surrogate.identification.identify import TrainingSettings, train_model
@@ -72,6 +73,9 @@ def test_a_pick_that_runs_away_on_the_training_record_gives_way_to_the_last_iter
                                                        "runs_away_on": ["train"]}
     assert not model.metrics["training"][0]["diverged"]
     assert np.all(model.params.consequents[:, 0, 0] < 1.5)
+    line = fit_stages(result, model.provenance["fit"], "simulation", "validation records")
+    assert line.endswith("kept iteration 7, the last (the validation records picked iteration "
+                         "1, whose free run runs away on train)")
 
 
 def test_the_pick_stays_when_the_last_iterate_runs_away_too(picks_a_runaway):
@@ -96,3 +100,14 @@ def test_last_iterate_is_the_pick_of_the_training_cost():
     np.testing.assert_array_equal(result.last_params.consequents, result.params.consequents)
     for a, b in zip(result.last_params.centers, result.params.centers, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(("best", "said"), [(0, True), (2, False)])
+def test_a_kept_one_step_solution_is_named_as_such(best, said):
+    _, result = train([])
+    fit = {"sim_n_iter": 2, "kept_arx": False, "rejected_pick": None}
+    line = fit_stages(dataclasses.replace(result, best_iter=best), fit, "simulation",
+                      "validation records")
+    assert f"kept iteration {best}" in line
+    assert line.endswith("(the one-step fit's solution: no free-run iterate ran freer on the "
+                         "validation records)") == said

@@ -260,6 +260,39 @@ def feedback_line(model: Any, records: Sequence[Any]) -> str | None:
             "has dynamics of its own, train with --output-lags 1 (or 1,2)")
 
 
+def fit_stages(result: Any, fit: dict[str, Any], focus: str, picked_on: str) -> str:
+    """The line ``train`` prints on how each stage of the fit ended and which iterate it kept.
+
+    Parameters
+    ----------
+    result : FitResult
+        The kept model's training result.
+    fit : dict
+        Its ``provenance["fit"]``.
+    focus : str
+        ``"simulation"`` or ``"prediction"``.
+    picked_on : str
+        The records whose free-run error picked the iterate ("validation records", ...).
+    """
+    stage = f"one-step fit: {result.message} after {result.n_iter} iterations"
+    if focus != "simulation":
+        if result.best_iter != result.n_iter:
+            stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
+        return stage
+    stage += (f"; free-run fit: {result.sim_message} after {fit['sim_n_iter']} iterations, "
+              f"kept iteration {result.best_iter}")
+    rejected = fit.get("rejected_pick")
+    if rejected:
+        pick = ("the ARX" if rejected["iteration"] == "ARX"
+                else f"iteration {rejected['iteration']}")
+        stage += (f", the last (the validation records picked {pick}, whose free run runs "
+                  f"away on {', '.join(rejected['runs_away_on'])})")
+    elif result.best_iter == 0 and fit["sim_n_iter"] > 0 and not fit.get("kept_arx"):
+        stage += (f" (the one-step fit's solution: no free-run iterate ran freer on the "
+                  f"{picked_on})")
+    return stage
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..closedloop.checked_fit import fit_checked
     from ..errors import DataError
@@ -376,19 +409,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         how = f" (GCV: {fit['chosen_on']} ({fit['gcv_because']}))"
     print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
           f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
-    stage = f"one-step fit: {result.message} after {result.n_iter} iterations"
-    if focus == "simulation":
-        stage += (f"; free-run fit: {result.sim_message} after {fit['sim_n_iter']} iterations, "
-                  f"kept iteration {result.best_iter}")
-        rejected = fit.get("rejected_pick")
-        if rejected:
-            pick = ("the ARX" if rejected["iteration"] == "ARX"
-                    else f"iteration {rejected['iteration']}")
-            stage += (f", the last (the validation records picked {pick}, whose free run runs "
-                      f"away on {', '.join(rejected['runs_away_on'])})")
-    elif result.best_iter != result.n_iter:
-        stage += f", kept iteration {result.best_iter} (lowest free-run/validation error)"
-    print(stage)
+    print(fit_stages(result, fit, focus, "validation records" if val else "training records"))
     if "skipped" not in check:
         print(f"closed loop ({check['controller']} controller, {check['runs']} runs around the "
               f"model): lowest pressure {check['lowest_pressure']:.2f} bar ({check['lowest_run']})"
