@@ -9,7 +9,7 @@ import pytest
 
 from ebs_surrogate.runtime import canfis
 from ebs_surrogate.runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate
-from tests.models import WIDE, zero_arx
+from tests.models import WIDE, large_model, zero_arx
 
 
 def random_params(n_mfs: tuple[int, ...], n_out: int, seed: int = 0) -> canfis.CanfisParams:
@@ -121,6 +121,52 @@ def test_step_values_is_step_without_the_arrays():
         yb[0] = 1e9  # the caller's list is not the run's history
     assert a.guard_count == b.guard_count > 0
     assert a.get_state() == b.get_state()
+
+
+def combined_limited_model() -> NarxModel:
+    """A velocity-like combined term, a lower output limit and a tight output guard."""
+    st = NarxStructure(("u",), ("y1", "y2"), (
+        Term("u", 1, plus=(("y2", 1, -0.7),)), Term("y1", 1),
+        Term("y2", 1, plus=(("y2", 2, -1.0), ("u", 2, 0.25))), Term("y2", 2)))
+    params = random_params((2, 2, 1, 1), 2, seed=4)
+    cons = np.array(params.consequents)
+    cons[:, 1:4, :] *= 0.3
+    params = canfis.CanfisParams(params.n_mfs, params.centers, params.log_widths, cons)
+    return NarxModel("comb", st, params, 0.001, -np.ones(4), np.ones(4), np.zeros(2),
+                     output_lower=np.array([-0.6, -0.8]), output_upper=np.array([0.7, 0.9]),
+                     output_limits=(np.array([-0.3, -np.inf]), np.array([np.inf, 0.5])),
+                     arx=zero_arx(-np.ones(4), np.ones(4), 2))
+
+
+@pytest.mark.parametrize("make", [dynamic_model, combined_limited_model, large_model])
+def test_the_shortcut_inside_the_data_is_the_general_path(make):
+    """Where no guard acts, the free run's generated shortcut changes no bit and no flag."""
+    model = make()
+    fast, general = FreeRun(model), FreeRun(model)
+    assert fast._inside is not None
+    general._inside = None
+    taken = [0, 0]
+    inside = fast._inside
+
+    def counted(uh, yh):
+        y = inside(uh, yh)
+        taken[y is None] += 1
+        return y
+
+    fast._inside = counted
+    lo, span = float(model.lower[0]), float(model.upper[0] - model.lower[0])
+    rng = np.random.default_rng(11)
+    # Mostly inside the data, with excursions beyond it and one NaN input.
+    U = lo + span * np.concatenate([rng.uniform(0.25, 0.75, 150), rng.uniform(-2, 3, 60),
+                                    [np.nan], rng.uniform(0.25, 0.75, 60)])
+    for u in U.tolist():
+        ya, yb = fast.step_values([u]), general.step_values([u])
+        assert ya == yb or (np.isnan(ya).tolist() == np.isnan(yb).tolist()
+                            and np.array_equal(np.nan_to_num(ya), np.nan_to_num(yb)))
+        assert (fast.extrapolating, fast.guarded) == (general.extrapolating, general.guarded)
+    assert fast.guard_count == general.guard_count > 0
+    assert fast.get_state() == general.get_state()
+    assert taken[0] > 50 and taken[1] > 10  # both paths ran
 
 
 def test_clamp_and_extrapolation_flag():

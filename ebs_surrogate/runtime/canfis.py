@@ -420,6 +420,15 @@ class Evaluator:
         """
         return np.array(self.values(x))
 
+    @property
+    def sample_function(self) -> Callable[[Any], list[float] | None]:
+        """The fastest ``f(x) -> list | None`` of one sample; None: call :meth:`values`.
+
+        The straight-line function where there is one (it answers None where the firing
+        underflows), else :meth:`values` itself (never None).
+        """
+        return self._straight if self._straight is not None else self.values
+
     def values(self, x: Any) -> list[float]:
         """:meth:`__call__` as a list of floats (what a free run feeds back)."""
         if self._straight is not None:

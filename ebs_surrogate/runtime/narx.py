@@ -107,7 +107,10 @@ class FreeRun:
     the input held over the coming sample interval, ``u(k)``, and returns ``y(k + 1)``.  The first
     call fills the input history with its argument (inputs held before the start).  The history
     is kept in plain Python lists: an FMU calls :meth:`step` once per sample, and per-call numpy
-    overhead on a handful of scalars would dominate its cost.
+    overhead on a handful of scalars would dominate its cost.  A sample where the guard has
+    nothing to do (every regressor inside its training range, every output inside its bounds)
+    takes a function generated from the model's constants (:func:`_inside_source`); it does the
+    same arithmetic as the general path, which runs everywhere else.
     """
 
     def __init__(self, model: NarxModel, *, clamp: bool = False, y0: Any = None) -> None:
@@ -147,6 +150,10 @@ class FreeRun:
                                                          strict=True))
             if lo > -math.inf or hi < math.inf
         )
+        self._inside = _compiled(_inside_source(
+            self._plan, self._extra,
+            list(zip(model.lower.tolist(), model.upper.tolist(), strict=True)),
+            self._yb, self._limits), self._eval.sample_function)
         self.clamp = bool(clamp)
         self.reset(y0)
 
@@ -206,6 +213,15 @@ class FreeRun:
         else:
             uh.pop()
             uh.insert(0, u)
+        inside = self._inside
+        if inside is not None:
+            y = inside(uh, yh)
+            if y is not None:  # inside the training range: nothing for the guard to do
+                yh.pop()
+                yh.insert(0, y)
+                self._y = y
+                self.guarded = self.extrapolating = False
+                return y[:]
         x = [uh[slot][j] if is_u else yh[slot][j] for is_u, slot, j in self._plan]
         for i, is_u, slot, j, gain in self._extra:
             x[i] += gain * (uh[slot][j] if is_u else yh[slot][j])
@@ -296,6 +312,60 @@ class FreeRun:
         self.extrapolating = bool(s[-3])
         self.guarded = bool(s[-2])
         self.guard_count = int(s[-1])
+
+
+def _inside_source(
+    plan: tuple[tuple[bool, int, int], ...],
+    extra: tuple[tuple[int, bool, int, int, float], ...],
+    ranges: list[tuple[float, float]],
+    out_bounds: tuple[tuple[float, float], ...],
+    limits: tuple[tuple[int, float, float], ...],
+) -> str | None:
+    """Source of ``g(uh, yh) -> list | None``: :meth:`FreeRun.step_values` where no guard acts.
+
+    The generated function assembles the regressors from the histories with the arithmetic of
+    :meth:`FreeRun.step_values` (every constant inlined as the ``repr`` of a finite float),
+    returns None as soon as a regressor is outside its training range (or NaN), evaluates the
+    CANFIS with ``f`` (None from ``f`` is passed on), returns None when an output is outside
+    its guard bounds, and otherwise applies the output limits and returns the outputs.  None
+    means: take the general path, which then does the same arithmetic and the guard.  No
+    source (None) when a bound is not finite.
+    """
+    if not all(math.isfinite(v) for pair in ranges + list(out_bounds) for v in pair):
+        return None
+    hist = ("yh", "uh")
+    lines = ["def g(uh, yh):"]
+    lines += [f"    x{i} = {hist[is_u]}[{slot}][{j}]" for i, (is_u, slot, j) in enumerate(plan)]
+    lines += [f"    x{i} += {gain!r} * {hist[is_u]}[{slot}][{j}]"
+              for i, is_u, slot, j, gain in extra]
+    lines.append("    if not (" + " and ".join(f"{lo!r} <= x{i} <= {hi!r}"
+                                              for i, (lo, hi) in enumerate(ranges)) + "):")
+    lines.append("        return None")
+    lines.append(f"    y = f([{', '.join(f'x{i}' for i in range(len(ranges)))}])")
+    lines.append("    if y is None or not (" + " and ".join(
+        f"{lo!r} <= y[{j}] <= {hi!r}" for j, (lo, hi) in enumerate(out_bounds)) + "):")
+    lines.append("        return None")
+    for j, lo, hi in limits:  # at least one side is finite (FreeRun keeps no others)
+        if lo > -math.inf:
+            lines += [f"    if y[{j}] < {lo!r}:", f"        y[{j}] = {lo!r}"]
+        if hi < math.inf:
+            lines += [f"    if y[{j}] > {hi!r}:", f"        y[{j}] = {hi!r}"]
+    lines.append("    return y")
+    return "\n".join(lines) + "\n"
+
+
+def _compiled(source: str | None, f: Any) -> Any:
+    """:func:`_inside_source`'s function compiled with ``f`` as its CANFIS (None: no source).
+
+    As :class:`canfis.Evaluator`'s straight line: no builtins, and the function lands in a
+    locals mapping (no reference cycle).
+    """
+    if source is None:
+        return None
+    local: dict[str, Any] = {}
+    exec(compile(source, "<free run inside the data>", "exec"),  # noqa: S102
+         {"f": f, "__builtins__": {}}, local)
+    return local["g"]
 
 
 def simulate(
