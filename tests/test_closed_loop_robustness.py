@@ -57,6 +57,9 @@ class {cls}(Fmi2Slave):
 '''
 
 RAISING_PLANT = '''
+import os
+import signal
+
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
 
 
@@ -72,13 +75,15 @@ class {cls}(Fmi2Slave):
         self.register_variable(Real("actuator_volume", causality=Fmi2Causality.output))
 
     def do_step(self, current_time, step_size):
-        if current_time >= 0.1:
-            raise RuntimeError("plant bug")
+        if {when}:
+            {event}
         self.actuator_pressure += step_size / 0.01 * (8.0 * self.plunger_cmd
                                                       - self.actuator_pressure)
         self.actuator_volume = {volume}
         return True
 '''
+#: What RAISING_PLANT does from t = 0.1 s on: raise, as a plant with a bug.
+BUG = {"when": "current_time >= 0.1", "event": "raise RuntimeError('plant bug')"}
 
 
 def _cli(tmp_path: Path, *argv: str) -> subprocess.CompletedProcess[str]:
@@ -93,8 +98,9 @@ def broken_fmus(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("broken")
     return {
         "controller": build_fmu(RAISING_CONTROLLER, root, cls="CtrlRaise"),
-        "plant": build_fmu(RAISING_PLANT, root, cls="LagRaise", volume="0.38 * self.plunger_cmd"),
-        "nan_volume": build_fmu(RAISING_PLANT, root, cls="LagInfVol",
+        "plant": build_fmu(RAISING_PLANT, root, cls="LagRaise", volume="0.38 * self.plunger_cmd",
+                           **BUG),
+        "nan_volume": build_fmu(RAISING_PLANT, root, cls="LagInfVol", **BUG,
                                 volume="float('inf') if current_time >= 0.05 else 0.0"),
     }
 
@@ -128,6 +134,23 @@ def test_fmi2fatal_controller_and_plant_end_the_run_without_a_crash(broken_fmus,
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "code", "word"), [("SIGTERM", 143, "terminated"),
+                                                   ("SIGINT", 130, "interrupted")])
+def test_a_signal_during_a_python_fmu_step_interrupts_the_run(tmp_path, name, code, word):
+    """The FMU's C layer turns the signal's exception into fmi2Fatal; the run still ends as
+    interrupted (not as a failed run with results written)."""
+    plant = build_fmu(RAISING_PLANT, tmp_path, cls=f"Lag{name.title()}",
+                      when="0.1 <= current_time < 0.1 + 0.5 * step_size",  # one step
+                      event=f"os.kill(os.getpid(), signal.{name})",  # arrives inside the step
+                      volume="0.38 * self.plunger_cmd")
+    proc = _cli(tmp_path, "closed-loop", "--plant", str(plant), "--scenario", "step_100bar",
+                "--out", str(tmp_path / "out"))
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == f"ebs-surrogate closed-loop: {word}"
+    assert not (tmp_path / "out").exists()
+
+
 def test_non_finite_plant_output_stops_the_run_and_blames_the_plant(broken_fmus, tmp_path):
     run = run_closed_loop_job(str(broken_fmus["nan_volume"]), "step_small", tmp_path / "o")
     assert run.exit_code == 1 and not run.document["completed"]

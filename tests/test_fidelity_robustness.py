@@ -11,7 +11,7 @@ import pytest
 from ebs_surrogate.cli import main
 
 from .slaves import build_fmu
-from .test_closed_loop_robustness import RAISING_PLANT, _cli
+from .test_closed_loop_robustness import BUG, RAISING_PLANT, _cli
 
 
 def _fidelity(plant: Path, out: Path, *args: str) -> list[str]:
@@ -58,7 +58,7 @@ def test_two_scenarios_of_one_name_are_refused(physics_fmu, tmp_path, capsys):
 def dying_plant(tmp_path_factory) -> Path:
     """A plant FMU that raises in do_step from 0.1 s on: pythonfmu answers fmi2Fatal."""
     return build_fmu(RAISING_PLANT, tmp_path_factory.mktemp("dying"), cls="LagDie",
-                     volume="0.38 * self.plunger_cmd")
+                     volume="0.38 * self.plunger_cmd", **BUG)
 
 
 @pytest.mark.slow

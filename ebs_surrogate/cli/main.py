@@ -16,7 +16,7 @@ import threading
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from .. import __version__
+from .. import __version__, interrupts
 from ..errors import EbsError
 from . import loop, model, train
 from .common import PROG, Parser, add_command, error_message
@@ -110,26 +110,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Terminated(BaseException):
-    """SIGTERM arrived: unwind (running every cleanup) and exit 143."""
-
-
 def _raise_terminated(signum: int, frame: Any) -> None:
-    raise _Terminated
+    interrupts.arrived(interrupts.Terminated)
+    raise interrupts.Terminated
+
+
+def _raise_interrupted(signum: int, frame: Any) -> None:
+    interrupts.arrived(KeyboardInterrupt)
+    raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
-def _sigterm_unwinds() -> Iterator[None]:
-    """Turn SIGTERM into :class:`_Terminated` inside the block (main thread only), restoring
-    the previous handler after it."""
+def _signals_unwind() -> Iterator[None]:
+    """Inside the block (main thread only), SIGTERM raises :class:`~..interrupts.Terminated`
+    and SIGINT ``KeyboardInterrupt``, each recorded in :mod:`..interrupts` first (an FMU's
+    Python step that swallows it then cannot hide it); the previous handlers come back after.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    interrupts.clear()
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    previous_int = (signal.signal(signal.SIGINT, _raise_interrupted)
+                    if signal.getsignal(signal.SIGINT) is signal.default_int_handler else None)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -137,9 +146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _sigterm_unwinds():
+        with _signals_unwind():
             return int(args.func(args))
-    except _Terminated:
+    except interrupts.Terminated:
         print(f"{PROG} {args.command}: terminated", file=sys.stderr)
         return 143
     except EbsError as exc:

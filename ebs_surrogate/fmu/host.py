@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .. import interrupts
 from ..errors import FmuError
 from ..units import Conversion, conversion
 from .calls import FATAL, FmuCallError, RealCalls
@@ -252,6 +253,9 @@ class CoSimFmu:
         """
         if status == FATAL:
             self.fatal = True
+        # A pythonfmu FMU answers a Ctrl-C or SIGTERM during its Python step with a failure:
+        # the interrupt is what happened, so it is raised instead (:mod:`..interrupts`).
+        interrupts.raise_pending()
 
     def initialise(self, start_values: Mapping[int, float] | None = None) -> None:
         """(Re-)initialise at time 0 (``fmi2Reset`` first if it ran before).
