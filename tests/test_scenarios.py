@@ -122,6 +122,8 @@ def test_malformed_toml_names_file_and_line(tmp_path):
         ("duration = 0.2", "duration = true", "`duration` must be float, got bool"),
         ("sample_time = 0.001", "sample_time = 1.0", "`sample_time` exceeds `duration`"),
         ("duration = 0.2", "duration = -1.0", "must be positive"),
+        ("duration = 0.2", "duration = 0.2005", r"`duration` \(0.2005 s\) is not a whole number "
+         r"of sample times \(0.001 s\): 200.5 samples"),
         ('description = "test"', 'description = "test"\ncolour = "red"', "unknown key `colour`"),
         ("t_step = 0.05\n", "", r"missing key `reference.t_step` \(kind 'step'\)"),
         ("t_step = 0.05", 't_step = "soon"', "`t_step` must be float, got str"),
@@ -147,6 +149,9 @@ def test_malformed_toml_names_file_and_line(tmp_path):
          r"`options.eval_start` \(5 s\) must lie in the run"),
         ("t90 = { max = 0.1 }", "t90 = { max = 0.1 }\n[options]\neval_start = 0.199",
          r"`options.eval_start` \(0.199 s\) leaves 1 sample\(s\) of 0.001 s to score"),
+        ('kind = "step"\ninitial = 0.0\nfinal = 10.0\nt_step = 0.05',
+         'kind = "triangle"\nlow = 120.0\nhigh = 20.0\nfrequency = 1.0\nt_start = 0.0',
+         r"`reference.low` \(120 bar\) must be below `reference.high` \(20 bar\)"),
         # a demand below 0 bar
         ("final = 10.0", "final = -100.0", r"the pressure demand is -100 bar at 0.05 s"),
     ],

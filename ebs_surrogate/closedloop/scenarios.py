@@ -4,7 +4,7 @@ A scenario file (``ebs_surrogate/closedloop/builtin_scenarios/<name>.toml`` for 
 ones; ``sims/scenarios`` links there)::
 
     description = "0 -> 100 bar demand step"   # optional, default the file name
-    duration = 0.6            # s
+    duration = 0.6            # s, a whole number of sample times
     sample_time = 0.001       # s, must equal the controller's
 
     [reference]               # one of the kinds in REFERENCE_KINDS, with its keys
@@ -28,7 +28,7 @@ every kind but ``csv`` -- a recording may carry sensor noise around 0 -- asks fo
 
 * ``step``: ``initial``, ``final``, ``t_step``;
 * ``ramp``: ``initial``, ``final``, ``rate`` (bar/s), ``t_start``;
-* ``triangle``: ``low``, ``high``, ``frequency``, ``t_start`` (starts at ``low``, rising);
+* ``triangle``: ``low`` below ``high``, ``frequency``, ``t_start`` (starts at ``low``, rising);
 * ``sine_sweep``: ``mean``, ``amplitude``, ``f_start``, ``f_end``, ``t_start`` (logarithmic
   chirp to the end of the run);
 * ``pedal``: ``travel``, ``t_start``, ``ramp_time`` -- pedal travel 0 → ``travel`` mm
@@ -171,6 +171,12 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(f"{where}: `duration` and `sample_time` must be positive")
     if top["sample_time"] > top["duration"]:
         raise ScenarioError(f"{where}: `sample_time` exceeds `duration`")
+    samples_f = top["duration"] / top["sample_time"]
+    if abs(samples_f - round(samples_f)) > 1e-6:
+        raise ScenarioError(
+            f"{where}: `duration` ({top['duration']:g} s) is not a whole number of sample "
+            f"times ({top['sample_time']:g} s): {samples_f:.6g} samples"
+        )
 
     ref_doc = _table(doc, "reference", where, required=True)
     if "kind" not in ref_doc:
@@ -333,6 +339,9 @@ def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:
         raise ScenarioError(f"{where}: `reference.rate` must be positive")
     if kind == "triangle" and ref["frequency"] <= 0:
         raise ScenarioError(f"{where}: `reference.frequency` must be positive")
+    if kind == "triangle" and not ref["low"] < ref["high"]:
+        raise ScenarioError(f"{where}: `reference.low` ({ref['low']:g} bar) must be below "
+                            f"`reference.high` ({ref['high']:g} bar)")
     if kind == "sine_sweep" and (ref["f_start"] <= 0 or ref["f_end"] <= 0):
         raise ScenarioError(f"{where}: `reference.f_start` and `f_end` must be positive")
     if kind == "pedal" and ref["ramp_time"] <= 0:
