@@ -83,7 +83,7 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, argument: str = "path")
     DataError
         Naming ``argument`` and the directory when it cannot be created or written.
     """
-    directory = Path(path)
+    directory = _named_dir(path, argument)
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -99,6 +99,13 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, argument: str = "path")
     os.close(fd)
     os.unlink(tmp)
     return directory
+
+
+def _named_dir(path: str | os.PathLike[str], argument: str) -> Path:
+    """``Path(path)``; an empty or blank name (``Path`` would read it as ``.``) is refused."""
+    if isinstance(path, str) and not path.strip():
+        raise DataError(f"{argument}: empty folder name", argument=argument)
+    return Path(path)
 
 
 def check_writable_dir(path: str | os.PathLike[str], *, argument: str = "path") -> Path:
@@ -119,7 +126,7 @@ def check_writable_dir(path: str | os.PathLike[str], *, argument: str = "path") 
     DataError
         If ``path`` is not a directory, or it and its nearest existing parent are not writable.
     """
-    directory = Path(path)
+    directory = _named_dir(path, argument)
     probe = directory
     while not probe.exists():
         if probe.parent == probe:

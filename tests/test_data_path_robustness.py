@@ -244,6 +244,19 @@ def test_an_empty_output_name_is_refused(sim, capsys):
     assert_one_line_error(code, err, "--out: empty file name")
 
 
+@pytest.mark.parametrize("argv", [
+    ["generate"], ["closed-loop", "--plant", "physics", "--scenario", "step_100bar"],
+    ["test", "--plant", "physics"], ["fidelity", "--plant", "FMU"]])
+def test_an_empty_output_folder_is_refused(argv, tmp_path, capsys, monkeypatch, request):
+    """``Path("")`` is the current folder: an empty --out (an unset shell variable) wrote there."""
+    if "FMU" in argv:
+        argv = [str(request.getfixturevalue("physics_fmu")) if a == "FMU" else a for a in argv]
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, *argv, "--out", "")
+    assert_one_line_error(code, err, "--out: empty folder name")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_model_fitted_to_fewer_samples_than_parameters_is_called_untrustworthy(tmp_path,
                                                                                  capsys):
     # 2 regression rows for a 4-rule model of 20 parameters: it reproduced them exactly and

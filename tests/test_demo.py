@@ -17,6 +17,7 @@ def demo_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("demo") / "ebs-demo"
     out.mkdir()
     (out / "stale.txt").write_text("from an earlier run")
+    (out / "summary.json").write_text("{}")  # what marks an earlier demo's folder
     code = main(["demo", "--out", str(out)])
     assert code == 0  # FMU checks passed; fidelity misses are reported, not an exit code
     return out
@@ -85,11 +86,12 @@ def test_demo_replaced_the_old_folder(demo_dir: Path):
 def test_failed_run_keeps_the_previous_folder(tmp_path: Path):
     out = tmp_path / "d"
     out.mkdir()
+    (out / "summary.json").write_text("{}")  # an earlier demo's folder
     (out / "keep.txt").write_text("previous report")
     with pytest.raises(RuntimeError), _staging(out) as stage:
         (stage / "half.txt").write_text("half")
         raise RuntimeError("boom")
-    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "summary.json"]
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
@@ -99,6 +101,21 @@ def test_demo_out_is_a_file(tmp_path: Path, capsys):
     assert main(["demo", "--out", str(target / "sub")]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--out" in err
+
+
+@pytest.mark.parametrize("where", ["", ".", "..", "mine"])
+def test_demo_refuses_a_folder_it_would_destroy(tmp_path: Path, capsys, monkeypatch, where):
+    """The demo replaces its whole folder: not the current folder or one above it, and not a
+    folder of someone else's files; refused before any work, nothing touched."""
+    home = tmp_path / "home"
+    (home / "mine").mkdir(parents=True)
+    (home / "mine" / "thesis.tex").write_text("months of work")
+    monkeypatch.chdir(home)
+    assert main(["demo", "--out", where]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--out" in err
+    assert (home / "mine" / "thesis.tex").read_text() == "months of work"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["home", "mine", "thesis.tex"]
 
 
 def test_the_paper_study_states_a_fit_that_used_its_budget_instead_of_warning(short_dir: Path):

@@ -36,9 +36,22 @@ DEMO_STEPS = (
 
 @contextlib.contextmanager
 def _staging(out: Path) -> Iterator[Path]:
-    """A fresh folder beside ``out`` that replaces ``out`` only when the block succeeds."""
+    """A fresh folder beside ``out`` that replaces ``out`` only when the block succeeds.
+
+    ``out`` is checked before the block: it must not be a file, the current folder or one
+    above it, or a folder holding anything but an earlier demo's output (a ``summary.json``),
+    since the whole folder is replaced.
+    """
     if out.exists() and not out.is_dir():  # checked before the work too, not only after it
         raise DataError(f"out_dir {out}: exists and is not a directory", argument="out_dir")
+    here = Path.cwd().resolve()
+    if out.resolve() == here or out.resolve() in here.parents:
+        raise DataError(f"out_dir {out}: is the current folder or one above it; the demo "
+                        "replaces its whole folder, so name a new one", argument="out_dir")
+    if out.is_dir() and any(out.iterdir()) and not (out / "summary.json").is_file():
+        raise DataError(f"out_dir {out}: holds files that are not an earlier demo's (it has no "
+                        "summary.json); the demo replaces its whole folder, so name a new or "
+                        "empty one", argument="out_dir")
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -132,6 +145,8 @@ def run_demo(
     from . import report as report_mod
 
     seed = check_seed(seed)
+    if isinstance(out_dir, str) and not out_dir.strip():
+        raise DataError("out_dir: empty folder name", argument="out_dir")
     out = Path(out_dir)
     times: dict[str, float] = {}
     start = time.perf_counter()
