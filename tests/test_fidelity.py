@@ -38,6 +38,16 @@ def test_full_grid_is_the_issue_grid():
     assert ref[0] == 20.0 and ref[-1] == 10.0 and sc.eval_start == FULL_GRID.hold
 
 
+def test_dense_grid_steps_from_every_level_to_every_other():
+    from ebs_surrogate.closedloop.envelope import DENSE_GRID, GRIDS
+
+    cells = DENSE_GRID.step_cells()
+    assert len(cells) == 100 == len(set(cells)) and GRIDS["dense"] is DENSE_GRID
+    assert {a for a, _ in cells} == set(range(0, 181, 20))
+    assert {b for _, b in cells} == set(range(10, 191, 20))
+    assert sum(b < a for a, b in cells) == 45  # releases
+
+
 def test_identical_plants_meet_every_target(physics_fmu):
     run = run_fidelity(physics_fmu, reference="physics", scenarios=["step_small"], grid=SMALL)
     doc = run.doc

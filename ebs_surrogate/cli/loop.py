@@ -48,8 +48,9 @@ def register(sub: Any) -> None:
                    help="controller under test (default nominal)")
     p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
                    help="scenario (repeatable; default: every shipped scenario)")
-    p.add_argument("--grid", choices=["full", "coarse", "none"], default="full",
-                   help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), none")
+    p.add_argument("--grid", choices=["full", "coarse", "dense", "none"], default="full",
+                   help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), dense "
+                   "(100 + 8: every 20 bar from 0 to 180 to every 20 bar from 10 to 190), none")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
 

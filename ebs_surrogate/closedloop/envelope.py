@@ -1,7 +1,7 @@
 """The envelope grid of ``ebs-surrogate fidelity`` and the score of one grid cell.
 
 :class:`EnvelopeGrid` lists the closed-loop cases (steps and releases between held levels,
-ramps at several rates; :data:`FULL_GRID`, :data:`COARSE_GRID`, :data:`GRIDS` by
+ramps at several rates; :data:`FULL_GRID`, :data:`COARSE_GRID`, :data:`DENSE_GRID`, :data:`GRIDS` by
 ``--grid`` name), :func:`compare_cell` scores one cell on both plants and :func:`cell_misses`
 names the per-cell bounds of :data:`ENVELOPE_TARGETS` a step cell misses.  The runs themselves
 are :func:`ebs_surrogate.closedloop.fidelity.run_fidelity`'s.
@@ -20,7 +20,7 @@ from .job import evaluate
 from .loop_result import ClosedLoopResult
 from .scenario_model import Scenario
 
-__all__ = ["EnvelopeGrid", "FULL_GRID", "COARSE_GRID", "GRIDS", "ENVELOPE_TARGETS",
+__all__ = ["EnvelopeGrid", "FULL_GRID", "COARSE_GRID", "DENSE_GRID", "GRIDS", "ENVELOPE_TARGETS",
            "compare_cell", "cell_misses"]
 
 
@@ -94,8 +94,12 @@ FULL_GRID = EnvelopeGrid()
 #: A coarser grid for quick runs: 12 step/release cells and 4 ramp cells.
 COARSE_GRID = EnvelopeGrid(step_from=(0.0, 50.0, 150.0), step_to=(10.0, 60.0, 100.0, 180.0),
                            ramp_rates=(300.0, 3000.0))
-GRIDS: dict[str, EnvelopeGrid] = {"full": FULL_GRID, "coarse": COARSE_GRID, "none": EnvelopeGrid(
-    step_from=(), step_to=(), ramp_rates=())}
+#: A denser grid, for a model about to be trusted: steps from every held level 0, 20, ..., 180
+#: bar to every level 10, 30, ..., 190 bar (100 step/release cells) and the 8 ramp cells.
+DENSE_GRID = EnvelopeGrid(step_from=tuple(float(a) for a in range(0, 181, 20)),
+                          step_to=tuple(float(b) for b in range(10, 191, 20)))
+GRIDS: dict[str, EnvelopeGrid] = {"full": FULL_GRID, "coarse": COARSE_GRID, "dense": DENSE_GRID,
+                                  "none": EnvelopeGrid(step_from=(), step_to=(), ramp_rates=())}
 
 
 def _num(value: Any) -> float | None:
