@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 
 from ebs_surrogate.cli import main
+from ebs_surrogate.closedloop.envelope import DENSE_GRID
+from ebs_surrogate.closedloop.scenarios import known_scenarios
 from ebs_surrogate.reporting.demo import _staging
 
 
@@ -56,7 +58,7 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     # The actuator model file carries the closed-loop check, as one from `train` does.
     model = json.loads((demo_dir / "models" / "actuator.json").read_text())
     check = model["metrics"]["closed_loop_check"]
-    assert check["runs"] == 24
+    assert check["runs"] == len(known_scenarios()) + len(DENSE_GRID.scenarios())
     assert summary["actuator"]["closed_loop_lowest_pressure"] == check["lowest_pressure"]
     # The preset's checked term: kept (and in the model) or dropped (and said so in the report).
     dropped = summary["actuator"]["dropped_terms"]["terms"]

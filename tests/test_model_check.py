@@ -10,16 +10,22 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
+from ebs_surrogate.closedloop.envelope import DENSE_GRID
 from ebs_surrogate.closedloop.model_check import PRESSURE_FLOOR, closed_loop_check
+from ebs_surrogate.closedloop.scenarios import known_scenarios
 from ebs_surrogate.data import Dataset, write_csv
 
 from .models import ALPHA, GAIN, STIFF, paper_model, servo_plant_model
 
+#: The shipped scenarios and the dense envelope grid's cells.
+RUNS = len(known_scenarios()) + len(DENSE_GRID.scenarios())
+
 
 def test_a_physical_model_passes_the_closed_loop_check():
     rep = closed_loop_check(servo_plant_model(0.0))
-    assert rep["runs"] == 24 and rep["verdicts"] == []
+    assert rep["runs"] == RUNS == 116 and rep["verdicts"] == []
     assert rep["below_floor"] == [] and rep["at_bound"] == [] and rep["stalled"] == []
+    assert rep["dipped"] == []
     assert -1e-9 < rep["lowest_pressure"] < 1.0
 
 
@@ -29,7 +35,7 @@ def test_a_model_below_the_physical_floor_is_reported():
     assert len(rep["below_floor"]) == rep["runs"]
     assert f"fell below {PRESSURE_FLOOR:g} bar" in rep["verdicts"][0]
     # 30 bar short of its data at rest, it also stops short of the top step
-    assert rep["stalled"] == ["step_150_to_180: 150 -> 180 bar, at most 168.1 bar"]
+    assert rep["stalled"] == ["step_160_to_190: 160 -> 190 bar, at most 177.6 bar"]
 
 
 def test_a_model_held_at_its_guard_bound_runs_away():
@@ -51,6 +57,21 @@ def test_a_model_that_cannot_reach_a_pressure_its_data_reach_stalls():
     # the same demands above what the training data reach are no stall: nothing says it can
     high = dataclasses.replace(model, output_upper=np.array([60.0, 15.0]))
     assert closed_loop_check(high)["stalled"] == []
+
+
+def test_a_model_whose_pressure_falls_during_an_apply_dips():
+    # p(k) = STIFF V(k-1) - 20 e(k-1): a command that runs ahead of the volume lowers the
+    # pressure (no brake circuit does that); floored at 0 bar so that nothing else is found.
+    model = servo_plant_model(0.0)
+    cons = np.array(model.params.consequents)
+    cons[0, 0, 0], cons[0, 1, 0] = -20.0, STIFF + 20.0 * GAIN
+    model = dataclasses.replace(
+        model, params=dataclasses.replace(model.params, consequents=cons),
+        output_limits=(np.array([0.0, -np.inf]), np.array([np.inf, np.inf])))
+    rep = closed_loop_check(model)
+    assert rep["dipped"][0] == "step_20_to_110: 20 -> 110 bar, fell by 49.1 bar"
+    assert len(rep["verdicts"]) == 1 and "FALLS DURING AN APPLY" in rep["verdicts"][0]
+    assert rep["stalled"] == [] and rep["below_floor"] == [] and rep["at_bound"] == []
 
 
 def test_a_model_without_the_plant_interface_or_units_is_skipped():
@@ -82,7 +103,7 @@ def test_train_reports_a_plant_model_that_leaves_the_physical_range(tmp_path: Pa
             "--mfs", "1", "--out", str(tmp_path / "m.json")]
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "closed loop (nominal controller, 24 runs around the model)" in out
+    assert f"closed loop (nominal controller, {RUNS} runs around the model)" in out
     assert "WARNING: in closed loop with the nominal boost controller" in out
     doc = json.loads((tmp_path / "m.json").read_text())
     check = doc["metrics"]["closed_loop_check"]

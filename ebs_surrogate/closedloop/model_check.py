@@ -4,9 +4,9 @@ The fit on recorded data scores the model in open loop, on the commands the reco
 In a closed loop the controller answers the model's own outputs, and a model that is wrong in a
 combination of regressors no recording visits (a large servo error at a mid volume, say) can
 run away there although every validation fit looks good.  :func:`closed_loop_check` runs the
-shipped scenarios and the coarse envelope grid (:data:`~.fidelity.COARSE_GRID`) with the nominal
+shipped scenarios and the dense envelope grid (:data:`~.envelope.DENSE_GRID`) with the nominal
 controller around the model itself (in process, :class:`~.plants.NarxPlant`, the same guarded
-free run as the FMU) and reports two things a physical brake circuit never does:
+free run as the FMU) and reports what a physical brake circuit never does:
 
 * its pressure falls below :data:`PRESSURE_FLOOR` (−1 bar: below that the fluid would be in
   tension; the reference physics stays above −0.5 bar);
@@ -15,7 +15,13 @@ free run as the FMU) and reports two things a physical brake circuit never does:
 * on a step up to a pressure its training records reach, its pressure never gets to 90 % of the
   step: the model *stalls* at a spurious equilibrium (a combination of regressors no record
   visits, inside every term's own range, where the guard does not act), and would fail a
-  controller that the plant passes.
+  controller that the plant passes;
+* on such a step, before it gets to 90 %, its pressure falls by more than :data:`DIP_FRACTION`
+  of the step (and more than :data:`DIP_MIN_BAR`) below the highest pressure it had reached:
+  the model *dips* during an apply.  The plant's pressure rises while the demand only does
+  (the reference physics falls by at most 0.01 bar on the dense grid's steps); a model that
+  leaves its data on the way can lose half the step there, as one of the reference data's
+  models did (52 bar on the step from 100 to 190 bar).
 
 It needs no reference plant, so it also applies to a model of a real actuator; it checks that
 the model is physically plausible in closed loop, not that it agrees with the plant (that is
@@ -34,20 +40,25 @@ from ..errors import FmuError
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .controllers import make_controller
-from .fidelity import COARSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
+from .envelope import DENSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
 from .harness import run_closed_loop
 from .metrics import step_metrics
 from .plants import INPUT, OUTPUTS, NarxPlant
 from .scenarios import known_scenarios, load_scenario
 
-__all__ = ["PRESSURE_FLOOR", "closed_loop_check", "record_closed_loop_check"]
+__all__ = ["DIP_FRACTION", "DIP_MIN_BAR", "PRESSURE_FLOOR", "closed_loop_check",
+           "record_closed_loop_check"]
 
 #: Lowest pressure a physical brake circuit can show, bar (the fidelity target's floor).
 PRESSURE_FLOOR = ENVELOPE_TARGETS["min_pressure_bar"]
+#: A fall during a step up larger than this fraction of the step (and :data:`DIP_MIN_BAR`) is a dip.
+DIP_FRACTION = 0.1
+#: Smallest fall during a step up that counts as a dip, bar (sensor-noise size falls do not).
+DIP_MIN_BAR = 1.0
 
 
 def closed_loop_check(
-    model: Any, *, controller: str = "nominal", grid: EnvelopeGrid = COARSE_GRID, seed: int = 0,
+    model: Any, *, controller: str = "nominal", grid: EnvelopeGrid = DENSE_GRID, seed: int = 0,
 ) -> dict[str, Any]:
     """Run the model as the plant of a closed loop and report where it stops being physical.
 
@@ -70,7 +81,9 @@ def closed_loop_check(
         ``controller``, ``runs`` (count), ``lowest_pressure`` and ``lowest_run``,
         ``below_floor`` (runs whose pressure fell below :data:`PRESSURE_FLOOR`), ``at_bound``
         (runs where an output reached its guard bound), ``stalled`` (steps up to a pressure
-        of the training data whose pressure never got to 90 % of the step), ``limited_runs``
+        of the training data whose pressure never got to 90 % of the step), ``dipped`` (such
+        steps where it fell by more than :data:`DIP_FRACTION` of the step on the way, worst
+        first), ``limited_runs``
         (runs where an output limit of the model held an output,
         :mod:`ebs_surrogate.identification.limits`),
         ``guarded_runs`` (runs where the guard acted at all) and ``verdicts`` (plain lines,
@@ -98,6 +111,7 @@ def closed_loop_check(
     at_bound: list[str] = []
     limited: list[str] = []
     stalled: list[str] = []
+    dipped: list[tuple[float, str]] = []
     steps_up = 0
     p_data = float(model.output_upper[idx[0]]) if model.output_upper is not None else math.inf
     guarded = 0
@@ -120,6 +134,10 @@ def closed_loop_check(
             steps_up += 1
             if stall:
                 stalled.append(stall)
+            fall = _dip(sc, run)
+            if fall is not None:
+                dipped.append(fall)
+    dipped.sort(key=lambda item: -item[0])
     n = len(cases)
     verdicts = []
     where = f"in closed loop with the {controller} boost controller"
@@ -139,10 +157,17 @@ def closed_loop_check(
             f"{len(stalled)} of {steps_up} steps up to pressures its training data reach "
             f"(first: {stalled[0]}); a plant that stalls fails a controller the real one passes"
         )
+    if dipped:
+        verdicts.append(
+            f"{where} the model's pressure FALLS DURING AN APPLY: on {len(dipped)} of {steps_up} "
+            f"steps up it fell by more than {100 * DIP_FRACTION:g} % of the step before "
+            f"reaching 90 % of it (worst: {dipped[0][1]}); a brake circuit's pressure does not "
+            "fall while the demand only rises"
+        )
     return {"controller": controller, "runs": n, "lowest_pressure": lowest,
             "lowest_run": lowest_run, "below_floor": below, "at_bound": at_bound,
-            "stalled": stalled, "limited_runs": limited, "guarded_runs": int(guarded),
-            "verdicts": verdicts}
+            "stalled": stalled, "dipped": [text for _, text in dipped],
+            "limited_runs": limited, "guarded_runs": int(guarded), "verdicts": verdicts}
 
 
 def _stall(sc: Any, run: Any, p_data: float) -> str | None:
@@ -159,6 +184,22 @@ def _stall(sc: Any, run: Any, p_data: float) -> str | None:
     top = float(np.max(run.pressure[run.time >= t_step - 1e-12]))
     return f"{sc.name}: {a:g} -> {b:g} bar, at most {top:.1f} bar"
 
+
+def _dip(sc: Any, run: Any) -> tuple[float, str] | None:
+    """For a step up (one :func:`_stall` scores): the largest fall of the pressure below the
+    highest it had reached, from the step until it first gets to 90 % of the step (the whole
+    rest of the run if it never does), with a description, when that exceeds the dip bounds;
+    else None."""
+    a, b, t_step = (float(sc.reference[k]) for k in ("initial", "final", "t_step"))
+    p = run.pressure[run.time >= t_step - 1e-12]
+    reached = np.flatnonzero(p >= a + 0.9 * (b - a))
+    seg = p[: int(reached[0]) + 1] if reached.size else p
+    if not seg.size:
+        return None
+    fall = float(np.max(np.maximum.accumulate(seg) - seg))
+    if fall > max(DIP_FRACTION * (b - a), DIP_MIN_BAR):
+        return fall, f"{sc.name}: {a:g} -> {b:g} bar, fell by {fall:.1f} bar"
+    return None
 
 
 def record_closed_loop_check(model: Any) -> dict[str, Any]:
