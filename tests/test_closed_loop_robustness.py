@@ -386,7 +386,8 @@ def test_suite_checks_every_input_first_and_leaves_no_stale_report(physics_fmu, 
     # refused before the first runs, nothing written, and the earlier reports are gone
     bad = tmp_path / "b_slow.toml"
     bad.write_text((scenario_dir() / "step_small.toml").read_text().replace(
-        "sample_time = 0.001", "sample_time = 0.0015"))
+        "sample_time = 0.001", "sample_time = 0.0015").replace(
+        "duration = 0.8", "duration = 0.9"))  # 600 samples of 1.5 ms
     result_csv = (out / "step_small" / "result.csv").stat().st_mtime_ns
     with pytest.raises(FmuError, match="does not divide"):
         run_suite(str(physics_fmu), "nominal", out, scenarios=["step_small", str(bad)],

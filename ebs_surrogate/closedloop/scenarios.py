@@ -172,7 +172,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
     if top["sample_time"] > top["duration"]:
         raise ScenarioError(f"{where}: `sample_time` exceeds `duration`")
     samples_f = top["duration"] / top["sample_time"]
-    if abs(samples_f - round(samples_f)) > 1e-6:
+    if abs(samples_f - round(samples_f)) > 1e-6 + 1e-9 * samples_f:  # the division's rounding
         raise ScenarioError(
             f"{where}: `duration` ({top['duration']:g} s) is not a whole number of sample "
             f"times ({top['sample_time']:g} s): {samples_f:.6g} samples"
