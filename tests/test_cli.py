@@ -460,6 +460,9 @@ def test_export_terminated_leaves_no_build_folder(tmp_path, capsys, monkeypatch)
     assert "export: terminated" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
     assert signal.getsignal(signal.SIGTERM) is before
+    from ebs_surrogate import interrupts
+
+    interrupts.raise_pending()  # the signal is forgotten with the command: nothing raised here
 
 
 def _first_order_csv(path: Path, pole: float) -> Path:

@@ -136,6 +136,7 @@ def _signals_unwind() -> Iterator[None]:
     try:
         yield
     finally:
+        interrupts.clear()  # nothing recorded here may surface after the command
         signal.signal(signal.SIGTERM, previous)
         if previous_int is not None:
             signal.signal(signal.SIGINT, previous_int)
