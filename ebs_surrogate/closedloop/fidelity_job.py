@@ -106,9 +106,9 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
     s = doc["summary"]
     floor = ""
     if s.get("surrogate_limited_runs"):
-        floor = ("; the model's output floor held it in "
-                 f"{len(s['surrogate_limited_runs'])} runs, so this target cannot see the model "
-                 "fall below that floor (see the last line)")
+        held = len(s["surrogate_limited_runs"])
+        floor = (f"; the model's output floor held it in {held} run{'' if held == 1 else 's'}, "
+                 "so this target cannot see the model fall below that floor (see the last line)")
     return [
         f"scenarios meeting every target: {t['scenarios']['value']} of {t['scenarios']['target']}"
         f" (target: all) -- {'met' if t['scenarios']['pass'] else 'MISSED'}",
