@@ -87,10 +87,22 @@ BUG = {"when": "current_time >= 0.1", "event": "raise RuntimeError('plant bug')"
 
 
 def _cli(tmp_path: Path, *argv: str) -> subprocess.CompletedProcess[str]:
-    """The command line in a fresh process (a crash there must not take pytest with it)."""
+    """The command line in a fresh process (a crash there must not take pytest with it).
+
+    Ctrl-C is restored to its default in the child: a shell that starts the tests in the
+    background ignores SIGINT, the child would inherit that, and Python then installs no
+    handler for it (nor does the command line, which respects an ignored SIGINT).
+    """
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "ebs_surrogate.cli", *argv], capture_output=True,
-                          text=True, check=False, cwd=tmp_path, env=env, timeout=300)
+                          text=True, check=False, cwd=tmp_path, env=env, timeout=300,
+                          preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture(scope="module")
