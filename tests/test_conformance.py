@@ -119,7 +119,7 @@ def test_bad_steps_are_discarded_quickly_with_a_message(
         try:
             st, _ = inst.call("doStep", *call)
             assert st == fch.DISCARD, key
-            assert any(s == fch.ERROR and "refused" in m for s, m in inst.messages)
+            assert any(s == fch.DISCARD and "refused" in m for s, m in inst.messages)
             # Nothing advanced: the next legal step equals a fresh instance's.
             inst.fmu.doStep(0.0, TS)
             ref.fmu.doStep(0.0, TS)

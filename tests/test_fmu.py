@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import hashlib
 import json
 import math
 import re
@@ -456,6 +457,72 @@ def test_state_save_restore_and_serialize(fmus: dict, slave_factory: Any) -> Non
     assert any(st == 3 and "SHA-256 does not match" in m for st, m in c.messages)
 
 
+@pytest.mark.parametrize("change", ["nan output", "negative clock", "infinite start"])
+def test_a_state_with_a_valid_checksum_but_unusable_content_is_refused(
+        fmus: dict, slave_factory: Any, change: str) -> None:
+    # A state whose SHA-256 matches its JSON was restored whatever it held: a NaN output was
+    # then answered with fmi2OK, and k = -5 made the next step advance 15 samples.
+    model = fmus["actuator"]["model"]
+    U = _inputs(model, 20, seed=3)
+    a = slave_factory(fmus["actuator"]["fmu"], "a")
+    _run_fmpy(a, model, U)
+    doc = json.loads(a.fmu.serializeFMUstate(a.fmu.getFMUstate()).partition(b"\n")[2])
+    if change == "nan output":
+        doc["values"][a.vr[ACT_OUT[0]]] = math.nan
+    elif change == "negative clock":
+        doc["k"] = -5
+    else:
+        doc["t0"] = math.inf
+    payload = json.dumps(doc, separators=(",", ":")).encode()
+    blob = hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+    b = slave_factory(fmus["actuator"]["fmu"], "b")
+    b.set(ACT_IN, U[0])
+    b.fmu.doStep(0.0, TS)
+    before = b.get(ACT_OUT)
+    st = b.fmu.deSerializeFMUstate(blob)
+    b.fmu.setFMUstate(st)
+    b.fmu.freeFMUstate(st)
+    assert b.get(ACT_OUT) == before
+    assert any(s == 3 and "not restored" in m for s, m in b.messages), b.messages
+    b.fmu.doStep(TS, TS)  # the clock is the instance's own: the step continues from TS
+
+
+def test_a_set_with_one_bad_reference_sets_nothing(fmus: dict, slave_factory: Any) -> None:
+    # The README promises "nothing set"; the input of a mixed list was set.
+    s = slave_factory(fmus["actuator"]["fmu"])
+    before = s.get(ACT_IN + ACT_OUT)
+    s.fmu.setReal([s.vr[ACT_IN[0]], s.vr[ACT_OUT[0]]], [7.0, 9.0])
+    assert s.get(ACT_IN + ACT_OUT) == before
+    assert any(st == 3 and "is an output" in m for st, m in s.messages)
+    assert any(st == 3 and "nothing set" in m for st, m in s.messages)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_initial_output_is_refused(
+        fmus: dict, slave_factory: Any, bad: float) -> None:
+    # It was taken: getReal then answered NaN with fmi2OK until initialisation.
+    name = f"{ACT_OUT[0]}_initial"
+    s = slave_factory(fmus["actuator"]["fmu"], start=False)
+    y0 = s.fmu.getReal([s.vr[name]])
+    s.fmu.setupExperiment(startTime=0.0)
+    s.fmu.enterInitializationMode()
+    s.fmu.setReal([s.vr[name], s.vr[f"{ACT_OUT[1]}_initial"]], [bad, 1.0])
+    assert s.fmu.getReal([s.vr[name]]) == y0
+    assert all(math.isfinite(v) for v in s.get(ACT_OUT))
+    assert any(st == 3 and name in m and "not finite" in m for st, m in s.messages)
+    s.fmu.exitInitializationMode()
+    assert s.get(ACT_OUT) == [float(v) for v in fmus["actuator"]["model"].initial_outputs]
+
+
+def test_a_stop_time_before_the_start_time_is_refused(
+        fmus: dict, slave_factory: Any) -> None:
+    s = slave_factory(fmus["actuator"]["fmu"], start=False)
+    s.fmu.setupExperiment(startTime=5.0, stopTime=1.0)
+    assert any(st == 3 and "stop time 1.0 before start time 5.0" in m for st, m in s.messages)
+    s.start(0.0)  # ignored: the instance is still in its first state
+    s.fmu.doStep(0.0, TS)
+
+
 # -- robustness ---------------------------------------------------------------------------------
 
 
@@ -471,7 +538,7 @@ def test_non_finite_input_discards_and_names_variable(
     with pytest.raises(FMICallException) as info:
         s.fmu.doStep(TS, TS)
     assert "status 2" in str(info.value)  # fmi2Discard, not fatal
-    assert any(st == 3 and "mc_pressure" in m for st, m in s.messages)
+    assert any(st == 2 and "mc_pressure" in m for st, m in s.messages)  # as it answers
     assert s.get(PAPER_OUT) == before and all(math.isfinite(v) for v in before)
     # what a master asks after a Discard (FMI 2.0.5, 4.2.3); pythonfmu answers it itself
     from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated

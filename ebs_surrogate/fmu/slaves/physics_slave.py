@@ -96,7 +96,7 @@ class PhysicsSlave(GuardedSlave):
             if not math.isfinite(v):
                 plant.set_state(saved)
                 self.log(f"plant output `{name}` would be {v} after t={t!r}; step discarded, "
-                         "state and outputs unchanged", Fmi2Status.error)
+                         "state and outputs unchanged", Fmi2Status.discard)
                 return False
         for vo, v in zip(self._out_vrs, y, strict=True):
             vals[vo] = v

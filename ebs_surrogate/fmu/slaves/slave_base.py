@@ -9,12 +9,12 @@ so that the concrete slaves only load their model and advance it by whole sample
   counts as reached when ``(t + h - t0) / Ts`` is within :func:`clock_tolerance` samples of it
   (``1e-6`` plus a term growing with ``k`` and ``|t|`` that covers the drift of a host summing
   ``t += h``, at most ``0.1``), so accumulated and integer-indexed time give the same samples.
-* **Refused steps** (``fmi2Discard``, with an error message, state unchanged): ``doStep`` before
-  ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``; ``h < 0``; a
-  communication point that does not continue from the end of the last step (backwards or
-  forward jumps, beyond the clock tolerance); a step of more than :data:`MAX_STEP_SAMPLES`
-  samples; non-finite inputs; non-finite or runaway outputs (the model state is rolled back to
-  the start of the step, so the instance stays usable).
+* **Refused steps** (``fmi2Discard``, with a message of that status, state unchanged):
+  ``doStep`` before ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``;
+  ``h < 0``; a communication point that does not continue from the end of the last step
+  (backwards or forward jumps, beyond the clock tolerance); a step of more than
+  :data:`MAX_STEP_SAMPLES` samples; non-finite inputs; non-finite or runaway outputs (the model
+  state is rolled back to the start of the step, so the instance stays usable).
 * **Accessors.**  Every ``get``/``set`` validates each value reference and never raises
   (:mod:`.slave_variables`, the variable table of :class:`GuardedSlave`).
 * **FMU state.**  A state carries a format tag and the FMU's identity, and its serialized bytes
@@ -100,7 +100,7 @@ class GuardedSlave(VariableSlave):
     def _wrong_state(self, call: str) -> None:
         self.log(f"{call} is not allowed in the {self._mode} state; ignored", Fmi2Status.error)
 
-    def setup_experiment(self, start_time: float, *args: Any) -> None:
+    def setup_experiment(self, start_time: float, stop_time: Any = None, *args: Any) -> None:
         try:
             if self._mode != INSTANTIATED:
                 self._wrong_state("setupExperiment")
@@ -109,6 +109,10 @@ class GuardedSlave(VariableSlave):
             if not math.isfinite(t0):
                 self.log(f"setupExperiment: start time {t0} is not finite; ignored",
                          Fmi2Status.error)
+                return
+            if stop_time is not None and not float(stop_time) >= t0:
+                self.log(f"setupExperiment: stop time {float(stop_time)!r} before start time "
+                         f"{t0!r}; ignored", Fmi2Status.error)
                 return
             self._t0 = self._t_end = t0
         except Exception as exc:
@@ -137,7 +141,8 @@ class GuardedSlave(VariableSlave):
         self._set_mode(TERMINATED)
 
     def _refuse(self, t: float, h: float, why: str) -> bool:
-        self.log(f"doStep(t={t!r}, h={h!r}) refused: {why}", Fmi2Status.error)
+        # The binary answers False with fmi2Discard: the message carries the same status.
+        self.log(f"doStep(t={t!r}, h={h!r}) refused: {why}", Fmi2Status.discard)
         return False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -171,7 +176,7 @@ class GuardedSlave(VariableSlave):
             self._t_end = t_end
             return True
         except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
-            self.log(f"doStep(t={t!r}, h={h!r}): {exc!r}", Fmi2Status.error)
+            self.log(f"doStep(t={t!r}, h={h!r}): {exc!r}", Fmi2Status.discard)
             return False
 
     def _refuse_bad_call(self, t: float, h: float) -> bool:
@@ -190,7 +195,7 @@ class GuardedSlave(VariableSlave):
         """Mark the instance FAILED (doStep refused until reset or restore); log; False."""
         self._failure = why
         self.log(f"doStep at t={t!r}: {why}; step discarded, outputs unchanged; the instance "
-                 "needs fmi2Reset or fmi2SetFMUstate with an earlier state", Fmi2Status.error)
+                 "needs fmi2Reset or fmi2SetFMUstate with an earlier state", Fmi2Status.discard)
         self._set_mode(FAILED)
         return False
 
@@ -201,7 +206,7 @@ class GuardedSlave(VariableSlave):
             v = vals[vr]
             if not math.isfinite(v):
                 self.log(f"{what} `{name}` is {v} at t={t!r}; step discarded, outputs "
-                         "unchanged", Fmi2Status.error)
+                         "unchanged", Fmi2Status.discard)
                 return False
         return True
 
@@ -257,10 +262,16 @@ class GuardedSlave(VariableSlave):
         if not isinstance(values, list) or len(values) != len(self._vals):
             raise ValueError("the state has the wrong number of values")
         vals = [kind(v) for kind, v in zip(self._types, values, strict=True)]
+        for vr, (kind, role, v) in enumerate(zip(self._types, self._roles, vals, strict=True)):
+            if kind is float and role != "input" and not math.isfinite(v):
+                raise ValueError(f"the state's `{self.vars[vr].name}` is {v!r}")
         mode = MODES.get(state["mode"])
         if mode is None or mode is FAILED:
             raise ValueError(f"the state has an unusable mode {state['mode']!r}")
         k, t0, t_end = int(state["k"]), float(state["t0"]), float(state["t_end"])
+        if k < 0 or not (math.isfinite(t0) and math.isfinite(t_end)):
+            raise ValueError(f"the state's clock is unusable (k={k}, t0={t0!r}, "
+                             f"t_end={t_end!r})")
         self._load_payload(state["model"])
         self._vals[:] = vals
         self._k, self._t0, self._t_end = k, t0, t_end

@@ -9,7 +9,9 @@ reference (exists, has that type, may be set in the current state: inputs in eve
 before ``terminate``, parameters only before ``exitInitializationMode``, outputs never).
 pythonfmu 0.7 turns any exception into ``fmi2Fatal`` and gives accessors no other failure
 status, so an invalid reference is logged as an error and the call returns ``fmi2OK`` with a
-defined value (``0.0``, ``0``, ``False``, ``""``) and changes nothing.
+defined value (``0.0``, ``0``, ``False``, ``""``) and changes nothing.  A ``set`` is all or
+nothing: one invalid reference, or a non-finite value of a parameter, and no value of the call
+is set.
 """
 
 from __future__ import annotations
@@ -123,16 +125,23 @@ class VariableSlave(Fmi2Slave):
                      "values; nothing set", Fmi2Status.error)
             return
         settable = self._settable[kind]
-        vals = self._vals
-        if settable.issuperset(vrs):
-            for vr, v in zip(vrs, values, strict=True):
-                vals[vr] = v if kind is float else kind(v)
-        else:
-            for vr, v in zip(vrs, values, strict=True):
-                if vr in settable:
-                    vals[vr] = kind(v)
-                else:
+        if not settable.issuperset(vrs):  # all or nothing: one bad reference sets none
+            for vr in vrs:
+                if vr not in settable:
                     self._bad_reference("set", kind, vr)
+            self.log(f"set{_TYPE_NAMES[kind]}: nothing set", Fmi2Status.error)
+            return
+        new = [kind(v) for v in values]
+        if kind is float:
+            roles = self._roles
+            for vr, v in zip(vrs, new, strict=True):
+                if roles[vr] == "parameter" and v - v != 0.0:  # NaN or inf
+                    self.log(f"setReal: parameter `{self.vars[vr].name}` = {v!r} is not finite;"
+                             " nothing set", Fmi2Status.error)
+                    return
+        vals = self._vals
+        for vr, v in zip(vrs, new, strict=True):
+            vals[vr] = v
         if self._mode is INSTANTIATED or self._mode is INITIALIZING:
             self._on_parameters_set()
 

@@ -31,9 +31,6 @@ from pythonfmu.enums import Fmi2Status
 
 from .slave_base import GuardedSlave
 
-#: A fed-back output further than this many training-range widths outside the range is runaway.
-
-
 # The package's own runtime modules (narx.py and what it imports) sit next to this file.
 narx: Any = importlib.import_module(f"{__package__}.narx")
 
