@@ -11,15 +11,31 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.closedloop.envelope import DENSE_GRID
 from ebs_surrogate.closedloop.scenarios import known_scenarios
-from ebs_surrogate.reporting.demo import _staging
+from ebs_surrogate.reporting.demo import DEMO_ENTRIES, _staging
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _earlier_demo(out: Path) -> None:
+    """What marks an earlier demo's folder: its report and a summary with the demo's keys."""
+    out.mkdir()
+    (out / "report.md").write_text("# an earlier report")
+    (out / "summary.json").write_text(json.dumps(dict.fromkeys(
+        ("actuator", "checks_passed", "closed_loop", "paper", "fmus", "seed"))))
 
 
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("demo") / "ebs-demo"
-    out.mkdir()
-    (out / "stale.txt").write_text("from an earlier run")
-    (out / "summary.json").write_text("{}")  # what marks an earlier demo's folder
+    _earlier_demo(out)
+    (out / "figures").mkdir()
+    (out / "figures" / "stale.png").write_text("from an earlier run")
     code = main(["demo", "--out", str(out)])
     assert code == 0  # FMU checks passed; fidelity misses are reported, not an exit code
     return out
@@ -80,20 +96,21 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
 
 @pytest.mark.slow
 def test_demo_replaced_the_old_folder(demo_dir: Path):
-    assert not (demo_dir / "stale.txt").exists()
+    assert not (demo_dir / "figures" / "stale.png").exists()
+    assert {p.name for p in demo_dir.iterdir()} <= DEMO_ENTRIES
+    assert (demo_dir.stat().st_mode & 0o777) == 0o777 & ~_umask()
     leftovers = [p.name for p in demo_dir.parent.iterdir() if p.name.startswith(".ebs-demo")]
     assert leftovers == []
 
 
 def test_failed_run_keeps_the_previous_folder(tmp_path: Path):
     out = tmp_path / "d"
-    out.mkdir()
-    (out / "summary.json").write_text("{}")  # an earlier demo's folder
-    (out / "keep.txt").write_text("previous report")
+    _earlier_demo(out)
     with pytest.raises(RuntimeError), _staging(out) as stage:
         (stage / "half.txt").write_text("half")
         raise RuntimeError("boom")
-    assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["report.md", "summary.json"]
+    assert (out / "report.md").read_text() == "# an earlier report"
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
@@ -118,6 +135,26 @@ def test_demo_refuses_a_folder_it_would_destroy(tmp_path: Path, capsys, monkeypa
     assert len(err.splitlines()) == 1 and "--out" in err
     assert (home / "mine" / "thesis.tex").read_text() == "months of work"
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["home", "mine", "thesis.tex"]
+
+
+@pytest.mark.parametrize("extra", ["summary only", "a file more", "another summary"])
+def test_demo_refuses_a_folder_of_another_command(tmp_path: Path, capsys, extra: str):
+    # `test --out DIR` and `fidelity --out DIR` write a summary.json too: the demo took such a
+    # folder for its own and replaced it, with the user's notes in it.
+    out = tmp_path / "suite"
+    out.mkdir()
+    (out / "summary.json").write_text('{"passed": 1, "failed": 0}')
+    if extra == "a file more":
+        _earlier_demo(tmp_path / "d")
+        out = tmp_path / "d"
+        (out / "notes.txt").write_text("mine")
+    elif extra == "another summary":
+        (out / "report.md").write_text("# a report")
+    before = sorted((p.name, p.read_bytes()) for p in out.iterdir())
+    assert main(["demo", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not an earlier demo's" in err
+    assert sorted((p.name, p.read_bytes()) for p in out.iterdir()) == before
 
 
 def test_the_paper_study_states_a_fit_that_used_its_budget_instead_of_warning(short_dir: Path):

@@ -34,12 +34,37 @@ DEMO_STEPS = (
 )
 
 
+#: What a demo writes into its folder, and the keys of its ``summary.json``.
+DEMO_ENTRIES = frozenset({"closed_loop", "data", "figures", "fmus", "models", "report.md",
+                          "summary.json"})
+_SUMMARY_KEYS = ("actuator", "checks_passed", "closed_loop", "paper", "fmus")
+
+
+def _is_demo_dir(folder: Path) -> bool:
+    """Whether ``folder`` holds an earlier demo's output and nothing else.
+
+    Every entry must be one a demo writes (:data:`DEMO_ENTRIES`), with a ``report.md`` and a
+    ``summary.json`` that has the demo's keys.  Other commands write a ``summary.json`` too
+    (``test``, ``fidelity``), so that file alone is not enough.
+    """
+    import json  # noqa: PLC0415
+
+    try:
+        names = {p.name for p in folder.iterdir()}
+        if not names <= DEMO_ENTRIES or not (folder / "report.md").is_file():
+            return False
+        doc = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and all(key in doc for key in _SUMMARY_KEYS)
+
+
 @contextlib.contextmanager
 def _staging(out: Path) -> Iterator[Path]:
     """A fresh folder beside ``out`` that replaces ``out`` only when the block succeeds.
 
     ``out`` is checked before the block: it must not be a file, the current folder or one
-    above it, or a folder holding anything but an earlier demo's output (a ``summary.json``),
+    above it, or a folder holding anything but an earlier demo's output (:func:`_is_demo_dir`),
     since the whole folder is replaced.
     """
     if out.exists() and not out.is_dir():  # checked before the work too, not only after it
@@ -48,16 +73,19 @@ def _staging(out: Path) -> Iterator[Path]:
     if out.resolve() == here or out.resolve() in here.parents:
         raise DataError(f"out_dir {out}: is the current folder or one above it; the demo "
                         "replaces its whole folder, so name a new one", argument="out_dir")
-    if out.is_dir() and any(out.iterdir()) and not (out / "summary.json").is_file():
-        raise DataError(f"out_dir {out}: holds files that are not an earlier demo's (it has no "
-                        "summary.json); the demo replaces its whole folder, so name a new or "
-                        "empty one", argument="out_dir")
+    if out.is_dir() and any(out.iterdir()) and not _is_demo_dir(out):
+        raise DataError(f"out_dir {out}: holds files that are not an earlier demo's output; "
+                        "the demo replaces its whole folder, so name a new or empty one",
+                        argument="out_dir")
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
         if not parent.is_dir():
             raise NotADirectoryError(20, "not a directory")
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".new", dir=parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(stage, 0o777 & ~umask)  # a folder like any other, not mkdtemp's 0700
     except OSError as exc:
         raise DataError(f"out_dir {out}: cannot write there ({exc.strerror or exc})",
                         argument="out_dir") from None
