@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +25,11 @@ __all__ = [
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[str] | IO[bytes]]:
     """Open a temporary file beside ``path``; rename it onto ``path`` only if the block succeeds.
 
+    A symbolic link is followed: the file it points to is replaced, the link stays.  A target
+    that exists and is not a regular file (``/dev/null``, a FIFO) is written in place, since
+    renaming onto it would replace the device with a file.  A replaced file keeps its
+    permissions; a new one gets ``0o666`` less the umask.
+
     Parameters
     ----------
     path : path-like
@@ -34,25 +40,49 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
     Raises
     ------
     DataError
-        If the directory of ``path`` does not exist or is not writable.
+        If the directory of ``path`` does not exist or is not writable, or writing fails
+        (a full disk), naming ``path``.
     """
     target = Path(path)
+    if target.is_symlink():
+        target = Path(os.path.realpath(target))
+    encoding = None if "b" in mode else "utf-8"
+    newline = None if "b" in mode else "\n"
+    try:
+        st = target.stat()
+    except OSError:
+        st = None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        try:
+            with open(target, mode, encoding=encoding, newline=newline) as fh:
+                yield fh
+        except OSError as exc:
+            if exc.filename is not None:
+                raise
+            raise DataError(f"cannot write {path}: {exc.strerror or exc}") from None
+        return
     directory = target.parent if str(target.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     except OSError as exc:
         raise DataError(f"cannot write {target}: {exc.strerror or exc}") from None
     try:
-        encoding = None if "b" in mode else "utf-8"
-        newline = None if "b" in mode else "\n"
         with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
             yield fh
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~_umask())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:  # the write itself failed
+            raise DataError(f"cannot write {path}: {exc.strerror or exc}") from None
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

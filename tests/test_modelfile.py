@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from ebs_surrogate.errors import ModelFileError
+from ebs_surrogate.errors import DataError, ModelFileError
 from ebs_surrogate.identification.modelfile import dumps_model, load_model, save_model
 from tests.test_narx import dynamic_model
 
@@ -71,7 +71,7 @@ def test_failed_write_keeps_old_file(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(fileio.os, "replace", failing_replace)
-    with pytest.raises(OSError):
+    with pytest.raises(DataError, match=r"cannot write .*m\.json: No space left on device"):
         save_model(dynamic_model(2), path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.json"]
