@@ -18,7 +18,17 @@ __all__ = [
     "atomic_open",
     "ensure_writable_dir",
     "check_writable_dir",
+    "read_toml",
+    "read_json",
+    "check_document",
+    "MAX_DOCUMENT_BYTES",
+    "DuplicateKey",
+    "unique_keys",
 ]
+
+#: Largest JSON or TOML file read (model, manifest, baseline, scenario, controller, plant map).
+#: A model of the largest structure allowed (4096 rules) is a few megabytes.
+MAX_DOCUMENT_BYTES = 256 * 2**20
 
 
 @contextlib.contextmanager
@@ -187,6 +197,7 @@ def read_toml(path: Path, what: str, error: type[EbsError], argument: str | None
     """
     import tomllib  # noqa: PLC0415 - only the closed loop reads TOML
 
+    check_document(path, what, error, argument)
     try:
         # utf-8-sig: a byte-order mark (Windows editors write one) is not part of the TOML
         return tomllib.loads(path.read_text(encoding="utf-8-sig"))
@@ -194,3 +205,87 @@ def read_toml(path: Path, what: str, error: type[EbsError], argument: str | None
         raise error(f"{what}: malformed TOML: {exc}", argument=argument) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{what}: cannot read: {exc}", argument=argument) from None
+    except RecursionError:
+        raise error(f"{what}: malformed TOML: nested too deeply", argument=argument) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise error(f"{what}: malformed TOML: {exc}", argument=argument) from None
+
+
+def check_document(path: Path, what: str, error: type[EbsError],
+                   argument: str | None = None) -> None:
+    """Refuse ``path`` if it exists but is not a regular file, or is larger than
+    :data:`MAX_DOCUMENT_BYTES` (``/dev/zero`` would be read without end, a FIFO would hang).
+
+    Parameters
+    ----------
+    path : Path
+        The file (a missing one passes: the caller says "not found" in its own words).
+    what : str
+        How the message names the file.
+    error : type of EbsError
+        The error class to raise; ``argument`` is passed to it.
+    """
+    try:
+        st = path.stat()
+    except OSError:
+        return
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{what}: not a regular file", argument=argument)
+    if st.st_size > MAX_DOCUMENT_BYTES:
+        raise error(f"{what}: {st.st_size} bytes, more than the {MAX_DOCUMENT_BYTES} a file of "
+                    "this kind may have", argument=argument)
+
+
+class DuplicateKey(Exception):
+    """A JSON object names a key twice (JSON would silently keep the last)."""
+
+
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``object_pairs_hook`` of :func:`json.loads` raising :class:`DuplicateKey`."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise DuplicateKey(repr(key))
+        out[key] = value
+    return out
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json(path: Path, what: str, error: type[EbsError], argument: str | None = None
+              ) -> Any:
+    """Parse the JSON file ``path``; any read or syntax failure raises ``error`` naming ``what``.
+
+    Refused, besides malformed JSON: a key twice in one object, ``NaN`` and ``Infinity`` (not
+    JSON), nesting too deep for the parser, an integer of more digits than Python converts, and
+    what :func:`check_document` refuses.
+
+    Parameters
+    ----------
+    path : Path
+        An existing file (callers say "not found" in their own words).
+    what : str
+        How the message names the file (``"baseline x.json"``).
+    error : type of EbsError
+        The error class to raise; ``argument`` is passed to it.
+    """
+    import json  # noqa: PLC0415
+
+    check_document(path, what, error, argument)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=unique_keys,
+                          parse_constant=_no_constant)
+    except json.JSONDecodeError as exc:
+        raise error(f"{what}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg})",
+                    argument=argument) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{what}: cannot read: {exc}", argument=argument) from None
+    except RecursionError:
+        raise error(f"{what}: invalid JSON: nested too deeply", argument=argument) from None
+    except DuplicateKey as exc:
+        raise error(f"{what}: invalid JSON: key {exc} appears twice in one object",
+                    argument=argument) from None
+    except ValueError as exc:
+        raise error(f"{what}: invalid JSON: {exc}", argument=argument) from None

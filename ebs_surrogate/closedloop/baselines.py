@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataError
-from ..fileio import atomic_write_text
+from ..fileio import atomic_write_text, read_json
 from .scenario_model import TOLERANCE
 
 __all__ = [
@@ -133,12 +133,9 @@ def load_baseline(path: str | Path) -> dict[str, Any]:
         that is not a number or ``null``, or a malformed tolerance -- naming the file.
     """
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"baseline {p} not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"baseline {p}: cannot read: {exc}") from None
+    if not p.exists():
+        raise DataError(f"baseline {p} not found")
+    doc = read_json(p, f"baseline {p}", DataError)
     if not isinstance(doc, dict):
         raise DataError(f"baseline {p}: expected a JSON object")
     metrics = doc.get("metrics")
@@ -222,7 +219,7 @@ def write_baseline(path: str | Path, *, scenario: str, controller: str, plant: s
     tolerances: Any = DEFAULT_TOLERANCES
     try:  # the old file may be one this check now refuses (e.g. without metrics)
         old = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
-    except (OSError, UnicodeDecodeError, ValueError):
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         old = None
     if isinstance(old, dict) and isinstance(old.get("tolerances"), dict):
         tolerances = old["tolerances"]

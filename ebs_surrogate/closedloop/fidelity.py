@@ -110,7 +110,7 @@ def surrogate_limits(fmu: str | Path) -> dict[str, tuple[float, float]]:
     try:
         with zipfile.ZipFile(fmu) as zf:
             model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile):
         return {}
     return model.limits_by_output()
 

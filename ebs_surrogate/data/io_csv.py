@@ -19,6 +19,9 @@ _CHUNK = 20_000  # rows formatted per string operation
 
 def _read_text(path: Path) -> str:
     try:
+        if path.exists() and not (path.is_file() or path.is_dir()):
+            # a FIFO would hang the read, /dev/zero would never end
+            raise DataError(f"{path}: not a regular file, expected a CSV file")
         with open(path, encoding="utf-8-sig", newline="") as fh:
             return fh.read()
     except FileNotFoundError:

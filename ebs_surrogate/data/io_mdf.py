@@ -43,6 +43,8 @@ def _open(path: Path) -> Any:
         raise DataError(f"{path}: no such file")
     if path.is_dir():
         raise DataError(f"{path}: is a directory, expected an MDF file")
+    if not path.is_file():
+        raise DataError(f"{path}: not a regular file, expected an MDF file")
     if path.stat().st_size == 0:
         raise DataError(f"{path}: empty file, expected an MDF file")
     hook = sys.unraisablehook

@@ -6,7 +6,6 @@ arrays into datasets.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from ..fileio import read_json
 from ..signals import SIGNAL_NAMES, unit_of
 from . import io_csv, io_mdf
 from .container import JITTER_TOLERANCE, Dataset, require_signals
@@ -232,14 +232,7 @@ def read_manifest(mpath: Path, *, required: bool) -> tuple[dict[str, str], float
         if required:
             raise DataError(f"{mpath}: no such manifest file")
         return {}, None
-    try:
-        doc = json.loads(mpath.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DataError(
-            f"{mpath}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg})"
-        ) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{mpath}: cannot read manifest ({exc})") from None
+    doc = read_json(mpath, str(mpath), DataError)
     if not isinstance(doc, dict):
         raise DataError(f"{mpath}: manifest must be a JSON object")
     entries = doc.get("signals", {})

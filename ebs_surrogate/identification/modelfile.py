@@ -5,10 +5,9 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
 
 from ..errors import ModelFileError
-from ..fileio import atomic_write_text
+from ..fileio import DuplicateKey, atomic_write_text, check_document, unique_keys
 from ..runtime.narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "save_model", "load_model", "dumps_model"]
@@ -64,6 +63,7 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
         (:meth:`~ebs_surrogate.runtime.model.NarxModel.from_document`).
     """
     source = Path(path)
+    check_document(source, f"{source}", ModelFileError)
     try:
         text = source.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -73,7 +73,7 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     if not text.strip():
         raise ModelFileError(f"{source}: model file is empty")
     try:
-        doc = json.loads(text, object_pairs_hook=_unique_keys)
+        doc = json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
         raise ModelFileError(
             f"{source}: not a valid model file (JSON error at line {exc.lineno} column "
@@ -81,23 +81,12 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
         ) from None
     except RecursionError:
         raise ModelFileError(f"{source}: not a valid model file (JSON nested too deeply)") from None
-    except _DuplicateKey as exc:
+    except DuplicateKey as exc:
         raise ModelFileError(f"{source}: not a valid model file (key {exc} appears twice in "
                              "one JSON object)") from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise ModelFileError(f"{source}: not a valid model file ({exc})") from None
     try:
         return NarxModel.from_document(doc)
     except (ValueError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{source}: {exc}") from None
-
-
-class _DuplicateKey(Exception):
-    """A JSON object names a key twice (JSON would silently keep the last)."""
-
-
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise _DuplicateKey(repr(key))
-        out[key] = value
-    return out
