@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import textwrap
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -304,3 +305,14 @@ def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
     bad.write_bytes(b"not a zip")
     assert main(["conformance", str(bad), "--episodes", "1", "--cycles", "0"]) == 2
     assert main(["conformance", str(bad), "--episodes", "0"]) == 2
+    capsys.readouterr()
+    # Named up front: the file that is not an FMU, and a --json the run could not write.
+    assert main(["conformance", str(bad)]) == 2
+    assert f"{bad}: not an FMU (not a zip file)" in capsys.readouterr().err
+    good = tmp_path / "z.fmu"
+    with zipfile.ZipFile(good, "w") as zf:
+        zf.writestr("modelDescription.xml", "<nothing/>")
+    for where in (tmp_path, tmp_path / "no" / "r.json"):
+        assert main(["conformance", str(good), "--json", str(where)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith(f"error: --json {where}")

@@ -205,6 +205,9 @@ def test_cli_bad_inputs_one_line_nothing_written(suite_fmus, tmp_path, capsys, m
     _assert_bad(code, err, out, "nobase")
     code, _, err = run(capsys, *base[:-2], "--junit", str(tmp_path / "no" / "r.xml"))
     _assert_bad(code, err, out, "--junit")
+    # the output folder as the report: it ran the suite and then named a temporary file
+    code, _, err = run(capsys, *base[:-2], "--junit", str(out))
+    _assert_bad(code, err, out, "--junit", "is the output directory")
     assert not (tmp_path / "r.xml").exists()
 
 

@@ -117,6 +117,9 @@ def _check_report_path(path: Path, out_dir: Path) -> None:
     """Refuse a JUnit path in a directory that neither exists nor is made with ``out_dir``."""
     if path.is_dir():
         raise DataError(f"junit {path}: is a directory", argument="junit")
+    if path.absolute() == out_dir.absolute():
+        raise DataError(f"junit {path}: is the output directory; name a file for the report",
+                        argument="junit")
     parent = path.parent if str(path.parent) else Path(".")
     made = parent.absolute()
     out = out_dir.absolute()

@@ -240,9 +240,20 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 def check_arguments(args: argparse.Namespace) -> str | None:
     """Return a one-line error for bad arguments, else None."""
+    import zipfile  # noqa: PLC0415
+
     for p in args.fmus:
         if not Path(p).is_file():
             return f"{p}: no such FMU file"
+        if not zipfile.is_zipfile(p):
+            return f"{p}: not an FMU (not a zip file)"
+    if args.json is not None:
+        out = Path(args.json)
+        parent = out.parent if str(out.parent) else Path(".")
+        if not args.json.strip() or out.is_dir():
+            return f"--json {args.json}: not a file name"
+        if not parent.is_dir() or not os.access(parent, os.W_OK):
+            return f"--json {args.json}: folder {parent} does not exist or is not writable"
     for name in ("episodes", "steps", "per_process"):
         if getattr(args, name) < 1:
             return f"--{name.replace('_', '-')} must be at least 1"
@@ -262,7 +273,7 @@ def run_cli(args: argparse.Namespace) -> int:
                             seed=args.seed, steps=args.steps, cycles=args.cycles,
                             timeout=args.timeout, per_process=args.per_process)
     except Exception as exc:  # an unreadable FMU
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(args.fmus)}: {exc}", file=sys.stderr)
         return 2
     for rep in reports:
         print(format_report(rep))
