@@ -15,6 +15,7 @@ moved onto it atomically.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -22,7 +23,7 @@ import os
 import sys
 import tempfile
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -113,14 +114,34 @@ def export_model_fmu(
     FmuError
         If pythonfmu (or the C compiler) fails or the FMU does not validate.
     """
-    if runtime == "native":
-        from .native_export import export_native_fmu
-
-        return export_native_fmu(model_path, out_path, validate=validate, progress=progress)
-    if runtime != "pythonfmu":
+    if runtime not in RUNTIMES:
         raise DataError(f"runtime {runtime}: expected one of {', '.join(RUNTIMES)}",
                        argument="runtime")
-    return _export_pythonfmu(model_path, out_path, validate=validate)
+    with _removing_new_folders(Path(out_path).parent):
+        if runtime == "native":
+            from .native_export import export_native_fmu
+
+            return export_native_fmu(model_path, out_path, validate=validate,
+                                     progress=progress)
+        return _export_pythonfmu(model_path, out_path, validate=validate)
+
+
+@contextlib.contextmanager
+def _removing_new_folders(folder: Path) -> Iterator[None]:
+    """The folders of ``folder`` that do not exist yet (the export makes them) are removed
+    again, if still empty, when the block fails: a failed export leaves nothing behind."""
+    missing = []
+    probe = folder.absolute()
+    while not probe.exists() and probe.parent != probe:
+        missing.append(probe)
+        probe = probe.parent
+    try:
+        yield
+    except BaseException:
+        for made in missing:  # the deepest first
+            with contextlib.suppress(OSError):
+                made.rmdir()
+        raise
 
 
 def _export_pythonfmu(
