@@ -359,6 +359,11 @@ def test_train_refuses_bad_numbers_up_front(short_dir, tmp_path, capsys, args, n
          "--mfs 9,9,9,9 gives 6561 rules (at most 4096)"),
         (["--output-lags", "1,2", "--window", "2"],
          "--window 2 must exceed the largest lag (2)"),
+        # a 3000-character name made an FMU whose binary's file name was too long to write
+        (["--output-lags", "1", "--name", "n" * 3000],
+         "--name: the model name has 3000 characters, more than 200"),
+        (["--output-lags", "1", "--name", "a\x07b"],
+         "--name: the model name contains the control character '\\x07'"),
     ],
 )
 def test_train_structure_errors_name_the_option(short_dir, tmp_path, capsys, args, needle):

@@ -31,7 +31,7 @@ from fmpy.fmi2 import (
 from fmpy.validation import validate_fmu
 
 from ebs_surrogate.cli.common import error_message
-from ebs_surrogate.errors import DataError, ModelFileError
+from ebs_surrogate.errors import DataError, FmuError, ModelFileError
 from ebs_surrogate.fmu.export import export_model_fmu, model_identifier
 from ebs_surrogate.runtime import canfis, narx
 from tests.models import ACT_IN, ACT_OUT, PAPER_IN, PAPER_OUT, UNITS
@@ -197,6 +197,9 @@ def test_model_identifier_is_a_c_identifier() -> None:
     assert model_identifier("paper n=4") == "paper_n_4"
     assert model_identifier("4wheel") == "m_4wheel"
     assert model_identifier("") == "m_"
+    long_a, long_b = model_identifier("n" * 3000 + "a"), model_identifier("n" * 3000 + "b")
+    assert len(long_a) == len(long_b) == 64 and long_a != long_b
+    assert model_identifier("n" * 64) == "n" * 64  # as long as it may be: kept
 
 
 def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
@@ -214,6 +217,26 @@ def test_export_rejects_bad_input(tmp_path: Path, fmus: dict) -> None:
     with pytest.raises(DataError, match=r"\.fmu"):
         export_model_fmu(fmus["paper"]["json"], tmp_path / "x.zip")
     assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
+    # A model name no model description can hold is refused when the model file is read.
+    doc = json.loads(Path(fmus["paper"]["json"]).read_text())
+    doc["name"] = "pa\u0000per"
+    named = tmp_path / "named.json"
+    named.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match="control character"):
+        export_model_fmu(named, tmp_path / "x.fmu")
+
+
+def test_a_failed_export_removes_the_folders_it_made(tmp_path: Path, fmus: dict,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    import ebs_surrogate.fmu.export as export
+
+    def failing(*args: Any, **kwargs: Any) -> Any:
+        raise FmuError("pythonfmu could not build x.fmu")
+
+    monkeypatch.setattr(export, "_runtime_package", failing)  # runs after the folder is made
+    with pytest.raises(FmuError):
+        export_model_fmu(fmus["paper"]["json"], tmp_path / "new" / "deeper" / "x.fmu")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_guid_is_the_same_at_every_export_of_one_model(tmp_path: Path, fmus: dict) -> None:

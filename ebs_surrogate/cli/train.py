@@ -100,7 +100,14 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
     """Structure, preset MFs (or None), description and name of a ``train`` call."""
     from ..errors import DataError
     from ..identification.regressors import PRESETS, make_structure, parse_term
+    from ..runtime.model import check_model_name
 
+    name = args.name or args.preset or Path(args.out or "model").stem
+    try:
+        check_model_name(name)
+    except ValueError as exc:
+        raise DataError(f"--name: {exc}" if args.name else
+                        f"--out: {exc} (from the file name; give --name)") from None
     extra = []
     for text in args.term or []:
         try:
@@ -118,14 +125,14 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
         if extra:
             structure = _with_terms(structure, extra)
             n_mfs = None if n_mfs is None else n_mfs + [1] * len(extra)
-        return structure, n_mfs, preset.description, args.name or args.preset
+        return structure, n_mfs, preset.description, name
     if not args.inputs or not args.outputs:
         raise DataError("--inputs/--outputs: both are needed when no --preset is given")
     structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
     if extra:
         structure = _with_terms(structure, extra)
     description = f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
-    return structure, None, description, args.name or Path(args.out or "model").stem
+    return structure, None, description, name
 
 
 def _named_signals(args: argparse.Namespace) -> list[str]:

@@ -7,6 +7,7 @@ runtime, so that a pythonfmu FMU and a native FMU of one model describe themselv
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import uuid
@@ -97,12 +98,22 @@ def model_identifier(name: str) -> str:
     """Sanitise a model name into a C identifier usable as FMI ``modelIdentifier``.
 
     Non-alphanumeric characters become ``_``; a leading digit (or an empty name) gets the prefix
-    ``m_``.  Example: ``"paper n=4"`` → ``"paper_n_4"``.
+    ``m_``; one longer than :data:`IDENTIFIER_CHARS` is shortened.  Example: ``"paper n=4"`` →
+    ``"paper_n_4"``.
     """
     ident = re.sub(r"[^0-9A-Za-z_]", "_", name.encode("ascii", "replace").decode("ascii"))
     if not ident or ident[0].isdigit():
         ident = "m_" + ident
+    if len(ident) > IDENTIFIER_CHARS:  # the binary's file name must stay short
+        digest = hashlib.sha256(name.encode("utf-8")).hexdigest()[:8]
+        ident = f"{ident[:IDENTIFIER_CHARS - 9]}_{digest}"
     return ident
+
+
+#: Longest ``modelIdentifier``: a longer one is cut and given 8 hex digits of the name's
+#: SHA-256, so that the binary's file name (identifier plus ``.so``/``.dll``/``.dylib``) stays
+#: far below the 255 bytes of a file name.
+IDENTIFIER_CHARS = 64
 
 
 

@@ -360,7 +360,7 @@ class NarxModel:
             if not isinstance(val, str):
                 raise ValueError(f"`units.{key}` must be a string, got {val!r}")
         return cls(
-            name=_text("name", doc["name"]),
+            name=check_model_name(_text("name", doc["name"])),
             structure=structure,
             params=params,
             sample_time=sample_time,
@@ -426,6 +426,22 @@ def _number(name: str, value: Any) -> float:
 def _text(name: str, value: Any) -> str:
     if not isinstance(value, str):
         raise ValueError(f"`{name}` must be a string, got {value!r}")
+    return value
+
+
+#: Longest model name: it becomes the FMU's model name, and (shortened to
+#: ``fmu.common.IDENTIFIER_CHARS``) its identifier and binary file name.
+NAME_CHARS = 200
+
+
+def check_model_name(value: str) -> str:
+    """``value`` if it can name a model (at most :data:`NAME_CHARS` characters, none of them a
+    control character, which no FMU model description can hold), else ``ValueError``."""
+    if len(value) > NAME_CHARS:
+        raise ValueError(f"the model name has {len(value)} characters, more than {NAME_CHARS}")
+    bad = next((c for c in value if ord(c) < 32 or 127 <= ord(c) < 160), None)
+    if bad is not None:
+        raise ValueError(f"the model name contains the control character {bad!r}")
     return value
 
 
