@@ -427,3 +427,20 @@ def test_suite_checks_every_input_first_and_leaves_no_stale_report(physics_fmu, 
         run_suite(str(physics_fmu), "nominal", out, scenarios=["step_small"],
                   junit=out / "junit.xml")
     assert calls and not (out / "summary.json").exists() and not (out / "junit.xml").exists()
+
+
+def test_a_run_whose_files_cannot_all_be_written_leaves_none(physics_fmu, tmp_path, monkeypatch):
+    # A full disk after result.csv and metrics.json left those two without response.png.
+    import ebs_surrogate.reporting.plots as plots
+
+    def full(*args, **kwargs):
+        raise DataError("cannot write response.png: No space left on device")
+
+    monkeypatch.setattr(plots, "save_figure", full)
+    for out in (tmp_path / "new", tmp_path / "old"):
+        if out.name == "old":
+            out.mkdir()
+            (out / "notes.txt").write_text("mine")
+        with pytest.raises(DataError, match="No space left"):
+            run_closed_loop_job(str(physics_fmu), "step_small", out)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["notes.txt", "old"]

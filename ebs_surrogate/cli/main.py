@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 from .. import __version__, interrupts
@@ -37,10 +38,24 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     else:
         default = generate_default(seed=args.seed)
         sets = {"train": default.pop("train"), "steps": generate_steps(seed=args.seed), **default}
+    made = not Path(args.out).exists()
     out = ensure_writable_dir(args.out, argument="out")
-    for key, ds in sets.items():
-        write_csv(ds, out / f"{key}.csv")
-    write_manifest(out, sets, extra=extra)
+    written: list[Path] = []
+    try:
+        for key, ds in sets.items():
+            written.append(out / f"{key}.csv")
+            write_csv(ds, written[-1])
+        write_manifest(out, sets, extra=extra)
+    except BaseException:
+        # No half set: the files of this run, and a manifest that would describe a mix, go;
+        # so does the folder if this run made it.
+        for path in [*written, out / "manifest.json"]:
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)
+        if made:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     total = sum(ds.duration for ds in sets.values())
     print(f"wrote {', '.join(f'{k}.csv' for k in sets)} and manifest.json to {out} "
           f"({total:.0f} s of data)")

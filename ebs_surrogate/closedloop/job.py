@@ -239,19 +239,30 @@ def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> 
     """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``.
 
     Without ``plot``, a ``response.png`` of an earlier run is removed (it would not match).
+    The three are a set: if writing one fails (a full disk), none of them is left.
     """
     out = Path(out_dir)
-    write_result_csv(run.result, out / "result.csv")
-    atomic_write_text(out / "metrics.json", json.dumps(run.document, indent=2) + "\n")
-    if not plot or not run.result.n_samples:
-        (out / "response.png").unlink(missing_ok=True)
-    else:
-        from ..reporting.plots import new_figure, plot_closed_loop, save_figure
+    try:
+        write_result_csv(run.result, out / "result.csv")
+        atomic_write_text(out / "metrics.json", json.dumps(run.document, indent=2) + "\n")
+        if not plot or not run.result.n_samples:
+            (out / "response.png").unlink(missing_ok=True)
+        else:
+            from ..reporting.plots import new_figure, plot_closed_loop, save_figure
 
-        fig, axes = new_figure(2)
-        plot_closed_loop(run.result, axes)
-        save_figure(fig, out / "response.png")
+            fig, axes = new_figure(2)
+            plot_closed_loop(run.result, axes)
+            save_figure(fig, out / "response.png")
+    except BaseException:
+        for name in RUN_FILES:
+            with contextlib.suppress(OSError):
+                (out / name).unlink(missing_ok=True)
+        raise
     run.out_dir = out
+
+
+#: The files :func:`write_run` writes.
+RUN_FILES = ("result.csv", "metrics.json", "response.png")
 
 
 def _first_sample_time(controller: ControllerSource, scenario: Scenario) -> float:
@@ -328,6 +339,7 @@ def run_closed_loop_job(
                            baseline_file=None if base_path is None else str(base_path))
         run.wall_time = time.perf_counter() - t0
     # created only now: a run refused on its input (exit 2) leaves no empty directory
+    made = not Path(out_dir).exists()
     out = ensure_writable_dir(out_dir, argument="out_dir")
     if base_path is not None and update_baseline:
         if run.document["completed"] and run.document["metrics"]:
@@ -339,7 +351,13 @@ def run_closed_loop_job(
                 "file": str(base_path), "updated": False,
                 "message": "not updated: the run did not complete"}
             run.document["passed"] = False
-    write_run(run, out)
+    try:
+        write_run(run, out)
+    except BaseException:
+        if made:  # nor an empty one made for files that could not be written
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     return run
 
 
