@@ -314,6 +314,28 @@ def test_scenario_too_long_or_delayed_beyond_its_end_is_refused(tmp_path, text, 
         load_scenario(path)
 
 
+@pytest.mark.parametrize("ts, needle", [
+    # it blamed the scenario's delay_samples ("less than the 0 samples of the run")
+    ("100.0", "the controller's sample time 100 s is longer than `duration` (0.3 s)"),
+    # it ran 0.3 s as round(0.3 / 0.007) = 43 samples, 0.301 s, without a word
+    ("0.007", "`duration` (0.3 s) is not a whole number of the controller's sample times "
+              "(0.007 s): 42.8571 samples"),
+])
+def test_a_controller_sample_time_that_does_not_fit_the_scenario_is_refused(
+        tmp_path, capsys, ts, needle):
+    ctrl = tmp_path / "c.toml"
+    ctrl.write_text(f"sample_time = {ts}\n[pid]\nkp = 0.03\nki = 2.0\n")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("duration = 0.3\n" + _STEP)
+    for command in ("closed-loop", "test"):
+        out = tmp_path / command
+        code = main([command, "--plant", "physics", "--controller", str(ctrl), "--scenario",
+                     str(scenario), "--out", str(out)])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1 and needle in err, err
+        assert f"{scenario}: " in err and not out.exists()
+
+
 def test_bad_seed_is_refused_before_anything_is_written(tmp_path, capsys):
     for command in ("closed-loop", "test"):
         out = tmp_path / command

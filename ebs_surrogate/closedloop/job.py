@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DataError, FmuError
+from ..errors import DataError, FmuError, ScenarioError
 from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
 from ..plant.generate import check_seed
 from .baselines import (
@@ -43,7 +43,7 @@ from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
 from .metrics import step_metrics, tracking_metrics
 from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
-from .scenario_model import Scenario
+from .scenario_model import Scenario, whole_samples
 from .scenarios import load_scenario
 
 __all__ = [
@@ -135,9 +135,24 @@ def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
 
 
 def at_sample_time(scenario: Scenario, dt: float) -> Scenario:
-    """``scenario`` run at the controller's sample time ``dt`` (s): itself if that is its own."""
+    """``scenario`` run at the controller's sample time ``dt`` (s): itself if that is its own.
+
+    Raises
+    ------
+    ScenarioError
+        If ``dt`` is longer than the scenario or its ``duration`` is not a whole number of
+        ``dt`` (naming the scenario and the controller's sample time).
+    """
     if math.isclose(scenario.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
         return scenario
+    where = str(scenario.source) if scenario.source is not None else f"scenario `{scenario.name}`"
+    if dt > scenario.duration:
+        raise ScenarioError(f"{where}: the controller's sample time {dt:g} s is longer than "
+                            f"`duration` ({scenario.duration:g} s)")
+    if not whole_samples(scenario.duration, dt):
+        raise ScenarioError(f"{where}: `duration` ({scenario.duration:g} s) is not a whole "
+                            f"number of the controller's sample times ({dt:g} s): "
+                            f"{scenario.duration / dt:.6g} samples")
     return dataclasses.replace(scenario, sample_time=float(dt))
 
 

@@ -30,6 +30,7 @@ __all__ = [
     "brake_demand",
     "MAX_SAMPLES",
     "TOLERANCE",
+    "whole_samples",
 ]
 
 #: Absolute slack of every comparison with a bound (scenario limits and baselines): metrics
@@ -40,6 +41,13 @@ TOLERANCE = 1e-12
 #: Most controller samples a run may have (10 million: about 3 h at 1 ms; each sample keeps
 #: a few floats, so more would not fit in memory on a small machine).
 MAX_SAMPLES = 10_000_000
+
+def whole_samples(duration: float, sample_time: float) -> bool:
+    """Whether ``duration`` is a whole number of ``sample_time`` (up to the division's
+    rounding, which grows with the number of samples)."""
+    n = duration / sample_time
+    return abs(n - round(n)) <= 1e-6 + 1e-9 * n
+
 
 #: Required keys of each reference kind (all numbers).
 REFERENCE_KINDS: dict[str, tuple[str, ...]] = {

@@ -62,7 +62,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..fileio import read_toml
 from .metrics import STEP_METRICS, TRACKING_METRICS
-from .scenario_model import REFERENCE_KINDS, Limit, SampledReference, Scenario
+from .scenario_model import REFERENCE_KINDS, Limit, SampledReference, Scenario, whole_samples
 
 __all__ = ["load_scenario", "known_scenarios", "scenario_dir"]
 
@@ -172,7 +172,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
     if top["sample_time"] > top["duration"]:
         raise ScenarioError(f"{where}: `sample_time` exceeds `duration`")
     samples_f = top["duration"] / top["sample_time"]
-    if abs(samples_f - round(samples_f)) > 1e-6 + 1e-9 * samples_f:  # the division's rounding
+    if not whole_samples(top["duration"], top["sample_time"]):
         raise ScenarioError(
             f"{where}: `duration` ({top['duration']:g} s) is not a whole number of sample "
             f"times ({top['sample_time']:g} s): {samples_f:.6g} samples"
