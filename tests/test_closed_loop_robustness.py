@@ -306,6 +306,9 @@ _STEP = ('sample_time = 0.001\n[reference]\nkind = "step"\ninitial = 0.0\nfinal 
     ("duration = 1e12\n" + _STEP, r"`duration` 1e\+12 s is 1e\+15 samples"),
     ("duration = 0.3\n" + _STEP + "[options]\ndelay_samples = 300\n",
      r"`options.delay_samples` \(300\) must be less than the 300 samples"),
+    # it ran, printed numpy's overflow warnings and failed its limits
+    ("duration = 0.3\n" + _STEP.replace("final = 10.0", "final = 1e300"),
+     r"the pressure demand is 1e\+300 bar at 0.1 s; a demand above 10000 bar is not"),
 ])
 def test_scenario_too_long_or_delayed_beyond_its_end_is_refused(tmp_path, text, needle):
     path = tmp_path / "s.toml"

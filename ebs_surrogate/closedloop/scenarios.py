@@ -24,7 +24,8 @@ ones; ``sims/scenarios`` links there)::
 
 Reference kinds (all pressures in bar, times in s, frequencies in Hz; before its start every
 profile holds its first value; ``t_step``, ``t_start`` and ``eval_start`` lie in the run, and
-every kind but ``csv`` -- a recording may carry sensor noise around 0 -- asks for 0 bar or more):
+every kind but ``csv`` -- a recording may carry sensor noise around 0 -- asks for 0 bar or more,
+and no kind for more than :data:`MAX_DEMAND_BAR`):
 
 * ``step``: ``initial``, ``final``, ``t_step``;
 * ``ramp``: ``initial``, ``final``, ``rate`` (bar/s), ``t_start``;
@@ -251,6 +252,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         )
     if kind != "csv":  # a recorded demand may carry sensor noise around 0 bar
         _check_demand(scenario, where)
+    _check_demand_ceiling(scenario, where)
     return scenario
 
 
@@ -365,6 +367,22 @@ def _check_demand(scenario: Scenario, where: str) -> None:
         raise ScenarioError(
             f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} s; "
             "demands are gauge pressures, 0 bar or more"
+        )
+
+
+#: Highest pressure demand a scenario may hold, in bar: fifty times what a car's brakes reach.
+#: Beyond it a demand is a typo (``1e300``), and the metrics' arithmetic overflows on it.
+MAX_DEMAND_BAR = 10_000.0
+
+
+def _check_demand_ceiling(scenario: Scenario, where: str) -> None:
+    """Refuse a demand above :data:`MAX_DEMAND_BAR` (or not finite)."""
+    demand = scenario.reference_signal()
+    k = int(np.argmax(np.where(np.isfinite(demand), demand, np.inf)))
+    if not demand[k] <= MAX_DEMAND_BAR:
+        raise ScenarioError(
+            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} s; "
+            f"a demand above {MAX_DEMAND_BAR:g} bar is not a brake pressure"
         )
 
 
