@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import stat
 import tempfile
 from collections.abc import Iterator
@@ -24,6 +25,7 @@ __all__ = [
     "MAX_DOCUMENT_BYTES",
     "DuplicateKey",
     "unique_keys",
+    "parse_failure",
 ]
 
 #: Largest JSON or TOML file read (model, manifest, baseline, scenario, controller, plant map).
@@ -208,7 +210,7 @@ def read_toml(path: Path, what: str, error: type[EbsError], argument: str | None
     except RecursionError:
         raise error(f"{what}: malformed TOML: nested too deeply", argument=argument) from None
     except ValueError as exc:  # an integer of more digits than Python converts
-        raise error(f"{what}: malformed TOML: {exc}", argument=argument) from None
+        raise error(f"{what}: malformed TOML: {parse_failure(exc)}", argument=argument) from None
 
 
 def check_document(path: Path, what: str, error: type[EbsError],
@@ -288,4 +290,13 @@ def read_json(path: Path, what: str, error: type[EbsError], argument: str | None
         raise error(f"{what}: invalid JSON: key {exc} appears twice in one object",
                     argument=argument) from None
     except ValueError as exc:
-        raise error(f"{what}: invalid JSON: {exc}", argument=argument) from None
+        raise error(f"{what}: invalid JSON: {parse_failure(exc)}", argument=argument) from None
+
+
+def parse_failure(exc: ValueError) -> str:
+    """What a parser's ``ValueError`` says, in a user's words (Python's limit on the digits of
+    an integer names ``sys.set_int_max_str_digits``)."""
+    found = re.search(r"Exceeds the limit \((\d+) digits\).*value has (\d+) digits", str(exc))
+    if found:
+        return f"an integer of {found[2]} digits (at most {found[1]} can be read)"
+    return str(exc)

@@ -79,7 +79,7 @@ _HUGE = "9" * 5000  # more digits than Python converts to an int
     ('{"metrics": {"a": NaN}}', "NaN is not a number JSON allows"),
     ('{"metrics": {"a": -Infinity}}', "-Infinity is not a number JSON allows"),
     ('{"x": ' + _DEEP + "}", "nested too deeply"),
-    ('{"x": ' + _HUGE + "}", "invalid JSON: Exceeds the limit"),
+    ('{"x": ' + _HUGE + "}", "invalid JSON: an integer of 5000 digits (at most 4300 can be"),
     ('{"x": 1', "invalid JSON at line 1 column 8"),
 ])
 def test_read_json_refuses_what_is_not_plain_json(tmp_path: Path, text: str, expected: str):
@@ -92,7 +92,7 @@ def test_read_json_refuses_what_is_not_plain_json(tmp_path: Path, text: str, exp
 
 @pytest.mark.parametrize("text, expected", [
     ("x = " + _DEEP, "nested too deeply"),
-    ("x = " + _HUGE, "Exceeds the limit"),
+    ("x = " + _HUGE, "an integer of 5000 digits (at most 4300 can be read)"),
 ])
 def test_read_toml_refuses_what_the_parser_cannot_take(tmp_path: Path, text: str, expected: str):
     path = tmp_path / "s.toml"

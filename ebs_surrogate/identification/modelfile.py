@@ -7,7 +7,13 @@ import os
 from pathlib import Path
 
 from ..errors import ModelFileError
-from ..fileio import DuplicateKey, atomic_write_text, check_document, unique_keys
+from ..fileio import (
+    DuplicateKey,
+    atomic_write_text,
+    check_document,
+    parse_failure,
+    unique_keys,
+)
 from ..runtime.narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "save_model", "load_model", "dumps_model"]
@@ -85,7 +91,7 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
         raise ModelFileError(f"{source}: not a valid model file (key {exc} appears twice in "
                              "one JSON object)") from None
     except ValueError as exc:  # an integer of more digits than Python converts
-        raise ModelFileError(f"{source}: not a valid model file ({exc})") from None
+        raise ModelFileError(f"{source}: not a valid model file ({parse_failure(exc)})") from None
     try:
         return NarxModel.from_document(doc)
     except (ValueError, TypeError, KeyError) as exc:
