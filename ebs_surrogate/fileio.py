@@ -64,6 +64,8 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
         st = target.stat()
     except OSError:
         st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise DataError(f"cannot write {path}: is a directory")
     if st is not None and not stat.S_ISREG(st.st_mode):
         try:
             with open(target, mode, encoding=encoding, newline=newline) as fh:

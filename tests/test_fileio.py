@@ -51,6 +51,13 @@ def test_a_target_that_is_not_a_regular_file_is_written_in_place(tmp_path: Path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fifo"]
 
 
+def test_a_folder_is_not_written(tmp_path: Path) -> None:
+    (tmp_path / "d").mkdir()
+    with pytest.raises(DataError, match=r"cannot write .*d: is a directory"):
+        atomic_write_text(tmp_path / "d", "x")
+    assert [p.name for p in tmp_path.iterdir()] == ["d"]
+
+
 def test_a_failed_write_names_the_file_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "p.csv"
     out.write_text("kept")
