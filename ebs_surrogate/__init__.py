@@ -84,6 +84,8 @@ if TYPE_CHECKING:
     from .identification.modelfile import load_model, save_model
     from .identification.regressors import PRESETS, Preset, free_run, resolve_mfs
     from .identification.training import FitResult
+    from .plant import generate_default, generate_ident, generate_steps
+    from .reporting.demo import DemoRun, run_demo
     from .runtime.narx import NarxModel, NarxStructure, Term
 
 try:
@@ -143,6 +145,12 @@ _LAZY: dict[str, str] = {
     "run_fidelity": "ebs_surrogate.closedloop.fidelity",
     "FidelityRun": "ebs_surrogate.closedloop.fidelity",
     "run_fidelity_job": "ebs_surrogate.closedloop.fidelity_job",
+    # generate and demo
+    "generate_default": "ebs_surrogate.plant",
+    "generate_steps": "ebs_surrogate.plant",
+    "generate_ident": "ebs_surrogate.plant",
+    "run_demo": "ebs_surrogate.reporting.demo",
+    "DemoRun": "ebs_surrogate.reporting.demo",
 }
 
 
@@ -219,4 +227,9 @@ __all__ = [
     "run_fidelity",
     "FidelityRun",
     "run_fidelity_job",
+    "generate_default",
+    "generate_steps",
+    "generate_ident",
+    "run_demo",
+    "DemoRun",
 ]
