@@ -26,6 +26,8 @@ __all__ = [
     "DuplicateKey",
     "unique_keys",
     "parse_failure",
+    "current_umask",
+    "removing_new_folders",
 ]
 
 #: Largest JSON or TOML file read (model, manifest, baseline, scenario, controller, plant map).
@@ -83,7 +85,7 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
     try:
         with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
             yield fh
-        os.chmod(tmp, stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~_umask())
+        os.chmod(tmp, stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~current_umask())
         os.replace(tmp, target)
     except BaseException as exc:
         with contextlib.suppress(OSError):
@@ -93,10 +95,29 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
         raise
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's umask (the permission bits new files and folders lose)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@contextlib.contextmanager
+def removing_new_folders(folder: str | os.PathLike[str]) -> Iterator[None]:
+    """Remove again, when the block fails, the folders of ``folder`` that do not exist yet and
+    are still empty: work that makes its output folder and then fails leaves nothing behind."""
+    missing = []
+    probe = Path(folder).absolute()
+    while not probe.exists() and probe.parent != probe:
+        missing.append(probe)
+        probe = probe.parent
+    try:
+        yield
+    except BaseException:
+        for made in missing:  # the deepest first
+            with contextlib.suppress(OSError):
+                made.rmdir()
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

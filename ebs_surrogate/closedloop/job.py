@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, FmuError, ScenarioError
-from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
+from ..fileio import (
+    atomic_write_text,
+    check_writable_dir,
+    ensure_writable_dir,
+    removing_new_folders,
+)
 from ..plant.generate import check_seed
 from .baselines import (
     DEFAULT_TOLERANCES,
@@ -353,26 +358,21 @@ def run_closed_loop_job(
         run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
                            baseline_file=None if base_path is None else str(base_path))
         run.wall_time = time.perf_counter() - t0
-    # created only now: a run refused on its input (exit 2) leaves no empty directory
-    made = not Path(out_dir).exists()
-    out = ensure_writable_dir(out_dir, argument="out_dir")
-    if base_path is not None and update_baseline:
-        if run.document["completed"] and run.document["metrics"]:
-            write_baseline(base_path, scenario=sc.name, controller=str(controller),
-                           plant=str(plant), seed=seed, metrics=run.document["metrics"])
-            run.document["baseline"] = {"file": str(base_path), "updated": True}
-        else:  # a run that stopped early has no metrics worth keeping
-            run.document["baseline"] = {
-                "file": str(base_path), "updated": False,
-                "message": "not updated: the run did not complete"}
-            run.document["passed"] = False
-    try:
+    # created only now: a run refused on its input (exit 2) leaves no empty directory, nor
+    # does one whose files cannot be written
+    with removing_new_folders(out_dir):
+        out = ensure_writable_dir(out_dir, argument="out_dir")
+        if base_path is not None and update_baseline:
+            if run.document["completed"] and run.document["metrics"]:
+                write_baseline(base_path, scenario=sc.name, controller=str(controller),
+                               plant=str(plant), seed=seed, metrics=run.document["metrics"])
+                run.document["baseline"] = {"file": str(base_path), "updated": True}
+            else:  # a run that stopped early has no metrics worth keeping
+                run.document["baseline"] = {
+                    "file": str(base_path), "updated": False,
+                    "message": "not updated: the run did not complete"}
+                run.document["passed"] = False
         write_run(run, out)
-    except BaseException:
-        if made:  # nor an empty one made for files that could not be written
-            with contextlib.suppress(OSError):
-                out.rmdir()
-        raise
     return run
 
 

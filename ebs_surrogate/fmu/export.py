@@ -15,7 +15,6 @@ moved onto it atomically.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -23,12 +22,13 @@ import os
 import sys
 import tempfile
 import zipfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from .. import __version__
 from ..errors import DataError, FmuError
+from ..fileio import removing_new_folders
 from ..identification.modelfile import load_model
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
@@ -117,31 +117,13 @@ def export_model_fmu(
     if runtime not in RUNTIMES:
         raise DataError(f"runtime {runtime}: expected one of {', '.join(RUNTIMES)}",
                        argument="runtime")
-    with _removing_new_folders(Path(out_path).parent):
+    with removing_new_folders(Path(out_path).parent):
         if runtime == "native":
             from .native_export import export_native_fmu
 
             return export_native_fmu(model_path, out_path, validate=validate,
                                      progress=progress)
         return _export_pythonfmu(model_path, out_path, validate=validate)
-
-
-@contextlib.contextmanager
-def _removing_new_folders(folder: Path) -> Iterator[None]:
-    """The folders of ``folder`` that do not exist yet (the export makes them) are removed
-    again, if still empty, when the block fails: a failed export leaves nothing behind."""
-    missing = []
-    probe = folder.absolute()
-    while not probe.exists() and probe.parent != probe:
-        missing.append(probe)
-        probe = probe.parent
-    try:
-        yield
-    except BaseException:
-        for made in missing:  # the deepest first
-            with contextlib.suppress(OSError):
-                made.rmdir()
-        raise
 
 
 def _export_pythonfmu(

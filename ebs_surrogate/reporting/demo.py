@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConvergenceWarning, DataError
+from ..fileio import current_umask
 
 if TYPE_CHECKING:
     from ..data import Dataset
@@ -83,9 +84,7 @@ def _staging(out: Path) -> Iterator[Path]:
         if not parent.is_dir():
             raise NotADirectoryError(20, "not a directory")
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".new", dir=parent))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(stage, 0o777 & ~umask)  # a folder like any other, not mkdtemp's 0700
+        os.chmod(stage, 0o777 & ~current_umask())  # a folder like any other, not mkdtemp's 0700
     except OSError as exc:
         raise DataError(f"out_dir {out}: cannot write there ({exc.strerror or exc})",
                         argument="out_dir") from None
