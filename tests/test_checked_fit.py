@@ -6,7 +6,8 @@ import dataclasses
 
 import numpy as np
 
-from ebs_surrogate.closedloop.checked_fit import fit_checked
+from ebs_surrogate.closedloop.checked_fit import fit_checked, runs_with_findings
+from ebs_surrogate.closedloop.model_check import closed_loop_check
 from ebs_surrogate.identification.regressors import PRESETS
 from ebs_surrogate.runtime.narx import NarxStructure, Term
 
@@ -17,22 +18,24 @@ FULL = NarxStructure(ACT_IN, ACT_OUT, (Term("plunger_cmd", 1), Term("actuator_vo
                                        PRESSURE_TERM))
 
 
-def _stalling() -> object:
-    """A plant model held at 60 bar although its training data reach 225 bar."""
+def _stalling(at: float = 60.0) -> object:
+    """A plant model held at ``at`` bar although its training data reach 225 bar."""
     return dataclasses.replace(servo_plant_model(0.0), output_limits=(
-        np.array([-np.inf, -np.inf]), np.array([60.0, np.inf])))
+        np.array([-np.inf, -np.inf]), np.array([at, np.inf])))
 
 
 class _Fits:
-    """A stand-in for training: the structure with the pressure term gives ``with_term``."""
+    """A stand-in for training: the structure with the pressure term gives ``with_term``, the
+    one without it ``without`` (a model that passes by default)."""
 
-    def __init__(self, with_term: object) -> None:
+    def __init__(self, with_term: object, without: object | None = None) -> None:
         self.with_term = with_term
+        self.without = servo_plant_model(0.0) if without is None else without
         self.calls: list[tuple[tuple[str, ...], tuple[int, ...]]] = []
 
     def __call__(self, st: NarxStructure, mfs: tuple[int, ...]) -> tuple[object, str]:
         self.calls.append((tuple(st.term_names()), mfs))
-        model = self.with_term if PRESSURE_TERM in st.terms else servo_plant_model(0.0)
+        model = self.with_term if PRESSURE_TERM in st.terms else self.without
         model = dataclasses.replace(model, metrics={})  # a fresh model from every run
         return model, f"result {len(self.calls)}"
 
@@ -51,6 +54,40 @@ def test_a_checked_term_that_makes_the_model_stall_is_dropped():
     # the kept model's own check is stored and clean
     assert kept.check["verdicts"] == [] and kept.model.metrics["closed_loop_check"] is kept.check
     assert kept.model.metrics["model_verdicts"] == []
+
+
+def test_the_term_is_kept_when_the_model_without_it_fails_the_check_in_more_runs():
+    # with the term the model stalls on the steps above 60 bar, without it above 20 bar
+    fits = _Fits(_stalling(60.0), without=_stalling(20.0))
+    kept = fit_checked(fits, FULL, (3, 4, 1), checked=[PRESSURE_TERM])
+    assert len(fits.calls) == 2 and kept.result == "result 1"
+    assert kept.structure is FULL and kept.n_mfs == (3, 4, 1) and kept.dropped == ()
+    assert kept.retained == ("actuator_pressure(k-1)",)
+    assert runs_with_findings(kept.check) < runs_with_findings(
+        closed_loop_check(_stalling(20.0)))
+    assert "STALLS" in kept.because[0] and "STALLS" in kept.without[0]
+    assert kept.because != kept.without  # the counts of the two checks differ
+    assert kept.model.metrics["retained_terms"] == {
+        "terms": ["actuator_pressure(k-1)"], "because": kept.because,
+        "without_them": kept.without}
+    assert "dropped_terms" not in kept.model.metrics
+    assert kept.model.metrics["closed_loop_check"] is kept.check
+
+
+def test_the_term_is_dropped_when_the_model_without_it_fails_in_fewer_runs():
+    fits = _Fits(_stalling(20.0), without=_stalling(60.0))
+    kept = fit_checked(fits, FULL, (3, 4, 1), checked=[PRESSURE_TERM])
+    assert kept.dropped == ("actuator_pressure(k-1)",) and kept.retained == ()
+    assert kept.result == "result 2" and kept.check["verdicts"] == kept.without
+    assert "retained_terms" not in kept.model.metrics
+
+
+def test_runs_with_findings_counts_each_run_once():
+    check = {"below_floor": ["a", "b"], "at_bound": ["b"],
+             "stalled": ["c: 0 -> 100 bar, at most 50.0 bar"],
+             "dipped": ["a: 0 -> 100 bar, fell by 20.0 bar", "d: 0 -> 90 bar, fell by 9.5 bar"]}
+    assert runs_with_findings(check) == 4
+    assert runs_with_findings({"skipped": "no plant interface"}) == 0
 
 
 def test_a_model_that_passes_keeps_its_checked_terms():
@@ -106,6 +143,38 @@ def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_pat
                                                "because": ["the model STALLS (a stand-in)"]}
 
 
+def test_train_says_when_it_kept_the_checked_term_of_a_failing_model(short_dir, tmp_path,
+                                                                    monkeypatch, capsys):
+    """The CLI wiring: the model without the fed-back pressure fails in more runs."""
+    import json
+
+    from ebs_surrogate.cli import main
+    from ebs_surrogate.closedloop import checked_fit
+
+    real = checked_fit.record_closed_loop_check
+
+    def check(model):
+        rep = real(model)
+        n = 1 if PRESSURE_TERM in model.structure.terms else 2
+        rep["stalled"] = [f"step_{i}: 0 -> 100 bar, at most 50.0 bar" for i in range(n)]
+        rep["verdicts"] = [f"the model STALLS in {n} runs (a stand-in)"]
+        return rep
+
+    monkeypatch.setattr(checked_fit, "record_closed_loop_check", check)
+    out = tmp_path / "act.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
+                 "--max-iter", "2", "--sim-max-iter", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert ("the model with actuator_pressure(k-1) failed the closed-loop check (the model "
+            "STALLS in 1 runs (a stand-in)); the model trained without it failed it in more "
+            "runs (the model STALLS in 2 runs (a stand-in)), so the model with it is kept") in err
+    assert "trained again without it" not in err
+    doc = json.loads(out.read_text())
+    assert [t["signal"] for t in doc["structure"]["terms"]][-1] == "actuator_pressure"
+    assert doc["metrics"]["retained_terms"]["terms"] == ["actuator_pressure(k-1)"]
+    assert "dropped_terms" not in doc["metrics"]
+
+
 def test_list_terms_marks_the_checked_term(short_dir, capsys):
     from ebs_surrogate.cli import main
 
@@ -114,3 +183,19 @@ def test_list_terms_marks_the_checked_term(short_dir, capsys):
     lines = capsys.readouterr().out.splitlines()
     marked = [ln for ln in lines if "dropped if the model with it fails" in ln]
     assert len(marked) == 1 and "actuator_pressure(k-1)" in marked[0]
+
+
+def test_the_report_says_which_model_training_kept():
+    from ebs_surrogate.reporting.report import _dropped_text
+
+    term = "actuator_pressure(k-1)"
+    kept = {"retained_terms": {"terms": [term], "because": ["it STALLS"],
+                               "without_them": ["it RUNS AWAY"]},
+            "dropped_terms": {"terms": [], "because": []}}
+    text = _dropped_text(kept)
+    assert text.startswith(f"**Trained with `{term}` although the model with it failed")
+    assert "(it STALLS)" in text and "(it RUNS AWAY)" in text
+    dropped = {"dropped_terms": {"terms": [term], "because": ["it STALLS"]},
+               "retained_terms": {"terms": [], "because": [], "without_them": []}}
+    assert _dropped_text(dropped).startswith(f"**Trained without `{term}`:**")
+    assert _dropped_text({"dropped_terms": {"terms": []}}) == ""

@@ -408,6 +408,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"{PROG} train: note: the model with {', '.join(kept.dropped)} failed the "
               f"closed-loop check ({kept.because[0]}); trained again without it",
               file=sys.stderr)
+    if kept.retained:
+        print(f"{PROG} train: note: the model with {', '.join(kept.retained)} failed the "
+              f"closed-loop check ({kept.because[0]}); the model trained without it failed it "
+              f"in more runs ({kept.without[0]}), so the model with it is kept",
+              file=sys.stderr)
     save_model(model, args.out)
     fit = model.provenance["fit"]
     how = {"GCV": " (GCV)", "free run on unseen data": f" (free run: {fit['chosen_on']})",

@@ -355,6 +355,8 @@ def _actuator_step(
         "terms": act.structure.term_names(),
         "n_mfs": list(kept.n_mfs),
         "dropped_terms": {"terms": list(kept.dropped), "because": kept.because},
+        "retained_terms": {"terms": list(kept.retained), "because": kept.because,
+                           "without_them": kept.without},
         "n_rules": act.params.n_rules,
         "n_iter": act_fit.n_iter,
         "best_iter": act_fit.best_iter,

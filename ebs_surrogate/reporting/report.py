@@ -24,6 +24,12 @@ _DATA_ROLE = {
 def _dropped_text(a: dict[str, Any]) -> str:
     """The sentence on checked terms training dropped (empty when it kept them)."""
     dropped = (a.get("dropped_terms") or {}).get("terms") or []
+    retained = (a.get("retained_terms") or {}).get("terms") or []
+    if retained:
+        r = a["retained_terms"]
+        return (f"**Trained with {', '.join(f'`{t}`' for t in retained)} although the model "
+                f"with it failed the closed-loop check** ({r['because'][0]}): the model "
+                f"without it failed it in more runs ({r['without_them'][0]}). ")
     if not dropped:
         return ""
     because = a["dropped_terms"]["because"]
