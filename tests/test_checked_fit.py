@@ -112,9 +112,9 @@ def test_the_actuator_preset_checks_its_fed_back_pressure():
     assert len(preset.n_mfs) == len(st.terms) and preset.n_mfs[-1] == 1
 
 
-def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_path, monkeypatch,
-                                                              capsys):
-    """The CLI wiring: a check that fails every model with the fed-back pressure."""
+def _train_with_check(edit, short_dir, tmp_path, monkeypatch, capsys):
+    """``train --preset actuator`` with each closed-loop check passed through ``edit(report,
+    model)``; returns train's stderr and the model document it wrote."""
     import json
 
     from ebs_surrogate.cli import main
@@ -124,18 +124,26 @@ def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_pat
 
     def check(model):
         rep = real(model)
-        if PRESSURE_TERM in model.structure.terms:
-            rep["verdicts"] = ["the model STALLS (a stand-in)"]
+        edit(rep, model)
         return rep
 
     monkeypatch.setattr(checked_fit, "record_closed_loop_check", check)
     out = tmp_path / "act.json"
     assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
                  "--max-iter", "2", "--sim-max-iter", "1", "--out", str(out)]) == 0
-    err = capsys.readouterr().err
+    return capsys.readouterr().err, json.loads(out.read_text())
+
+
+def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_path, monkeypatch,
+                                                              capsys):
+    """The CLI wiring: a check that fails every model with the fed-back pressure."""
+    def stalls(rep, model):
+        if PRESSURE_TERM in model.structure.terms:
+            rep["verdicts"] = ["the model STALLS (a stand-in)"]
+
+    err, doc = _train_with_check(stalls, short_dir, tmp_path, monkeypatch, capsys)
     assert ("the model with actuator_pressure(k-1) failed the closed-loop check (the model "
             "STALLS (a stand-in)); trained again without it") in err
-    doc = json.loads(out.read_text())
     assert [t["signal"] for t in doc["structure"]["terms"]] == [
         "plunger_cmd", "actuator_volume", "actuator_volume"]
     assert doc["canfis"]["n_mfs"] == [3, 4, 1]
@@ -146,30 +154,16 @@ def test_train_says_when_it_dropped_the_preset_s_checked_term(short_dir, tmp_pat
 def test_train_says_when_it_kept_the_checked_term_of_a_failing_model(short_dir, tmp_path,
                                                                     monkeypatch, capsys):
     """The CLI wiring: the model without the fed-back pressure fails in more runs."""
-    import json
-
-    from ebs_surrogate.cli import main
-    from ebs_surrogate.closedloop import checked_fit
-
-    real = checked_fit.record_closed_loop_check
-
-    def check(model):
-        rep = real(model)
+    def stalls_more_without(rep, model):
         n = 1 if PRESSURE_TERM in model.structure.terms else 2
         rep["stalled"] = [f"step_{i}: 0 -> 100 bar, at most 50.0 bar" for i in range(n)]
         rep["verdicts"] = [f"the model STALLS in {n} runs (a stand-in)"]
-        return rep
 
-    monkeypatch.setattr(checked_fit, "record_closed_loop_check", check)
-    out = tmp_path / "act.json"
-    assert main(["train", "--data", str(short_dir / "train.csv"), "--preset", "actuator",
-                 "--max-iter", "2", "--sim-max-iter", "1", "--out", str(out)]) == 0
-    err = capsys.readouterr().err
+    err, doc = _train_with_check(stalls_more_without, short_dir, tmp_path, monkeypatch, capsys)
     assert ("the model with actuator_pressure(k-1) failed the closed-loop check (the model "
             "STALLS in 1 runs (a stand-in)); the model trained without it failed it in more "
             "runs (the model STALLS in 2 runs (a stand-in)), so the model with it is kept") in err
     assert "trained again without it" not in err
-    doc = json.loads(out.read_text())
     assert [t["signal"] for t in doc["structure"]["terms"]][-1] == "actuator_pressure"
     assert doc["metrics"]["retained_terms"]["terms"] == ["actuator_pressure(k-1)"]
     assert "dropped_terms" not in doc["metrics"]
