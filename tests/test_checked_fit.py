@@ -169,6 +169,40 @@ def test_train_says_when_it_kept_the_checked_term_of_a_failing_model(short_dir, 
     assert "dropped_terms" not in doc["metrics"]
 
 
+def test_train_notes_only_the_kept_fit_s_convergence(short_dir, tmp_path, monkeypatch, capsys):
+    """A ConvergenceWarning of the fit that training discarded is not reported for the model
+    it kept (here: only the fit with the fed-back pressure warns, and it is dropped)."""
+    import warnings
+
+    from ebs_surrogate.errors import ConvergenceWarning
+    from ebs_surrogate.identification import identify
+
+    real_train = identify.train_model
+
+    def train(records, structure, *args, **kwargs):
+        if PRESSURE_TERM in structure.terms:
+            warnings.warn("stopped at max_iter (a stand-in)", ConvergenceWarning, stacklevel=2)
+        return real_train(records, structure, *args, **kwargs)
+
+    monkeypatch.setattr(identify, "train_model", train)
+
+    def passes(rep, model):  # every model passes: the one with the term is kept
+        for key in ("verdicts", "below_floor", "at_bound", "stalled", "dipped"):
+            rep[key] = []
+
+    err, _ = _train_with_check(passes, short_dir, tmp_path, monkeypatch, capsys)
+    assert "the one-step fit stopped after --max-iter 2 iterations" in err
+
+    def stalls(rep, model):  # wraps the check above (a second patch of the same name)
+        if PRESSURE_TERM in model.structure.terms:
+            rep["verdicts"] = ["the model STALLS (a stand-in)"]
+            rep["stalled"] = ["step_0: 0 -> 100 bar, at most 50.0 bar"]
+
+    err, _ = _train_with_check(stalls, short_dir, tmp_path, monkeypatch, capsys)
+    assert "trained again without it" in err
+    assert "stopped after --max-iter" not in err
+
+
 def test_list_terms_marks_the_checked_term(short_dir, capsys):
     from ebs_surrogate.cli import main
 

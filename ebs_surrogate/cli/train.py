@@ -382,23 +382,27 @@ def _cmd_train(args: argparse.Namespace) -> int:
             sim_bar[0].set_postfix(post, refresh=False)
 
         try:
-            return train_model(
-                train, st, dataclasses.replace(settings, n_mfs=mfs), name=name,
-                validation=val, callback=callback, description=description,
-                sim_callback=sim_callback,
-            )
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ConvergenceWarning)
+                fitted = train_model(
+                    train, st, dataclasses.replace(settings, n_mfs=mfs), name=name,
+                    validation=val, callback=callback, description=description,
+                    sim_callback=sim_callback,
+                )
         finally:
             bar.close()
             for b in sim_bar:
                 b.close()
+        if any(issubclass(w.category, ConvergenceWarning) for w in caught):
+            unconverged.append(fitted[1])
+        return fitted
 
     checked = PRESETS[args.preset].checked_terms if args.preset else ()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConvergenceWarning)
-        kept = fit_checked(train_once, structure, settings.n_mfs, checked)
+    unconverged: list[Any] = []  # the fit results whose one-step fit stopped at --max-iter
+    kept = fit_checked(train_once, structure, settings.n_mfs, checked)
     model, result, check = kept.model, kept.result, kept.check
     structure, settings = kept.structure, dataclasses.replace(settings, n_mfs=kept.n_mfs)
-    if any(issubclass(w.category, ConvergenceWarning) for w in caught):
+    if any(r is result for r in unconverged):  # the kept model's fit, not a discarded one
         # the library's warning names its own arguments (max_iter, tol, X_val)
         print(f"{PROG} train: note: the one-step fit stopped after --max-iter "
               f"{settings.resolved_max_iter(structure)} iterations before it converged; raise "
