@@ -147,6 +147,27 @@ def test_do_step_outside_the_stepping_state_is_discarded(infos: dict[str, fch.Fm
         ref.close()
 
 
+def test_a_step_past_a_defined_stop_time_is_refused(infos: dict[str, fch.FmuInfo]) -> None:
+    """FMI 2.0.5, 2.1.6 (fmi2Error; pythonfmu can only discard): a step past the stop time of
+    setupExperiment is refused and advances nothing; steps that end at it are legal."""
+    for key in ("actuator", "physics"):
+        inst = fch.Instance(infos[key])
+        ref = _started(infos[key])
+        try:
+            assert inst.start(stop=5 * TS) == fch.OK
+            t = 0.0
+            for _ in range(5):
+                assert inst.call("doStep", t, TS)[0] == fch.OK
+                ref.fmu.doStep(t, TS)
+                t += TS
+            assert inst.call("doStep", t, TS)[0] == fch.DISCARD, key
+            assert any(s == fch.DISCARD and "past the stop time" in m for s, m in inst.messages)
+            assert inst.outputs() == ref.outputs()
+        finally:
+            inst.close()
+            ref.close()
+
+
 def test_a_huge_input_is_guarded_not_overflowed(infos: dict[str, fch.FmuInfo]) -> None:
     """pedal_travel = 1e200 used to overflow the evaluator (NaN with OK); the free-run guard
     now bounds the regressor, so the step is OK, the outputs finite and flagged extrapolating."""

@@ -486,6 +486,25 @@ def test_illegal_calls_return_error(native: dict, slave: Any) -> None:
     assert _status(f.terminate) == FMI2_ERROR
 
 
+def test_a_step_past_a_defined_stop_time_is_an_error(native: dict, slave: Any) -> None:
+    """FMI 2.0.5, 2.1.6: computing past the stop time of fmi2SetupExperiment is fmi2Error;
+    steps that end at it (within rounding) are legal, and fmi2Reset forgets it."""
+    s = slave("servo", start=False)
+    f = s.fmu
+    f.setupExperiment(startTime=0.0, stopTime=0.005)
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    t = 0.0
+    for _ in range(5):  # accumulated time: 0.005 within rounding
+        f.doStep(t, TS)
+        t += TS
+    assert _status(f.doStep, t, TS) == FMI2_ERROR
+    assert any("past the stop time 0.0050000000000000001" in m for _, m in s.messages)
+    f.reset()
+    s.start()  # no stop time: the same step is legal
+    f.doStep(0.0, 0.006)
+
+
 def test_max_samples_per_step(native: dict, slave: Any) -> None:
     s = slave("paper")
     s.fmu.doStep(0.0, 100_000 * TS)  # the documented maximum

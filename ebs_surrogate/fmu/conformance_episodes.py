@@ -229,8 +229,9 @@ def episode_clock(run: Run, n_steps: int) -> None:
     t0 = float(run.rng.choice([0.0, 1.5, 11.0, 1000.0, 2e5, -2e5]))
     n_steps *= 5  # cheap steps; drift needs many of them
     a, b = run.new(name="acc"), run.new(name="idx")
-    run.check(a, a.start(t0), "initialization")
-    run.check(b, b.start(t0), "initialization")
+    stop = t0 + n_steps * h  # the last step ends there (accumulated: within its drift)
+    run.check(a, a.start(t0, stop=stop), "initialization")
+    run.check(b, b.start(t0, stop=stop), "initialization")
     t_acc = t0
     values = [v.start for v in run.inputs]
     for i in range(n_steps):
@@ -247,6 +248,13 @@ def episode_clock(run: Run, n_steps: int) -> None:
             return
         if sa > WARNING:
             return
+    # FMI 2.0.5, 2.1.6: computing past the stop time is an error (pythonfmu: a refused step).
+    def past(t: float) -> Callable[[Instance], int]:
+        return lambda i: i.call("doStep", t, max(h, ts))[0]
+
+    for inst, t in ((a, t_acc), (b, t0 + n_steps * h)):
+        expect_refusal(run, inst, None, f"doStep past the stop time {stop!r}", past(t),
+                       step_call=True)
 
 
 def episode_reset(run: Run, n_steps: int) -> None:

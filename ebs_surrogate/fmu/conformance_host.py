@@ -175,9 +175,11 @@ class Instance:
     def errors_since(self, mark: int) -> int:
         return sum(1 for st, _ in self.messages[mark:] if st >= ERROR)
 
-    def start(self, t0: float = 0.0, params: dict[str, Any] | None = None) -> int:
-        """setupExperiment, initialization with ``params``; worst status."""
-        worst = self.call("setupExperiment", None, t0)[0]
+    def start(self, t0: float = 0.0, params: dict[str, Any] | None = None,
+              stop: float | None = None) -> int:
+        """setupExperiment (with a stop time unless ``stop`` is None), initialization with
+        ``params``; worst status."""
+        worst = self.call("setupExperiment", None, t0, stop)[0]
         worst = max(worst, self.call("enterInitializationMode")[0])
         for name, value in (params or {}).items():
             kind = "setBoolean" if isinstance(value, bool) else "setReal"

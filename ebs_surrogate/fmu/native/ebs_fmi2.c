@@ -13,7 +13,8 @@
  *     host summing t += h gets the same samples as one computing t = k h.
  *   * Every illegal call (wrong state, unknown or wrong-typed value reference, setting an output
  *     or a fixed parameter after initialisation, negative, non-finite or discontinuous steps, a
- *     step of more than EBS_MAX_STEP_SAMPLES samples, a state of another FMU) is answered with
+ *     step of more than EBS_MAX_STEP_SAMPLES samples, a step past the stop time that
+ *     fmi2SetupExperiment defined, a state of another FMU) is answered with
  *     fmi2Error and a log message, and changes nothing: the instance stays usable.
  *   * A step with a non-finite input, or whose outputs would end non-finite or runaway, returns
  *     fmi2Discard; the model state is rolled back to the start of the step.
@@ -62,6 +63,8 @@ typedef struct {
     uint32_t magic;
     int logging_on;
     int discarded; /* the last fmi2DoStep returned fmi2Discard (fmi2Terminated) */
+    int stop_defined; /* fmi2SetupExperiment defined a stop time (not part of an FMU state) */
+    double stop_time;
     ebs_core core;
     fmi2CallbackFunctions cb;
     char name[128];
@@ -197,6 +200,16 @@ static double clock_tolerance(double k, double t0)
     return tol < 0.1 ? tol : 0.1;
 }
 
+/* Whether a step ending at t_end computes past the stop time (FMI 2.0.5, 2.1.6: fmi2Error).
+ * Within the clock tolerance of instant k, or 1e-9 |stop| (math.isclose's default, with which
+ * hosts such as fmpy decide they have reached the stop time), it ends at the stop time (the
+ * Python runtime's rule). */
+static int past_stop(double t_end, double stop, double k, double t0)
+{
+    const double a = clock_tolerance(k, t0) * EBS_SAMPLE_TIME, b = 1e-9 * fabs(stop);
+    return t_end - stop > (a > b ? a : b);
+}
+
 /* Number of sample instants t0 + k Ts (k >= 1) reached at time t_end. */
 static double sample_target(double t_end, double t0)
 {
@@ -301,6 +314,8 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
         return fmi2Error;
     }
     inst->core.t0 = inst->core.t_end = startTime;
+    inst->stop_defined = stopTimeDefined ? 1 : 0;
+    inst->stop_time = stopTime;
     return fmi2OK;
 }
 
@@ -345,6 +360,7 @@ fmi2Status fmi2Reset(fmi2Component c)
     if (inst == NULL) return fmi2Error;
     set_defaults(&inst->core);
     inst->discarded = 0;
+    inst->stop_defined = 0;
     return fmi2OK;
 }
 
@@ -519,6 +535,12 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
         logf_(inst, fmi2Error,
               "fmi2DoStep(t=%.17g, h=%.17g) refused: the communication point does not "
               "continue from the end of the last step (t=%.17g)", t, h, core->t_end);
+        return fmi2Error;
+    }
+    if (inst->stop_defined && past_stop(t + h, inst->stop_time, (double)core->k, core->t0)) {
+        logf_(inst, fmi2Error,
+              "fmi2DoStep(t=%.17g, h=%.17g) refused: t + h = %.17g is past the stop time "
+              "%.17g that fmi2SetupExperiment defined", t, h, t + h, inst->stop_time);
         return fmi2Error;
     }
     target = sample_target(t + h, core->t0);

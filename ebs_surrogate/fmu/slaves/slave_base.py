@@ -13,7 +13,8 @@ so that the concrete slaves only load their model and advance it by whole sample
   ``doStep`` before ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``;
   ``h < 0``; a communication point that does not continue from the end of the last step
   (backwards or forward jumps, beyond the clock tolerance); a step of more than
-  :data:`MAX_STEP_SAMPLES` samples; non-finite inputs; non-finite or runaway outputs (the model
+  :data:`MAX_STEP_SAMPLES` samples; a step past the stop time ``setupExperiment`` defined
+  (:func:`past_stop`); non-finite inputs; non-finite or runaway outputs (the model
   state is rolled back to the start of the step, so the instance stays usable).
 * **Accessors.**  Every ``get``/``set`` validates each value reference and never raises
   (:mod:`.slave_variables`, the variable table of :class:`GuardedSlave`).
@@ -73,6 +74,17 @@ def sample_target(t_end: float, t0: float, ts: float) -> int:
     return math.floor(pos)
 
 
+def past_stop(t_end: float, stop: float, tol: float, ts: float) -> bool:
+    """Whether a step ending at ``t_end`` computes past the stop time ``stop`` (FMI 2.0.5,
+    2.1.6: ``fmi2Error``; a pythonfmu slave can only refuse the step with ``fmi2Discard``).
+
+    Within the clock tolerance (``tol`` samples of ``ts``, at most 0.1) or ``1e-9 |stop|``
+    (``math.isclose``'s default, with which hosts such as fmpy decide they have reached the
+    stop time) the step ends *at* the stop time.
+    """
+    return t_end - stop > max(min(tol, 0.1) * ts, 1e-9 * abs(stop))
+
+
 class GuardedSlave(VariableSlave):
     """pythonfmu slave base enforcing the FMI 2.0 call rules (see the module docstring).
 
@@ -91,6 +103,7 @@ class GuardedSlave(VariableSlave):
         self._ts = 1.0
         self._t0 = 0.0
         self._t_end = 0.0
+        self._stop = math.inf  # the stop time setupExperiment defined (steps may not pass it)
         self._k = 0  # sample instants advanced since t0
         self._identity = ""
         self._failure = ""  # why the instance is FAILED
@@ -115,6 +128,7 @@ class GuardedSlave(VariableSlave):
                          f"{t0!r}; ignored", Fmi2Status.error)
                 return
             self._t0 = self._t_end = t0
+            self._stop = math.inf if stop_time is None else float(stop_time)
         except Exception as exc:
             self.log(f"setupExperiment: {exc!r}", Fmi2Status.error)
 
@@ -160,6 +174,9 @@ class GuardedSlave(VariableSlave):
                 return self._refuse(
                     t, h, f"the communication point does not continue from the end of the "
                     f"last step (t={self._t_end!r})")
+            if t_end > self._stop and past_stop(t_end, self._stop, tol, ts):
+                return self._refuse(t, h, f"t + h = {t_end!r} is past the stop time "
+                                    f"{self._stop!r} that fmi2SetupExperiment defined")
             pos = (t_end - t0) / ts
             target = round(pos)
             tol = 1e-6 + _DRIFT * target * (target + t0s)
