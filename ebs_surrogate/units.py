@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 #: A value or an array of values (the same arithmetic element by element).
 _V = TypeVar("_V", float, "np.ndarray")
 
-__all__ = ["Conversion", "conversion", "UNITS", "SAMPLE_TIME"]
+__all__ = ["Conversion", "conversion", "UNITS", "SAMPLE_TIME", "distinct"]
 
 #: Default sample time (s) of generated data, the controllers, scenarios and exported FMUs:
 #: the one default behind every ``sample_time`` argument of the package.
@@ -122,3 +122,19 @@ def conversion(source: str, target: str, *, variable: str) -> Conversion:
             f"(known: {', '.join(UNITS)})"
         )
     return Conversion(source, target, s[1] - t[1])
+
+
+def distinct(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` printed with the fewest significant digits (6 to 17) that tell them apart,
+    for a message saying that they differ (``:g`` prints 1/750 and 0.001333333333 alike).
+
+    Examples
+    --------
+    >>> distinct(1 / 750, 0.001333333333)
+    ('0.0013333333333', '0.001333333333')
+    """
+    for digits in range(6, 18):
+        pa, pb = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if pa != pb:
+            return pa, pb
+    return f"{a:.17g}", f"{b:.17g}"

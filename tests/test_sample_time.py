@@ -47,6 +47,35 @@ def test_a_whole_number_of_hertz_is_its_exact_sample_time(hz: int, decimals: int
     assert rounded_step(time if decimals is None else np.round(time, decimals)) == 1.0 / hz
 
 
+@pytest.mark.parametrize("fmt", ["%.6g", "%.7g", "%.10g", "%.17g"])
+@pytest.mark.parametrize("n", [2000, 6000, 60_000])
+def test_significant_digit_stamps_give_the_whole_number_of_hertz(fmt: str, n: int) -> None:
+    """Stamps written with a fixed number of significant digits (``%.10g``) have more decimals
+    near 0 than later on; 750 Hz is 1/750 s whatever the record's length, so a training and a
+    validation record of other lengths agree."""
+    time = np.array([float(fmt % (k / 750)) for k in range(n)])
+    assert rounded_step(time) == 1 / 750
+
+
+def test_significant_digit_stamps_of_another_rate_keep_their_step() -> None:
+    time = np.array([float("%.10g" % (k * 0.0013337)) for k in range(6000)])
+    assert rounded_step(time) == 0.0013337
+
+
+def test_records_of_other_lengths_read_alike(tmp_path: Path) -> None:
+    for name, n in (("a.csv", 6000), ("b.csv", 2000)):
+        rows = [f"{k / 750:.10g},{np.sin(k / 50.0):.9g}" for k in range(n)]
+        (tmp_path / name).write_text("time,pedal_travel\n" + "\n".join(rows) + "\n")
+    assert read_csv(tmp_path / "a.csv").sample_time == read_csv(tmp_path / "b.csv").sample_time
+
+
+def test_a_message_about_two_sample_times_tells_them_apart() -> None:
+    from ebs_surrogate.units import distinct
+
+    assert distinct(1 / 750, 0.001333333333) == ("0.0013333333333", "0.001333333333")
+    assert distinct(0.001, 0.002) == ("0.001", "0.002")
+
+
 def test_manifest_sample_time_is_used(tmp_path: Path) -> None:
     (tmp_path / "manifest.json").write_text(json.dumps({"sample_time": 0.001}))
     assert read_csv(_write(tmp_path / "a.csv")).sample_time == 0.001

@@ -34,9 +34,11 @@ def rounded_step(time: np.ndarray) -> float:
     The resolution is the coarsest decimal grid ``10**-d`` (``d <= 12``) that holds every time
     stamp to rounding; the median step is rounded to ``d`` decimals.  Time stamps on no such
     grid (e.g. jittered logs) give the median rounded to 12 significant digits.  Either way, a
-    whole number of hertz ``N`` whose ``1 / N`` lies within that rounding of the step is taken
-    instead: 30 Hz stamped to 6 decimals (steps of 0.033333 s) or at full precision is
-    ``1 / 30``, not ``0.033333`` or ``0.0333333333333``.
+    whole number of hertz ``N`` (nearest the inverse of that step or of the mean step) is taken
+    instead when every stamp is ``t[0] + k / N`` to its rounding (decimals, or significant
+    digits as in ``%.10g``): 30 Hz stamped to 6 decimals (steps of 0.033333 s) or at full
+    precision is ``1 / 30``, not ``0.033333`` or ``0.0333333333333``, and 750 Hz stamped as
+    ``%.10g`` is ``1 / 750`` whatever the record's length.
 
     Parameters
     ----------
@@ -48,27 +50,56 @@ def rounded_step(time: np.ndarray) -> float:
     """
     median = float(np.median(np.diff(time)))
     scale = float(np.max(np.abs(time))) or 1.0
+    digits = _significant_rounding(time)
     for d in range(13):
         grid = time * 10.0**d
         slack = 8 * np.finfo(float).eps * scale * 10.0**d + 1e-9
         if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
             step = round(median, d)
             if step > 0:
-                return _whole_hertz(time, step, 10.0**-d, slack * 10.0**-d)
+                return _whole_hertz(time, step, np.maximum(10.0**-d, digits),
+                                    slack * 10.0**-d)
     step = float(f"{median:.12g}")
-    return _whole_hertz(time, step, 0.0, 8 * np.finfo(float).eps * scale)
+    return _whole_hertz(time, step, digits, 8 * np.finfo(float).eps * scale)
 
 
-def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> float:
+def _significant_rounding(time: np.ndarray) -> np.ndarray:
+    """Per time stamp, one unit in the last of the fewest significant digits (at most 16)
+    that hold every stamp -- the rounding of stamps written as ``%.10g`` (0 where none do).
+
+    Stamps written with a fixed number of significant digits have more decimals near 0 than
+    later on, so no one decimal grid describes their rounding.
+    """
+    t = np.abs(time)
+    nz = t > 0
+    if not nz.any():
+        return np.zeros_like(t)
+    exp = np.zeros_like(t)
+    exp[nz] = np.floor(np.log10(t[nz]))
+    tiny = 4 * np.finfo(float).eps * t
+    for digits in range(1, 17):
+        unit = 10.0 ** (exp - digits + 1)
+        if np.all(np.abs(np.rint(t / unit) * unit - t)[nz] <= tiny[nz]):
+            return np.where(nz, unit, 0.0)
+    return np.zeros_like(t)
+
+
+def _whole_hertz(time: np.ndarray, step: float, stamp: np.ndarray | float,
+                 slack: float) -> float:
     """``step``, unless it does not hold the time stamps (``time[0] + k step`` off by more than
-    ``slack``) and ``1 / N``, the whole number of hertz nearest ``1 / step``, does (off by at
-    most the stamps' rounding ``stamp`` plus ``slack``)."""
+    ``slack``) and ``1 / N``, the whole number of hertz nearest ``1 / step``, does (each stamp
+    off by at most its rounding ``stamp`` and that of the first stamp, plus ``slack``)."""
     k = np.arange(time.shape[0], dtype=float)
     if float(np.max(np.abs(time - (time[0] + k * step)))) <= slack:
         return step
-    hz = round(1.0 / step)
-    if hz >= 1 and float(np.max(np.abs(time - (time[0] + k / hz)))) <= stamp + slack:
-        return 1.0 / hz
+    rounding = np.broadcast_to(np.asarray(stamp, dtype=float), time.shape)
+    span = float(time[-1] - time[0])
+    # The median step of coarse stamps can be a rounded one (0.00133 for 750 Hz at 7 digits
+    # beyond 10 s); the mean step over the record is not.
+    for hz in dict.fromkeys((round(1.0 / step), round((k[-1] / span) if span > 0 else 0.0))):
+        off = np.abs(time - (time[0] + k / hz)) - rounding - rounding[0] if hz >= 1 else None
+        if off is not None and float(np.max(off)) <= slack:
+            return 1.0 / hz
     return step
 
 

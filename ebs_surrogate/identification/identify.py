@@ -21,6 +21,7 @@ from ..errors import DataError
 from ..runtime.canfis import CanfisParams
 from ..runtime.model import SAMPLE_TIME_RANGE
 from ..runtime.narx import NarxModel, NarxStructure
+from ..units import distinct
 from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size, n_parameters
 from .holdout import MIN_BLOCK_LAGS, N_FOLDS, block_folds
@@ -269,9 +270,10 @@ def train_model(
                         f"{hi_t:g} s a model file takes")
     for ds in list(datasets[1:]) + list(validation):
         if abs(ds.sample_time - ts) > 1e-9 * ts:
+            theirs, ours = distinct(ds.sample_time, ts)
             raise DataError(
-                f"{ds.name}: sample time {ds.sample_time:g} s differs from "
-                f"{datasets[0].name}'s {ts:g} s; resample the records to one rate"
+                f"{ds.name}: sample time {theirs} s differs from "
+                f"{datasets[0].name}'s {ours} s; resample the records to one rate"
             )
     if len(settings.n_mfs) != len(structure.terms):
         raise DataError(

@@ -11,6 +11,7 @@ import numpy as np
 from ..data import Dataset, require_signals
 from ..errors import DataError
 from ..runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
+from ..units import distinct
 
 __all__ = [
     "Preset",
@@ -249,8 +250,9 @@ def require_model_rate(model: NarxModel, dataset: Dataset) -> None:
         return
     ts, tm = dataset.sample_time, model.sample_time
     if abs(ts - tm) > 1e-6 * tm:
+        theirs, ours = distinct(ts, tm)
         raise DataError(
-            f"{dataset.name or 'data'}: sample time {ts:g} s differs from the model's {tm:g} s; "
+            f"{dataset.name or 'data'}: sample time {theirs} s differs from the model's {ours} s; "
             f"resample the data to {1.0 / tm:g} Hz (`rate`)", argument="rate")
 
 
