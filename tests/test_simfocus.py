@@ -257,6 +257,24 @@ def test_train_reports_a_free_run_that_runs_away_and_strict_fails(tmp_path: Path
     assert doc["metrics"]["verdicts"]
 
 
+def test_strict_fails_a_model_at_fault_not_a_guard_that_bounded_a_run():
+    """A run the guard bounded on a few samples without diverging is reported but does not fail
+    ``train --strict``; a diverging run, a worse-than-ARX or negative fit does."""
+    from ebs_surrogate.identification.evaluation import _verdicts, strict_verdicts
+
+    good = {"fit_percent": 90.0}
+    rep = {"data": "a.csv", "diverged": False, "guarded_samples": 3, "n_samples": 6000,
+           "outputs": {"y": good}, "arx": {"outputs": {"y": {"fit_percent": 60.0}}}}
+    lines = _verdicts(rep)
+    assert len(lines) == 1 and "guard bounded it on 3 of 6000 samples" in lines[0]
+    assert strict_verdicts(lines) == []
+    for change in ({"diverged": True}, {"outputs": {"y": {"fit_percent": -5.0}}},
+                   {"arx": {"outputs": {"y": {"fit_percent": 95.0}}}}):
+        lines = _verdicts({**rep, **change})
+        assert strict_verdicts(lines), change
+    assert strict_verdicts(["training KEPT ITS UNTRAINED START (...)"])
+
+
 def test_format_fit_fixed_width():
     assert format_fit(97.3612) == "  97.36 %"
     assert format_fit(-2.4e77) == " < -1e3 %"

@@ -90,8 +90,10 @@ def register(sub: Any) -> None:
     p.add_argument("--name", help="model name (default: the preset or the output file stem)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if the model diverges, is worse than the ARX, has a negative "
-                        "fit, kept its untrained start or the ARX, or (a plant model) leaves "
-                        "the physical range in closed loop")
+                        "fit, kept its untrained start or the ARX, was fitted to fewer samples "
+                        "than parameters, or (a plant model) fails its closed-loop check (a "
+                        "guard that bounded a run that does not diverge is reported, not "
+                        "failed)")
     p.add_argument("--out", metavar="MODEL.json", help="model file to write")
 
 
@@ -303,6 +305,7 @@ def fit_stages(result: Any, fit: dict[str, Any], focus: str, picked_on: str) -> 
 def _cmd_train(args: argparse.Namespace) -> int:
     from ..closedloop.checked_fit import fit_checked
     from ..errors import DataError
+    from ..identification.evaluation import strict_verdicts
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
@@ -424,7 +427,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if fit.get("gcv_because"):
         how = f" (GCV: {fit['chosen_on']} ({fit['gcv_because']}))"
     print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
-          f"({model.params.n_rules} rules), {focus} focus, shrinkage {fit['ridge']:.3g}{how}")
+          f"({model.params.n_rules} rule{'' if model.params.n_rules == 1 else 's'}), "
+          f"{focus} focus, shrinkage {fit['ridge']:.3g}{how}")
     print(fit_stages(result, fit, focus, "validation records" if val else "training records"))
     if "skipped" not in check:
         print(f"closed loop ({check['controller']} controller, {check['runs']} runs around the "
@@ -449,9 +453,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     verdicts = model.metrics.get("verdicts", [])
     for v in verdicts:
         print(f"WARNING: {v}")
-    if verdicts and args.strict:
-        print(f"{PROG} train: --strict: the model has {len(verdicts)} warning(s); exit 1",
-              file=sys.stderr)
+    failing = strict_verdicts(verdicts)
+    if failing and args.strict:
+        print(f"{PROG} train: --strict: the model has {len(failing)} warning(s) that --strict "
+              "fails; exit 1", file=sys.stderr)
         return 1
     return 0
 

@@ -22,6 +22,7 @@ from .regressors import build_matrices, continue_free_run, free_run, free_run_gu
 
 __all__ = [
     "evaluate_model",
+    "strict_verdicts",
     "range_excursions",
     "output_metrics",
     "free_run_score",
@@ -220,6 +221,18 @@ def range_excursions(model: NarxModel, dataset: Dataset) -> list[dict[str, Any]]
     return found
 
 
+#: The words of the verdict that the guard bounded a free run that does not diverge: a fact
+#: about the run (the samples are counted), not a fault of the model (``train --strict``).
+GUARD_ACTED = "left the training range: the guard bounded it"
+
+
+def strict_verdicts(verdicts: Sequence[str]) -> list[str]:
+    """The verdicts that fail ``train --strict``: all but the guard's bounded samples of a run
+    that does not diverge (the model diverges, is worse than the ARX, has a negative fit, kept
+    its start or the ARX, fails the closed-loop check, or has more parameters than samples)."""
+    return [v for v in verdicts if GUARD_ACTED not in v]
+
+
 def _verdicts(rep: dict[str, Any]) -> list[str]:
     """Plain-language reasons not to trust a fit (empty when there are none)."""
     lines = []
@@ -232,7 +245,7 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
         )
     elif rep["guarded_samples"]:
         lines.append(
-            f"the CANFIS free run on {where} left the training range: the guard bounded it on "
+            f"the CANFIS free run on {where} {GUARD_ACTED} on "
             f"{rep['guarded_samples']} of {rep['n_samples']} samples (the model is "
             "extrapolating there)"
         )
