@@ -337,3 +337,11 @@ def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
         assert main(["conformance", str(good), "--json", str(where)]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and err.startswith(f"error: --json {where}")
+    # The FMU under test is never replaced by the report; a negative seed is bad input.
+    before = good.read_bytes()
+    assert main(["conformance", str(good), "--json", str(good)]) == 2
+    assert "is the FMU under test" in capsys.readouterr().err
+    assert good.read_bytes() == before
+    assert main(["conformance", str(good), "--seed", "-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--seed -1: must be a whole number >= 0" in err

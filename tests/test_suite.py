@@ -155,6 +155,34 @@ def test_cli_suite_with_scenarios_and_suite_dir(suite_fmus, tmp_path, capsys):
     _validate(tmp_path / "r.xml")
 
 
+def test_junit_never_replaces_an_input_or_the_summary(suite_fmus, tmp_path, capsys):
+    """--junit naming the plant FMU, the scenario file or the run's summary.json is refused
+    before anything runs, and the file is kept (it was replaced with XML, exit 0)."""
+    import shutil
+
+    plant = tmp_path / "plant.fmu"
+    shutil.copy(suite_fmus["physics"], plant)
+    scenario = tmp_path / "sc.toml"
+    scenario.write_text((scenario_dir() / "step_small.toml").read_text())
+    out = tmp_path / "out"
+    code, _, _ = run(capsys, "test", "--plant", str(plant), "--scenario", str(scenario),
+                     "--out", str(out), "--junit", str(tmp_path / "r.xml"))
+    assert code == 0
+    summary = out / "summary.json"
+    for victim in (plant, scenario, summary):
+        before = victim.read_bytes()
+        code, _, err = run(capsys, "test", "--plant", str(plant), "--scenario", str(scenario),
+                           "--out", str(out), "--junit", str(victim))
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1, err
+        assert "is not a JUnit report" in lines[0]
+        assert victim.read_bytes() == before
+    # an earlier JUnit report is an output: it may be replaced
+    code, _, _ = run(capsys, "test", "--plant", str(plant), "--scenario", str(scenario),
+                     "--out", str(out), "--junit", str(tmp_path / "r.xml"))
+    assert code == 0
+
+
 def test_collect_scenarios_defaults_and_duplicates(tmp_path):
     assert [s.name for s in collect_scenarios()] == known_scenarios()
     with pytest.raises(Exception, match="two scenarios are named `step_small`"):

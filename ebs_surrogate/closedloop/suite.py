@@ -130,6 +130,23 @@ def _check_report_path(path: Path, out_dir: Path) -> None:
                        argument="junit")
 
 
+def _refuse_foreign_report(path: Path) -> None:
+    """Refuse a JUnit path that names an existing file other than a JUnit report -- an input
+    such as the plant FMU, the controller or a scenario file, or the run's own
+    ``summary.json``: writing (or, on an error, removing) it would destroy that file."""
+    if not path.is_file():
+        return
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+    except OSError as exc:
+        raise DataError(f"junit {path}: cannot be read ({exc.strerror})",
+                        argument="junit") from None
+    if b"<testsuite" not in head:
+        raise DataError(f"junit {path}: exists and is not a JUnit report; writing the report "
+                        "would replace it, choose another name", argument="junit")
+
+
 def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
     """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
     for p in paths:
@@ -202,6 +219,8 @@ def run_suite(
         Bad input, with a one-line message, before anything is run or written; the
         ``summary.json`` and JUnit report of an earlier run are removed then too.
     """
+    if junit is not None:  # before anything is removed
+        _refuse_foreign_report(Path(junit))
     # an error, even one on input, leaves no report of an earlier run claiming success
     stale = [Path(out_dir) / "summary.json", *([Path(junit)] if junit is not None else [])]
     with _removing_on_error(stale):

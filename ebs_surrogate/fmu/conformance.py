@@ -254,6 +254,12 @@ def check_arguments(args: argparse.Namespace) -> str | None:
             return f"--json {args.json}: not a file name"
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             return f"--json {args.json}: folder {parent} does not exist or is not writable"
+        for p in args.fmus:
+            if out.is_file() and os.path.samefile(out, p):
+                return (f"--json {args.json}: is the FMU under test; writing the report would "
+                        "replace it, choose another name")
+    if args.seed < 0:
+        return f"--seed {args.seed}: must be a whole number >= 0"
     for name in ("episodes", "steps", "per_process"):
         if getattr(args, name) < 1:
             return f"--{name.replace('_', '-')} must be at least 1"
