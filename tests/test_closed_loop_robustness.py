@@ -238,6 +238,11 @@ def test_baselines_that_would_pass_anything_or_cannot_compare_are_refused(tmp_pa
     base = _bad_baseline(tmp_path, {"t90": "fast"})
     with pytest.raises(DataError, match=r"step_small.json: metric `t90` must be a number"):
         load_baseline(base / "step_small.json")
+    # a misspelt metric compared with nothing and failed the run (exit 1) as a regression
+    base = _bad_baseline(tmp_path, {"t90": 0.1, "t_90": 0.1})
+    with pytest.raises(DataError, match=r"step_small.json: unknown metric `t_90` \(the metrics "
+                       r"are dead_time, rise_time, t90"):
+        load_baseline(base / "step_small.json")
     load_baseline(baseline_dir() / "step_small.json")
 
 

@@ -88,6 +88,14 @@ def test_csv_relative_to_toml_and_closed_loop(tmp_path):
          "the demand samples start at 0.3 s, after the end of the run"),
         ('kind = "table"\ntime = [0.0, 0.1]\nvalue = [0.0, -5.0]\n',
          "the pressure demand is -5 bar at 0.1 s"),
+        # sampled at 1 kHz these alias (a 1 MHz triangle was a constant demand, and passed)
+        ('kind = "triangle"\nlow = 10.0\nhigh = 50.0\nfrequency = 1e6\nt_start = 0.05\n',
+         "`reference.frequency` 1e.06 Hz is not below half the sample rate (500 Hz"),
+        ('kind = "sine_sweep"\nmean = 50.0\namplitude = 10.0\nf_start = 1.0\nf_end = 500.0\n'
+         't_start = 0.0\n', "`reference.f_end` 500 Hz is not below half the sample rate"),
+        # a measurement noise no sensor has (it was accepted, and the run passed)
+        ('kind = "table"\ntime = [0.0, 0.1]\nvalue = [1.0, 2.0]\n[options]\nnoise_rms = 1e300\n',
+         "`options.noise_rms` 1e.300 bar is above 10000 bar"),
     ],
 )
 def test_bad_table_and_csv_references(tmp_path, body, message):
@@ -105,11 +113,13 @@ def test_bad_table_and_csv_references(tmp_path, body, message):
         ("time,pressure_demand\n0,1\n0.1,x\n", "row 3"),
         ("time,pressure_demand\n0,1\n0,2\n", "duplicate time stamp"),
         ("time,pressure_demand\n0,1\n", "at least 2 samples"),
+        ("time,pressure_demand\n0,1\n0.1,2\n", "`reference.column` `time` is the time column"),
     ],
 )
 def test_bad_demand_csv(tmp_path, csv_text, message):
     (tmp_path / "d.csv").write_text(csv_text, encoding="utf-8")
-    path = _write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n')
+    column = 'column = "time"\n' if "is the time column" in message else ""
+    path = _write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n' + column)
     with pytest.raises(ScenarioError, match=message) as info:
         load_scenario(path)
     assert "\n" not in str(info.value) and str(path) in str(info.value)

@@ -25,6 +25,7 @@ from typing import Any
 
 from ..errors import DataError
 from ..fileio import atomic_write_text, read_json
+from .metrics import STEP_METRICS, TRACKING_METRICS
 from .scenario_model import TOLERANCE
 
 __all__ = [
@@ -130,7 +131,8 @@ def load_baseline(path: str | Path) -> dict[str, Any]:
     ------
     DataError
         Missing, unreadable, not a JSON object, no (or an empty) ``metrics`` object, a metric
-        that is not a number or ``null``, or a malformed tolerance -- naming the file.
+        of another name than the harness computes, or that is not a number or ``null``, or a
+        malformed tolerance -- naming the file.
     """
     p = Path(path)
     if not p.exists():
@@ -142,7 +144,11 @@ def load_baseline(path: str | Path) -> dict[str, Any]:
     if not isinstance(metrics, dict) or not metrics:
         raise DataError(f"baseline {p}: `metrics` must be a non-empty object (metric -> value); "
                         "a baseline without metrics would pass every run")
+    known = {**STEP_METRICS, **TRACKING_METRICS}
     for name, value in metrics.items():
+        if name not in known:
+            raise DataError(f"baseline {p}: unknown metric `{name}` (the metrics are "
+                            f"{', '.join(known)})")
         if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
             raise DataError(f"baseline {p}: metric `{name}` must be a number or null, got "
                             f"{value!r}")

@@ -203,6 +203,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         for key in needed:
             ref[key] = _typed(ref_doc, key, float, f"{where} [reference]")
         _check_reference(kind, ref, where)
+        _check_frequencies(kind, ref, top["sample_time"], where)
         _check_times(ref, top["duration"], where)
     if samples is not None and not samples.time[0] < top["duration"]:
         raise ScenarioError(
@@ -219,6 +220,11 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
     if opts.get("noise_rms", 0.0) < 0 or opts.get("delay_samples", 0) < 0:
         raise ScenarioError(
             f"{where}: `options.noise_rms` and `options.delay_samples` must be >= 0"
+        )
+    if not opts.get("noise_rms", 0.0) <= MAX_DEMAND_BAR:
+        raise ScenarioError(
+            f"{where}: `options.noise_rms` {opts['noise_rms']:g} bar is above "
+            f"{MAX_DEMAND_BAR:g} bar; the measurement noise of a pressure sensor is a few bar"
         )
 
     eval_start = float(opts.get("eval_start", 0.0))
@@ -326,6 +332,10 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
         check_time_column(csv_path, values[:, 0], uniform=False)
     except DataError as exc:
         raise ScenarioError(f"{where}: `reference.file`: {exc}") from None
+    if column == names[0]:
+        raise ScenarioError(
+            f"{where}: `reference.column` `{column}` is the time column of "
+            f"{csv_path}; name the demand column")
     if column not in names:
         raise ScenarioError(
             f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
@@ -348,6 +358,20 @@ def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:
         raise ScenarioError(f"{where}: `reference.f_start` and `f_end` must be positive")
     if kind == "pedal" and ref["ramp_time"] <= 0:
         raise ScenarioError(f"{where}: `reference.ramp_time` must be positive")
+
+
+def _check_frequencies(kind: str, ref: Mapping[str, float], sample_time: float,
+                       where: str) -> None:
+    """Refuse a triangle or sweep above half the sample rate: sampled, it aliases (a triangle
+    of 1 MHz sampled at 1 kHz is a constant demand)."""
+    keys = {"triangle": ("frequency",), "sine_sweep": ("f_start", "f_end")}.get(kind, ())
+    nyquist = 0.5 / sample_time
+    for key in keys:
+        if not ref[key] < nyquist:
+            raise ScenarioError(
+                f"{where}: `reference.{key}` {ref[key]:g} Hz is not below half the sample "
+                f"rate ({nyquist:g} Hz at `sample_time` {sample_time:g} s): the sampled demand "
+                "would alias")
 
 
 def _check_times(ref: Mapping[str, float], duration: float, where: str) -> None:
