@@ -168,6 +168,21 @@ def test_train_constant_signal_names_file_and_term(tmp_path, capsys):
     assert not (tmp_path / "m.json").exists()
 
 
+def test_train_constant_output_is_refused(tmp_path, capsys):
+    """A constant output of a static map was trained and shown with a free-run fit of 100 %."""
+    n = 200
+    t = np.arange(n) * 0.01
+    data = tmp_path / "flat.csv"
+    np.savetxt(data, np.column_stack([t, np.sin(t), np.full(n, 5.0)]), delimiter=",",
+               header="time,u,y", comments="")
+    for lags in ([], ["--output-lags", "1"]):
+        code, _, err = run(capsys, "train", "--data", str(data), "--inputs", "u",
+                           "--outputs", "y", *lags, "--out", str(tmp_path / "m.json"))
+        assert_one_line_error(code, err, "flat.csv: output y is constant (5) over the training "
+                              "data; there is nothing to identify")
+        assert not (tmp_path / "m.json").exists()
+
+
 def test_library_errors_show_the_flag(tmp_path, capsys):
     """A library error names its argument (`sample_time`, `resample`, `out_dir`); the command
     line shows the flag that sets it."""

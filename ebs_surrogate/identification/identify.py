@@ -162,10 +162,18 @@ def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
 
 def _check_terms_vary(X: np.ndarray, structure: NarxStructure,
                       datasets: Sequence[Dataset]) -> None:
-    """Refuse a regressor term that is constant over the training data (it has no range to
-    partition), naming the term and the files."""
+    """Refuse an output, or a regressor term, that is constant over the training data (nothing
+    to identify; no range to partition), naming it and the files."""
     if not X.shape[0]:
         return  # too short for the lags: the size checks name it
+    for name in structure.outputs:  # before its fed-back terms: the output is the cause
+        first = datasets[0][name][0]
+        if all(np.all(d[name] == first) for d in datasets):
+            files = ", ".join(d.name or "the data" for d in datasets)
+            raise DataError(
+                f"{files}: output {name} is constant ({float(first):g}) over the training "
+                "data; there is nothing to identify (train on data in which it varies)"
+            )
     span = X.max(axis=0) - X.min(axis=0)
     for i, term in enumerate(structure.term_names()):
         if not span[i] > 0:
