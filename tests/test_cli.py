@@ -183,6 +183,23 @@ def test_train_constant_output_is_refused(tmp_path, capsys):
         assert not (tmp_path / "m.json").exists()
 
 
+def test_train_refuses_a_record_given_twice_and_notes_unused_options(short_dir, tmp_path,
+                                                                      capsys, monkeypatch):
+    monkeypatch.chdir(short_dir)
+    code, _, err = run(capsys, "train", "--data", "train.csv", "--data", "./train.csv",
+                       "--inputs", "pedal_travel", "--outputs", "actuator_pressure",
+                       "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, "--data ./train.csv: the same file as --data train.csv")
+    assert not (tmp_path / "m.json").exists()
+    # a static map: no free run to fit, and the simulation focus's options are not used
+    code, _, err = run(capsys, "train", "--data", "train.csv", "--inputs", "pedal_travel",
+                       "--outputs", "actuator_pressure", "--focus", "simulation",
+                       "--window", "100", "--max-iter", "1", "--out", str(tmp_path / "m.json"))
+    assert code == 0
+    assert "note: --focus simulation: no output is fed back" in err
+    assert "note: --window applies to the simulation focus only" in err
+
+
 def test_library_errors_show_the_flag(tmp_path, capsys):
     """A library error names its argument (`sample_time`, `resample`, `out_dir`); the command
     line shows the flag that sets it."""

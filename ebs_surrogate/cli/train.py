@@ -324,6 +324,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
             if same_file(path, source):
                 raise DataError(f"--validation {path}: is also a --data file ({source}); "
                                 "validation data must be data the fit does not see")
+    for option, paths in (("--data", args.data or []), ("--validation", args.validation or [])):
+        for i, path in enumerate(paths):
+            for earlier in paths[:i]:
+                if same_file(path, earlier):
+                    raise DataError(f"{option} {path}: the same file as {option} {earlier}; "
+                                    "give each record once (twice would weight it double)")
     signals = _named_signals(args)
     train = read_all(args.data or [], args.resample, args.sample_time, signals)
     structure, n_mfs, description, name = _train_structure(args, train)
@@ -360,6 +366,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
         floors=False if args.no_floors else PRESETS[args.preset].floors if args.preset else True,
     )
     focus = settings.resolved_focus(structure)
+    if args.focus == "simulation" and focus != "simulation":
+        print(f"{PROG} train: note: --focus simulation: no output is fed back, so the free run "
+              "is the one-step prediction; trained with the prediction focus", file=sys.stderr)
+    if focus == "prediction":
+        standard = {f.name: f.default for f in dataclasses.fields(TrainingSettings)}
+        unused = [f"--{n.replace('_', '-')}" for n in ("sim_max_iter", "window")
+                  if getattr(args, n) != standard[n]]
+        if unused:
+            verb = "applies" if len(unused) == 1 else "apply"
+            print(f"{PROG} train: note: {' and '.join(unused)} {verb} to the simulation focus "
+                  "only; not used by this prediction-focus fit", file=sys.stderr)
 
     def train_once(st: Any, mfs: tuple[int, ...]) -> tuple[Any, Any]:
         """One training run of ``st`` with progress bars."""
