@@ -148,6 +148,9 @@ def test_limits_in_the_model_file(tmp_path) -> None:
     ({"lower": [1.0], "upper": [None, None]}, "expected \\(2,\\)"),
     ({"lower": ["a", None], "upper": [None, None]}, "must be a number"),
     ({"lower": [None, None]}, "exactly `lower` and `upper`"),
+    # a floor above every training output held the output there at every sample
+    ({"lower": [1e6, None], "upper": [None, None]}, "`output_limits` of `p` \\(1e\\+06 to inf\\) "
+     "leaves none of its training range"),
 ])
 def test_bad_limits_are_refused_with_the_field(tmp_path, limits, message) -> None:
     from ebs_surrogate.errors import ModelFileError

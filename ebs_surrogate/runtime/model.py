@@ -160,6 +160,14 @@ class NarxModel:
                                  f"({n_y},) without NaN")
         if np.any(lo > hi):
             raise ValueError("`output_limits`: `lower` exceeds `upper`")
+        if self.output_lower is not None and self.output_upper is not None:
+            # A limit holds an output at a bound its data reach (a floor such as cavitation);
+            # one beyond the whole training range would hold the output there at every sample.
+            for j in np.flatnonzero((lo >= self.output_upper) | (hi <= self.output_lower)):
+                raise ValueError(
+                    f"`output_limits` of `{st.outputs[j]}` ({lo[j]:g} to {hi[j]:g}) leaves none "
+                    f"of its training range ({self.output_lower[j]:g} to "
+                    f"{self.output_upper[j]:g}); a limit lies within the data")
         return lo, hi
 
     def limits_by_output(self) -> dict[str, tuple[float, float]]:
