@@ -24,6 +24,8 @@ from pathlib import Path
 from pythonfmu import FmuBuilder
 
 from ebs_surrogate.fmu import conformance as fc
+from ebs_surrogate.fmu.conformance_host import load_info
+from ebs_surrogate.fmu.conformance_worker import memory_per_cycle
 from ebs_surrogate.fmu.export import export_model_fmu, export_physics_fmu
 from ebs_surrogate.identification.modelfile import save_model
 
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                                cycles=args.cycles, per_process=args.per_process,
                                progress=None)
         elapsed = time.perf_counter() - t0
-        base_heap, base_rss = fc.memory_per_cycle(fc.load_info(trivial), args.cycles)
+        base_heap, base_rss = memory_per_cycle(load_info(trivial), args.cycles)
     for rep in reports:
         print(fc.format_report(rep))
     n_ep = sum(r.episodes for r in reports)

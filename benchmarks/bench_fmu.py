@@ -79,7 +79,13 @@ def _model(name: str, n_mfs: tuple[int, ...], inputs: tuple[str, ...], outputs: 
         rng.normal(size=(r, d + 1, m)) * 0.1,
     )
     st = narx.NarxStructure(inputs, outputs, tuple(narx.Term(s, lag) for s, lag in terms))
-    return narx.NarxModel(name, st, params, TS, np.full(d, -5.0), np.full(d, 5.0), np.zeros(m))
+    # A model file (version 3) needs an ARX baseline and an output range: a one-rule ARX with
+    # zero consequents, and a range wide enough that the output guard never acts.
+    arx = canfis.CanfisParams((1,) * d, tuple(np.zeros(1) for _ in range(d)),
+                              tuple(np.full(1, math.log(10.0)) for _ in range(d)),
+                              np.zeros((1, d + 1, m)))
+    return narx.NarxModel(name, st, params, TS, np.full(d, -5.0), np.full(d, 5.0), np.zeros(m),
+                          output_lower=np.full(m, -1e3), output_upper=np.full(m, 1e3), arx=arx)
 
 
 def _actuator_terms(n_terms: int) -> list[tuple[str, int]]:
