@@ -275,6 +275,24 @@ def test_strict_fails_a_model_at_fault_not_a_guard_that_bounded_a_run():
     assert strict_verdicts(["training KEPT ITS UNTRAINED START (...)"])
 
 
+def test_a_poor_free_run_fit_is_said_in_plain_words():
+    """A free run of 3.6 % beside an ARX of -1.2 % (a driven Van der Pol oscillator) passed
+    without a word: better than the ARX and positive, yet useless in simulation."""
+    from ebs_surrogate.identification.evaluation import _verdicts, strict_verdicts
+
+    rep = {"data": "test.csv", "diverged": False, "guarded_samples": 0, "n_samples": 6000,
+           "outputs": {"y": {"fit_percent": 3.6}}, "one_step": {"y": {"fit_percent": 96.0}},
+           "arx": {"outputs": {"y": {"fit_percent": -1.2}}}}
+    lines = _verdicts(rep)
+    assert len(lines) == 1
+    assert lines[0] == ("the CANFIS free run on test.csv misses more than half of the variation "
+                        "of y (y 3.60 %, one-step 96.00 %): the model does not reproduce it in "
+                        "simulation")
+    assert strict_verdicts(lines) == []
+    rep["outputs"]["y"]["fit_percent"] = 50.0
+    assert _verdicts(rep) == []
+
+
 def test_format_fit_fixed_width():
     assert format_fit(97.3612) == "  97.36 %"
     assert format_fit(-2.4e77) == " < -1e3 %"

@@ -221,16 +221,24 @@ def range_excursions(model: NarxModel, dataset: Dataset) -> list[dict[str, Any]]
     return found
 
 
+#: A free-run fit below this (the error's norm more than half the output's variation about its
+#: mean) is reported in plain words, whatever the ARX does: a positive fit is not a good one.
+POOR_FIT_PERCENT = 50.0
+
 #: The words of the verdict that the guard bounded a free run that does not diverge: a fact
 #: about the run (the samples are counted), not a fault of the model (``train --strict``).
 GUARD_ACTED = "left the training range: the guard bounded it"
+#: The words of the verdict of a free-run fit below :data:`POOR_FIT_PERCENT`: reported, and
+#: not failed by ``--strict`` (which fails the model's faults the issue names).
+POOR_FIT = "misses more than half of the variation"
 
 
 def strict_verdicts(verdicts: Sequence[str]) -> list[str]:
     """The verdicts that fail ``train --strict``: all but the guard's bounded samples of a run
-    that does not diverge (the model diverges, is worse than the ARX, has a negative fit, kept
-    its start or the ARX, fails the closed-loop check, or has more parameters than samples)."""
-    return [v for v in verdicts if GUARD_ACTED not in v]
+    that does not diverge and a poor free-run fit (kept: the model diverges, is worse than the
+    ARX, has a negative fit, kept its start or the ARX, fails the closed-loop check, or has
+    more parameters than samples)."""
+    return [v for v in verdicts if GUARD_ACTED not in v and POOR_FIT not in v]
 
 
 def _verdicts(rep: dict[str, Any]) -> list[str]:
@@ -258,6 +266,15 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     if neg:
         lines.append(f"the CANFIS free run on {where} has a negative fit for {', '.join(neg)}: "
                      "it is worse than predicting the mean")
+    poor = [k for k, v in rep["outputs"].items()
+            if 0 <= v["fit_percent"] < POOR_FIT_PERCENT and k not in flat]
+    if poor:
+        fits = "; ".join(
+            f"{k} {format_fit(rep['outputs'][k]['fit_percent']).strip()}, one-step "
+            f"{format_fit(rep['one_step'][k]['fit_percent']).strip()}" for k in poor)
+        lines.append(f"the CANFIS free run on {where} misses more than half of the variation "
+                     f"of {', '.join(poor)} ({fits}): the model does not reproduce it in "
+                     "simulation")
     arx = rep.get("arx")
     if arx is not None:
         worse = [
