@@ -116,6 +116,11 @@ CASES: list[tuple[str, Edit, str]] = [
     ("units_list", _set("units", []), r"`units` must be a JSON object, got list"),
     ("metrics_str", _set("metrics", "x"), r"`metrics` must be a JSON object, got str"),
     ("units_unknown_signal", _set("units", "zz", "bar"), r"`units` names `zz`"),
+    # what no FMU model description (XML 1.0) can hold: export failed with a parser message
+    ("description_control", _set("description", "a\x00b"),
+     r"`description` contains the control character '\\x00'"),
+    ("unit_control", _set("units", "u", "b\x1bar"),
+     r"`units\.u` contains the control character '\\x1b'"),
     # L2: unknown keys everywhere, missing keys of a version-3 file
     ("top_key", _set("bogus", 1), r"unknown field\(s\) 'bogus'"),
     ("structure_key", _set("structure", "bogus", 1), r"`structure` has unknown key\(s\) 'bogus'"),
@@ -219,3 +224,20 @@ def test_cli_refuses_a_huge_lag_without_traceback_or_output(
     assert "Traceback" not in err and "structure.terms[0].lag" in err
     assert len([line for line in err.splitlines() if line.strip()]) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "d.csv"]
+
+
+def test_a_unit_that_is_not_one_of_its_signal_is_refused(tmp_path: Path) -> None:
+    """A pressure in furlongs loaded and exported; closed-loop refused the FMU later, and
+    evaluate blamed the data file."""
+    from tests.models import actuator_model
+
+    doc = json.loads(dumps_model(actuator_model()))
+    doc["units"]["actuator_pressure"] = "furlongs"
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match=r"`units\.actuator_pressure` is `furlongs`, not a "
+                       r"unit of actuator_pressure \(in bar, or one exactly convertible"):
+        load_model(path)
+    doc["units"]["actuator_pressure"] = "MPa"  # exactly convertible: a model of MPa data
+    path.write_text(json.dumps(doc))
+    assert load_model(path).units["actuator_pressure"] == "MPa"

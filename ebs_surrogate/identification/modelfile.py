@@ -6,7 +6,7 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import ModelFileError
+from ..errors import FmuError, ModelFileError
 from ..fileio import (
     DuplicateKey,
     atomic_write_text,
@@ -15,6 +15,8 @@ from ..fileio import (
     unique_keys,
 )
 from ..runtime.narx import MODEL_FORMAT, MODEL_VERSION, NarxModel
+from ..signals import unit_of
+from ..units import conversion
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "save_model", "load_model", "dumps_model"]
 
@@ -93,6 +95,16 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     except ValueError as exc:  # an integer of more digits than Python converts
         raise ModelFileError(f"{source}: not a valid model file ({parse_failure(exc)})") from None
     try:
-        return NarxModel.from_document(doc)
+        model = NarxModel.from_document(doc)
     except (ValueError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{source}: {exc}") from None
+    for signal, unit in model.units.items():
+        house = unit_of(signal)
+        try:
+            if house:
+                conversion(unit, house, variable=f"`units.{signal}`")
+        except FmuError:
+            raise ModelFileError(f"{source}: `units.{signal}` is `{unit}`, not a unit of "
+                                 f"{signal} (in {house}, or one exactly convertible to it)"
+                                 ) from None
+    return model

@@ -365,8 +365,7 @@ class NarxModel:
             if key not in signals:
                 raise ValueError(f"`units` names `{key}`, which is neither an input nor an "
                                  "output")
-            if not isinstance(val, str):
-                raise ValueError(f"`units.{key}` must be a string, got {val!r}")
+            _text(f"units.{key}", val)
         return cls(
             name=check_model_name(_text("name", doc["name"])),
             structure=structure,
@@ -378,7 +377,7 @@ class NarxModel:
             units=dict(units),
             metrics=dict(_object("metrics", doc.get("metrics", {}))),
             provenance=dict(_object("provenance", doc.get("provenance", {}))),
-            description=_text("description", doc.get("description", "")),
+            description=_text("description", doc.get("description", ""), lines=True),
             output_lower=out_lo,
             output_upper=out_hi,
             guard_margin=margin,
@@ -431,9 +430,16 @@ def _number(name: str, value: Any) -> float:
     return float(value)
 
 
-def _text(name: str, value: Any) -> str:
+def _text(name: str, value: Any, *, lines: bool = False) -> str:
+    """``value`` if it is a string without control characters (tab and line breaks allowed
+    with ``lines``), which an FMU's model description (XML 1.0) cannot hold."""
     if not isinstance(value, str):
         raise ValueError(f"`{name}` must be a string, got {value!r}")
+    allowed = "\t\n\r" if lines else ""
+    bad = next((c for c in value if (ord(c) < 32 or 127 <= ord(c) < 160) and c not in allowed),
+               None)
+    if bad is not None:
+        raise ValueError(f"`{name}` contains the control character {bad!r}")
     return value
 
 
