@@ -345,3 +345,29 @@ def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
     assert main(["conformance", str(good), "--seed", "-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--seed -1: must be a whole number >= 0" in err
+    # A folder is not "missing"; an FMU of another FMI version is named as such (it was a raw
+    # KeyError of fmpy's parser: 'ScalarVariable').
+    folder = tmp_path / "dir.fmu"
+    folder.mkdir()
+    assert main(["conformance", str(folder)]) == 2
+    assert f"{folder}: is a folder, expected an FMU file" in capsys.readouterr().err
+    fmi3 = tmp_path / "fmi3.fmu"
+    with zipfile.ZipFile(fmi3, "w") as zf:
+        # an FMI 2.0 description relabelled 3.0, as the audit made it: fmpy cannot parse it
+        zf.writestr("modelDescription.xml", '<?xml version="1.0"?>\n<fmiModelDescription '
+                    'fmiVersion="3.0" modelName="m" guid="x"><CoSimulation modelIdentifier="m"/>'
+                    '<ModelVariables><ScalarVariable name="u" valueReference="0" '
+                    'causality="input"><Real start="0"/></ScalarVariable></ModelVariables>'
+                    '<ModelStructure/></fmiModelDescription>')
+    assert main(["conformance", str(fmi3)]) == 2
+    assert "an FMI 3.0 FMU; the suite checks FMI 2.0 co-simulation FMUs" in \
+        capsys.readouterr().err
+    from ebs_surrogate.errors import FmuError
+    from ebs_surrogate.fmu.host import read_cosim_description
+
+    for path, message in ((folder, "is a folder, expected an FMU file"),
+                          (fmi3, "an FMI 3.0 FMU; FMI 2.0 co-simulation FMUs are supported")):
+        with pytest.raises(FmuError) as info:
+            read_cosim_description(path, "--plant x")
+        assert str(info.value) == f"--plant x: {message}"
+

@@ -84,6 +84,7 @@ def test_csv_relative_to_toml_and_closed_loop(tmp_path):
         ('kind = "csv"\nfile = 3\n', "`file` must be str"),
         ('kind = "csv"\nfile = "nope.csv"\n', "nope.csv not found"),
         ('kind = "csv"\nfile = "."\n', "is a folder, expected a CSV file"),  # was "not found"
+        ('kind = "csv"\nfile = ""\n', "`reference.file` is empty"),  # was "... is a folder"
         ('kind = "table"\ntime = [0.3, 0.4]\nvalue = [1.0, 2.0]\n',
          "the demand samples start at 0.3 s, after the end of the run"),
         ('kind = "table"\ntime = [0.0, 0.1]\nvalue = [0.0, -5.0]\n',

@@ -110,6 +110,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     looks_like_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text
     if looks_like_path:
         path = Path(name_or_path)
+        if path.is_dir():
+            raise ScenarioError(
+                f"scenario file {path} is a folder, expected a .toml file (`ebs-surrogate test "
+                f"--suite {path}` runs every scenario in a folder)")
         if not path.is_file():
             raise ScenarioError(f"scenario file {path} not found")
     elif Path(text).is_dir():
@@ -316,6 +320,9 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
 
     where = str(path)
     name = _typed(doc, "file", str, f"{where} [reference]")
+    if not name.strip():
+        raise ScenarioError(f"{where}: `reference.file` is empty; name the CSV file (relative "
+                            "to the scenario file)")
     csv_path = path.parent / name
     if csv_path.is_dir():
         raise ScenarioError(f"{where}: `reference.file` {csv_path} is a folder, expected a CSV "

@@ -242,11 +242,18 @@ def check_arguments(args: argparse.Namespace) -> str | None:
     """Return a one-line error for bad arguments, else None."""
     import zipfile  # noqa: PLC0415
 
+    from .host import declared_fmi_version  # noqa: PLC0415
+
     for p in args.fmus:
+        if Path(p).is_dir():
+            return f"{p}: is a folder, expected an FMU file"
         if not Path(p).is_file():
             return f"{p}: no such FMU file"
         if not zipfile.is_zipfile(p):
             return f"{p}: not an FMU (not a zip file)"
+        version = declared_fmi_version(p)
+        if version is not None and not version.startswith("2."):
+            return f"{p}: an FMI {version} FMU; the suite checks FMI 2.0 co-simulation FMUs"
     if args.json is not None:
         out = Path(args.json)
         parent = out.parent if str(out.parent) else Path(".")

@@ -309,6 +309,21 @@ class CoSimFmu:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 
+def declared_fmi_version(path: str | Path) -> str | None:
+    """The ``fmiVersion`` attribute of an FMU's ``modelDescription.xml`` (None if unreadable),
+    read without parsing the description (whose layout depends on that version)."""
+    import re
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf, zf.open("modelDescription.xml") as fh:
+            head = fh.read(8192).decode("utf-8", "replace")
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+    found = re.search(r"""fmiVersion\s*=\s*["']([^"']*)["']""", head)
+    return found.group(1) if found else None
+
+
 def read_cosim_description(path: str | Path, what: str) -> Any:
     """fmpy's model description of an FMI 2.0 co-simulation FMU.
 
@@ -326,11 +341,17 @@ def read_cosim_description(path: str | Path, what: str) -> Any:
     """
     from fmpy import read_model_description
 
+    if Path(path).is_dir():
+        raise FmuError(f"{what}: is a folder, expected an FMU file")
     if not Path(path).is_file():
         raise FmuError(f"{what}: FMU not found")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises many types for a bad archive
+        version = declared_fmi_version(path)
+        if version is not None and not version.startswith("2."):
+            raise FmuError(f"{what}: an FMI {version} FMU; FMI 2.0 co-simulation FMUs are "
+                           "supported") from None
         raise FmuError(f"{what}: cannot read the FMU: {exc}") from None
     problems: list[str] = []
     if md.fmiVersion != "2.0":
