@@ -103,9 +103,12 @@ def test_unknown_scenario_lists_known():
         load_scenario("nope")
 
 
-def test_missing_file():
+def test_missing_file(tmp_path):
     with pytest.raises(ScenarioError, match="not found"):
         load_scenario("/no/such/file.toml")
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(ScenarioError, match="dir.toml is a folder, expected a .toml file"):
+        load_scenario(tmp_path / "dir.toml")
 
 
 def test_malformed_toml_names_file_and_line(tmp_path):
