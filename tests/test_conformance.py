@@ -370,4 +370,7 @@ def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
         with pytest.raises(FmuError) as info:
             read_cosim_description(path, "--plant x")
         assert str(info.value) == f"--plant x: {message}"
+    assert main(["conformance", str(good), "--cycles", "2"]) == 2
+    assert "--cycles 2: too few for a per-cycle memory figure (at least 200" in \
+        capsys.readouterr().err
 

@@ -62,6 +62,10 @@ __all__ = ["KINDS", "FmuReport", "run_suite", "main"]
 KINDS = ("random", "state", "clock", "random", "reset", "pair", "illegal", "random")
 #: Memory growth per instantiate/free cycle the suite accepts, in kB.
 MEMORY_LIMIT_KB = 2.0
+#: Fewest cycles the command line takes for the memory check: the growth measured over fewer
+#: still carries start-up allocations (the actuator FMU: 2.4 kB per cycle over 20 cycles, 2.0
+#: over 100, 1.8 over 200, 1.6 over 500), and a few cycles would fail an FMU on noise.
+MIN_MEMORY_CYCLES = 200
 
 
 @dataclass
@@ -230,7 +234,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     ap.add_argument("--steps", type=int, default=400, help="doStep calls per episode (400)")
     ap.add_argument("--cycles", type=int, default=500,
-                    help="instantiate/free cycles of the memory check (default 500; 0 skips)")
+                    help="instantiate/free cycles of the memory check (default 500, at least "
+                         f"{MIN_MEMORY_CYCLES}; 0 skips)")
     ap.add_argument("--timeout", type=float, default=120.0,
                     help="seconds before an episode counts as a hang (default 120)")
     ap.add_argument("--per-process", type=int, default=10,
@@ -272,6 +277,9 @@ def check_arguments(args: argparse.Namespace) -> str | None:
             return f"--{name.replace('_', '-')} must be at least 1"
     if args.cycles < 0 or not args.timeout > 0:
         return "--cycles must be >= 0 and --timeout > 0"
+    if 0 < args.cycles < MIN_MEMORY_CYCLES:
+        return (f"--cycles {args.cycles}: too few for a per-cycle memory figure (at least "
+                f"{MIN_MEMORY_CYCLES}; 0 skips the check)")
     return None
 
 
