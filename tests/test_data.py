@@ -244,6 +244,14 @@ def test_manifest_units_picked_up(write_text: WriteText) -> None:
     np.testing.assert_array_equal(ds["x"], [3.0, 3.0])
 
 
+def test_a_manifest_that_is_a_folder_is_refused(write_text: WriteText) -> None:
+    """It was silently ignored, and the units it should have given were the defaults."""
+    path = write_text("m.csv", "time,pedal_travel\n0,1\n0.001,1\n")
+    (path.parent / "manifest.json").mkdir()
+    with pytest.raises(DataError, match=r"manifest.json: is a folder, expected a manifest file"):
+        read_csv(path)
+
+
 def test_manifest_units_converted_exactly_or_refused(write_text: WriteText) -> None:
     path = write_text("m.csv", "time,actuator_pressure,actuator_volume\n0,1234.5,2e-6\n"
                                "0.001,0.1,3e-6\n")

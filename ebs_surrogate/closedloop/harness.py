@@ -169,8 +169,10 @@ def run_closed_loop(
             break
         add_u(u)
         if not -_INF < u < _INF:  # nan fails both comparisons
-            failure = (k, 3, f"controller step at t = {time[k]:.3f} s failed: the controller "
-                       f"{controller_name} returned a non-finite command {u}")
+            who = (controller_name if controller_name.lower().startswith("controller")
+                   else f"the controller {controller_name}")  # not "the controller controller"
+            failure = (k, 3, f"controller step at t = {time[k]:.3f} s failed: {who} returned "
+                       f"a non-finite command {u}")
             break
         try:
             p, v = step(u)

@@ -228,6 +228,8 @@ def read_manifest(mpath: Path, *, required: bool) -> tuple[dict[str, str], float
 
     A missing file gives ``({}, None)`` unless ``required``.
     """
+    if mpath.is_dir():  # not a manifest that is absent: one that cannot be read
+        raise DataError(f"{mpath}: is a folder, expected a manifest file (JSON)")
     if not mpath.is_file():
         if required:
             raise DataError(f"{mpath}: no such manifest file")
