@@ -310,6 +310,14 @@ def test_default_partition_stays_small():
     assert default_mfs(make_structure(["u1", "u2"], ["y1", "y2"], [1], [1])) == (2, 2, 2, 2)
 
 
+def test_default_partition_reaches_an_input_behind_a_dead_time():
+    """With --input-lags 7,8,9 (a transport delay) the input had no lag-1 term and got no MF:
+    the model could not bend with it.  Each signal's most recent term is partitioned."""
+    st = make_structure(["u"], ["y"], [7, 8, 9], [1, 2])
+    assert st.term_names() == ["u(k-7)", "u(k-8)", "u(k-9)", "y(k-1)", "y(k-2)"]
+    assert default_mfs(st) == (2, 1, 1, 2, 1)
+
+
 def test_parse_term():
     t = parse_term("y(k-1) - y(k-2)")
     assert t == Term("y", 1, (("y", 2, -1.0),))

@@ -41,8 +41,8 @@ def register(sub: Any) -> None:
         "Regressor terms, in order: every --inputs signal with each of --input-lags, then every "
         "--outputs signal with each of --output-lags, then each --term in the order given "
         "(a preset has its own order); --mfs lists one number per term in that order, and "
-        "--list-terms prints it. Default --mfs: 2 MFs on the lag-1 terms (outputs first), 1 "
-        "on the rest, at most 32 rules."
+        "--list-terms prints it. Default --mfs: 2 MFs on each signal's most recent term (lag "
+        "1, or an input's dead time; outputs first), 1 on the rest, at most 32 rules."
     )
     p.add_argument("--data", action="append", metavar="FILE",
                    help="training file (CSV or MDF4); repeat for several")

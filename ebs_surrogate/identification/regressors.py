@@ -314,16 +314,21 @@ def continue_free_run(
 
 
 def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[int, ...]:
-    """The default partition: 2 MFs on lag-1 terms, 1 on the rest, at most ``budget`` rules.
+    """The default partition: 2 MFs on each signal's most recent terms, 1 on the rest, at most
+    ``budget`` rules.
 
-    Lag-1 terms of fed-back outputs come first (the state, where most plant nonlinearities
-    live), then lag-1 terms of inputs, each in term order; a term gets 2 MFs while the rule
-    count stays within ``budget``.  Every other term gets 1 MF (it enters the local linear
-    models only).  The partition thus grows with the number of signals, never with the lags.
+    A signal's most recent terms are those of its smallest lag (lag 1, or the dead time of an
+    input whose lags start later, e.g. ``--input-lags 7,8,9``).  Those of fed-back outputs come
+    first (the state, where most plant nonlinearities live), then those of inputs, each in term
+    order; a term gets 2 MFs while the rule count stays within ``budget``.  Every other term
+    gets 1 MF (it enters the local linear models only).  The partition thus grows with the
+    number of signals, never with the lags.
     """
     terms = structure.terms
-    order = [i for i, t in enumerate(terms) if t.lag == 1 and t.signal in structure.outputs]
-    order += [i for i, t in enumerate(terms) if t.lag == 1 and t.signal in structure.inputs]
+    first = {sig: min(t.lag for t in terms if t.signal == sig) for sig in {t.signal for t in terms}}
+    recent = [i for i, t in enumerate(terms) if t.lag == first[t.signal]]
+    order = [i for i in recent if terms[i].signal in structure.outputs]
+    order += [i for i in recent if terms[i].signal in structure.inputs]
     n = [1] * len(terms)
     rules = 1
     for i in order:
