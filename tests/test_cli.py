@@ -132,6 +132,9 @@ def test_evaluate_names_the_terms_a_record_takes_beyond_the_training_data(
     assert "pedal_travel(k-1)" in terms
     line = next(x for x in out.splitlines() if x.strip().startswith("pedal_travel(k-1):"))
     assert "in deeper.csv, trained on" in line and "% above" in line
+    # said to be the record's own regressors, apart from the free run's share outside the range
+    assert "deeper.csv's own regressors (from its measured signals) go beyond the training " \
+        "data:" in out
     code, out, _ = run(capsys, "train", "--data", str(short_dir / "train.csv"), "--preset",
                        "paper", "--mfs", "2", "--max-iter", "2", "--validation",
                        str(tmp_path / "deeper.csv"), "--out", str(tmp_path / "m.json"))

@@ -77,7 +77,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         write_csv(pred, args.out, exact=True)
     msg = f"wrote {args.out} ({ds.n_samples} samples)"
     if flags.any():
-        msg += f"; regressors outside the training range on {int(flags.sum())} samples"
+        msg += (f"; the free run's regressors were outside the training range on "
+                f"{int(flags.sum())} samples")
     print(msg)
     if guarded.any():
         print(f"WARNING: the free run left the training range: the guard bounded "
@@ -108,13 +109,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  {name:<20} {m['rmse']:10.4g} {m['nrmse']:8.4f} {m['max_abs_error']:10.4g}"
               f"  {unit}")
     if report["extrapolating_fraction"] > 0:
-        print(f"  regressors outside the training range on "
+        print(f"  the free run's regressors were outside the training range on "
               f"{100 * report['extrapolating_fraction']:.2f} % of samples; the guard acted on "
               f"{report['guarded_samples']} samples")
     limits = limits_line(model, [report])
     if limits:
         print(f"  {limits}")
-    for line in excursion_lines(report):
+    lines = excursion_lines(report)
+    if lines:  # the record's measured signals, not the free run: what the data ask of the model
+        print(f"  {ds.name}'s own regressors (from its measured signals) go beyond the "
+              "training data:")
+    for line in lines:
         print(line)
     for v in report["model_verdicts"] + report["verdicts"]:
         print(f"WARNING: {v}")
