@@ -269,9 +269,11 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     poor = [k for k, v in rep["outputs"].items()
             if 0 <= v["fit_percent"] < POOR_FIT_PERCENT and k not in flat]
     if poor:
+        one_step = rep.get("one_step") or {}
         fits = "; ".join(
-            f"{k} {format_fit(rep['outputs'][k]['fit_percent']).strip()}, one-step "
-            f"{format_fit(rep['one_step'][k]['fit_percent']).strip()}" for k in poor)
+            f"{k} {format_fit(rep['outputs'][k]['fit_percent']).strip()}"
+            + (f", one-step {format_fit(one_step[k]['fit_percent']).strip()}"
+               if k in one_step else "") for k in poor)
         lines.append(f"the CANFIS free run on {where} misses more than half of the variation "
                      f"of {', '.join(poor)} ({fits}): the model does not reproduce it in "
                      "simulation")
