@@ -50,17 +50,15 @@ def rounded_step(time: np.ndarray) -> float:
     """
     median = float(np.median(np.diff(time)))
     scale = float(np.max(np.abs(time))) or 1.0
-    digits = _significant_rounding(time)
     for d in range(13):
         grid = time * 10.0**d
         slack = 8 * np.finfo(float).eps * scale * 10.0**d + 1e-9
         if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
             step = round(median, d)
             if step > 0:
-                return _whole_hertz(time, step, np.maximum(10.0**-d, digits),
-                                    slack * 10.0**-d)
+                return _whole_hertz(time, step, 10.0**-d, slack * 10.0**-d)
     step = float(f"{median:.12g}")
-    return _whole_hertz(time, step, digits, 8 * np.finfo(float).eps * scale)
+    return _whole_hertz(time, step, 0.0, 8 * np.finfo(float).eps * scale)
 
 
 def _significant_rounding(time: np.ndarray) -> np.ndarray:
@@ -84,15 +82,15 @@ def _significant_rounding(time: np.ndarray) -> np.ndarray:
     return np.zeros_like(t)
 
 
-def _whole_hertz(time: np.ndarray, step: float, stamp: np.ndarray | float,
-                 slack: float) -> float:
+def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> float:
     """``step``, unless it does not hold the time stamps (``time[0] + k step`` off by more than
-    ``slack``) and ``1 / N``, the whole number of hertz nearest ``1 / step``, does (each stamp
-    off by at most its rounding ``stamp`` and that of the first stamp, plus ``slack``)."""
+    ``slack``) and ``1 / N``, a whole number of hertz, does (each stamp off by at most its
+    rounding -- the decimal ``stamp`` or its significant digits, whichever is coarser -- and
+    that of the first stamp, plus ``slack``)."""
     k = np.arange(time.shape[0], dtype=float)
     if float(np.max(np.abs(time - (time[0] + k * step)))) <= slack:
         return step
-    rounding = np.broadcast_to(np.asarray(stamp, dtype=float), time.shape)
+    rounding = np.maximum(stamp, _significant_rounding(time))  # only needed here
     span = float(time[-1] - time[0])
     # The median step of coarse stamps can be a rounded one (0.00133 for 750 Hz at 7 digits
     # beyond 10 s); the mean step over the record is not.
