@@ -243,7 +243,7 @@ def test_foreign_and_garbage_states_are_refused(infos: dict[str, fch.FmuInfo]) -
         st = p.fmu.getFMUstate()
         blob = p.fmu.serializeFMUstate(st)
         digest, _, payload = blob.partition(b"\n")
-        assert json.loads(payload)["format"] == "ebs-fmu-state-1"
+        assert json.loads(payload)["format"] == "ebs-fmu-state-2"
         assert digest == hashlib.sha256(payload).hexdigest().encode()
         for data in (blob, blob[: len(blob) // 2], b"\x00\xff" * 40, b"[1, 2]"):
             s_ok, s = a.call("deSerializeFMUstate", data)

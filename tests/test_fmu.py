@@ -434,6 +434,35 @@ def test_no_drift_over_long_runs_with_inexact_steps(fmus: dict, slave_factory: A
     _close(np.asarray(s.get(PAPER_OUT)), Y_ref[5000])
 
 
+def _switch_run(s: Slave, h: float, t_switch: float, low: float, high: float,
+                n: int) -> dict[int, list[float]]:
+    """Step ``s`` by ``h`` for ``n`` samples, the input ``high`` from ``t_switch`` on; the outputs
+    at every sample instant."""
+    out, t = {}, 0.0
+    for _ in range(round(n * TS / h)):
+        s.set(ACT_IN, [high if t >= t_switch - 1e-12 else low])
+        s.fmu.doStep(t, h)
+        t += h
+        k = round(t / TS)
+        if abs(t / TS - k) < 1e-6:
+            out[k] = s.get(ACT_OUT)
+    return out
+
+
+@pytest.mark.parametrize("which", ["actuator", "physics"])
+def test_an_input_set_between_two_instants_acts_from_the_next(
+        fmus: dict, physics_fmu: Path, slave_factory: Any, which: str) -> None:
+    """A host at Ts/2 that sets the input at 10.5 Ts gets, at every instant, the outputs of a
+    host at Ts that sets it at 11 Ts (the sampled plant's), not of one that sets it at 10 Ts."""
+    fmu = physics_fmu if which == "physics" else fmus["actuator"]["fmu"]
+    low, high = 0.0, 5.0
+    half = _switch_run(slave_factory(fmu, "half"), TS / 2, 10.5 * TS, low, high, 16)
+    late = _switch_run(slave_factory(fmu, "late"), TS, 11 * TS, low, high, 16)
+    early = _switch_run(slave_factory(fmu, "early"), TS, 10 * TS, low, high, 16)
+    assert half == late
+    assert half[12] != early[12]  # the input does act, one instant later
+
+
 # -- state --------------------------------------------------------------------------------------
 
 

@@ -375,22 +375,52 @@ def test_accumulated_time_from_a_large_start_time(native: dict, slave: Any, t0: 
 
 @pytest.mark.parametrize("factor", [10, 0.5, 0.3])
 def test_any_communication_step(native: dict, slave: Any, factor: float) -> None:
-    """Steps of 10 Ts, Ts/2 and 0.3 Ts (accumulated) end on the same samples as the free run."""
+    """Steps of 10 Ts, Ts/2 and 0.3 Ts (accumulated) end on the samples of the free run whose
+    input at each instant is the one the host set last at or before it (the sampled input)."""
     model = native["servo"]["model"]
     U = _inputs(model, 201, seed=8)  # constant over blocks of 10 samples
-    Y_ref, _ = narx.simulate(model, U)
     s = slave("servo")
-    t, k, checked = 0.0, 0, 0
+    t, k = 0.0, 0
+    sets: list[tuple[float, np.ndarray]] = []  # (communication point, input set there)
+    ends: list[tuple[int, list[float]]] = []
     while k < 190:
         s.set(ACT_IN, U[k])
+        sets.append((t, U[k]))
         s.fmu.doStep(t, factor * TS)
         t += factor * TS
-        k_new = math.floor(t / TS + 1e-6)
-        assert np.all(U[k:k_new] == U[k])  # the held input is the free run's
-        k = k_new
-        np.testing.assert_allclose(s.get(ACT_OUT), Y_ref[k], rtol=1e-13, atol=1e-13)
-        checked += 1
-    assert checked >= 19
+        k = math.floor(t / TS + 1e-6)
+        ends.append((k, s.get(ACT_OUT)))
+    sampled = np.array([next(u for tc, u in reversed(sets) if tc <= j * TS + 1e-9)
+                        for j in range(k + 1)])
+    Y_ref, _ = narx.simulate(model, sampled)
+    if factor == 0.3:  # some instants fall inside a step: the late set is not yet in force
+        assert not np.array_equal(sampled, U[:k + 1])
+    for j, y in ends:
+        np.testing.assert_allclose(y, Y_ref[j], rtol=1e-13, atol=1e-13)
+    assert len(ends) >= 19
+
+
+def test_an_input_set_between_two_instants_acts_from_the_next(native: dict, slave: Any
+                                                               ) -> None:
+    """A host at Ts/2 that sets the input at 10.5 Ts gets, at every instant, the outputs of a
+    host at Ts that sets it at 11 Ts (the sampled plant's), not of one that sets it at 10 Ts."""
+    def run(s: Any, h: float, t_switch: float) -> dict[int, list[float]]:
+        out, t = {}, 0.0
+        for _ in range(round(16 * TS / h)):
+            s.set(ACT_IN, [5.0 if t >= t_switch - 1e-12 else 0.0])
+            s.fmu.doStep(t, h)
+            t += h
+            if abs(t / TS - round(t / TS)) < 1e-6:
+                out[round(t / TS)] = s.get(ACT_OUT)
+        return out
+
+    half = run(slave("actuator", "half"), TS / 2, 10.5 * TS)
+    late = run(slave("actuator", "late"), TS, 11 * TS)
+    early = run(slave("actuator", "early"), TS, 10 * TS)
+    assert half.keys() == late.keys()
+    for k in half:
+        np.testing.assert_allclose(half[k], late[k], rtol=1e-13, atol=1e-13)
+    assert half[12] != early[12]  # the input does act, one instant later
 
 
 def test_libcosimpy_equals_python_free_run(native: dict) -> None:

@@ -1,7 +1,7 @@
 /* FMI 2.0 co-simulation wrapper of an ebs-surrogate model (C99 + libm, no other dependency).
  *
  * Variables (value references, the same as the pythonfmu FMU of the same model):
- *   0 .. NU-1                 Real inputs, held over each sample
+ *   0 .. NU-1                 Real inputs, sampled at each sample instant
  *   NU .. NU+NY-1             Real outputs
  *   NU+NY                     Boolean output `extrapolating`
  *   NU+NY+1                   Boolean parameter `clamp_inputs`
@@ -10,7 +10,9 @@
  * Rules (the FMU contract of ebs-surrogate, see the README):
  *   * Sample clock: doStep(t, h) advances over every instant t0 + k Ts in (t, t + h]; an instant
  *     counts as reached when (t + h - t0) / Ts is within clock_tolerance(k, t0) samples of it, so a
- *     host summing t += h gets the same samples as one computing t = k h.
+ *     host summing t += h gets the same samples as one computing t = k h. Each sample holds the
+ *     inputs in force at its first instant (set at the last communication point at or before
+ *     it); a step that ends between two instants latches them in the core (held, held_on).
  *   * Every illegal call (wrong state, unknown or wrong-typed value reference, setting an output
  *     or a fixed parameter after initialisation, negative, non-finite or discontinuous steps, a
  *     step of more than EBS_MAX_STEP_SAMPLES samples, a step past the stop time that
@@ -52,10 +54,12 @@ typedef struct {
     int32_t clamp;
     int32_t extrapolating;
     int32_t excursion;
+    int32_t held_on; /* the sample under way began before the last step ended: held */
     int64_t k;   /* sample instants advanced since t0 */
     double t0;
     double t_end; /* end of the last communication step */
     double real[N_VARS]; /* Real values by value reference (other slots unused) */
+    double held[EBS_NU_ALLOC]; /* the inputs in force when the sample under way began */
     ebs_run run;
 } ebs_core;
 
@@ -211,11 +215,13 @@ static int past_stop(double t_end, double stop, double k, double t0)
 }
 
 /* Number of sample instants t0 + k Ts (k >= 1) reached at time t_end. */
-static double sample_target(double t_end, double t0)
+/* The last sample instant a step ending at t_end reaches; *on_sample: it ends on that instant. */
+static double sample_target(double t_end, double t0, int *on_sample)
 {
     const double pos = (t_end - t0) / EBS_SAMPLE_TIME;
     const double k = nearbyint(pos);
-    if (fabs(pos - k) <= clock_tolerance(k, t0)) return k;
+    *on_sample = fabs(pos - k) <= clock_tolerance(k, t0);
+    if (*on_sample) return k;
     return floor(pos);
 }
 
@@ -515,7 +521,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
     ebs_core *core;
     ebs_run saved;
     double target, n, u[EBS_NU_ALLOC];
-    int j, any_ext = 0, excursion;
+    const double *us;
+    int j, any_ext = 0, excursion, on_sample;
     int64_t s;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (inst == NULL) return fmi2Error;
@@ -543,7 +550,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
               "%.17g that fmi2SetupExperiment defined", t, h, t + h, inst->stop_time);
         return fmi2Error;
     }
-    target = sample_target(t + h, core->t0);
+    target = sample_target(t + h, core->t0, &on_sample);
     n = target - (double)core->k;
     if (n > EBS_MAX_STEP_SAMPLES) {
         logf_(inst, fmi2Error,
@@ -561,16 +568,25 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
                 inst->discarded = 1;
                 return fmi2Discard;
             }
+            if (core->held_on && !isfinite(core->held[j])) {
+                logf_(inst, fmi2Discard,
+                      "input `%s` was %g when the sample under way began; step at t=%.17g "
+                      "discarded, outputs unchanged", ebs_input_names[j], core->held[j], t);
+                inst->discarded = 1;
+                return fmi2Discard;
+            }
         }
         saved = core->run;
         excursion = core->excursion;
         for (s = 0; s < (int64_t)n; s++) {
-            ebs_run_step(&core->run, u, core->clamp);
+            /* each sample holds the inputs in force at its first instant */
+            us = (s == 0 && core->held_on) ? core->held : u;
+            ebs_run_step(&core->run, us, core->clamp);
             if (core->run.extrapolating) {
                 any_ext = 1;
                 if (!core->excursion) {
                     core->excursion = 1;
-                    warn_excursion(inst, t, u);
+                    warn_excursion(inst, t, us);
                 }
             } else {
                 core->excursion = 0;
@@ -592,7 +608,15 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
         for (j = 0; j < EBS_NY; j++) core->real[VR_OUT + j] = core->run.y[j];
         core->extrapolating = any_ext;
         core->k = (int64_t)target;
+        core->held_on = 0; /* the sample under way (if any) began inside this step */
     }
+    if (!on_sample && !core->held_on) {
+        /* the step ends between two instants: the present inputs hold over the sample under
+         * way (a sample that began before this step keeps what it latched) */
+        for (j = 0; j < EBS_NU; j++) core->held[j] = core->real[j];
+        core->held_on = 1;
+    }
+    if (on_sample) core->held_on = 0;
     core->t_end = t + h;
     return fmi2OK;
 }
@@ -767,6 +791,7 @@ static int core_valid(const ebs_core *core)
 {
     int i, l;
     if (core->mode < M_INSTANTIATED || core->mode > M_TERMINATED) return 0;
+    if (core->held_on != 0 && core->held_on != 1) return 0;
     if (core->k < 0 || !isfinite(core->t0) || !isfinite(core->t_end)) return 0;
     for (i = 0; i < N_VARS; i++)
         if (i >= EBS_NU && !isfinite(core->real[i])) return 0;

@@ -80,16 +80,20 @@ class PhysicsSlave(GuardedSlave):
         self._add_variable("extrapolating", bool, "output", False,
                            "always false: the physics plant has no training range")
 
-    def _advance(self, n: int, t: float) -> bool:
+    def _advance(self, n: int, t: float, first: list[float] | None) -> bool:
         if not self._check_finite(t, self._in_names, self._in_vrs, "input"):
+            return False
+        if first is not None and not math.isfinite(first[0]):
+            self.log(f"input `{self._in_names[0]}` was {first[0]} when the sample under way "
+                     f"began; step at t={t!r} discarded, outputs unchanged", Fmi2Status.discard)
             return False
         vals = self._vals
         plant = self._plant
         saved = plant.get_state()
         u = vals[self._in_vrs[0]]
         step, ts = plant.step, self._ts
-        for _ in range(n):
-            step(u, sample_time=ts)
+        for i in range(n):
+            step(first[0] if i == 0 and first is not None else u, sample_time=ts)
         out = plant.outputs()
         y = [float(out[name]) for name in self._out_names]
         for name, v in zip(self._out_names, y, strict=True):

@@ -9,6 +9,10 @@ so that the concrete slaves only load their model and advance it by whole sample
   counts as reached when ``(t + h - t0) / Ts`` is within :func:`clock_tolerance` samples of it
   (``1e-6`` plus a term growing with ``k`` and ``|t|`` that covers the drift of a host summing
   ``t += h``, at most ``0.1``), so accumulated and integer-indexed time give the same samples.
+  Each sample ``[t_k, t_k+1)`` holds the inputs in force at ``t_k``: those set at the last
+  communication point at or before ``t_k``.  A step that ends between two instants latches
+  them for the sample under way, so a host stepping finer than ``Ts`` gets the response of a
+  sampled plant (an input set between two instants acts from the next one), whatever its step.
 * **Refused steps** (``fmi2Discard``, with a message of that status, state unchanged):
   ``doStep`` before ``exitInitializationMode`` or after ``terminate``; non-finite ``t`` or ``h``;
   ``h < 0``; a communication point that does not continue from the end of the last step
@@ -47,7 +51,7 @@ from .slave_variables import (
 #: Largest number of samples one ``doStep`` may advance (longer steps are refused).
 MAX_STEP_SAMPLES = 100_000
 #: ``format`` tag of a saved FMU state.
-STATE_FORMAT = "ebs-fmu-state-1"
+STATE_FORMAT = "ebs-fmu-state-2"
 
 _DRIFT = 2.0**-49  # clock drift per addition and sample, with a safety factor 16
 
@@ -105,6 +109,10 @@ class GuardedSlave(VariableSlave):
         self._t_end = 0.0
         self._stop = math.inf  # the stop time setupExperiment defined (steps may not pass it)
         self._k = 0  # sample instants advanced since t0
+        self._in_vrs: list[int] = []  # value references of the inputs (set by the subclass)
+        # The inputs of the sample under way, when it began before the last step ended
+        # (a step ended between two sample instants); None at a sample instant.
+        self._held: list[float] | None = None
         self._identity = ""
         self._failure = ""  # why the instance is FAILED
 
@@ -180,16 +188,23 @@ class GuardedSlave(VariableSlave):
             pos = (t_end - t0) / ts
             target = round(pos)
             tol = 1e-6 + _DRIFT * target * (target + t0s)
-            if abs(pos - target) > (tol if tol < 0.1 else 0.1):
+            on_sample = abs(pos - target) <= (tol if tol < 0.1 else 0.1)
+            if not on_sample:
                 target = math.floor(pos)
             n = target - k_now
+            held = self._held
             if n > 0:
                 if n > MAX_STEP_SAMPLES:
                     return self._refuse(t, h, f"{n} samples in one step (at most "
                                         f"{MAX_STEP_SAMPLES}); use shorter communication steps")
-                if not self._advance(n, t):
+                if not self._advance(n, t, held):
                     return False
                 self._k = target
+                # the sample under way began inside this step: the present inputs hold over it
+                self._held = None if on_sample else [self._vals[vr] for vr in self._in_vrs]
+            elif held is None and not on_sample:
+                # a step from a sample instant that ends before the next one
+                self._held = [self._vals[vr] for vr in self._in_vrs]
             self._t_end = t_end
             return True
         except Exception as exc:  # never raise into the binary (would be fmi2Fatal)
@@ -229,8 +244,13 @@ class GuardedSlave(VariableSlave):
 
     # -- hooks ----------------------------------------------------------------------------------
 
-    def _advance(self, n: int, t: float) -> bool:
-        """Advance ``n >= 1`` samples holding the inputs; log and return False to discard."""
+    def _advance(self, n: int, t: float, first: list[float] | None) -> bool:
+        """Advance ``n >= 1`` samples; log and return False to discard (state unchanged).
+
+        Each sample holds the inputs in force at its first instant: ``first`` (the values of
+        :attr:`_in_vrs` latched there) for the first sample when it is given, the present
+        inputs otherwise.
+        """
         raise NotImplementedError
 
     def _on_initialized(self) -> None:
@@ -255,6 +275,7 @@ class GuardedSlave(VariableSlave):
                 "k": self._k,
                 "t0": self._t0,
                 "t_end": self._t_end,
+                "held": self._held,
                 "values": list(self._vals),
                 "model": self._payload(),
             }
@@ -289,9 +310,14 @@ class GuardedSlave(VariableSlave):
         if k < 0 or not (math.isfinite(t0) and math.isfinite(t_end)):
             raise ValueError(f"the state's clock is unusable (k={k}, t0={t0!r}, "
                              f"t_end={t_end!r})")
+        held = state["held"]
+        if held is not None:
+            if not isinstance(held, list) or len(held) != len(self._in_vrs):
+                raise ValueError("the state's held inputs are unusable")
+            held = [float(v) for v in held]
         self._load_payload(state["model"])
         self._vals[:] = vals
-        self._k, self._t0, self._t_end = k, t0, t_end
+        self._k, self._t0, self._t_end, self._held = k, t0, t_end, held
         self._set_mode(mode)
 
     @staticmethod

@@ -113,22 +113,29 @@ class SurrogateSlave(GuardedSlave):
         for vo, v in zip(self._out_vrs, y0, strict=True):
             vals[vo] = v
 
-    def _advance(self, n: int, t: float) -> bool:
+    def _advance(self, n: int, t: float, first: list[float] | None) -> bool:
         vals = self._vals
         u = [vals[vr] for vr in self._in_vrs]
         for v in u:
             if v - v != 0.0:  # NaN or inf: refuse before touching the state
                 return self._check_finite(t, self._in_names, self._in_vrs, "input")
+        if first is not None:
+            for name, v in zip(self._in_names, first):  # noqa: B905 - one per input
+                if v - v != 0.0:
+                    self.log(f"input `{name}` was {v} when the sample under way began; step "
+                             f"at t={t!r} discarded, outputs unchanged", Fmi2Status.discard)
+                    return False
         run = self._run
         step = run.step_values
         any_ext = False
-        for _ in range(n):
-            y = step(u)
+        for i in range(n):
+            ui = first if i == 0 and first is not None else u
+            y = step(ui)
             if run.extrapolating:
                 any_ext = True
                 if not self._excursion:  # one warning per excursion
                     self._excursion = True
-                    self._warn_excursion(t, u)
+                    self._warn_excursion(t, ui)
             elif self._excursion:
                 self._excursion = False
         for v, (lo, hi) in zip(y, self._bounds):  # noqa: B905 - one bound per output
