@@ -296,7 +296,9 @@ void fmi2FreeInstance(fmi2Component c)
 {
     ebs_instance *inst = as_instance(c);
     if (inst == NULL) return;
-    inst->magic = 0;
+    /* volatile: a store just before free() is otherwise dropped by the optimiser, and a second
+     * fmi2FreeInstance would find the tag intact (best effort: the memory is freed after it) */
+    *(volatile uint32_t *)&inst->magic = 0;
     free(inst);
 }
 
@@ -738,7 +740,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state)
     if (inst == NULL) return fmi2Error;
     if (state == NULL || *state == NULL) return fmi2OK;
     if (state_core(inst, "fmi2FreeFMUstate", (const ebs_state *)*state) == NULL) return fmi2Error;
-    ((ebs_state *)*state)->magic = 0;
+    *(volatile uint64_t *)&((ebs_state *)*state)->magic = 0; /* kept: see fmi2FreeInstance */
     free(*state);
     *state = NULL;
     return fmi2OK;
