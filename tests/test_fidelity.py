@@ -48,6 +48,26 @@ def test_dense_grid_steps_from_every_level_to_every_other():
     assert sum(b < a for a, b in cells) == 45  # releases
 
 
+@pytest.mark.parametrize(("ref", "sur", "misses"), [
+    ({"t90": None, "overshoot": 0.0}, {"t90": None, "overshoot": 1.0}, []),
+    ({"t90": 0.1, "overshoot": 0.0}, {"t90": None, "overshoot": 1.0}, ["t90"]),
+    ({"t90": None, "overshoot": 0.0}, {"t90": 0.1, "overshoot": 1.0}, ["t90"]),
+    ({"t90": 0.1, "overshoot": 0.0}, {"t90": 0.12, "overshoot": 3.0}, ["t90", "overshoot"]),
+    ({"t90": 0.1, "overshoot": None}, {"t90": 0.105, "overshoot": None}, []),
+])
+def test_a_cell_agrees_where_neither_plant_has_the_metric(ref, sur, misses):
+    """The scenarios' rule: a metric neither plant reaches (a controller too slow for 90 % in
+    the scoring window) agrees; one that only one plant has misses."""
+    from ebs_surrogate.closedloop.envelope import cell_misses
+
+    t90 = (100 * (sur["t90"] - ref["t90"]) / ref["t90"]
+           if ref["t90"] is not None and sur["t90"] is not None else None)
+    ovs = (sur["overshoot"] - ref["overshoot"]
+           if ref["overshoot"] is not None and sur["overshoot"] is not None else None)
+    cell = {"reference": ref, "surrogate": sur, "t90_error_pct": t90, "overshoot_error_pp": ovs}
+    assert cell_misses(cell) == misses
+
+
 def test_identical_plants_meet_every_target(physics_fmu):
     run = run_fidelity(physics_fmu, reference="physics", scenarios=["step_small"], grid=SMALL)
     doc = run.doc

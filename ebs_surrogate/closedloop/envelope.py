@@ -151,11 +151,22 @@ def compare_cell(ref: ClosedLoopResult, sur: ClosedLoopResult, scenario: Scenari
 
 def cell_misses(cell: dict[str, Any]) -> list[str]:
     """The per-cell bounds of :data:`ENVELOPE_TARGETS` a step cell misses: ``"t90"``,
-    ``"overshoot"`` (a missing metric misses its bound); empty when both hold."""
-    t90, ovs = cell.get("t90_error_pct"), cell.get("overshoot_error_pp")
+    ``"overshoot"``; empty when both hold.
+
+    A metric that only one of the two plants has misses its bound; one that neither has (a
+    controller too slow to reach 90 % in the scoring window on either plant) agrees, the rule
+    of the scenarios' fidelity checks.
+    """
     misses = []
-    if t90 is None or abs(t90) > 100.0 * ENVELOPE_TARGETS["t90_rel"] + 1e-9:
-        misses.append("t90")
-    if ovs is None or abs(ovs) > ENVELOPE_TARGETS["overshoot_pp"] + 1e-9:
-        misses.append("overshoot")
+    for name, key, bound in (("t90", "t90_error_pct", 100.0 * ENVELOPE_TARGETS["t90_rel"]),
+                             ("overshoot", "overshoot_error_pp",
+                              ENVELOPE_TARGETS["overshoot_pp"])):
+        err = cell.get(key)
+        if err is None:
+            neither = (cell.get("reference", {}).get(name) is None
+                       and cell.get("surrogate", {}).get(name) is None)
+            if not neither:
+                misses.append(name)
+        elif abs(err) > bound + 1e-9:
+            misses.append(name)
     return misses
