@@ -425,16 +425,18 @@ def test_suite_checks_every_input_first_and_leaves_no_stale_report(physics_fmu, 
                     junit=out / "junit.xml")
     assert res.exit_code == 0 and (out / "junit.xml").is_file()
     # a scenario the plant cannot run (step size 1 ms, sample time 1.5 ms) comes second:
-    # refused before the first runs, nothing written, and the earlier reports are gone
+    # refused before the first runs, nothing written, and the earlier reports are kept as
+    # they were (bad input destroys no output; they were removed)
     bad = tmp_path / "b_slow.toml"
     bad.write_text((scenario_dir() / "step_small.toml").read_text().replace(
         "sample_time = 0.001", "sample_time = 0.0015").replace(
         "duration = 0.8", "duration = 0.9"))  # 600 samples of 1.5 ms
     result_csv = (out / "step_small" / "result.csv").stat().st_mtime_ns
+    reports = {p: p.read_bytes() for p in (out / "summary.json", out / "junit.xml")}
     with pytest.raises(FmuError, match="does not divide"):
         run_suite(str(physics_fmu), "nominal", out, scenarios=["step_small", str(bad)],
                   junit=out / "junit.xml")
-    assert not (out / "summary.json").exists() and not (out / "junit.xml").exists()
+    assert {p: p.read_bytes() for p in reports} == reports
     assert (out / "step_small" / "result.csv").stat().st_mtime_ns == result_csv
     with pytest.raises(FmuError, match="does not divide"):
         run_suite(str(physics_fmu), "nominal", tmp_path / "out2",
@@ -474,3 +476,35 @@ def test_a_run_whose_files_cannot_all_be_written_leaves_none(physics_fmu, tmp_pa
         with pytest.raises(DataError, match="No space left"):
             run_closed_loop_job(str(physics_fmu), "step_small", out)
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["notes.txt", "old"]
+
+
+def test_bad_input_to_test_keeps_the_earlier_reports_byte_identical(physics_fmu, tmp_path,
+                                                                   capsys):
+    """A mistyped --scenario, a bad baseline or --seed, an unusable --junit: exit 2, and the
+    summary.json and JUnit report of the last good run are kept (they were removed)."""
+    out = tmp_path / "out"
+    junit = out / "j.xml"
+    good = ["test", "--plant", str(physics_fmu), "--scenario", "step_small", "--out", str(out),
+            "--junit", str(junit)]
+    assert main(good) == 0
+    capsys.readouterr()
+    before = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    malformed = tmp_path / "malformed.toml"
+    malformed.write_text("duration = [\n")
+    bad_base = _bad_baseline(tmp_path, {"t90": "fast"})
+    for argv in (
+        ["--scenario", str(malformed)],
+        ["--scenario", "no_such_scenario"],
+        ["--baseline", str(bad_base)],
+        ["--baseline", str(tmp_path / "nobase")],
+        ["--seed", "-1"],
+        ["--controller", "nowhere.ctrl:make"],
+    ):
+        code = main([*good, *argv])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1, (argv, err)
+        after = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+        assert after == before, argv
+    # --junit elsewhere, in a missing folder: the report in OUT is not this run's, kept too
+    code = main([*good[:-1], str(tmp_path / "no" / "j.xml")])
+    assert code == 2 and junit.read_bytes() == before[junit]

@@ -1,12 +1,13 @@
 """``ebs-surrogate test``: many scenarios, one controller, one plant, in one process, for CI.
 
 :func:`run_suite` checks every input first (every scenario, its baseline, its length and
-sample time with the controller, the plant FMU at each sample time, the output paths) and only
-then removes the ``summary.json`` and JUnit report of an earlier run (an input error removes
-them too: they would claim a result this run does not have) and runs the scenarios one
-after the other with the plant FMU (and a controller FMU) instantiated once and re-initialised
-between scenarios.  If an FMU answers ``fmi2Fatal``, FMI 2.0 allows no further call of it: the
-remaining scenarios are not run and are reported as errors (``not run: ...``).  It writes
+sample time with the controller, the plant FMU at each sample time, the output paths; an error
+there leaves every file as it was) and only then removes the ``summary.json`` and JUnit report
+of an earlier run (a run that fails or breaks off leaves none claiming success) and runs the
+scenarios one after the other with the plant FMU (and a controller FMU) instantiated once and
+re-initialised between scenarios.  If an FMU answers ``fmi2Fatal``, FMI 2.0 allows no further
+call of it: the remaining scenarios are not run and are reported as errors (``not run: ...``).
+It writes
 
 * ``OUT/<scenario>/result.csv`` and ``metrics.json`` per scenario (as ``closed-loop`` does;
   ``response.png`` too with ``plot=True``);
@@ -24,12 +25,12 @@ import contextlib
 import json
 import os
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import DataError, EbsError, ScenarioError
+from ..errors import DataError, ScenarioError
 from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
 from .controller_io import open_controller
@@ -160,16 +161,6 @@ def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
                                 ) from None
 
 
-@contextlib.contextmanager
-def _removing_on_error(paths: Sequence[Path]) -> Iterator[None]:
-    """Remove ``paths`` (quietly) if the block raises an :class:`EbsError`; re-raise it."""
-    try:
-        yield
-    except EbsError:
-        _remove_stale(paths, quiet=True)
-        raise
-
-
 def run_suite(
     plant: str,
     controller: str,
@@ -216,30 +207,31 @@ def run_suite(
     Raises
     ------
     EbsError
-        Bad input, with a one-line message, before anything is run or written; the
-        ``summary.json`` and JUnit report of an earlier run are removed then too.
+        Bad input, with a one-line message, before anything is run, written or removed (the
+        ``summary.json`` and JUnit report of an earlier run are kept then).
     """
-    if junit is not None:  # before anything is removed
-        _refuse_foreign_report(Path(junit))
-    # an error, even one on input, leaves no report of an earlier run claiming success
-    stale = [Path(out_dir) / "summary.json", *([Path(junit)] if junit is not None else [])]
-    with _removing_on_error(stale):
-        seed = check_seed(seed)
-        scs = collect_scenarios(scenarios, suite_dir)
-        bases: list[tuple[dict[str, Any], str] | None] = []
-        if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
-            raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
-                            "baseline directory", argument="baseline")
-        for sc in scs:
-            if baseline is None:
-                bases.append(None)
-                continue
-            path = resolve_baseline(baseline, sc.name)
-            bases.append((load_baseline(path), str(path)))
-        out = check_writable_dir(out_dir, argument="out_dir")
-        report = Path(junit) if junit is not None else None
-        if report is not None:
-            _check_report_path(report, out)
+    # Every input first: an error here (exit 2) runs, writes and removes nothing, so the
+    # reports of an earlier run stay as they were.
+    seed = check_seed(seed)
+    scs = collect_scenarios(scenarios, suite_dir)
+    bases: list[tuple[dict[str, Any], str] | None] = []
+    if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
+        raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
+                        "baseline directory", argument="baseline")
+    for sc in scs:
+        if baseline is None:
+            bases.append(None)
+            continue
+        path = resolve_baseline(baseline, sc.name)
+        bases.append((load_baseline(path), str(path)))
+    out = check_writable_dir(out_dir, argument="out_dir")
+    report = Path(junit) if junit is not None else None
+    if report is not None:
+        _refuse_foreign_report(report)
+        _check_report_path(report, out)
+    stale = [out / "summary.json", *([report] if report is not None else [])]
+    started = False
+    try:
         runs: list[ClosedLoopRun] = []
         times: list[float] = []
         with contextlib.ExitStack() as stack:
@@ -253,7 +245,10 @@ def run_suite(
                 dt = ctrl.controller(sc.sample_time).sample_time
                 at_sample_time(sc, dt).check_length()
                 source.plant(dt)
-            _remove_stale([out / "summary.json", *([report] if report is not None else [])])
+            # Every input is checked and the run starts: from here a run that fails or breaks
+            # off leaves no report (of an earlier run, or half of this one's) claiming success.
+            started = True
+            _remove_stale(stale)
             stopped: str | None = None
             for sc, base in zip(scs, bases, strict=True):
                 t0 = time.perf_counter()
@@ -275,7 +270,8 @@ def run_suite(
                     stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
                                f"`{sc.name}`, after which FMI 2.0 allows no call of it")
         out = ensure_writable_dir(out, argument="out_dir")
-        summary = _summary(runs, plant=plant, controller=controller, seed=seed, baseline=baseline)
+        summary = _summary(runs, plant=plant, controller=controller, seed=seed,
+                           baseline=baseline)
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
         if report is not None:
             report.parent.mkdir(parents=True, exist_ok=True)
@@ -284,6 +280,10 @@ def run_suite(
                         properties={"plant": plant, "controller": controller, "seed": seed,
                                     "baseline": summary["baseline"]},
                         times=times)
+    except BaseException:
+        if started:  # e.g. the JUnit report could not be written: no summary alone either
+            _remove_stale(stale, quiet=True)
+        raise
     return SuiteResult(runs, summary, out, report, times)
 
 
