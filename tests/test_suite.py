@@ -273,3 +273,41 @@ def test_closed_loop_and_test_say_when_the_plant_fmu_extrapolated(surrogate_fmu,
     code, out, _ = run(capsys, "closed-loop", "--plant", str(suite_fmus["physics"]),
                        "--scenario", str(scenario), "--out", str(tmp_path / "phys"))
     assert "extrapolated" not in out
+
+
+def test_a_summary_json_the_tool_did_not_write_is_refused_and_kept(suite_fmus, tmp_path,
+                                                                   capsys):
+    """OUT/summary.json of someone else (the demo's, a file of the user's, a folder) is
+    refused before anything runs or is removed; it was deleted on bad input, replaced on
+    success."""
+    plant = str(suite_fmus["physics"])
+    malformed = tmp_path / "malformed.toml"
+    malformed.write_text("duration = [\n")
+    for i, content in enumerate(('{"my": "data"}', json.dumps({"actuator": {}, "seed": 0}),
+                                 "not json", "")):
+        out = tmp_path / f"out{i}"
+        out.mkdir()
+        (out / "summary.json").write_text(content)
+        for scenario in ("step_small", str(malformed)):
+            code, _, err = run(capsys, "test", "--plant", plant, "--scenario", scenario,
+                               "--out", str(out))
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+            if scenario == "step_small":
+                assert lines[0].startswith(f"ebs-surrogate test: error: --out {out}: ")
+                assert "summary.json exists and is not the summary of an earlier `test` run" \
+                    in lines[0]
+            assert (out / "summary.json").read_text() == content
+            assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    folder = tmp_path / "outdir"
+    (folder / "summary.json").mkdir(parents=True)
+    code, _, err = run(capsys, "test", "--plant", plant, "--scenario", "step_small", "--out",
+                       str(folder))
+    assert code == 2 and "summary.json is a directory and is not the summary" in err
+    assert sorted(p.name for p in folder.iterdir()) == ["summary.json"]
+    # this command's own summary is replaced
+    out = tmp_path / "own"
+    for _ in range(2):
+        code, _, err = run(capsys, "test", "--plant", plant, "--scenario", "step_small",
+                           "--out", str(out))
+        assert code == 0, err

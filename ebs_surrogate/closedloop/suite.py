@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DataError, ScenarioError
-from ..fileio import atomic_write_text, check_writable_dir, ensure_writable_dir
+from ..fileio import (
+    MAX_DOCUMENT_BYTES,
+    atomic_write_text,
+    check_writable_dir,
+    ensure_writable_dir,
+)
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
 from .controller_io import open_controller
 from .job import at_sample_time, check_seed, run_scenario, skipped_run, write_run
@@ -148,6 +154,40 @@ def _refuse_foreign_report(path: Path) -> None:
                         "would replace it, choose another name", argument="junit")
 
 
+#: Keys every ``summary.json`` of this command holds (see :func:`_summary`): how an earlier
+#: run's summary, which a run may replace or remove, is told from anybody else's file.
+SUMMARY_KEYS = frozenset({"plant", "controller", "seed", "baseline", "n_scenarios", "n_passed",
+                          "n_failed", "passed", "scenarios"})
+
+
+def _refuse_foreign_summary(out: Path) -> None:
+    """Refuse an ``OUT/summary.json`` that is not the summary of an earlier ``test`` run (the
+    demo's ``summary.json``, a file of the user's, a folder): the run would replace it."""
+    path = out / "summary.json"
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise DataError(f"out_dir {out}: cannot read {path} ({exc.strerror or exc})",
+                        argument="out_dir") from None
+    doc: Any = None
+    if stat.S_ISREG(st.st_mode) and st.st_size <= MAX_DOCUMENT_BYTES:
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise DataError(f"out_dir {out}: cannot read {path} ({exc.strerror or exc})",
+                            argument="out_dir") from None
+        except (UnicodeDecodeError, ValueError, RecursionError):
+            doc = None
+    if not (isinstance(doc, dict) and SUMMARY_KEYS <= doc.keys()
+            and isinstance(doc["scenarios"], list)):
+        what = "is a directory" if stat.S_ISDIR(st.st_mode) else "exists"
+        raise DataError(f"out_dir {out}: {path} {what} and is not the summary of an earlier "
+                        "`test` run; writing the summary would replace it, choose another "
+                        "output directory", argument="out_dir")
+
+
 def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
     """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
     for p in paths:
@@ -225,6 +265,7 @@ def run_suite(
         path = resolve_baseline(baseline, sc.name)
         bases.append((load_baseline(path), str(path)))
     out = check_writable_dir(out_dir, argument="out_dir")
+    _refuse_foreign_summary(out)
     report = Path(junit) if junit is not None else None
     if report is not None:
         _refuse_foreign_report(report)
