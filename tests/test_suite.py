@@ -311,3 +311,43 @@ def test_a_summary_json_the_tool_did_not_write_is_refused_and_kept(suite_fmus, t
         code, _, err = run(capsys, "test", "--plant", plant, "--scenario", "step_small",
                            "--out", str(out))
         assert code == 0, err
+
+
+def test_outputs_that_would_be_one_another_are_refused_before_the_run(suite_fmus, tmp_path,
+                                                                      capsys):
+    """--junit naming the summary, a scenario's folder or a file in it, and a scenario named
+    summary.json or like the report: exit 2 before the first scenario runs (the JUnit XML
+    replaced the summary with exit 0; a scenario `summary.json` ran, then failed)."""
+    plant = str(suite_fmus["physics"])
+    out = tmp_path / "out"
+    text = (scenario_dir() / "step_small.toml").read_text()
+    for name in ("summary.json", "j.xml", "."):
+        (tmp_path / f"{name}.toml").write_text(text)
+
+    def bad(*argv: str, needle: str) -> None:
+        code, stdout, err = run(capsys, "test", "--plant", plant, "--out", str(out), *argv)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+        assert needle in lines[0], lines[0]
+        assert not stdout and not out.exists()
+
+    sc = ["--scenario", "step_small"]
+    bad(*sc, "--junit", str(out / "summary.json"),
+        needle=f"--junit {out / 'summary.json'}: is {out / 'summary.json'}, the run's summary")
+    bad(*sc, "--junit", str(out / ".." / "out" / "summary.json"), needle="the run's summary")
+    bad(*sc, "--junit", str(out / "summary.json" / "r.xml"), needle="lies inside")
+    bad(*sc, "--junit", str(out / "step_small"),
+        needle="is the results folder of scenario `step_small`")
+    bad(*sc, "--junit", str(out / "step_small" / "metrics.json"),
+        needle="written by scenario `step_small`")
+    bad("--scenario", str(tmp_path / "summary.json.toml"),
+        needle="scenario `summary.json` (")
+    bad("--scenario", str(tmp_path / "j.xml.toml"), "--junit", str(out / "j.xml"),
+        needle="is the results folder of scenario `j.xml`")
+    bad("--scenario", str(tmp_path / "..toml"), needle="scenario `.`")
+    # a report inside a scenario's folder, of another name, is fine
+    code, _, err = run(capsys, "test", "--plant", plant, "--out", str(out), *sc, "--junit",
+                       str(out / "step_small" / "r.xml"))
+    assert code == 0, err
+    _validate(out / "step_small" / "r.xml")
+    json.loads((out / "summary.json").read_text())

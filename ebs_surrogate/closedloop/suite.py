@@ -40,7 +40,7 @@ from ..fileio import (
 )
 from .baselines import BaselineSpec, load_baseline, resolve_baseline
 from .controller_io import open_controller
-from .job import at_sample_time, check_seed, run_scenario, skipped_run, write_run
+from .job import RUN_FILES, at_sample_time, check_seed, run_scenario, skipped_run, write_run
 from .junit import write_junit
 from .plant_io import open_plant
 from .runresult import ClosedLoopRun, baseline_failures, limit_failures
@@ -188,6 +188,45 @@ def _refuse_foreign_summary(out: Path) -> None:
                         "output directory", argument="out_dir")
 
 
+def _scenario_folder(out: Path, sc: Scenario) -> Path:
+    """``OUT/<scenario>``, refused where it would be another output or lie outside ``OUT``."""
+    where = f" ({sc.source})" if sc.source is not None else ""
+    folder = out / sc.name
+    if sc.name in (".", ".."):
+        raise ScenarioError(f"scenario `{sc.name}`{where}: its results folder would be {folder}, "
+                            "not a folder of its own in the output directory; rename the file")
+    if sc.name == "summary.json":
+        raise ScenarioError(f"scenario `{sc.name}`{where}: its results folder would be the "
+                            f"run's summary {folder}; rename the scenario file")
+    if folder.exists() and not folder.is_dir():
+        raise ScenarioError(f"scenario `{sc.name}`{where}: {folder} exists and is not a folder; "
+                            "the run would write its results there")
+    return folder
+
+
+def _check_outputs(out: Path, scs: Sequence[Scenario], report: Path | None) -> None:
+    """Refuse outputs of a run that are one another: a scenario whose results folder is the
+    summary, a JUnit report that is the summary, a results folder or a file written in one
+    (or lies inside such a file).  Checked before anything runs."""
+    folders = [(_scenario_folder(out, sc), sc) for sc in scs]
+    if report is None:
+        return
+    r = report.resolve()
+    written = [(out / "summary.json", "the run's summary")]
+    for folder, sc in folders:
+        name = f"scenario `{sc.name}`" + (f" ({sc.source})" if sc.source is not None else "")
+        if folder.resolve() == r:
+            raise DataError(f"junit {report}: is the results folder of {name}; name another "
+                            "file for the report", argument="junit")
+        written += [(folder / f, f"written by {name}") for f in RUN_FILES]
+    for path, what in written:
+        p = path.resolve()
+        if p == r or p in r.parents:
+            inside = "is" if p == r else "lies inside"
+            raise DataError(f"junit {report}: {inside} {path}, {what}; name another file for "
+                            "the report", argument="junit")
+
+
 def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
     """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
     for p in paths:
@@ -270,6 +309,7 @@ def run_suite(
     if report is not None:
         _refuse_foreign_report(report)
         _check_report_path(report, out)
+    _check_outputs(out, scs, report)
     stale = [out / "summary.json", *([report] if report is not None else [])]
     started = False
     try:
