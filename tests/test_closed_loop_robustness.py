@@ -508,3 +508,68 @@ def test_bad_input_to_test_keeps_the_earlier_reports_byte_identical(physics_fmu,
     # --junit elsewhere, in a missing folder: the report in OUT is not this run's, kept too
     code = main([*good[:-1], str(tmp_path / "no" / "j.xml")])
     assert code == 2 and junit.read_bytes() == before[junit]
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda d: d["tolerances"].update(t90={"relative": 0.2}),
+     "unknown key `relative` in the tolerance of `t90` (the keys are rel, abs)"),
+    (lambda d: d["tolerances"].update(t90={"rel": 0.0, "absolute": 0.01}),
+     "unknown key `absolute` in the tolerance of `t90`"),
+    (lambda d: d["tolerances"].update(t_90={"rel": 0.2, "abs": 0.0}),
+     "unknown metric `t_90` in `tolerances`"),
+    (lambda d: d.update(metric={"t90": 0.08}, extra_key=1), "unknown key `metric` (the keys are"),
+    (lambda d: d.update(scenario="step_small"),
+     "`scenario` is `step_small`, but the file is used for scenario `step_100bar`"),
+    (lambda d: d["tolerances"].update(t90={"rel": "0.2"}),
+     "tolerance `rel` of `t90` must be a number"),
+])
+def test_misspelt_or_unknown_baseline_keys_are_refused(physics_fmu, tmp_path, capsys, change,
+                                                       needle):
+    """A misspelt tolerance key became a tolerance of 0 (exit 1 with no hint), an unknown
+    metric, top-level key or the baseline of another scenario was ignored (exit 0)."""
+    doc = json.loads((baseline_dir() / "step_100bar.json").read_text())
+    doc["metrics"]["t90"] = 0.080
+    change(doc)
+    path = tmp_path / "b.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="b.json: "):
+        load_baseline(path, "step_100bar")
+    out = tmp_path / "out"
+    for cmd in ("test", "closed-loop"):
+        code = main([cmd, "--plant", str(physics_fmu), "--scenario", "step_100bar",
+                     "--baseline", str(path), "--out", str(out)])
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+        assert f"baseline {path}: " in lines[0] and needle in lines[0], lines[0]
+        assert not out.exists()
+
+
+def test_every_baseline_the_tool_ships_or_writes_is_accepted(physics_fmu, tmp_path, capsys):
+    for path in sorted(baseline_dir().glob("*.json")):
+        load_baseline(path, path.stem)
+    base = tmp_path / "bl"
+    base.mkdir()
+    argv = ["closed-loop", "--plant", str(physics_fmu), "--scenario", "step_small", "--out",
+            str(tmp_path / "o"), "--baseline", str(base)]
+    assert main([*argv, "--update-baseline"]) == 0
+    written = base / "step_small.json"
+    load_baseline(written, "step_small")
+    assert main([*argv, "--update-baseline"]) == 0  # keeping its tolerances
+    assert main(argv) == 0
+    assert main(["test", *argv[1:]]) == 0
+    # an update keeps the old file's tolerances: misspelt ones are refused before the run,
+    # and the file is kept
+    doc = json.loads(written.read_text())
+    doc["tolerances"]["t90"] = {"relative": 0.2}
+    written.write_text(json.dumps(doc))
+    before = written.read_bytes()
+    capsys.readouterr()
+    assert main([*argv, "--update-baseline"]) == 2
+    assert "unknown key `relative` in the tolerance of `t90`" in capsys.readouterr().err
+    assert written.read_bytes() == before
+    # a file without metrics (tolerances only) may be updated
+    written.write_text(json.dumps({"tolerances": {"default": {"rel": 0.1, "abs": 0.0}}}))
+    assert main([*argv, "--update-baseline"]) == 0
+    assert json.loads(written.read_text())["tolerances"] == {"default": {"rel": 0.1, "abs": 0.0}}
+    load_baseline(written, "step_small")

@@ -8,7 +8,10 @@ A baseline file (``ebs_surrogate/closedloop/builtin_baselines/<scenario>.json`` 
 
 A metric passes when ``|value - baseline| <= max(abs, rel * |baseline|)`` (plus
 :data:`~.scenario_model.TOLERANCE`, 1e-12, as for the scenario limits); a metric that is
-``null`` (nan/inf) passes only if the baseline is ``null`` too.
+``null`` (nan/inf) passes only if the baseline is ``null`` too.  A key the format does not
+have -- at the top, under ``tolerances`` (a metric the harness does not compute) or in a
+tolerance (``relative`` for ``rel``) -- is refused, as is a ``scenario`` other than the one the
+file is used for: ignored, a misspelt tolerance would silently be 0.
 
 Where a baseline comes from (:func:`resolve_baseline`): ``True`` means the shipped baselines
 (the nominal controller on the physics plant); a ``.json`` file is used as is; a directory is a
@@ -29,9 +32,13 @@ from .metrics import STEP_METRICS, TRACKING_METRICS
 from .scenario_model import TOLERANCE
 
 __all__ = [
+    "BASELINE_KEYS",
     "DEFAULT_TOLERANCES",
+    "TOLERANCE_KEYS",
     "BaselineSpec",
     "baseline_dir",
+    "check_baseline_fields",
+    "check_update",
     "compare_baseline",
     "load_baseline",
     "resolve_baseline",
@@ -56,6 +63,14 @@ DEFAULT_TOLERANCES: dict[str, dict[str, float]] = {
     "peak_command_rate": {"rel": 0.20, "abs": 5.0},
     "min_pressure": {"rel": 0.0, "abs": 0.5},
 }
+
+
+#: The top-level keys of a baseline file (what :func:`write_baseline` writes); any other is
+#: refused, as a misspelt key would be ignored.
+BASELINE_KEYS = ("scenario", "controller", "plant", "seed", "metrics", "tolerances")
+
+#: The keys of one tolerance.
+TOLERANCE_KEYS = ("rel", "abs")
 
 
 def baseline_dir() -> Path:
@@ -124,27 +139,34 @@ def _writable(file: Path, directory: Path) -> Path:
     return file
 
 
-def load_baseline(path: str | Path) -> dict[str, Any]:
-    """Read a baseline file and check its ``metrics`` and ``tolerances``.
+def load_baseline(path: str | Path, scenario: str | None = None) -> dict[str, Any]:
+    """Read a baseline file and check its keys, ``metrics`` and ``tolerances``.
+
+    Parameters
+    ----------
+    path : path-like
+        The baseline file.
+    scenario : str, optional
+        The scenario it is used for: a ``scenario`` field of the file must name it.
 
     Raises
     ------
     DataError
-        Missing, unreadable, not a JSON object, no (or an empty) ``metrics`` object, a metric
-        of another name than the harness computes, or that is not a number or ``null``, or a
-        malformed tolerance -- naming the file.
+        Missing, unreadable, not a JSON object, a key other than :data:`BASELINE_KEYS`, a
+        ``scenario`` of another scenario, no (or an empty) ``metrics`` object, a metric of
+        another name than the harness computes, or that is not a number or ``null``, or a
+        malformed, misspelt or unknown tolerance -- naming the file and the key.
     """
     p = Path(path)
     if not p.exists():
         raise DataError(f"baseline {p} not found")
     doc = read_json(p, f"baseline {p}", DataError)
-    if not isinstance(doc, dict):
-        raise DataError(f"baseline {p}: expected a JSON object")
+    check_baseline_fields(doc, p, scenario)
     metrics = doc.get("metrics")
     if not isinstance(metrics, dict) or not metrics:
         raise DataError(f"baseline {p}: `metrics` must be a non-empty object (metric -> value); "
                         "a baseline without metrics would pass every run")
-    known = {**STEP_METRICS, **TRACKING_METRICS}
+    known = _known_metrics()
     for name, value in metrics.items():
         if name not in known:
             raise DataError(f"baseline {p}: unknown metric `{name}` (the metrics are "
@@ -159,6 +181,65 @@ def load_baseline(path: str | Path) -> dict[str, Any]:
     return doc
 
 
+def check_baseline_fields(doc: Any, path: Path, scenario: str | None = None) -> None:
+    """Check what a baseline file holds besides its metric values: a JSON object of
+    :data:`BASELINE_KEYS` only, a ``scenario`` (if given) naming ``scenario``, and
+    ``tolerances`` of known metrics (or ``default``), each ``{"rel": x, "abs": y}``.
+
+    Raises
+    ------
+    DataError
+        Naming ``path`` and the key.
+    """
+    if not isinstance(doc, dict):
+        raise DataError(f"baseline {path}: expected a JSON object")
+    for key in doc:
+        if key not in BASELINE_KEYS:
+            raise DataError(f"baseline {path}: unknown key `{key}` (the keys are "
+                            f"{', '.join(BASELINE_KEYS)})")
+    if "scenario" in doc:
+        name = doc["scenario"]
+        if not isinstance(name, str):
+            raise DataError(f"baseline {path}: `scenario` must be a string, got {name!r}")
+        if scenario is not None and name != scenario:
+            raise DataError(f"baseline {path}: `scenario` is `{name}`, but the file is used "
+                            f"for scenario `{scenario}`")
+    tols = doc.get("tolerances", {})
+    if not isinstance(tols, dict):
+        raise DataError(f"baseline {path}: `tolerances` must be an object")
+    known = _known_metrics()
+    for name, tol in tols.items():
+        if name != "default" and name not in known:
+            raise DataError(f"baseline {path}: unknown metric `{name}` in `tolerances` (the "
+                            f"metrics are default, {', '.join(known)})")
+        for key in tol if isinstance(tol, dict) else ():
+            if key not in TOLERANCE_KEYS:
+                raise DataError(f"baseline {path}: unknown key `{key}` in the tolerance of "
+                                f"`{name}` (the keys are rel, abs)")
+        try:
+            _tolerance(tol, name)
+        except DataError as exc:
+            raise DataError(f"baseline {path}: {exc}") from None
+
+
+def check_update(path: Path, scenario: str) -> None:
+    """Before a run whose metrics replace the baseline ``path`` (``--update-baseline``): the
+    file it replaces, if any, must be a baseline of ``scenario`` with valid keys and tolerances
+    (they are kept, and a file the tool writes must read back); its metrics may be missing.
+
+    Raises
+    ------
+    DataError
+        Naming ``path`` and the key.
+    """
+    if path.is_file():
+        check_baseline_fields(read_json(path, f"baseline {path}", DataError), path, scenario)
+
+
+def _known_metrics() -> dict[str, Any]:
+    return {**STEP_METRICS, **TRACKING_METRICS}
+
+
 def _tolerances(baseline: dict[str, Any]) -> dict[str, tuple[float, float]]:
     """``(rel, abs)`` of each metric of ``baseline`` (with the default where none is given)."""
     ref = baseline.get("metrics")
@@ -168,19 +249,21 @@ def _tolerances(baseline: dict[str, Any]) -> dict[str, tuple[float, float]]:
     if not isinstance(tols, dict):
         raise DataError("`tolerances` must be an object")
     default = tols.get("default", DEFAULT_TOLERANCES["default"])
-    out: dict[str, tuple[float, float]] = {}
-    for name in ref:
-        tol: Any = tols.get(name, default)
-        try:
-            rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
-        except (AttributeError, TypeError, ValueError):
-            raise DataError(
-                f"tolerance of `{name}` must be {{'rel': x, 'abs': y}}"
-            ) from None
-        if not (math.isfinite(rel) and math.isfinite(abs_) and rel >= 0 and abs_ >= 0):
-            raise DataError(f"tolerance of `{name}` must be finite numbers >= 0")
-        out[name] = rel, abs_
-    return out
+    return {name: _tolerance(tols.get(name, default), name) for name in ref}
+
+
+def _tolerance(tol: Any, name: str) -> tuple[float, float]:
+    """``(rel, abs)`` of one tolerance entry."""
+    if not isinstance(tol, dict):
+        raise DataError(f"tolerance of `{name}` must be {{'rel': x, 'abs': y}}")
+    for key in TOLERANCE_KEYS:
+        value = tol.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise DataError(f"tolerance `{key}` of `{name}` must be a number, got {value!r}")
+    rel, abs_ = float(tol.get("rel", 0.0)), float(tol.get("abs", 0.0))
+    if not (math.isfinite(rel) and math.isfinite(abs_) and rel >= 0 and abs_ >= 0):
+        raise DataError(f"tolerance of `{name}` must be finite numbers >= 0")
+    return rel, abs_
 
 
 def compare_baseline(metrics: dict[str, float | None], baseline: dict[str, Any]) -> dict[str, Any]:

@@ -37,6 +37,7 @@ from ..plant.generate import check_seed
 from .baselines import (
     DEFAULT_TOLERANCES,
     BaselineSpec,
+    check_update,
     compare_baseline,
     load_baseline,
     resolve_baseline,
@@ -347,7 +348,9 @@ def run_closed_loop_job(
     base_path = (resolve_baseline(baseline, sc.name, for_writing=update_baseline)
                  if baseline is not None else None)
     if base_path is not None and not update_baseline:
-        base_doc = load_baseline(base_path)
+        base_doc = load_baseline(base_path, sc.name)
+    elif base_path is not None:
+        check_update(base_path, sc.name)
     check_writable_dir(out_dir, argument="out_dir")
     with contextlib.ExitStack() as stack:
         # the plant first: see the notes of open_plant

@@ -302,7 +302,7 @@ def run_suite(
             bases.append(None)
             continue
         path = resolve_baseline(baseline, sc.name)
-        bases.append((load_baseline(path), str(path)))
+        bases.append((load_baseline(path, sc.name), str(path)))
     out = check_writable_dir(out_dir, argument="out_dir")
     _refuse_foreign_summary(out)
     report = Path(junit) if junit is not None else None
