@@ -558,3 +558,40 @@ def test_train_says_when_a_static_map_leaves_out_the_outputs_dynamics(tmp_path, 
     code, out, _ = run(capsys, "train", "--data", str(static), "--inputs", "u", "--outputs", "y",
                        "--out", str(tmp_path / "map.json"))
     assert code == 0 and "no output is fed back" not in out
+
+
+@pytest.mark.parametrize("controller, code", [("nominal", 0), ("detuned", 1)])
+def test_a_closed_stdout_does_not_stop_a_command(physics_fmu, tmp_path, controller, code):
+    """``ebs-surrogate test ... | head -1``: the suite runs to its end, writes summary.json and
+    the JUnit report and exits with its own code (it ended with ``error: Broken pipe``, exit
+    2 and no report)."""
+    scenarios = ["step_small", "step_100bar", "hold_50bar"]
+    for read_lines in (1, 0):  # like `| head -1`, and a reader gone before the first line
+        out, junit = tmp_path / f"out{read_lines}", tmp_path / f"j{read_lines}.xml"
+        argv = [sys.executable, "-m", "ebs_surrogate.cli", "test", "--plant", str(physics_fmu),
+                "--controller", controller, "--out", str(out), "--junit", str(junit)]
+        for sc in scenarios:
+            argv += ["--scenario", sc]
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                cwd=tmp_path, text=True)
+        assert proc.stdout is not None and proc.stderr is not None
+        first = [proc.stdout.readline() for _ in range(read_lines)]
+        proc.stdout.close()
+        err = proc.stderr.read()
+        assert proc.wait(timeout=600) == code, err
+        assert "Broken pipe" not in err and "Traceback" not in err and "Exception" not in err
+        assert all(line.startswith(("PASS  step_small", "FAIL  step_small")) for line in first)
+        summary = json.loads((out / "summary.json").read_text())
+        assert [r["scenario"] for r in summary["scenarios"]] == scenarios
+        assert junit.read_text().count("<testcase ") == len(scenarios)
+    # one place for every command: closed-loop too
+    proc = subprocess.Popen([sys.executable, "-m", "ebs_surrogate.cli", "closed-loop",
+                             "--plant", str(physics_fmu), "--controller", controller,
+                             "--scenario", "step_small", "--out", str(tmp_path / "cl")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+                            text=True)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=600) == code, err
+    assert not err.strip() and (tmp_path / "cl" / "metrics.json").is_file()

@@ -3,13 +3,16 @@
 Exit codes: 0 success, 1 a check or regression failed, 2 bad input (one line on stderr naming the
 file, column, row or option; no traceback), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
 An interrupted or terminated command unwinds like an error, so the temporary files of a half-done
-write (e.g. an export's hidden build folder beside the FMU) are removed.
+write (e.g. an export's hidden build folder beside the FMU) are removed.  A standard output whose
+reader has gone (``| head``) does not stop a command: what it still prints is dropped, it
+finishes its work, writes its files and exits with its own code.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -154,12 +157,65 @@ def _signals_unwind() -> Iterator[None]:
             signal.signal(signal.SIGINT, previous_int)
 
 
+class _ReaderMayLeave:
+    """``sys.stdout`` while a command runs: once its reader has gone (a closed pipe, as after
+    ``| head -2``), output is dropped instead of raising :class:`BrokenPipeError`, which ended
+    the command half-way as bad input (exit 2, ``error: Broken pipe``, no report written)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.reader_gone = False
+
+    def write(self, text: str) -> int:
+        if not self.reader_gone:
+            try:
+                return int(self._stream.write(text))
+            except BrokenPipeError:
+                self._drop()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.reader_gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._drop()
+
+    def _drop(self) -> None:
+        self.reader_gone = True
+        # Point the descriptor at the null device: what the stream still buffers, and the
+        # interpreter's flush at exit, then go nowhere instead of failing once more.
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            null = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(null, self._stream.fileno())
+            finally:
+                os.close(null)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def _stdout_reader_may_leave() -> Iterator[None]:
+    """Inside the block, ``sys.stdout`` is a :class:`_ReaderMayLeave` (if there is one)."""
+    stream = sys.stdout
+    if stream is None:
+        yield
+        return
+    sys.stdout = _ReaderMayLeave(stream)
+    try:
+        yield
+    finally:
+        sys.stdout = stream
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _signals_unwind():
+        with _signals_unwind(), _stdout_reader_may_leave():
             return int(args.func(args))
     except interrupts.Terminated:
         print(f"{PROG} {args.command}: terminated", file=sys.stderr)
