@@ -268,6 +268,25 @@ def test_a_model_fitted_to_fewer_samples_than_parameters_is_called_untrustworthy
     assert "WARNING: the training records give 2 samples to fit 20 parameters" in out
 
 
+def test_a_model_no_iteration_trained_is_called_untrained_and_fails_strict(sim, tmp_path,
+                                                                            capsys):
+    """--max-iter 0 --sim-max-iter 0 wrote the untrained start with no word, and --strict
+    accepted it; evaluate --strict now fails such a model too (evaluate alone reports it)."""
+    path = tmp_path / "m.json"
+    code, out, err = run(capsys, "train", "--data", str(sim["train"]), "--inputs", "u",
+                         "--outputs", "y", "--output-lags", "1", "--max-iter", "0",
+                         "--sim-max-iter", "0", "--strict", "--out", str(path))
+    assert code == 1, err
+    assert ("WARNING: training KEPT ITS UNTRAINED START (the grid partition with least-squares "
+            "consequents): --max-iter 0 and --sim-max-iter 0 let no iteration run") in out
+    code, out, _ = run(capsys, "evaluate", str(path), str(sim["val"]))
+    assert code == 0 and "KEPT ITS UNTRAINED START" in out
+    code, _, err = run(capsys, "evaluate", str(path), str(sim["val"]), "--strict")
+    assert code == 1 and "evaluate: --strict:" in err
+    code, _, _ = run(capsys, "evaluate", str(sim["model"]), str(sim["val"]), "--strict")
+    assert code == 0  # a trained model with no verdict passes
+
+
 # -- memory ----------------------------------------------------------------------------------------
 
 

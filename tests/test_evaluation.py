@@ -69,6 +69,32 @@ def test_the_arx_baseline_is_the_better_of_its_guarded_and_plain_run():
     assert any("y 19.00 % vs ARX 19.09 %)" in v for v in _verdicts(rep))
 
 
+def test_worse_than_the_arx_means_by_at_least_the_printed_resolution():
+    """A model that kept the ARX matches it to rounding: "WORSE" was printed beside two equal
+    numbers ("CA 28.60 % vs ARX 28.60 %")."""
+    from ebs_surrogate.identification.evaluation import _verdicts
+
+    rep = {"data": "t.csv", "n_samples": 100, "diverged": False, "guarded_samples": 0,
+           "outputs": _fits(28.6012), "arx": {"outputs": _fits(28.6049)}}
+    assert not any("WORSE" in v for v in _verdicts(rep))
+    rep["outputs"] = _fits(28.59)
+    assert any("(y 28.59 % vs ARX 28.60 %)" in v for v in _verdicts(rep))
+
+
+def test_the_fit_table_gives_the_plain_arx_fit_the_verdicts_compare_with():
+    """The table's ARX column is the guarded run; where the plain run is the baseline, a line
+    under the table gives it (the table said -58.93 %, the verdict -4.35 %, unexplained)."""
+    from ebs_surrogate.cli.train import fit_table
+
+    rec = {"data": "test.csv", "outputs": _fits(-95.12),
+           "arx": {"outputs": _fits(-58.93), "unguarded_outputs": _fits(-4.35)}}
+    lines = fit_table([rec], {})
+    assert lines[-1] == ("  the ARX's free run without the guard fits better (test.csv y "
+                         "-4.35 %); the verdicts compare with that")
+    rec["arx"]["unguarded_outputs"] = _fits(-70.0)
+    assert "without the guard" not in fit_table([rec], {})[-1]
+
+
 def test_evaluate_scores_the_arx_without_its_guard_where_it_acted():
     import dataclasses
 

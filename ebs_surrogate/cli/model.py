@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .common import add_command, add_sample_time, check_out_file, positive_float, read_all
+from .common import PROG, add_command, add_sample_time, check_out_file, positive_float, read_all
 from .train import excursion_lines, fit_table, limits_line
 
 __all__ = ["register"]
@@ -37,6 +37,11 @@ def register(sub: Any) -> None:
     p.add_argument("--resample", type=positive_float, metavar="HZ",
                    help="resample the data to HZ first (at the model's rate)")
     add_sample_time(p)
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 if the model's free run on DATA diverges, is worse than the "
+                        "ARX or has a negative fit, or training found the model untrustworthy "
+                        "(as `train --strict`; a guard that acted and a poor fit are reported, "
+                        "not failed)")
 
     p = add_command(sub, "export", _cmd_export,
                     "export a model file as an FMI 2.0 co-simulation FMU")
@@ -88,7 +93,12 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from ..fileio import atomic_write_text
-    from ..identification.evaluation import evaluate_model, json_safe, model_verdicts
+    from ..identification.evaluation import (
+        evaluate_model,
+        json_safe,
+        model_verdicts,
+        strict_verdicts,
+    )
     from ..identification.modelfile import load_model
 
     if args.json:
@@ -121,10 +131,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               "training data:")
     for line in lines:
         print(line)
-    for v in report["model_verdicts"] + report["verdicts"]:
+    verdicts = report["model_verdicts"] + report["verdicts"]
+    for v in verdicts:
         print(f"WARNING: {v}")
     if args.json:
         atomic_write_text(args.json, json.dumps(json_safe(report), indent=2, sort_keys=True) + "\n")
+    failing = strict_verdicts(verdicts)
+    if failing and args.strict:
+        print(f"{PROG} evaluate: --strict: the model has {len(failing)} warning(s) on {ds.name} "
+              "that --strict fails; exit 1", file=sys.stderr)
+        return 1
     return 0
 
 

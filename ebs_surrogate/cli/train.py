@@ -175,15 +175,17 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
     """Rows of fits: CANFIS and ARX, free run and one step, per record and output.
 
     ``guard`` counts the samples where the free-run guard acted, on the model and on its ARX
-    (whose free-run fit is that of its guarded run too).
+    (whose free-run fit is that of its guarded run too).  Where the ARX's run without the guard
+    fits better, a line under the table gives that fit: the verdicts compare with the better.
     """
-    from ..identification.evaluation import fit_text
+    from ..identification.evaluation import arx_baseline_fit, fit_text, format_fit
 
     wd = max([4] + [len(str(rec["data"])) for rec in records])
     wo = max([6] + [len(name) for rec in records for name in rec["outputs"]])
     head = (f"  {'data':<{wd}} {'output':<{wo}} {'free run':>9} {'ARX free':>9} "
             f"{'one-step':>9} {'ARX 1-st':>9}  guard (ARX)")
     lines = [head]
+    plain: list[str] = []
     for rec in records:
         arx = rec.get("arx") or {}
         guard = f"{rec.get('guarded_samples', 0)}"
@@ -197,6 +199,12 @@ def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[
                 f"  {str(rec['data']):<{wd}} {name:<{wo}} {fit_text(m)} {fit_text(a_free)}"
                 f" {fit_text(one)} {fit_text(a_one)}  {guard}"
             )
+            if a_free is not None and arx_baseline_fit(arx, name) != a_free["fit_percent"]:
+                plain.append(f"{rec['data']} {name} "
+                             f"{format_fit(arx_baseline_fit(arx, name)).strip()}")
+    if plain:
+        lines.append(f"  the ARX's free run without the guard fits better ({'; '.join(plain)}); "
+                     "the verdicts compare with that")
     return lines
 
 

@@ -22,6 +22,7 @@ from .regressors import build_matrices, continue_free_run, free_run, free_run_gu
 
 __all__ = [
     "evaluate_model",
+    "arx_baseline_fit",
     "strict_verdicts",
     "range_excursions",
     "output_metrics",
@@ -225,6 +226,10 @@ def range_excursions(model: NarxModel, dataset: Dataset) -> list[dict[str, Any]]
 #: mean) is reported in plain words, whatever the ARX does: a positive fit is not a good one.
 POOR_FIT_PERCENT = 50.0
 
+#: The CANFIS free run is called worse than the ARX when its fit is lower by at least this
+#: (points of fit %): the resolution fits are printed with.
+WORSE_MARGIN_POINTS = 0.01
+
 #: The words of the verdict that the guard bounded a free run that does not diverge: a fact
 #: about the run (the samples are counted), not a fault of the model (``train --strict``).
 GUARD_ACTED = "left the training range: the guard bounded it"
@@ -279,10 +284,13 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
                      "simulation")
     arx = rep.get("arx")
     if arx is not None:
+        # worse by at least the 0.01 points a fit prints with: a model that kept the ARX
+        # matches it to rounding, and "WORSE" beside two equal numbers says nothing
         worse = [
             f"{k} {format_fit(v['fit_percent']).strip()} vs ARX {_arx_fit_text(arx, k)}"
             for k, v in rep["outputs"].items()
-            if not v["fit_percent"] >= _arx_best_fit(arx, k) and k not in flat
+            if not v["fit_percent"] > arx_baseline_fit(arx, k) - WORSE_MARGIN_POINTS
+            and k not in flat
         ]
         if worse:
             lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
@@ -290,7 +298,7 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _arx_best_fit(arx: dict[str, Any], output: str) -> float:
+def arx_baseline_fit(arx: dict[str, Any], output: str) -> float:
     """The ARX baseline's free-run fit: the better of its guarded and its plain run.
 
     The ARX's guard can cost it more than it saves where the data leave the training range (a
@@ -304,7 +312,7 @@ def _arx_best_fit(arx: dict[str, Any], output: str) -> float:
 
 
 def _arx_fit_text(arx: dict[str, Any], output: str) -> str:
-    best = _arx_best_fit(arx, output)
+    best = arx_baseline_fit(arx, output)
     text = format_fit(best).strip()
     if best != arx["outputs"][output]["fit_percent"]:
         text += " (its run without the guard)"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -367,7 +368,10 @@ def train_model(
     if validation:
         model, training, result, rejected = _unless_it_runs_away(
             model, training, result, shell, datasets, settings)
-    kept_start = result.kept_start
+    # No iteration allowed in any stage: a model of more than one rule is its untrained start.
+    untrained = (settings.max_iter == 0 and (focus == "prediction" or settings.sim_max_iter == 0)
+                 and math.prod(settings.n_mfs) > 1)
+    kept_start = result.kept_start or untrained
     model = dataclasses.replace(
         model,
         provenance={
@@ -405,7 +409,11 @@ def train_model(
     val = [evaluate_model(model, d) for d in validation]
     # What training found about the model itself holds on any record (``evaluate`` repeats it).
     model_verdicts = []
-    if kept_start:
+    if untrained:
+        flags = "--max-iter 0" + (" and --sim-max-iter 0" if focus == "simulation" else "")
+        model_verdicts.append(f"training KEPT ITS UNTRAINED START (the grid partition with "
+                              f"least-squares consequents): {flags} let no iteration run")
+    elif kept_start:
         model_verdicts.append("training KEPT ITS UNTRAINED START (the grid partition with "
                               "least-squares consequents): no iteration improved the cost it "
                               "selects on")
