@@ -108,6 +108,41 @@ class TrainingSettings:
                 "floors": self.floors if isinstance(self.floors, bool) else list(self.floors)}
 
 
+#: A term's training values are binned into this many equal bins over its range ...
+COVERAGE_BINS = 100
+#: ... and a term with more than one MF whose values fill fewer than this share of them is
+#: reported: most of its range holds no data, and the map there is fixed by none (a record of
+#: a few held levels; measured: 9 % for 11 levels, 70-100 % for multisines, PRBS with random
+#: amplitudes, random holds and the reference plant's records).
+MIN_COVERAGE = 0.2
+
+
+def sparse_term_verdicts(X: np.ndarray, n_mfs: Sequence[int], names: Sequence[str]
+                         ) -> list[str]:
+    """Verdicts on the terms with more than one MF whose training values leave most of their
+    range empty (:data:`MIN_COVERAGE` of :data:`COVERAGE_BINS` bins).
+
+    Between a few levels the partition and the consequents are fitted to no data: a free run
+    that visits the gaps (a held input at a level no record holds) can swing from one guard
+    bound to the other while every regressor stays inside its training range.
+    """
+    out = []
+    for j, (name, n) in enumerate(zip(names, n_mfs, strict=True)):
+        x = X[:, j]
+        lo, hi = float(np.min(x)), float(np.max(x))
+        if n < 2 or not hi > lo:
+            continue
+        counts, _ = np.histogram(x, bins=COVERAGE_BINS, range=(lo, hi))
+        filled = float(np.mean(counts > 0))
+        if filled < MIN_COVERAGE:
+            levels = np.unique(x).size
+            out.append(f"the training records fill only {100 * filled:.0f} % of the range of "
+                       f"`{name}` ({levels} distinct values), which has {n} MFs: between the "
+                       "values they hold the model is fitted to no data and may swing to its "
+                       "guard bounds there; record more levels of it, or give it 1 MF")
+    return out
+
+
 def _limits_and_scores(
     model: NarxModel, datasets: Sequence[Dataset], settings: TrainingSettings
 ) -> tuple[NarxModel, list[dict[str, Any]]]:
@@ -417,6 +452,7 @@ def train_model(
         model_verdicts.append("training KEPT ITS UNTRAINED START (the grid partition with "
                               "least-squares consequents): no iteration improved the cost it "
                               "selects on")
+    model_verdicts += sparse_term_verdicts(X, settings.n_mfs, structure.term_names())
     if result.kept_arx:
         model_verdicts.append(f"training KEPT THE ARX: on the {chosen_on} no iterate ran freer "
                               "than the linear ARX embedded in the rule grid, so every rule is "
