@@ -308,6 +308,30 @@ def test_a_term_recorded_at_a_few_levels_is_reported_and_fails_strict(tmp_path, 
     assert code == 0 and "fill only" not in out  # affine in the term: the gaps do not matter
 
 
+def test_train_names_the_input_delay_of_a_process_with_dead_time(tmp_path, capsys):
+    """u acts on y after 7 samples: u(k-1), the default, carries nothing of it; the note names
+    --input-lags 7 (an ARX delay estimate), and is gone once the structure has it."""
+    rng = np.random.default_rng(5)
+    u = np.repeat(rng.uniform(-1.0, 1.0, 250), 20)
+    y = np.zeros(u.size)
+    for k in range(7, u.size):
+        y[k] = 0.85 * y[k - 1] + 0.3 * np.tanh(1.5 * u[k - 7])
+    y = y + rng.normal(0.0, 0.01, y.size)
+    rows = [f"{a:.9g},{b:.9g}" for a, b in zip(u, y, strict=True)]
+    (tmp_path / "dt.csv").write_text("u,y\n" + "\n".join(rows) + "\n")
+    base = ["train", "--data", str(tmp_path / "dt.csv"), "--inputs", "u", "--outputs", "y",
+            "--sample-time", "1", "--out", str(tmp_path / "m.json")]
+    code, out, _ = run(capsys, *base, "--output-lags", "1")
+    assert code == 0
+    assert re.search(r"note: a linear ARX with u\(k-7\) in place of the inputs at lag 1 fits "
+                     r"the training data [\d.]+ % in free run against [\d.]+ %: if the process "
+                     r"has a dead time, train with --input-lags 7 \(or 7,8\)", out)
+    code, out, _ = run(capsys, *base, "--output-lags", "1", "--input-lags", "7")
+    assert code == 0 and "--input-lags" not in out
+    code, out, _ = run(capsys, *base)  # a static map: the feedback note's case, not this one
+    assert "in place of the inputs" not in out
+
+
 # -- memory ----------------------------------------------------------------------------------------
 
 

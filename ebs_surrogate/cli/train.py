@@ -277,6 +277,25 @@ def feedback_line(model: Any, records: Sequence[Any]) -> str | None:
             "has dynamics of its own, train with --output-lags 1 (or 1,2)")
 
 
+def delay_line(model: Any, records: Sequence[Any]) -> str | None:
+    """A note when the inputs act after a dead time that ``u(k-1)`` leaves out.
+
+    Printed when the linear ARX with every input term at the delay of lowest one-step residual
+    fits the training records at least :data:`FEEDBACK_NOTE_POINTS` better in free run than the
+    ARX with them at lag 1 (:func:`~ebs_surrogate.identification.delay_hint.delay_gain`).
+    """
+    from ..identification.delay_hint import delay_gain
+
+    gain = delay_gain(model, records)
+    if gain is None or not gain.delayed_fit >= gain.lag1_fit + FEEDBACK_NOTE_POINTS:
+        return None
+    d = gain.delay
+    ins = ", ".join(f"{s}(k-{d})" for s in model.structure.inputs)
+    return (f"note: a linear ARX with {ins} in place of the inputs at lag 1 fits the training "
+            f"data {gain.delayed_fit:.2f} % in free run against {gain.lag1_fit:.2f} %: if the "
+            f"process has a dead time, train with --input-lags {d} (or {d},{d + 1})")
+
+
 def fit_stages(result: Any, fit: dict[str, Any], focus: str, picked_on: str) -> str:
     """The line ``train`` prints on how each stage of the fit ended and which iterate it kept.
 
@@ -472,9 +491,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
             for line in excursion_lines(rec):
                 print(line)
     if args.preset is None:
-        hint = feedback_line(model, train)
-        if hint:
-            print(hint)
+        for hint in (feedback_line(model, train), delay_line(model, train)):
+            if hint:
+                print(hint)
     verdicts = model.metrics.get("verdicts", [])
     for v in verdicts:
         print(f"WARNING: {v}")

@@ -22,7 +22,7 @@ from ..runtime.structure import NarxStructure, Term
 from .regressors import free_run, stack_matrices
 from .varpro import fit_arx
 
-__all__ = ["FeedbackGain", "feedback_gain"]
+__all__ = ["FeedbackGain", "feedback_gain", "arx_of_terms", "mean_free_run_fit"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +34,9 @@ class FeedbackGain:
     fed_back_fit: float
 
 
-def _mean_fit(model: NarxModel, datasets: Sequence[Dataset]) -> float:
+def mean_free_run_fit(model: NarxModel, datasets: Sequence[Dataset]) -> float:
+    """Mean guarded free-run fit (%) of ``model`` over its outputs and ``datasets`` (``-inf``
+    for a run that is not finite)."""
     fits: list[float] = []
     with np.errstate(all="ignore"):
         for ds in datasets:
@@ -45,7 +47,8 @@ def _mean_fit(model: NarxModel, datasets: Sequence[Dataset]) -> float:
     return float(np.mean(fits)) if fits else -math.inf
 
 
-def _arx_model(datasets: Sequence[Dataset], structure: NarxStructure, ts: float) -> NarxModel:
+def arx_of_terms(datasets: Sequence[Dataset], structure: NarxStructure, ts: float) -> NarxModel:
+    """The linear ARX (one rule, least squares) of ``structure``'s terms on ``datasets``."""
     X, Y = stack_matrices(datasets, structure)
     first = datasets[0]
     return NarxModel(
@@ -82,6 +85,6 @@ def feedback_gain(model: NarxModel, datasets: Sequence[Dataset]) -> FeedbackGain
         return None
     ts = float(model.sample_time)
     # the static side is the model's own ARX baseline, when training gave it one
-    static = model.arx_model() if model.arx is not None else _arx_model(datasets, st, ts)
-    fed = _arx_model(datasets, wider, ts)
-    return FeedbackGain(_mean_fit(static, datasets), _mean_fit(fed, datasets))
+    static = model.arx_model() if model.arx is not None else arx_of_terms(datasets, st, ts)
+    fed = arx_of_terms(datasets, wider, ts)
+    return FeedbackGain(mean_free_run_fit(static, datasets), mean_free_run_fit(fed, datasets))
