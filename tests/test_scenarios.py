@@ -157,6 +157,10 @@ def test_malformed_toml_names_file_and_line(tmp_path):
          r"`reference.low` \(120 bar\) must be below `reference.high` \(20 bar\)"),
         # a demand below 0 bar
         ("final = 10.0", "final = -100.0", r"the pressure demand is -100 bar at 0.05 s"),
+        # a pedal travel of 0 mm or less: a demand of 0 bar throughout, which tests nothing
+        ('kind = "step"\ninitial = 0.0\nfinal = 10.0\nt_step = 0.05',
+         'kind = "pedal"\ntravel = -20.0\nt_start = 0.05\nramp_time = 0.1',
+         r"`reference.travel` \(-20 mm\) must be positive"),
     ],
 )
 def test_bad_scenarios(tmp_path, old, new, match):

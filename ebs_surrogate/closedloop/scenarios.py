@@ -365,6 +365,10 @@ def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:
         raise ScenarioError(f"{where}: `reference.f_start` and `f_end` must be positive")
     if kind == "pedal" and ref["ramp_time"] <= 0:
         raise ScenarioError(f"{where}: `reference.ramp_time` must be positive")
+    if kind == "pedal" and not ref["travel"] > 0:
+        # a travel of 0 or less maps to a demand of 0 bar throughout: a run that tests nothing
+        raise ScenarioError(f"{where}: `reference.travel` ({ref['travel']:g} mm) must be "
+                            "positive: the pedal travels from rest (0 mm) into the pedal")
 
 
 def _check_frequencies(kind: str, ref: Mapping[str, float], sample_time: float,
