@@ -252,3 +252,19 @@ def test_gcv_is_kept_unless_a_larger_weight_wins_by_one_standard_error():
     costs[0] = np.full(40, np.inf)
     costs[cands.index(1e-2)] = base + noise
     assert pick_ridge(cands, 1e-9, costs)[0] == 1e-2
+
+
+def test_mfs_auto_puts_the_mfs_where_the_system_bends():
+    """y(k) = 0.9 y(k-1) + 0.3 tanh(2 u(k-1)): nonlinear in u alone. The search (free-run
+    scores of candidates trained as the model is, with the simulation focus) gives u(k-1) a
+    second MF and leaves y(k-1), on which the system is linear, at one; a third MF on u, or a
+    second on y, gains nothing on the validation record, so the search stops."""
+    from ebs_surrogate.identification.mfs_search import select_mfs
+    from ebs_surrogate.identification.regressors import make_structure
+
+    st = make_structure(["u"], ["y"], [1], [1])
+    tried: dict[tuple[int, ...], float] = {}
+    chosen = select_mfs([_first_order(2000, 1)], st, validation=[_first_order(1000, 2)],
+                        callback=lambda cand, score: tried.setdefault(cand, score))
+    assert chosen == (2, 1)
+    assert tried[(2, 1)] < tried[(1, 2)] < tried[(1, 1)]  # u bends, y does not

@@ -11,7 +11,7 @@ from ..errors import ConvergenceWarning
 from ..runtime.narx import NarxModel, NarxStructure
 from .evaluation import free_run_score
 from .fitchecks import check_size
-from .identify import placeholder_params
+from .identify import TrainingSettings, placeholder_params, train_model
 from .regressors import RULE_BUDGET, stack_matrices
 from .training import fit_canfis
 
@@ -26,6 +26,7 @@ def select_mfs(
     budget: int = RULE_BUDGET,
     max_mfs: int = 4,
     max_iter: int = 8,
+    sim_max_iter: int = 3,
     callback: Callable[[tuple[int, ...], float], None] | None = None,
 ) -> tuple[int, ...]:
     """Choose the MFs per term greedily on free-run error, within a rule budget (``--mfs auto``).
@@ -55,8 +56,17 @@ def select_mfs(
     def fit_score(n_mfs: tuple[int, ...]) -> float:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            res = fit_canfis(X, Y, n_mfs, max_iter=max_iter, focus="prediction")
-        return score(res.params)
+            if not structure.feeds_back:
+                res = fit_canfis(X, Y, n_mfs, max_iter=max_iter, focus="prediction")
+                return score(res.params)
+            # the focus the model is trained with: a one-step proxy ranked partitions by what
+            # the free run does not use (4 of 8 outside systems got worse than the default)
+            model, _ = train_model(
+                datasets, structure,
+                TrainingSettings(n_mfs=n_mfs, max_iter=max_iter, sim_max_iter=sim_max_iter,
+                                 ridge="gcv", focus="simulation", floors=False),
+                name="candidate")
+        return score(model.params)
 
     best = (1,) * d
     best_score = fit_score(best)
