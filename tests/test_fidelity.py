@@ -68,6 +68,33 @@ def test_a_cell_agrees_where_neither_plant_has_the_metric(ref, sur, misses):
     assert cell_misses(cell) == misses
 
 
+def test_a_demand_above_the_surrogates_data_is_named(fmus, physics_fmu, tmp_path):
+    """A 295-bar pedal apply on a model trained to 196 bar: the surrogate stalled below the
+    demand with its regressors inside their range, and nothing said it was outside its data."""
+    from ebs_surrogate.closedloop.fidelity import _beyond_data, surrogate_data_top
+    from ebs_surrogate.closedloop.scenarios import load_scenario
+
+    model = fmus["actuator"]["model"]
+    top = surrogate_data_top(fmus["actuator"]["fmu"])
+    assert top == float(model.output_upper[list(model.structure.outputs).index(
+        "actuator_pressure")])
+    assert surrogate_data_top(physics_fmu) is None  # not a model's FMU: nothing to compare
+    below = tmp_path / "below.toml"
+    below.write_text(f"""duration = 0.2
+sample_time = 0.001
+[reference]
+kind = "step"
+initial = 0.0
+final = {top - 1.0}
+t_step = 0.05
+""")
+    above = tmp_path / "above.toml"
+    above.write_text(below.read_text().replace(f"final = {top - 1.0}", f"final = {top + 1.0}"))
+    assert not _beyond_data(load_scenario(below), top)
+    assert _beyond_data(load_scenario(above), top)
+    assert not _beyond_data(load_scenario(above), None)
+
+
 def test_identical_plants_meet_every_target(physics_fmu):
     run = run_fidelity(physics_fmu, reference="physics", scenarios=["step_small"], grid=SMALL)
     doc = run.doc

@@ -115,6 +115,34 @@ def surrogate_limits(fmu: str | Path) -> dict[str, tuple[float, float]]:
     return model.limits_by_output()
 
 
+def surrogate_data_top(fmu: str | Path) -> float | None:
+    """The highest ``actuator_pressure`` of the training data of the model an ebs-surrogate FMU
+    was exported from (bar; ``None`` for an FMU without ``resources/model.json`` or a model
+    without that output)."""
+    import json
+    import zipfile
+
+    from ..runtime.model import NarxModel
+
+    try:
+        with zipfile.ZipFile(fmu) as zf:
+            model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
+    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile):
+        return None
+    outputs = list(model.structure.outputs)
+    if "actuator_pressure" not in outputs or model.output_upper is None:
+        return None
+    top = float(np.asarray(model.output_upper)[outputs.index("actuator_pressure")])
+    return top if np.isfinite(top) else None
+
+
+def _beyond_data(scenario: Scenario, top: float | None) -> bool:
+    """Whether the scenario's demand goes above ``top`` (the surrogate's highest trained
+    pressure): there the surrogate answers from no data, even where its regressors do not
+    leave their range (it may stall below the demand)."""
+    return top is not None and bool(np.max(scenario.reference_signal()) > top + 1e-9)
+
+
 def _held(result: ClosedLoopResult, limits: dict[str, tuple[float, float]]) -> bool:
     """Whether an output limit held the surrogate at some sample of ``result``."""
     for name, (lo, hi) in limits.items():
@@ -264,6 +292,8 @@ def run_fidelity(
     limits = surrogate_limits(path)
     doc["surrogate_limits"] = {name: {"lower": _num(lo), "upper": _num(hi)}
                                for name, (lo, hi) in limits.items()}
+    top = surrogate_data_top(path)
+    doc["surrogate_data_top_pressure"] = top
     stopped: str | None = None
     with _reference_plant(reference, dt) as (ref_plant, ref_label), \
             FmuPlant(path, sample_time=dt) as sur_plant:
@@ -283,6 +313,7 @@ def run_fidelity(
                 "reference_completed": r_ref.ok,
                 "surrogate_completed": r_sur.ok,
                 "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
+                "demand_beyond_data": _beyond_data(sc, top),
                 "surrogate_limited": _held(r_sur, limits),
                 "reference_min_pressure": _num(np.min(r_ref.pressure)) if r_ref.n_samples
                 else None,
@@ -299,6 +330,7 @@ def run_fidelity(
         for desc, sc in cases:
             r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
             doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc),
+                                         "demand_beyond_data": _beyond_data(sc, top),
                                          "surrogate_limited": _held(r_sur, limits)}
             tick(desc["cell"])
     _summarise(doc)
@@ -340,6 +372,9 @@ def _summarise(doc: dict[str, Any]) -> None:
         "surrogate_extrapolated_runs": [
             name for name, s in doc["scenarios"].items() if s["surrogate_extrapolated"]]
         + [c["cell"] for c in cells if c.get("surrogate_extrapolated")],
+        "demand_beyond_data_runs": [
+            name for name, s in doc["scenarios"].items() if s.get("demand_beyond_data")]
+        + [c["cell"] for c in cells if c.get("demand_beyond_data")],
         "surrogate_limited_runs": [
             name for name, s in doc["scenarios"].items() if s.get("surrogate_limited")]
         + [c["cell"] for c in cells if c.get("surrogate_limited")],

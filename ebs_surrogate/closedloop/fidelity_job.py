@@ -121,7 +121,7 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
         f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}{floor}) -- "
         f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
         _completed_line(doc),
-    ] + _extrapolated_line(s) + _limited_line(doc)
+    ] + _extrapolated_line(s) + _beyond_data_line(doc) + _limited_line(doc)
 
 
 def _completed_line(doc: dict[str, Any]) -> str:
@@ -169,6 +169,17 @@ def _extrapolated_line(summary: dict[str, Any]) -> list[str]:
     return [f"the surrogate extrapolated (left its training range) in "
             f"{_runs_of(runs, summary)} runs: {_first_runs(runs)}; its verdict there is not "
             "backed by data"]
+
+
+def _beyond_data_line(doc: dict[str, Any]) -> list[str]:
+    """Where the demand went above the highest pressure of the surrogate's training data."""
+    runs = doc["summary"].get("demand_beyond_data_runs") or []
+    top = doc.get("surrogate_data_top_pressure")
+    if not runs or top is None:
+        return []
+    return [f"the demand went above the highest pressure of the surrogate's training data "
+            f"({top:.1f} bar) in {_runs_of(runs, doc['summary'])} runs: {_first_runs(runs)}; "
+            "its verdict there is not backed by data"]
 
 
 def _runs_of(runs: list[str], summary: dict[str, Any]) -> str:
