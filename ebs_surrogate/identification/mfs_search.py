@@ -32,8 +32,9 @@ def select_mfs(
     """Choose the MFs per term greedily on free-run error, within a rule budget (``--mfs auto``).
 
     Start from one MF on every term (the ARX).  Each round tries one more MF on each term in
-    turn (up to ``max_mfs``, keeping at most ``budget`` rules), fits every candidate for the
-    one-step error (``max_iter`` LM iterations, GCV shrinkage: a cheap proxy of the final fit)
+    turn (up to ``max_mfs``, keeping at most ``budget`` rules), trains every candidate as a
+    short version of the final fit (GCV shrinkage; ``max_iter`` one-step LM iterations, then,
+    with fed-back outputs, ``sim_max_iter`` output-error iterations of the simulation focus)
     and scores its guarded free run on ``validation`` (else the training records) as the mean
     of ``1 - fit/100`` over records and outputs.  The best candidate is kept while it lowers
     the score by more than 0.1 point of fit; otherwise the search stops.
