@@ -287,9 +287,11 @@ def test_a_model_no_iteration_trained_is_called_untrained_and_fails_strict(sim, 
     assert code == 0  # a trained model with no verdict passes
 
 
-def test_a_term_recorded_at_a_few_levels_is_reported_and_fails_strict(tmp_path, capsys):
-    """A heater held at 11 power levels: the 2-MF static map fitted them and swung to its guard
-    bounds between them on a test record (-130 %), and train said nothing."""
+def test_a_term_recorded_at_a_few_levels_gets_one_mf_or_is_reported(tmp_path, capsys):
+    """A heater held at 11 power levels: the default 2-MF static map fitted them and swung to
+    its guard bounds between them on a test record (-130 %), and train said nothing. The
+    default now gives such a term 1 MF (and says so); 2 MFs asked for are reported and fail
+    --strict."""
     rng = np.random.default_rng(3)
     levels = np.repeat(rng.uniform(1500.0, 2900.0, 11), 300)
     y = 300.0 + 0.1 * levels + 20.0 * np.tanh((levels - 2200.0) / 300.0)
@@ -297,15 +299,18 @@ def test_a_term_recorded_at_a_few_levels_is_reported_and_fails_strict(tmp_path, 
     rows = [f"{k * 0.1:.1f},{u:.6f},{v:.6f}" for k, (u, v) in enumerate(zip(levels, y,
                                                                           strict=True))]
     (tmp_path / "held.csv").write_text("time,power,temp\n" + "\n".join(rows) + "\n")
-    code, out, _ = run(capsys, "train", "--data", str(tmp_path / "held.csv"), "--inputs",
-                       "power", "--outputs", "temp", "--strict", "--out", str(tmp_path / "m.json"))
+    base = ["train", "--data", str(tmp_path / "held.csv"), "--inputs", "power", "--outputs",
+            "temp", "--out", str(tmp_path / "m.json")]
+    code, out, _ = run(capsys, *base, "--mfs", "2", "--strict")
     assert code == 1
     assert re.search(r"WARNING: the training records fill only \d+ % of the range of "
                      r"`power\(k-1\)` \(11 distinct values\), which has 2 MFs", out)
-    code, out, _ = run(capsys, "train", "--data", str(tmp_path / "held.csv"), "--inputs",
-                       "power", "--outputs", "temp", "--mfs", "1", "--out",
-                       str(tmp_path / "m1.json"))
+    code, out, _ = run(capsys, *base)
     assert code == 0 and "fill only" not in out  # affine in the term: the gaps do not matter
+    assert re.search(r"note: 1 MF by default on power\(k-1\) \(\d+ %\)", out)
+    assert "MFs 1 (1 rule)" in out
+    code, out, _ = run(capsys, *base, "--list-terms")
+    assert re.search(r"power\(k-1\) +default MFs 1", out)
 
 
 def test_train_names_the_input_delay_of_a_process_with_dead_time(tmp_path, capsys):

@@ -336,7 +336,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from ..identification.identify import TrainingSettings, train_model
     from ..identification.mfs_search import select_mfs
     from ..identification.modelfile import save_model
-    from ..identification.regressors import PRESETS, RULE_BUDGET, default_mfs, resolve_mfs
+    from ..identification.regressors import (
+        MIN_COVERAGE,
+        PRESETS,
+        RULE_BUDGET,
+        default_mfs,
+        resolve_mfs,
+        stack_matrices,
+        term_coverage,
+    )
 
     if args.list_terms and not args.data and args.preset == "actuator":
         raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")
@@ -363,7 +371,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.list_terms:
         print(f"regressor terms of this structure ({len(structure.terms)}; --mfs lists one "
               "number per term in this order):")
-        defaults = n_mfs or list(default_mfs(structure))
+        try:
+            coverage = term_coverage(stack_matrices(train, structure)[0]) if train else None
+        except DataError:  # a record without a signal: the structure's defaults, unshaped
+            coverage = None
+        defaults = n_mfs or list(default_mfs(structure, coverage=coverage))
         marked = {t.name for t in PRESETS[args.preset].checked_terms} if args.preset else set()
         for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
             note = " (dropped if the model with it fails the closed-loop check)" \
@@ -372,6 +384,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return 0
     val = read_all(args.validation or [], args.resample, args.sample_time, signals)
     _check_signals(args, structure, train + val)
+    sparse_note: str | None = None
     if args.mfs == "auto":
         print(f"choosing MFs per term on {'validation' if val else 'training'} data "
               f"(at most {RULE_BUDGET} rules) ...", file=sys.stderr)
@@ -382,6 +395,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         n_mfs = list(select_mfs(train, structure, validation=val, callback=report))
         print(f"--mfs auto chose {','.join(map(str, n_mfs))}", file=sys.stderr)
+    elif args.mfs is None and n_mfs is None:
+        coverage = term_coverage(stack_matrices(train, structure)[0])
+        n_mfs = list(default_mfs(structure, coverage=coverage))
+        sparse = [f"{term} ({100 * c:.0f} %)" for term, c, plain, n in zip(
+            structure.term_names(), coverage, default_mfs(structure), n_mfs, strict=True)
+            if plain > 1 and n == 1 and c < MIN_COVERAGE]
+        if sparse:  # printed with the other notes, once the model is written
+            sparse_note = (f"note: 1 MF by default on {', '.join(sparse)}: the training "
+                           "records fill less than a fifth of its range (a few held levels), "
+                           "too little to shape a partition; --mfs gives it more")
     else:
         try:
             n_mfs = list(resolve_mfs(structure, args.mfs, base=n_mfs))
@@ -491,7 +514,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             for line in excursion_lines(rec):
                 print(line)
     if args.preset is None:
-        for hint in (feedback_line(model, train), delay_line(model, train)):
+        for hint in (sparse_note, feedback_line(model, train), delay_line(model, train)):
             if hint:
                 print(hint)
     verdicts = model.metrics.get("verdicts", [])

@@ -27,7 +27,7 @@ from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size, n_parameters
 from .holdout import MIN_BLOCK_LAGS, N_FOLDS, block_folds
 from .limits import check_floor_outputs, fit_limits
-from .regressors import free_run_guarded, stack_matrices
+from .regressors import MIN_COVERAGE, free_run_guarded, stack_matrices, term_coverage
 from .simfocus import SimulationProblem
 from .training import FitResult, fit_canfis
 
@@ -108,34 +108,21 @@ class TrainingSettings:
                 "floors": self.floors if isinstance(self.floors, bool) else list(self.floors)}
 
 
-#: A term's training values are binned into this many equal bins over its range ...
-COVERAGE_BINS = 100
-#: ... and a term with more than one MF whose values fill fewer than this share of them is
-#: reported: most of its range holds no data, and the map there is fixed by none (a record of
-#: a few held levels; measured: 9 % for 11 levels, 70-100 % for multisines, PRBS with random
-#: amplitudes, random holds and the reference plant's records).
-MIN_COVERAGE = 0.2
-
-
 def sparse_term_verdicts(X: np.ndarray, n_mfs: Sequence[int], names: Sequence[str]
                          ) -> list[str]:
     """Verdicts on the terms with more than one MF whose training values leave most of their
-    range empty (:data:`MIN_COVERAGE` of :data:`COVERAGE_BINS` bins).
+    range empty (:data:`~.regressors.MIN_COVERAGE` of :data:`~.regressors.COVERAGE_BINS` bins).
 
     Between a few levels the partition and the consequents are fitted to no data: a free run
     that visits the gaps (a held input at a level no record holds) can swing from one guard
     bound to the other while every regressor stays inside its training range.
     """
     out = []
+    coverage = term_coverage(X)
     for j, (name, n) in enumerate(zip(names, n_mfs, strict=True)):
-        x = X[:, j]
-        lo, hi = float(np.min(x)), float(np.max(x))
-        if n < 2 or not hi > lo:
-            continue
-        counts, _ = np.histogram(x, bins=COVERAGE_BINS, range=(lo, hi))
-        filled = float(np.mean(counts > 0))
-        if filled < MIN_COVERAGE:
-            levels = np.unique(x).size
+        filled = float(coverage[j])
+        if n >= 2 and filled < MIN_COVERAGE:
+            levels = np.unique(X[:, j]).size
             out.append(f"the training records fill only {100 * filled:.0f} % of the range of "
                        f"`{name}` ({levels} distinct values), which has {n} MFs: between the "
                        "values they hold the model is fitted to no data and may swing to its "

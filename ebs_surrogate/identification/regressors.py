@@ -313,7 +313,33 @@ def continue_free_run(
     return Y
 
 
-def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[int, ...]:
+#: A term's training values are binned into this many equal bins over its range ...
+COVERAGE_BINS = 100
+#: ... and a term whose values fill fewer than this share of them holds data at a few levels
+#: only: most of its range has none, and a partition there is fixed by no data (measured: 9 %
+#: for a heater held at 11 levels; 70-100 % for multisines, PRBS with random amplitudes,
+#: random holds and every record of the reference plant).
+MIN_COVERAGE = 0.2
+
+
+def term_coverage(X: np.ndarray) -> np.ndarray:
+    """Share of :data:`COVERAGE_BINS` equal bins over each column's range that hold a value
+    (1 for a constant column, and for every column of fewer rows than bins: there even values
+    spread over the whole range fill few, and the model's size is the matter, which ``train``
+    reports by the number of samples per parameter)."""
+    out = np.ones(X.shape[1])
+    if X.shape[0] < COVERAGE_BINS:
+        return out
+    for j in range(X.shape[1]):
+        lo, hi = float(np.min(X[:, j])), float(np.max(X[:, j]))
+        if hi > lo:
+            counts, _ = np.histogram(X[:, j], bins=COVERAGE_BINS, range=(lo, hi))
+            out[j] = float(np.mean(counts > 0))
+    return out
+
+
+def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET,
+                coverage: Sequence[float] | np.ndarray | None = None) -> tuple[int, ...]:
     """The default partition: 2 MFs on each signal's most recent terms, 1 on the rest, at most
     ``budget`` rules.
 
@@ -322,11 +348,14 @@ def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET) -> tuple[in
     first (the state, where most plant nonlinearities live), then those of inputs, each in term
     order; a term gets 2 MFs while the rule count stays within ``budget``.  Every other term
     gets 1 MF (it enters the local linear models only).  The partition thus grows with the
-    number of signals, never with the lags.
+    number of signals, never with the lags.  With ``coverage`` (:func:`term_coverage` of the
+    training regressors), a term whose values fill less than :data:`MIN_COVERAGE` of its range
+    gets 1 MF too: the data, held at a few levels, cannot shape a partition between them.
     """
     terms = structure.terms
     first = {sig: min(t.lag for t in terms if t.signal == sig) for sig in {t.signal for t in terms}}
-    recent = [i for i, t in enumerate(terms) if t.lag == first[t.signal]]
+    recent = [i for i, t in enumerate(terms) if t.lag == first[t.signal]
+              and (coverage is None or coverage[i] >= MIN_COVERAGE)]
     order = [i for i in recent if terms[i].signal in structure.outputs]
     order += [i for i in recent if terms[i].signal in structure.inputs]
     n = [1] * len(terms)
