@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, FmuError, ScenarioError
+from ..runtime.model import NarxModel
 from ..units import SAMPLE_TIME
 from .controllers import CONTROLLERS, make_controller
 from .envelope import (
@@ -96,41 +97,36 @@ def _run_pair(plants: tuple[Plant, Plant], labels: tuple[str, str], controller: 
     return ref, sur, stopped
 
 
-def surrogate_limits(fmu: str | Path) -> dict[str, tuple[float, float]]:
-    """Output limits of the model an ebs-surrogate FMU was exported from, by output name.
-
-    Both runtimes ship the model file as ``resources/model.json``; an FMU without it (from
-    another tool), or a model without limits, gives an empty dict.
-    """
+def surrogate_model(fmu: str | Path) -> NarxModel | None:
+    """The model an ebs-surrogate FMU was exported from (both runtimes ship the model file as
+    ``resources/model.json``); ``None`` for an FMU without it (from another tool)."""
     import json
     import zipfile
 
-    from ..runtime.model import NarxModel
-
     try:
         with zipfile.ZipFile(fmu) as zf:
-            model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
-    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile):
-        return {}
-    return model.limits_by_output()
-
-
-def surrogate_data_top(fmu: str | Path) -> float | None:
-    """The highest ``actuator_pressure`` of the training data of the model an ebs-surrogate FMU
-    was exported from (bar; ``None`` for an FMU without ``resources/model.json`` or a model
-    without that output)."""
-    import json
-    import zipfile
-
-    from ..runtime.model import NarxModel
-
-    try:
-        with zipfile.ZipFile(fmu) as zf:
-            model = NarxModel.from_document(json.loads(zf.read("resources/model.json")))
+            return NarxModel.from_document(json.loads(zf.read("resources/model.json")))
     except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile):
         return None
+
+
+def surrogate_limits(fmu: str | Path | NarxModel | None) -> dict[str, tuple[float, float]]:
+    """Output limits, by output name, of the model an ebs-surrogate FMU was exported from (a
+    path, or its :func:`surrogate_model`); empty for an FMU without a model file, or a model
+    without limits."""
+    model = fmu if fmu is None or isinstance(fmu, NarxModel) else surrogate_model(fmu)
+    return {} if model is None else model.limits_by_output()
+
+
+def surrogate_data_top(fmu: str | Path | NarxModel | None) -> float | None:
+    """The highest ``actuator_pressure`` of the training data of the model an ebs-surrogate FMU
+    was exported from (a path, or its :func:`surrogate_model`; bar), or ``None`` for an FMU
+    without a model file or a model without that output."""
+    model = fmu if fmu is None or isinstance(fmu, NarxModel) else surrogate_model(fmu)
+    if model is None or model.output_upper is None:
+        return None
     outputs = list(model.structure.outputs)
-    if "actuator_pressure" not in outputs or model.output_upper is None:
+    if "actuator_pressure" not in outputs:
         return None
     top = float(np.asarray(model.output_upper)[outputs.index("actuator_pressure")])
     return top if np.isfinite(top) else None
@@ -289,10 +285,11 @@ def run_fidelity(
                            "controller": controller, "seed": seed, "scenarios": {}, "grid": {}}
     run = FidelityRun(doc)
     tick = progress if progress is not None else (lambda name: None)
-    limits = surrogate_limits(path)
+    model = surrogate_model(path)  # the FMU's model file, read once
+    limits = surrogate_limits(model)
     doc["surrogate_limits"] = {name: {"lower": _num(lo), "upper": _num(hi)}
                                for name, (lo, hi) in limits.items()}
-    top = surrogate_data_top(path)
+    top = surrogate_data_top(model)
     doc["surrogate_data_top_pressure"] = top
     stopped: str | None = None
     with _reference_plant(reference, dt) as (ref_plant, ref_label), \
