@@ -463,6 +463,29 @@ def test_an_input_set_between_two_instants_acts_from_the_next(
     assert half[12] != early[12]  # the input does act, one instant later
 
 
+@pytest.mark.parametrize("which", ["actuator", "physics"])
+def test_a_non_finite_input_latched_between_two_instants_discards_the_next_sample(
+        fmus: dict, physics_fmu: Path, slave_factory: Any, which: str) -> None:
+    """NaN set at 10 Ts, a step to 10.5 Ts latches it for the sample under way; the host then
+    sets a finite input, and the step that completes that sample is discarded, naming it."""
+    s = slave_factory(physics_fmu if which == "physics" else fmus["actuator"]["fmu"])
+    t = 0.0
+    for _ in range(10):
+        s.set(ACT_IN, [1.0])
+        s.fmu.doStep(t, TS)
+        t += TS
+    y = s.get(ACT_OUT)
+    s.set(ACT_IN, [float("nan")])
+    s.fmu.doStep(t, TS / 2)  # reaches no instant: nothing computed, NaN latched
+    s.set(ACT_IN, [1.0])
+    with pytest.raises(FMICallException) as err:
+        s.fmu.doStep(t + TS / 2, TS / 2)
+    assert err.value.status == 2  # fmi2Discard
+    assert s.get(ACT_OUT) == y
+    assert any("input `plunger_cmd` was nan when the sample under way began" in m
+               for _, m in s.messages)
+
+
 # -- state --------------------------------------------------------------------------------------
 
 

@@ -83,10 +83,6 @@ class PhysicsSlave(GuardedSlave):
     def _advance(self, n: int, t: float, first: list[float] | None) -> bool:
         if not self._check_finite(t, self._in_names, self._in_vrs, "input"):
             return False
-        if first is not None and not math.isfinite(first[0]):
-            self.log(f"input `{self._in_names[0]}` was {first[0]} when the sample under way "
-                     f"began; step at t={t!r} discarded, outputs unchanged", Fmi2Status.discard)
-            return False
         vals = self._vals
         plant = self._plant
         saved = plant.get_state()

@@ -197,6 +197,8 @@ class GuardedSlave(VariableSlave):
                 if n > MAX_STEP_SAMPLES:
                     return self._refuse(t, h, f"{n} samples in one step (at most "
                                         f"{MAX_STEP_SAMPLES}); use shorter communication steps")
+                if held is not None and not all(math.isfinite(v) for v in held):
+                    return self._latched_not_finite(t, held)
                 if not self._advance(n, t, held):
                     return False
                 self._k = target
@@ -223,6 +225,14 @@ class GuardedSlave(VariableSlave):
             return self._refuse(t, h, "negative step size")
         return self._refuse(t, h, "t + h is not finite")
 
+    def _latched_not_finite(self, t: float, held: list[float]) -> bool:
+        """Log (discard) the first latched input that is not finite; False."""
+        name, v = next((self.vars[vr].name, v) for vr, v in zip(self._in_vrs, held, strict=True)
+                       if not math.isfinite(v))
+        self.log(f"input `{name}` was {v} when the sample under way began; step at t={t!r} "
+                 "discarded, outputs unchanged", Fmi2Status.discard)
+        return False
+
     def _fail(self, t: float, why: str) -> bool:
         """Mark the instance FAILED (doStep refused until reset or restore); log; False."""
         self._failure = why
@@ -248,8 +258,8 @@ class GuardedSlave(VariableSlave):
         """Advance ``n >= 1`` samples; log and return False to discard (state unchanged).
 
         Each sample holds the inputs in force at its first instant: ``first`` (the values of
-        :attr:`_in_vrs` latched there) for the first sample when it is given, the present
-        inputs otherwise.
+        :attr:`_in_vrs` latched there, finite: checked before the call) for the first sample
+        when it is given, the present inputs otherwise.
         """
         raise NotImplementedError
 

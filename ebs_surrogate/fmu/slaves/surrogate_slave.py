@@ -119,12 +119,6 @@ class SurrogateSlave(GuardedSlave):
         for v in u:
             if v - v != 0.0:  # NaN or inf: refuse before touching the state
                 return self._check_finite(t, self._in_names, self._in_vrs, "input")
-        if first is not None:
-            for name, v in zip(self._in_names, first):  # noqa: B905 - one per input
-                if v - v != 0.0:
-                    self.log(f"input `{name}` was {v} when the sample under way began; step "
-                             f"at t={t!r} discarded, outputs unchanged", Fmi2Status.discard)
-                    return False
         run = self._run
         step = run.step_values
         any_ext = False
