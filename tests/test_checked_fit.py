@@ -85,8 +85,10 @@ def test_the_term_is_dropped_when_the_model_without_it_fails_in_fewer_runs():
 def test_runs_with_findings_counts_each_run_once():
     check = {"below_floor": ["a", "b"], "at_bound": ["b"],
              "stalled": ["c: 0 -> 100 bar, at most 50.0 bar"],
-             "dipped": ["a: 0 -> 100 bar, fell by 20.0 bar", "d: 0 -> 90 bar, fell by 9.5 bar"]}
-    assert runs_with_findings(check) == 4
+             "dipped": ["a: 0 -> 100 bar, fell by 20.0 bar", "d: 0 -> 90 bar, fell by 9.5 bar"],
+             "sagged": ["e: 0 -> 190 bar, fell to -0.4 bar 2.36 s after the step",
+                        "c: 0 -> 100 bar, fell to 10.0 bar 1.00 s after the step"]}
+    assert runs_with_findings(check) == 5
     assert runs_with_findings({"skipped": "no plant interface"}) == 0
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.closedloop.envelope import DENSE_GRID
+from ebs_surrogate.closedloop.model_check import hold_scenarios
 from ebs_surrogate.closedloop.scenarios import known_scenarios
 from ebs_surrogate.reporting.demo import DEMO_ENTRIES, _staging
 
@@ -74,7 +75,9 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
     # The actuator model file carries the closed-loop check, as one from `train` does.
     model = json.loads((demo_dir / "models" / "actuator.json").read_text())
     check = model["metrics"]["closed_loop_check"]
-    assert check["runs"] == len(known_scenarios()) + len(DENSE_GRID.scenarios())
+    # the scenarios, the dense grid and the two held steps (for any data top above 10 bar)
+    assert check["runs"] == len(known_scenarios()) + len(DENSE_GRID.scenarios()) + len(
+        hold_scenarios(200.0))
     assert summary["actuator"]["closed_loop_lowest_pressure"] == check["lowest_pressure"]
     # The preset's checked term: kept (and in the model) or dropped (and said so in the report).
     dropped = summary["actuator"]["dropped_terms"]["terms"]

@@ -11,21 +11,27 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.closedloop.envelope import DENSE_GRID
-from ebs_surrogate.closedloop.model_check import PRESSURE_FLOOR, closed_loop_check
+from ebs_surrogate.closedloop.model_check import (
+    HOLD_FRACTION,
+    PRESSURE_FLOOR,
+    closed_loop_check,
+    hold_scenarios,
+)
 from ebs_surrogate.closedloop.scenarios import known_scenarios
 from ebs_surrogate.data import Dataset, write_csv
+from ebs_surrogate.runtime import canfis, narx
 
-from .models import ALPHA, GAIN, STIFF, paper_model, servo_plant_model
+from .models import ACT_IN, ACT_OUT, ALPHA, GAIN, STIFF, TS, paper_model, servo_plant_model
 
-#: The shipped scenarios and the dense envelope grid's cells.
-RUNS = len(known_scenarios()) + len(DENSE_GRID.scenarios())
+#: The shipped scenarios, the dense envelope grid's cells and the two held steps.
+RUNS = len(known_scenarios()) + len(DENSE_GRID.scenarios()) + 2
 
 
 def test_a_physical_model_passes_the_closed_loop_check():
     rep = closed_loop_check(servo_plant_model(0.0))
-    assert rep["runs"] == RUNS == 116 and rep["verdicts"] == []
+    assert rep["runs"] == RUNS == 118 and rep["verdicts"] == []
     assert rep["below_floor"] == [] and rep["at_bound"] == [] and rep["stalled"] == []
-    assert rep["dipped"] == []
+    assert rep["dipped"] == [] and rep["sagged"] == []
     assert -1e-9 < rep["lowest_pressure"] < 1.0
 
 
@@ -34,8 +40,9 @@ def test_a_model_below_the_physical_floor_is_reported():
     assert rep["lowest_pressure"] == pytest.approx(-30.0)
     assert len(rep["below_floor"]) == rep["runs"]
     assert f"fell below {PRESSURE_FLOOR:g} bar" in rep["verdicts"][0]
-    # 30 bar short of its data at rest, it also stops short of the top step
-    assert rep["stalled"] == ["step_160_to_190: 160 -> 190 bar, at most 177.6 bar"]
+    # 30 bar short of its data at rest, it also stops short of the top step and of the held one
+    assert rep["stalled"] == ["step_160_to_190: 160 -> 190 bar, at most 177.6 bar",
+                              "held_109.1_to_218.2: 109.1 -> 218.2 bar, at most 198.2 bar"]
 
 
 def test_a_model_held_at_its_guard_bound_runs_away():
@@ -72,6 +79,39 @@ def test_a_model_whose_pressure_falls_during_an_apply_dips():
     assert rep["dipped"][0] == "step_20_to_110: 20 -> 110 bar, fell by 49.1 bar"
     assert len(rep["verdicts"]) == 1 and "FALLS DURING AN APPLY" in rep["verdicts"][0]
     assert rep["stalled"] == [] and rep["below_floor"] == [] and rep["at_bound"] == []
+
+
+def test_held_steps_go_to_the_top_of_the_data():
+    a, b = hold_scenarios(200.0)
+    assert (a.reference["initial"], b.reference["initial"]) == (0.0, 97.0)
+    assert a.reference["final"] == b.reference["final"] == HOLD_FRACTION * 200.0
+    assert a.duration - a.reference["t_step"] == pytest.approx(3.0)
+    assert hold_scenarios(float("inf")) == [] and hold_scenarios(5.0) == []
+
+
+def _leaky_model(leak: float) -> narx.NarxModel:
+    """p(k) = (1 - leak) p(k-1) + STIFF (V(k-1) - V(k-2)): at a held volume the pressure decays,
+    so holding it needs a volume that keeps growing, and the data end at 9 cm3 (270 bar)."""
+    st = narx.NarxStructure(ACT_IN, ACT_OUT, (
+        narx.Term("plunger_cmd", 1), narx.Term("actuator_volume", 1),
+        narx.Term("actuator_volume", 2), narx.Term("actuator_pressure", 1)))
+    cons = np.array([[[0.0, ALPHA / GAIN], [STIFF, 1.0 - ALPHA], [-STIFF, 0.0],
+                      [1.0 - leak, 0.0], [0.0, 0.0]]])
+    params = canfis.CanfisParams((1, 1, 1, 1), tuple(np.zeros(1) for _ in range(4)),
+                                 tuple(np.log([40.0]) for _ in range(4)), cons)
+    return narx.NarxModel("plant", st, params, TS, np.array([-40.0, -1.0, -1.0, -5.0]),
+                          np.array([40.0, 9.0, 9.0, 225.0]), np.array([0.0, 0.0]),
+                          output_lower=np.array([-5.0, -1.0]),
+                          output_upper=np.array([225.0, 9.0]))
+
+
+def test_a_model_that_does_not_hold_a_held_demand_is_reported():
+    assert closed_loop_check(_leaky_model(0.0))["verdicts"] == []
+    rep = closed_loop_check(_leaky_model(3e-4))
+    # The volume reaches the top of its data about 0.8 s into the 218 bar hold; from there the
+    # pressure decays while the controller holds the demand.
+    assert rep["sagged"] and rep["sagged"][0].startswith("held_0_to_218.2: 0 -> 218.2 bar, fell to")
+    assert any("does NOT HOLD a held demand" in v for v in rep["verdicts"])
 
 
 def test_a_model_without_the_plant_interface_or_units_is_skipped():

@@ -66,9 +66,10 @@ class CheckedFit:
 
 def runs_with_findings(check: dict[str, Any]) -> int:
     """How many runs of a closed-loop check (:func:`~.model_check.closed_loop_check`) have a
-    finding: below the floor, at a guard bound, stalled or dipped (0 for a skipped check)."""
+    finding: below the floor, at a guard bound, stalled, dipped or not holding a held demand
+    (0 for a skipped check)."""
     runs = set(check.get("below_floor", [])) | set(check.get("at_bound", []))
-    for key in ("stalled", "dipped"):
+    for key in ("stalled", "dipped", "sagged"):
         runs |= {text.split(":", 1)[0] for text in check.get(key, [])}
     return len(runs)
 
@@ -88,11 +89,11 @@ def fit_checked(fit: FitFunction, structure: NarxStructure, n_mfs: Sequence[int]
     checked : sequence of Term
         Terms of ``structure`` kept only when the model with them has no closed-loop verdict
         (:func:`~.model_check.closed_loop_check`: it runs away, falls below the physical floor,
-        stalls or dips).  Otherwise the model is trained again without them and kept, its
-        metrics recording ``dropped_terms`` (the terms and the verdicts that dropped them),
-        unless its own check finds more runs with a finding (:func:`runs_with_findings`); then
-        the model with them is kept, its metrics recording ``retained_terms`` (the terms, the
-        verdicts on it and those on the model without them).
+        stalls, dips or does not hold a held demand).  Otherwise the model is trained again
+        without them and kept, its metrics recording ``dropped_terms`` (the terms and the
+        verdicts that dropped them), unless its own check finds more runs with a finding
+        (:func:`runs_with_findings`); then the model with them is kept, its metrics recording
+        ``retained_terms`` (the terms, the verdicts on it and those on the model without them).
 
     Returns
     -------

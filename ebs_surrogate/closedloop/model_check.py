@@ -21,7 +21,14 @@ free run as the FMU) and reports what a physical brake circuit never does:
   the model *dips* during an apply.  The plant's pressure rises while the demand only does
   (the reference physics falls by at most 0.01 bar on the dense grid's steps); a model that
   leaves its data on the way can lose half the step there, as one of the reference data's
-  models did (52 bar on the step from 100 to 190 bar).
+  models did (52 bar on the step from 100 to 190 bar);
+* on a step to :data:`HOLD_FRACTION` of the highest pressure of its training data, held for
+  :data:`HOLD_SECONDS`, its pressure falls (by the dip bounds) after it got there: the model
+  does not *hold* a demand the controller holds.  A brake circuit's pressure is a function of
+  the fluid in it; a model whose pressure at a held volume decays near the top of its data
+  makes the controller push the volume past the data, where the pressure can fall to the floor
+  (two of the six actuator models of an earlier recipe of the reference data did so on a held
+  190 bar demand, 3 s long; the grid's runs, 0.5 s after each step, saw none of it).
 
 It needs no reference plant, so it also applies to a model of a real actuator; it checks that
 the model is physically plausible in closed loop, not that it agrees with the plant (that is
@@ -44,10 +51,11 @@ from .envelope import DENSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
 from .harness import run_closed_loop
 from .metrics import step_metrics
 from .plants import INPUT, OUTPUTS, NarxPlant
+from .scenario_model import Scenario
 from .scenarios import known_scenarios, load_scenario
 
-__all__ = ["DIP_FRACTION", "DIP_MIN_BAR", "PRESSURE_FLOOR", "closed_loop_check",
-           "record_closed_loop_check"]
+__all__ = ["DIP_FRACTION", "DIP_MIN_BAR", "HOLD_FRACTION", "HOLD_SECONDS", "PRESSURE_FLOOR",
+           "closed_loop_check", "hold_scenarios", "record_closed_loop_check"]
 
 #: Lowest pressure a physical brake circuit can show, bar (the fidelity target's floor).
 PRESSURE_FLOOR = ENVELOPE_TARGETS["min_pressure_bar"]
@@ -55,6 +63,41 @@ PRESSURE_FLOOR = ENVELOPE_TARGETS["min_pressure_bar"]
 DIP_FRACTION = 0.1
 #: Smallest fall during a step up that counts as a dip, bar (sensor-noise size falls do not).
 DIP_MIN_BAR = 1.0
+#: Level of the held steps, as a fraction of the highest pressure of the training data.
+HOLD_FRACTION = 0.97
+#: How long the held steps hold their level, s.
+HOLD_SECONDS = 3.0
+#: How long a held step holds its start level first, s.
+_HOLD_LEAD = 0.3
+
+
+def hold_scenarios(p_data: float, *, noise_rms: float = 0.0) -> list[Scenario]:
+    """Steps from rest and from half-way to ``HOLD_FRACTION * p_data`` bar, held.
+
+    Parameters
+    ----------
+    p_data : float
+        Highest pressure of the model's training data, bar.
+    noise_rms : float
+        Measurement noise of the runs, bar rms.
+
+    Returns
+    -------
+    list of Scenario
+        Two steps (none when ``p_data`` is not a finite pressure above 10 bar), each holding
+        its start level :data:`_HOLD_LEAD` s and its level :data:`HOLD_SECONDS` s.
+    """
+    if not (math.isfinite(p_data) and p_data > 10.0):
+        return []
+    level = round(HOLD_FRACTION * p_data, 1)
+    return [
+        Scenario(name=f"held_{a:g}_to_{level:g}",
+                 description=f"{a:g} -> {level:g} bar, held {HOLD_SECONDS:g} s",
+                 duration=_HOLD_LEAD + HOLD_SECONDS, sample_time=SAMPLE_TIME, kind="step",
+                 reference={"initial": a, "final": level, "t_step": _HOLD_LEAD},
+                 noise_rms=noise_rms, eval_start=_HOLD_LEAD)
+        for a in (0.0, round(level / 2.0, 1))
+    ]
 
 
 def closed_loop_check(
@@ -83,7 +126,8 @@ def closed_loop_check(
         (runs where an output reached its guard bound), ``stalled`` (steps up to a pressure
         of the training data whose pressure never got to 90 % of the step), ``dipped`` (such
         steps where it fell by more than :data:`DIP_FRACTION` of the step on the way, worst
-        first), ``limited_runs``
+        first), ``sagged`` (held steps, :func:`hold_scenarios`, whose pressure fell below the
+        demand by more than the dip bounds after reaching it, worst first), ``limited_runs``
         (runs where an output limit of the model held an output,
         :mod:`ebs_surrogate.identification.limits`),
         ``guarded_runs`` (runs where the guard acted at all) and ``verdicts`` (plain lines,
@@ -104,16 +148,18 @@ def closed_loop_check(
     idx = [st.outputs.index(name) for name in OUTPUTS]
     ylo, yhi = (b[idx] for b in model.guard_bounds()[2:])
     limits = None if model.output_limits is None else [b[idx] for b in model.output_limits]
+    p_data = float(model.output_upper[idx[0]]) if model.output_upper is not None else math.inf
+    holds = hold_scenarios(p_data, noise_rms=grid.noise_rms)
     cases = [load_scenario(name) for name in known_scenarios()]
-    cases += [sc for _, sc in grid.scenarios()]
+    cases += [sc for _, sc in grid.scenarios()] + holds
     lowest, lowest_run = math.inf, ""
     below: list[str] = []
     at_bound: list[str] = []
     limited: list[str] = []
     stalled: list[str] = []
     dipped: list[tuple[float, str]] = []
+    sagged: list[tuple[float, str]] = []
     steps_up = 0
-    p_data = float(model.output_upper[idx[0]]) if model.output_upper is not None else math.inf
     guarded = 0
     for sc in cases:
         run = run_closed_loop(make_controller(controller, sample_time=SAMPLE_TIME), plant, sc,
@@ -137,7 +183,12 @@ def closed_loop_check(
             fall = _dip(sc, run)
             if fall is not None:
                 dipped.append(fall)
+        if sc in holds:
+            sag = _sag(sc, run)
+            if sag is not None:
+                sagged.append(sag)
     dipped.sort(key=lambda item: -item[0])
+    sagged.sort(key=lambda item: -item[0])
     n = len(cases)
     verdicts = []
     where = f"in closed loop with the {controller} boost controller"
@@ -164,9 +215,17 @@ def closed_loop_check(
             f"reaching 90 % of it (worst: {dipped[0][1]}); a brake circuit's pressure does not "
             "fall while the demand only rises"
         )
+    if sagged:
+        verdicts.append(
+            f"{where} the model does NOT HOLD a held demand: on {len(sagged)} of {len(holds)} "
+            f"steps to {100 * HOLD_FRACTION:g} % of the highest pressure of its training data, "
+            f"held {HOLD_SECONDS:g} s, its pressure fell below the demand after reaching it "
+            f"(worst: {sagged[0][1]}); a brake circuit holds the pressure its controller holds"
+        )
     return {"controller": controller, "runs": n, "lowest_pressure": lowest,
             "lowest_run": lowest_run, "below_floor": below, "at_bound": at_bound,
             "stalled": stalled, "dipped": [text for _, text in dipped],
+            "sagged": [text for _, text in sagged],
             "limited_runs": limited, "guarded_runs": int(guarded), "verdicts": verdicts}
 
 
@@ -199,6 +258,26 @@ def _dip(sc: Any, run: Any) -> tuple[float, str] | None:
     fall = float(np.max(np.maximum.accumulate(seg) - seg))
     if fall > max(DIP_FRACTION * (b - a), DIP_MIN_BAR):
         return fall, f"{sc.name}: {a:g} -> {b:g} bar, fell by {fall:.1f} bar"
+    return None
+
+
+def _sag(sc: Any, run: Any) -> tuple[float, str] | None:
+    """For a held step (:func:`hold_scenarios`): how far the pressure fell below the demand
+    after it first got to 90 % of the step, with a description, when that exceeds the dip
+    bounds; else None (also when it never got there: :func:`_stall` reports that)."""
+    if not run.ok:
+        return None
+    a, b, t_step = (float(sc.reference[k]) for k in ("initial", "final", "t_step"))
+    p = run.pressure[run.time >= t_step - 1e-12]
+    reached = np.flatnonzero(p >= a + 0.9 * (b - a))
+    if not reached.size:
+        return None
+    seg = p[int(reached[0]):]
+    low = float(np.min(seg))
+    if b - low > max(DIP_FRACTION * (b - a), DIP_MIN_BAR):
+        at = float(run.time[run.time >= t_step - 1e-12][int(reached[0]) + int(np.argmin(seg))])
+        return b - low, (f"{sc.name}: {a:g} -> {b:g} bar, fell to {low:.1f} bar "
+                         f"{at - t_step:.2f} s after the step")
     return None
 
 
