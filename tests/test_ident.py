@@ -12,7 +12,13 @@ from ebs_surrogate.cli import main
 from ebs_surrogate.data import read_csv, write_csv
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.plant import generate_ident, generate_steps
-from ebs_surrogate.plant.excitation import MAX_DEMAND_BAR, SEGMENT_KINDS, ident_demand
+from ebs_surrogate.plant.excitation import (
+    MAX_DEMAND_BAR,
+    SEGMENT_KINDS,
+    TOP_MARGIN_BAR,
+    ident_demand,
+    top_holds,
+)
 from ebs_surrogate.reporting.envelope_plots import coverage_stats, demand_transitions, plot_coverage
 
 
@@ -56,9 +62,31 @@ def test_demand_of_chosen_segment_kinds():
         ident_demand(20.0, rng(0), kinds=())
 
 
+def test_top_holds_hold_every_part_of_the_band_at_the_top():
+    d = top_holds(6, np.random.default_rng(4))
+    assert np.array_equal(d, top_holds(6, np.random.default_rng(4)))
+    assert np.all(d[:200] == 0.0) and np.all(d[-400:] == 0.0)
+    assert d.max() <= MAX_DEMAND_BAR + TOP_MARGIN_BAR
+    # Plateaus: runs of one value (the shaped demand is exactly flat where it is held).
+    edges = np.flatnonzero(np.diff(d) != 0.0) + 1
+    starts, stops = np.r_[0, edges], np.r_[edges, d.size]
+    long = (stops - starts) >= 1000  # held at least 1 s
+    top = d[starts[long]]
+    top = top[top >= MAX_DEMAND_BAR - TOP_MARGIN_BAR]
+    assert top.size == 6
+    # One level in each sixth of the band: the highest is near its top.
+    parts = np.floor((top - (MAX_DEMAND_BAR - TOP_MARGIN_BAR)) / (2 * TOP_MARGIN_BAR / 6))
+    assert sorted(parts.tolist()) == [0, 1, 2, 3, 4, 5]
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(DataError, match="n_holds"):
+            top_holds(bad, np.random.default_rng(0))  # type: ignore[arg-type]
+
+
 def test_steps_record_of_the_default_experiment(reference_dir: Path):
     steps = read_csv(reference_dir / "steps.csv")
-    assert steps.duration == pytest.approx(60.0) and steps.sample_time == pytest.approx(1e-3)
+    assert 70.0 < steps.duration < 74.0 and steps.sample_time == pytest.approx(1e-3)
+    # A demand held at the top of the operating range stays inside the data.
+    assert np.mean(steps["actuator_pressure"] > MAX_DEMAND_BAR) > 0.02
     assert {"plunger_cmd", "actuator_pressure", "actuator_volume", "pressure_demand"} <= set(
         steps.signals)
     cov = coverage_stats(steps)

@@ -23,6 +23,11 @@ demand to 2500 bar/s and the closed-loop harness's controller to 3000 bar/s) and
 the production module can make it (unshaped steps gave 20 mm command jumps in one sample, a
 regime no controller in the loop produces).
 
+:func:`top_holds` is a profile of its own for the top of the range: long holds at levels up to
+:data:`TOP_MARGIN_BAR` above :data:`MAX_DEMAND_BAR`, so that data holding a demand at the top
+of the operating range do not end just below it (a uniform level in 0-200 bar rarely lands
+near 200, and a segment holds it for at most 0.6 s).
+
 All levels, times and rates come from the ``numpy.random.Generator`` passed in; the same
 generator state gives the same profile.
 """
@@ -36,10 +41,13 @@ import numpy as np
 from ..errors import DataError
 from ..units import SAMPLE_TIME
 
-__all__ = ["ident_demand", "SEGMENT_KINDS", "MAX_DEMAND_BAR", "DEMAND_RATE_LIMIT_BAR_S"]
+__all__ = ["ident_demand", "top_holds", "SEGMENT_KINDS", "MAX_DEMAND_BAR", "TOP_MARGIN_BAR",
+           "DEMAND_RATE_LIMIT_BAR_S"]
 
 #: Upper end of the demand range excited by the identification experiment (bar).
 MAX_DEMAND_BAR = 200.0
+#: How far above and below :data:`MAX_DEMAND_BAR` the levels of :func:`top_holds` lie (bar).
+TOP_MARGIN_BAR = 15.0
 #: Rate limit of the shaped demand (bar/s), both directions.
 DEMAND_RATE_LIMIT_BAR_S = 3000.0
 
@@ -137,6 +145,14 @@ _SEGMENTS: dict[str, tuple[Segment, float]] = {
 SEGMENT_KINDS: tuple[str, ...] = tuple(_SEGMENTS)
 
 
+def _check_draw(rng: np.random.Generator, sample_time: float) -> None:
+    """Refuse a sample time outside (0, 10 ms] or an ``rng`` that is not a Generator."""
+    if not (np.isfinite(sample_time) and 0.0 < sample_time <= 0.01):
+        raise DataError(f"`sample_time` must be in (0, 0.01] s, got {sample_time!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise DataError(f"`rng` must be a numpy.random.Generator, got {type(rng).__name__}")
+
+
 def ident_demand(
     duration_s: float,
     rng: np.random.Generator,
@@ -168,10 +184,7 @@ def ident_demand(
     """
     if not (np.isfinite(duration_s) and duration_s >= 2.0):
         raise DataError(f"`duration_s` must be at least 2 s, got {duration_s!r}")
-    if not (np.isfinite(sample_time) and 0.0 < sample_time <= 0.01):
-        raise DataError(f"`sample_time` must be in (0, 0.01] s, got {sample_time!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise DataError(f"`rng` must be a numpy.random.Generator, got {type(rng).__name__}")
+    _check_draw(rng, sample_time)
     n = int(round(duration_s / sample_time)) + 1
     head = int(np.ceil(0.2 / sample_time))
     tail = int(np.ceil(0.3 / sample_time))
@@ -210,3 +223,46 @@ def _shape(raw: np.ndarray, dt: float) -> np.ndarray:
         return out
     padded = np.pad(out, (width - 1, 0), mode="edge")  # causal: no demand before its cause
     return np.convolve(padded, np.ones(width) / width, mode="valid")
+
+
+def top_holds(
+    n_holds: int, rng: np.random.Generator, sample_time: float = SAMPLE_TIME
+) -> np.ndarray:
+    """Draw long holds at the top of the operating range and just above it.
+
+    Parameters
+    ----------
+    n_holds : int
+        Number of holds (at least 1).
+    rng : numpy.random.Generator
+        Source of all randomness.
+    sample_time : float
+        Sample time in s.
+
+    Returns
+    -------
+    ndarray
+        Pressure demand in bar, shaped as :func:`ident_demand`'s: 0.2 s at rest, then for each
+        hold a start level held 0.2-0.5 s (the level the last hold ended at for the even
+        holds, a random level in 0-160 bar for the odd ones) and a step to a level in
+        ``MAX_DEMAND_BAR`` +- :data:`TOP_MARGIN_BAR` held 1-2 s; then 0.5 s at rest.  The
+        levels are stratified: one in each of ``n_holds`` equal parts of that band, in random
+        order.  About ``0.7 + 1.85 n_holds`` s long.
+    """
+    if isinstance(n_holds, bool) or not isinstance(n_holds, int) or n_holds < 1:
+        raise DataError(f"`n_holds` must be a positive integer, got {n_holds!r}")
+    _check_draw(rng, sample_time)
+    # Stratified levels: one in each of n_holds equal parts of the band, in random order, so
+    # the highest hold is always within 2 * TOP_MARGIN_BAR / n_holds of the band's top.
+    band = 2.0 * TOP_MARGIN_BAR / n_holds
+    levels = (MAX_DEMAND_BAR - TOP_MARGIN_BAR
+              + (rng.permutation(n_holds) + rng.uniform(size=n_holds)) * band)
+    parts = [_hold(0.0, 0.2, sample_time)]
+    level = 0.0
+    for i in range(n_holds):
+        start = level if i % 2 == 0 else rng.uniform(0.0, 160.0)
+        level = float(levels[i])
+        parts += [_hold(start, rng.uniform(0.2, 0.5), sample_time),
+                  _hold(level, rng.uniform(1.0, 2.0), sample_time)]
+    parts.append(_hold(0.0, 0.5, sample_time))
+    return _shape(np.concatenate(parts), sample_time)

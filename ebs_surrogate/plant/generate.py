@@ -12,7 +12,7 @@ from ..signals import SIGNAL_NAMES, unit_of
 from ..units import SAMPLE_TIME
 from .actuator import ActuatorPlant
 from .controller import ModuleController
-from .excitation import ident_demand
+from .excitation import ident_demand, top_holds
 from .maneuvers import pedal_profile
 from .module import BrakeModule
 from .params import PlantParams
@@ -40,10 +40,12 @@ DEFAULT_SETS: dict[str, tuple[str, float]] = {
 }
 
 #: The default experiment's second training record, ``steps.csv``: (segment kinds of
-#: :func:`~ebs_surrogate.plant.excitation.ident_demand`, duration in s).  Pressure-demand steps
-#: from held levels, releases, fast applies and ramps through the production controller: the
-#: pedal maneuvers of ``train.csv`` never drive the servo error as far as a step from rest does.
-STEPS_SET: tuple[tuple[str, ...], float] = (("step", "fast_apply", "ramp"), 60.0)
+#: :func:`~ebs_surrogate.plant.excitation.ident_demand`, duration in s, number of
+#: :func:`~ebs_surrogate.plant.excitation.top_holds` after them).  Pressure-demand steps from
+#: held levels, releases, fast applies and ramps through the production controller (the pedal
+#: maneuvers of ``train.csv`` never drive the servo error as far as a step from rest does), then
+#: long holds at 185-215 bar (without them the data end just below 200 bar).
+STEPS_SET: tuple[tuple[str, ...], float, int] = (("step", "fast_apply", "ramp"), 60.0, 6)
 
 #: Identification experiment (``generate --experiment ident``): key -> (source, duration in s).
 #: ``ident`` sets are envelope-covering pressure demands (:mod:`.excitation`) through the
@@ -59,7 +61,8 @@ IDENT_SETS: dict[str, tuple[str, float]] = {
 #: Experiments of ``generate --experiment``: name -> one-line description.
 EXPERIMENTS: dict[str, str] = {
     "default": "train.csv (60 s mixed pedal maneuvers), steps.csv (60 s of pressure-demand "
-               "steps, fast applies and ramps), val1-3.csv (20 s each)",
+               "steps, fast applies and ramps, then 12 s of holds at 185-215 bar), "
+               "val1-3.csv (20 s each)",
     "ident": "train.csv (90 s envelope excitation in closed loop), val1-3.csv (as default), "
              "val4.csv (20 s held-out envelope excitation)",
 }
@@ -373,12 +376,19 @@ def generate_steps(seed: int = 0) -> Dataset:
     Returns
     -------
     Dataset
-        60 s at 1 kHz with the sensor noise of the default data: pressure-demand steps from held
-        levels to random levels (releases included), fast applies from rest ending at 20-80 bar
-        and ramps at 100-3000 bar/s (:data:`STEPS_SET`), through the production boost
-        controller and the actuator; the columns of :func:`generate_ident`'s envelope sets.
+        About 72 s at 1 kHz with the sensor noise of the default data, through the production
+        boost controller and the actuator (:data:`STEPS_SET`): 60 s of pressure-demand steps
+        from held levels to random levels (releases included), fast applies from rest ending at
+        20-80 bar and ramps at 100-3000 bar/s, then six holds of 1-2 s at 185-215 bar, reached
+        from the last hold or from a held level in 0-160 bar; the columns of
+        :func:`generate_ident`'s envelope sets.
     """
     seed = check_seed(seed)
     child = np.random.SeedSequence(seed).spawn(len(DEFAULT_SETS) + 3)[-1]
-    kinds, duration = STEPS_SET
-    return _envelope_set("steps", child, duration, kinds)
+    kinds, duration, n_top = STEPS_SET
+    ss_demand, ss_noise, ss_top = child.spawn(3)
+    demand = np.concatenate([
+        ident_demand(duration, np.random.default_rng(ss_demand), kinds=kinds),
+        top_holds(n_top, np.random.default_rng(ss_top))])
+    noise_seed = int(ss_noise.generate_state(1)[0])
+    return simulate_pressure_demand(demand, seed=noise_seed, noise=True, name="steps")
