@@ -36,6 +36,13 @@ def test_full_grid_is_the_issue_grid():
     assert desc["cell"] == "release_20_to_10"
     ref = sc.reference_signal()
     assert ref[0] == 20.0 and ref[-1] == 10.0 and sc.eval_start == FULL_GRID.hold
+    # and two steps to the top of the range, held 3 s (scored apart from the cells)
+    a, b = FULL_GRID.held_scenarios()
+    assert (a.name, b.name) == ("held_0_to_200", "held_100_to_200")
+    assert b.reference_signal()[0] == 100.0 and b.reference_signal()[-1] == 200.0
+    assert b.duration - b.reference["t_step"] == pytest.approx(3.0)
+    from ebs_surrogate.closedloop.envelope import GRIDS
+    assert GRIDS["none"].held_scenarios() == [] and len(GRIDS["coarse"].held_scenarios()) == 2
 
 
 def test_dense_grid_steps_from_every_level_to_every_other():
@@ -106,6 +113,8 @@ def test_identical_plants_meet_every_target(physics_fmu):
             assert cell["t90_error_pct"] == 0.0 and cell["overshoot_error_pp"] == 0.0
     assert not doc["scenarios"]["step_small"]["limits_failed_by_surrogate_only"]
     assert doc["summary"]["surrogate_extrapolated_runs"] == []  # a physics FMU never does
+    assert doc["summary"]["held"] == doc["summary"]["held_passed"] == 2
+    assert doc["targets"]["held"] == {"value": 2, "target": 2, "pass": True}
 
 
 def test_fidelity_lists_the_runs_where_the_surrogate_extrapolated(fmus):
@@ -113,7 +122,8 @@ def test_fidelity_lists_the_runs_where_the_surrogate_extrapolated(fmus):
 
     # The random actuator model was "trained" on pressures of -2 to 2 bar: every run leaves it.
     run = run_fidelity(fmus["actuator"]["fmu"], reference="physics", scenarios=["step_small"],
-                       grid=EnvelopeGrid(step_from=(0.0,), step_to=(30.0,), ramp_rates=()))
+                       grid=EnvelopeGrid(step_from=(0.0,), step_to=(30.0,), ramp_rates=(),
+                                         held_from=()))
     doc = run.doc
     assert doc["scenarios"]["step_small"]["surrogate_extrapolated"] is True
     assert doc["grid"]["step_0_to_30"]["surrogate_extrapolated"] is True
@@ -135,12 +145,21 @@ def test_slower_plant_misses_the_grid(slow_fmu, tmp_path):
     [outside] = [line for line in target_lines(doc) if line.startswith("cells outside: ")]
     assert f"step_0_to_100 (t90 {slow['t90_error_pct']:+.1f} %" in outside
     assert doc["grid"]["ramp_apply_1000"]["rms_difference"] > 0.5
+    # The weaker motor is slower to the top of the range too, and the held steps say so.
+    assert not doc["targets"]["held"]["pass"]
+    assert not doc["held"]["held_0_to_200"]["fidelity"]["t90"]["pass"]
+    assert any(line.startswith("held steps (3 s at the top of the range) meeting every "
+                               "scenario target: ") and "MISSED" in line
+               for line in target_lines(doc))
     figures = write_fidelity(run, tmp_path)
-    assert set(figures) == {"envelope_steps", "envelope_ramps"}
-    for name in ("fidelity.json", "fidelity.md", "envelope_steps.png", "envelope_ramps.png"):
+    assert set(figures) == {"envelope_steps", "envelope_ramps", "held_0_to_200",
+                            "held_100_to_200"}
+    for name in ("fidelity.json", "fidelity.md", "envelope_steps.png", "envelope_ramps.png",
+                 "fidelity_held_0_to_200.png"):
         assert (tmp_path / name).is_file(), name
     table = (tmp_path / "fidelity.md").read_text()
     assert "| step_0_to_100 |" in table and "**no**" in table
+    assert "## Held steps" in table and "| held_0_to_200 |" in table
 
 
 def test_cli_exit_1_when_a_scenario_target_is_missed(slow_fmu, physics_fmu, tmp_path, capsys):

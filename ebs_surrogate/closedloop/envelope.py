@@ -42,6 +42,10 @@ class EnvelopeGrid:
     ``a != b`` (``b < a`` is a release): the demand holds ``a`` for ``hold`` (the plant starts at
     rest and settles there), steps to ``b`` and is scored over the ``after`` seconds that follow.
     Ramp cells: ``ramp_low -> ramp_high`` (apply) and back (release, after a hold) at each rate.
+    Held steps: from each level of ``held_from`` (held ``hold``) to ``held_to``, held
+    ``held_for`` seconds and scored like a scenario over all of them: the grid's cells score
+    0.5 s after each step and cannot see a surrogate whose pressure falls while a demand at the
+    top of the range is held.
     """
 
     step_from: tuple[float, ...] = (0.0, 20.0, 50.0, 100.0, 150.0)
@@ -53,6 +57,21 @@ class EnvelopeGrid:
     after: float = 0.5
     noise_rms: float = 0.3
     sample_time: float = SAMPLE_TIME
+    held_from: tuple[float, ...] = (0.0, 100.0)
+    held_to: float = 200.0
+    held_for: float = 3.0
+
+    def held_scenarios(self) -> list[Scenario]:
+        """The held steps, as scenarios named ``held_<from>_to_<to>``."""
+        return [
+            Scenario(name=f"held_{a:g}_to_{self.held_to:g}",
+                     description=f"{a:g} -> {self.held_to:g} bar, held {self.held_for:g} s",
+                     duration=self.hold + self.held_for, sample_time=self.sample_time,
+                     kind="step",
+                     reference={"initial": a, "final": self.held_to, "t_step": self.hold},
+                     noise_rms=self.noise_rms, eval_start=self.hold)
+            for a in self.held_from
+        ]
 
     def step_cells(self) -> list[tuple[float, float]]:
         """The ``(from, to)`` pairs, row by row."""
@@ -89,17 +108,20 @@ class EnvelopeGrid:
         return out
 
 
-#: The envelope grid (the demo runs it): 29 step/release cells and 8 ramp cells.
+#: The envelope grid (the demo runs it): 29 step/release cells, 8 ramp cells and the two held
+#: steps to 200 bar.
 FULL_GRID = EnvelopeGrid()
-#: A coarser grid for quick runs: 12 step/release cells and 4 ramp cells.
+#: A coarser grid for quick runs: 12 step/release cells, 4 ramp cells and the held steps.
 COARSE_GRID = EnvelopeGrid(step_from=(0.0, 50.0, 150.0), step_to=(10.0, 60.0, 100.0, 180.0),
                            ramp_rates=(300.0, 3000.0))
 #: A denser grid, for a model about to be trusted: steps from every held level 0, 20, ..., 180
-#: bar to every level 10, 30, ..., 190 bar (100 step/release cells) and the 8 ramp cells.
+#: bar to every level 10, 30, ..., 190 bar (100 step/release cells), the 8 ramp cells and the
+#: held steps.
 DENSE_GRID = EnvelopeGrid(step_from=tuple(float(a) for a in range(0, 181, 20)),
                           step_to=tuple(float(b) for b in range(10, 191, 20)))
 GRIDS: dict[str, EnvelopeGrid] = {"full": FULL_GRID, "coarse": COARSE_GRID, "dense": DENSE_GRID,
-                                  "none": EnvelopeGrid(step_from=(), step_to=(), ramp_rates=())}
+                                  "none": EnvelopeGrid(step_from=(), step_to=(), ramp_rates=(),
+                                                       held_from=())}
 
 
 def _num(value: Any) -> float | None:

@@ -282,7 +282,8 @@ def run_fidelity(
     path, scs, cases, dt = check_inputs(surrogate_fmu, reference, controller, scenarios, grid,
                                         seed=seed)
     doc: dict[str, Any] = {"surrogate": str(surrogate_fmu), "reference": str(reference),
-                           "controller": controller, "seed": seed, "scenarios": {}, "grid": {}}
+                           "controller": controller, "seed": seed, "scenarios": {}, "grid": {},
+                           "held": {}}
     run = FidelityRun(doc)
     tick = progress if progress is not None else (lambda name: None)
     model = surrogate_model(path)  # the FMU's model file, read once
@@ -299,29 +300,7 @@ def run_fidelity(
             ready()
         for sc in scs:
             r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
-            e_ref, e_sur = evaluate(r_ref, sc), evaluate(r_sur, sc)
-            checks = {name: {"reference": c.pop("physics"), **c} for name, c in
-                      _fidelity_checks(e_ref["metrics"], e_sur["metrics"]).items()}
-            lost = _limits_passed_only_by("reference", e_ref, e_sur)
-            gained = _limits_passed_only_by("surrogate", e_ref, e_sur)  # it hides a failure
-            doc["scenarios"][sc.name] = {
-                "reference": e_ref,
-                "surrogate": e_sur,
-                "reference_completed": r_ref.ok,
-                "surrogate_completed": r_sur.ok,
-                "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
-                "demand_beyond_data": _beyond_data(sc, top),
-                "surrogate_limited": _held(r_sur, limits),
-                "reference_min_pressure": _num(np.min(r_ref.pressure)) if r_ref.n_samples
-                else None,
-                "surrogate_min_pressure": _num(np.min(r_sur.pressure)) if r_sur.n_samples
-                else None,
-                "fidelity": checks,
-                "limits_failed_by_surrogate_only": lost,
-                "limits_passed_by_surrogate_only": gained,
-                "passed": bool(r_sur.ok and not lost and not gained
-                               and all(c["pass"] for c in checks.values())),
-            }
+            doc["scenarios"][sc.name] = _score_scenario(r_ref, r_sur, sc, top, limits)
             run.scenario_runs[sc.name] = (r_ref, r_sur)
             tick(sc.name)
         for desc, sc in cases:
@@ -330,26 +309,62 @@ def run_fidelity(
                                          "demand_beyond_data": _beyond_data(sc, top),
                                          "surrogate_limited": _held(r_sur, limits)}
             tick(desc["cell"])
+        for sc in grid.held_scenarios():
+            r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
+            doc["held"][sc.name] = _score_scenario(r_ref, r_sur, sc, top, limits)
+            run.scenario_runs[sc.name] = (r_ref, r_sur)
+            tick(sc.name)
     _summarise(doc)
     doc["summary"]["stopped"] = stopped
     return run
 
 
+def _score_scenario(r_ref: ClosedLoopResult, r_sur: ClosedLoopResult, sc: Scenario,
+                    top: float | None, limits: dict[str, tuple[float, float]]
+                    ) -> dict[str, Any]:
+    """A scenario's (or held step's) entry of ``fidelity.json``: both plants' metrics and
+    limits, the fidelity checks, the limits only one plant passes, and ``passed``."""
+    e_ref, e_sur = evaluate(r_ref, sc), evaluate(r_sur, sc)
+    checks = {name: {"reference": c.pop("physics"), **c} for name, c in
+              _fidelity_checks(e_ref["metrics"], e_sur["metrics"]).items()}
+    lost = _limits_passed_only_by("reference", e_ref, e_sur)
+    gained = _limits_passed_only_by("surrogate", e_ref, e_sur)  # it hides a failure
+    return {
+        "reference": e_ref,
+        "surrogate": e_sur,
+        "reference_completed": r_ref.ok,
+        "surrogate_completed": r_sur.ok,
+        "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
+        "demand_beyond_data": _beyond_data(sc, top),
+        "surrogate_limited": _held(r_sur, limits),
+        "reference_min_pressure": _num(np.min(r_ref.pressure)) if r_ref.n_samples else None,
+        "surrogate_min_pressure": _num(np.min(r_sur.pressure)) if r_sur.n_samples else None,
+        "fidelity": checks,
+        "limits_failed_by_surrogate_only": lost,
+        "limits_passed_by_surrogate_only": gained,
+        "passed": bool(r_sur.ok and not lost and not gained
+                       and all(c["pass"] for c in checks.values())),
+    }
+
+
 def _summarise(doc: dict[str, Any]) -> None:
     cells = doc["grid"].values()
+    runs = {**doc["scenarios"], **doc.get("held", {})}  # the runs scored like a scenario
     steps = [c for c in cells if c["within"] is not None]
     within = sum(1 for c in steps if c["within"])
     mins = [v for v in
             [c["surrogate"].get("min_pressure") for c in cells]
-            + [s["surrogate_min_pressure"] for s in doc["scenarios"].values()]
+            + [s["surrogate_min_pressure"] for s in runs.values()]
             if v is not None]
     ref_mins = [v for v in
                 [c["reference"].get("min_pressure") for c in cells]
-                + [s["reference_min_pressure"] for s in doc["scenarios"].values()]
+                + [s["reference_min_pressure"] for s in runs.values()]
                 if v is not None]
     incomplete = [name for name, s in doc["scenarios"].items()  # in the order they ran
                   if not (s["surrogate_completed"] and s.get("reference_completed", True))] + [
-        c["cell"] for c in cells if not c["completed"]]
+        c["cell"] for c in cells if not c["completed"]] + [
+        name for name, s in doc.get("held", {}).items()
+        if not (s["surrogate_completed"] and s.get("reference_completed", True))]
     fraction = within / len(steps) if steps else None
     lowest = min(mins) if mins else None
     doc["summary"] = {
@@ -363,18 +378,23 @@ def _summarise(doc: dict[str, Any]) -> None:
         "reference_min_pressure": min(ref_mins) if ref_mins else None,
         "runs_below_min_pressure": sum(
             1 for v in [c["surrogate"].get("min_pressure") for c in cells]
-            + [s["surrogate_min_pressure"] for s in doc["scenarios"].values()]
+            + [s["surrogate_min_pressure"] for s in runs.values()]
             if v is not None and v < ENVELOPE_TARGETS["min_pressure_bar"]),
         "incomplete_runs": incomplete,
         "surrogate_extrapolated_runs": [
             name for name, s in doc["scenarios"].items() if s["surrogate_extrapolated"]]
-        + [c["cell"] for c in cells if c.get("surrogate_extrapolated")],
+        + [c["cell"] for c in cells if c.get("surrogate_extrapolated")]
+        + [name for name, s in doc.get("held", {}).items() if s["surrogate_extrapolated"]],
         "demand_beyond_data_runs": [
             name for name, s in doc["scenarios"].items() if s.get("demand_beyond_data")]
-        + [c["cell"] for c in cells if c.get("demand_beyond_data")],
+        + [c["cell"] for c in cells if c.get("demand_beyond_data")]
+        + [name for name, s in doc.get("held", {}).items() if s.get("demand_beyond_data")],
         "surrogate_limited_runs": [
             name for name, s in doc["scenarios"].items() if s.get("surrogate_limited")]
-        + [c["cell"] for c in cells if c.get("surrogate_limited")],
+        + [c["cell"] for c in cells if c.get("surrogate_limited")]
+        + [name for name, s in doc.get("held", {}).items() if s.get("surrogate_limited")],
+        "held": len(doc.get("held", {})),
+        "held_passed": sum(1 for s in doc.get("held", {}).values() if s["passed"]),
     }
     targets = {
         "scenarios": {"value": doc["summary"]["scenarios_passed"],
@@ -389,5 +409,8 @@ def _summarise(doc: dict[str, Any]) -> None:
                          and lowest >= ENVELOPE_TARGETS["min_pressure_bar"]},
         "completed": {"value": len(incomplete), "target": 0, "pass": not incomplete},
     }
+    if doc.get("held"):
+        targets["held"] = {"value": doc["summary"]["held_passed"], "target": len(doc["held"]),
+                           "pass": all(s["passed"] for s in doc["held"].values())}
     doc["targets"] = targets
     doc["passed"] = all(t["pass"] for t in targets.values())

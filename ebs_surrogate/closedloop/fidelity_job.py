@@ -56,11 +56,11 @@ def markdown_table(head: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
-def scenario_rows(doc: dict[str, Any]) -> list[list[str]]:
+def scenario_rows(doc: dict[str, Any], key: str = "scenarios") -> list[list[str]]:
     """One row per scenario (reference / surrogate; ✗ marks a missed target, and names the
-    limits whose verdict differs between the plants)."""
+    limits whose verdict differs between the plants); ``key="held"``: per held step."""
     rows = []
-    for name, sc in doc["scenarios"].items():
+    for name, sc in doc.get(key, {}).items():
         cells = [name]
         for metric, scale in _SCALE.items():
             c = sc["fidelity"].get(metric)
@@ -117,11 +117,23 @@ def target_lines(doc: dict[str, Any]) -> list[str]:
         + (f" ({100 * frac:.1f} %, target ≥ 95 %)" if frac is not None else "")
         + f" -- {'met' if t['cells_within_fraction']['pass'] else 'MISSED'}",
         *_missed_cells(doc),
+        *_held_line(doc),
         f"lowest surrogate pressure in any run: {_f(s['surrogate_min_pressure'], '.2f')} bar "
         f"(target ≥ −1; reference {_f(s['reference_min_pressure'], '.2f')}{floor}) -- "
         f"{'met' if t['min_pressure']['pass'] else 'MISSED'}",
         _completed_line(doc),
     ] + _extrapolated_line(s) + _beyond_data_line(doc) + _limited_line(doc)
+
+
+def _held_line(doc: dict[str, Any]) -> list[str]:
+    """The held steps' target, when the grid had them."""
+    t = doc["targets"].get("held")
+    if t is None:
+        return []
+    bad = [name for name, s in doc["held"].items() if not s["passed"]]
+    return [f"held steps (3 s at the top of the range) meeting every scenario target: "
+            f"{t['value']} of {t['target']} (target: all) -- {'met' if t['pass'] else 'MISSED'}"
+            + (f" ({', '.join(bad)})" if bad else "")]
 
 
 def _completed_line(doc: dict[str, Any]) -> str:
@@ -268,6 +280,9 @@ def _write_files(run: FidelityRun, out: Path, written: list[Path]) -> dict[str, 
         markdown_table(SCENARIO_HEAD, scenario_rows(doc)),
         "",
     ]
+    if doc.get("held"):
+        md += ["## Held steps (reference / surrogate)", "",
+               markdown_table(SCENARIO_HEAD, scenario_rows(doc, "held")), ""]
     if doc["grid"]:
         md += ["## Envelope grid", "", markdown_table(CELL_HEAD, cell_rows(doc)), ""]
         md += [f"![{k}]({v})" for k, v in figures.items() if k.startswith("envelope")] + [""]

@@ -311,6 +311,15 @@ def _closed_loop_section(s: dict[str, Any]) -> list[str]:
         *[f"* {line}" for line in target_lines(cl)],
         "",
     ]
+    if cl.get("held"):
+        lines += [
+            "**Held steps**: from rest and from 100 bar to 200 bar, the top of the operating "
+            "range, held 3 s and scored like a scenario (the grid scores 0.5 s after each step "
+            "and cannot see a pressure that falls while a high demand is held).",
+            "",
+            markdown_table(SCENARIO_HEAD, scenario_rows(cl, "held")),
+            "",
+        ]
     if "envelope_steps" in figs:
         lines += [
             f"**Envelope grid** ({cl.get('grid_name', '')} grid of `ebs-surrogate fidelity`: steps "
@@ -324,7 +333,8 @@ def _closed_loop_section(s: dict[str, Any]) -> list[str]:
         ]
         if "envelope_ramps" in figs:
             lines += [_fig(figs["envelope_ramps"], "ramp cells"), ""]
-    for name in ("step_100bar", "panic_brake", "abs_modulation", "hold_50bar"):
+    for name in ("step_100bar", "panic_brake", "abs_modulation", "hold_50bar",
+                 *cl.get("held", {})):
         if name in figs:
             lines += [f"**{name}**", "", _fig(figs[name], name), ""]
     return lines
@@ -361,6 +371,8 @@ def _overall_lines(summary: dict[str, Any]) -> list[str]:
     frac = t.get("cells_within_fraction", {}).get("value")
     if frac is not None:
         parts.append(f"envelope cells within {100 * frac:.0f} % (target ≥ 95 %)")
+    if "held" in t:
+        parts.append(f"held steps {t['held']['value']} of {t['held']['target']} (target: all)")
     ok = bool(summary.get("checks_passed", summary.get("fmu_checks_passed") and cl["passed"]))
     lines = [f"**Overall: {'PASSED' if ok else 'FAILED'}** — " + "; ".join(parts)
              + ("." if ok else " (sections 4 and 5)."), ""]
