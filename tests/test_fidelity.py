@@ -78,8 +78,9 @@ def test_a_cell_agrees_where_neither_plant_has_the_metric(ref, sur, misses):
 def test_a_demand_above_the_surrogates_data_is_named(fmus, physics_fmu, tmp_path):
     """A 295-bar pedal apply on a model trained to 196 bar: the surrogate stalled below the
     demand with its regressors inside their range, and nothing said it was outside its data."""
-    from ebs_surrogate.closedloop.fidelity import _beyond_data, surrogate_data_top
+    from ebs_surrogate.closedloop.fidelity import surrogate_data_top
     from ebs_surrogate.closedloop.scenarios import load_scenario
+    from ebs_surrogate.closedloop.surrogate_file import beyond_data
 
     model = fmus["actuator"]["model"]
     top = surrogate_data_top(fmus["actuator"]["fmu"])
@@ -97,9 +98,9 @@ t_step = 0.05
 """)
     above = tmp_path / "above.toml"
     above.write_text(below.read_text().replace(f"final = {top - 1.0}", f"final = {top + 1.0}"))
-    assert not _beyond_data(load_scenario(below), top)
-    assert _beyond_data(load_scenario(above), top)
-    assert not _beyond_data(load_scenario(above), None)
+    assert not beyond_data(load_scenario(below), top)
+    assert beyond_data(load_scenario(above), top)
+    assert not beyond_data(load_scenario(above), None)
 
 
 def test_identical_plants_meet_every_target(physics_fmu):

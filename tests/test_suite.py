@@ -275,6 +275,43 @@ def test_closed_loop_and_test_say_when_the_plant_fmu_extrapolated(surrogate_fmu,
     assert "extrapolated" not in out
 
 
+def test_closed_loop_and_test_say_when_the_demand_goes_above_the_models_data(
+        surrogate_fmu, suite_fmus, tmp_path, capsys):
+    """A surrogate can stall below a demand above its data with every regressor inside its
+    range, so that its `extrapolating` output never acts; the model file in the FMU says how
+    high its data went."""
+    from ebs_surrogate.closedloop.surrogate_file import surrogate_data_top
+
+    top = surrogate_data_top(surrogate_fmu)
+    assert top is not None and 10.0 < top < 400.0
+    scenarios = {}
+    for name, level in (("above", top + 5.0), ("below", top - 5.0)):
+        scenarios[name] = tmp_path / f"{name}.toml"
+        scenarios[name].write_text(
+            f'duration = 0.3\nsample_time = 0.001\n[reference]\nkind = "step"\n'
+            f'initial = 0.0\nfinal = {level}\nt_step = 0.05\n')
+    code, out, _ = run(capsys, "closed-loop", "--plant", str(surrogate_fmu), "--scenario",
+                       str(scenarios["above"]), "--out", str(tmp_path / "cl"))
+    doc = json.loads((tmp_path / "cl" / "metrics.json").read_text())
+    assert doc["info"]["demand_beyond_data"] == pytest.approx(top)
+    assert (f"WARNING: the demand went above the highest pressure of the plant model's training "
+            f"data ({top:.1f} bar)") in out
+    code, out, _ = run(capsys, "closed-loop", "--plant", str(surrogate_fmu), "--scenario",
+                       str(scenarios["below"]), "--out", str(tmp_path / "cl2"))
+    doc = json.loads((tmp_path / "cl2" / "metrics.json").read_text())
+    assert "demand_beyond_data" not in doc["info"] and "training data (" not in out
+    code, out, _ = run(capsys, "test", "--plant", str(surrogate_fmu), "--scenario",
+                       str(scenarios["above"]), "--scenario", str(scenarios["below"]),
+                       "--out", str(tmp_path / "suite"))
+    above, below = (line for line in out.splitlines() if line.startswith(("PASS", "FAIL")))
+    assert f"the demand went above the plant's training data ({top:.1f} bar)" in above
+    assert "training data" not in below
+    # The physics plant has no training data to go above.
+    code, out, _ = run(capsys, "closed-loop", "--plant", str(suite_fmus["physics"]),
+                       "--scenario", str(scenarios["above"]), "--out", str(tmp_path / "phys"))
+    assert "training data" not in out
+
+
 def test_a_summary_json_the_tool_did_not_write_is_refused_and_kept(suite_fmus, tmp_path,
                                                                    capsys):
     """OUT/summary.json of someone else (the demo's, a file of the user's, a folder) is

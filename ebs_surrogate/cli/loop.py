@@ -15,6 +15,10 @@ __all__ = ["register"]
 EXTRAPOLATED = ("the plant FMU extrapolated in this run (its regressors left the training range, "
                 "e.g. a pressure above the highest one in its training data): the result there is "
                 "not backed by data")
+#: Said when a run's demand went above the highest pressure of the plant model's training data.
+BEYOND_DATA = ("the demand went above the highest pressure of the plant model's training data "
+               "({top:.1f} bar): the result there is not backed by data, even where the FMU did "
+               "not say it extrapolated")
 
 
 def register(sub: Any) -> None:
@@ -107,6 +111,9 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         print(f"  baseline {base.get('file')}: {state}")
     if doc.get("info", {}).get("extrapolated"):
         print(f"WARNING: {EXTRAPOLATED}")
+    top = doc.get("info", {}).get("demand_beyond_data")
+    if top is not None:
+        print(f"WARNING: {BEYOND_DATA.format(top=top)}")
     return run.exit_code
 
 
@@ -131,6 +138,9 @@ def _suite_line(run: Any) -> str:
                      else "baseline matches")
     if doc.get("info", {}).get("extrapolated"):
         parts.append("the plant extrapolated")
+    if doc.get("info", {}).get("demand_beyond_data") is not None:
+        parts.append(f"the demand went above the plant's training data "
+                     f"({doc['info']['demand_beyond_data']:.1f} bar)")
     return f"{'PASS' if run.passed else 'FAIL'}  {run.scenario:<20} {'; '.join(parts)}".rstrip()
 
 

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, FmuError, ScenarioError
-from ..runtime.model import NarxModel
 from ..units import SAMPLE_TIME
 from .controllers import CONTROLLERS, make_controller
 from .envelope import (
@@ -41,6 +40,7 @@ from .envelope import (
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
 from .job import _fidelity_checks, check_seed, evaluate
 from .scenario_model import Scenario
+from .surrogate_file import beyond_data, surrogate_data_top, surrogate_limits, surrogate_model
 
 # The grid and the cell scores live in .envelope; they are imported from here as before.
 __all__ = [
@@ -53,6 +53,9 @@ __all__ = [
     "run_fidelity",
     "check_inputs",
     "compare_cell",
+    "surrogate_model",
+    "surrogate_limits",
+    "surrogate_data_top",
 ]
 
 @contextlib.contextmanager
@@ -95,48 +98,6 @@ def _run_pair(plants: tuple[Plant, Plant], labels: tuple[str, str], controller: 
         if stopped is None and getattr(plant, "fatal", False):
             stopped = f"not run: the {who} plant FMU returned fmi2Fatal in `{scenario.name}`"
     return ref, sur, stopped
-
-
-def surrogate_model(fmu: str | Path) -> NarxModel | None:
-    """The model an ebs-surrogate FMU was exported from (both runtimes ship the model file as
-    ``resources/model.json``); ``None`` for an FMU without it (from another tool)."""
-    import json
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(fmu) as zf:
-            return NarxModel.from_document(json.loads(zf.read("resources/model.json")))
-    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile):
-        return None
-
-
-def surrogate_limits(fmu: str | Path | NarxModel | None) -> dict[str, tuple[float, float]]:
-    """Output limits, by output name, of the model an ebs-surrogate FMU was exported from (a
-    path, or its :func:`surrogate_model`); empty for an FMU without a model file, or a model
-    without limits."""
-    model = fmu if fmu is None or isinstance(fmu, NarxModel) else surrogate_model(fmu)
-    return {} if model is None else model.limits_by_output()
-
-
-def surrogate_data_top(fmu: str | Path | NarxModel | None) -> float | None:
-    """The highest ``actuator_pressure`` of the training data of the model an ebs-surrogate FMU
-    was exported from (a path, or its :func:`surrogate_model`; bar), or ``None`` for an FMU
-    without a model file or a model without that output."""
-    model = fmu if fmu is None or isinstance(fmu, NarxModel) else surrogate_model(fmu)
-    if model is None or model.output_upper is None:
-        return None
-    outputs = list(model.structure.outputs)
-    if "actuator_pressure" not in outputs:
-        return None
-    top = float(np.asarray(model.output_upper)[outputs.index("actuator_pressure")])
-    return top if np.isfinite(top) else None
-
-
-def _beyond_data(scenario: Scenario, top: float | None) -> bool:
-    """Whether the scenario's demand goes above ``top`` (the surrogate's highest trained
-    pressure): there the surrogate answers from no data, even where its regressors do not
-    leave their range (it may stall below the demand)."""
-    return top is not None and bool(np.max(scenario.reference_signal()) > top + 1e-9)
 
 
 def _held(result: ClosedLoopResult, limits: dict[str, tuple[float, float]]) -> bool:
@@ -306,7 +267,7 @@ def run_fidelity(
         for desc, sc in cases:
             r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
             doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc),
-                                         "demand_beyond_data": _beyond_data(sc, top),
+                                         "demand_beyond_data": beyond_data(sc, top),
                                          "surrogate_limited": _held(r_sur, limits)}
             tick(desc["cell"])
         for sc in grid.held_scenarios():
@@ -335,7 +296,7 @@ def _score_scenario(r_ref: ClosedLoopResult, r_sur: ClosedLoopResult, sc: Scenar
         "reference_completed": r_ref.ok,
         "surrogate_completed": r_sur.ok,
         "surrogate_extrapolated": bool(r_sur.info.get("extrapolated", False)),
-        "demand_beyond_data": _beyond_data(sc, top),
+        "demand_beyond_data": beyond_data(sc, top),
         "surrogate_limited": _held(r_sur, limits),
         "reference_min_pressure": _num(np.min(r_ref.pressure)) if r_ref.n_samples else None,
         "surrogate_min_pressure": _num(np.min(r_sur.pressure)) if r_sur.n_samples else None,

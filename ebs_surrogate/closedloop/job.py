@@ -51,6 +51,7 @@ from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
 from .scenario_model import Scenario, whole_samples
 from .scenarios import load_scenario
+from .surrogate_file import beyond_data
 
 __all__ = [
     "ClosedLoopRun",
@@ -201,6 +202,8 @@ def run_scenario(
     result = run_closed_loop(ctrl, fmu, sc, seed=seed, plant_name=plant.label)
     if fmu.extrapolated:
         result.info["extrapolated"] = True
+    if beyond_data(sc, plant.data_top):
+        result.info["demand_beyond_data"] = plant.data_top
     report = evaluate(result, sc)
     doc: dict[str, Any] = {
         "scenario": sc.name,

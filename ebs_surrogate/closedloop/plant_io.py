@@ -20,6 +20,7 @@ instantiated once per sample time and re-initialised (``fmi2Reset``) for every r
 from __future__ import annotations
 
 import contextlib
+import functools
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -87,6 +88,16 @@ class PlantSource:
                 self._plants[key] = FmuPlant(self.path, sample_time=sample_time,
                                              names=self.names, what=self.what)
         return self._plants[key]
+
+    @functools.cached_property
+    def data_top(self) -> float | None:
+        """The highest pressure of the training data of the model the FMU carries (bar):
+        ``None`` for the physics plant and for an FMU without an ebs-surrogate model file."""
+        if self.spec == "physics":
+            return None
+        from .surrogate_file import surrogate_data_top
+
+        return surrogate_data_top(self.path, self.names.get(OUTPUTS[0], OUTPUTS[0]))
 
     @property
     def fatal(self) -> bool:
