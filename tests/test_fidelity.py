@@ -116,6 +116,9 @@ def test_identical_plants_meet_every_target(physics_fmu):
     assert doc["summary"]["surrogate_extrapolated_runs"] == []  # a physics FMU never does
     assert doc["summary"]["held"] == doc["summary"]["held_passed"] == 2
     assert doc["targets"]["held"] == {"value": 2, "target": 2, "pass": True}
+    # "N of M runs" counts the held steps among the runs: 1 scenario, 6 cells, 2 held steps
+    from ebs_surrogate.closedloop.fidelity_job import _runs_of
+    assert len(doc["grid"]) == 6 and _runs_of(["step_small"], doc["summary"]) == "1 of 9"
 
 
 def test_fidelity_lists_the_runs_where_the_surrogate_extrapolated(fmus):

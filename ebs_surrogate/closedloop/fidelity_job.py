@@ -195,8 +195,9 @@ def _beyond_data_line(doc: dict[str, Any]) -> list[str]:
 
 
 def _runs_of(runs: list[str], summary: dict[str, Any]) -> str:
-    """``"N of M"``: how many of all the runs (scenarios and cells) ``runs`` are."""
-    total = summary["scenarios"] + summary["step_cells"] + summary["ramp_cells"]
+    """``"N of M"``: how many of all the runs (scenarios, cells and held steps) ``runs`` are."""
+    total = (summary["scenarios"] + summary["step_cells"] + summary["ramp_cells"]
+             + summary.get("held", 0))
     return f"{len(runs)} of {total}"
 
 
