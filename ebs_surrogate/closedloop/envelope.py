@@ -20,8 +20,8 @@ from .job import evaluate
 from .loop_result import ClosedLoopResult
 from .scenario_model import Scenario
 
-__all__ = ["EnvelopeGrid", "FULL_GRID", "COARSE_GRID", "DENSE_GRID", "GRIDS", "ENVELOPE_TARGETS",
-           "compare_cell", "cell_misses"]
+__all__ = ["EnvelopeGrid", "held_step", "FULL_GRID", "COARSE_GRID", "DENSE_GRID", "GRIDS",
+           "ENVELOPE_TARGETS", "compare_cell", "cell_misses"]
 
 
 #: Envelope targets: fraction of step cells within t90 ±10 % and overshoot ±2 points, the
@@ -32,6 +32,16 @@ ENVELOPE_TARGETS: dict[str, float] = {
     "t90_rel": 0.10,
     "overshoot_pp": 2.0,
 }
+
+
+def held_step(a: float, b: float, *, lead: float, held_for: float, noise_rms: float,
+              sample_time: float = SAMPLE_TIME) -> Scenario:
+    """A step from ``a`` (held ``lead`` s) to ``b`` bar, held ``held_for`` s and scored from the
+    step on: ``held_<a>_to_<b>`` (the held steps of ``fidelity`` and of ``train``'s check)."""
+    return Scenario(name=f"held_{a:g}_to_{b:g}", description=f"{a:g} -> {b:g} bar, held "
+                    f"{held_for:g} s", duration=lead + held_for, sample_time=sample_time,
+                    kind="step", reference={"initial": a, "final": b, "t_step": lead},
+                    noise_rms=noise_rms, eval_start=lead)
 
 
 @dataclass(frozen=True)
@@ -63,15 +73,9 @@ class EnvelopeGrid:
 
     def held_scenarios(self) -> list[Scenario]:
         """The held steps, as scenarios named ``held_<from>_to_<to>``."""
-        return [
-            Scenario(name=f"held_{a:g}_to_{self.held_to:g}",
-                     description=f"{a:g} -> {self.held_to:g} bar, held {self.held_for:g} s",
-                     duration=self.hold + self.held_for, sample_time=self.sample_time,
-                     kind="step",
-                     reference={"initial": a, "final": self.held_to, "t_step": self.hold},
-                     noise_rms=self.noise_rms, eval_start=self.hold)
-            for a in self.held_from
-        ]
+        return [held_step(a, self.held_to, lead=self.hold, held_for=self.held_for,
+                          noise_rms=self.noise_rms, sample_time=self.sample_time)
+                for a in self.held_from]
 
     def step_cells(self) -> list[tuple[float, float]]:
         """The ``(from, to)`` pairs, row by row."""

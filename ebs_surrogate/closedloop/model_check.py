@@ -47,7 +47,7 @@ from ..errors import FmuError
 from ..signals import unit_of
 from ..units import SAMPLE_TIME
 from .controllers import make_controller
-from .envelope import DENSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid
+from .envelope import DENSE_GRID, ENVELOPE_TARGETS, EnvelopeGrid, held_step
 from .harness import run_closed_loop
 from .metrics import step_metrics
 from .plants import INPUT, OUTPUTS, NarxPlant
@@ -90,14 +90,8 @@ def hold_scenarios(p_data: float, *, noise_rms: float = 0.0) -> list[Scenario]:
     if not (math.isfinite(p_data) and p_data > 10.0):
         return []
     level = round(HOLD_FRACTION * p_data, 1)
-    return [
-        Scenario(name=f"held_{a:g}_to_{level:g}",
-                 description=f"{a:g} -> {level:g} bar, held {HOLD_SECONDS:g} s",
-                 duration=_HOLD_LEAD + HOLD_SECONDS, sample_time=SAMPLE_TIME, kind="step",
-                 reference={"initial": a, "final": level, "t_step": _HOLD_LEAD},
-                 noise_rms=noise_rms, eval_start=_HOLD_LEAD)
-        for a in (0.0, round(level / 2.0, 1))
-    ]
+    return [held_step(a, level, lead=_HOLD_LEAD, held_for=HOLD_SECONDS, noise_rms=noise_rms)
+            for a in (0.0, round(level / 2.0, 1))]
 
 
 def closed_loop_check(
