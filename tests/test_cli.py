@@ -595,3 +595,42 @@ def test_a_closed_stdout_does_not_stop_a_command(physics_fmu, tmp_path, controll
     err = proc.stderr.read()
     assert proc.wait(timeout=600) == code, err
     assert not err.strip() and (tmp_path / "cl" / "metrics.json").is_file()
+
+
+def test_predict_and_evaluate_start_from_the_record_or_as_an_fmu_does(tmp_path, capsys):
+    # A record cut from the middle of the model's own run: `predict` reproduces it bit for bit
+    # (the record's first samples are the state) and `evaluate` scores 100 %; with
+    # `--start initial` the first output samples are held before the start, as an FMU starts.
+    from ebs_surrogate.identification.modelfile import save_model
+    from ebs_surrogate.runtime.narx import simulate
+    from tests.test_narx import dynamic_model
+
+    model = dynamic_model(1)
+    save_model(model, tmp_path / "m.json")
+    u = 0.8 * np.sin(np.arange(500) * 0.05)
+    Y, _ = simulate(model, u[:, None], y0=[0.3, -0.2])
+    cut = slice(200, 500)
+    write_csv(Dataset(np.arange(300) * model.sample_time,
+                      {"u": u[cut], "y1": Y[cut, 0], "y2": Y[cut, 1]}), tmp_path / "rec.csv",
+              exact=True)
+    rec = read_csv(tmp_path / "rec.csv")
+    measured = np.column_stack([rec["y1"], rec["y2"]])
+    preds = {}
+    for start in ("record", "initial"):
+        out = tmp_path / f"{start}.csv"
+        code, _, _ = run(capsys, "predict", str(tmp_path / "m.json"), str(tmp_path / "rec.csv"),
+                         "--out", str(out), "--start", start)
+        assert code == 0
+        ds = read_csv(out)
+        preds[start] = np.column_stack([ds["y1"], ds["y2"]])
+        code, _, _ = run(capsys, "evaluate", str(tmp_path / "m.json"),
+                         str(tmp_path / "rec.csv"), "--start", start,
+                         "--json", str(tmp_path / f"{start}.json"))
+        assert code == 0
+    np.testing.assert_array_equal(preds["record"], measured)
+    held, _ = free_run(model, rec, y0=measured[0])
+    np.testing.assert_array_equal(preds["initial"], held)
+    assert np.abs(held - measured).max() > 1e-6
+    fits = {s: json.loads((tmp_path / f"{s}.json").read_text())["outputs"]["y1"]["fit_percent"]
+            for s in ("record", "initial")}
+    assert fits["record"] == 100.0 and fits["initial"] < 100.0

@@ -117,3 +117,29 @@ def test_evaluate_scores_the_arx_without_its_guard_where_it_acted():
     plain = base["unguarded_outputs"]
     assert set(plain) == set(model.structure.outputs)
     assert all(plain[o]["fit_percent"] != base["outputs"][o]["fit_percent"] for o in plain)
+
+
+def test_a_free_run_starts_from_the_records_first_samples_not_from_rest():
+    # A record cut from the middle of a model's own run (not at rest): started from the
+    # record's first max_lag samples, the free run is that run, bit for bit, and its fit is
+    # 100 %; started from the first sample held (as before), it began with a transient.
+    from ebs_surrogate.identification.regressors import free_run_guarded
+    from ebs_surrogate.runtime.narx import simulate
+
+    from .test_narx import dynamic_model
+
+    model = dynamic_model()
+    assert model.structure.max_lag == 2
+    u = np.sin(np.arange(400) * 0.05)[:, None] * 0.8
+    Y, _ = simulate(model, u, y0=[0.3, -0.2])
+    cut = slice(150, 400)
+    ds = Dataset(np.arange(250) * model.sample_time,
+                 {"u": u[cut, 0], "y1": Y[cut, 0], "y2": Y[cut, 1]})
+    yhat, flags, guarded = free_run_guarded(model, ds)
+    np.testing.assert_array_equal(yhat, Y[cut])
+    assert not flags[:2].any() and not guarded.any()
+    report = evaluate_model(model, ds)
+    assert all(report["outputs"][o]["fit_percent"] == 100.0 for o in ("y1", "y2"))
+    # The FMU's start (an initial output, nothing before it) is still there with y0.
+    held, _, _ = free_run_guarded(model, ds, y0=Y[150])
+    assert np.abs(held - Y[cut]).max() > 1e-6

@@ -24,6 +24,7 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="PRED.csv",
                    help="prediction file: CSV, or MDF4 for a name ending in .mf4 or .mdf")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
+    _add_start(p)
     p.add_argument("--resample", type=positive_float, metavar="HZ",
                    help="resample the data to HZ first (at the model's rate)")
     add_sample_time(p)
@@ -34,6 +35,7 @@ def register(sub: Any) -> None:
                    "--resample)")
     p.add_argument("--json", metavar="OUT.json", help="also write the metrics as JSON")
     p.add_argument("--clamp", action="store_true", help="clamp inputs to the training range")
+    _add_start(p)
     p.add_argument("--resample", type=positive_float, metavar="HZ",
                    help="resample the data to HZ first (at the model's rate)")
     add_sample_time(p)
@@ -50,6 +52,17 @@ def register(sub: Any) -> None:
     p.add_argument("--runtime", choices=["pythonfmu", "native"], default="pythonfmu",
                    help="pythonfmu (default; needs Python 3.11 + numpy on the target) or native "
                    "(C, binaries for linux64, win64 and darwin64; needs the `native` extra)")
+
+
+def _add_start(p: argparse.ArgumentParser) -> None:
+    from ..identification.evaluation import START_CHOICES
+
+    p.add_argument("--start", choices=START_CHOICES, default="record",
+                   help="where the free run starts: record (default) takes the data's first "
+                        "samples (as many as the model's largest lag) as the initial state, "
+                        "when the file has the output columns; initial holds the first output "
+                        "samples (or, without output columns, the model's initial outputs) "
+                        "before the start, as an FMU starts from its <output>_initial values")
 
 
 def _read_record(args: argparse.Namespace, model: Any, signals: Sequence[str],
@@ -72,7 +85,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     st = model.structure
     ds = _read_record(args, model, st.inputs, optional=st.outputs)
-    Y, flags, guarded = free_run_guarded(model, ds, clamp=args.clamp)
+    y0 = None
+    if args.start == "initial" and all(s in ds for s in st.outputs):
+        y0 = ds.matrix(st.outputs)[0]
+    Y, flags, guarded = free_run_guarded(model, ds, clamp=args.clamp, y0=y0)
     outs = model.structure.outputs
     pred = Dataset(ds.time, {s: Y[:, j] for j, s in enumerate(outs)},
                    {s: model.units.get(s, "") for s in outs}, name=Path(args.out).stem)
@@ -105,7 +121,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         check_out_file(args.json, "--json", (args.model, args.data))
     model = load_model(args.model)
     ds = _read_record(args, model, [*model.structure.inputs, *model.structure.outputs])
-    report = evaluate_model(model, ds, clamp=args.clamp)
+    report = evaluate_model(model, ds, clamp=args.clamp, start=args.start)
     report["model"] = model.name
     # What training found about the model itself holds on any record.
     report["model_verdicts"] = model_verdicts(model.metrics or {})

@@ -28,8 +28,8 @@ def step_fmu(path: str | Path, model: NarxModel, dataset: Dataset) -> np.ndarray
 
     The FMU is hosted by :class:`ebs_surrogate.fmu.host.CoSimFmu` (values as the FMU declares
     them, no unit conversion).  It starts from the dataset's first output samples (its
-    ``<output>_initial`` parameters), like ``ebs-surrogate predict``, and is stepped once per
-    sample.
+    ``<output>_initial`` parameters), like ``ebs-surrogate predict --start initial``, and is
+    stepped once per sample.
 
     Returns
     -------
@@ -82,7 +82,10 @@ def compare_with_model(path: str | Path, model: NarxModel, dataset: Dataset) -> 
         ``max_abs_diff``, ``n_samples``.
     """
     Y_fmu = step_fmu(path, model, dataset)
-    Y_py, _ = free_run(model, dataset)
+    st = model.structure
+    # The FMU starts as `predict --start initial` does: the first output samples held.
+    y0 = dataset.matrix(st.outputs)[0] if all(s in dataset for s in st.outputs) else None
+    Y_py, _ = free_run(model, dataset, y0=y0)
     diff = np.abs(Y_fmu - Y_py)
     scale = np.maximum(np.max(np.abs(Y_py), axis=0), 1e-300)
     return {

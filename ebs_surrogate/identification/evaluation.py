@@ -18,10 +18,17 @@ from ..data import Dataset, require_signals
 from ..metrics import fit_percent, max_abs_error, nrmse, rmse
 from ..runtime.canfis import CanfisParams, forward
 from ..runtime.narx import NarxModel
-from .regressors import build_matrices, continue_free_run, free_run, free_run_guarded
+from .regressors import (
+    build_matrices,
+    continue_free_run,
+    free_run,
+    free_run_guarded,
+    given_rows,
+)
 
 __all__ = [
     "evaluate_model",
+    "START_CHOICES",
     "arx_baseline_fit",
     "strict_verdicts",
     "range_excursions",
@@ -80,7 +87,7 @@ Run = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = None,
-           *, plain: bool = False) -> dict[str, Any]:
+           *, plain: bool = False, start: str = "record") -> dict[str, Any]:
     """Free-run and one-step metrics of one model on one record.
 
     ``diverged``: the free run of the model *without* the guard becomes non-finite or leaves
@@ -92,9 +99,10 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
     """
     st = model.structure
     y = dataset.matrix(st.outputs)
+    y0, head = (y[0], 1) if start == "initial" else (None, given_rows(model, dataset))
     with np.errstate(over="ignore", invalid="ignore"):
-        yhat, flags, guarded = (free_run_guarded(model, dataset, clamp=clamp) if run is None
-                                else run)
+        yhat, flags, guarded = (free_run_guarded(model, dataset, clamp=clamp, y0=y0)
+                                if run is None else run)
         runaway = False
         yfree = None
         if guarded.any():  # else the unguarded run is this very run, inside the bounds
@@ -116,7 +124,7 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
         "one_step": _fits(Yk, one, st.outputs),
         "extrapolating_fraction": float(np.mean(flags)),
         "guarded_samples": int(np.sum(guarded)),
-        "limited_samples": int(np.sum(model.limited_samples(yhat[1:]))),
+        "limited_samples": int(np.sum(model.limited_samples(yhat[head:]))),
         "diverged": bool(not finite or runaway),
     }
     if plain:
@@ -124,17 +132,23 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
     return score
 
 
+#: Where :func:`evaluate_model`'s free runs start (``evaluate --start``, ``predict --start``).
+START_CHOICES = ("record", "initial")
+
 #: Guard margin that disables the guard (the unguarded run behind ``diverged``).
 _NO_GUARD = 1e300
 
 
 def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
-                   run: Run | None = None) -> dict[str, Any]:
+                   run: Run | None = None, start: str = "record") -> dict[str, Any]:
     """Free-run ``model`` over ``dataset`` and score every output against the measurement.
 
     ``run`` is the model's guarded free run over the record, ``(Y, extrapolating, guarded)`` of
     :func:`~.regressors.free_run_guarded` with the same ``clamp``, when the caller has it
-    already (training does); it is used as given.
+    already (training does); it is used as given.  ``start`` is where the free runs (the
+    model's and its ARX's) start: ``"record"`` from the record's first ``max_lag`` samples
+    (:func:`~.regressors.free_run`), ``"initial"`` from its first output samples held before
+    the start, as an FMU starts from its ``<output>_initial`` parameters.
 
     Returns
     -------
@@ -155,10 +169,12 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     """
     st = model.structure
     require_signals(dataset, st.outputs, argument="model", what="model outputs")
+    if start not in START_CHOICES:
+        raise ValueError(f"`start` is {start!r}; expected one of {', '.join(START_CHOICES)}")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
-    rep.update(_score(model, dataset, clamp, run))
+    rep.update(_score(model, dataset, clamp, run, start=start))
     rep["arx"] = (None if model.arx is None
-                  else _score(model.arx_model(), dataset, clamp, plain=True))
+                  else _score(model.arx_model(), dataset, clamp, plain=True, start=start))
     rep["excursions"] = range_excursions(model, dataset)
     rep["verdicts"] = _verdicts(rep)
     return rep

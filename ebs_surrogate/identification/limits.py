@@ -47,7 +47,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import DataError
 from ..runtime.narx import NarxModel, NarxStructure
-from .regressors import free_run_guarded
+from .regressors import free_run_guarded, given_rows
 
 __all__ = ["LR_CRITICAL", "lower_limit", "estimate_limits", "fit_limits", "check_floor_outputs"]
 
@@ -181,8 +181,10 @@ def fit_limits(
             lo, runs = trial, new
     if np.all(np.isinf(lo)):
         return None, runs
-    # the first row is the initial outputs, which no limit holds
-    clipped = [(np.concatenate([y[:1], np.maximum(y[1:], lo)]), f, g) for y, f, g in runs]
+    # the first rows are the record's (or the initial outputs), which no limit holds
+    heads = [given_rows(model, ds) for ds in datasets]
+    clipped = [(np.concatenate([y[:h], np.maximum(y[h:], lo)]), f, g)
+               for (y, f, g), h in zip(runs, heads, strict=True)]
     return (lo, hi), clipped
 
 

@@ -25,6 +25,7 @@ __all__ = [
     "free_run",
     "free_run_guarded",
     "continue_free_run",
+    "given_rows",
     "RULE_BUDGET",
     "default_mfs",
     "resolve_mfs",
@@ -239,9 +240,25 @@ def free_run_guarded(
     st = model.structure
     require_signals(dataset, st.inputs, argument="model", what="model inputs")
     require_model_rate(model, dataset)
+    U = dataset.matrix(st.inputs)
     if y0 is None and all(s in dataset for s in st.outputs):
+        head = given_rows(model, dataset)
+        if head > 1:
+            # The record's first `max_lag` samples are the state a NARX free run starts from.
+            return _run_from(model, U, dataset.matrix(st.outputs)[:head], clamp)
         y0 = np.array([dataset[s][0] for s in st.outputs])
-    return simulate_guarded(model, dataset.matrix(st.inputs), y0=y0, clamp=clamp)
+    return simulate_guarded(model, U, y0=y0, clamp=clamp)
+
+
+def given_rows(model: NarxModel, dataset: Dataset) -> int:
+    """How many first rows of :func:`free_run` over ``dataset`` (without ``y0``) are given, not
+    computed: the record's first ``max_lag`` samples when it has the outputs and the model
+    feeds them back, else the initial outputs alone (1)."""
+    st = model.structure
+    if (st.feeds_back and st.max_lag > 1 and dataset.n_samples > st.max_lag
+            and all(s in dataset for s in st.outputs)):
+        return st.max_lag
+    return 1
 
 
 def require_model_rate(model: NarxModel, dataset: Dataset) -> None:
@@ -261,8 +278,17 @@ def free_run(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Free-run prediction of ``model`` driven by the inputs of ``dataset``.
 
-    The initial outputs are ``y0`` if given, else the dataset's first output samples when it has
-    the output columns, else ``model.initial_outputs``.
+    Where it starts:
+
+    * from ``y0`` if given, with the inputs before the first sample held at their first value
+      and the outputs at ``y0`` (how an FMU starts: it has no earlier samples);
+    * else, when ``dataset`` has the output columns, from the record itself: its first
+      ``max_lag`` input and output samples are the initial state (the history a NARX model
+      remembers, as MATLAB's ``sim`` takes initial conditions from past data), and the run
+      computes the outputs from sample ``max_lag`` on; the first ``max_lag`` rows of the result
+      are the measured ones.  A record that does not start at rest would otherwise begin with a
+      transient of the model's own making;
+    * else from ``model.initial_outputs``, held before the start like ``y0``.
 
     Returns
     -------
@@ -294,10 +320,15 @@ def continue_free_run(
         inputs and outputs, which is all a NARX free run remembers, so the result equals the run
         from sample 0 bit for bit.
     """
+    return _run_from(model, U, Y_head, clamp)[0]
+
+
+def _run_from(model: NarxModel, U: np.ndarray, Y_head: np.ndarray, clamp: bool
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`continue_free_run` with the flags of :func:`free_run_guarded` (False on the head)."""
     k0, n = Y_head.shape[0], U.shape[0]
     if k0 < 2:  # no step taken yet: nothing to rebuild
-        Y, _, _ = simulate_guarded(model, U, y0=Y_head[0], clamp=clamp)
-        return Y
+        return simulate_guarded(model, U, y0=Y_head[0], clamp=clamp)
     lag = model.structure.max_lag
     run = FreeRun(model, clamp=clamp, y0=Y_head[0])
     # Before Y[k0] is computed the histories hold u(k0 - 2), ... and y(k0 - 1), ... newest first;
@@ -306,11 +337,15 @@ def continue_free_run(
                [Y_head[max(k0 - 1 - i, 0)] for i in range(lag)])
     Y = np.empty((n, Y_head.shape[1]))
     Y[:k0] = Y_head
+    flags = np.zeros(n, dtype=bool)
+    guarded = np.zeros(n, dtype=bool)
     ulist = U.tolist()
     step = run.step_values  # the unchecked step of simulate_guarded: the same arithmetic
     for k in range(k0, n):
         Y[k] = step(ulist[k - 1])
-    return Y
+        flags[k] = run.extrapolating
+        guarded[k] = run.guarded
+    return Y, flags, guarded
 
 
 #: A term's training values are binned into this many equal bins over its range ...
