@@ -634,3 +634,18 @@ def test_predict_and_evaluate_start_from_the_record_or_as_an_fmu_does(tmp_path, 
     fits = {s: json.loads((tmp_path / f"{s}.json").read_text())["outputs"]["y1"]["fit_percent"]
             for s in ("record", "initial")}
     assert fits["record"] == 100.0 and fits["initial"] < 100.0
+
+
+def test_predict_start_record_needs_the_output_columns(tmp_path, capsys):
+    from ebs_surrogate.identification.modelfile import save_model
+    from tests.test_narx import dynamic_model
+
+    save_model(dynamic_model(1), tmp_path / "m.json")
+    write_csv(Dataset(np.arange(50) * 0.001, {"u": np.zeros(50)}), tmp_path / "u.csv")
+    argv = ["predict", str(tmp_path / "m.json"), str(tmp_path / "u.csv"),
+            "--out", str(tmp_path / "p.csv")]
+    code, _, err = run(capsys, *argv, "--start", "record")
+    assert_one_line_error(code, err, "--start record", "`y1`", "u.csv has: u")
+    assert not (tmp_path / "p.csv").exists()
+    code, out, _ = run(capsys, *argv)  # the default: the model's initial outputs
+    assert code == 0 and "wrote" in out

@@ -57,12 +57,13 @@ def register(sub: Any) -> None:
 def _add_start(p: argparse.ArgumentParser) -> None:
     from ..identification.evaluation import START_CHOICES
 
-    p.add_argument("--start", choices=START_CHOICES, default="record",
-                   help="where the free run starts: record (default) takes the data's first "
-                        "samples (as many as the model's largest lag) as the initial state, "
-                        "when the file has the output columns; initial holds the first output "
-                        "samples (or, without output columns, the model's initial outputs) "
-                        "before the start, as an FMU starts from its <output>_initial values")
+    p.add_argument("--start", choices=START_CHOICES, default=None,
+                   help="where the free run starts: record takes the data's first samples "
+                        "(as many as the model's largest lag) as the initial state and needs "
+                        "the output columns; initial holds the first output samples (or, "
+                        "without output columns, the model's initial outputs) before the "
+                        "start, as an FMU starts from its <output>_initial values (default: "
+                        "record when the file has the output columns, else initial)")
 
 
 def _read_record(args: argparse.Namespace, model: Any, signals: Sequence[str],
@@ -76,7 +77,7 @@ def _read_record(args: argparse.Namespace, model: Any, signals: Sequence[str],
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from ..data import Dataset, write_csv, write_mdf
+    from ..data import Dataset, require_signals, write_csv, write_mdf
     from ..data.readers import MDF_SUFFIXES
     from ..identification.modelfile import load_model
     from ..identification.regressors import free_run_guarded
@@ -85,6 +86,9 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     st = model.structure
     ds = _read_record(args, model, st.inputs, optional=st.outputs)
+    if args.start == "record":  # asked for: the record must hold the state
+        require_signals(ds, st.outputs, argument="--start record", what="--start record "
+                        "(the record's first samples are the initial state)")
     y0 = None
     if args.start == "initial" and all(s in ds for s in st.outputs):
         y0 = ds.matrix(st.outputs)[0]
@@ -121,7 +125,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         check_out_file(args.json, "--json", (args.model, args.data))
     model = load_model(args.model)
     ds = _read_record(args, model, [*model.structure.inputs, *model.structure.outputs])
-    report = evaluate_model(model, ds, clamp=args.clamp, start=args.start)
+    report = evaluate_model(model, ds, clamp=args.clamp, start=args.start or "record")
     report["model"] = model.name
     # What training found about the model itself holds on any record.
     report["model_verdicts"] = model_verdicts(model.metrics or {})
