@@ -284,10 +284,10 @@ def free_run(
       and the outputs at ``y0`` (how an FMU starts: it has no earlier samples);
     * else, when ``dataset`` has the output columns, from the record itself: its first
       ``max_lag`` input and output samples are the initial state (the history a NARX model
-      remembers, as MATLAB's ``sim`` takes initial conditions from past data), and the run
-      computes the outputs from sample ``max_lag`` on; the first ``max_lag`` rows of the result
-      are the measured ones.  A record that does not start at rest would otherwise begin with a
-      transient of the model's own making;
+      remembers; MATLAB's ``sim`` and ``compare`` can take initial conditions from past data
+      alike), and the run computes the outputs from sample ``max_lag`` on; the first
+      ``max_lag`` rows of the result are the measured ones.  A record that does not start at
+      rest would otherwise begin with a transient of the model's own making;
     * else from ``model.initial_outputs``, held before the start like ``y0``.
 
     Returns
