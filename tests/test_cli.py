@@ -649,3 +649,21 @@ def test_predict_start_record_needs_the_output_columns(tmp_path, capsys):
     assert not (tmp_path / "p.csv").exists()
     code, out, _ = run(capsys, *argv)  # the default: the model's initial outputs
     assert code == 0 and "wrote" in out
+
+
+def test_train_with_a_record_at_rest_prints_constant_fits(short_dir, tmp_path, capsys):
+    # The fit table read the model's stored metrics, where an undefined fit is null, and
+    # crashed on it (TypeError from the ARX baseline) after the model was written.
+    lines = (short_dir / "train.csv").read_text().splitlines()
+    held = lines[len(lines) // 2].split(",")  # a state in motion, held: the model drifts
+    held[lines[0].split(",").index("actuator_volume")] = "0.5"  # its mean is exactly 0.5
+    rows = [",".join([repr(i * 0.001), *held[1:]]) for i in range(300)]
+    (tmp_path / "rest.csv").write_text("\n".join([lines[0], *rows]) + "\n")
+    code, out, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                         "--data", str(tmp_path / "rest.csv"), "--inputs", "plunger_cmd",
+                         "--outputs", "actuator_volume", "--output-lags", "1",
+                         "--max-iter", "3", "--sim-max-iter", "2",
+                         "--out", str(tmp_path / "m.json"))
+    assert code == 0, err
+    row = next(x for x in out.splitlines() if x.strip().startswith("rest.csv"))
+    assert row.split()[2:6] == ["constant"] * 4

@@ -293,7 +293,7 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
         one_step = rep.get("one_step") or {}
         fits = "; ".join(
             f"{k} {format_fit(rep['outputs'][k]['fit_percent']).strip()}"
-            + (f", one-step {format_fit(one_step[k]['fit_percent']).strip()}"
+            + (f", one-step {fit_text(one_step[k]).strip()}"
                if k in one_step else "") for k in poor)
         lines.append(f"the CANFIS free run on {where} misses more than half of the variation "
                      f"of {', '.join(poor)} ({fits}): the model does not reproduce it in "
@@ -305,8 +305,7 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
         worse = [
             f"{k} {format_fit(v['fit_percent']).strip()} vs ARX {_arx_fit_text(arx, k)}"
             for k, v in rep["outputs"].items()
-            if not v["fit_percent"] > arx_baseline_fit(arx, k) - WORSE_MARGIN_POINTS
-            and k not in flat
+            if k not in flat and _below(v["fit_percent"], arx_baseline_fit(arx, k))
         ]
         if worse:
             lines.append(f"the CANFIS free run on {where} is WORSE than the linear ARX of the "
@@ -314,17 +313,25 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     return lines
 
 
-def arx_baseline_fit(arx: dict[str, Any], output: str) -> float:
+def _below(fit: float | None, arx_fit: float | None) -> bool:
+    """Whether ``fit`` is below the ARX's by the printed resolution (or is undefined)."""
+    return arx_fit is not None and not (fit is not None
+                                        and fit > arx_fit - WORSE_MARGIN_POINTS)
+
+
+def arx_baseline_fit(arx: dict[str, Any], output: str) -> float | None:
     """The ARX baseline's free-run fit: the better of its guarded and its plain run.
 
     The ARX's guard can cost it more than it saves where the data leave the training range (a
     linear model extrapolates gracefully); the comparison is with the stronger baseline.
+    ``None`` where the stored fit is (metrics read back from JSON hold a non-finite fit, such
+    as that of an output that never changes, as ``null``) and the plain run is not better.
     """
     fit = arx["outputs"][output]["fit_percent"]
     plain = (arx.get("unguarded_outputs") or {}).get(output, {}).get("fit_percent")
-    if plain is not None and math.isfinite(plain) and not plain <= fit:
+    if plain is not None and math.isfinite(plain) and (fit is None or not plain <= fit):
         return float(plain)
-    return float(fit)
+    return None if fit is None else float(fit)
 
 
 def _arx_fit_text(arx: dict[str, Any], output: str) -> str:
