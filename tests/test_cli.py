@@ -667,3 +667,56 @@ def test_train_with_a_record_at_rest_prints_constant_fits(short_dir, tmp_path, c
     assert code == 0, err
     row = next(x for x in out.splitlines() if x.strip().startswith("rest.csv"))
     assert row.split()[2:6] == ["constant"] * 4
+
+
+def test_predict_and_evaluate_refuse_a_record_that_is_all_state(tmp_path, capsys):
+    # A record no longer than the model's largest lag is all initial state: `predict` used to
+    # fall back to the FMU's start without a word, `evaluate` named only the file's base name.
+    from ebs_surrogate.identification.modelfile import save_model
+    from tests.test_narx import dynamic_model
+
+    model = dynamic_model()
+    assert model.structure.max_lag == 2
+    save_model(model, tmp_path / "m.json")
+    (tmp_path / "sub").mkdir()
+    rec = tmp_path / "sub" / "r2.csv"
+    write_csv(Dataset(np.arange(2) * model.sample_time,
+                      {"u": [0.1, 0.2], "y1": [0.3, 0.4], "y2": [-0.2, -0.1]}), rec)
+    base = ["predict", str(tmp_path / "m.json"), str(rec), "--out", str(tmp_path / "p.csv")]
+    for start, option in ((["--start", "record"], "--start record"),
+                          ([], "the record start (the default)")):
+        code, _, err = run(capsys, *base, *start)
+        assert_one_line_error(code, err, str(rec), "2 samples", option, "--start initial")
+        assert not (tmp_path / "p.csv").exists()
+    code, _, err = run(capsys, "evaluate", str(tmp_path / "m.json"), str(rec))
+    assert_one_line_error(code, err, f"{rec}: 2 samples", "largest lag is 2")
+    code, out, _ = run(capsys, *base, "--start", "initial")
+    assert code == 0 and (tmp_path / "p.csv").is_file()
+
+
+def test_train_refuses_a_record_no_longer_than_the_largest_lag(short_dir, tmp_path, capsys):
+    # A --validation record of max_lag rows ended in a traceback from the output-error
+    # windows (`max() arg is an empty sequence`), exit 1.
+    head = tmp_path / "head3.csv"
+    head.write_text("".join((short_dir / "val1.csv").read_text().splitlines(True)[:4]))
+    code, _, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                       "--validation", str(head), "--inputs", "plunger_cmd",
+                       "--outputs", "actuator_volume", "--output-lags", "1,3",
+                       "--out", str(tmp_path / "m.json"))
+    assert_one_line_error(code, err, f"--validation {head}: 3 samples", "largest lag is 3")
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_train_with_a_short_extra_record_writes_the_model_and_exits_0(short_dir, tmp_path,
+                                                                      capsys):
+    # An extra --data record of max_lag + 1 rows is too short for the dead-time note's longest
+    # delay; the note raised after the model was written (exit 2 with the file on disk).
+    head = tmp_path / "head4.csv"
+    head.write_text("".join((short_dir / "val1.csv").read_text().splitlines(True)[:5]))
+    code, out, err = run(capsys, "train", "--data", str(short_dir / "train.csv"),
+                         "--data", str(head), "--inputs", "plunger_cmd",
+                         "--outputs", "actuator_volume", "--output-lags", "1,3",
+                         "--mfs", "2,1,1", "--max-iter", "3", "--sim-max-iter", "2",
+                         "--out", str(tmp_path / "m.json"))
+    assert code == 0, err
+    assert "error" not in err and "wrote" in out and (tmp_path / "m.json").is_file()

@@ -76,6 +76,20 @@ def _read_record(args: argparse.Namespace, model: Any, signals: Sequence[str],
     return to_units(ds, model.units, str(args.data), whose=" (the model's unit)")
 
 
+def _require_past_state(args: argparse.Namespace, model: Any, ds: Any) -> None:
+    """Refuse a record start on a record no longer than the model's largest lag: its samples
+    are all state, none is left to predict."""
+    from ..errors import DataError
+
+    st = model.structure
+    if st.feeds_back and st.max_lag > 1 and ds.n_samples <= st.max_lag:
+        option = "--start record" if args.start else "the record start (the default)"
+        raise DataError(
+            f"{args.data}: {ds.n_samples} samples; {option} takes the first {st.max_lag} "
+            f"(the model's largest lag) as the initial state and needs more; pass "
+            "--start initial", argument="data")
+
+
 def _cmd_predict(args: argparse.Namespace) -> int:
     from ..data import Dataset, require_signals, write_csv, write_mdf
     from ..data.readers import MDF_SUFFIXES
@@ -89,6 +103,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     if args.start == "record":  # asked for: the record must hold the state
         require_signals(ds, st.outputs, argument="--start record", what="--start record "
                         "(the record's first samples are the initial state)")
+    if args.start != "initial" and all(s in ds for s in st.outputs):
+        _require_past_state(args, model, ds)
     y0 = None
     if args.start == "initial" and all(s in ds for s in st.outputs):
         y0 = ds.matrix(st.outputs)[0]
@@ -112,6 +128,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from ..errors import DataError
     from ..fileio import atomic_write_text
     from ..identification.evaluation import (
         evaluate_model,
@@ -125,6 +142,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         check_out_file(args.json, "--json", (args.model, args.data))
     model = load_model(args.model)
     ds = _read_record(args, model, [*model.structure.inputs, *model.structure.outputs])
+    lag = model.structure.max_lag
+    if ds.n_samples <= lag:
+        raise DataError(f"{args.data}: {ds.n_samples} samples; a model whose largest lag is "
+                        f"{lag} is scored from sample {lag} on and needs more",
+                        argument="data")
     report = evaluate_model(model, ds, clamp=args.clamp, start=args.start or "record")
     report["model"] = model.name
     # What training found about the model itself holds on any record.

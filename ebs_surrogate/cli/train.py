@@ -171,6 +171,22 @@ def _check_signals(args: argparse.Namespace, structure: Any, records: Sequence[A
             require_signals(ds, structure.outputs, argument="outputs")
 
 
+def _check_lengths(args: argparse.Namespace, structure: Any, train: Sequence[Any],
+                   val: Sequence[Any]) -> None:
+    """Refuse a record no longer than the structure's largest lag, naming its option and file:
+    its samples are all regressor history, none is a sample to fit or to score."""
+    from ..errors import DataError
+
+    lag = structure.max_lag
+    for option, paths, records in (("--data", args.data or [], train),
+                                   ("--validation", args.validation or [], val)):
+        for path, ds in zip(paths, records, strict=True):
+            if ds.n_samples <= lag:
+                raise DataError(f"{option} {path}: {ds.n_samples} samples; the structure's "
+                                f"largest lag is {lag}, and a record needs more samples than "
+                                "that", argument=option.lstrip("-"))
+
+
 def fit_table(records: Sequence[dict[str, Any]], units: dict[str, str]) -> list[str]:
     """Rows of fits: CANFIS and ARX, free run and one step, per record and output.
 
@@ -384,6 +400,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return 0
     val = read_all(args.validation or [], args.resample, args.sample_time, signals)
     _check_signals(args, structure, train + val)
+    _check_lengths(args, structure, train, val)
     sparse_note: str | None = None
     if args.mfs == "auto":
         print(f"choosing MFs per term on {'validation' if val else 'training'} data "
@@ -487,6 +504,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"closed-loop check ({kept.because[0]}); the model trained without it failed it "
               f"in more runs ({kept.without[0]}), so the model with it is kept",
               file=sys.stderr)
+    # The notes are worked out before the model is written: nothing after it may fail.
+    hints = ([sparse_note, feedback_line(model, train), delay_line(model, train)]
+             if args.preset is None else [])
     save_model(model, args.out)
     fit = model.provenance["fit"]
     how = {"GCV": " (GCV)", "free run on unseen data": f" (free run: {fit['chosen_on']})",
@@ -513,10 +533,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print(f"  {rec['data']} goes beyond the training data:")
             for line in excursion_lines(rec):
                 print(line)
-    if args.preset is None:
-        for hint in (sparse_note, feedback_line(model, train), delay_line(model, train)):
-            if hint:
-                print(hint)
+    for hint in hints:
+        if hint:
+            print(hint)
     verdicts = model.metrics.get("verdicts", [])
     for v in verdicts:
         print(f"WARNING: {v}")

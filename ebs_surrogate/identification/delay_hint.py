@@ -55,10 +55,11 @@ def delay_gain(model: NarxModel, datasets: Sequence[Dataset]) -> DelayGain | Non
     """The ARX's best input delay on the training records, when it is not 1.
 
     Applies to a structure with fed-back outputs whose input terms are the plain ``u(k-1)`` of
-    every input (``train``'s default lags), and records long enough for the longest delay;
-    ``None`` otherwise, and when lag 1 or :data:`MAX_DELAY` (the edge of the search: no
-    estimate) has the lowest one-step residual.  A static map is left out: there a later input
-    stands in for the dynamics a fed-back output would carry (``feedback_hint`` says so).
+    every input (``train``'s default lags), scored on the records longer than the longest
+    delay (the others are left out); ``None`` otherwise, and when lag 1 or :data:`MAX_DELAY`
+    (the edge of the search: no estimate) has the lowest one-step residual.  A static map is
+    left out: there a later input stands in for the dynamics a fed-back output would carry
+    (``feedback_hint`` says so).
     """
     st = model.structure
     plain = [t for t in st.terms if t.signal in st.inputs]
@@ -66,7 +67,8 @@ def delay_gain(model: NarxModel, datasets: Sequence[Dataset]) -> DelayGain | Non
             or {t.signal for t in plain} != set(st.inputs) or not datasets):
         return None
     longest = max(MAX_DELAY, st.max_lag)
-    if sum(max(ds.n_samples - longest, 0) for ds in datasets) <= 4 * (len(st.terms) + 1):
+    datasets = [ds for ds in datasets if ds.n_samples > longest]  # the longest delay fits
+    if sum(ds.n_samples - longest for ds in datasets) <= 4 * (len(st.terms) + 1):
         return None
     with np.errstate(all="ignore"):
         sse = [_sse(datasets, _delayed(st, d)) for d in range(1, MAX_DELAY + 1)]
