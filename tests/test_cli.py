@@ -113,7 +113,7 @@ def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, ca
     metrics = json.loads(report.read_text())["outputs"]
     assert set(metrics) == {"actuator_volume", "actuator_pressure"}
     truth = read_csv(short_dir / "val1.csv")["actuator_pressure"]
-    err = truth - ds["actuator_pressure"]
+    err = (truth - ds["actuator_pressure"])[1:]  # scored: the samples the model computes
     rmse = float(np.sqrt(np.mean(err**2)))
     assert metrics["actuator_pressure"]["rmse"] == pytest.approx(rmse, rel=1e-6)
 

@@ -143,3 +143,30 @@ def test_a_free_run_starts_from_the_records_first_samples_not_from_rest():
     # The FMU's start (an initial output, nothing before it) is still there with y0.
     held, _, _ = free_run_guarded(model, ds, y0=Y[150])
     assert np.abs(held - Y[cut]).max() > 1e-6
+
+
+def test_the_free_run_fit_scores_the_samples_the_model_computes():
+    # The given first rows (the record's state, or the first sample) match the measurement by
+    # construction; scored with the rest they inflated the fit, the more the shorter the record.
+    from ebs_surrogate.identification.regressors import free_run_guarded
+    from ebs_surrogate.metrics import fit_percent
+    from ebs_surrogate.runtime.narx import simulate
+
+    from .test_narx import dynamic_model
+
+    model = dynamic_model()
+    lag = model.structure.max_lag
+    u = np.sin(np.arange(300) * 0.07)[:, None] * 0.8
+    Y, _ = simulate(model, u, y0=[0.3, -0.2])
+    y = Y + 0.02 * np.random.default_rng(4).standard_normal(Y.shape)
+    ds = Dataset(np.arange(40) * model.sample_time,
+                 {"u": u[100:140, 0], "y1": y[100:140, 0], "y2": y[100:140, 1]})
+    for start, head, y0 in (("record", lag, None), ("initial", 1, y[100])):
+        yhat, _, _ = free_run_guarded(model, ds, y0=y0)
+        report = evaluate_model(model, ds, start=start)
+        assert report["start"] == start
+        for j, o in enumerate(("y1", "y2")):
+            got = report["outputs"][o]["fit_percent"]
+            assert got == pytest.approx(fit_percent(y[100 + head:140, j], yhat[head:, j]),
+                                        rel=1e-12)
+            assert abs(got - fit_percent(y[100:140, j], yhat[:, j])) > 1e-3

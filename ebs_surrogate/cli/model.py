@@ -61,7 +61,8 @@ def _add_start(p: argparse.ArgumentParser) -> None:
                    help="where the free run starts: record takes the data's first samples "
                         "(as many as the model's largest lag) as the initial state and needs "
                         "the output columns; initial holds the first output samples (or, "
-                        "without output columns, the model's initial outputs) before the "
+                        "unless the file has every output column, the model's initial "
+                        "outputs) before the "
                         "start, as an FMU starts from its <output>_initial values (default: "
                         "record when the file has the output columns, else initial)")
 
@@ -151,8 +152,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     report["model"] = model.name
     # What training found about the model itself holds on any record.
     report["model_verdicts"] = model_verdicts(model.metrics or {})
-    print(f"{model.name} on {ds.name} ({ds.n_samples} samples; fit % = 100 (1 - |y - yhat| / "
-          "|y - mean y|))")
+    print(f"{model.name} on {ds.name} ({ds.n_samples} samples, {_start_text(model, report)}; "
+          "fit % = 100 (1 - |y - yhat| / |y - mean y|))")
     for line in fit_table([report], model.units):
         print(line)
     print(f"  {'output':<20} {'RMSE':>10} {'NRMSE':>8} {'max |e|':>10}  (free run)")
@@ -184,6 +185,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               "that --strict fails; exit 1", file=sys.stderr)
         return 1
     return 0
+
+
+def _start_text(model: Any, report: dict[str, Any]) -> str:
+    """Where ``evaluate``'s free run started, in words."""
+    st = model.structure
+    if report["start"] == "initial":
+        return "free run from the first sample held (--start initial)"
+    if st.feeds_back and st.max_lag > 1:
+        return f"free run from the first {st.max_lag} samples (--start record)"
+    return "free run from the first sample (--start record)"
 
 
 def _cmd_export(args: argparse.Namespace) -> int:

@@ -119,16 +119,19 @@ def _score(model: NarxModel, dataset: Dataset, clamp: bool, run: Run | None = No
     X, Yk = build_matrices(dataset, st)
     with np.errstate(over="ignore", invalid="ignore"):
         one = forward(model.params, X)
+    # The free run is scored on the samples it computes: the first `head` rows are given (the
+    # record's state, or the initial outputs), exact by construction.
     score = {
-        "outputs": _fits(y, yhat, st.outputs),
+        "outputs": _fits(y[head:], yhat[head:], st.outputs),
         "one_step": _fits(Yk, one, st.outputs),
-        "extrapolating_fraction": float(np.mean(flags)),
+        "extrapolating_fraction": float(np.mean(flags[head:])),
         "guarded_samples": int(np.sum(guarded)),
         "limited_samples": int(np.sum(model.limited_samples(yhat[head:]))),
         "diverged": bool(not finite or runaway),
     }
     if plain:
-        score["unguarded_outputs"] = None if yfree is None else _fits(y, yfree, st.outputs)
+        score["unguarded_outputs"] = (None if yfree is None
+                                      else _fits(y[head:], yfree[head:], st.outputs))
     return score
 
 
@@ -148,12 +151,14 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     already (training does); it is used as given.  ``start`` is where the free runs (the
     model's and its ARX's) start: ``"record"`` from the record's first ``max_lag`` samples
     (:func:`~.regressors.free_run`), ``"initial"`` from its first output samples held before
-    the start, as an FMU starts from its ``<output>_initial`` parameters.
+    the start, as an FMU starts from its ``<output>_initial`` parameters.  The free-run
+    metrics score the samples the run computes, not the given first rows (the record's first
+    ``max_lag`` samples, or the first sample), which match the measurement by construction.
 
     Returns
     -------
     dict
-        ``{"data", "n_samples", "extrapolating_fraction", "guarded_samples",
+        ``{"data", "n_samples", "start", "extrapolating_fraction", "guarded_samples",
         "limited_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
         "arx": {the same for the model's ARX baseline, with "unguarded_outputs"} or None,
@@ -171,7 +176,8 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     require_signals(dataset, st.outputs, argument="model", what="model outputs")
     if start not in START_CHOICES:
         raise ValueError(f"`start` is {start!r}; expected one of {', '.join(START_CHOICES)}")
-    rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples}
+    rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples,
+                           "start": start}
     rep.update(_score(model, dataset, clamp, run, start=start))
     rep["arx"] = (None if model.arx is None
                   else _score(model.arx_model(), dataset, clamp, plain=True, start=start))
