@@ -464,26 +464,33 @@ def test_an_input_set_between_two_instants_acts_from_the_next(
 
 
 @pytest.mark.parametrize("which", ["actuator", "physics"])
-def test_a_non_finite_input_latched_between_two_instants_discards_the_next_sample(
+def test_a_non_finite_input_is_refused_before_it_is_latched_between_two_instants(
         fmus: dict, physics_fmu: Path, slave_factory: Any, which: str) -> None:
-    """NaN set at 10 Ts, a step to 10.5 Ts latches it for the sample under way; the host then
-    sets a finite input, and the step that completes that sample is discarded, naming it."""
-    s = slave_factory(physics_fmu if which == "physics" else fmus["actuator"]["fmu"])
+    """NaN set at 10 Ts: the step to 10.5 Ts, which would latch it for the sample under way, is
+    discarded, naming it, and changes nothing; with a finite input set, the same steps go on as
+    in an instance that never saw the NaN (latched, the NaN used to refuse every later step)."""
+    fmu = physics_fmu if which == "physics" else fmus["actuator"]["fmu"]
+    # the second logger registered gets the messages (fmpy's proxy keeps one)
+    ref, s = slave_factory(fmu, "ref"), slave_factory(fmu, "s")
     t = 0.0
     for _ in range(10):
-        s.set(ACT_IN, [1.0])
-        s.fmu.doStep(t, TS)
+        for x in (s, ref):
+            x.set(ACT_IN, [1.0])
+            x.fmu.doStep(t, TS)
         t += TS
     y = s.get(ACT_OUT)
     s.set(ACT_IN, [float("nan")])
-    s.fmu.doStep(t, TS / 2)  # reaches no instant: nothing computed, NaN latched
-    s.set(ACT_IN, [1.0])
     with pytest.raises(FMICallException) as err:
-        s.fmu.doStep(t + TS / 2, TS / 2)
+        s.fmu.doStep(t, TS / 2)  # would reach no instant and latch the NaN
     assert err.value.status == 2  # fmi2Discard
     assert s.get(ACT_OUT) == y
-    assert any("input `plunger_cmd` was nan when the sample under way began" in m
-               for _, m in s.messages)
+    assert any("input `plunger_cmd` is nan" in m for _, m in s.messages)
+    for x in (s, ref):
+        x.set(ACT_IN, [3.0])
+        for k in range(6):
+            x.fmu.doStep(t + k * TS / 2, TS / 2)
+    assert s.get(ACT_OUT) == ref.get(ACT_OUT)
+    assert s.get(ACT_OUT) != y
 
 
 # -- state --------------------------------------------------------------------------------------

@@ -561,6 +561,29 @@ def test_non_finite_input_discards_and_keeps_state(native: dict, slave: Any, bad
     assert s.fmu.getBooleanStatus(fmi2Terminated) is False
 
 
+def test_a_non_finite_input_is_refused_before_it_is_latched_between_two_instants(
+        native: dict, slave: Any) -> None:
+    """NaN set at an instant: the half step, which would latch it for the sample under way, is
+    discarded and changes nothing; with a finite input the instance goes on as one that never
+    saw the NaN (latched, the NaN used to refuse every later step)."""
+    # the second logger registered gets the messages (fmpy's proxy keeps one)
+    ref, s = slave("actuator", "ref"), slave("actuator", "s")
+    for x in (s, ref):
+        x.set(ACT_IN, [1.0])
+        x.fmu.doStep(0.0, 10 * TS)
+    y = s.get(ACT_OUT)
+    s.set(ACT_IN, [math.nan])
+    assert _status(s.fmu.doStep, 10 * TS, TS / 2) == FMI2_DISCARD
+    assert any("input `plunger_cmd` is nan" in m for _, m in s.messages)
+    assert s.get(ACT_OUT) == y
+    for x in (s, ref):
+        x.set(ACT_IN, [3.0])
+        for k in range(6):
+            x.fmu.doStep(10 * TS + k * TS / 2, TS / 2)
+    assert s.get(ACT_OUT) == ref.get(ACT_OUT)
+    assert s.get(ACT_OUT) != y
+
+
 def test_simulate_fmu_keeps_the_run_up_to_a_nan_input(native: dict) -> None:
     """fmpy's simulate_fmu asks fmi2Terminated after a Discard: the native FMU used to answer
     Discard there, and fmpy raised and lost the whole result."""
