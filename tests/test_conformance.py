@@ -317,6 +317,44 @@ def test_suite_finds_the_faults_of_a_naive_slave(tmp_path: Path) -> None:
     assert rep.counts["fatal"] > 0  # the pythonfmu accessors it does not override
 
 
+STICKY = textwrap.dedent(
+    '''
+    import math
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+    class ConfSticky(Fmi2Slave):
+        """Refuses a step with a NaN input, but keeps the NaN: every later step is refused."""
+
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.u = 0.0
+            self.y = 0.0
+            self.seen = False
+            self.register_variable(Real("u", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+        def do_step(self, current_time, step_size):
+            self.seen = self.seen or not math.isfinite(self.u)
+            if self.seen:
+                return False
+            self.y = self.u
+            return True
+    '''
+)
+
+
+def test_suite_finds_an_fmu_that_keeps_a_refused_non_finite_input(tmp_path: Path) -> None:
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "conf_sticky.py"
+    script.write_text(STICKY)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "sticky.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=3, seed=0, steps=400, cycles=0, timeout=60,
+                          per_process=8, kinds=("random",))
+    assert rep.counts["stuck_after_discard"] > 0
+
+
 def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
     from ebs_surrogate.cli import main
 

@@ -16,7 +16,12 @@ takes the next one.  Episode kinds, in turn:
     ``Ts``, multiples, tiny, odd and large, time accumulated ``t += h``; after every ``fmi2OK``
     all Real outputs must be finite; after a ``fmi2Discard`` the statuses a master then asks
     (``fmi2Terminated``, ``fmi2LastSuccessfulTime`` = the step's start) must be answered; a
-    refused step is followed by a reset or by more steps.
+    refused step is followed by a reset or by more steps.  A non-finite input must not stay
+    latched: after a step taken or refused with one in force (also a half-sample step from an
+    instant, which latches the inputs for the sample under way), with legal inputs set, a step
+    of one sample must go through within two tries (``stuck_after_discard``; this goes beyond
+    FMI 2.0.5, which leaves ``doStep`` after a Discard to the FMU: it is this project's
+    contract that a refused step changes nothing).
 ``state``
     get/set and serialize/deserialize round trips: the steps after a restore (in the same and in
     a second instance) must repeat bit for bit.
@@ -83,6 +88,7 @@ class FmuReport:
     exit_codes: Counter[str] = field(default_factory=Counter)
 
     VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "status_after_discard",
+                  "stuck_after_discard",
                   "state_mismatch", "reset_mismatch",
                   "clock_mismatch", "interleave_mismatch", "illegal_accepted", "illegal_status",
                   "illegal_silent", "illegal_changed_state", "host_exception", "memory")

@@ -152,6 +152,10 @@ def episode_random(run: Run, n_steps: int) -> None:
     params = run.random_params()
     run.check(inst, inst.start(t0, params), "initialization")
     t = t0
+    if run.inputs and run.rng.random() < 0.25:
+        t += probe_latch(run, inst, t)
+    going = True  # the last step went through (or the instance is fresh)
+    not_finite = False  # a non-finite input is in force
     for _ in range(n_steps):
         hostile = run.rng.random() < 0.04
         values = [run.legal_input(v) for v in run.inputs]
@@ -159,6 +163,7 @@ def episode_random(run: Run, n_steps: int) -> None:
             values[int(run.rng.integers(len(values)))] = float(run.rng.choice(HOSTILE))
         if run.rng.random() < 0.3 or hostile:
             run.set_inputs(inst, values)
+            not_finite = not all(math.isfinite(v) for v in values)
         h = run.step_size()
         st, _ = run.step_checked(inst, t, h)
         if st <= WARNING:
@@ -167,8 +172,41 @@ def episode_random(run: Run, n_steps: int) -> None:
             run.check(inst, inst.call("reset")[0], "reset")
             run.check(inst, inst.start(t0, params), "initialization after reset")
             t = t0
+            not_finite = False
         else:  # continue after a Discard with legal inputs
             run.set_inputs(inst, [v.start for v in run.inputs])
+            if going and not_finite:
+                t += retry_after_input_discard(run, inst, t)
+            not_finite = False
+        going = st <= WARNING
+
+
+def retry_after_input_discard(run: Run, inst: Instance, t: float) -> float:
+    """Step on with legal inputs after a step taken or refused while a non-finite input was in
+    force: within two samples from ``t`` a step must go through (a refused step changes
+    nothing, so a NaN must not stay latched and refuse every later step); the time advanced."""
+    h = run.info.ts
+    for _ in range(2):
+        st, _ = run.step_checked(inst, t, h)
+        if st <= WARNING:
+            return h
+    run.ep.fail("stuck_after_discard",
+                f"doStep({t!r}, {h!r}) with legal inputs is still discarded after a step with "
+                "a non-finite input")
+    return 0.0
+
+
+def probe_latch(run: Run, inst: Instance, t: float) -> float:
+    """At the sample instant ``t``: a non-finite input and a step that ends before the next
+    instant (what a host stepping at Ts/2 does), then legal inputs; the time advanced."""
+    values = [v.start for v in run.inputs]
+    values[int(run.rng.integers(len(values)))] = float(run.rng.choice(HOSTILE[:3]))
+    run.set_inputs(inst, values)
+    h = 0.5 * run.info.ts
+    st, _ = run.step_checked(inst, t, h)
+    run.set_inputs(inst, [v.start for v in run.inputs])
+    done = h if st <= WARNING else 0.0
+    return done + retry_after_input_discard(run, inst, t + done)
 
 
 def drive(run: Run, inst: Instance, t: float, plan: list[tuple[list[float], float]]
