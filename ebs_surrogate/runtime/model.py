@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from . import canfis
-from .structure import NarxStructure
+from .structure import NarxStructure, text_fault
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
            "DOCUMENT_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS", "MAX_CENTER_SPANS",
@@ -376,7 +376,7 @@ class NarxModel:
             initial_outputs=y0,
             units=dict(units),
             metrics=dict(_object("metrics", doc.get("metrics", {}))),
-            provenance=dict(_object("provenance", doc.get("provenance", {}))),
+            provenance=_provenance(doc.get("provenance", {})),
             description=_text("description", doc.get("description", ""), lines=True),
             output_lower=out_lo,
             output_upper=out_hi,
@@ -431,15 +431,14 @@ def _number(name: str, value: Any) -> float:
 
 
 def _text(name: str, value: Any, *, lines: bool = False) -> str:
-    """``value`` if it is a string without control characters (tab and line breaks allowed
-    with ``lines``), which an FMU's model description (XML 1.0) cannot hold."""
+    """``value`` if it is a string that an FMU's model description (XML 1.0) and UTF-8 can hold:
+    no control characters (tab and line breaks allowed with ``lines``), no lone surrogates
+    (:func:`~.structure.text_fault`)."""
     if not isinstance(value, str):
         raise ValueError(f"`{name}` must be a string, got {value!r}")
-    allowed = "\t\n\r" if lines else ""
-    bad = next((c for c in value if (ord(c) < 32 or 127 <= ord(c) < 160) and c not in allowed),
-               None)
-    if bad is not None:
-        raise ValueError(f"`{name}` contains the control character {bad!r}")
+    fault = text_fault(value, lines=lines)
+    if fault is not None:
+        raise ValueError(f"`{name}` contains {fault}")
     return value
 
 
@@ -450,13 +449,23 @@ NAME_CHARS = 200
 
 def check_model_name(value: str) -> str:
     """``value`` if it can name a model (at most :data:`NAME_CHARS` characters, none of them a
-    control character, which no FMU model description can hold), else ``ValueError``."""
+    control character or one that UTF-8 or XML 1.0 cannot hold, which no FMU model description
+    can hold), else ``ValueError``."""
     if len(value) > NAME_CHARS:
         raise ValueError(f"the model name has {len(value)} characters, more than {NAME_CHARS}")
-    bad = next((c for c in value if ord(c) < 32 or 127 <= ord(c) < 160), None)
-    if bad is not None:
-        raise ValueError(f"the model name contains the control character {bad!r}")
+    fault = text_fault(value)
+    if fault is not None:
+        raise ValueError(f"the model name contains {fault}")
     return value
+
+
+def _provenance(value: Any) -> dict[str, Any]:
+    """``provenance`` as a dict; its ``package_version``, the FMU's ``version`` attribute, is
+    text (:func:`_text`)."""
+    prov = dict(_object("provenance", value))
+    if "package_version" in prov:
+        _text("provenance.package_version", prov["package_version"])
+    return prov
 
 
 def _object(name: str, value: Any) -> dict[str, Any]:

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["MAX_LAG", "Term", "NarxStructure"]
+__all__ = ["MAX_LAG", "Term", "NarxStructure", "text_fault"]
 
 #: Largest lag, in samples, of any part of a term.  Training needs records longer than the
 #: largest lag (and a free-run window longer still), and a free run, an FMU and its saved state
@@ -115,7 +115,30 @@ def _check_keys(where: str, doc: Any, required: tuple[str, ...],
 def _signal(where: str, value: Any) -> str:
     if not isinstance(value, str) or not value:
         raise ValueError(f"`{where}` must be a non-empty string, got {value!r}")
+    fault = text_fault(value)
+    if fault is not None:  # a signal names an FMU variable
+        raise ValueError(f"`{where}` contains {fault}")
     return value
+
+
+def text_fault(value: str, *, lines: bool = False) -> str | None:
+    """What keeps ``value`` from being text that UTF-8 and an FMU's model description (XML 1.0)
+    can hold, in words (``"the control character '\\x07'"``), or ``None`` if nothing does.
+
+    Refused: control characters (tab and line breaks allowed with ``lines``), lone surrogates
+    (a JSON escape such as ``\\ud800``: no UTF-8 encodes them) and U+FFFE / U+FFFF (not XML 1.0
+    characters).
+    """
+    allowed = "\t\n\r" if lines else ""
+    for c in value:
+        code = ord(c)
+        if (code < 32 or 127 <= code < 160) and c not in allowed:
+            return f"the control character {c!r}"
+        if 0xD800 <= code <= 0xDFFF:
+            return f"the lone surrogate {c!r}, which is not text UTF-8 can encode"
+        if code in (0xFFFE, 0xFFFF):
+            return f"the character {c!r}, which XML 1.0 (an FMU's model description) does not allow"
+    return None
 
 
 def _lag(where: str, value: Any) -> int:

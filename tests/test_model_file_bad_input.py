@@ -1,0 +1,105 @@
+"""Hand-edited model files the loader used to accept, each failing later (a traceback, a
+message naming neither file nor field, a silently different model): now refused on load with
+one line naming the file and the field, exit 2, and no output written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.identification.modelfile import dumps_model
+from tests.test_narx import dynamic_model
+
+
+def _doc() -> dict[str, Any]:
+    return json.loads(dumps_model(dynamic_model(3)))
+
+
+def _data(folder: Path) -> Path:
+    data = folder / "d.csv"
+    data.write_text("time,u,y1,y2\n"
+                    + "".join(f"{k * 0.001},{0.1 * (k % 7)},0.0,0.0\n" for k in range(50)))
+    return data
+
+
+def _refused(capsys: pytest.CaptureFixture[str], args: list[str], path: Path,
+             field: str) -> str:
+    """Run ``args``; assert exit 2 with one line naming ``path`` and ``field``."""
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    err = captured.err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert "Traceback" not in err and len(lines) == 1, err
+    assert str(path) in lines[0] and field in lines[0], lines[0]
+    assert "WARNING" not in captured.out
+    return lines[0]
+
+
+def _write(folder: Path, doc: dict[str, Any], name: str = "bad.json") -> Path:
+    path = folder / name
+    path.write_text(json.dumps(doc))
+    return path
+
+
+# -- text no model description (XML 1.0, UTF-8) can hold ---------------------------------------
+
+def _set_name(doc: dict[str, Any], text: str) -> None:
+    doc["name"] = text
+
+
+def _set_description(doc: dict[str, Any], text: str) -> None:
+    doc["description"] = text
+
+
+def _set_unit(doc: dict[str, Any], text: str) -> None:
+    doc["units"]["u"] = text
+
+
+def _set_signal(doc: dict[str, Any], text: str) -> None:
+    doc["structure"]["inputs"][0] = text
+
+
+def _set_version_text(doc: dict[str, Any], text: str) -> None:
+    doc["provenance"]["package_version"] = text
+
+
+TEXT_FIELDS = [("name", _set_name), ("description", _set_description), ("units.u", _set_unit),
+               ("structure.inputs[0]", _set_signal),
+               ("provenance.package_version", _set_version_text)]
+
+
+@pytest.mark.parametrize("bad", ["\ud800x", "a\udfffb", "x\uffff"])
+@pytest.mark.parametrize(("field", "edit"), TEXT_FIELDS, ids=[f for f, _ in TEXT_FIELDS])
+def test_text_that_is_not_utf8_or_xml_is_refused(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str],
+                                                 field: str, edit: Any, bad: str) -> None:
+    """A lone surrogate loaded; evaluate then ended in a UnicodeEncodeError traceback, export
+    in a parser message naming neither file nor field (native export: a traceback)."""
+    doc = _doc()
+    edit(doc, bad)
+    path = _write(tmp_path, doc)
+    data = _data(tmp_path)
+    line = _refused(capsys, ["evaluate", str(path), str(data)], path, f"`{field}`")
+    assert "surrogate" in line or "XML 1.0" in line
+    fmu = tmp_path / "m.fmu"
+    fmu.write_bytes(b"an FMU exported before")
+    for runtime in ("pythonfmu", "native"):
+        _refused(capsys, ["export", str(path), "--runtime", runtime, "--out", str(fmu)], path,
+                 f"`{field}`")
+        assert fmu.read_bytes() == b"an FMU exported before"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "d.csv", "m.fmu"]
+
+
+def test_text_fields_keep_what_training_writes(tmp_path: Path) -> None:
+    """Non-ASCII text (a degree sign, an em dash, an emoji) and a description's line breaks
+    and tabs still load."""
+    from ebs_surrogate.identification.modelfile import load_model
+
+    doc = _doc()
+    doc["description"] = "line one\n\tline two \u2014 80 \u00b0C \U0001f600"
+    doc["name"] = "dyn \u00e9"
+    assert load_model(_write(tmp_path, doc)).description == doc["description"]
