@@ -103,3 +103,78 @@ def test_text_fields_keep_what_training_writes(tmp_path: Path) -> None:
     doc["description"] = "line one\n\tline two \u2014 80 \u00b0C \U0001f600"
     doc["name"] = "dyn \u00e9"
     assert load_model(_write(tmp_path, doc)).description == doc["description"]
+
+
+# -- metrics: the fields evaluate reads back ----------------------------------------------------
+
+def _metrics_doc(**fields: Any) -> dict[str, Any]:
+    doc = _doc()
+    doc["metrics"] = {"training": [], "validation": [], **fields}
+    return doc
+
+
+METRICS_CASES = [
+    ("model_verdicts_int", {"model_verdicts": 5}, "metrics.model_verdicts"),
+    ("model_verdicts_null", {"model_verdicts": None}, "metrics.model_verdicts"),
+    ("model_verdicts_str", {"model_verdicts": "abc"}, "metrics.model_verdicts"),
+    ("model_verdicts_number_in", {"model_verdicts": ["ok", 3]}, "metrics.model_verdicts[1]"),
+    ("verdicts_int", {"verdicts": 7}, "metrics.verdicts"),
+    ("verdicts_dict", {"verdicts": {"a": 1}}, "metrics.verdicts"),
+    ("check_str", {"closed_loop_check": "x"}, "metrics.closed_loop_check"),
+    ("check_null", {"closed_loop_check": None}, "metrics.closed_loop_check"),
+    ("check_verdicts_int", {"closed_loop_check": {"verdicts": 1}},
+     "metrics.closed_loop_check.verdicts"),
+    ("model_verdicts_surrogate", {"model_verdicts": ["a\ud800"]}, "metrics.model_verdicts[0]"),
+]
+
+
+@pytest.mark.parametrize(("fields", "field"), [c[1:] for c in METRICS_CASES],
+                         ids=[c[0] for c in METRICS_CASES])
+def test_metrics_of_the_wrong_type_are_refused(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str],
+                                               fields: dict[str, Any], field: str) -> None:
+    """evaluate ended in a TypeError or AttributeError traceback (exit 1), or printed one
+    WARNING line per character of a string."""
+    path = _write(tmp_path, _metrics_doc(**fields))
+    out = tmp_path / "report.json"
+    _refused(capsys, ["evaluate", str(path), str(_data(tmp_path)), "--json", str(out)], path,
+             f"`{field}`")
+    assert not out.exists()
+
+
+def test_metrics_as_training_writes_them_still_load(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """Lists of verdicts (empty or not), a closed-loop check with and without verdicts, a
+    version-2 file with its verdicts only among ``verdicts``: evaluate prints them."""
+    doc = _metrics_doc(model_verdicts=["the model is fine"], verdicts=[],
+                       closed_loop_check={"runs": 3, "verdicts": []})
+    assert main(["evaluate", str(_write(tmp_path, doc)), str(_data(tmp_path))]) == 0
+    assert "WARNING: the model is fine" in capsys.readouterr().out
+    doc = _metrics_doc(verdicts=["training KEPT a term", "other"],
+                       closed_loop_check={"verdicts": ["the check found x"]})
+    assert main(["evaluate", str(_write(tmp_path, doc)), str(_data(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    assert "WARNING: training KEPT a term" in out and "WARNING: the check found x" in out
+    assert "WARNING: other" not in out
+
+
+@pytest.mark.parametrize(("token", "what"), [("NaN", "not a number JSON allows"),
+                                             ("-Infinity", "not a number JSON allows"),
+                                             ("1e400", "beyond the largest double")])
+@pytest.mark.parametrize("where", ["metrics", "provenance", "sample_time"])
+def test_nan_infinity_and_overflow_are_refused(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str],
+                                               token: str, what: str, where: str) -> None:
+    """json.loads read NaN, Infinity and 1e400 (as infinity): inside ``metrics`` they
+    loaded, the way fileio.read_json refuses them did not apply to model files."""
+    doc = _doc()
+    if where == "sample_time":
+        doc["sample_time"] = "@"
+        field = "sample_time"
+    else:
+        doc[where]["x"] = [1, {"y": "@"}]
+        field = f"{where}.x[1].y"
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(doc).replace('"@"', token))
+    line = _refused(capsys, ["evaluate", str(path), str(_data(tmp_path))], path, f"`{field}`")
+    assert f"is {token}, {what}" in line

@@ -104,9 +104,9 @@ CASES: list[tuple[str, Edit, str]] = [
     ("range_equal", _range_equal, r"`training_range` of term 1 `u\(k-2\)` is empty"),
     # L1: every message names the field
     ("nan_initial_output", _set("initial_outputs", 0, float("nan")),
-     r"`initial_outputs\[0\]` must be a finite number, got nan"),
+     r"`initial_outputs\[0\]` is NaN, not a number JSON allows"),
     ("inf_training_upper", _set("training_range", "upper", 2, float("inf")),
-     r"`training_range\.upper\[2\]` must be a finite number, got inf"),
+     r"`training_range\.upper\[2\]` is Infinity, not a number JSON allows"),
     ("null_training_lower", _set("training_range", "lower", 0, None),
      r"`training_range\.lower\[0\]` must be a number, got null"),
     ("str_training_lower", _set("training_range", "lower", 0, "x"),

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import sys
 from pathlib import Path
+from typing import Any
 
 from ..errors import FmuError, ModelFileError
 from ..fileio import (
@@ -59,6 +62,61 @@ def save_model(model: NarxModel, path: str | os.PathLike[str]) -> Path:
     return target
 
 
+class NotANumber(ValueError):
+    """A model file holds ``NaN``, ``Infinity`` or a number beyond the doubles (``1e400``)."""
+
+
+class _Token:
+    """What :func:`_parse` reads in place of such a number: its text."""
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+
+def _parse(text: str) -> Any:
+    """The JSON document of ``text``; a key twice in one object raises :class:`DuplicateKey`,
+    ``NaN``, ``Infinity`` (not JSON) or a number that overflows a double (which ``json`` would
+    read as infinity) :class:`NotANumber` naming the field of the first."""
+    found: list[_Token] = []
+
+    def constant(token: str) -> _Token:
+        found.append(_Token(token))
+        return found[-1]
+
+    def number(token: str) -> float | _Token:
+        value = float(token)
+        return constant(token) if math.isinf(value) else value
+
+    doc = json.loads(text, object_pairs_hook=unique_keys, parse_constant=constant,
+                     parse_float=number)
+    if not found:
+        return doc
+    where, token = _first_token(doc)
+    what = ("not a number JSON allows" if token.text.lstrip("-") in ("NaN", "Infinity") else
+            f"beyond the largest double ({sys.float_info.max:.4g})")
+    raise NotANumber(f"`{where}` is {token.text}, {what}")
+
+
+def _first_token(doc: Any) -> tuple[str, _Token]:
+    """The field (``metrics.model_verdicts[0]``) of the first :class:`_Token` in ``doc``, in
+    document order, and the token (no recursion: the document may nest deep)."""
+    stack: list[tuple[str, Any]] = [("", doc)]
+    while stack:
+        where, node = stack.pop()
+        if isinstance(node, _Token):
+            return where or "(the document)", node
+        if isinstance(node, dict):
+            items = [(f"{where}.{k}" if where else str(k), v) for k, v in node.items()]
+        elif isinstance(node, list):
+            items = [(f"{where}[{k}]", v) for k, v in enumerate(node)]
+        else:
+            continue
+        stack.extend(reversed(items))
+    raise AssertionError("no token in the document")  # pragma: no cover - _parse found one
+
+
 def load_model(path: str | os.PathLike[str]) -> NarxModel:
     """Read and check a model file.
 
@@ -66,7 +124,8 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     ------
     ModelFileError
         One line naming the file and what is wrong: missing, not JSON (with line and column),
-        nested too deeply, a key twice in one object, another format or version, missing or
+        nested too deeply, a key twice in one object, ``NaN``, ``Infinity`` or a number beyond
+        the doubles (naming the field), another format or version, missing or
         unknown fields, wrong types, inconsistent shapes, implausible values
         (:meth:`~ebs_surrogate.runtime.model.NarxModel.from_document`).
     """
@@ -81,7 +140,7 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     if not text.strip():
         raise ModelFileError(f"{source}: model file is empty")
     try:
-        doc = json.loads(text, object_pairs_hook=unique_keys)
+        doc = _parse(text)
     except json.JSONDecodeError as exc:
         raise ModelFileError(
             f"{source}: not a valid model file (JSON error at line {exc.lineno} column "
@@ -92,6 +151,8 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     except DuplicateKey as exc:
         raise ModelFileError(f"{source}: not a valid model file (key {exc} appears twice in "
                              "one JSON object)") from None
+    except NotANumber as exc:
+        raise ModelFileError(f"{source}: {exc}") from None
     except ValueError as exc:  # an integer of more digits than Python converts
         raise ModelFileError(f"{source}: not a valid model file ({parse_failure(exc)})") from None
     try:

@@ -375,7 +375,7 @@ class NarxModel:
             upper=upper,
             initial_outputs=y0,
             units=dict(units),
-            metrics=dict(_object("metrics", doc.get("metrics", {}))),
+            metrics=_metrics(doc.get("metrics", {})),
             provenance=_provenance(doc.get("provenance", {})),
             description=_text("description", doc.get("description", ""), lines=True),
             output_lower=out_lo,
@@ -457,6 +457,29 @@ def check_model_name(value: str) -> str:
     if fault is not None:
         raise ValueError(f"the model name contains {fault}")
     return value
+
+
+def _metrics(value: Any) -> dict[str, Any]:
+    """``metrics`` as a dict, with the fields the tool reads back checked: ``model_verdicts``
+    and ``verdicts`` lists of text, ``closed_loop_check`` an object whose ``verdicts`` is one
+    (``evaluate`` prints them).  The rest is free-form."""
+    metrics = dict(_object("metrics", value))
+    for key in ("model_verdicts", "verdicts"):
+        if key in metrics:
+            _text_list(f"metrics.{key}", metrics[key])
+    if "closed_loop_check" in metrics:
+        check = _object("metrics.closed_loop_check", metrics["closed_loop_check"])
+        if "verdicts" in check:
+            _text_list("metrics.closed_loop_check.verdicts", check["verdicts"])
+    return metrics
+
+
+def _text_list(name: str, value: Any) -> list[str]:
+    """A JSON list of strings (:func:`_text`, line breaks allowed)."""
+    if not isinstance(value, list):
+        shown = "null" if value is None else type(value).__name__
+        raise ValueError(f"`{name}` must be a list of strings, got {shown}")
+    return [_text(f"{name}[{k}]", v, lines=True) for k, v in enumerate(value)]
 
 
 def _provenance(value: Any) -> dict[str, Any]:
