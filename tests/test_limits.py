@@ -138,7 +138,8 @@ def test_limits_in_the_model_file(tmp_path) -> None:
     back = load_model(path)
     assert dumps_model(back) == path.read_text()
     assert back.output_limits is not None and back.output_limits[0][0] == -0.4
-    doc["version"] = 2  # a version-2 file has no limits: the field is not read
+    doc["version"] = 2  # a version-2 file has no limits (one with the field is refused)
+    del doc["output_limits"]
     (tmp_path / "v2.json").write_text(json.dumps(doc))
     assert load_model(tmp_path / "v2.json").output_limits is None
 

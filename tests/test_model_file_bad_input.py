@@ -178,3 +178,46 @@ def test_nan_infinity_and_overflow_are_refused(tmp_path: Path,
     path.write_text(json.dumps(doc).replace('"@"', token))
     line = _refused(capsys, ["evaluate", str(path), str(_data(tmp_path))], path, f"`{field}`")
     assert f"is {token}, {what}" in line
+
+
+# -- a version that does not match the fields ---------------------------------------------------
+
+V1_KEYS = ("format", "version", "name", "description", "sample_time", "structure", "units",
+           "canfis", "training_range", "initial_outputs", "metrics", "provenance")
+
+
+@pytest.mark.parametrize(("version", "key"), [
+    (2, "output_limits"), (1, "output_limits"), (1, "output_range"), (1, "arx"),
+    (1, "guard_margin"), (1, "state_margin")])
+def test_a_field_newer_than_the_version_is_refused(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str],
+                                                   version: int, key: str) -> None:
+    """`"version": 2` on a version-3 file dropped its output limits without a word (predict
+    exit 0, other results); `"version": 1` ignored the output range."""
+    doc = {k: v for k, v in _doc().items()
+           if k in V1_KEYS or k == key or (version == 2 and k != "output_limits")}
+    doc["version"] = version
+    path = _write(tmp_path, doc)
+    out = tmp_path / "p.csv"
+    line = _refused(capsys, ["predict", str(path), str(_data(tmp_path)), "--out", str(out)],
+                    path, f"`{key}`")
+    assert f"version-{version} file" in line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_files_of_earlier_versions_still_load(tmp_path: Path, version: int) -> None:
+    """A version-1 file has none of the later fields; a version-2 file every one but the output
+    limits, or only those of version 1."""
+    from ebs_surrogate.identification.modelfile import load_model
+
+    full = _doc()
+    doc = {k: v for k, v in full.items() if k in V1_KEYS}
+    doc["version"] = version
+    model = load_model(_write(tmp_path, doc))
+    assert model.output_lower is None and model.arx is None and model.output_limits is None
+    if version == 2:
+        doc = {k: v for k, v in full.items() if k != "output_limits"}
+        doc["version"] = 2
+        model = load_model(_write(tmp_path, doc))
+        assert model.output_lower is not None and model.arx is not None

@@ -18,8 +18,8 @@ from . import canfis
 from .structure import NarxStructure, text_fault
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
-           "DOCUMENT_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS", "MAX_CENTER_SPANS",
-           "NarxModel", "params_to_dict", "params_from_dict"]
+           "DOCUMENT_KEYS", "VERSION_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS",
+           "MAX_CENTER_SPANS", "NarxModel", "params_to_dict", "params_from_dict"]
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
@@ -287,9 +287,11 @@ class NarxModel:
     def from_document(cls, doc: Any) -> NarxModel:
         """Build a model from a document, checking format, version, keys, types and ranges.
 
-        Every key of the document is known (:data:`DOCUMENT_KEYS`); a version-3 document has
-        all of them, with an ``arx`` and an ``output_range`` (the writer always writes them);
-        versions 1 and 2 may lack the fields they predate.  Numbers are JSON numbers (not
+        Every key of the document is known (:data:`DOCUMENT_KEYS`) and one of its version
+        (:data:`VERSION_KEYS`: a file of an earlier version with a later field is refused, not
+        read as that version without it); a version-3 document has all of them, with an
+        ``arx`` and an ``output_range`` (the writer always writes them); versions 1 and 2 may
+        lack the fields of their version that have defaults.  Numbers are JSON numbers (not
         strings or booleans), lags integers from 1 to :data:`~.structure.MAX_LAG`, the sample
         time within :data:`SAMPLE_TIME_RANGE`, every training range non-empty, and every MF
         width and centre plausible for its term's training range (:data:`MIN_WIDTH_SPANS`,
@@ -313,6 +315,12 @@ class NarxModel:
         unknown = [k for k in doc if k not in DOCUMENT_KEYS]
         if unknown:
             raise ValueError(f"unknown field(s) {', '.join(map(repr, unknown))}")
+        newer = [k for k in doc if k not in VERSION_KEYS[version]]
+        if newer:  # a changed `version` would drop them without a word
+            since = min(v for v, keys in VERSION_KEYS.items() if newer[0] in keys)
+            raise ValueError(
+                f"`{newer[0]}` is a field of version {since} on; a version-{version} file "
+                "has none (is `version` right?)")
         required = DOCUMENT_KEYS if version >= 3 else (
             "name", "sample_time", "structure", "canfis", "training_range", "initial_outputs")
         missing = [k for k in required if k not in doc]
@@ -391,6 +399,14 @@ class NarxModel:
 DOCUMENT_KEYS = ("format", "version", "name", "description", "sample_time", "structure",
                  "units", "canfis", "training_range", "initial_outputs", "output_range",
                  "guard_margin", "state_margin", "arx", "output_limits", "metrics", "provenance")
+#: The keys of a document of each version: version 2 added the output range, the guard margins
+#: and the ARX, version 3 the output limits.
+VERSION_KEYS = {
+    1: ("format", "version", "name", "description", "sample_time", "structure", "units",
+        "canfis", "training_range", "initial_outputs", "metrics", "provenance"),
+    2: tuple(k for k in DOCUMENT_KEYS if k != "output_limits"),
+    MODEL_VERSION: DOCUMENT_KEYS,
+}
 #: Smallest and largest sample time a model file may have, in seconds.
 SAMPLE_TIME_RANGE = (1e-9, 1e6)
 #: Smallest MF width a model file may have, in spans of its term's training range.  Training
