@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
@@ -221,3 +222,93 @@ def test_files_of_earlier_versions_still_load(tmp_path: Path, version: int) -> N
         doc["version"] = 2
         model = load_model(_write(tmp_path, doc))
         assert model.output_lower is not None and model.arx is not None
+
+
+# -- training ranges too narrow (subnormal) or too wide for the doubles ------------------------
+
+def _narrow_term(doc: dict[str, Any], lo: float, hi: float, log_width: float | None = None
+                 ) -> None:
+    """Term 0's training range ``lo`` to ``hi``, its MF centres at ``lo``."""
+    doc["training_range"]["lower"][0] = lo
+    doc["training_range"]["upper"][0] = hi
+    for key in ("canfis", "arx"):
+        doc[key]["centers"][0] = [lo] * len(doc[key]["centers"][0])
+        if log_width is not None:
+            doc[key]["log_widths"][0] = [log_width] * len(doc[key]["log_widths"][0])
+
+
+@pytest.mark.parametrize(("lo", "hi", "log_width"), [
+    (0.0, 5e-324, None), (0.0, 5e-324, -1e6), (0.0, 1e-300, None), (-1e308, 1e308, None)],
+    ids=["subnormal", "subnormal_narrow_mfs", "tiny", "overflowing"])
+def test_a_training_range_outside_the_doubles_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], lo: float, hi: float,
+        log_width: float | None) -> None:
+    """A subnormal range (0 to 5e-324) loaded, then evaluate ended in an OverflowError
+    traceback; with MF widths of exp(-1e6) too (1e-5 times the span underflowed to 0) the
+    native export ended in `ValueError: a model constant is NaN`."""
+    doc = _doc()
+    _narrow_term(doc, lo, hi, log_width)
+    path = _write(tmp_path, doc)
+    line = _refused(capsys, ["evaluate", str(path), str(_data(tmp_path))], path,
+                    "`training_range` of term 0 `u(k-1)`")
+    assert "spans" in line
+    fmu = tmp_path / "m.fmu"
+    _refused(capsys, ["export", str(path), "--runtime", "native", "--out", str(fmu)], path,
+             "`training_range` of term 0")
+    assert not fmu.exists()
+
+
+def test_narrow_ranges_training_can_give_still_load(tmp_path: Path) -> None:
+    """Ranges of a few doubles at an offset, and a small one near zero, load."""
+    from ebs_surrogate.identification.modelfile import load_model
+
+    for lo, hi in ((1e5, 1e5 + 1e-10), (1.0, 1.0 + 2**-52), (0.0, 1e-150)):
+        doc = _doc()
+        _narrow_term(doc, lo, hi, float(np.log(1e-3 * (hi - lo))))
+        model = load_model(_write(tmp_path, doc))
+        assert model.upper[0] - model.lower[0] == hi - lo
+
+
+def test_an_output_range_beyond_the_doubles_is_refused(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    """An output range of -1e308 to 1e308 spans infinity: with a guard margin of 0 the guard's
+    bounds were NaN (0 times infinity)."""
+    doc = _doc()
+    doc["output_range"] = {"lower": [-1e308, -1.0], "upper": [1e308, 1.0]}
+    doc["guard_margin"] = 0.0
+    path = _write(tmp_path, doc)
+    _refused(capsys, ["export", str(path), "--runtime", "native", "--out",
+                      str(tmp_path / "m.fmu")], path, "`output_range` of `y1`")
+
+
+def test_a_nan_constant_in_the_native_export_is_one_line(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """Should a constant still come out NaN, the native export says so in one line (exit 2)
+    instead of a ValueError traceback, and writes nothing."""
+    import ebs_surrogate.fmu.native_export as native_export
+    from ebs_surrogate.fmu.native_codegen import c_double
+
+    def nan_constant(*args: Any, **kwargs: Any) -> dict[str, str]:
+        return {"ebs_model.c": c_double(float("nan"))}
+
+    monkeypatch.setattr(native_export, "generate_model_sources", nan_constant)
+    path = _write(tmp_path, _doc(), "m.json")
+    fmu = tmp_path / "m.fmu"
+    line = _refused(capsys, ["export", str(path), "--runtime", "native", "--out", str(fmu)],
+                    path, "a model constant is NaN")
+    assert "cannot be exported" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def test_an_excursion_far_beyond_a_narrow_range_is_printed() -> None:
+    """The digits that tell an excursion's ends apart overflowed (OverflowError) when the
+    record's extent over the range's span is beyond the doubles; they are capped instead."""
+    from ebs_surrogate.cli.train import excursion_lines
+
+    far = {"term": "u(k-1)", "min": -1e100, "max": 1e100, "lower": 0.0, "upper": 1e-250,
+           "below": 0.5, "above": 0.5, "beyond": 1e300}
+    [line] = excursion_lines({"data": "d.csv", "excursions": [far]})
+    assert "trained on 0 to 1e-250" in line

@@ -249,7 +249,10 @@ def _range_digits(e: dict[str, Any]) -> int:
     span = float(e["upper"]) - float(e["lower"])
     if not (span > 0 and all(math.isfinite(v) for v in ends)) or max(ends) == 0:
         return 4
-    return min(15, max(4, 4 + math.ceil(math.log10(max(ends) / span))))
+    ratio = max(ends) / span
+    if not math.isfinite(ratio):  # a span too small to tell from the ends at all
+        return 15
+    return min(15, max(4, 4 + math.ceil(math.log10(ratio))))
 
 
 def _percent(value: float) -> str:

@@ -28,7 +28,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .. import __version__
-from ..errors import DataError
+from ..errors import DataError, ModelFileError
 from ..identification.modelfile import load_model
 from ..runtime.narx import NarxModel
 from ..signals import unit_of
@@ -108,7 +108,10 @@ def export_native_fmu(
     runtime.update({name: (_NATIVE / "fmi2" / name).read_bytes() for name in _FMI_HEADERS})
     model_bytes = source.read_bytes()
     guid = model_guid(model_bytes, [__version__.encode(), *runtime.values()])
-    generated = generate_model_sources(model, identifier=ident, guid=guid)
+    try:
+        generated = generate_model_sources(model, identifier=ident, guid=guid)
+    except ValueError as exc:  # a constant C cannot hold (NaN), which the loader keeps out
+        raise ModelFileError(f"{source}: cannot be exported: {exc}") from None
     sources: dict[str, bytes] = {
         **{name: text.encode() for name, text in generated.items()},
         **runtime,

@@ -19,7 +19,7 @@ from .structure import NarxStructure, text_fault
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
            "DOCUMENT_KEYS", "VERSION_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS",
-           "MAX_CENTER_SPANS", "NarxModel", "params_to_dict", "params_from_dict"]
+           "MIN_RANGE_SPAN", "MAX_CENTER_SPANS", "NarxModel", "params_to_dict", "params_from_dict"]
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
@@ -335,11 +335,17 @@ class NarxModel:
                              f"got {sample_time!r}")
         lower, upper = _range_pair("training_range", doc["training_range"], n_terms)
         for j, term in enumerate(structure.terms):
-            if not lower[j] < upper[j]:
+            lo_j, hi_j = float(lower[j]), float(upper[j])
+            if not lo_j < hi_j:
                 raise ValueError(
                     f"`training_range` of term {j} `{term.name}` is empty (lower "
-                    f"{float(lower[j])!r} >= upper {float(upper[j])!r}); a trained term "
-                    "always varies")
+                    f"{lo_j!r} >= upper {hi_j!r}); a trained term always varies")
+            span = hi_j - lo_j  # a Python float: inf, not a numpy overflow warning
+            if not _usable_span(lo_j, hi_j):
+                raise ValueError(
+                    f"`training_range` of term {j} `{term.name}` spans {span!r} ({lo_j!r} to "
+                    f"{hi_j!r}), not a finite number of at least {MIN_RANGE_SPAN:g} times the "
+                    "larger of 1 and its ends' magnitudes; a trained term varies by more")
         y0 = np.array(_float_list("initial_outputs", doc["initial_outputs"], n_y))
         out_lo = out_hi = None
         orng = doc.get("output_range") if version >= 2 else None
@@ -348,6 +354,11 @@ class NarxModel:
                              "training range (the output guard)")
         if orng is not None:
             out_lo, out_hi = _range_pair("output_range", orng, n_y)
+            for j, name in enumerate(structure.outputs):
+                if not math.isfinite(float(out_hi[j]) - float(out_lo[j])):  # the guard's span
+                    raise ValueError(
+                        f"`output_range` of `{name}` ({float(out_lo[j])!r} to "
+                        f"{float(out_hi[j])!r}) spans more than the largest double")
         margin = _number("guard_margin", doc.get("guard_margin", GUARD_MARGIN))
         state_margin = _number("state_margin", doc.get(
             "state_margin", STATE_MARGIN if version >= 2 else margin))
@@ -413,17 +424,36 @@ SAMPLE_TIME_RANGE = (1e-9, 1e6)
 #: keeps every width at or above ``min_width_fraction`` (default 1e-3) spans; a hundredth of
 #: that still loads, a narrower width is a damaged file.
 MIN_WIDTH_SPANS = 1e-5
+#: Smallest span of a training range, relative to the larger of 1 and the magnitudes of its
+#: ends.  A double resolves about 2e-16 of a value, and data are at most 1e100
+#: (``data.container.MAX_MAGNITUDE``); a narrower (a subnormal) span leaves the smallest MF width
+#: a file may have (:data:`MIN_WIDTH_SPANS` spans), its reciprocal or a record's extent in spans
+#: outside the doubles (``evaluate`` overflowed, the native export computed NaN constants).
+MIN_RANGE_SPAN = 1e-200
 #: Largest distance of an MF centre from the middle of its term's training range, in spans.
 #: Trained centres stay within a few spans; this is generous on purpose.
 MAX_CENTER_SPANS = 1e3
 
 
+def _usable_span(lo: float, hi: float) -> bool:
+    """Whether the range ``lo`` to ``hi`` spans a finite number of at least
+    :data:`MIN_RANGE_SPAN` times the larger of 1 and its ends' magnitudes."""
+    span = hi - lo
+    return math.isfinite(span) and span >= MIN_RANGE_SPAN * max(abs(lo), abs(hi), 1.0)
+
+
 def _check_premise_ranges(key: str, params: canfis.CanfisParams, lower: np.ndarray,
                           upper: np.ndarray) -> None:
-    """Refuse MF widths and centres that no training gives for the terms' ranges."""
+    """Refuse MF widths and centres that no training gives for the terms' ranges (each of
+    which spans at least :data:`MIN_RANGE_SPAN`, so the smallest width allowed is a normal
+    double)."""
     for i, (cen, lw) in enumerate(zip(params.centers, params.log_widths, strict=True)):
-        span = float(upper[i] - lower[i])
-        mid = 0.5 * (float(lower[i]) + float(upper[i]))
+        lo, hi = float(lower[i]), float(upper[i])
+        span = hi - lo
+        if not _usable_span(lo, hi):
+            raise ValueError(f"`{key}`: the training range of input {i} spans {span!r}, not "
+                             f"at least {MIN_RANGE_SPAN:g} times its scale")
+        mid = 0.5 * (lo + hi)
         for k, (c, w) in enumerate(zip(cen.tolist(), lw.tolist(), strict=True)):
             width = math.exp(w) if w < 709.0 else math.inf
             if not (math.isfinite(width) and width >= MIN_WIDTH_SPANS * span):
