@@ -312,3 +312,51 @@ def test_an_excursion_far_beyond_a_narrow_range_is_printed() -> None:
            "below": 0.5, "above": 0.5, "beyond": 1e300}
     [line] = excursion_lines({"data": "d.csv", "excursions": [far]})
     assert "trained on 0 to 1e-250" in line
+
+
+# -- margins, initial outputs, booleans among the consequents ----------------------------------
+
+def _set_consequent_true(doc: dict[str, Any]) -> None:
+    doc["canfis"]["consequents"][1][0][1] = True
+
+
+def _set_arx_consequent_false(doc: dict[str, Any]) -> None:
+    doc["arx"]["consequents"][0][2][0] = False
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    (lambda doc: doc.update(guard_margin=1e308), "`guard_margin` is 1e+308"),
+    (lambda doc: doc.update(state_margin=1e308), "`state_margin` is 1e+308"),
+    (lambda doc: doc.update(guard_margin=100.5), "`guard_margin` is 100.5"),
+    (lambda doc: doc.update(state_margin=-1.0), "`state_margin` is -1.0"),
+    (lambda doc: doc["initial_outputs"].__setitem__(1, 1e300), "`initial_outputs[1]` is 1e+300"),
+    (_set_consequent_true, "`canfis.consequents[1][0][1]` must be a number, got a boolean"),
+    (_set_arx_consequent_false, "`arx.consequents[0][2][0]` must be a number, got a boolean"),
+], ids=["guard_margin_huge", "state_margin_huge", "guard_margin_over", "state_margin_negative",
+        "initial_output_huge", "consequent_true", "arx_consequent_false"])
+def test_implausible_numbers_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                         recwarn: pytest.WarningsRecorder, edit: Any,
+                                         field: str) -> None:
+    """A margin of 1e308 loaded and printed numpy overflow warnings, an initial output of
+    1e300 loaded, and ``true`` among the consequents was read as 1."""
+    doc = _doc()
+    edit(doc)
+    path = _write(tmp_path, doc)
+    _refused(capsys, ["predict", str(path), str(_data(tmp_path)), "--out",
+                      str(tmp_path / "p.csv")], path, field)
+    assert not (tmp_path / "p.csv").exists()
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_the_bounds_keep_what_training_writes(tmp_path: Path) -> None:
+    """Margins of 0 and of 100 spans and initial outputs of 1e100 load; the bound on initial
+    outputs is that on data values."""
+    from ebs_surrogate.data.container import MAX_MAGNITUDE
+    from ebs_surrogate.identification.modelfile import load_model
+    from ebs_surrogate.runtime.model import MAX_VALUE
+
+    assert MAX_VALUE == MAX_MAGNITUDE
+    doc = _doc()
+    doc.update(guard_margin=100.0, state_margin=0.0, initial_outputs=[1e100, -1e100])
+    model = load_model(_write(tmp_path, doc))
+    assert model.guard_margin == 100.0 and model.initial_outputs[0] == 1e100

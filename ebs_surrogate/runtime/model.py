@@ -19,7 +19,8 @@ from .structure import NarxStructure, text_fault
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "GUARD_MARGIN", "STATE_MARGIN", "RUNAWAY_SPANS",
            "DOCUMENT_KEYS", "VERSION_KEYS", "SAMPLE_TIME_RANGE", "MIN_WIDTH_SPANS",
-           "MIN_RANGE_SPAN", "MAX_CENTER_SPANS", "NarxModel", "params_to_dict", "params_from_dict"]
+           "MIN_RANGE_SPAN", "MAX_CENTER_SPANS", "MAX_MARGIN_SPANS", "MAX_VALUE", "NarxModel",
+           "params_to_dict", "params_from_dict"]
 
 #: ``format`` field of every model document.
 MODEL_FORMAT = "ebs-surrogate-model"
@@ -347,6 +348,11 @@ class NarxModel:
                     f"{hi_j!r}), not a finite number of at least {MIN_RANGE_SPAN:g} times the "
                     "larger of 1 and its ends' magnitudes; a trained term varies by more")
         y0 = np.array(_float_list("initial_outputs", doc["initial_outputs"], n_y))
+        for k, value in enumerate(y0.tolist()):
+            if not abs(value) <= MAX_VALUE:
+                raise ValueError(f"`initial_outputs[{k}]` is {value!r}, beyond the "
+                                 f"{MAX_VALUE:g} that data may reach (training starts from a "
+                                 "mean of them)")
         out_lo = out_hi = None
         orng = doc.get("output_range") if version >= 2 else None
         if orng is None and version >= 3:
@@ -359,8 +365,8 @@ class NarxModel:
                     raise ValueError(
                         f"`output_range` of `{name}` ({float(out_lo[j])!r} to "
                         f"{float(out_hi[j])!r}) spans more than the largest double")
-        margin = _number("guard_margin", doc.get("guard_margin", GUARD_MARGIN))
-        state_margin = _number("state_margin", doc.get(
+        margin = _margin("guard_margin", doc.get("guard_margin", GUARD_MARGIN))
+        state_margin = _margin("state_margin", doc.get(
             "state_margin", STATE_MARGIN if version >= 2 else margin))
         params = params_from_dict(doc["canfis"], "canfis")
         arx_doc = doc.get("arx")
@@ -430,6 +436,13 @@ MIN_WIDTH_SPANS = 1e-5
 #: a file may have (:data:`MIN_WIDTH_SPANS` spans), its reciprocal or a record's extent in spans
 #: outside the doubles (``evaluate`` overflowed, the native export computed NaN constants).
 MIN_RANGE_SPAN = 1e-200
+#: Largest guard or state margin of a model file, in spans of the training range: a guard
+#: as wide as the runaway bounds (:data:`RUNAWAY_SPANS`) would no longer act before a run
+#: counts as runaway (training writes :data:`GUARD_MARGIN` and :data:`STATE_MARGIN`).
+MAX_MARGIN_SPANS = RUNAWAY_SPANS
+#: Largest magnitude of an initial output of a model file: that of a data value
+#: (``data.container.MAX_MAGNITUDE``; training starts from a mean of the data).
+MAX_VALUE = 1e100
 #: Largest distance of an MF centre from the middle of its term's training range, in spans.
 #: Trained centres stay within a few spans; this is generous on purpose.
 MAX_CENTER_SPANS = 1e3
@@ -465,6 +478,16 @@ def _check_premise_ranges(key: str, params: canfis.CanfisParams, lower: np.ndarr
                 raise ValueError(
                     f"`{key}.centers[{i}][{k}]` is {c!r}: more than {MAX_CENTER_SPANS:g} times "
                     f"the term's training range ({span:.6g}) from its middle ({mid:.6g})")
+
+
+def _margin(name: str, value: Any) -> float:
+    """A guard margin of a model file: a number from 0 to :data:`MAX_MARGIN_SPANS`."""
+    margin = _number(name, value)
+    if not 0.0 <= margin <= MAX_MARGIN_SPANS:
+        raise ValueError(f"`{name}` is {margin!r}; a model file's margins are from 0 to "
+                         f"{MAX_MARGIN_SPANS:g} spans of the training range (training writes "
+                         f"{GUARD_MARGIN:g} and {STATE_MARGIN:g})")
+    return margin
 
 
 def _number(name: str, value: Any) -> float:
@@ -641,6 +664,9 @@ def params_from_dict(data: Any, where: str = "canfis") -> canfis.CanfisParams:
     if n_rules > MAX_FILE_RULES:
         raise ValueError(f"`{where}.n_mfs` gives {n_rules} rules; a model file has at most "
                          f"{MAX_FILE_RULES}")
+    flag = _first_bool(data["consequents"])
+    if flag is not None:  # numpy would read true as 1
+        raise ValueError(f"`{where}.consequents{flag}` must be a number, got a boolean")
     try:
         raw = np.array(data["consequents"])
     except (TypeError, ValueError):
@@ -658,6 +684,18 @@ def params_from_dict(data: Any, where: str = "canfis") -> canfis.CanfisParams:
 
 #: Largest number of rules a model file may have (training allows at most 4096).
 MAX_FILE_RULES = 4096
+
+
+def _first_bool(value: Any) -> str | None:
+    """The index (``[3][1][0]``) of the first boolean in nested lists ``value``, or None."""
+    stack: list[tuple[str, Any]] = [("", value)]
+    while stack:
+        where, node = stack.pop()
+        if isinstance(node, bool):
+            return where
+        if isinstance(node, list):
+            stack.extend(reversed([(f"{where}[{k}]", v) for k, v in enumerate(node)]))
+    return None
 
 
 def _shape_text(seq: Any) -> str:
