@@ -249,6 +249,19 @@ def test_the_guid_is_the_same_at_every_export_of_one_model(tmp_path: Path, fmus:
     assert b"generationDateAndTime" not in zipfile.ZipFile(again).read("modelDescription.xml")
 
 
+def test_the_same_model_file_gives_a_byte_identical_fmu_at_any_time(
+        tmp_path: Path, fmus: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """pythonfmu stamps each zip entry with the build time; the FMU does not carry it."""
+    import time
+
+    first = export_model_fmu(fmus["paper"]["json"], tmp_path / "first.fmu")
+    later = time.localtime(time.time() + 86_400.0 * 400)  # another day, another year
+    monkeypatch.setattr(time, "localtime", lambda *_: later)
+    second = export_model_fmu(fmus["paper"]["json"], tmp_path / "second.fmu")
+    assert first.read_bytes() == second.read_bytes()
+    assert {i.date_time for i in zipfile.ZipFile(second).infolist()} == {(1980, 1, 1, 0, 0, 0)}
+
+
 @pytest.mark.parametrize("runtime", ["pythonfmu", "native"])
 @pytest.mark.parametrize(("inputs", "outputs", "why"), [
     (("in-1",), ("y",), "cannot be an FMU variable name"),

@@ -11,6 +11,7 @@ import hashlib
 import os
 import re
 import uuid
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -19,8 +20,12 @@ from xml.etree import ElementTree as ET
 from ..errors import DataError, FmuError
 from ..fileio import ensure_writable_dir
 
-__all__ = ["BASE_UNITS", "check_out_path", "check_variable_names", "fmu_description",
-           "finish_fmu", "model_guid", "model_identifier", "xml_fixer"]
+__all__ = ["BASE_UNITS", "ZIP_TIME", "check_out_path", "check_variable_names", "fmu_description",
+           "finish_fmu", "model_guid", "model_identifier", "xml_fixer", "zip_entry"]
+
+#: The time stamp of every entry of an FMU this package writes: the same model file gives a
+#: byte-identical FMU, whenever it is exported.
+ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 # SI base-unit exponents and factor of the units the signal table uses.
 BASE_UNITS: dict[str, dict[str, str]] = {
@@ -229,3 +234,11 @@ def finish_fmu(final: Path, out: Path, *, validate: bool) -> Path:
         raise DataError(f"out_path {out}: cannot write ({exc.strerror or exc})",
                        argument="out_path") from None
     return out
+
+
+def zip_entry(name: str, external_attr: int = 0o644 << 16) -> zipfile.ZipInfo:
+    """A deflated zip entry ``name`` stamped :data:`ZIP_TIME` (reproducible FMUs)."""
+    info = zipfile.ZipInfo(name, date_time=ZIP_TIME)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = external_attr
+    return info

@@ -39,6 +39,7 @@ from .common import (
     fmu_description,
     model_guid,
     model_identifier,
+    zip_entry,
 )
 from .common import xml_fixer as _xml_fixer
 
@@ -346,4 +347,5 @@ def _rewrite_zip(src: Path, dst: Path, fix_xml: Callable[[bytes], bytes]) -> Non
             data = zin.read(info.filename)
             if info.filename == "modelDescription.xml":
                 data = fix_xml(data)
-            zout.writestr(info.filename, data)
+            # pythonfmu stamps the build time: a fixed one makes the FMU reproducible
+            zout.writestr(zip_entry(info.filename, info.external_attr), data)

@@ -40,6 +40,7 @@ from .common import (
     model_guid,
     model_identifier,
     xml_fixer,
+    zip_entry,
 )
 from .native_build import PLATFORMS, build_binaries, compile_flags
 from .native_codegen import generate_model_sources
@@ -51,7 +52,6 @@ _NATIVE = Path(__file__).parent / "native"
 RUNTIME_SOURCES = ("ebs_freerun.h", "ebs_freerun.c", "ebs_fmi2.c")
 _FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _C_FILES = ("ebs_model.c", "ebs_freerun.c", "ebs_fmi2.c")
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 _LOG_CATEGORIES = (
     ("logStatusWarning", "Log messages with fmi2Warning status."),
     ("logStatusDiscard", "Log messages with fmi2Discard status."),
@@ -243,7 +243,4 @@ def _write_zip(path: Path, files: Mapping[str, bytes]) -> None:
     """Write ``files`` as a zip with sorted entries and fixed time stamps (reproducible)."""
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(files):
-            info = zipfile.ZipInfo(name, date_time=_ZIP_TIME)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, files[name])
+            zf.writestr(zip_entry(name), files[name])
