@@ -160,8 +160,9 @@ def test_factory_errors(tmp_path, monkeypatch):
     assert not res.ok and res.n_samples == 1
     assert "controller step at t = 0.000 s failed" in res.message and "boom" in res.message
     ctrl = open_controller("ctrl_bad:reset_raises").controller(1e-3)
-    with pytest.raises(ScenarioError, match="reset\\(\\) raised OSError"):
-        run_closed_loop(ctrl, PhysicsPlant(), load_scenario("step_small"))
+    res = run_closed_loop(ctrl, PhysicsPlant(), load_scenario("step_small"))
+    assert not res.ok and res.n_samples == 0
+    assert res.message.startswith("controller reset failed:") and "raised OSError" in res.message
     sys.modules.pop("ctrl_bad", None)
 
 

@@ -68,6 +68,10 @@ DEFAULT_CONTROLLER_NAMES: dict[str, str] = {
     "command": "plunger_cmd",
 }
 _FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+#: What user code (a factory's module and object) may raise: any exception, and SystemExit --
+#: ``sys.exit()`` in a controller fails the controller, it does not end ebs-surrogate.
+#: KeyboardInterrupt (Ctrl-C) is let through.
+_USER_ERRORS = (Exception, SystemExit)
 
 
 class FmuController:
@@ -138,7 +142,10 @@ class CheckedController:
 
     def __init__(self, inner: Any, label: str) -> None:
         self.inner = inner
-        self.name = str(getattr(inner, "name", label))
+        try:
+            self.name = str(getattr(inner, "name", label))
+        except _USER_ERRORS:  # a `name` property that raises: the label names it
+            self.name = label
         self._label = label
         self.sample_time = _sample_time(inner, label)
 
@@ -147,20 +154,21 @@ class CheckedController:
 
         Raises
         ------
-        ScenarioError
-            If its ``reset()`` raises.
+        ControllerStepError
+            If its ``reset()`` raises (``sys.exit()`` too): the run fails, as when
+            ``update()`` raises.
         """
         try:
             self.inner.reset()
-        except Exception as exc:
-            raise ScenarioError(f"{self._label}: reset() raised {exc!r}") from None
+        except _USER_ERRORS as exc:
+            raise ControllerStepError(f"{self._label}: reset() raised {exc!r}") from None
 
     def update(self, reference_bar: float, measured_bar: float) -> float:
         """The wrapped controller's command (mm), checked to be a number (``run_closed_loop``
         stops on a non-finite one, whatever the controller)."""
         try:
             out = self.inner.update(reference_bar, measured_bar)
-        except (Exception, SystemExit) as exc:  # sys.exit() in a controller ends its run only
+        except _USER_ERRORS as exc:  # sys.exit() in a controller ends its run only
             raise ControllerStepError(f"{self._label}: update() raised {exc!r}") from None
         try:
             return _command(out)
@@ -183,16 +191,26 @@ def _command(value: Any) -> float:
         if value.size != 1 or value.dtype.kind not in "fiu":
             raise TypeError("array")
         return float(value.reshape(()))
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the floats: as far off as an infinite one
+        return math.inf if value > 0 else -math.inf  # type: ignore[operator]
 
 
 def _sample_time(obj: Any, label: str) -> float:
     try:
-        ts = float(obj.sample_time)
-    except Exception:
-        raise ScenarioError(
-            f"{label}: the controller has no numeric `sample_time` (s)"
-        ) from None
+        value = obj.sample_time
+    except _USER_ERRORS as exc:  # a property that raises, or calls sys.exit()
+        if isinstance(exc, AttributeError):
+            raise ScenarioError(
+                f"{label}: the controller has no numeric `sample_time` (s)"
+            ) from None
+        raise ScenarioError(f"{label}: its `sample_time` raised {exc!r}") from None
+    try:
+        ts = _command(value)
+    except TypeError:
+        raise ScenarioError(f"{label}: the controller's `sample_time` must be a number (s), "
+                            f"got {value!r}") from None
     if not (math.isfinite(ts) and ts > 0):
         raise ScenarioError(f"{label}: `sample_time` must be positive, got {ts}")
     return ts
@@ -265,7 +283,7 @@ def _open_factory(spec: str, label: str) -> ControllerSource:
         module = importlib.import_module(module_name)
     except ScenarioError:
         raise
-    except Exception as exc:  # ImportError, or whatever the module raises on import
+    except _USER_ERRORS as exc:  # ImportError, or whatever the module raises on import
         raise ScenarioError(
             f"{label} {spec}: cannot import module `{module_name}`: {exc!r}"
         ) from None
@@ -278,15 +296,23 @@ def _open_factory(spec: str, label: str) -> ControllerSource:
                             f"`{func_name}`")
     try:
         obj = factory()
-    except Exception as exc:
+    except _USER_ERRORS as exc:
         raise ScenarioError(f"{label} {spec}: the factory raised {exc!r}") from None
-    missing = [m for m in ("update", "reset") if not callable(getattr(obj, m, None))]
+    missing = [m for m in ("update", "reset") if not callable(_attribute(obj, m))]
     if missing:
         raise ScenarioError(f"{label} {spec}: the factory's object has no "
                             f"{' or '.join(f'`{m}()`' for m in missing)}")
     checked = CheckedController(obj, f"{label} {spec}")
     _try_controller(obj, f"{label} {spec}")
     return ControllerSource(spec, "factory", lambda ts: checked)
+
+
+def _attribute(obj: Any, name: str) -> Any:
+    """``obj.name``, or None if it has none or its property raises."""
+    try:
+        return getattr(obj, name, None)
+    except _USER_ERRORS:
+        return None
 
 
 def _check_not_shadowed(top: str, cwd: str, label: str) -> None:
@@ -332,7 +358,7 @@ def _try_controller(obj: Any, label: str) -> None:
     try:
         obj.reset()
         out = obj.update(0.0, 0.0)
-    except (Exception, SystemExit):
+    except _USER_ERRORS:
         return
     try:
         _command(out)

@@ -114,7 +114,8 @@ def run_closed_loop(
     -------
     ClosedLoopResult
         ``ok`` is False (and the samples up to the failure are kept) if the plant or the
-        controller failed a step or gave a non-finite value.
+        controller failed a step or gave a non-finite value; with no samples if the
+        controller's ``reset()`` failed (:class:`ControllerStepError`).
 
     Raises
     ------
@@ -135,7 +136,12 @@ def run_closed_loop(
     # the arithmetic at one sample) with every callable bound to a local.
     ref_l: list[float] = ref.tolist()
     noise_l: list[float] = noise.tolist()
-    controller.reset()
+    try:
+        controller.reset()
+    except ControllerStepError as exc:  # a user's controller whose reset() raised
+        return ClosedLoopResult.not_run(f"controller reset failed: {exc}",
+                                        scenario=scenario.name, plant=plant_name,
+                                        controller=_name(controller))
     p, v = plant.reset()
     update: Callable[[float, float], float] = getattr(controller, "update_function",
                                                       controller.update)
@@ -148,7 +154,7 @@ def run_closed_loop(
     v_out: list[float] = []
     meas: list[float] = []
     add_p, add_v, add_m, add_u = hist.append, v_out.append, meas.append, cmd.append
-    controller_name = str(getattr(controller, "name", type(controller).__name__))
+    controller_name = _name(controller)
     failure: tuple[int, int, str] | None = _non_finite_output(p, v, plant_name,
                                                                "after initialisation", 0)
     if failure is not None:  # the one row: the plant's outputs, no measurement, no command
@@ -187,6 +193,10 @@ def run_closed_loop(
         time, ref, (cmd, hist[delay:], v_out, meas), failure, scenario=scenario.name,
         plant=plant_name, controller=controller_name,
     )
+
+
+def _name(controller: Controller) -> str:
+    return str(getattr(controller, "name", type(controller).__name__))
 
 
 def _non_finite_output(p: float, v: float, plant: str, when: str, k: int

@@ -1,0 +1,98 @@
+"""Closed-loop commands on input from an outside audit: a user's controller that calls
+``sys.exit()`` or whose ``reset()`` fails, names and values that broke the reports, numbers
+that do not fit a float, sample times and windows the run cannot honour.
+
+Bad input is one line naming the file, key or option (exit 2, nothing written); a failing
+user controller is a FAIL of its scenario (exit 1, every report written).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from ebs_surrogate.cli import main
+from ebs_surrogate.closedloop.controller_io import open_controller
+from ebs_surrogate.errors import ScenarioError
+
+HEADER = "class C:\n    sample_time = 0.001\n    n = 0\n    def update(self, r, m): return 0.0\n"
+
+
+def _module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, src: str) -> str:
+    (tmp_path / f"{name}.py").write_text(src)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, name, raising=False)
+    return f"{name}:make"
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("src, needle", [
+    ("import sys\nsys.exit(0)\n" + HEADER + "    def reset(self): pass\ndef make(): return C()\n",
+     "cannot import module `exit_ctrl`: SystemExit(0)"),
+    (HEADER + "    def reset(self): pass\ndef make():\n    import sys\n    sys.exit(4)\n",
+     "the factory raised SystemExit(4)"),
+    ("import sys\nclass C:\n    @property\n    def sample_time(self): sys.exit(0)\n"
+     "    def update(self, r, m): return 0.0\n    def reset(self): pass\n"
+     "def make(): return C()\n", "its `sample_time` raised SystemExit(0)"),
+    ("class C:\n    sample_time = '0.001'\n    def update(self, r, m): return 0.0\n"
+     "    def reset(self): pass\ndef make(): return C()\n",
+     "`sample_time` must be a number (s), got '0.001'"),
+])
+def test_a_factory_that_exits_while_it_is_opened_is_bad_input(tmp_path, monkeypatch, capsys,
+                                                               src, needle):
+    spec = _module(tmp_path, monkeypatch, "exit_ctrl", src)
+    with pytest.raises(ScenarioError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        open_controller(spec)
+    monkeypatch.delitem(sys.modules, "exit_ctrl", raising=False)
+    code = main(["closed-loop", "--plant", "physics", "--controller", spec,
+                 "--scenario", "step_small", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert needle in _one_line_error(capsys)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("fail", ["sys.exit(0)", "raise RuntimeError('reset broke')"])
+def test_a_reset_that_fails_mid_suite_fails_its_scenario(physics_fmu, tmp_path, monkeypatch,
+                                                         capsys, fail):
+    # reset() is called once when the controller is opened, then before every scenario: the
+    # third call is the second scenario's
+    spec = _module(tmp_path, monkeypatch, "reset_ctrl", "import sys\n" + HEADER
+                   + f"    def reset(self):\n        C.n += 1\n        if C.n >= 3: {fail}\n"
+                   "def make(): return C()\n")
+    out = tmp_path / "out"
+    code = main(["test", "--plant", str(physics_fmu), "--controller", spec,
+                 "--scenario", "step_small", "--scenario", "step_100bar", "--out", str(out),
+                 "--junit", str(out / "junit.xml")])
+    assert code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_scenarios"] == 2 and summary["n_failed"] == 2
+    doc = json.loads((out / "step_100bar" / "metrics.json").read_text())
+    assert doc["completed"] is False and not doc["passed"]
+    assert "reset() raised" in doc["message"]
+    assert ("SystemExit(0)" if "exit" in fail else "reset broke") in doc["message"]
+    assert (out / "step_100bar" / "result.csv").is_file()
+    cases = ET.parse(out / "junit.xml").getroot().iter("testcase")
+    assert [c.get("name") for c in cases] == ["step_small", "step_100bar"]
+    assert "reset() raised" in capsys.readouterr().out
+
+
+def test_a_reset_that_exits_fails_a_closed_loop_run(physics_fmu, tmp_path, monkeypatch, capsys):
+    spec = _module(tmp_path, monkeypatch, "reset_ctrl", "import sys\n" + HEADER
+                   + "    def reset(self):\n        C.n += 1\n        if C.n >= 2: sys.exit(0)\n"
+                   "def make(): return C()\n")
+    out = tmp_path / "out"
+    code = main(["closed-loop", "--plant", str(physics_fmu), "--controller", spec,
+                 "--scenario", "step_small", "--out", str(out)])
+    assert code == 1
+    assert "FAIL (controller reset failed" in capsys.readouterr().out
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["completed"] is False and "SystemExit(0)" in doc["message"]
