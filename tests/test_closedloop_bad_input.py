@@ -12,7 +12,9 @@ import json
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from ebs_surrogate.cli import main
@@ -96,3 +98,71 @@ def test_a_reset_that_exits_fails_a_closed_loop_run(physics_fmu, tmp_path, monke
     assert "FAIL (controller reset failed" in capsys.readouterr().out
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["completed"] is False and "SystemExit(0)" in doc["message"]
+
+
+def _result(message: str = "completed", command: float = 1.0) -> Any:
+    from ebs_surrogate.closedloop.loop_result import ClosedLoopResult
+
+    t = np.arange(5) * 1e-3
+    return ClosedLoopResult(time=t, reference=np.full(5, 50.0), command=np.full(5, command),
+                            outputs={"actuator_pressure": np.linspace(0.0, 1e308, 5),
+                                     "actuator_volume": np.zeros(5)},
+                            measured=np.zeros(5), statuses=np.zeros(5, dtype=np.int8),
+                            ok=message == "completed", message=message, scenario="a$^$b",
+                            plant="p$x", controller="c$")
+
+
+def test_figures_draw_dollars_as_text_and_huge_values(tmp_path):
+    from ebs_surrogate.reporting.plots import (
+        new_figure,
+        plot_closed_loop,
+        plot_fidelity_overlay,
+        save_figure,
+    )
+
+    fig, axes = new_figure(2)
+    plot_closed_loop(_result("controller $x^$ failed", command=-1e308), axes)
+    save_figure(fig, tmp_path / "loop.png")
+    assert axes[0].get_title() == "a$^$b - c$ controller - p$x"
+    fig, axes = new_figure(1)
+    plot_fidelity_overlay({"ref $": _result(), "surr $^": _result()}, axes[0], title="s$^$")
+    save_figure(fig, tmp_path / "overlay.png")
+    assert (tmp_path / "loop.png").stat().st_size > 0
+    assert (tmp_path / "overlay.png").stat().st_size > 0
+
+
+def test_dollar_names_and_a_huge_command_still_give_every_file(tmp_path, monkeypatch, capsys):
+    sc = tmp_path / "p$^$.toml"
+    sc.write_text('duration = 0.2\nsample_time = 0.001\n[reference]\nkind = "step"\n'
+                  "initial = 0.0\nfinal = 50.0\nt_step = 0.05\n[limits]\n"
+                  "rms_error = { max = 5.0 }\n")
+    spec = _module(tmp_path, monkeypatch, "huge_ctrl",
+                   "class C:\n    sample_time = 0.001\n    name = 'x$^$'\n"
+                   "    def update(self, r, m): return 1e308\n    def reset(self): pass\n"
+                   "def make(): return C()\n")
+    out = tmp_path / "out"
+    code = main(["closed-loop", "--plant", "physics", "--controller", spec,
+                 "--scenario", str(sc), "--out", str(out)])
+    assert code == 1  # the limits fail; the run and its figure are there
+    assert "WARNING" not in capsys.readouterr().out
+    assert {p.name for p in out.iterdir()} == {"result.csv", "metrics.json", "response.png"}
+
+
+def test_a_figure_that_cannot_be_drawn_keeps_the_results(tmp_path, monkeypatch, capsys):
+    import ebs_surrogate.reporting.plots as plots
+
+    def broken(*args: Any, **kwargs: Any) -> None:
+        raise ValueError("cannot draw\nsecond line")
+
+    monkeypatch.setattr(plots, "plot_closed_loop", broken)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "response.png").write_bytes(b"an earlier run's")
+    code = main(["closed-loop", "--plant", "physics", "--scenario", "step_small",
+                 "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert (f"WARNING: {out / 'response.png'} not written: the figure could not be drawn "
+            "(ValueError: cannot draw)") in printed.splitlines()
+    assert json.loads((out / "metrics.json").read_text())["passed"] is True
+    assert (out / "result.csv").is_file() and not (out / "response.png").exists()

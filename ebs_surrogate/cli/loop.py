@@ -109,6 +109,8 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         else:
             state = "matches" if base.get("passed") else "regressed"
         print(f"  baseline {base.get('file')}: {state}")
+    if run.plot_error is not None:
+        print(f"WARNING: {run.plot_error}")
     if doc.get("info", {}).get("extrapolated"):
         print(f"WARNING: {EXTRAPOLATED}")
     top = doc.get("info", {}).get("demand_beyond_data")
@@ -141,6 +143,8 @@ def _suite_line(run: Any) -> str:
     if doc.get("info", {}).get("demand_beyond_data") is not None:
         parts.append(f"the demand went above the plant's training data "
                      f"({doc['info']['demand_beyond_data']:.1f} bar)")
+    if run.plot_error is not None:
+        parts.append(run.plot_error)
     return f"{'PASS' if run.passed else 'FAIL'}  {run.scenario:<20} {'; '.join(parts)}".rstrip()
 
 
@@ -173,6 +177,8 @@ def _cmd_fidelity(args: argparse.Namespace) -> int:
     )
     for line in target_lines(run.doc):
         print(line)
+    for line in run.doc.get("figure_errors", []):
+        print(f"WARNING: {line}")
     code = run.exit_code
     verdict = "all targets met" if code == 0 else "targets missed"
     print(f"{verdict}; table in {Path(args.out) / 'fidelity.md'}, every cell in "

@@ -14,8 +14,10 @@ The files of an earlier run in ``out_dir`` are removed before the runs start
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,7 @@ from .fidelity import (
     check_inputs,
     run_fidelity,
 )
+from .loop_result import ClosedLoopResult
 
 __all__ = ["run_fidelity_job", "write_fidelity", "remove_earlier_run", "scenario_rows",
            "cell_rows", "markdown_table", "SCENARIO_HEAD", "CELL_HEAD"]
@@ -251,24 +254,35 @@ def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
 def _write_files(run: FidelityRun, out: Path, written: list[Path]) -> dict[str, str]:
     """The body of :func:`write_fidelity`; appends each file to ``written`` once it is there."""
     from ..reporting.envelope_plots import plot_envelope_maps, plot_ramp_maps
-    from ..reporting.plots import new_figure, plot_fidelity_overlay, save_figure
+    from ..reporting.plots import new_figure, plot_fidelity_overlay, write_figure
 
     doc = run.doc
     figures: dict[str, str] = {}
-    for name, (r_ref, r_sur) in run.scenario_runs.items():
+    failed: list[str] = []
+
+    def overlay(name: str, r_ref: ClosedLoopResult, r_sur: ClosedLoopResult) -> Any:
         fig, axes = new_figure(1)
         plot_fidelity_overlay({"reference plant": r_ref, "surrogate": r_sur}, axes[0],
                               title=f"{name}: surrogate vs reference ({doc['controller']})")
-        save_figure(fig, out / f"fidelity_{name}.png")
-        written.append(out / f"fidelity_{name}.png")
-        figures[name] = f"fidelity_{name}.png"
+        return fig
+
+    draws: list[tuple[str, str, Callable[[], Any]]] = [
+        (name, f"fidelity_{name}.png", functools.partial(overlay, name, *runs))
+        for name, runs in run.scenario_runs.items()]
     for key, make in (("envelope_steps", plot_envelope_maps), ("envelope_ramps", plot_ramp_maps)):
         heat = make(doc)
         if heat is not None:
-            save_figure(heat, out / f"{key}.png")
-            written.append(out / f"{key}.png")
-            figures[key] = f"{key}.png"
+            draws.append((key, f"{key}.png", functools.partial(lambda fig: fig, heat)))
+    for key, file, draw in draws:
+        error = write_figure(draw, out / file)
+        if error is None:
+            written.append(out / file)
+            figures[key] = file
+        else:  # the tables and fidelity.json are still written
+            failed.append(error)
     doc["figures"] = figures
+    if failed:
+        doc["figure_errors"] = failed
     md = [
         f"# Fidelity envelope: `{doc['surrogate']}` vs `{doc['reference']}`",
         "",

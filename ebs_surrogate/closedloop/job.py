@@ -263,7 +263,10 @@ def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> 
     """Write ``result.csv``, ``metrics.json`` and (``plot``) ``response.png`` into ``out_dir``.
 
     Without ``plot``, a ``response.png`` of an earlier run is removed (it would not match).
-    The three are a set: if writing one fails (a full disk), none of them is left.
+    The three are a set: if writing one fails (a full disk), none of them is left.  A figure
+    that cannot be drawn (matplotlib raises) does not throw the results away: ``result.csv``
+    and ``metrics.json`` stay, no ``response.png`` is left and :attr:`ClosedLoopRun.plot_error`
+    says why in one line.
     """
     out = Path(out_dir)
     try:
@@ -272,17 +275,25 @@ def write_run(run: ClosedLoopRun, out_dir: str | Path, *, plot: bool = True) -> 
         if not plot or not run.result.n_samples:
             (out / "response.png").unlink(missing_ok=True)
         else:
-            from ..reporting.plots import new_figure, plot_closed_loop, save_figure
-
-            fig, axes = new_figure(2)
-            plot_closed_loop(run.result, axes)
-            save_figure(fig, out / "response.png")
+            run.plot_error = _write_response_png(run, out / "response.png")
     except BaseException:
         for name in RUN_FILES:
             with contextlib.suppress(OSError):
                 (out / name).unlink(missing_ok=True)
         raise
     run.out_dir = out
+
+
+def _write_response_png(run: ClosedLoopRun, path: Path) -> str | None:
+    """Draw and write ``response.png``; None, or why the figure could not be drawn."""
+    from ..reporting.plots import new_figure, plot_closed_loop, write_figure
+
+    def draw() -> Any:
+        fig, axes = new_figure(2)
+        plot_closed_loop(run.result, axes)
+        return fig
+
+    return write_figure(draw, path)
 
 
 #: The files :func:`write_run` writes.

@@ -34,12 +34,15 @@ class ClosedLoopRun:
         Where the files were written.
     wall_time : float or None
         Wall time of the run in s (printed, not written: the files stay reproducible).
+    plot_error : str or None
+        Why ``response.png`` could not be drawn, in one line (the other files were written).
     """
 
     document: dict[str, Any]
     result: ClosedLoopResult
     out_dir: Path | None = None
     wall_time: float | None = None
+    plot_error: str | None = None
 
     @property
     def scenario(self) -> str:
