@@ -236,6 +236,22 @@ def read_toml(path: Path, what: str, error: type[EbsError], argument: str | None
         raise error(f"{what}: malformed TOML: {parse_failure(exc)}", argument=argument) from None
 
 
+def toml_float(value: int | float) -> float | None:
+    """A TOML (or JSON) number as a float; None for an integer beyond the floats (``1`` and 400
+    zeros, which ``float`` refuses with OverflowError): callers refuse it naming the key, with
+    :func:`huge_integer` saying what it was."""
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
+def huge_integer(value: int) -> str:
+    """``an integer of 401 digits, too large for a float`` (the digits themselves would fill
+    the line)."""
+    return f"an integer of {len(str(abs(value)))} digits, too large for a float"
+
+
 def check_document(path: Path, what: str, error: type[EbsError],
                    argument: str | None = None) -> None:
     """Refuse ``path`` if it exists but is not a regular file, or is larger than

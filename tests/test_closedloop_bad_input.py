@@ -166,3 +166,46 @@ def test_a_figure_that_cannot_be_drawn_keeps_the_results(tmp_path, monkeypatch, 
             "(ValueError: cannot draw)") in printed.splitlines()
     assert json.loads((out / "metrics.json").read_text())["passed"] is True
     assert (out / "result.csv").is_file() and not (out / "response.png").exists()
+
+
+BIG = "1" + "0" * 400
+STEP = '[reference]\nkind = "step"\ninitial = 0.0\nfinal = 100.0\nt_step = 0.05\n'
+
+
+@pytest.mark.parametrize("text, needle", [
+    (f"duration = {BIG}\nsample_time = 0.001\n{STEP}", "`duration` must be finite"),
+    ('duration = 0.5\nsample_time = 0.001\n[reference]\nkind = "table"\n'
+     f"time = [0.0, 0.05]\nvalue = [0.0, {BIG}]\n", "`reference.value` item 2"),
+    (f"duration = 0.5\nsample_time = 0.001\n{STEP}[limits]\nrms_error = {{ max = {BIG} }}\n",
+     "[limits.rms_error]: `max` must be finite"),
+    (f"duration = 0.5\nsample_time = 0.001\n{STEP}[options]\neval_start = {BIG}\n",
+     "`eval_start` must be finite"),
+    (f"duration = 0.5\nsample_time = 0.001\n{STEP}[options]\ndelay_samples = {BIG}\n",
+     "`options.delay_samples` (an integer of 401 digits) must be less than"),
+])
+def test_integers_beyond_the_floats_in_a_scenario_are_named(tmp_path, capsys, text, needle):
+    sc = tmp_path / "big.toml"
+    sc.write_text(text)
+    code = main(["closed-loop", "--plant", "physics", "--scenario", str(sc),
+                 "--out", str(tmp_path / "out")])
+    assert code == 2
+    err = _one_line_error(capsys)
+    assert needle in err and str(sc) in err
+    assert BIG not in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text, needle", [
+    (f"[pid]\nkp = {BIG}\nki = 2.029\n", "[pid]: `kp` must be a number in a float's range"),
+    (f"sample_time = {BIG}\n[pid]\nkp = 0.02\nki = 2.029\n", "`sample_time` must be a number"),
+    (f"[pid]\nkp = 0.02\nki = 2.029\n[saturation]\nmax = {BIG}\n", "[saturation]: `max`"),
+])
+def test_integers_beyond_the_floats_in_a_controller_file_are_named(tmp_path, capsys, text,
+                                                                  needle):
+    ctl = tmp_path / "big.toml"
+    ctl.write_text(text)
+    code = main(["closed-loop", "--plant", "physics", "--controller", str(ctl),
+                 "--scenario", "step_small", "--out", str(tmp_path / "out")])
+    assert code == 2
+    err = _one_line_error(capsys)
+    assert needle in err and "an integer of 401 digits" in err

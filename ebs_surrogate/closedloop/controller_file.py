@@ -51,7 +51,7 @@ import control
 import numpy as np
 
 from ..errors import ScenarioError
-from ..fileio import read_toml
+from ..fileio import huge_integer, read_toml, toml_float
 from .control_design import PIDesign
 from .controllers import BoostController
 
@@ -99,8 +99,12 @@ class TableFeedforward:
 def _number(table: Mapping[str, Any], key: str, where: str, *, positive: bool = False,
             finite: bool = False) -> float:
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or (
+            toml_float(value) is not None and math.isnan(value)):
         raise ScenarioError(f"{where}: `{key}` must be a number, got {value!r}")
+    if toml_float(value) is None:
+        raise ScenarioError(f"{where}: `{key}` must be a number in a float's range, got "
+                            f"{huge_integer(int(value))}")
     if finite and not math.isfinite(value):
         raise ScenarioError(f"{where}: `{key}` must be finite, got {value!r}")
     if positive and not value > 0:

@@ -168,8 +168,10 @@ class Scenario:
                 f"{self.sample_time:g} s; at most {MAX_SAMPLES:,} are allowed"
             )
         if self.delay_samples >= self.n_samples:
+            delay = (str(self.delay_samples) if self.delay_samples < 10**15
+                     else f"an integer of {len(str(self.delay_samples))} digits")
             raise ScenarioError(
-                f"{where}: `options.delay_samples` ({self.delay_samples}) must be less than the "
+                f"{where}: `options.delay_samples` ({delay}) must be less than the "
                 f"{self.n_samples} samples of the run ({self.sample_time:g} s each): the "
                 "controller would never see the plant"
             )

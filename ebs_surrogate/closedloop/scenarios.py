@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from ..fileio import read_toml
+from ..fileio import huge_integer, read_toml, toml_float
 from .metrics import STEP_METRICS, TRACKING_METRICS
 from .scenario_model import REFERENCE_KINDS, Limit, SampledReference, Scenario, whole_samples
 
@@ -134,9 +134,12 @@ def _typed(doc: Mapping[str, Any], key: str, typ: type, where: str) -> Any:
     value = doc[key]
     if typ is float:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
-        if ok and not math.isfinite(value):
+        number = toml_float(value) if ok else None
+        if ok and number is None:
+            raise ScenarioError(f"{where}: `{key}` must be finite, got {huge_integer(value)}")
+        if number is not None and not math.isfinite(number):
             raise ScenarioError(f"{where}: `{key}` must be finite, got {value}")
-        value = float(value) if ok else value
+        value = number if ok else value
     elif typ is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
     else:
@@ -271,9 +274,11 @@ def _float_array(doc: Mapping[str, Any], key: str, where: str) -> np.ndarray:
     if not isinstance(value, list) or len(value) < 2:
         raise ScenarioError(f"{where}: `reference.{key}` must be an array of at least 2 numbers")
     for i, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        number = None if isinstance(v, bool) or not isinstance(v, int | float) else toml_float(v)
+        if number is None or not math.isfinite(number):
+            got = huge_integer(v) if isinstance(v, int) and number is None else repr(v)
             raise ScenarioError(
-                f"{where}: `reference.{key}` item {i + 1} must be a finite number, got {v!r}"
+                f"{where}: `reference.{key}` item {i + 1} must be a finite number, got {got}"
             )
     return np.asarray(value, dtype=float)
 
