@@ -209,3 +209,38 @@ def test_integers_beyond_the_floats_in_a_controller_file_are_named(tmp_path, cap
     assert code == 2
     err = _one_line_error(capsys)
     assert needle in err and "an integer of 401 digits" in err
+
+
+def test_a_subnormal_sample_time_is_refused(tmp_path, capsys):
+    sc = tmp_path / "subn.toml"
+    sc.write_text('duration = 5e-321\nsample_time = 5e-324\n[reference]\nkind = "step"\n'
+                  "initial = 0.0\nfinal = 100.0\nt_step = 0.0\n")
+    code = main(["closed-loop", "--plant", "physics", "--scenario", str(sc),
+                 "--out", str(tmp_path / "out")])
+    assert code == 2
+    err = _one_line_error(capsys)
+    assert f"{sc}: `sample_time` (4.94066e-324 s) is below 1e-09 s" in err
+    ctl = tmp_path / "fast.toml"
+    ctl.write_text("sample_time = 1e-12\n[pid]\nkp = 0.02536\nki = 2.029\n")
+    code = main(["test", "--plant", "physics", "--controller", str(ctl),
+                 "--scenario", "step_small", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert "`sample_time` (1e-12 s) is below 1e-09 s" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("command", ["closed-loop", "test"])
+def test_eval_start_is_checked_at_the_controllers_sample_time(tmp_path, capsys, command):
+    sc = tmp_path / "late.toml"
+    sc.write_text('duration = 0.5\nsample_time = 0.001\n[reference]\nkind = "table"\n'
+                  "time = [0.0, 0.05]\nvalue = [0.0, 50.0]\n[options]\neval_start = 0.498\n"
+                  "[limits]\nrms_error = { max = 5.0 }\n")
+    ctl = tmp_path / "c2.toml"
+    ctl.write_text("sample_time = 0.002\n[pid]\nkp = 0.02536\nki = 2.029\n")
+    out = tmp_path / "out"
+    code = main([command, "--plant", "physics", "--controller", str(ctl),
+                 "--scenario", str(sc), "--out", str(out)])
+    assert code == 2
+    err = _one_line_error(capsys)
+    assert (f"{sc}: `options.eval_start` (0.498 s) leaves 1 sample(s) to score at the "
+            "controller's sample time (0.002 s)") in err
+    assert not out.exists()

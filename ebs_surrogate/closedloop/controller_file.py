@@ -54,6 +54,7 @@ from ..errors import ScenarioError
 from ..fileio import huge_integer, read_toml, toml_float
 from .control_design import PIDesign
 from .controllers import BoostController
+from .scenario_model import check_sample_time
 
 __all__ = ["PIDDesign", "TableFeedforward", "read_controller_file", "build_controller"]
 
@@ -205,6 +206,7 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
         raise ScenarioError(f"{w}: gains must be >= 0 and `kp` or `ki` non-zero")
     dt = (_number(doc, "sample_time", where, positive=True, finite=True)
           if "sample_time" in doc else float(sample_time))
+    check_sample_time(dt, f"{where}: `sample_time`")
     kwargs: dict[str, Any] = {"feedforward": False, "rate_limit": math.inf,
                               "u_min": -math.inf, "u_max": math.inf,
                               "integration_window": math.inf, "prefilter_tau": 0.0}

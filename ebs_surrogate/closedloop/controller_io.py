@@ -45,6 +45,7 @@ from ..units import SAMPLE_TIME
 from .controller_file import build_controller, read_controller_file
 from .controllers import CONTROLLERS, make_controller
 from .harness import Controller, ControllerStepError
+from .scenario_model import check_sample_time
 
 __all__ = [
     "ControllerSource",
@@ -213,6 +214,7 @@ def _sample_time(obj: Any, label: str) -> float:
                             f"got {value!r}") from None
     if not (math.isfinite(ts) and ts > 0):
         raise ScenarioError(f"{label}: `sample_time` must be positive, got {ts}")
+    check_sample_time(ts, f"{label}: `sample_time`")
     return ts
 
 

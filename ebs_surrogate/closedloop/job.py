@@ -49,7 +49,7 @@ from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
 from .metrics import step_metrics, tracking_metrics
 from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
-from .scenario_model import Scenario, whole_samples
+from .scenario_model import Scenario, check_sample_time, whole_samples
 from .scenarios import load_scenario
 from .surrogate_file import beyond_data
 
@@ -147,12 +147,16 @@ def at_sample_time(scenario: Scenario, dt: float) -> Scenario:
     Raises
     ------
     ScenarioError
-        If ``dt`` is longer than the scenario or its ``duration`` is not a whole number of
-        ``dt`` (naming the scenario and the controller's sample time).
+        If ``dt`` is below :data:`~.scenario_model.MIN_SAMPLE_TIME`, longer than the scenario,
+        its ``duration`` is not a whole number of ``dt`` or fewer than 2 samples of ``dt`` lie
+        at or after ``options.eval_start`` (naming the scenario and the controller's sample
+        time).  Callers then check the length and the samples to score
+        at ``dt`` (:meth:`~.scenario_model.Scenario.check_length`).
     """
     if math.isclose(scenario.sample_time, dt, rel_tol=1e-9, abs_tol=0.0):
         return scenario
     where = str(scenario.source) if scenario.source is not None else f"scenario `{scenario.name}`"
+    check_sample_time(dt, f"{where}: the controller's sample time")
     if dt > scenario.duration:
         raise ScenarioError(f"{where}: the controller's sample time {dt:g} s is longer than "
                             f"`duration` ({scenario.duration:g} s)")
@@ -160,7 +164,13 @@ def at_sample_time(scenario: Scenario, dt: float) -> Scenario:
         raise ScenarioError(f"{where}: `duration` ({scenario.duration:g} s) is not a whole "
                             f"number of the controller's sample times ({dt:g} s): "
                             f"{scenario.duration / dt:.6g} samples")
-    return dataclasses.replace(scenario, sample_time=float(dt))
+    run = dataclasses.replace(scenario, sample_time=float(dt))
+    scored = run.scored_samples()
+    if scored < 2:  # what check_length refuses, in words that name the controller
+        raise ScenarioError(f"{where}: `options.eval_start` ({scenario.eval_start:g} s) leaves "
+                            f"{scored} sample(s) to score at the controller's sample time "
+                            f"({dt:g} s); the metrics need at least 2")
+    return run
 
 
 def run_scenario(
@@ -301,7 +311,10 @@ RUN_FILES = ("result.csv", "metrics.json", "response.png")
 
 
 def _first_sample_time(controller: ControllerSource, scenario: Scenario) -> float:
-    return controller.controller(scenario.sample_time).sample_time
+    """The controller's sample time for ``scenario``, checked with it (as the run will be)."""
+    dt = controller.controller(scenario.sample_time).sample_time
+    at_sample_time(scenario, dt).check_length()
+    return dt
 
 
 def run_closed_loop_job(

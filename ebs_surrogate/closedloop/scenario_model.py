@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..plant.params import PlantParams
 from ..plant.pedal import BrakeCharacteristic, mc_pressure_nominal_bar
+from ..runtime.model import SAMPLE_TIME_RANGE
 
 __all__ = [
     "Scenario",
@@ -29,6 +30,8 @@ __all__ = [
     "mc_pressure",
     "brake_demand",
     "MAX_SAMPLES",
+    "MIN_SAMPLE_TIME",
+    "check_sample_time",
     "TOLERANCE",
     "whole_samples",
 ]
@@ -41,6 +44,20 @@ TOLERANCE = 1e-12
 #: Most controller samples a run may have (10 million: about 3 h at 1 ms; each sample keeps
 #: a few floats, so more would not fit in memory on a small machine).
 MAX_SAMPLES = 10_000_000
+
+#: Shortest sample time (s) of a scenario or a controller: the shortest a model file may have
+#: (:data:`ebs_surrogate.runtime.model.SAMPLE_TIME_RANGE`).  Far shorter ones (5e-324 s, a
+#: subnormal) leave nothing to discretise a controller with.
+MIN_SAMPLE_TIME = SAMPLE_TIME_RANGE[0]
+
+
+def check_sample_time(sample_time: float, what: str) -> None:
+    """Refuse a sample time below :data:`MIN_SAMPLE_TIME`; ``what`` names it in the message
+    (``"x.toml: `sample_time`"``)."""
+    if not sample_time >= MIN_SAMPLE_TIME:
+        raise ScenarioError(f"{what} ({sample_time:g} s) is below {MIN_SAMPLE_TIME:g} s, the "
+                            "shortest sample time ebs-surrogate runs")
+
 
 def whole_samples(duration: float, sample_time: float) -> bool:
     """Whether ``duration`` is a whole number of ``sample_time`` (up to the division's
@@ -150,7 +167,8 @@ class Scenario:
         return int(round(self.duration / self.sample_time))
 
     def check_length(self) -> None:
-        """Refuse a run of more than :data:`MAX_SAMPLES` samples or not longer than its delay.
+        """Refuse a run of more than :data:`MAX_SAMPLES` samples, with fewer than 2 samples to
+        score or not longer than its delay.
 
         Checked when the scenario is read and again at the controller's sample time, before
         anything runs.
@@ -158,7 +176,8 @@ class Scenario:
         Raises
         ------
         ScenarioError
-            Naming the scenario file and the key ``duration`` or ``options.delay_samples``.
+            Naming the scenario file and the key ``duration``, ``options.eval_start`` (fewer
+            than 2 samples at or after it) or ``options.delay_samples``.
         """
         where = str(self.source) if self.source is not None else f"scenario `{self.name}`"
         ratio = self.duration / self.sample_time
@@ -166,6 +185,12 @@ class Scenario:
             raise ScenarioError(
                 f"{where}: `duration` {self.duration:g} s is {ratio:.3g} samples of "
                 f"{self.sample_time:g} s; at most {MAX_SAMPLES:,} are allowed"
+            )
+        scored = self.scored_samples()
+        if scored < 2:  # no metric at all: every limit null, and fidelity would compare nothing
+            raise ScenarioError(
+                f"{where}: `options.eval_start` ({self.eval_start:g} s) leaves {scored} "
+                f"sample(s) of {self.sample_time:g} s to score; the metrics need at least 2"
             )
         if self.delay_samples >= self.n_samples:
             delay = (str(self.delay_samples) if self.delay_samples < 10**15
@@ -175,6 +200,17 @@ class Scenario:
                 f"{self.n_samples} samples of the run ({self.sample_time:g} s each): the "
                 "controller would never see the plant"
             )
+
+    def scored_samples(self) -> int:
+        """How many of the run's samples lie at or after ``eval_start`` (what the metrics see;
+        counted without making :meth:`time`)."""
+        n, dt, start = self.n_samples, self.sample_time, self.eval_start - 1e-12
+        k = max(0, min(n, math.ceil(start / dt)))  # then exactly as k * dt >= start decides
+        while k > 0 and (k - 1) * dt >= start:
+            k -= 1
+        while k < n and k * dt < start:
+            k += 1
+        return n - k
 
     def time(self) -> np.ndarray:
         """Sample times ``k dt``, shape (n_samples,), in s."""

@@ -63,7 +63,14 @@ import numpy as np
 from ..errors import ScenarioError
 from ..fileio import huge_integer, read_toml, toml_float
 from .metrics import STEP_METRICS, TRACKING_METRICS
-from .scenario_model import REFERENCE_KINDS, Limit, SampledReference, Scenario, whole_samples
+from .scenario_model import (
+    REFERENCE_KINDS,
+    Limit,
+    SampledReference,
+    Scenario,
+    check_sample_time,
+    whole_samples,
+)
 
 __all__ = ["load_scenario", "known_scenarios", "scenario_dir"]
 
@@ -179,6 +186,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(f"{where}: `duration` and `sample_time` must be positive")
     if top["sample_time"] > top["duration"]:
         raise ScenarioError(f"{where}: `sample_time` exceeds `duration`")
+    check_sample_time(top["sample_time"], f"{where}: `sample_time`")
     samples_f = top["duration"] / top["sample_time"]
     if not whole_samples(top["duration"], top["sample_time"]):
         raise ScenarioError(
@@ -256,13 +264,7 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
         source=path,
         samples=samples,
     )
-    scenario.check_length()
-    scored = int(np.count_nonzero(scenario.time() >= eval_start - 1e-12))
-    if scored < 2:  # no metric at all: every limit null, and fidelity would compare nothing
-        raise ScenarioError(
-            f"{where}: `options.eval_start` ({eval_start:g} s) leaves {scored} sample(s) of "
-            f"{top['sample_time']:g} s to score; the metrics need at least 2"
-        )
+    scenario.check_length()  # and that `eval_start` leaves samples to score
     if kind != "csv":  # a recorded demand may carry sensor noise around 0 bar
         _check_demand(scenario, where)
     _check_demand_ceiling(scenario, where)
