@@ -244,3 +244,31 @@ def test_eval_start_is_checked_at_the_controllers_sample_time(tmp_path, capsys, 
     assert (f"{sc}: `options.eval_start` (0.498 s) leaves 1 sample(s) to score at the "
             "controller's sample time (0.002 s)") in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("option, name, text, needle", [
+    ("--scenario", "pedal.toml", 'duration = 0.5\nsample_time = 0.001\n[reference]\n'
+     'kind = "pedal"\ntravel = 1e300\nt_start = 0.1\nramp_time = 0.1\n',
+     "the pressure demand is inf bar at 0.101 s (from `reference.travel` = 1e+300 mm)"),
+    ("--controller", "kd.toml", "[pid]\nkp = 0.02536\nki = 2.029\nkd = 0.001\n"
+     "derivative_filter = 1e-300\n",
+     "[pid]: `derivative_filter` (1e-300 s) is below 1e-06 of the sample time (0.001 s)"),
+    ("--controller", "tau.toml", "[pid]\nkp = 0.02536\nki = 2.029\n[prefilter]\ntau = 1e-300\n",
+     "[prefilter]: `tau` (1e-300 s) is below 1e-06 of the sample time (0.001 s)"),
+    ("--controller", "slow.toml", "[pid]\nkp = 0.02536\nki = 2.029\n[prefilter]\ntau = 1e150\n",
+     "[prefilter]: `tau` (1e+150 s) is above 1e+06 s"),
+])
+def test_extreme_values_are_named_without_library_warnings(tmp_path, capsys, option, name,
+                                                            text, needle):
+    import warnings
+
+    path = tmp_path / name
+    path.write_text(text)
+    args = ["closed-loop", "--plant", "physics", "--scenario", "step_small",
+            "--out", str(tmp_path / "out"), option, str(path)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code = main(args)
+    assert code == 2
+    assert needle in _one_line_error(capsys)
+    assert [str(w.message) for w in caught] == []

@@ -113,6 +113,24 @@ def _number(table: Mapping[str, Any], key: str, where: str, *, positive: bool = 
     return float(value)
 
 
+#: Shortest filter time constant, in sample times: a far shorter one is no filter at the
+#: sample rate, and discretising it fails (``tau**2`` underflows) or warns of an ill-conditioned
+#: matrix.
+MIN_TIME_CONSTANT_SAMPLES = 1e-6
+#: Longest filter time constant (s), as the longest sample time of a model file: a prefilter of
+#: 1e9 s never lets the demand through, and scipy warns of its coefficients.
+MAX_TIME_CONSTANT = 1e6
+
+
+def _check_time_constant(tau: float, dt: float, what: str) -> None:
+    if not tau >= MIN_TIME_CONSTANT_SAMPLES * dt:
+        raise ScenarioError(f"{what} ({tau:g} s) is below {MIN_TIME_CONSTANT_SAMPLES:g} of the "
+                            f"sample time ({dt:g} s): no filter at that sample rate")
+    if not tau <= MAX_TIME_CONSTANT:
+        raise ScenarioError(f"{what} ({tau:g} s) is above {MAX_TIME_CONSTANT:g} s: a filter "
+                            "that slow never passes the demand in a run")
+
+
 def _vector(table: Mapping[str, Any], key: str, where: str) -> tuple[float, ...]:
     value = table[key]
     if not isinstance(value, list) or len(value) < 2:
@@ -207,6 +225,8 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
     dt = (_number(doc, "sample_time", where, positive=True, finite=True)
           if "sample_time" in doc else float(sample_time))
     check_sample_time(dt, f"{where}: `sample_time`")
+    if kd != 0.0:
+        _check_time_constant(tau_d, dt, f"{w}: `derivative_filter`")
     kwargs: dict[str, Any] = {"feedforward": False, "rate_limit": math.inf,
                               "u_min": -math.inf, "u_max": math.inf,
                               "integration_window": math.inf, "prefilter_tau": 0.0}
@@ -224,6 +244,8 @@ def build_controller(doc: Mapping[str, Any], *, sample_time: float, where: str,
         tau = _number(doc["prefilter"], "tau", f"{where} [prefilter]", finite=True)
         if tau < 0:
             raise ScenarioError(f"{where} [prefilter]: `tau` must be >= 0")
+        if tau > 0:
+            _check_time_constant(tau, dt, f"{where} [prefilter]: `tau`")
         kwargs["prefilter_tau"] = tau
     rl = doc.get("rate_limit", {})
     for key, arg in (("reference", "rate_limit"), ("command", "command_rate_limit")):

@@ -401,14 +401,36 @@ def _check_times(ref: Mapping[str, float], duration: float, where: str) -> None:
             )
 
 
+#: The keys that set the level of the demand of each reference kind, named when it is out of
+#: range.
+_LEVEL_KEYS = {"step": ("initial", "final"), "ramp": ("initial", "final"),
+               "triangle": ("low", "high"), "sine_sweep": ("mean", "amplitude"),
+               "pedal": ("travel",), "table": ("value",), "csv": ("column",)}
+
+
+def _demand(scenario: Scenario) -> np.ndarray:
+    """The scenario's demand at its samples; a level that overflows (a pedal travel of 1e300
+    mm) is inf, refused by :func:`_check_demand_ceiling`, without numpy's warnings."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return scenario.reference_signal()
+
+
+def _from_keys(scenario: Scenario) -> str:
+    """`` (from `reference.final`...)``: the keys the demand's level comes from."""
+    if scenario.kind == "pedal":
+        return f" (from `reference.travel` = {scenario.reference['travel']:g} mm)"
+    keys = " and ".join(f"`reference.{k}`" for k in _LEVEL_KEYS.get(scenario.kind, ()))
+    return f" (from {keys})" if keys else ""
+
+
 def _check_demand(scenario: Scenario, where: str) -> None:
     """Refuse a demand below 0 bar (a gauge pressure the actuator cannot be asked for)."""
-    demand = scenario.reference_signal()
+    demand = _demand(scenario)
     k = int(np.argmin(demand))
     if demand[k] < 0.0:
         raise ScenarioError(
-            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} s; "
-            "demands are gauge pressures, 0 bar or more"
+            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} "
+            f"s{_from_keys(scenario)}; demands are gauge pressures, 0 bar or more"
         )
 
 
@@ -419,12 +441,13 @@ MAX_DEMAND_BAR = 10_000.0
 
 def _check_demand_ceiling(scenario: Scenario, where: str) -> None:
     """Refuse a demand above :data:`MAX_DEMAND_BAR` (or not finite)."""
-    demand = scenario.reference_signal()
+    demand = _demand(scenario)
     k = int(np.argmax(np.where(np.isfinite(demand), demand, np.inf)))
     if not demand[k] <= MAX_DEMAND_BAR:
         raise ScenarioError(
-            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} s; "
-            f"a demand above {MAX_DEMAND_BAR:g} bar is not a brake pressure"
+            f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} "
+            f"s{_from_keys(scenario)}; a demand above {MAX_DEMAND_BAR:g} bar is not a brake "
+            "pressure"
         )
 
 
