@@ -272,3 +272,19 @@ def test_extreme_values_are_named_without_library_warnings(tmp_path, capsys, opt
     assert code == 2
     assert needle in _one_line_error(capsys)
     assert [str(w.message) for w in caught] == []
+
+
+def test_an_empty_scenario_name_and_a_controller_folder_are_named(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    assert main(["closed-loop", "--plant", "physics", "--scenario", "", "--out", out]) == 2
+    assert "empty name" in _one_line_error(capsys)
+    folder = tmp_path / "ctl.toml"
+    folder.mkdir()
+    assert main(["closed-loop", "--plant", "physics", "--controller", str(folder),
+                 "--scenario", "step_small", "--out", out]) == 2
+    assert f"{folder} is a folder" in _one_line_error(capsys)
+    sc = tmp_path / "null.toml"
+    sc.write_text('duration = 0.5\nsample_time = 0.001\n[reference]\nkind = "csv"\n'
+                  'file = "/dev/null"\n')
+    assert main(["closed-loop", "--plant", "physics", "--scenario", str(sc), "--out", out]) == 2
+    assert "/dev/null is not a regular file" in _one_line_error(capsys)

@@ -155,8 +155,11 @@ def read_controller_file(path: str | Path) -> dict[str, Any]:
         Unreadable or malformed file, unknown table or key, a missing required key.
     """
     p = Path(path)
+    if p.is_dir():
+        raise ScenarioError(f"controller file {p} is a folder, expected a .toml file")
     if not p.is_file():
-        raise ScenarioError(f"controller file {p} not found")
+        raise ScenarioError(f"controller file {p} not found" if not p.exists() else
+                            f"controller file {p} is not a regular file")
     where = f"controller file {p}"
     doc = read_toml(p, where, ScenarioError)
     unknown = sorted(set(doc) - _TOP)

@@ -114,6 +114,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         line), a missing, unknown or mistyped key (named), or an inconsistent value.
     """
     text = str(name_or_path)
+    if not text.strip():
+        raise ScenarioError("scenario: empty name; give a shipped scenario's name or a .toml "
+                            f"file (known: {', '.join(known_scenarios())})")
     looks_like_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text
     if looks_like_path:
         path = Path(name_or_path)
@@ -335,7 +338,8 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
         raise ScenarioError(f"{where}: `reference.file` {csv_path} is a folder, expected a CSV "
                             "file")
     if not csv_path.is_file():
-        raise ScenarioError(f"{where}: `reference.file` {csv_path} not found")
+        what = "not found" if not csv_path.exists() else "is not a regular file"
+        raise ScenarioError(f"{where}: `reference.file` {csv_path} {what}")
     try:
         names, values = parse_csv(csv_path, require_time=False)
         if names[0] != "time":
