@@ -249,7 +249,8 @@ def test_eval_start_is_checked_at_the_controllers_sample_time(tmp_path, capsys, 
 @pytest.mark.parametrize("option, name, text, needle", [
     ("--scenario", "pedal.toml", 'duration = 0.5\nsample_time = 0.001\n[reference]\n'
      'kind = "pedal"\ntravel = 1e300\nt_start = 0.1\nramp_time = 0.1\n',
-     "the pressure demand is inf bar at 0.101 s (from `reference.travel` = 1e+300 mm)"),
+     "the pressure demand is inf bar at 0.101 s; a demand above 10000 bar is not a brake "
+     "pressure; check `reference.travel` (1e+300 mm)"),
     ("--controller", "kd.toml", "[pid]\nkp = 0.02536\nki = 2.029\nkd = 0.001\n"
      "derivative_filter = 1e-300\n",
      "[pid]: `derivative_filter` (1e-300 s) is below 1e-06 of the sample time (0.001 s)"),

@@ -420,11 +420,11 @@ def _demand(scenario: Scenario) -> np.ndarray:
 
 
 def _from_keys(scenario: Scenario) -> str:
-    """`` (from `reference.final`...)``: the keys the demand's level comes from."""
+    """``; check `reference.final`...``: the keys the demand's level comes from."""
     if scenario.kind == "pedal":
-        return f" (from `reference.travel` = {scenario.reference['travel']:g} mm)"
+        return f"; check `reference.travel` ({scenario.reference['travel']:g} mm)"
     keys = " and ".join(f"`reference.{k}`" for k in _LEVEL_KEYS.get(scenario.kind, ()))
-    return f" (from {keys})" if keys else ""
+    return f"; check {keys}" if keys else ""
 
 
 def _check_demand(scenario: Scenario, where: str) -> None:
@@ -434,7 +434,7 @@ def _check_demand(scenario: Scenario, where: str) -> None:
     if demand[k] < 0.0:
         raise ScenarioError(
             f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} "
-            f"s{_from_keys(scenario)}; demands are gauge pressures, 0 bar or more"
+            f"s; demands are gauge pressures, 0 bar or more{_from_keys(scenario)}"
         )
 
 
@@ -450,8 +450,8 @@ def _check_demand_ceiling(scenario: Scenario, where: str) -> None:
     if not demand[k] <= MAX_DEMAND_BAR:
         raise ScenarioError(
             f"{where}: the pressure demand is {demand[k]:g} bar at {k * scenario.sample_time:g} "
-            f"s{_from_keys(scenario)}; a demand above {MAX_DEMAND_BAR:g} bar is not a brake "
-            "pressure"
+            f"s; a demand above {MAX_DEMAND_BAR:g} bar is not a brake pressure"
+            f"{_from_keys(scenario)}"
         )
 
 
