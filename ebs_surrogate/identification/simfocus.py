@@ -30,6 +30,7 @@ The windowed free run and its forward sensitivities are in :mod:`.simwindows`.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -55,6 +56,9 @@ from .stopping import sim_stop_message
 __all__ = ["Part", "SimulationProblem", "SimFitResult", "fit_simulation", "windowed_costs"]
 
 _MU_MAX = 1e12
+#: The largest double: bounds the damping where ``_MU_MAX * scale`` overflows (a diagonal of
+#: 1e300, as ``ridge=1e300`` gives), which left ``mu`` to grow to inf in a loop without end.
+_FLOAT_MAX = sys.float_info.max
 #: Initial damping over the largest diagonal entry of ``J'J``: Madsen, Nielsen & Tingleff's
 #: ``tau = 1e-6`` for a start believed close to the optimum, as the one-step solution is (with
 #: ``1e-3`` the first iterations are damped to a crawl: rho stays near 1 while mu falls by 3
@@ -214,7 +218,7 @@ def fit_simulation(
             mu = _TAU * scale
         accepted = False
         c_try = cost
-        while mu <= _MU_MAX * scale:
+        while mu <= min(_MU_MAX * scale, _FLOAT_MAX):  # mu = inf ends it, also at scale 1e300
             a = jtj + mu * np.eye(mdl.P)
             try:
                 step = sla.cho_solve(sla.cho_factor(a, check_finite=False), jte,

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -356,7 +357,7 @@ def _fit_canfis(
         rhs = np.concatenate([-qtr, np.zeros(p)])
         new_pt: Point | None = None
         rel = 0.0
-        while mu <= _MU_MAX_REL * scale:
+        while mu <= min(_MU_MAX_REL * scale, sys.float_info.max):  # ends at mu = inf
             step = np.linalg.lstsq(np.vstack([r_j, math.sqrt(mu) * np.eye(p)]), rhs,
                                    rcond=None)[0]
             v_try = project_premises(pt.v + step, nm, lw_min)
