@@ -41,3 +41,26 @@ def test_a_huge_shrinkage_ends_the_free_run_fit(short_dir: Path, tmp_path: Path)
     assert proc.returncode == 0, proc.stderr
     assert out.is_file()
     assert "kept iteration 0" in proc.stdout
+
+
+_GAIN = """
+import sys
+from ebs_surrogate.data import read_csv
+from ebs_surrogate.identification.regressors import plunger_gain
+print(repr(plunger_gain([read_csv(p) for p in sys.argv[1:]])))
+"""
+
+
+@pytest.mark.slow
+def test_the_plunger_gain_does_not_depend_on_the_blas_thread_count(reference_dir: Path) -> None:
+    """A threaded dot product sums in an order set by the thread count: the gain scales the
+    servo-error term, so every parameter of the actuator model moved in the 7th digit and the
+    model file was not the same on machines with other core counts."""
+    files = [str(reference_dir / "train.csv"), str(reference_dir / "steps.csv")]
+    gains = set()
+    for threads in ("1", "2", "3"):
+        proc = _python(_GAIN, *files, env={"OPENBLAS_NUM_THREADS": threads,
+                                           "OMP_NUM_THREADS": threads})
+        assert proc.returncode == 0, proc.stderr
+        gains.add(proc.stdout.strip())
+    assert len(gains) == 1, gains

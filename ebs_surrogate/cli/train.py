@@ -349,6 +349,15 @@ def fit_stages(result: Any, fit: dict[str, Any], focus: str, picked_on: str) -> 
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread for everything train computes (the fit pins it too): a sum over a record
+    # in a threaded BLAS depends on the thread count, and the model file must not.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _train(args)
+
+
+def _train(args: argparse.Namespace) -> int:
     from ..closedloop.checked_fit import fit_checked
     from ..errors import DataError
     from ..identification.evaluation import strict_verdicts

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..data import Dataset, require_signals
 from ..errors import DataError
@@ -122,10 +123,13 @@ def plunger_gain(datasets: Sequence[Dataset]) -> float:
     plunger area; it scales the servo-error regressor.
     """
     num = den = 0.0
-    for ds in datasets:
-        require_signals(ds, [CMD, VOLUME], argument="preset", what="preset actuator")
-        num += float(np.dot(ds[CMD], ds[VOLUME]))
-        den += float(np.dot(ds[CMD], ds[CMD]))
+    # One BLAS thread: a threaded dot product sums in an order that depends on the thread
+    # count, and the gain (so the model file) must not.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for ds in datasets:
+            require_signals(ds, [CMD, VOLUME], argument="preset", what="preset actuator")
+            num += float(np.dot(ds[CMD], ds[VOLUME]))
+            den += float(np.dot(ds[CMD], ds[CMD]))
     if not den > 0:
         raise DataError("preset actuator: `plunger_cmd` is zero throughout the training data",
                         argument="preset")
