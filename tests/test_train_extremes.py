@@ -64,3 +64,51 @@ def test_the_plunger_gain_does_not_depend_on_the_blas_thread_count(reference_dir
         assert proc.returncode == 0, proc.stderr
         gains.add(proc.stdout.strip())
     assert len(gains) == 1, gains
+
+
+def test_the_rule_grid_is_np_indices_order_for_any_number_of_terms() -> None:
+    """``np.indices`` takes at most 63 terms (an array of d + 1 dimensions); the grid does not
+    depend on it, and orders the rules as it did (the last term's MF the fastest)."""
+    import numpy as np
+
+    from ebs_surrogate.runtime.canfis import rule_grid
+
+    for n_mfs in ((2, 3, 4), (1,), (4, 4), (2, 1, 3, 1, 2)):
+        np.testing.assert_array_equal(rule_grid(n_mfs), np.indices(n_mfs).reshape(len(n_mfs), -1))
+    wide = (1,) * 40 + (2,) + (1,) * 28 + (3,)
+    grid = rule_grid(wide)
+    assert grid.shape == (70, 6)
+    np.testing.assert_array_equal(grid[40], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(grid[69], [0, 1, 2, 0, 1, 2])
+
+
+def test_a_model_of_seventy_terms_trains_predicts_and_generates_c(tmp_path: Path) -> None:
+    """70 input columns and one output lag: `train` ended in a ValueError traceback (`maximum
+    supported dimension for an ndarray is currently 64, found 72`), and so did the native
+    export of such a model."""
+    import numpy as np
+
+    from ebs_surrogate.cli import main
+    from ebs_surrogate.fmu.native_codegen import generate_model_sources
+    from ebs_surrogate.identification.modelfile import load_model
+
+    rng = np.random.default_rng(0)
+    n, m = 600, 70
+    u = rng.normal(size=(n, m))
+    y = np.zeros(n)
+    for k in range(1, n):
+        y[k] = 0.8 * y[k - 1] + 0.1 * u[k - 1, :5].sum() + 0.05 * np.tanh(u[k - 1, 5])
+    names = [f"u{i}" for i in range(m)]
+    data = tmp_path / "wide.csv"
+    np.savetxt(data, np.column_stack([np.arange(n) * 1e-3, u, y]), delimiter=",",
+               header=",".join(["time", *names, "y"]), comments="", fmt="%.9g")
+    model = tmp_path / "wide.json"
+    mfs = ",".join(["2"] + ["1"] * m)  # two rules: the output's own lag gets two MFs
+    assert main(["train", "--data", str(data), "--inputs", ",".join(names), "--outputs", "y",
+                 "--output-lags", "1", "--mfs", mfs, "--focus", "prediction",
+                 "--out", str(model)]) == 0
+    fitted = load_model(model)
+    assert len(fitted.structure.terms) == m + 1 and fitted.params.n_rules == 2
+    assert main(["predict", str(model), str(data), "--out", str(tmp_path / "p.csv")]) == 0
+    header = generate_model_sources(fitted, identifier="wide", guid="{0}")["ebs_model.h"]
+    assert "#define EBS_NX 71 " in header and "#define EBS_NR 2 " in header

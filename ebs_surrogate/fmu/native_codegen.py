@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..runtime.canfis import rule_grid
 from ..runtime.narx import NarxModel
 
 __all__ = ["c_double", "c_string", "generate_model_sources"]
@@ -152,7 +153,7 @@ def generate_model_sources(
     inv_s = np.exp(-np.concatenate(p.log_widths))
     offset = -np.concatenate(p.centers) * inv_s
     mf_input = np.repeat(np.arange(d), p.n_mfs)
-    grid = np.indices(p.n_mfs).reshape(d, -1)  # (d, R), C order: the last input fastest
+    grid = rule_grid(p.n_mfs)  # (d, R), C order: the last input fastest
     starts = np.concatenate([[0], np.cumsum(p.n_mfs)[:-1]])
     rule_mf = (grid + starts[:, None]).T  # (R, d): global MF index per rule and regressor
     xlo, xhi, ylo, yhi = model.guard_bounds()

@@ -46,6 +46,7 @@ __all__ = [
     "log_membership",
     "normalized_firing",
     "forward",
+    "rule_grid",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -271,14 +272,22 @@ def forward(params: CanfisParams, X: FloatArray) -> FloatArray:
     return np.einsum("nr,njr->nj", w, c)
 
 
-def _rule_grid(n_mfs: tuple[int, ...]) -> np.ndarray:
-    """``G[i, r]``: the MF of input ``i`` that rule ``r`` uses; shape (d, R), rules in C order."""
-    return np.indices(n_mfs).reshape(len(n_mfs), -1)
+def rule_grid(n_mfs: tuple[int, ...]) -> np.ndarray:
+    """``G[i, r]``: the MF of input ``i`` that rule ``r`` uses; shape (d, R), rules in C order.
+
+    Worked out digit by digit (the last input's MF the fastest), as ``np.indices`` orders them:
+    ``np.indices`` takes at most 63 inputs (an array of d + 1 dimensions), a model any number.
+    """
+    grid = np.empty((len(n_mfs), math.prod(n_mfs)), dtype=np.intp)
+    rule = np.arange(grid.shape[1])
+    for i in range(len(n_mfs) - 1, -1, -1):
+        rule, grid[i] = np.divmod(rule, n_mfs[i])
+    return grid
 
 
 def _rule_mf_indicator(n_mfs: tuple[int, ...]) -> FloatArray:
     """``S[r, off_i + k] = 1`` if rule ``r`` uses MF ``k`` of input ``i``; shape (R, sum n_i)."""
-    grid = _rule_grid(n_mfs)
+    grid = rule_grid(n_mfs)
     offsets = np.concatenate([[0], np.cumsum(n_mfs)[:-1]])
     s = np.zeros((grid.shape[1], sum(n_mfs)))
     rows = np.arange(grid.shape[1])
@@ -327,7 +336,7 @@ def _straight_line_source(params: CanfisParams) -> str | None:
             lines.append(f"    m{i}_{k} = exp({h!r} * z * z)")
     if not all(math.isfinite(v) for v in consts):
         return None
-    grid = _rule_grid(params.n_mfs).T.tolist()  # rule -> MF per input
+    grid = rule_grid(params.n_mfs).T.tolist()  # rule -> MF per input
     for rule, ks in enumerate(grid):
         factors = [f"m{i}_{k}" for i, k in enumerate(ks) if params.n_mfs[i] > 1]
         lines.append(f"    w{rule} = {' * '.join(factors)}")
