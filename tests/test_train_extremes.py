@@ -112,3 +112,19 @@ def test_a_model_of_seventy_terms_trains_predicts_and_generates_c(tmp_path: Path
     assert main(["predict", str(model), str(data), "--out", str(tmp_path / "p.csv")]) == 0
     header = generate_model_sources(fitted, identifier="wide", guid="{0}")["ebs_model.h"]
     assert "#define EBS_NX 71 " in header and "#define EBS_NR 2 " in header
+
+
+def test_a_term_gain_that_overflows_on_the_data_is_refused_in_one_line(
+        short_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A gain of 1e307 is finite, but times a pressure of 10 bar it is not: `train` ended in a
+    ValueError traceback from the histogram of the term's coverage."""
+    from ebs_surrogate.cli import main
+
+    out = tmp_path / "t.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--inputs", "plunger_cmd",
+                 "--outputs", "actuator_pressure", "--output-lags", "1", "--term",
+                 "plunger_cmd(k-2) + 1e307*actuator_pressure(k-2)", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "train.csv: term `plunger_cmd(k-2) + 1e+307*actuator_pressure(k-2)` is inf" in err
+    assert not out.exists()

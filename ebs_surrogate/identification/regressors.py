@@ -214,8 +214,16 @@ def build_matrices(dataset: Dataset, structure: NarxStructure) -> tuple[np.ndarr
     cols = []
     for term in structure.terms:
         col = dataset[term.signal][lag - term.lag : n - term.lag]
-        for sig, tlag, gain in term.plus:
-            col = col + gain * dataset[sig][lag - tlag : n - tlag]
+        if term.plus:
+            with np.errstate(over="ignore", invalid="ignore"):
+                for sig, tlag, gain in term.plus:
+                    col = col + gain * dataset[sig][lag - tlag : n - tlag]
+            bad = np.flatnonzero(~np.isfinite(col))
+            if bad.size:
+                raise DataError(
+                    f"{dataset.name or 'data'}: term `{term.name}` is {col[bad[0]]} at sample "
+                    f"{lag + int(bad[0])} (its gains times the data leave the doubles); give "
+                    "gains that keep the term finite", argument="term")
         cols.append(col)
     X = np.column_stack(cols)
     Y = np.column_stack([dataset[s][lag:] for s in structure.outputs])
