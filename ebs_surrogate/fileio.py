@@ -5,10 +5,13 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import signal
 import stat
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Iterator, Mapping
 from pathlib import Path
+from types import FrameType
 from typing import IO, Any, cast
 
 from .errors import DataError, EbsError
@@ -17,6 +20,7 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_bytes",
     "atomic_open",
+    "atomic_write_texts",
     "ensure_writable_dir",
     "check_writable_dir",
     "read_toml",
@@ -57,17 +61,9 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
         If the directory of ``path`` does not exist or is not writable, or writing fails
         (a full disk), naming ``path``.
     """
-    target = Path(path)
-    if target.is_symlink():
-        target = Path(os.path.realpath(target))
+    target, st = _write_target(path, regular_only=False)
     encoding = None if "b" in mode else "utf-8"
     newline = None if "b" in mode else "\n"
-    try:
-        st = target.stat()
-    except OSError:
-        st = None
-    if st is not None and stat.S_ISDIR(st.st_mode):
-        raise DataError(f"cannot write {path}: is a directory")
     if st is not None and not stat.S_ISREG(st.st_mode):
         try:
             with open(target, mode, encoding=encoding, newline=newline) as fh:
@@ -77,15 +73,11 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
                 raise
             raise DataError(f"cannot write {path}: {exc.strerror or exc}") from None
         return
-    directory = target.parent if str(target.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    except OSError as exc:
-        raise DataError(f"cannot write {target}: {exc.strerror or exc}") from None
+    fd, tmp = _temp_beside(target)
     try:
         with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
             yield fh
-        os.chmod(tmp, stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~current_umask())
+        os.chmod(tmp, _mode_for(st))
         os.replace(tmp, target)
     except BaseException as exc:
         with contextlib.suppress(OSError):
@@ -93,6 +85,110 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[st
         if isinstance(exc, OSError) and exc.filename is None:  # the write itself failed
             raise DataError(f"cannot write {path}: {exc.strerror or exc}") from None
         raise
+
+
+def atomic_write_texts(texts: Mapping[Path, str]) -> None:
+    """Write several UTF-8 text files as one set: all of them, or none.
+
+    Every target is checked before anything is written; each text is then written to a
+    temporary file beside its target, and only once all are written are they renamed into
+    place, in the order given (put a manifest last, so that it never describes files that are
+    not there yet).  A failure or an interrupt before that removes the temporary files and
+    leaves every target as it was; SIGINT and SIGTERM wait while the files are renamed.
+    Links are followed and permissions kept as by :func:`atomic_open`.
+
+    Raises
+    ------
+    DataError
+        Naming the path when a target is a directory or another non-regular file (a FIFO,
+        ``/dev/null``, which a set cannot replace together with the others), or its folder
+        cannot be written, or writing fails (a full disk).
+    """
+    targets = {path: _write_target(path, regular_only=True) for path in texts}
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, text in texts.items():
+            target, st = targets[path]
+            fd, tmp = _temp_beside(target)
+            staged.append((tmp, target))
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+                    fh.write(text)
+                os.chmod(tmp, _mode_for(st))
+            except OSError as exc:
+                if exc.filename is not None:
+                    raise
+                raise DataError(f"cannot write {path}: {exc.strerror or exc}") from None
+        with _signals_held():
+            while staged:
+                os.replace(*staged[0])
+                staged.pop(0)
+    finally:
+        for tmp, _ in staged:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
+def _write_target(path: str | os.PathLike[str], *, regular_only: bool
+                  ) -> tuple[Path, os.stat_result | None]:
+    """The file a write to ``path`` replaces (a link followed) and its status (``None`` when
+    it does not exist); a directory, and with ``regular_only`` any non-regular file, is
+    refused naming ``path``."""
+    target = Path(path)
+    if target.is_symlink():
+        target = Path(os.path.realpath(target))
+    try:
+        st = target.stat()
+    except OSError:
+        st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise DataError(f"cannot write {path}: is a directory")
+    if regular_only and st is not None and not stat.S_ISREG(st.st_mode):
+        raise DataError(f"cannot write {path}: not a regular file")
+    return target, st
+
+
+def _temp_beside(target: Path) -> tuple[int, str]:
+    """A new hidden temporary file in the folder of ``target``: its descriptor and name."""
+    directory = target.parent if str(target.parent) else Path(".")
+    try:
+        return tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise DataError(f"cannot write {target}: {exc.strerror or exc}") from None
+
+
+def _mode_for(st: os.stat_result | None) -> int:
+    """The permissions of a file replacing one of status ``st`` (a new one: ``0o666`` less
+    the umask)."""
+    return stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~current_umask()
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM that arrive in the block take effect when it ends (main thread only:
+    other threads cannot change the handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[tuple[int, FrameType | None]] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        arrived.append((signum, frame))
+
+    previous: dict[int, Any] = {}
+    for held in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(held) is not None:  # None: not set from Python, cannot be put back
+            previous[held] = signal.signal(held, hold)
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        for signum, frame in arrived[:1]:
+            if callable(previous[signum]):
+                previous[signum](signum, frame)
+            elif previous[signum] == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 def current_umask() -> int:

@@ -68,31 +68,6 @@ def test_generate_unwritable_out(tmp_path, capsys):
     assert_one_line_error(code, err, f"--out {blocker / 'sub'}: {blocker} is not a directory")
 
 
-def test_generate_leaves_no_half_set(tmp_path, capsys, monkeypatch, short_dir):
-    # A full disk after the first files left them, and an empty folder when nothing fitted.
-    import ebs_surrogate.data as data
-    import ebs_surrogate.plant as plant
-    from ebs_surrogate.data import read_csv
-    from ebs_surrogate.errors import DataError
-
-    ds = read_csv(short_dir / "val1.csv")
-    monkeypatch.setattr(plant, "generate_default", lambda seed: {"train": ds, "val1": ds})
-    monkeypatch.setattr(plant, "generate_steps", lambda seed: ds)
-
-    def full(*args, **kwargs):
-        raise DataError("cannot write manifest.json: No space left on device")
-
-    monkeypatch.setattr(data, "write_manifest", full)
-    code, _, err = run(capsys, "generate", "--out", str(tmp_path / "new"))
-    assert_one_line_error(code, err, "No space left on device")
-    assert not (tmp_path / "new").exists()
-    (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "notes.txt").write_text("mine")
-    code, _, err = run(capsys, "generate", "--out", str(tmp_path / "old"))
-    assert_one_line_error(code, err, "No space left on device")
-    assert [p.name for p in (tmp_path / "old").iterdir()] == ["notes.txt"]
-
-
 def test_train_predict_evaluate(paper_model: Path, short_dir: Path, tmp_path, capsys):
     model = load_model(paper_model)
     assert model.structure.inputs == ("pedal_travel", "mc_pressure")

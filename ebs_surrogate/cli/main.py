@@ -17,7 +17,6 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 from .. import __version__, interrupts
@@ -28,7 +27,7 @@ from .common import PROG, Parser, add_command, error_message
 __all__ = ["main", "build_parser"]
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from ..data import write_csv, write_manifest
+    from ..data import write_csv_set
     from ..fileio import check_writable_dir, ensure_writable_dir, removing_new_folders
     from ..plant import generate_default, generate_ident, generate_steps
     from ..plant.generate import DEFAULT_SETS, IDENT_SETS
@@ -43,18 +42,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         sets = {"train": default.pop("train"), "steps": generate_steps(seed=args.seed), **default}
     with removing_new_folders(args.out):  # and the folder, if this run made it
         out = ensure_writable_dir(args.out, argument="out")
-        written: list[Path] = []
-        try:
-            for key, ds in sets.items():
-                written.append(out / f"{key}.csv")
-                write_csv(ds, written[-1])
-            write_manifest(out, sets, extra=extra)
-        except BaseException:
-            # No half set: the files of this run, and a manifest that would describe a mix, go.
-            for path in [*written, out / "manifest.json"]:
-                with contextlib.suppress(OSError):
-                    path.unlink(missing_ok=True)
-            raise
+        # No half set: the files replace the previous run's together, or none of them does.
+        write_csv_set(out, sets, extra=extra)
     total = sum(ds.duration for ds in sets.values())
     print(f"wrote {', '.join(f'{k}.csv' for k in sets)} and manifest.json to {out} "
           f"({total:.0f} s of data)")

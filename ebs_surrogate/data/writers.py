@@ -16,13 +16,18 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError
-from ..fileio import atomic_write_bytes, atomic_write_text, ensure_writable_dir
+from ..fileio import (
+    atomic_write_bytes,
+    atomic_write_text,
+    atomic_write_texts,
+    ensure_writable_dir,
+)
 from ..signals import SIGNALS
 from . import io_csv, io_mdf
 from .container import Dataset, unusable_value
 from .readers import MANIFEST_NAME
 
-__all__ = ["write_csv", "write_mdf", "write_manifest"]
+__all__ = ["write_csv", "write_mdf", "write_manifest", "write_csv_set"]
 
 PathLike = str | os.PathLike[str]
 
@@ -86,12 +91,16 @@ def write_csv(dataset: Dataset, path: PathLike, *, exact: bool = False) -> Path:
     """
     path = Path(path)
     ensure_writable_dir(path.parent, argument="path")
+    atomic_write_text(path, _csv_text(dataset, path, exact=exact))
+    return path
+
+
+def _csv_text(dataset: Dataset, path: Path, *, exact: bool = False) -> str:
+    """The CSV text :func:`write_csv` writes to ``path`` (named in its errors)."""
     _check_writable(dataset, path)
     names = ["time", *dataset.columns]
     values = np.column_stack([dataset.time, *dataset.signals.values()])
-    text = io_csv.format_csv(names, values, time_decimals=_time_decimals(dataset), exact=exact)
-    atomic_write_text(path, text)
-    return path
+    return io_csv.format_csv(names, values, time_decimals=_time_decimals(dataset), exact=exact)
 
 
 def write_mdf(dataset: Dataset, path: PathLike) -> Path:
@@ -144,6 +153,44 @@ def write_manifest(
         ``n_samples``), plus ``extra``; keys sorted, 2-space indent.
     """
     directory = ensure_writable_dir(directory, argument="directory")
+    target = directory / MANIFEST_NAME
+    atomic_write_text(target, _manifest_text(directory, datasets, extra))
+    return target
+
+
+def write_csv_set(
+    directory: PathLike,
+    datasets: Mapping[str, Dataset],
+    *,
+    extra: dict[str, Any] | None = None,
+) -> list[Path]:
+    """Write each dataset as ``<name>.csv`` in ``directory`` (a name with a suffix as it is)
+    and ``manifest.json`` describing them, as one set: all the files, or none.
+
+    The files are those of :func:`write_csv` and :func:`write_manifest`, byte for byte; they
+    replace their previous versions together, the manifest last.  Bad data, a target that is a
+    directory, a full disk or an interrupt leave every file in ``directory`` as it was.
+
+    Returns
+    -------
+    list of Path
+        The files written, the manifest last.
+    """
+    directory = ensure_writable_dir(directory, argument="directory")
+    files = {directory / (name if Path(name).suffix else f"{name}.csv"): ds
+             for name, ds in datasets.items()}
+    texts = {path: _csv_text(ds, path) for path, ds in files.items()}
+    texts[directory / MANIFEST_NAME] = _manifest_text(directory, datasets, extra)
+    atomic_write_texts(texts)
+    return list(texts)
+
+
+def _manifest_text(
+    directory: Path,
+    datasets: Mapping[str, Dataset] | Dataset,
+    extra: dict[str, Any] | None,
+) -> str:
+    """The JSON text :func:`write_manifest` writes in ``directory`` (named in its errors)."""
     if isinstance(datasets, Dataset):
         datasets = {datasets.name or "data": datasets}
     datasets = {name if Path(name).suffix else f"{name}.csv": ds for name, ds in datasets.items()}
@@ -190,9 +237,6 @@ def write_manifest(
             raise DataError(f"extra: key `{key}` is reserved in {MANIFEST_NAME}")
         doc[key] = value
     try:
-        text = json.dumps(doc, sort_keys=True, indent=2, allow_nan=False) + "\n"
+        return json.dumps(doc, sort_keys=True, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as exc:
         raise DataError(f"extra: not JSON-serialisable ({exc})") from None
-    target = directory / MANIFEST_NAME
-    atomic_write_text(target, text)
-    return target
