@@ -399,6 +399,15 @@ def test_train_refuses_bad_numbers_up_front(short_dir, tmp_path, capsys, args, n
          "--name: the model name has 3000 characters, more than 200"),
         (["--output-lags", "1", "--name", "a\x07b"],
          "--name: the model name contains the control character '\\x07'"),
+        # these said "signals appear twice among inputs and outputs: [...]" and "a model needs
+        # at least one regressor term", naming no option
+        (["--inputs", "plunger_cmd,plunger_cmd"], "--inputs: plunger_cmd named twice"),
+        (["--outputs", "actuator_volume,actuator_volume"],
+         "--outputs: actuator_volume named twice"),
+        (["--outputs", "plunger_cmd"], "--inputs/--outputs: plunger_cmd in both"),
+        (["--input-lags", ""], "--input-lags/--output-lags: no lags in either"),
+        (["--input-lags", "", "--term", "plunger_cmd(k-1)"],
+         "--input-lags/--output-lags: no lags in either"),
     ],
 )
 def test_train_structure_errors_name_the_option(short_dir, tmp_path, capsys, args, needle):

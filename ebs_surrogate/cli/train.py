@@ -130,11 +130,30 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
         return structure, n_mfs, preset.description, name
     if not args.inputs or not args.outputs:
         raise DataError("--inputs/--outputs: both are needed when no --preset is given")
+    _check_signal_lists(args.inputs, args.outputs)
+    if not args.input_lags and not args.output_lags:
+        raise DataError("--input-lags/--output-lags: no lags in either; a model needs at "
+                        "least one regressor term from them (--term adds to those)",
+                        argument="input_lags")
     structure = make_structure(args.inputs, args.outputs, args.input_lags, args.output_lags)
     if extra:
         structure = _with_terms(structure, extra)
     description = f"{', '.join(structure.inputs)} -> {', '.join(structure.outputs)}"
     return structure, None, description, name
+
+
+def _check_signal_lists(inputs: Sequence[str], outputs: Sequence[str]) -> None:
+    """Refuse a signal named twice in --inputs or --outputs, or in both, naming the option."""
+    from ..errors import DataError
+
+    for option, names in (("inputs", inputs), ("outputs", outputs)):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise DataError(f"--{option}: {', '.join(twice)} named twice", argument=option)
+    both = [n for n in inputs if n in outputs]
+    if both:
+        raise DataError(f"--inputs/--outputs: {', '.join(both)} in both; a signal is an "
+                        "input or an output, not both", argument="inputs")
 
 
 def _named_signals(args: argparse.Namespace) -> list[str]:
