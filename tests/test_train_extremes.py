@@ -128,3 +128,30 @@ def test_a_term_gain_that_overflows_on_the_data_is_refused_in_one_line(
     assert len(err.splitlines()) == 1
     assert "train.csv: term `plunger_cmd(k-2) + 1e+307*actuator_pressure(k-2)` is inf" in err
     assert not out.exists()
+
+
+def test_a_record_too_long_for_the_machine_is_refused_before_training(
+        short_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The arrays that grow with the record (about 620 B per sample with 20 parameters) were
+    not counted: 9e7 samples of a 2-term model (MDF4 resampled at 30 MHz) took the 24 GB of
+    the machine and were killed after 5 minutes. They are refused up front now, against the
+    machine's memory; a record that fits is not."""
+    from ebs_surrogate.cli import main
+    from ebs_surrogate.errors import DataError
+    from ebs_surrogate.identification import fitchecks
+
+    monkeypatch.setattr(fitchecks, "physical_memory", lambda: 24 * 1024**3)
+    with pytest.raises(DataError, match=r"90,000,000 training samples with 20 parameters: "
+                                        r"training would need about \d+ GiB"):
+        fitchecks.check_size((2, 2), 2, 1, 90_000_000)
+    fitchecks.check_size((2, 2), 2, 1, 3_600_000)  # an hour at 1 kHz
+
+    monkeypatch.setattr(fitchecks, "physical_memory", lambda: 4 * 1024**2)  # 4 MiB
+    out = tmp_path / "m.json"
+    assert main(["train", "--data", str(short_dir / "train.csv"), "--inputs", "plunger_cmd",
+                 "--outputs", "actuator_pressure", "--output-lags", "1", "--out",
+                 str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "more than 80 % of this machine's" in err
+    assert not out.exists()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -13,7 +14,7 @@ from ..runtime.canfis import FloatArray
 from .blockqr import CHUNK
 
 __all__ = ["MAX_RULES", "MEMORY_BUDGET", "check_array", "check_n_mfs", "check_size", "n_parameters",
-           "validate_fit_args"]
+           "physical_memory", "sample_memory", "validate_fit_args"]
 
 
 def check_array(name: str, a: Any) -> FloatArray:
@@ -110,6 +111,28 @@ MAX_RULES = 4096
 
 #: Working memory the training may plan for, in bytes.
 MEMORY_BUDGET = 4 * 1024**3
+#: Share of the machine's memory the arrays that grow with the record may take.
+MEMORY_SHARE = 0.8
+
+
+def sample_memory(p: int) -> int:
+    """Bytes per training sample beyond the blocks of :func:`check_size`: the records, their
+    regressors and firing, the free runs and their sensitivities.
+
+    Measured (peak RSS of ``train``, simulation focus, 0.3 and 1.2 million samples, less the
+    interpreter's): 620 B per sample with 20 parameters, 1350 with 44, 1520 with 64; this
+    formula gives 720, 1300 and 1800.
+    """
+    return 8 * (32 + 3 * p)
+
+
+def physical_memory() -> int | None:
+    """The machine's memory in bytes, or None where the platform does not say."""
+    try:
+        size = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+    return size if size > 0 else None
 
 
 def n_parameters(n_mfs: Sequence[int], d: int, m: int) -> int:
@@ -151,3 +174,15 @@ def check_size(n_mfs: Sequence[int], d: int, m: int, n: int, *,
             f"{MEMORY_BUDGET / 1024**3:.0f} GiB); use fewer membership functions",
             argument="n_mfs"
         )
+    ram = physical_memory()
+    if not min_norm and ram is not None:
+        total = need + n * sample_memory(p)
+        if total > MEMORY_SHARE * ram:
+            # Refused here, not by a MemoryError: with the kernel's overcommit the allocation
+            # succeeds and the machine swaps or the process is killed.
+            raise DataError(
+                f"{n:,} training samples with {p} parameters: training would need about "
+                f"{total / 1024**3:.0f} GiB, more than {100 * MEMORY_SHARE:.0f} % of this "
+                f"machine's {ram / 1024**3:.0f} GiB; train on fewer or shorter records (or a "
+                "lower --resample rate)"
+            )
