@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import signal
@@ -391,13 +392,23 @@ def _no_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
+def _finite_float(token: str) -> float:
+    """A JSON number as a float; one beyond the doubles (1e400, which ``json`` reads as
+    infinity) is refused."""
+    value = float(token)
+    if math.isinf(value):
+        raise ValueError(f"{token} is beyond the largest double")
+    return value
+
+
 def read_json(path: Path, what: str, error: type[EbsError], argument: str | None = None
               ) -> Any:
     """Parse the JSON file ``path``; any read or syntax failure raises ``error`` naming ``what``.
 
     Refused, besides malformed JSON: a key twice in one object, ``NaN`` and ``Infinity`` (not
-    JSON), nesting too deep for the parser, an integer of more digits than Python converts, and
-    what :func:`check_document` refuses.
+    JSON), a number beyond the doubles (``1e400``, which ``json`` reads as infinity), nesting
+    too deep for the parser, an integer of more digits than Python converts, and what
+    :func:`check_document` refuses.
 
     Parameters
     ----------
@@ -413,7 +424,7 @@ def read_json(path: Path, what: str, error: type[EbsError], argument: str | None
     check_document(path, what, error, argument)
     try:
         return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=unique_keys,
-                          parse_constant=_no_constant)
+                          parse_constant=_no_constant, parse_float=_finite_float)
     except json.JSONDecodeError as exc:
         raise error(f"{what}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg})",
                     argument=argument) from None

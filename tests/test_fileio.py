@@ -85,6 +85,7 @@ _HUGE = "9" * 5000  # more digits than Python converts to an int
     ('{"metrics": {"a": 1, "a": 2}}', "key 'a' appears twice"),
     ('{"metrics": {"a": NaN}}', "NaN is not a number JSON allows"),
     ('{"metrics": {"a": -Infinity}}', "-Infinity is not a number JSON allows"),
+    ('{"metrics": {"a": -1e400}}', "-1e400 is beyond the largest double"),  # json reads -inf
     ('{"x": ' + _DEEP + "}", "nested too deeply"),
     ('{"x": ' + _HUGE + "}", "invalid JSON: an integer of 5000 digits (at most 4300 can be"),
     ('{"x": 1', "invalid JSON at line 1 column 8"),
