@@ -304,12 +304,17 @@ BROKEN = textwrap.dedent(
 )
 
 
-def test_suite_finds_the_faults_of_a_naive_slave(tmp_path: Path) -> None:
+def _build(tmp_path: Path, name: str, source: str) -> Path:
+    """A pythonfmu FMU of the slave ``source`` (module ``conf_<name>``) in ``tmp_path``."""
     from pythonfmu import FmuBuilder
 
-    script = tmp_path / "conf_broken.py"
-    script.write_text(BROKEN)
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "broken.fmu"))
+    script = tmp_path / f"conf_{name}.py"
+    script.write_text(source)
+    return Path(FmuBuilder.build_FMU(script, dest=tmp_path / f"{name}.fmu"))
+
+
+def test_suite_finds_the_faults_of_a_naive_slave(tmp_path: Path) -> None:
+    fmu = _build(tmp_path, "broken", BROKEN)
     (rep,) = fc.run_suite([str(fmu)], episodes=len(fc.KINDS), seed=0, steps=120, cycles=0,
                           timeout=60, per_process=8)
     assert rep.counts["nan_after_ok"] > 0
@@ -345,11 +350,7 @@ STICKY = textwrap.dedent(
 
 
 def test_suite_finds_an_fmu_that_keeps_a_refused_non_finite_input(tmp_path: Path) -> None:
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "conf_sticky.py"
-    script.write_text(STICKY)
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "sticky.fmu"))
+    fmu = _build(tmp_path, "sticky", STICKY)
     (rep,) = fc.run_suite([str(fmu)], episodes=3, seed=0, steps=400, cycles=0, timeout=60,
                           per_process=8, kinds=("random",))
     assert rep.counts["stuck_after_discard"] > 0

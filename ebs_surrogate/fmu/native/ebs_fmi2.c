@@ -560,9 +560,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
               "use shorter communication steps", t, h, n, EBS_MAX_STEP_SAMPLES);
         return fmi2Error;
     }
-    if (n < 1.0 && !on_sample && !core->held_on) {
-        /* the present inputs will hold over the sample under way: refuse them now if they are
-         * not finite (latched, they would refuse every later step) */
+    if (n >= 1.0 || (!on_sample && !core->held_on)) {
+        /* the present inputs are used, or latched for the sample under way (where a NaN would
+         * refuse every later step): they must be finite */
         for (j = 0; j < EBS_NU; j++) {
             if (!isfinite(core->real[j])) {
                 logf_(inst, fmi2Discard,
@@ -576,13 +576,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h,
     if (n >= 1.0) {
         for (j = 0; j < EBS_NU; j++) {
             u[j] = core->real[j];
-            if (!isfinite(u[j])) {
-                logf_(inst, fmi2Discard,
-                      "input `%s` is %g at t=%.17g; step discarded, outputs unchanged",
-                      ebs_input_names[j], u[j], t);
-                inst->discarded = 1;
-                return fmi2Discard;
-            }
             if (core->held_on && !isfinite(core->held[j])) {
                 logf_(inst, fmi2Discard,
                       "input `%s` was %g when the sample under way began; step at t=%.17g "

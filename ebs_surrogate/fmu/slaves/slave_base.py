@@ -196,9 +196,10 @@ class GuardedSlave(VariableSlave):
             if not on_sample and (n > 0 or held is None):
                 # the present inputs will hold over the sample under way: refuse them now if
                 # they are not finite (latched, they would refuse every later step)
-                for v in (self._vals[vr] for vr in self._in_vrs):
-                    if v - v != 0.0:
-                        return self._input_not_finite(t)
+                for vr in self._in_vrs:
+                    if self._vals[vr] - self._vals[vr] != 0.0:
+                        return self._check_finite(t, [self.vars[v].name for v in self._in_vrs],
+                                                  self._in_vrs, "input")
             if n > 0:
                 if n > MAX_STEP_SAMPLES:
                     return self._refuse(t, h, f"{n} samples in one step (at most "
@@ -230,14 +231,6 @@ class GuardedSlave(VariableSlave):
         if h < 0.0:
             return self._refuse(t, h, "negative step size")
         return self._refuse(t, h, "t + h is not finite")
-
-    def _input_not_finite(self, t: float) -> bool:
-        """Log (discard) the first present input that is not finite; False."""
-        name, v = next((self.vars[vr].name, self._vals[vr]) for vr in self._in_vrs
-                       if not math.isfinite(self._vals[vr]))
-        self.log(f"input `{name}` is {v} at t={t!r}; step discarded, outputs unchanged",
-                 Fmi2Status.discard)
-        return False
 
     def _latched_not_finite(self, t: float, held: list[float]) -> bool:
         """Log (discard) the first latched input that is not finite; False."""
