@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ScenarioError, naming_argument
+from ..errors import FmuError, ScenarioError, naming_argument
 from ..fmu.host import CoSimFmu, FmuCallError, Port, parse_map
 from ..units import SAMPLE_TIME
 from .controller_file import build_controller, read_controller_file
@@ -111,9 +111,18 @@ class FmuController:
         Raises
         ------
         FmuError
-            If the FMU refuses to initialise.
+            If the FMU refuses its first initialisation (it cannot run at all: bad input).
+        ControllerStepError
+            If it refuses a re-initialisation after a run: that run fails, as when a step
+            fails (a suite goes on, or stops after ``fmi2Fatal``).
         """
-        self._host.initialise()
+        again = self._host.initialised
+        try:
+            self._host.initialise()
+        except FmuError as exc:
+            if not again:
+                raise
+            raise ControllerStepError(str(exc), status=4 if self._host.fatal else 3) from None
         self._t, self._k = 0.0, 0
 
     def update(self, reference_bar: float, measured_bar: float) -> float:

@@ -113,15 +113,29 @@ class FmuPlant:
         return y[0], y[1]
 
     def reset(self) -> tuple[float, float]:
-        """(Re-)initialise the FMU at time 0; outputs after initialisation."""
-        self._host.initialise()
-        self._fmu = self._host.fmu
-        self.extrapolated = False
+        """(Re-)initialise the FMU at time 0; outputs after initialisation.
+
+        Raises
+        ------
+        FmuError
+            If the first initialisation fails (the FMU cannot run at all: bad input).
+        PlantStepError
+            If a re-initialisation after a run fails: that run fails, as when a step fails.
+        """
+        again = self._host.initialised
         try:
-            y = self._outputs()
-        except FmuCallError as exc:
-            self._host.note_status(exc.status)
-            raise FmuError(f"{self._host.what}: {exc}") from None
+            self._host.initialise()
+            self._fmu = self._host.fmu
+            self.extrapolated = False
+            try:
+                y = self._outputs()
+            except FmuCallError as exc:
+                self._host.note_status(exc.status)
+                raise FmuError(f"{self._host.what}: {exc}") from None
+        except FmuError as exc:
+            if not again:
+                raise
+            raise PlantStepError(str(exc), status=4 if self._host.fatal else 3) from None
         self._step = self._sample_function()
         return y
 

@@ -115,7 +115,8 @@ def run_closed_loop(
     ClosedLoopResult
         ``ok`` is False (and the samples up to the failure are kept) if the plant or the
         controller failed a step or gave a non-finite value; with no samples if the
-        controller's ``reset()`` failed (:class:`ControllerStepError`).
+        controller's ``reset()`` failed (:class:`ControllerStepError`) or the plant's did
+        (:class:`~.plants.PlantStepError`: an FMU that refuses a re-initialisation).
 
     Raises
     ------
@@ -142,7 +143,12 @@ def run_closed_loop(
         return ClosedLoopResult.not_run(f"controller reset failed: {exc}",
                                         scenario=scenario.name, plant=plant_name,
                                         controller=_name(controller))
-    p, v = plant.reset()
+    try:
+        p, v = plant.reset()
+    except PlantStepError as exc:  # a plant FMU that refuses a re-initialisation
+        return ClosedLoopResult.not_run(f"plant re-initialisation failed: {exc}",
+                                        scenario=scenario.name, plant=plant_name,
+                                        controller=_name(controller))
     update: Callable[[float, float], float] = getattr(controller, "update_function",
                                                       controller.update)
     step: Callable[[float], tuple[float, float]] = getattr(plant, "step_function", plant.step)
