@@ -582,6 +582,55 @@ def test_a_state_with_a_valid_checksum_but_unusable_content_is_refused(
     b.fmu.doStep(TS, TS)  # the clock is the instance's own: the step continues from TS
 
 
+_PERCENT_HOST = r"""
+import ctypes, hashlib, json, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.logging import addLoggerProxy
+
+md = read_model_description(sys.argv[1])
+vr = {v.name: v.valueReference for v in md.modelVariables}
+logged = []
+def logger(env, inst, status, category, msg):
+    logged.append((status, msg.decode()))
+cb = fmi2CallbackFunctions()
+cb.logger = fmi2CallbackLoggerTYPE(logger)
+addLoggerProxy(ctypes.byref(cb))  # formats the message as a printf format, as C hosts do
+s = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
+              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="pct")
+s.instantiate(callbacks=cb, loggingOn=True)
+s.setupExperiment(startTime=0.0)
+s.enterInitializationMode()
+s.exitInitializationMode()
+s.setReal([vr[sys.argv[2]]], [1.0])
+s.doStep(0.0, 1e-3)
+doc = json.loads(s.serializeFMUstate(s.getFMUstate()).partition(b"\n")[2])
+doc["values"][vr[sys.argv[2]]] = sys.argv[3]
+payload = json.dumps(doc, separators=(",", ":")).encode()
+st = s.deSerializeFMUstate(hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+s.setFMUstate(st)
+print(json.dumps(logged))
+"""
+
+
+def test_a_percent_sign_in_a_message_reaches_the_host_escaped(fmus: dict) -> None:
+    # The binary hands the slave's message to the host's logger as its printf format with no
+    # arguments, and fmpy's logger proxy (as a C host's logger) formats it.  A serialized state
+    # with a valid checksum whose input value read "100%s%s..." was logged with the conversions
+    # intact: the proxy read arguments never passed and the host died (SIGSEGV).
+    import subprocess
+    import sys
+
+    value = "100%" + "%s" * 12 + "%n"
+    out = subprocess.run([sys.executable, "-c", _PERCENT_HOST, str(fmus["actuator"]["fmu"]),
+                          ACT_IN[0], value], capture_output=True, text=True, timeout=120,
+                         check=False)
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    logged = json.loads(out.stdout.strip().splitlines()[-1])
+    # formatted by the proxy, the message shows the value as it was
+    assert any(s == 3 and repr(value) in m and "not restored" in m for s, m in logged), logged
+
+
 def test_a_set_with_one_bad_reference_sets_nothing(fmus: dict, slave_factory: Any) -> None:
     # The README promises "nothing set"; the input of a mixed list was set.
     s = slave_factory(fmus["actuator"]["fmu"])

@@ -50,6 +50,19 @@ class VariableSlave(Fmi2Slave):
         self._settable: dict[type, frozenset[int]] = {t: frozenset() for t in _DEFAULTS}
         self._real_inputs_fast: frozenset[int] = frozenset()  # Real inputs while stepping
 
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None,
+            debug: Any = None) -> None:
+        """pythonfmu's ``log`` with every ``%`` doubled.
+
+        The binary passes the message to the host's logger as its printf format, with no
+        arguments (FMI 2.0.5, 2.1.5: ``message`` has printf's format control), and loggers
+        format it (fmpy's logger proxy, C hosts): a ``%s`` from a value in a message (such as
+        the content of a serialized state) read an argument that was never passed and crashed
+        the host (fmpy too).  The native runtime doubles them as well.
+        """
+        del debug  # deprecated in pythonfmu, no effect
+        super().log(str(msg).replace("%", "%%"), status, category)
+
     # -- variables ----------------------------------------------------------------------------
 
     def _add_variable(
