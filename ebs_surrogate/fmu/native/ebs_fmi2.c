@@ -647,17 +647,27 @@ static fmi2Status no_status(fmi2Component c, const char *call)
     return fmi2Discard;
 }
 
+/* A NULL value pointer is an invalid argument, not information that is unavailable. */
+static fmi2Status null_status_value(fmi2Component c, const char *call)
+{
+    ebs_instance *inst = as_instance(c);
+    if (inst == NULL) return fmi2Error;
+    logf_(inst, fmi2Error, "%s: NULL value pointer; nothing done", call);
+    return fmi2Error;
+}
+
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
 {
     (void)s;
-    (void)value;
+    if (value == NULL) return null_status_value(c, "fmi2GetStatus");
     return no_status(c, "fmi2GetStatus");
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
 {
     ebs_instance *inst = as_instance(c);
-    if (inst != NULL && s == fmi2LastSuccessfulTime && value != NULL) {
+    if (value == NULL) return null_status_value(c, "fmi2GetRealStatus");
+    if (inst != NULL && s == fmi2LastSuccessfulTime) {
         *value = inst->core.t_end;
         return fmi2OK;
     }
@@ -667,7 +677,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
 {
     (void)s;
-    (void)value;
+    if (value == NULL) return null_status_value(c, "fmi2GetIntegerStatus");
     return no_status(c, "fmi2GetIntegerStatus");
 }
 
@@ -677,7 +687,8 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
      * run at fmi2LastSuccessfulTime, as the pythonfmu FMU answers too; the instance itself
      * stays usable. */
     ebs_instance *inst = as_instance(c);
-    if (inst != NULL && s == fmi2Terminated && value != NULL) {
+    if (value == NULL) return null_status_value(c, "fmi2GetBooleanStatus");
+    if (inst != NULL && s == fmi2Terminated) {
         *value = inst->discarded ? fmi2True : fmi2False;
         return fmi2OK;
     }
@@ -687,7 +698,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
 {
     (void)s;
-    (void)value;
+    if (value == NULL) return null_status_value(c, "fmi2GetStringStatus");
     return no_status(c, "fmi2GetStringStatus");
 }
 
