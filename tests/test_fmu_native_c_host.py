@@ -58,6 +58,12 @@ int main(int argc, char **argv)
     LOAD(fmi2GetIntegerStatusTYPE, fmi2GetIntegerStatus);
     LOAD(fmi2GetBooleanStatusTYPE, fmi2GetBooleanStatus);
     LOAD(fmi2GetStringStatusTYPE, fmi2GetStringStatus);
+    LOAD(fmi2GetFMUstateTYPE, fmi2GetFMUstate);
+    LOAD(fmi2SetFMUstateTYPE, fmi2SetFMUstate);
+    LOAD(fmi2FreeFMUstateTYPE, fmi2FreeFMUstate);
+    LOAD(fmi2SerializedFMUstateSizeTYPE, fmi2SerializedFMUstateSize);
+    LOAD(fmi2SerializeFMUstateTYPE, fmi2SerializeFMUstate);
+    LOAD(fmi2DeSerializeFMUstateTYPE, fmi2DeSerializeFMUstate);
     c = fmi2Instantiate("host", fmi2CoSimulation, argv[3], "file:///nowhere/resources", &cb,
                         fmi2False, fmi2False);
     if (c == NULL) return 4;
@@ -71,6 +77,21 @@ int main(int argc, char **argv)
         printf("GetIntegerStatus %d\n", (int)fmi2GetIntegerStatus(c, fmi2DoStepStatus, NULL));
         printf("GetBooleanStatus %d\n", (int)fmi2GetBooleanStatus(c, fmi2Terminated, NULL));
         printf("GetStringStatus %d\n", (int)fmi2GetStringStatus(c, fmi2PendingStatus, NULL));
+    }
+    if (strcmp(check, "serialize_larger") == 0) {
+        fmi2FMUstate st = NULL, back = NULL;
+        size_t size = 0;
+        char *buf;
+        fmi2GetFMUstate(c, &st);
+        fmi2SerializedFMUstateSize(c, st, &size);
+        buf = (char *)calloc(size + 64, 1);
+        printf("larger %d\n", (int)fmi2SerializeFMUstate(c, st, buf, size + 64));
+        printf("deserialize %d\n", (int)fmi2DeSerializeFMUstate(c, buf, size, &back));
+        printf("set %d\n", (int)(back ? fmi2SetFMUstate(c, back) : 99));
+        printf("smaller %d\n", (int)fmi2SerializeFMUstate(c, st, buf, size - 1));
+        fmi2FreeFMUstate(c, &back);
+        fmi2FreeFMUstate(c, &st);
+        free(buf);
     }
     fmi2FreeInstance(c);
     printf("log errors=%d bad=%d\n", n_errors, n_bad);
@@ -115,3 +136,13 @@ def test_a_null_status_pointer_is_an_error(host: tuple[Path, Path]) -> None:
                  "GetStringStatus"):
         assert out[call] == "3", (call, out)
     assert out["log"] == "errors=5 bad=0", out
+
+
+@needs_cc
+def test_a_state_serializes_into_a_larger_buffer(host: tuple[Path, Path]) -> None:
+    # `size` is the length of the host's buffer (FMI 2.0.5, 2.1.8); one larger than
+    # fmi2SerializedFMUstateSize (a host reusing a buffer) was refused with fmi2Error.  The
+    # state takes its first bytes and deserializes from them; a smaller buffer is still refused.
+    out = _run(host, "serialize_larger")
+    assert (out["larger"], out["deserialize"], out["set"], out["smaller"]) == ("0", "0", "0", "3")
+    assert out["log"] == "errors=1 bad=0", out

@@ -794,7 +794,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte b
     if (inst == NULL) return fmi2Error;
     if (state_core(inst, "fmi2SerializeFMUstate", (const ebs_state *)state) == NULL)
         return fmi2Error;
-    if (bytes == NULL || size != sizeof(ebs_state) + sizeof(uint64_t)) {
+    /* size is the length of the host's buffer (FMI 2.0.5, 2.1.8): a larger one takes the state
+     * in its first fmi2SerializedFMUstateSize bytes */
+    if (bytes == NULL || size < sizeof(ebs_state) + sizeof(uint64_t)) {
         logf_(inst, fmi2Error, "fmi2SerializeFMUstate: buffer of %lu bytes, need %lu",
               (unsigned long)size, (unsigned long)(sizeof(ebs_state) + sizeof(uint64_t)));
         return fmi2Error;
