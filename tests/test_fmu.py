@@ -268,6 +268,9 @@ def test_the_same_model_file_gives_a_byte_identical_fmu_at_any_time(
     (("u",), ("2y",), "cannot be an FMU variable name"),
     (("u",), ("extrapolating",), "clashes with the FMU variable"),
     (("y_initial",), ("y",), "clashes with the FMU variable"),
+    # an output's parameter y_initial must be a name too (fmpy's validation refused the built
+    # FMU: '"y[1]_initial" ... is not a legal variable name')
+    (("u",), ("y[1]",), "its parameter `y\\[1\\]_initial` is not"),
 ])
 def test_export_refuses_signal_names_that_cannot_be_variables(
         tmp_path: Path, runtime: str, inputs: tuple[str, ...], outputs: tuple[str, ...],
@@ -282,7 +285,7 @@ def test_export_refuses_signal_names_that_cannot_be_variables(
     with pytest.raises(FmuError, match=why) as info:  # before anything is compiled
         export_model_fmu(tmp_path / "m.json", tmp_path / "x.fmu", runtime=runtime)
     bad = next(n for n in (*inputs, *outputs) if n in ("in-1", "2y", "extrapolating",
-                                                        "y_initial"))
+                                                        "y_initial", "y[1]"))
     assert "\n" not in str(info.value) and repr(bad) in str(info.value)
     assert not list(tmp_path.glob("*.fmu")) and not list(tmp_path.glob(".x.fmu*"))
 

@@ -67,6 +67,12 @@ def check_variable_names(inputs: tuple[str, ...], outputs: tuple[str, ...], mode
                 f"{model}: signal {name!r} cannot be an FMU variable name (FMI 2.0 structured "
                 "names: letters, digits and `_`, not starting with a digit, parts joined by "
                 "`.`); rename the column and train again")
+    for y in outputs:  # "p[1]" is a name, "p[1]_initial" is not (an index ends its part)
+        if not _STRUCTURED.fullmatch(f"{y}_initial"):
+            raise FmuError(
+                f"{model}: signal {y!r} cannot be an FMU variable name for an output: its "
+                f"parameter `{y}_initial` is not an FMI 2.0 structured name (an array index "
+                "ends its part); rename the column and train again")
     derived = [*FIXED_VARIABLES, *(f"{y}_initial" for y in outputs)]
     for name in names:
         if name in derived:
