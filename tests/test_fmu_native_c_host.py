@@ -24,7 +24,13 @@ HOST = r"""
 #include <string.h>
 #include "fmi2Functions.h"
 
-static int env_token, n_errors, n_bad;
+static int env_token, n_errors, n_bad, n_alloc;
+
+static void *counting_calloc(size_t n, size_t size)
+{
+    n_alloc++;
+    return calloc(n, size);
+}
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
@@ -64,6 +70,49 @@ int main(int argc, char **argv)
     LOAD(fmi2SerializedFMUstateSizeTYPE, fmi2SerializedFMUstateSize);
     LOAD(fmi2SerializeFMUstateTYPE, fmi2SerializeFMUstate);
     LOAD(fmi2DeSerializeFMUstateTYPE, fmi2DeSerializeFMUstate);
+    if (strcmp(check, "instantiate") == 0) {
+        /* FMI 2.0.5, 2.1.5: file:/ and file:/// (with or without authority) must be understood;
+         * this FMU reads nothing from resources/, so any location (or none) runs */
+        static const char *const where[] = {"file:///tmp/a%20b/resources", "file:/tmp/x/resources",
+                                            "file://localhost/tmp/x/resources/", NULL};
+        fmi2CallbackFunctions quiet = {NULL, counting_calloc, free, NULL, NULL};
+        fmi2ValueReference bad = 0xFFFFFFFFu, in = 0;
+        double v = 0.0, u;
+        int i;
+        LOAD(fmi2GetRealTYPE, fmi2GetReal);
+        LOAD(fmi2SetRealTYPE, fmi2SetReal);
+        cb.allocateMemory = counting_calloc;
+        for (i = 0; i < 4; i++) {
+            c = fmi2Instantiate("host", fmi2CoSimulation, argv[3], where[i], &cb, fmi2False,
+                                fmi2False);
+            if (c == NULL) return 5;
+            fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+            fmi2EnterInitializationMode(c);
+            fmi2ExitInitializationMode(c);
+            printf("where%d %d\n", i, (int)fmi2DoStep(c, 0.0, 1e-3, fmi2True));
+            fmi2FreeInstance(c);
+        }
+        /* no logger: errors, an excursion warning and a discarded step are not logged */
+        c = fmi2Instantiate("host", fmi2CoSimulation, argv[3], NULL, &quiet, fmi2False, fmi2True);
+        if (c == NULL) return 6;
+        printf("nolog_get %d\n", (int)fmi2GetReal(c, &bad, 1, &v));
+        fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+        fmi2EnterInitializationMode(c);
+        fmi2ExitInitializationMode(c);
+        u = 1e6;
+        fmi2SetReal(c, &in, 1, &u);
+        printf("nolog_far %d\n", (int)fmi2DoStep(c, 0.0, 1e-3, fmi2True));
+        u = 0.0 / 0.0;
+        fmi2SetReal(c, &in, 1, &u);
+        printf("nolog_nan %d\n", (int)fmi2DoStep(c, 1e-3, 1e-3, fmi2True));
+        fmi2FreeInstance(c);
+        printf("guid %d\n", fmi2Instantiate("host", fmi2CoSimulation, "{other}", NULL, &cb, 0, 0)
+                            == NULL);
+        printf("me %d\n", fmi2Instantiate("host", fmi2ModelExchange, argv[3], NULL, &cb, 0, 0)
+                          == NULL);
+        fmi2FreeInstance(NULL);
+        printf("alloc %d\n", n_alloc); /* canNotUseMemoryManagementFunctions="true" */
+    }
     c = fmi2Instantiate("host", fmi2CoSimulation, argv[3], "file:///nowhere/resources", &cb,
                         fmi2False, fmi2False);
     if (c == NULL) return 4;
@@ -91,6 +140,7 @@ int main(int argc, char **argv)
         printf("smaller %d\n", (int)fmi2SerializeFMUstate(c, st, buf, size - 1));
         fmi2FreeFMUstate(c, &back);
         fmi2FreeFMUstate(c, &st);
+        printf("free_null %d\n", (int)fmi2FreeFMUstate(c, NULL));
         free(buf);
     }
     fmi2FreeInstance(c);
@@ -145,4 +195,17 @@ def test_a_state_serializes_into_a_larger_buffer(host: tuple[Path, Path]) -> Non
     # state takes its first bytes and deserializes from them; a smaller buffer is still refused.
     out = _run(host, "serialize_larger")
     assert (out["larger"], out["deserialize"], out["set"], out["smaller"]) == ("0", "0", "0", "3")
+    assert out["free_null"] == "0", out  # fmi2FreeFMUstate(c, NULL): nothing to free
     assert out["log"] == "errors=1 bad=0", out
+
+
+@needs_cc
+def test_instantiation_as_a_c_host_may_call_it(host: tuple[Path, Path]) -> None:
+    # What the README promises a C host: every resource-location form FMI 2.0 allows, and none;
+    # a NULL logger (no message, no crash); a wrong GUID or fmuType refused (logged, NULL); no
+    # use of allocateMemory (canNotUseMemoryManagementFunctions); fmi2FreeInstance(NULL).
+    out = _run(host, "instantiate")
+    assert [out[f"where{i}"] for i in range(4)] == ["0"] * 4, out
+    assert (out["nolog_get"], out["nolog_far"], out["nolog_nan"]) == ("3", "0", "2"), out
+    assert (out["guid"], out["me"], out["alloc"]) == ("1", "1", "0"), out
+    assert out["log"] == "errors=2 bad=0", out
