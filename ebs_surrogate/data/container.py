@@ -106,7 +106,8 @@ class Dataset:
 
         One rule: :attr:`nominal_sample_time` when known; otherwise the median time step
         rounded to the resolution of the time stamps (:func:`rounded_step`), so a 6-decimal
-        time column of 1 kHz data gives exactly ``0.001``, not ``0.0009999999999994458``.
+        time column of 1 kHz data gives exactly ``0.001``, not ``0.0009999999999994458``
+        (jittered stamps: their least-squares step, to the digits it is known to).
         """
         if self.nominal_sample_time is not None:
             return float(self.nominal_sample_time)

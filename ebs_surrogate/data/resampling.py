@@ -33,12 +33,20 @@ def rounded_step(time: np.ndarray) -> float:
 
     The resolution is the coarsest decimal grid ``10**-d`` (``d <= 12``) that holds every time
     stamp to rounding; the median step is rounded to ``d`` decimals.  Time stamps on no such
-    grid (e.g. jittered logs) give the median rounded to 12 significant digits.  Either way, a
-    whole number of hertz ``N`` (nearest the inverse of that step or of the mean step) is taken
-    instead when every stamp is ``t[0] + k / N`` to its rounding (decimals, or significant
-    digits as in ``%.10g``): 30 Hz stamped to 6 decimals (steps of 0.033333 s) or at full
-    precision is ``1 / 30``, not ``0.033333`` or ``0.0333333333333``, and 750 Hz stamped as
-    ``%.10g`` is ``1 / 750`` whatever the record's length.
+    grid give the median rounded to 12 significant digits.  Either way, a whole number of hertz
+    ``N`` (nearest the inverse of that step or of the mean step) is taken instead when every
+    stamp is ``t[0] + k / N`` to its rounding (decimals, or significant digits as in
+    ``%.10g``): 30 Hz stamped to 6 decimals (steps of 0.033333 s) or at full precision is
+    ``1 / 30``, not ``0.033333`` or ``0.0333333333333``, and 750 Hz stamped as ``%.10g`` is
+    ``1 / 750`` whatever the record's length.
+
+    Jittered stamps (a logger's clock: ``t[0] + k T`` plus noise beyond their rounding, on no
+    step's grid) give the least-squares step of the stamps over ``k`` instead of the median
+    step, which is one noisy step: the fewest significant digits, or the whole number of hertz,
+    within three standard errors of it (see :func:`_jittered_step`).  So two records of one
+    logger, or a record and the model trained on another, agree: 1 kHz stamped to 9 decimals
+    with 0.2 % jitter is ``0.001``, where the median step was ``0.000999991`` on one record and
+    ``0.001`` on the next.
 
     Parameters
     ----------
@@ -56,9 +64,39 @@ def rounded_step(time: np.ndarray) -> float:
         if float(np.max(np.abs(grid - np.rint(grid)))) <= slack:
             step = round(median, d)
             if step > 0:
-                return _whole_hertz(time, step, 10.0**-d, slack * 10.0**-d)
+                held = _whole_hertz(time, step, 10.0**-d, slack * 10.0**-d)
+                return held if held is not None else _jittered_step(time, step)
     step = float(f"{median:.12g}")
-    return _whole_hertz(time, step, 0.0, 8 * np.finfo(float).eps * scale)
+    held = _whole_hertz(time, step, 0.0, 8 * np.finfo(float).eps * scale)
+    return held if held is not None else _jittered_step(time, step)
+
+
+def _jittered_step(time: np.ndarray, fallback: float) -> float:
+    """The step of stamps ``t[0] + k T`` plus jitter: the least-squares slope of the stamps
+    over ``k``, as the number with the fewest significant digits (at most 12), or ``1 / N``
+    for a whole number of hertz ``N`` (preferred at equal digits), within three standard errors
+    of the slope and 1e-6 of it; the slope to 12 digits when none is.  ``fallback`` (the
+    rounded median step) when the slope is not positive."""
+    n = time.shape[0]
+    k = np.arange(n, dtype=float) - 0.5 * (n - 1)
+    t = time - time[0]
+    t = t - float(np.mean(t))
+    kk = float(k @ k)
+    slope = float(k @ t) / kk
+    if not (np.isfinite(slope) and slope > 0):
+        return fallback
+    resid = t - slope * k
+    se = math.sqrt(float(resid @ resid) / max(n - 2, 1) / kk)
+    tol = min(3.0 * se, 1e-6 * slope) + 4 * np.finfo(float).eps * slope
+    hz = round(1.0 / slope)
+    hz_digits = len(str(hz).rstrip("0")) if hz >= 1 else 99
+    for digits in range(1, 13):
+        if hz_digits <= digits and abs(1.0 / hz - slope) <= tol:
+            return 1.0 / hz
+        candidate = float(f"{slope:.{digits - 1}e}")
+        if abs(candidate - slope) <= tol:
+            return candidate
+    return float(f"{slope:.12g}")
 
 
 def _significant_rounding(time: np.ndarray) -> np.ndarray:
@@ -82,11 +120,11 @@ def _significant_rounding(time: np.ndarray) -> np.ndarray:
     return np.zeros_like(t)
 
 
-def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> float:
+def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> float | None:
     """``step``, unless it does not hold the time stamps (``time[0] + k step`` off by more than
     ``slack``) and ``1 / N``, a whole number of hertz, does (each stamp off by at most its
     rounding -- the decimal ``stamp`` or its significant digits, whichever is coarser -- and
-    that of the first stamp, plus ``slack``)."""
+    that of the first stamp, plus ``slack``); None when neither holds them (jittered stamps)."""
     k = np.arange(time.shape[0], dtype=float)
     if float(np.max(np.abs(time - (time[0] + k * step)))) <= slack:
         return step
@@ -98,7 +136,7 @@ def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> f
         off = np.abs(time - (time[0] + k / hz)) - rounding - rounding[0] if hz >= 1 else None
         if off is not None and float(np.max(off)) <= slack:
             return 1.0 / hz
-    return step
+    return None
 
 
 #: Most samples a resampled record may have (800 MB per signal): a rate far above the data's
