@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.data import read_csv, rounded_step
+from ebs_surrogate.errors import DataError
 
 
 def _jittered(n: int, hz: float, jitter: float, seed: int) -> np.ndarray:
@@ -44,3 +45,32 @@ def test_jittered_stamps_of_an_off_nominal_clock_keep_its_rate(hz: float) -> Non
     step = rounded_step(_jittered(20_001, hz, 0.002, 0))
     assert step == pytest.approx(1.0 / hz, rel=1e-8)
     assert step != 0.001
+
+
+@pytest.mark.parametrize(("content", "byte"), [
+    (b"\x00" * 100_000, 0),  # a logger's preallocated file that was never written
+    ("time,a\n0,1\n0.001,2\n".encode("utf-16-le"), 1),  # UTF-16 without a BOM
+    (b"\xef\xbb\xbftime,a\n0,1\n\x00\x00\n", 14),
+])
+def test_a_file_with_nul_bytes_is_not_text(tmp_path: Path, content: bytes, byte: int) -> None:
+    """NUL bytes are valid UTF-8: a zero-filled file was read as one header row of 100 000 NULs
+    and echoed whole to stderr (``missing `time` column; found: \\x00\\x00...``)."""
+    path = tmp_path / "log.csv"
+    path.write_bytes(content)
+    with pytest.raises(DataError, match=f"log.csv: not a text file \\(a NUL byte at byte "
+                                        f"{byte};") as info:
+        read_csv(path)
+    assert len(str(info.value)) < 300
+
+
+def test_a_runaway_cell_or_header_is_not_echoed_whole(tmp_path: Path) -> None:
+    cell = tmp_path / "cell.csv"
+    cell.write_text("time,a\n0,1\n0.001," + "x" * 1_000_000 + "\n")
+    with pytest.raises(DataError, match=r"column `a` row 3: not a number \('x{40}\.\.\.'\)$"):
+        read_csv(cell)
+    header = tmp_path / "header.csv"
+    header.write_text("Zeit," + ",".join(f"c{i}" for i in range(100_000)) + "\n")
+    with pytest.raises(DataError, match=r"found: Zeit, c0, c1, c2, c3, c4, c5, c6, \.\.\. "
+                                        r"\(99993 more\); for files") as info:
+        read_csv(header)
+    assert len(str(info.value)) < 300

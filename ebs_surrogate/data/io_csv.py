@@ -15,6 +15,14 @@ from .container import unusable_value
 __all__ = ["parse_csv", "format_csv", "check_time_column"]
 
 _CHUNK = 20_000  # rows formatted per string operation
+_SHOW_NAMES = 8  # header names listed in a message
+_SHOW_CHARS = 40  # characters of a cell or name quoted in a message
+
+
+def _shown(text: str) -> str:
+    """``text`` cut to :data:`_SHOW_CHARS` characters for a message (a binary file or a
+    runaway cell must not be echoed to the terminal whole)."""
+    return text if len(text) <= _SHOW_CHARS else text[:_SHOW_CHARS] + "..."
 
 
 def _read_text(path: Path) -> str:
@@ -23,7 +31,7 @@ def _read_text(path: Path) -> str:
             # a FIFO would hang the read, /dev/zero would never end
             raise DataError(f"{path}: not a regular file, expected a CSV file")
         with open(path, encoding="utf-8-sig", newline="") as fh:
-            return fh.read()
+            text = fh.read()
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -32,6 +40,14 @@ def _read_text(path: Path) -> str:
         raise DataError(f"{path}: not a UTF-8 text file (byte {exc.start})") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    nul = text.find("\x00")
+    if nul >= 0:  # valid UTF-8, but no text: a zero-filled or binary file, or UTF-16 text
+        with open(path, "rb") as fh:
+            bom = 3 if fh.read(3) == b"\xef\xbb\xbf" else 0
+        byte = bom + len(text[:nul].encode("utf-8"))
+        raise DataError(f"{path}: not a text file (a NUL byte at byte {byte}; binary, "
+                        "zero-filled or UTF-16?), expected a UTF-8 CSV file")
+    return text
 
 
 def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
@@ -50,20 +66,27 @@ def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[s
     seen: set[str] = set()
     for name in names:
         if name in seen:
-            raise DataError(f"{path}: row 1: duplicate column `{name}`")
+            raise DataError(f"{path}: row 1: duplicate column `{_shown(name)}`")
         seen.add(name)
     if names[0] != "time":
         if "time" in seen:
             raise DataError(
-                f"{path}: row 1: first column must be `time`, found `{names[0]}` "
+                f"{path}: row 1: first column must be `time`, found `{_shown(names[0])}` "
                 f"(`time` is column {names.index('time') + 1})"
             )
         if require_time:
             raise DataError(
-                f"{path}: row 1: missing `time` column; found: {', '.join(names)}; "
+                f"{path}: row 1: missing `time` column; found: {_listed(names)}; "
                 "for files without one pass `sample_time` in seconds", argument="sample_time"
             )
     return names
+
+
+def _listed(names: list[str]) -> str:
+    """The first :data:`_SHOW_NAMES` names for a message, with the count of the rest."""
+    shown = ", ".join(_shown(n) for n in names[:_SHOW_NAMES])
+    rest = len(names) - _SHOW_NAMES
+    return shown + (f", ... ({rest} more)" if rest > 0 else "")
 
 
 def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
@@ -83,7 +106,8 @@ def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
                 out[i, j] = float(cell)
             except ValueError:
                 raise DataError(
-                    f"{path}: column `{names[j]}` row {row}: not a number ({cell.strip()!r})"
+                    f"{path}: column `{_shown(names[j])}` row {row}: not a number "
+                    f"({_shown(cell.strip())!r})"
                 ) from None
     return out
 
@@ -140,7 +164,8 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
     if bad is not None:
         i, j = divmod(bad[0], values.shape[1])
         cell = body[i].split(",")[j].strip()
-        raise DataError(f"{path}: column `{names[j]}` row {i + 2}: {bad[1]} ({cell!r})")
+        raise DataError(f"{path}: column `{_shown(names[j])}` row {i + 2}: {bad[1]} "
+                        f"({_shown(cell)!r})")
     return names, values
 
 
