@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -74,3 +75,30 @@ def test_a_runaway_cell_or_header_is_not_echoed_whole(tmp_path: Path) -> None:
                                         r"\(99993 more\); for files") as info:
         read_csv(header)
     assert len(str(info.value)) < 300
+
+
+def _ms_log(folder: Path, unit: str | None) -> Path:
+    folder.mkdir()
+    rows = [f"{k:.3f},{np.sin(k / 50.0):.9g}" for k in range(2000)]  # time in ms
+    path = folder / "log.csv"
+    path.write_text("time,pedal_travel\n" + "\n".join(rows) + "\n")
+    if unit is not None:
+        (folder / "manifest.json").write_text(
+            json.dumps({"signals": {"time": {"unit": unit}, "pedal_travel": {"unit": "mm"}}}))
+    return path
+
+
+@pytest.mark.parametrize(("unit", "scale"), [("ms", 1e3), ("us", 1e6), ("s", 1.0)])
+def test_a_time_unit_in_the_manifest_is_converted_to_seconds(tmp_path: Path, unit: str,
+                                                             scale: float) -> None:
+    """A manifest that gives `time` the unit `ms` was ignored: a 1 kHz log stamped in ms was
+    read as 1 Hz, and `train` wrote a model with a sample time of 1 s without a word."""
+    ds = read_csv(_ms_log(tmp_path / "a", unit))
+    assert ds.sample_time == 1.0 / scale
+    np.testing.assert_array_equal(ds.time, np.arange(2000) / scale)
+
+
+def test_a_time_unit_that_is_not_a_power_of_ten_of_seconds_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match=r"log.csv: column `time` has unit `min` in .*"
+                                        r"manifest.json, which cannot be converted exactly"):
+        read_csv(_ms_log(tmp_path / "a", "min"))

@@ -51,7 +51,9 @@ def read_csv(
     manifest : path-like, optional
         Manifest giving units (``{"sample_time": ..., "signals": {name: {"unit": ...}}}``).
         Default: ``manifest.json`` next to ``path`` if it exists. Signals it does not list
-        get their unit from :data:`ebs_surrogate.signals.SIGNALS`, else ``""``.
+        get their unit from :data:`ebs_surrogate.signals.SIGNALS`, else ``""``.  A unit it
+        gives ``time`` (``ms``, ``us``, ``ns``; :data:`TIME_UNITS`) is converted to seconds
+        exactly before any check of the time column.
     resample : float, optional
         Resample onto a uniform grid of this rate in Hz (then non-uniform input is accepted).
     sample_time : float, optional
@@ -79,16 +81,16 @@ def read_csv(
     path = Path(path)
     names, values = io_csv.parse_csv(path, require_time=sample_time is None)
     has_time = names[0] == "time"
+    mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
+    manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
     if has_time:
-        time = values[:, 0]
+        time = _time_in_seconds(values[:, 0], manifest_units.get("time", ""), path, mpath)
         io_csv.check_time_column(path, time, uniform=rate is None, tolerance=JITTER_TOLERANCE)
     else:
         if values.shape[0] < 2:
             raise DataError(f"{path}: only {values.shape[0]} data row; at least 2 samples "
                             "are needed")
         time = np.arange(values.shape[0]) * float(sample_time)  # type: ignore[arg-type]
-    mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
-    manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
     if has_time:  # resampled or not, the column must be what the manifest and caller say
         step = float(np.median(np.diff(time)))
         for given, source, argument in ((manifest_ts, f"`sample_time` in {mpath}", None),
@@ -109,6 +111,27 @@ def read_csv(
     nominal = sample_time if sample_time is not None else manifest_ts
     dataset = to_house_units(Dataset(time, signals, units, path.name, nominal), str(path))
     return dataset if rate is None else resample_dataset(dataset, rate)
+
+
+#: Units a manifest may declare for the ``time`` column: the power of ten below the second.
+TIME_UNITS = {"s": 0, "ms": 3, "us": 6, "\u00b5s": 6, "\u03bcs": 6, "ns": 9}
+
+
+def _time_in_seconds(time: np.ndarray, unit: str, path: Path, mpath: Path) -> np.ndarray:
+    """The ``time`` column in seconds: divided exactly by ``10**k`` for the unit the manifest
+    declares (``ms``, ``us``, ``ns``; none or ``s`` as it is).
+
+    Raises
+    ------
+    DataError
+        Naming the manifest, for a unit of ``time`` that is not one of :data:`TIME_UNITS`.
+    """
+    k = TIME_UNITS.get(unit.strip(), None if unit.strip() else 0)
+    if k is None:
+        raise DataError(
+            f"{path}: column `time` has unit `{unit}` in {mpath}, which cannot be converted "
+            f"exactly to `s` (known: {', '.join(TIME_UNITS)})")
+    return time if k == 0 else time / 10.0**k
 
 
 def _check_sample_time(value: object) -> float:
