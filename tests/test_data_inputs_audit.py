@@ -102,3 +102,20 @@ def test_a_time_unit_that_is_not_a_power_of_ten_of_seconds_is_refused(tmp_path: 
     with pytest.raises(DataError, match=r"log.csv: column `time` has unit `min` in .*"
                                         r"manifest.json, which cannot be converted exactly"):
         read_csv(_ms_log(tmp_path / "a", "min"))
+
+
+@pytest.mark.parametrize("newline", ["\r", "\r\n"])
+def test_classic_mac_line_endings_read_as_lines(tmp_path: Path, newline: str) -> None:
+    """A CSV with CR alone between rows (Excel's "CSV (Macintosh)", old loggers) was one line:
+    refused as ``row 1: duplicate column `0```, a message about nothing in the file."""
+    rows = ["time,pedal_travel"] + [f"{k / 1000:.6f},{k % 7}" for k in range(50)]
+    lf, other = tmp_path / "lf.csv", tmp_path / "other.csv"
+    lf.write_text("\n".join(rows) + "\n")
+    other.write_bytes((newline.join(rows) + newline).encode())
+    a, b = read_csv(lf), read_csv(other)
+    np.testing.assert_array_equal(a.time, b.time)
+    np.testing.assert_array_equal(a["pedal_travel"], b["pedal_travel"])
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(newline.join(rows[:10] + ["0.009,x"] + rows[11:]).encode())
+    with pytest.raises(DataError, match=r"column `pedal_travel` row 11: not a number \('x'\)"):
+        read_csv(bad)

@@ -137,9 +137,9 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
         One line naming the file and the row and/or column at fault.
     """
     text = _read_text(path)
+    if "\r" in text:  # CRLF (Windows) or CR alone (classic Mac exports) end a line too
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     lines = text.split("\n")
-    if "\r" in text:
-        lines = [line.removesuffix("\r") for line in lines]
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
