@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -119,3 +120,32 @@ def test_classic_mac_line_endings_read_as_lines(tmp_path: Path, newline: str) ->
     bad.write_bytes(newline.join(rows[:10] + ["0.009,x"] + rows[11:]).encode())
     with pytest.raises(DataError, match=r"column `pedal_travel` row 11: not a number \('x'\)"):
         read_csv(bad)
+
+
+@pytest.mark.parametrize("name", ["Time", "TIME", "timestamps", "time [s]", "Time (ms)",
+                                  "time_s"])
+@pytest.mark.parametrize("sample_time", [None, 0.001])
+def test_a_time_column_spelt_otherwise_is_named(tmp_path: Path, name: str,
+                                                sample_time: float | None) -> None:
+    """``Time`` was 'missing `time` column; ... pass --sample-time', and with --sample-time it
+    was read as a signal: its stamps, with any gap in them, were replaced by ``k * Ts``."""
+    path = tmp_path / "log.csv"
+    path.write_text(f"{name},pedal_travel\n0,1\n0.001,2\n0.005,3\n")
+    with pytest.raises(DataError, match=f"log.csv: row 1: column 1 `{re.escape(name)}` looks "
+                                        "like the time column; name it `time`"):
+        read_csv(path, sample_time=sample_time)
+
+
+def test_a_signal_whose_name_starts_with_time_is_a_signal(tmp_path: Path) -> None:
+    path = tmp_path / "log.csv"
+    path.write_text("time,time_to_lock,timer\n0,1,1\n0.001,2,2\n0.002,3,3\n")
+    assert read_csv(path).columns == ("time_to_lock", "timer")
+
+
+def test_a_quoted_name_after_the_first_is_refused(tmp_path: Path) -> None:
+    """Only a quoted first name was refused; ``time,"pedal_travel"`` gave a column named with
+    its quotes, which no preset or option finds."""
+    path = tmp_path / "log.csv"
+    path.write_text('time,"pedal_travel"\n0,1\n0.001,2\n')
+    with pytest.raises(DataError, match="log.csv: row 1: quoted names"):
+        read_csv(path)

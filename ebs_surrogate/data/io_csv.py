@@ -5,6 +5,7 @@ Row numbers in messages count lines of the file from 1, the header being row 1.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,10 @@ __all__ = ["parse_csv", "format_csv", "check_time_column"]
 _CHUNK = 20_000  # rows formatted per string operation
 _SHOW_NAMES = 8  # header names listed in a message
 _SHOW_CHARS = 40  # characters of a cell or name quoted in a message
+
+#: Header names (lower case) of a time column spelt otherwise than ``time``: ``Time``,
+#: ``timestamps``, ``time [s]``, ``Time (ms)``, ``time_s``.
+_TIME_LIKE = re.compile(r"(time|timestamps?)(\s*(\[[^\]]*\]|\([^)]*\))|_(s|ms|us|ns|sec))?")
 
 
 def _shown(text: str) -> str:
@@ -56,10 +61,10 @@ def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[s
             if mark in line:
                 raise DataError(f"{path}: row 1: the columns are separated by {name}; write "
                                 "the file with commas (and decimal points)")
-    if line.lstrip().startswith('"'):
+    names = [cell.strip() for cell in line.split(",")]
+    if any(name.startswith('"') for name in names):
         raise DataError(f"{path}: row 1: quoted names; write the file without quotes "
                         "(names and numbers as plain text)")
-    names = [cell.strip() for cell in line.split(",")]
     for j, name in enumerate(names, start=1):
         if not name:
             raise DataError(f"{path}: row 1: column {j} has an empty name")
@@ -68,6 +73,14 @@ def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[s
         if name in seen:
             raise DataError(f"{path}: row 1: duplicate column `{_shown(name)}`")
         seen.add(name)
+    if "time" not in seen:
+        for j, name in enumerate(names, start=1):
+            if _TIME_LIKE.fullmatch(name.lower()):
+                # read as a signal with --sample-time, its stamps (gaps, jitter) would be lost
+                raise DataError(
+                    f"{path}: row 1: column {j} `{_shown(name)}` looks like the time column; "
+                    "name it `time` (in seconds), first"
+                )
     if names[0] != "time":
         if "time" in seen:
             raise DataError(

@@ -70,10 +70,11 @@ def read_csv(
     ------
     DataError
         One line naming the file and the row/column: missing or empty file, header only,
-        bad header (``time`` not first, missing without ``sample_time``, duplicate or empty
-        name), ragged row, non-numeric or non-finite cell, time not strictly increasing or
-        duplicated, non-uniform sampling, sample time disagreeing with the manifest or
-        ``sample_time``, bad manifest.
+        bad header (``time`` not first, missing without ``sample_time``, spelt otherwise
+        such as ``Time`` or ``time [s]``, duplicate, empty or quoted name), ragged row,
+        non-numeric or non-finite cell, time not strictly increasing or duplicated,
+        non-uniform sampling, sample time disagreeing with the manifest or ``sample_time``,
+        bad manifest.
     """
     rate = None if resample is None else check_rate(resample, "resample")
     if sample_time is not None:
