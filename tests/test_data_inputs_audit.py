@@ -149,3 +149,41 @@ def test_a_quoted_name_after_the_first_is_refused(tmp_path: Path) -> None:
     path.write_text('time,"pedal_travel"\n0,1\n0.001,2\n')
     with pytest.raises(DataError, match="log.csv: row 1: quoted names"):
         read_csv(path)
+
+
+def _demand_log(folder: Path, manifest: dict[str, object] | None) -> Path:
+    folder.mkdir()
+    t = np.arange(0, 310) / 1000.0
+    rows = "\n".join(f"{a:.3f},{8.0 if a >= 0.05 else 0.0:g}" for a in t)
+    (folder / "rec.csv").write_text("time,pressure_demand\n" + rows + "\n")
+    if manifest is not None:
+        (folder / "manifest.json").write_text(json.dumps(manifest))
+    scenario = folder / "replay.toml"
+    scenario.write_text('duration = 0.3\nsample_time = 0.001\n[reference]\nkind = "csv"\n'
+                        'file = "rec.csv"\n')
+    return scenario
+
+
+def test_a_recorded_demand_is_read_in_the_units_of_its_manifest(tmp_path: Path) -> None:
+    """A demand logged in MPa (its manifest says so; train reads the same file as 80 bar) was
+    replayed as 8 bar, without a word."""
+    from ebs_surrogate.closedloop.scenarios import load_scenario
+
+    mpa = {"signals": {"pressure_demand": {"unit": "MPa"}}}
+    ref = load_scenario(_demand_log(tmp_path / "a", mpa)).reference_signal()
+    assert ref[100] == 80.0 and ref[0] == 0.0
+    ref = load_scenario(_demand_log(tmp_path / "b", None)).reference_signal()
+    assert ref[100] == 8.0
+    in_ms = {"signals": {"time": {"unit": "ms"}}}  # stamps 0..0.309 "ms": the step at 50 us
+    ref = load_scenario(_demand_log(tmp_path / "c", in_ms)).reference_signal()
+    assert ref[0] == 0.0 and ref[1] == 8.0
+
+
+def test_a_recorded_demand_in_a_unit_that_is_no_pressure_is_refused(tmp_path: Path) -> None:
+    from ebs_surrogate.closedloop.scenarios import load_scenario
+    from ebs_surrogate.errors import ScenarioError
+
+    psi = {"signals": {"pressure_demand": {"unit": "psi"}}}
+    with pytest.raises(ScenarioError, match=r"replay.toml: `reference.file` .*rec.csv: column "
+                                            r"`pressure_demand` has unit `psi`, which cannot"):
+        load_scenario(_demand_log(tmp_path / "a", psi))

@@ -45,7 +45,9 @@ and no kind for more than :data:`MAX_DEMAND_BAR`):
 
 * ``csv``: ``file`` (a CSV file, path relative to the TOML file: header row, first column
   ``time`` in s, strictly increasing, any spacing), optional ``column`` (the demand column in
-  bar, default ``pressure_demand``) and ``interpolation`` -- replays a recorded demand.
+  bar, default ``pressure_demand``) and ``interpolation`` -- replays a recorded demand.  A
+  ``manifest.json`` next to the file is read as the data commands read it: a unit it declares
+  for the column (``MPa``, ``kPa``) or for ``time`` (``ms``) is converted exactly.
 
 ``table`` and ``csv`` hold the last value after their last time stamp.
 """
@@ -326,7 +328,9 @@ def _sampled_reference(kind: str, doc: Mapping[str, Any], path: Path) -> Sampled
 def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
                      ) -> tuple[np.ndarray, np.ndarray, str]:
     from ..data.io_csv import check_time_column, parse_csv
-    from ..errors import DataError
+    from ..data.readers import MANIFEST_NAME, read_manifest, time_in_seconds
+    from ..errors import DataError, FmuError
+    from ..units import conversion
 
     where = str(path)
     name = _typed(doc, "file", str, f"{where} [reference]")
@@ -347,7 +351,11 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
                 f"{where}: `reference.file` {csv_path}: row 1: missing `time` column (s, the "
                 f"first column); found: {', '.join(names)}"
             )
-        check_time_column(csv_path, values[:, 0], uniform=False)
+        # the units a manifest next to the log declares, as the data commands read them
+        mpath = csv_path.parent / MANIFEST_NAME
+        units, _ = read_manifest(mpath, required=False)
+        time = time_in_seconds(values[:, 0], units.get("time", ""), csv_path, mpath)
+        check_time_column(csv_path, time, uniform=False)
     except DataError as exc:
         raise ScenarioError(f"{where}: `reference.file`: {exc}") from None
     if column == names[0]:
@@ -359,7 +367,12 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
             f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
             f"`reference.column`); found: {', '.join(names)}"
         )
-    return values[:, 0], values[:, names.index(column)], f"{csv_path} row 2 `time`"
+    try:
+        to_bar = conversion(units.get(column, ""), "bar", variable=f"column `{column}`")
+    except FmuError as exc:
+        raise ScenarioError(f"{where}: `reference.file` {csv_path}: {exc} ({mpath})") from None
+    demand = to_bar.forward(values[:, names.index(column)])
+    return time, demand, f"{csv_path} row 2 `time`"
 
 
 def _check_reference(kind: str, ref: Mapping[str, float], where: str) -> None:

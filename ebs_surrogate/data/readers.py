@@ -22,8 +22,8 @@ from .container import resample as resample_dataset
 from .house_units import to_house_units
 from .resampling import check_rate, uniform_grid
 
-__all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "MANIFEST_NAME",
-           "MDF_SUFFIXES"]
+__all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "time_in_seconds",
+           "MANIFEST_NAME", "MDF_SUFFIXES", "TIME_UNITS"]
 
 PathLike = str | os.PathLike[str]
 
@@ -85,7 +85,7 @@ def read_csv(
     mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
     manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
     if has_time:
-        time = _time_in_seconds(values[:, 0], manifest_units.get("time", ""), path, mpath)
+        time = time_in_seconds(values[:, 0], manifest_units.get("time", ""), path, mpath)
         io_csv.check_time_column(path, time, uniform=rate is None, tolerance=JITTER_TOLERANCE)
     else:
         if values.shape[0] < 2:
@@ -118,7 +118,7 @@ def read_csv(
 TIME_UNITS = {"s": 0, "ms": 3, "us": 6, "\u00b5s": 6, "\u03bcs": 6, "ns": 9}
 
 
-def _time_in_seconds(time: np.ndarray, unit: str, path: Path, mpath: Path) -> np.ndarray:
+def time_in_seconds(time: np.ndarray, unit: str, path: Path, mpath: Path) -> np.ndarray:
     """The ``time`` column in seconds: divided exactly by ``10**k`` for the unit the manifest
     declares (``ms``, ``us``, ``ns``; none or ``s`` as it is).
 
