@@ -187,3 +187,34 @@ def test_a_recorded_demand_in_a_unit_that_is_no_pressure_is_refused(tmp_path: Pa
     with pytest.raises(ScenarioError, match=r"replay.toml: `reference.file` .*rec.csv: column "
                                             r"`pressure_demand` has unit `psi`, which cannot"):
         load_scenario(_demand_log(tmp_path / "a", psi))
+
+
+def test_a_record_stamped_in_ms_is_not_sent_to_resampling(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 1 kHz record whose time column is in ms has a sample time of 1 s; `evaluate` said
+    'resample the data to 1000 Hz (--resample)', and that stretched 20 s of data to 20 000 s
+    (2e7 interpolated samples) and scored the model on it."""
+    from ebs_surrogate.cli import main
+
+    train = tmp_path / "train.csv"
+    k = np.arange(3000)
+    u = np.sin(k / 40.0)
+    y = np.convolve(u, [0.0, 0.5, 0.3], mode="full")[: k.size]
+    train.write_text("time,u,y\n" + "".join(f"{a / 1000:.6f},{b:.9g},{c:.9g}\n"
+                                            for a, b, c in zip(k, u, y, strict=True)))
+    in_ms = tmp_path / "ms.csv"
+    in_ms.write_text("time,u,y\n" + "".join(f"{a:.3f},{b:.9g},{c:.9g}\n"
+                                            for a, b, c in zip(k, u, y, strict=True)))
+    model = tmp_path / "m.json"
+    assert main(["train", "--data", str(train), "--inputs", "u", "--outputs", "y",
+                 "--input-lags", "1,2", "--mfs", "1", "--out", str(model)]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(model), str(in_ms)]) == 2
+    err = capsys.readouterr().err
+    assert "sample time 1 s differs from the model's 0.001 s; is its time column in ms?" in err
+    assert "--resample" not in err
+    assert main(["train", "--data", str(train), "--validation", str(in_ms), "--inputs", "u",
+                 "--outputs", "y", "--input-lags", "1,2", "--mfs", "1",
+                 "--out", str(tmp_path / "m2.json")]) == 2
+    err = capsys.readouterr().err
+    assert "ms.csv: sample time 1 s differs from train.csv's 0.001 s; is its time column" in err

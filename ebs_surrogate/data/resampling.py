@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["check_rate", "rounded_step", "uniform_grid", "MAX_GRID_SAMPLES"]
+__all__ = ["check_rate", "rounded_step", "uniform_grid", "time_unit_hint", "MAX_GRID_SAMPLES"]
 
 
 def check_rate(rate: object, argument: str) -> float:
@@ -137,6 +137,23 @@ def _whole_hertz(time: np.ndarray, step: float, stamp: float, slack: float) -> f
         if off is not None and float(np.max(off)) <= slack:
             return 1.0 / hz
     return None
+
+
+def time_unit_hint(sample_time: float, expected: float) -> str:
+    """A clause for a message saying that ``sample_time`` differs from ``expected``: when it is
+    ``10**3``, ``10**6`` or ``10**9`` times ``expected`` (to 1e-6), the time column is probably
+    in ms, us or ns, which resampling would stretch, not fix; else ``""``.
+
+    Examples
+    --------
+    >>> time_unit_hint(1.0, 0.001)[:35]
+    '; is its time column in ms? it must'
+    """
+    for k, unit in ((3, "ms"), (6, "us"), (9, "ns")):
+        if abs(sample_time / expected / 10.0**k - 1.0) <= 1e-6:
+            return (f"; is its time column in {unit}? it must be in s (or declare "
+                    f'`"time": {{"unit": "{unit}"}}` in its manifest.json)')
+    return ""
 
 
 #: Most samples a resampled record may have (800 MB per signal): a rate far above the data's

@@ -18,6 +18,7 @@ import numpy as np
 from .. import __version__
 from ..data import Dataset, require_signals
 from ..data.house_units import to_units
+from ..data.resampling import time_unit_hint
 from ..errors import DataError
 from ..runtime.canfis import CanfisParams
 from ..runtime.model import SAMPLE_TIME_RANGE
@@ -303,8 +304,8 @@ def train_model(
         if abs(ds.sample_time - ts) > 1e-9 * ts:
             theirs, ours = distinct(ds.sample_time, ts)
             raise DataError(
-                f"{ds.name}: sample time {theirs} s differs from "
-                f"{datasets[0].name}'s {ours} s; resample the records to one rate"
+                f"{ds.name}: sample time {theirs} s differs from {datasets[0].name}'s {ours} s"
+                f"{time_unit_hint(ds.sample_time, ts) or '; resample the records to one rate'}"
             )
     if len(settings.n_mfs) != len(structure.terms):
         raise DataError(

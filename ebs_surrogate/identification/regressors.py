@@ -10,6 +10,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..data import Dataset, require_signals
+from ..data.resampling import time_unit_hint
 from ..errors import DataError
 from ..runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
 from ..units import distinct
@@ -280,9 +281,11 @@ def require_model_rate(model: NarxModel, dataset: Dataset) -> None:
     ts, tm = dataset.sample_time, model.sample_time
     if abs(ts - tm) > 1e-6 * tm:
         theirs, ours = distinct(ts, tm)
+        hint = time_unit_hint(ts, tm)  # a time column in ms: resampling would stretch it
         raise DataError(
-            f"{dataset.name or 'data'}: sample time {theirs} s differs from the model's {ours} s; "
-            f"resample the data to {1.0 / tm:g} Hz (`rate`)", argument="rate")
+            f"{dataset.name or 'data'}: sample time {theirs} s differs from the model's {ours} s"
+            f"{hint or f'; resample the data to {1.0 / tm:g} Hz (`rate`)'}",
+            argument=None if hint else "rate")
 
 
 def free_run(
