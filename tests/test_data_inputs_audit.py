@@ -218,3 +218,29 @@ def test_a_record_stamped_in_ms_is_not_sent_to_resampling(
                  "--out", str(tmp_path / "m2.json")]) == 2
     err = capsys.readouterr().err
     assert "ms.csv: sample time 1 s differs from train.csv's 0.001 s; is its time column" in err
+
+
+def _epoch_log(path: Path, time: np.ndarray) -> Path:
+    path.write_text("time,pedal_travel\n" + "".join(
+        f"{t:.6f},{np.sin(k / 30.0):.6g}\n" for k, t in enumerate(time.tolist())))
+    return path
+
+
+@pytest.mark.parametrize("hz", [50_000, 100_000])
+def test_uniform_epoch_stamps_at_a_high_rate_are_uniform(tmp_path: Path, hz: int) -> None:
+    """Stamps from 1.7e9 s (epoch time) read into doubles are off by up to 1.2e-7 s: at 50 kHz
+    and above their steps differ by more than 1 %, and perfectly uniform stamps were refused
+    as 'non-uniform sampling (step 1.97887e-05 s, median 2.00272e-05 s, ...)'."""
+    ds = read_csv(_epoch_log(tmp_path / "a.csv", 1.7e9 + np.arange(5000) / hz))
+    assert ds.sample_time == 1.0 / hz
+    (tmp_path / "manifest.json").write_text(json.dumps({"sample_time": 1.0 / hz}))
+    assert read_csv(tmp_path / "a.csv").sample_time == 1.0 / hz  # the median step agrees
+
+
+def test_epoch_stamps_with_a_gap_or_jitter_are_still_refused(tmp_path: Path) -> None:
+    time = 1.7e9 + np.delete(np.arange(5000), 2500) / 100_000
+    with pytest.raises(DataError, match="row 2502: non-uniform sampling"):
+        read_csv(_epoch_log(tmp_path / "gap.csv", time))
+    time = 1.7e9 + (np.arange(5000) + np.where(np.arange(5000) == 3000, 0.03, 0.0)) / 1000
+    with pytest.raises(DataError, match="row 3002: non-uniform sampling"):
+        read_csv(_epoch_log(tmp_path / "jitter.csv", time))

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import DataError
 from .container import unusable_value
+from .resampling import step_slack
 
 __all__ = ["parse_csv", "format_csv", "check_time_column"]
 
@@ -225,7 +226,8 @@ def check_time_column(
     time : ndarray of shape (n_rows,)
         Time stamps in seconds.
     uniform : bool
-        Also require every step within ``tolerance`` (relative) of the median step.
+        Also require every step within ``tolerance`` (relative) of the median step, give or
+        take what the stamps' representation as doubles allows (:func:`.step_slack`).
     tolerance : float
         Allowed relative jitter.
 
@@ -253,7 +255,8 @@ def check_time_column(
         return
     median = float(np.median(steps))
     jitter = np.abs(steps - median) / median
-    bad = np.flatnonzero(jitter > tolerance)
+    # epoch stamps (1.7e9 s) in doubles: uniform 50 kHz stamps have steps 1 % apart
+    bad = np.flatnonzero(np.abs(steps - median) > tolerance * median + step_slack(time))
     if bad.size:
         k = int(bad[0])
         raise DataError(

@@ -20,7 +20,7 @@ from . import io_csv, io_mdf
 from .container import JITTER_TOLERANCE, Dataset, require_signals
 from .container import resample as resample_dataset
 from .house_units import to_house_units
-from .resampling import check_rate, uniform_grid
+from .resampling import check_rate, step_slack, uniform_grid
 
 __all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "time_in_seconds",
            "MANIFEST_NAME", "MDF_SUFFIXES", "TIME_UNITS"]
@@ -96,7 +96,8 @@ def read_csv(
         step = float(np.median(np.diff(time)))
         for given, source, argument in ((manifest_ts, f"`sample_time` in {mpath}", None),
                                         (sample_time, "`sample_time`", "sample_time")):
-            if given is not None and abs(step - given) > JITTER_TOLERANCE * given:
+            if given is not None and abs(step - given) > (JITTER_TOLERANCE * given
+                                                          + step_slack(time)):
                 raise DataError(
                     f"{path}: column `time`: sample time {step:.6g} s differs from "
                     f"{source} ({given:.6g} s)", argument=argument

@@ -12,7 +12,8 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["check_rate", "rounded_step", "uniform_grid", "time_unit_hint", "MAX_GRID_SAMPLES"]
+__all__ = ["check_rate", "rounded_step", "uniform_grid", "time_unit_hint", "step_slack",
+           "MAX_GRID_SAMPLES"]
 
 
 def check_rate(rate: object, argument: str) -> float:
@@ -26,6 +27,17 @@ def check_rate(rate: object, argument: str) -> float:
                         argument=argument)
     return value
 
+
+
+def step_slack(time: np.ndarray) -> float:
+    """How far a step between two time stamps, and their median step, may be off by the
+    stamps' representation alone: two spacings of a double at the largest stamp.
+
+    A stamp read into a double is off by up to half a spacing (2.4e-7 s at an epoch time of
+    1.7e9 s, a quarter of a step at 1 MHz): a step of perfectly uniform stamps is off by up to
+    one spacing, and so is their median.
+    """
+    return 2.0 * float(np.spacing(np.max(np.abs(time)))) if time.size else 0.0
 
 
 def rounded_step(time: np.ndarray) -> float:
