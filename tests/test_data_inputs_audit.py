@@ -244,3 +244,19 @@ def test_epoch_stamps_with_a_gap_or_jitter_are_still_refused(tmp_path: Path) -> 
     time = 1.7e9 + (np.arange(5000) + np.where(np.arange(5000) == 3000, 0.03, 0.0)) / 1000
     with pytest.raises(DataError, match="row 3002: non-uniform sampling"):
         read_csv(_epoch_log(tmp_path / "jitter.csv", time))
+
+
+@pytest.mark.parametrize("sep", [" ", "   "])
+def test_a_space_separated_file_says_so(tmp_path: Path, sep: str) -> None:
+    """Columns separated by spaces were read as one column: 'missing `time` column; found:
+    time pedal_travel ...', which names the time column it says is missing."""
+    path = tmp_path / "log.csv"
+    path.write_text(sep.join(["time", "pedal_travel"]) + "\n" + sep.join(["0", "1"]) + "\n")
+    with pytest.raises(DataError, match="log.csv: row 1: the columns are separated by spaces"):
+        read_csv(path)
+
+
+def test_a_single_column_with_a_space_in_its_name_is_still_a_column(tmp_path: Path) -> None:
+    path = tmp_path / "log.csv"
+    path.write_text("pedal travel\n1\n2\n3\n")
+    assert read_csv(path, sample_time=0.001).columns == ("pedal travel",)

@@ -58,8 +58,10 @@ def _read_text(path: Path) -> str:
 
 def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
     if "," not in line:
-        for mark, name in ((";", "semicolons"), ("\t", "tabs")):
-            if mark in line:
+        words = line.split()
+        spaced = len(words) > 1 and bool(_TIME_LIKE.fullmatch(words[0].lower()))
+        for mark, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
+            if mark in line and (mark != " " or spaced):
                 raise DataError(f"{path}: row 1: the columns are separated by {name}; write "
                                 "the file with commas (and decimal points)")
     names = [cell.strip() for cell in line.split(",")]
