@@ -260,3 +260,32 @@ def test_a_single_column_with_a_space_in_its_name_is_still_a_column(tmp_path: Pa
     path = tmp_path / "log.csv"
     path.write_text("pedal travel\n1\n2\n3\n")
     assert read_csv(path, sample_time=0.001).columns == ("pedal travel",)
+
+
+@pytest.mark.parametrize(("doc", "message"), [
+    ({"Signals": {"actuator_pressure": {"unit": "MPa"}}}, "unknown key `Signals`; the "
+     "manifest's key is `signals`"),
+    ({"units": {"actuator_pressure": "MPa"}}, "unknown key `units`; the manifest's key is "
+     "`signals`"),
+    ({"sampletime": 0.002}, "unknown key `sampletime`; the manifest's key is `sample_time`"),
+    ({"signals": {"actuator_pressure": {"units": "MPa"}}},
+     r"unknown key `signals.actuator_pressure.units` \(a signal has `unit` and"),
+])
+def test_a_misspelt_manifest_key_is_refused(tmp_path: Path, doc: dict[str, object],
+                                            message: str) -> None:
+    """A manifest that gave the pressure in MPa under `Signals` (or `units`) was read as no
+    manifest at all: the pressure was taken in bar, 10x too small, without a word."""
+    path = tmp_path / "log.csv"
+    path.write_text("time,actuator_pressure\n0,1\n0.001,2\n0.002,3\n")
+    (tmp_path / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match=f"manifest.json: {message}"):
+        read_csv(path)
+
+
+def test_a_manifest_with_the_writers_extras_still_reads(tmp_path: Path) -> None:
+    path = tmp_path / "log.csv"
+    path.write_text("time,actuator_pressure\n0,1\n0.001,2\n0.002,3\n")
+    (tmp_path / "manifest.json").write_text(json.dumps({
+        "generator": "x", "seed": 1, "files": {}, "sample_time": 0.001,
+        "signals": {"actuator_pressure": {"unit": "MPa", "description": "p"}}}))
+    assert read_csv(path)["actuator_pressure"][2] == 30.0

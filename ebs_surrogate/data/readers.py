@@ -248,10 +248,19 @@ def read_dataset(
 
 
 
+#: Top-level manifest keys by their spelling without case, ``_``, ``-`` and spaces: a key
+#: spelt so but otherwise (``Signals``, ``sampletime``, ``units``) is refused, not ignored.
+_MANIFEST_SPELLINGS = {"sampletime": "sample_time", "signals": "signals", "signal": "signals",
+                       "units": "signals", "unit": "signals", "files": "files"}
+
+
 def read_manifest(mpath: Path, *, required: bool) -> tuple[dict[str, str], float | None]:
     """Return (units by signal, ``sample_time`` or None) from a data manifest.
 
-    A missing file gives ``({}, None)`` unless ``required``.
+    A missing file gives ``({}, None)`` unless ``required``.  Keys other than those the
+    writer writes are kept unread, but a misspelling of ``sample_time`` or ``signals``
+    (``Signals``, ``sampletime``, ``units``) and a signal entry's key other than ``unit`` and
+    ``description`` are refused: ignored, they would leave the data in the wrong units.
     """
     if mpath.is_dir():  # not a manifest that is absent: one that cannot be read
         raise DataError(f"{mpath}: is a folder, expected a manifest file (JSON)")
@@ -262,11 +271,21 @@ def read_manifest(mpath: Path, *, required: bool) -> tuple[dict[str, str], float
     doc = read_json(mpath, str(mpath), DataError)
     if not isinstance(doc, dict):
         raise DataError(f"{mpath}: manifest must be a JSON object")
+    for key in doc:  # other keys are the writer's extras (generator, seed): kept, unread
+        meant = _MANIFEST_SPELLINGS.get(key.lower().replace("_", "").replace("-", "")
+                                        .replace(" ", ""))
+        if meant is not None and key != meant:
+            raise DataError(f"{mpath}: unknown key `{key}`; the manifest's key is `{meant}` "
+                            "(a misspelt key would be ignored)")
     entries = doc.get("signals", {})
     if not isinstance(entries, dict):
         raise DataError(f'{mpath}: `signals` must be an object of name -> {{"unit": ...}}')
     units: dict[str, str] = {}
     for name, entry in entries.items():
+        unknown = sorted(set(entry) - {"unit", "description"}) if isinstance(entry, dict) else []
+        if unknown:
+            raise DataError(f"{mpath}: unknown key `signals.{name}.{unknown[0]}` (a signal has "
+                            "`unit` and `description`)")
         unit = entry.get("unit", None) if isinstance(entry, dict) else entry
         if not isinstance(unit, str):
             raise DataError(f"{mpath}: `signals.{name}.unit` must be a string, got {unit!r}")
