@@ -289,3 +289,22 @@ def test_a_manifest_with_the_writers_extras_still_reads(tmp_path: Path) -> None:
         "generator": "x", "seed": 1, "files": {}, "sample_time": 0.001,
         "signals": {"actuator_pressure": {"unit": "MPa", "description": "p"}}}))
     assert read_csv(path)["actuator_pressure"][2] == 30.0
+
+
+def test_a_zero_filled_file_is_refused_without_reading_it_whole(tmp_path: Path) -> None:
+    """A 2 GB file of a header and zeros (a logger's preallocated file) took 17 s and 4 GB to
+    refuse: it was read whole before the NULs were looked for."""
+    import tracemalloc
+
+    path = tmp_path / "log.csv"
+    path.write_text("time,pedal_travel\n0,1\n")
+    with open(path, "r+b") as fh:
+        fh.truncate(512 << 20)  # sparse: no disk used
+    tracemalloc.start()
+    try:
+        with pytest.raises(DataError, match="not a text file \\(a NUL byte at byte 22;"):
+            read_csv(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 << 20

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -19,6 +20,7 @@ __all__ = ["parse_csv", "format_csv", "check_time_column"]
 _CHUNK = 20_000  # rows formatted per string operation
 _SHOW_NAMES = 8  # header names listed in a message
 _SHOW_CHARS = 40  # characters of a cell or name quoted in a message
+_HEAD_BYTES = 1 << 20  # bytes looked at for a NUL before a file is read whole
 
 #: Header names (lower case) of a time column spelt otherwise than ``time``: ``Time``,
 #: ``timestamps``, ``time [s]``, ``Time (ms)``, ``time_s``.
@@ -36,6 +38,10 @@ def _read_text(path: Path) -> str:
         if path.exists() and not (path.is_file() or path.is_dir()):
             # a FIFO would hang the read, /dev/zero would never end
             raise DataError(f"{path}: not a regular file, expected a CSV file")
+        with open(path, "rb") as raw:  # a zero-filled file is refused before it is read whole
+            head = raw.read(_HEAD_BYTES)
+        if b"\x00" in head:
+            _refuse_nul(path, head.index(b"\x00"))
         with open(path, encoding="utf-8-sig", newline="") as fh:
             text = fh.read()
     except FileNotFoundError:
@@ -48,12 +54,14 @@ def _read_text(path: Path) -> str:
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
     nul = text.find("\x00")
     if nul >= 0:  # valid UTF-8, but no text: a zero-filled or binary file, or UTF-16 text
-        with open(path, "rb") as fh:
-            bom = 3 if fh.read(3) == b"\xef\xbb\xbf" else 0
-        byte = bom + len(text[:nul].encode("utf-8"))
-        raise DataError(f"{path}: not a text file (a NUL byte at byte {byte}; binary, "
-                        "zero-filled or UTF-16?), expected a UTF-8 CSV file")
+        bom = 3 if head.startswith(b"\xef\xbb\xbf") else 0
+        _refuse_nul(path, bom + len(text[:nul].encode("utf-8")))
     return text
+
+
+def _refuse_nul(path: Path, byte: int) -> NoReturn:
+    raise DataError(f"{path}: not a text file (a NUL byte at byte {byte}; binary, zero-filled "
+                    "or UTF-16?), expected a UTF-8 CSV file")
 
 
 def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[str]:
