@@ -308,3 +308,46 @@ def test_a_zero_filled_file_is_refused_without_reading_it_whole(tmp_path: Path) 
     finally:
         tracemalloc.stop()
     assert peak < 64 << 20
+
+
+def _paper_model(tmp_path: Path) -> tuple[Path, Path]:
+    from ebs_surrogate.cli import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    k = np.arange(400)
+    u1, u2 = np.sin(k / 20.0), np.cos(k / 15.0)
+    rows = "".join(f"{a / 1000:.6f},{b:.9g},{c:.9g},{b + c:.9g},{b - c:.9g}\n"
+                   for a, b, c in zip(k, u1, u2, strict=True))
+    csv = data / "rec.csv"
+    csv.write_text("time,u1,u2,y1,y2\n" + rows)
+    model = tmp_path / "m.json"
+    assert main(["train", "--data", str(csv), "--inputs", "u1,u2", "--outputs", "y1,y2",
+                 "--mfs", "1", "--out", str(model)]) == 0
+    return model, csv
+
+
+@pytest.mark.parametrize("manifest_exists", [True, False])
+def test_an_output_that_is_the_data_files_manifest_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], manifest_exists: bool) -> None:
+    """`predict --out DIR/manifest.json` (or `evaluate --json`, `train --out`) replaced the
+    manifest that reading DIR/rec.csv had just read: the folder's units and sample time were
+    gone, and the next read took the prediction CSV for a manifest."""
+    from ebs_surrogate.cli import main
+
+    model, csv = _paper_model(tmp_path)
+    manifest = csv.parent / "manifest.json"
+    text = json.dumps({"sample_time": 0.001, "signals": {"y1": {"unit": "bar"}}})
+    if manifest_exists:
+        manifest.write_text(text)
+    capsys.readouterr()
+    for argv in (["predict", str(model), str(csv), "--out", str(manifest)],
+                 ["evaluate", str(model), str(csv), "--json", str(manifest)],
+                 ["train", "--data", str(csv), "--inputs", "u1,u2", "--outputs", "y1,y2",
+                  "--mfs", "1", "--out", str(manifest)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "manifest of the input file" in err and err.count("\n") == 1
+        assert manifest.exists() == manifest_exists
+        if manifest_exists:
+            assert manifest.read_text() == text

@@ -187,6 +187,24 @@ def check_out_file(path: str, option: str, inputs: Sequence[str | None] = ()) ->
         raise DataError(f"{option}: {path} is a folder, expected a file name")
 
 
+def check_not_manifest(path: str, option: str, data: Sequence[str | None]) -> None:
+    """Refuse an output path that is the ``manifest.json`` next to a CSV file among ``data``:
+    reading that file reads it (units, sample time), so writing it would replace an input,
+    or, where there is none yet, make a file of another kind that manifest."""
+    from ..data.readers import MANIFEST_NAME
+    from ..errors import DataError
+
+    for source in data:
+        if source is None or Path(source).suffix.lower() != ".csv":
+            continue
+        manifest = str(Path(source).expanduser().parent / MANIFEST_NAME)
+        if same_file(path, manifest):
+            what = ("is the manifest of the input file" if Path(manifest).exists()
+                    else "would become the manifest of the input file")
+            raise DataError(f"{option} {path}: {what} {source} (its units and sample time); "
+                            "choose another name")
+
+
 def same_file(a: str, b: str) -> bool:
     """Whether paths ``a`` and ``b`` name one file (however spelt, through links too)."""
     pa, pb = Path(a).expanduser(), Path(b).expanduser()

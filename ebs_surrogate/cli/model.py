@@ -9,7 +9,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .common import PROG, add_command, add_sample_time, check_out_file, positive_float, read_all
+from .common import (
+    PROG,
+    add_command,
+    add_sample_time,
+    check_not_manifest,
+    check_out_file,
+    positive_float,
+    read_all,
+)
 from .train import excursion_lines, fit_table, limits_line
 
 __all__ = ["register"]
@@ -98,6 +106,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from ..identification.regressors import free_run_guarded
 
     check_out_file(args.out, "--out", (args.model, args.data))
+    check_not_manifest(args.out, "--out", [args.data])
     model = load_model(args.model)
     st = model.structure
     ds = _read_record(args, model, st.inputs, optional=st.outputs)
@@ -141,6 +150,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.json:
         check_out_file(args.json, "--json", (args.model, args.data))
+        check_not_manifest(args.json, "--json", [args.data])
     model = load_model(args.model)
     ds = _read_record(args, model, [*model.structure.inputs, *model.structure.outputs])
     lag = model.structure.max_lag

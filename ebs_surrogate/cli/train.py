@@ -16,6 +16,7 @@ from .common import (
     PROG,
     add_command,
     add_sample_time,
+    check_not_manifest,
     check_out_file,
     csv_list,
     error_message,
@@ -401,6 +402,7 @@ def _train(args: argparse.Namespace) -> int:
         raise DataError("--out: the model file to write is needed")
     if args.out:
         check_out_file(args.out, "--out", [*(args.data or []), *(args.validation or [])])
+        check_not_manifest(args.out, "--out", [*(args.data or []), *(args.validation or [])])
     for path in args.validation or []:
         for source in args.data or []:
             if same_file(path, source):
