@@ -351,3 +351,17 @@ def test_an_output_that_is_the_data_files_manifest_is_refused(
         assert manifest.exists() == manifest_exists
         if manifest_exists:
             assert manifest.read_text() == text
+
+
+@pytest.mark.parametrize(("text", "row"), [
+    ("# exported by CANape 21\ntime,pedal_travel\n0,1\n0.001,2\n", 1),
+    ("time,pedal_travel\n0,1\n# marker: brake applied\n0.001,2\n", 3),
+])
+def test_a_comment_line_is_named(tmp_path: Path, text: str, row: int) -> None:
+    """A comment line before the header gave 'missing `time` column; found: # exported by
+    CANape 21', and one among the data '1 fields, expected 2 fields as in the header'."""
+    path = tmp_path / "log.csv"
+    path.write_text(text)
+    with pytest.raises(DataError, match=f"log.csv: row {row}: a comment line \\(it starts "
+                                        "with `#`\\)"):
+        read_csv(path)

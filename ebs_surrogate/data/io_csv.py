@@ -20,6 +20,8 @@ __all__ = ["parse_csv", "format_csv", "check_time_column"]
 _CHUNK = 20_000  # rows formatted per string operation
 _SHOW_NAMES = 8  # header names listed in a message
 _SHOW_CHARS = 40  # characters of a cell or name quoted in a message
+_COMMENT = ("a comment line (it starts with `#`); write the file without comments: names in "
+            "row 1, numbers below")
 _HEAD_BYTES = 1 << 20  # bytes looked at for a NUL before a file is read whole
 
 #: Header names (lower case) of a time column spelt otherwise than ``time``: ``Time``,
@@ -119,6 +121,8 @@ def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
     out = np.empty((len(lines), ncol))
     for i, line in enumerate(lines):
         row = i + 2
+        if line.lstrip().startswith("#"):
+            raise DataError(f"{path}: row {row}: {_COMMENT}")
         cells = line.split(",")
         if len(cells) != ncol:
             what = "empty line" if not line.strip() else f"{len(cells)} fields"
@@ -170,6 +174,8 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
         raise DataError(f"{path}: empty file, expected a header row starting with `time`")
     if not lines[0].strip():
         raise DataError(f"{path}: row 1: empty header row, expected names starting with `time`")
+    if lines[0].lstrip().startswith("#"):
+        raise DataError(f"{path}: row 1: {_COMMENT}")
     names = _parse_header(path, lines[0], require_time=require_time)
     body = lines[1:]
     if not body:
