@@ -365,3 +365,21 @@ def test_a_comment_line_is_named(tmp_path: Path, text: str, row: int) -> None:
     with pytest.raises(DataError, match=f"log.csv: row {row}: a comment line \\(it starts "
                                         "with `#`\\)"):
         read_csv(path)
+
+
+@pytest.mark.parametrize("units", ["s,mm,bar", "[s],[mm],[bar]", "s,,bar"])
+def test_a_units_row_under_the_header_is_named(tmp_path: Path, units: str) -> None:
+    """A units row (as many exporters write) was 'column `time` row 2: not a number ('s')'."""
+    path = tmp_path / "log.csv"
+    path.write_text(f"time,pedal_travel,mc_pressure\n{units}\n0,1,2\n0.001,2,3\n")
+    with pytest.raises(DataError, match=r"log.csv: row 2: a row of units \(.*\), not numbers; "
+                                        "write the file without it and the units into "
+                                        "manifest.json"):
+        read_csv(path)
+
+
+def test_a_text_cell_in_row_2_is_still_named_by_its_column(tmp_path: Path) -> None:
+    path = tmp_path / "log.csv"
+    path.write_text("time,pedal_travel,status\n0,1,OK\n0.001,2,OK\n")
+    with pytest.raises(DataError, match=r"column `status` row 2: not a number \('OK'\)"):
+        read_csv(path)

@@ -133,11 +133,31 @@ def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
                     raise ValueError(cell)
                 out[i, j] = float(cell)
             except ValueError:
+                if row == 2 and _units_row(cells):
+                    raise DataError(
+                        f"{path}: row 2: a row of units ({_shown(line.strip())!r}), not numbers; "
+                        "write the file without it and the units into manifest.json"
+                    ) from None
                 raise DataError(
                     f"{path}: column `{_shown(names[j])}` row {row}: not a number "
                     f"({_shown(cell.strip())!r})"
                 ) from None
     return out
+
+
+def _units_row(cells: list[str]) -> bool:
+    """Whether a row under the header is text in every cell but its empty ones: a units row
+    (``s,mm,bar``), as many exporters write."""
+    words = [c.strip() for c in cells if c.strip()]
+    if not words:
+        return False
+    for word in words:
+        try:
+            float(word)
+            return False
+        except ValueError:
+            continue
+    return True
 
 
 def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.ndarray]:
