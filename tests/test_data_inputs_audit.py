@@ -383,3 +383,16 @@ def test_a_text_cell_in_row_2_is_still_named_by_its_column(tmp_path: Path) -> No
     path.write_text("time,pedal_travel,status\n0,1,OK\n0.001,2,OK\n")
     with pytest.raises(DataError, match=r"column `status` row 2: not a number \('OK'\)"):
         read_csv(path)
+
+
+@pytest.mark.parametrize(("header", "message"), [
+    ("time,a,", r"column 3 has an empty name \(a comma at the end of the row"),
+    (",time,a", r"column 1 has an empty name \(an index column, as pandas' to_csv writes"),
+    ("time,,a", r"column 2 has an empty name$"),
+])
+def test_an_empty_name_says_what_it_likely_is(tmp_path: Path, header: str,
+                                              message: str) -> None:
+    path = tmp_path / "log.csv"
+    path.write_text(f"{header}\n0,1,2\n1,2,3\n")
+    with pytest.raises(DataError, match=f"log.csv: row 1: {message}"):
+        read_csv(path)

@@ -80,7 +80,12 @@ def _parse_header(path: Path, line: str, *, require_time: bool = True) -> list[s
                         "(names and numbers as plain text)")
     for j, name in enumerate(names, start=1):
         if not name:
-            raise DataError(f"{path}: row 1: column {j} has an empty name")
+            hint = ""
+            if j == len(names) > 1:
+                hint = " (a comma at the end of the row: write the rows without it)"
+            elif j == 1 and len(names) > 1 and names[1] == "time":
+                hint = " (an index column, as pandas' to_csv writes: write it with index=False)"
+            raise DataError(f"{path}: row 1: column {j} has an empty name{hint}")
     seen: set[str] = set()
     for name in names:
         if name in seen:
