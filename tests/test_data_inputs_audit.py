@@ -396,3 +396,18 @@ def test_an_empty_name_says_what_it_likely_is(tmp_path: Path, header: str,
     path.write_text(f"{header}\n0,1,2\n1,2,3\n")
     with pytest.raises(DataError, match=f"log.csv: row 1: {message}"):
         read_csv(path)
+
+
+@pytest.mark.parametrize(("content", "where"), [
+    ("time,Druck_\u00e4\n0,1\n0.001,2\n".encode("latin-1"), "byte 0xe4 at byte 11, row 1"),
+    (b"\xef\xbb\xbftime,a\n0,1\n0.001,2 \xb0C\n", "byte 0xb0 at byte 22, row 3"),
+])
+def test_a_latin1_file_names_the_byte_and_its_row(tmp_path: Path, content: bytes,
+                                                  where: str) -> None:
+    """A Windows-1252 export was 'not a UTF-8 text file (byte 6)': the offset left out the BOM
+    and the message neither the byte nor its row."""
+    path = tmp_path / "log.csv"
+    path.write_bytes(content)
+    with pytest.raises(DataError, match=f"log.csv: not a UTF-8 text file \\({where}; Latin-1, "
+                                        "Windows-1252 or UTF-16\\? save it as UTF-8\\)"):
+        read_csv(path)

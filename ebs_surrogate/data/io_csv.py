@@ -51,7 +51,7 @@ def _read_text(path: Path) -> str:
     except IsADirectoryError:
         raise DataError(f"{path}: is a directory, expected a CSV file") from None
     except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not a UTF-8 text file (byte {exc.start})") from None
+        raise DataError(_not_utf8(path, head, exc.start)) from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from None
     nul = text.find("\x00")
@@ -59,6 +59,21 @@ def _read_text(path: Path) -> str:
         bom = 3 if head.startswith(b"\xef\xbb\xbf") else 0
         _refuse_nul(path, bom + len(text[:nul].encode("utf-8")))
     return text
+
+
+def _not_utf8(path: Path, head: bytes, start: int) -> str:
+    """The message for a byte that is not UTF-8 at ``start`` of the decoded text (after any
+    BOM): its offset in the file, its value and its row."""
+    offset = start + (3 if head.startswith(b"\xef\xbb\xbf") else 0)
+    try:
+        with open(path, "rb") as raw:
+            before = raw.read(offset + 1)
+    except OSError:
+        return f"{path}: not a UTF-8 text file (byte {offset})"
+    row = before.count(b"\n") + 1 - (1 if before.endswith(b"\n") else 0)
+    value = f"0x{before[offset]:02x} " if len(before) > offset else ""
+    return (f"{path}: not a UTF-8 text file (byte {value}at byte {offset}, row {row}; "
+            "Latin-1, Windows-1252 or UTF-16? save it as UTF-8)")
 
 
 def _refuse_nul(path: Path, byte: int) -> NoReturn:
