@@ -411,3 +411,10 @@ def test_a_latin1_file_names_the_byte_and_its_row(tmp_path: Path, content: bytes
     with pytest.raises(DataError, match=f"log.csv: not a UTF-8 text file \\({where}; Latin-1, "
                                         "Windows-1252 or UTF-16\\? save it as UTF-8\\)"):
         read_csv(path)
+
+
+def test_a_time_column_in_ms_against_sample_time_is_asked_about(tmp_path: Path) -> None:
+    path = _ms_log(tmp_path / "a", None)
+    with pytest.raises(DataError, match=r"sample time 1 s differs from `sample_time` "
+                                        r"\(0.001 s\); is its time column in ms\?"):
+        read_csv(path, sample_time=0.001)

@@ -20,7 +20,7 @@ from . import io_csv, io_mdf
 from .container import JITTER_TOLERANCE, Dataset, require_signals
 from .container import resample as resample_dataset
 from .house_units import to_house_units
-from .resampling import check_rate, step_slack, uniform_grid
+from .resampling import check_rate, step_slack, time_unit_hint, uniform_grid
 
 __all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "time_in_seconds",
            "MANIFEST_NAME", "MDF_SUFFIXES", "TIME_UNITS"]
@@ -100,7 +100,7 @@ def read_csv(
                                                           + step_slack(time)):
                 raise DataError(
                     f"{path}: column `time`: sample time {step:.6g} s differs from "
-                    f"{source} ({given:.6g} s)", argument=argument
+                    f"{source} ({given:.6g} s){time_unit_hint(step, given)}", argument=argument
                 )
     elif not has_time and manifest_ts is not None:
         if abs(float(sample_time) - manifest_ts) > JITTER_TOLERANCE * manifest_ts:  # type: ignore[arg-type]
