@@ -158,6 +158,10 @@ def test_train_says_when_it_kept_the_checked_term_of_a_failing_model(short_dir, 
     """The CLI wiring: the model without the fed-back pressure fails in more runs."""
     def stalls_more_without(rep, model):
         n = 1 if PRESSURE_TERM in model.structure.terms else 2
+        # the stand-in's findings only: what the real check finds on these short data depends
+        # on the fit, and runs_with_findings counts every kind
+        for key in ("below_floor", "at_bound", "dipped", "sagged"):
+            rep[key] = []
         rep["stalled"] = [f"step_{i}: 0 -> 100 bar, at most 50.0 bar" for i in range(n)]
         rep["verdicts"] = [f"the model STALLS in {n} runs (a stand-in)"]
 

@@ -364,3 +364,35 @@ def test_cli_refuses_an_oversized_structure_up_front(tmp_path: Path, capsys):
     assert code == 2
     assert "rules" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "m.json").exists()
+
+
+def _two_output_data(seed: int, n: int, scale: float) -> Dataset:
+    """Two coupled outputs of a nonlinear NARX, the second multiplied by ``scale``."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(-1.0, 1.0, n // 20 + 1), 20)[:n]
+    y = np.zeros((n, 2))
+    for k in range(1, n):
+        a = y[k - 1, 0]
+        y[k, 0] = 0.8 * a + 0.5 * np.tanh(3 * u[k - 1]) - 0.1 * a**2 * u[k - 1]
+        y[k, 1] = 0.6 * y[k - 1, 1] + 0.4 * y[k - 1, 0] * abs(u[k - 1])
+    y += 0.02 * rng.normal(size=y.shape)
+    t = np.arange(n) * 0.01
+    return Dataset(t, {"u": u, "a": y[:, 0], "b": scale * y[:, 1]}, {"u": "V", "a": "m", "b": "m"},
+                   name=f"two{seed}.csv")
+
+
+def test_simulation_focus_does_not_depend_on_the_units_of_an_output():
+    """The outputs share the premises: with the one-step start's plain sum of squares the
+    premises followed the output with the largest numbers, so a unit change of one output (bar
+    or Pa) gave another model. A power-of-two scale is exact in floating point: the fits must
+    be the same to rounding."""
+    st = make_structure(["u"], ["a", "b"], [1], [1])
+    fits = []
+    for scale in (1.0, 4096.0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model, _ = train_model([_two_output_data(1, 3000, scale)], st,
+                                   TrainingSettings(n_mfs=(2, 2, 1)), name="two")
+        rep = evaluate_model(model, _two_output_data(2, 1500, scale))
+        fits.append([rep["outputs"][y]["fit_percent"] for y in ("a", "b")])
+    np.testing.assert_allclose(fits[0], fits[1], rtol=0, atol=1e-9)

@@ -11,7 +11,11 @@ Focus
 ``focus="prediction"`` (the paper's; the only one for static maps) minimises the one-step error.
 ``focus="simulation"`` (default when a :class:`.simfocus.SimulationProblem` is
 given: a NARX structure with fed-back outputs) starts from the prediction solution and minimises
-the free-run error by output-error LM (:mod:`.simfocus`).
+the free-run error by output-error LM (:mod:`.simfocus`). With several outputs, that start
+weights each output's one-step error by ``1 / sigma_j`` (its standard deviation), as the
+free-run cost does: the outputs share the premises, and with the plain sum of squares the
+premises followed whichever output has the largest numbers, so the model depended on the units
+(pressure in bar or Pa). The prediction focus keeps the paper's plain sum.
 
 Stopping (``FitResult.status``)
 -------------------------------
@@ -92,7 +96,8 @@ class FitResult:
     n_iter : int
         Number of LM iterations performed.
     cost_history : list of float
-        ``T = 0.5 ||r||^2`` at the start and after every iteration.
+        ``T = 0.5 ||r||^2`` at the start and after every iteration (with the simulation focus
+        and several outputs, ``r_j / sigma_j``: see the module docstring).
     val_history : list of float
         Validation RMSE (all outputs pooled) at the same points; empty without validation data.
     best_iter : int
@@ -248,6 +253,15 @@ def fit_canfis(
         )
 
 
+def _output_weights(Y: FloatArray) -> FloatArray | None:
+    """Each output's standard deviation (1 for a constant one), or None for a single output,
+    whose cost a common scale does not change."""
+    if Y.shape[1] < 2:
+        return None
+    sd = Y.std(axis=0)
+    return np.where(sd > 0, sd, 1.0)
+
+
 def _fit_canfis(
     X: Any,
     Y: Any,
@@ -303,11 +317,11 @@ def _fit_canfis(
 
     def val_rmse(pt: Point) -> float | None:
         if select is not None:
-            score = float(select(to_original(nm, pt.v, pt.theta, lo, span)))
+            score = float(select(to_original(nm, pt.v, pt.theta * unit, lo, span)))
             return score if math.isfinite(score) else math.inf
         if Xvs is None or Yv is None:
             return None
-        e = forward(params_of(nm, pt.v, pt.theta), Xvs) - Yv
+        e = forward(params_of(nm, pt.v, pt.theta * unit), Xvs) - Yv
         return math.sqrt(float(np.mean(e * e)))
 
     v0 = premise_vector(initial_premises(nm, np.zeros(d), np.ones(d)))
@@ -324,7 +338,14 @@ def _fit_canfis(
         lam = float(ridge)
     prob = Problem(nm, Xt, np.ascontiguousarray(Ya.T), lam, target if lam > 0 else None)
     del Xs
-    pt, fac = solve_point(v0, prob)
+    # the premise LM's problem: with several outputs and the simulation focus, each output in
+    # units of its standard deviation (its consequents scale with it; module docstring)
+    w = _output_weights(Ya) if focus == "simulation" else None
+    lm_prob = prob if w is None else dataclasses.replace(
+        prob, Yt=np.ascontiguousarray((Ya / w).T),
+        target=None if prob.target is None else prob.target / w)
+    unit = np.ones(Ya.shape[1]) if w is None else w
+    pt, fac = solve_point(v0, lm_prob)
     cost_hist = [pt.cost]
     val0 = val_rmse(pt)
     val_hist = [] if val0 is None else [val0]
@@ -339,7 +360,7 @@ def _fit_canfis(
             status = 4
             message = stop_message(status)
             break
-        r_j, qtr = lm_factor(pt, fac, prob)
+        r_j, qtr = lm_factor(pt, fac, lm_prob)
         del fac  # N-sized; the accepted trial brings its own
         grad = r_j.T @ qtr  # J' r
         col_norm = np.sqrt(np.einsum("ij,ij->j", r_j, r_j))
@@ -366,7 +387,7 @@ def _fit_canfis(
             if not np.any(step) or predicted <= 0:
                 mu, nu = mu * nu, 2.0 * nu
                 continue
-            trial, trial_fac = solve_point(v_try, prob)
+            trial, trial_fac = solve_point(v_try, lm_prob)
             if trial.cost < pt.cost:
                 rho = (pt.cost - trial.cost) / predicted
                 mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
@@ -413,6 +434,8 @@ def _fit_canfis(
             )
     if not selecting:
         best_pt, best_iter = pt, it
+    if w is not None:  # the consequents for the outputs in their own units
+        best_pt = solve_point(best_pt.v, prob)[0]
     sim = None if simulation is None else dataclasses.replace(
         simulation, x_lo=lo, x_span=span, arx=arx)
     scores: list[tuple[float, float]] = []
