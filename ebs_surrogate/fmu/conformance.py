@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -58,6 +59,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..errors import FmuError
 from .conformance_host import FmuInfo, load_info
 from .conformance_worker import Worker
 
@@ -281,8 +283,10 @@ def check_arguments(args: argparse.Namespace) -> str | None:
     for name in ("episodes", "steps", "per_process"):
         if getattr(args, name) < 1:
             return f"--{name.replace('_', '-')} must be at least 1"
-    if args.cycles < 0 or not args.timeout > 0:
-        return "--cycles must be >= 0 and --timeout > 0"
+    if args.cycles < 0:
+        return "--cycles must be >= 0"
+    if not (args.timeout > 0 and math.isfinite(args.timeout)):
+        return f"--timeout {args.timeout}: must be a finite number of seconds > 0"
     if 0 < args.cycles < MIN_MEMORY_CYCLES:
         return (f"--cycles {args.cycles}: too few for a per-cycle memory figure (at least "
                 f"{MIN_MEMORY_CYCLES}; 0 skips the check)")
@@ -299,6 +303,9 @@ def run_cli(args: argparse.Namespace) -> int:
         reports = run_suite([str(p) for p in args.fmus], episodes=args.episodes,
                             seed=args.seed, steps=args.steps, cycles=args.cycles,
                             timeout=args.timeout, per_process=args.per_process)
+    except FmuError as exc:  # an FMU the suite cannot run (it names the file)
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:  # an unreadable FMU
         print(f"error: {' '.join(args.fmus)}: {exc}", file=sys.stderr)
         return 2

@@ -69,13 +69,32 @@ class FmuInfo:
 
 
 def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
-    """Read the model description of ``path`` and extract it (once) to ``unzip_dir``."""
-    from fmpy import extract, read_model_description
+    """Read the model description of ``path`` and extract it (once) to ``unzip_dir``.
 
-    md = read_model_description(path, validate=False)
-    if md.coSimulation is None:
-        raise ValueError(f"{path}: not a co-simulation FMU")
+    Parameters
+    ----------
+    path : str
+        The ``.fmu`` file.
+    unzip_dir : str, optional
+        Where it was extracted (fmpy's ``extract`` into a temporary folder if not given).
+
+    Returns
+    -------
+    FmuInfo
+
+    Raises
+    ------
+    FmuError
+        Naming ``path``: not an FMI 2.0 co-simulation FMU, an unreadable model description, or
+        no binary for this platform (the suite could run none of its calls).
+    """
+    from fmpy import extract
+
+    from .host import read_cosim_description
+
+    md = read_cosim_description(path, path)
     unzip = unzip_dir or extract(path)
+    check_binary(path, unzip, md.coSimulation.modelIdentifier)
     variables = []
     for sv in md.modelVariables:
         start: Any = sv.start
@@ -95,6 +114,24 @@ def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
         can_state=bool(cs.canGetAndSetFMUstate), can_serialize=bool(cs.canSerializeFMUstate),
         variables=variables,
     )
+
+
+def check_binary(path: str, unzip_dir: str, identifier: str) -> None:
+    """Raise :class:`~ebs_surrogate.errors.FmuError` if the extracted FMU has no shared library
+    for this platform (``binaries/<platform>/<identifier><ext>``), naming those it has."""
+    from pathlib import Path
+
+    from fmpy import platform, sharedLibraryExtension
+
+    from ..errors import FmuError
+
+    binaries = Path(unzip_dir) / "binaries"
+    if (binaries / platform / f"{identifier}{sharedLibraryExtension}").is_file():
+        return
+    have = sorted(d.name for d in binaries.iterdir() if d.is_dir()) if binaries.is_dir() else []
+    raise FmuError(f"{path}: no binary for this platform (binaries/{platform}/{identifier}"
+                   f"{sharedLibraryExtension}; the FMU has {', '.join(have) or 'none'}): the "
+                   "suite cannot run it here")
 
 
 _libc = ctypes.CDLL(None)

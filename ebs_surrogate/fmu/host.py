@@ -324,6 +324,18 @@ def declared_fmi_version(path: str | Path) -> str | None:
     return found.group(1) if found else None
 
 
+def _has_model_description(path: str | Path) -> bool:
+    """False for a zip file without ``modelDescription.xml``; True otherwise (a file that is
+    not a zip is left to fmpy's reader and its message)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return "modelDescription.xml" in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return True
+
+
 def read_cosim_description(path: str | Path, what: str) -> Any:
     """fmpy's model description of an FMI 2.0 co-simulation FMU.
 
@@ -345,6 +357,8 @@ def read_cosim_description(path: str | Path, what: str) -> Any:
         raise FmuError(f"{what}: is a folder, expected an FMU file")
     if not Path(path).is_file():
         raise FmuError(f"{what}: FMU not found")
+    if not _has_model_description(path):
+        raise FmuError(f"{what}: not an FMU (a zip file without modelDescription.xml)")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises many types for a bad archive

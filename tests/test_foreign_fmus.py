@@ -1,0 +1,86 @@
+"""The user-facing FMU commands fed FMUs that are not this project's own.
+
+Each FMU here is a few lines of pythonfmu (built once per module) or a hand-edited copy; every
+test checks what the command says of it: a violation named (exit 1), or one line naming the
+file when the suite cannot check the FMU at all (exit 2), never a pass for what it did not
+check.
+"""
+
+from __future__ import annotations
+
+import textwrap
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ebs_surrogate.cli import main
+
+pytestmark = pytest.mark.slow
+
+SLAVE = '''
+import math
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=0.001)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        {step}
+'''
+
+
+def _build(dest: Path, cls: str, step: str) -> Path:
+    from pythonfmu import FmuBuilder
+
+    script = dest / f"{cls.lower()}.py"
+    script.write_text(textwrap.dedent(SLAVE.format(cls=cls, step=step)), encoding="utf-8")
+    return Path(FmuBuilder.build_FMU(script, dest=dest / f"{cls}.fmu"))
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """``refuses``: every doStep returns Discard (no inputs, so nothing is latched);
+    ``nan``: every doStep returns OK with a NaN output."""
+    dest = tmp_path_factory.mktemp("foreign")
+    return {
+        "refuses": _build(dest, "ForeignRefuses", "return False"),
+        "nan": _build(dest, "ForeignNan", "self.y = math.nan\n        return True"),
+    }
+
+
+def _rezip(src: Path, dest: Path, keep: Any) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for item in zin.infolist():
+            if keep(item.filename):
+                zout.writestr(item, zin.read(item.filename))
+    return dest
+
+
+def test_conformance_refuses_an_fmu_without_a_binary_for_this_platform(
+        foreign: dict[str, Path], tmp_path: Path, capsys: Any) -> None:
+    # It ran, failed every episode with "host_exception: Cannot find shared library" and
+    # reported those as violations of the FMU (exit 1).
+    other = _rezip(foreign["nan"], tmp_path / "win64only.fmu", lambda n: "linux64" not in n)
+    assert main(["conformance", str(other), "--episodes", "2", "--cycles", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: {other}: no binary for this platform (binaries/linux64/"
+                   "ForeignNan.so; the FMU has win64): the suite cannot run it here")
+
+
+def test_conformance_names_a_zip_without_model_description(foreign: dict[str, Path],
+                                                          tmp_path: Path, capsys: Any) -> None:
+    bare = _rezip(foreign["nan"], tmp_path / "bare.fmu", lambda n: n != "modelDescription.xml")
+    assert main(["conformance", str(bare), "--episodes", "1", "--cycles", "0"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {bare}: not an FMU (a zip file without modelDescription.xml)")
+    # an infinite --timeout was taken, and the poll's OverflowError blamed on the FMU
+    assert main(["conformance", str(foreign["nan"]), "--timeout", "inf"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: --timeout inf: must be a finite number of seconds > 0")
