@@ -63,6 +63,20 @@ def _rezip(src: Path, dest: Path, keep: Any) -> Path:
     return dest
 
 
+def test_conformance_never_passes_an_fmu_it_never_stepped(foreign: dict[str, Path],
+                                                          capsys: Any) -> None:
+    # Every legal doStep refused: no output was ever checked, so "0 violations" (exit 0, as
+    # it was) would pass an FMU of which nothing was checked.
+    code = main(["conformance", str(foreign["refuses"]), "--episodes", "3", "--cycles", "0",
+                 "--timeout", "60"])
+    out, err = capsys.readouterr()
+    assert code == 2
+    line = err.strip()
+    assert len(line.splitlines()) == 1
+    assert line.startswith(f"error: {foreign['refuses']}: no doStep went through in 3 episodes")
+    assert "not checked" in out
+
+
 def test_conformance_refuses_an_fmu_without_a_binary_for_this_platform(
         foreign: dict[str, Path], tmp_path: Path, capsys: Any) -> None:
     # It ran, failed every episode with "host_exception: Cannot find shared library" and

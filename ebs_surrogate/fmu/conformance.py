@@ -42,7 +42,8 @@ takes the next one.  Episode kinds, in turn:
 
 Independently, ``--cycles`` instantiate/free cycles measure the memory growth per cycle.
 ``fmi2Fatal`` is a violation everywhere.  Exit code 0 when every FMU passes, 1 on violations,
-2 on bad arguments.
+2 on bad arguments, an FMU the suite cannot run here, or one of which no ``doStep`` went
+through in any episode (none of its stepping was checked; 1 if another violation was found).
 """
 
 from __future__ import annotations
@@ -88,6 +89,8 @@ class FmuReport:
     memory_kb_per_cycle: float | None = None
     rss_kb_per_cycle: float | None = None
     exit_codes: Counter[str] = field(default_factory=Counter)
+    #: ``doStep`` calls of the FMU under test that returned OK or Warning
+    steps_ok: int = 0
 
     VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "status_after_discard",
                   "stuck_after_discard",
@@ -99,6 +102,18 @@ class FmuReport:
     def n_violations(self) -> int:
         return sum(self.counts[c] for c in self.VIOLATIONS)
 
+    @property
+    def unchecked(self) -> str | None:
+        """Why the suite checked none of the FMU's stepping (no ``doStep`` went through in any
+        episode), else None: its zero counts of mismatches and NaN outputs then mean nothing."""
+        if self.episodes == 0 or self.steps_ok > 0:
+            return None
+        refused = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items())
+                            if k.startswith("doStep "))
+        return (f"{self.path}: no doStep went through in {self.episodes} episodes"
+                + (f" ({refused})" if refused else "")
+                + ": the suite checked none of its stepping")
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "fmu": self.path, "runtime": self.runtime, "episodes": self.episodes,
@@ -107,6 +122,7 @@ class FmuReport:
             "memory_kb_per_cycle": self.memory_kb_per_cycle,
             "rss_kb_per_cycle": self.rss_kb_per_cycle,
             "worker_exit_codes": dict(self.exit_codes),
+            "steps_ok": self.steps_ok, "unchecked": self.unchecked,
         }
 
 
@@ -184,6 +200,7 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
         rep.episodes += 1
         if outcome == "ok":
             rep.calls += answer.calls
+            rep.steps_ok += answer.steps_ok
             rep.counts.update(answer.counts)
             rep.violations.extend(f"episode {i} ({kind}, seed {ep_seed}) {v}"
                                   for v in answer.violations)
@@ -232,6 +249,8 @@ def format_report(rep: FmuReport) -> str:
         lines.append("  worker exit codes: "
                      + ", ".join(f"{k}: {v}" for k, v in sorted(rep.exit_codes.items())))
     lines.extend(f"  ! {v}" for v in rep.violations[:10])
+    if rep.unchecked:
+        lines.append(f"  ! not checked: {rep.unchecked}")
     return "\n".join(lines)
 
 
@@ -316,7 +335,12 @@ def run_cli(args: argparse.Namespace) -> int:
 
         atomic_write_text(Path(args.json),
                           json.dumps([r.to_dict() for r in reports], indent=1) + "\n")
-    return 1 if any(r.n_violations for r in reports) else 0
+    unchecked = [r.unchecked for r in reports if r.unchecked]
+    for line in unchecked:
+        print(f"error: {line}", file=sys.stderr)
+    if any(r.n_violations for r in reports):
+        return 1
+    return 2 if unchecked else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -44,6 +44,8 @@ class Episode:
     violations: list[str] = field(default_factory=list)
     counts: Counter[str] = field(default_factory=Counter)
     fatal: bool = False
+    #: ``doStep`` calls of the FMU under test that returned OK or Warning
+    steps_ok: int = 0
 
     def fail(self, category: str, detail: str) -> None:
         self.counts[category] += 1
@@ -113,6 +115,7 @@ class Run:
         if st > WARNING:
             self.ep.counts[f"doStep {STATUS.get(st, st)}"] += 1
             return st, []
+        self.ep.steps_ok += 1
         gst, y = inst.outputs()
         self.check(inst, gst, "getReal(outputs)")
         bad = [v for v in y if not math.isfinite(v)]
