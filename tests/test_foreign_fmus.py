@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 
 from ebs_surrogate.cli import main
+from ebs_surrogate.fmu import conformance as fc
 
 pytestmark = pytest.mark.slow
 
@@ -75,6 +76,17 @@ def test_conformance_never_passes_an_fmu_it_never_stepped(foreign: dict[str, Pat
     assert len(line.splitlines()) == 1
     assert line.startswith(f"error: {foreign['refuses']}: no doStep went through in 3 episodes")
     assert "not checked" in out
+
+
+def test_conformance_does_not_blame_an_fmu_for_its_partner(foreign: dict[str, Path],
+                                                           physics_fmu: Path) -> None:
+    # The pair episodes step the next FMU of the command line in between; its NaN outputs
+    # were counted as nan_after_ok of the FMU under test (the physics FMU, which has none).
+    first, second = fc.run_suite([str(physics_fmu), str(foreign["nan"])], episodes=2, seed=0,
+                                 steps=40, cycles=0, timeout=60, per_process=2,
+                                 kinds=("pair",))
+    assert first.n_violations == 0, first.violations
+    assert second.counts["nan_after_ok"] > 0
 
 
 def test_conformance_refuses_an_fmu_without_a_binary_for_this_platform(

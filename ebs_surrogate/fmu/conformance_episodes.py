@@ -21,6 +21,7 @@ from .conformance_host import (
     HOSTILE,
     STATUS,
     WARNING,
+    FatalStop,
     FmuInfo,
     Instance,
     Var,
@@ -29,6 +30,7 @@ from .conformance_host import (
 __all__ = [
     "Episode", "Run", "drive", "make_plan", "time_of", "expect_refusal",
     "episode_random", "episode_state", "episode_clock", "episode_reset", "episode_pair",
+    "partner",
 ]
 
 
@@ -321,21 +323,26 @@ def episode_pair(run: Run, n_steps: int) -> None:
     run.check(solo, solo.start(), "initialization")
     y_solo = drive(run, solo, 0.0, plan)
     a1, a2 = run.new(name="a1"), run.new(name="a2")
-    other = run.new(run.other, name="other") if run.other is not None else None
-    for inst in (a1, a2, other):
-        if inst is not None:
-            run.check(inst, inst.start(), "initialization")
+    for inst in (a1, a2):
+        run.check(inst, inst.start(), "initialization")
+    other = partner(run)
     o_inputs = run.other.of("input", "Real") if run.other else []
     ys: dict[str, list[Any]] = {"a1": [], "a2": []}
     t1 = t2 = to = 0.0
     for values, h in plan:  # interleaved: a1, other, a2
         run.set_inputs(a1, values)
         ys["a1"].append(run.step_checked(a1, t1, h))
-        if other is not None:
-            if o_inputs:
-                other.call("setReal", [v.vr for v in o_inputs], [v.start for v in o_inputs])
-            run.step_checked(other, to, run.other.ts if run.other else h)
-            to += run.other.ts if run.other else h
+        if other is not None and run.other is not None:
+            # The partner's own answers are its report's, not this FMU's: here only its calls
+            # in between count, through the solo comparison of a1 and a2.
+            try:
+                if o_inputs:
+                    other.call("setReal", [v.vr for v in o_inputs], [v.start for v in o_inputs])
+                other.call("doStep", to, run.other.ts)
+            except FatalStop:
+                run.ep.counts[PARTNER_FATAL] += 1
+                other = None
+            to += run.other.ts
         run.set_inputs(a2, values)
         ys["a2"].append(run.step_checked(a2, t2, h))
         t1 += h
@@ -346,11 +353,15 @@ def episode_pair(run: Run, n_steps: int) -> None:
     if other is None or not (run.info.can_state and run.info.can_serialize):
         return
     # A state of another FMU must be refused and change nothing.
-    st, state = other.call("getFMUstate")
-    if st > WARNING:
+    try:
+        st, state = other.call("getFMUstate")
+        if st > WARNING:
+            return
+        st, blob = other.call("serializeFMUstate", state)
+        other.call("freeFMUstate", state)
+    except FatalStop:
+        run.ep.counts[PARTNER_FATAL] += 1
         return
-    st, blob = other.call("serializeFMUstate", state)
-    other.call("freeFMUstate", state)
     if st > WARNING:
         return
     ref = run.new(name="ref")
@@ -367,6 +378,38 @@ def episode_pair(run: Run, n_steps: int) -> None:
         return st
 
     expect_refusal(run, target, ref, "setFMUstate(state of another FMU)", foreign)
+
+
+#: Count (not a violation of the FMU under test) of a partner FMU that answered fmi2Fatal.
+PARTNER_FATAL = "pair: partner FMU returned Fatal (in its own report)"
+
+
+def partner(run: Run) -> Instance | None:
+    """An initialised instance of the next FMU of the command line for a ``pair`` episode.
+
+    Parameters
+    ----------
+    run : Run
+        The episode's machinery (``run.other`` is the partner's description).
+
+    Returns
+    -------
+    Instance or None
+        None when there is no partner, or it cannot be instantiated or initialised: that is a
+        finding of the partner's own report, counted here only as an answer.
+    """
+    if run.other is None:
+        return None
+    try:
+        other = run.new(run.other, name="other")
+        if other.start() <= WARNING:
+            return other
+        run.ep.counts["pair: partner FMU did not initialise (in its own report)"] += 1
+    except FatalStop:
+        run.ep.counts[PARTNER_FATAL] += 1
+    except Exception:
+        run.ep.counts["pair: partner FMU could not be instantiated (in its own report)"] += 1
+    return None
 
 
 def time_of(inst: Instance) -> float:
