@@ -198,3 +198,18 @@ def test_a_write_that_breaks_off_leaves_no_half_report(physics_fmu, tmp_path, mo
     (out / "notes.txt").write_text("mine\n")
     assert main(_fidelity(physics_fmu, out, "--scenario", "step_small")) == 130
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_a_reference_that_is_the_surrogate_is_refused(physics_fmu, tmp_path, capsys):
+    """`--reference` the surrogate's own file (or a copy of it): every target was met, exit 0,
+    for a plant compared with itself."""
+    copy = tmp_path / "copy.fmu"
+    copy.write_bytes(physics_fmu.read_bytes())
+    out = tmp_path / "fid"
+    for ref in (physics_fmu, copy):
+        assert main(_fidelity(physics_fmu, out, "--scenario", "step_small",
+                              "--reference", str(ref))) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1
+        assert f"--reference {ref}: is the surrogate FMU {physics_fmu} itself" in err
+        assert not out.exists()

@@ -139,7 +139,8 @@ def check_inputs(
     Raises
     ------
     FmuError, ScenarioError, DataError
-        Missing FMU, unknown scenario or controller, two scenarios of the same name, mixed
+        Missing FMU, a reference that is the surrogate (or a copy of it), unknown scenario or
+        controller, two scenarios of the same name, mixed
         sample times, a ``seed`` that is not a whole number >= 0.
     """
     from .suite import collect_scenarios
@@ -150,6 +151,10 @@ def check_inputs(
         raise FmuError(f"surrogate_fmu {path}: FMU not found", argument="surrogate_fmu")
     if str(reference) != "physics" and not Path(reference).is_file():
         raise FmuError(f"reference {reference}: FMU not found (give an .fmu file or `physics`)",
+                       argument="reference")
+    if str(reference) != "physics" and same_content(path, Path(reference)):
+        raise FmuError(f"reference {reference}: is the surrogate FMU {path} itself; a plant "
+                       "compared with itself meets every target (give the reference plant)",
                        argument="reference")
     # two scenarios of one name would share an entry of fidelity.json and a figure
     scs = collect_scenarios(scenarios or ()) if scenarios is None or scenarios else []
@@ -170,6 +175,23 @@ def check_inputs(
             "controller FMU, file or module:function is for closed-loop and test)",
             argument="controller")
     return path, scs, cases, dt
+
+
+def same_content(a: Path, b: Path) -> bool:
+    """True if ``a`` and ``b`` are one file, or two files of the same bytes (a copy).
+
+    Parameters
+    ----------
+    a, b : Path
+        Existing files.
+
+    Returns
+    -------
+    bool
+    """
+    import filecmp
+
+    return a.samefile(b) or filecmp.cmp(a, b, shallow=False)
 
 
 @dataclass
