@@ -110,3 +110,42 @@ def test_conformance_names_a_zip_without_model_description(foreign: dict[str, Pa
     assert main(["conformance", str(foreign["nan"]), "--timeout", "inf"]) == 2
     assert capsys.readouterr().err.strip() == (
         "error: --timeout inf: must be a finite number of seconds > 0")
+
+
+LEAKY = '''
+import ctypes
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+_LIBC = ctypes.CDLL(None)
+_LIBC.malloc.restype = ctypes.c_void_p
+_LIBC.malloc.argtypes = [ctypes.c_size_t]
+
+
+class {cls}(Fmi2Slave):
+    """Allocates 64 kB outside the Python heap per instance and never frees it."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        block = _LIBC.malloc(65536)
+        ctypes.memset(block, 1, 65536)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_conformance_finds_memory_leaked_outside_the_python_heap(tmp_path: Path) -> None:
+    # tracemalloc sees only the Python heap: a 64 kB malloc per instance (RSS 66 kB per cycle,
+    # as a native FMU's leak) passed the memory check.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignleak.py"
+    script.write_text(textwrap.dedent(LEAKY.format(cls="ForeignLeak")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "leak.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=20, cycles=200, timeout=120,
+                          kinds=("random",))
+    assert rep.rss_kb_per_cycle is not None and rep.memory_kb_per_cycle is not None
+    assert rep.rss_kb_per_cycle - rep.memory_kb_per_cycle > 16.0  # fc.RSS_LIMIT_KB
+    assert any("outside the Python heap" in v for v in rep.violations), rep.violations

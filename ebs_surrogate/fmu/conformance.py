@@ -70,6 +70,10 @@ __all__ = ["KINDS", "FmuReport", "run_suite", "main"]
 KINDS = ("random", "state", "clock", "random", "reset", "pair", "illegal", "random")
 #: Memory growth per instantiate/free cycle the suite accepts, in kB.
 MEMORY_LIMIT_KB = 2.0
+#: Resident-memory growth per cycle beyond the Python heap's the suite accepts, in kB: memory
+#: the FMU allocates outside the Python heap (``malloc`` in a native FMU) and never frees.  The
+#: project's FMUs grow 1.7-3.3 kB per cycle in all (allocator noise); a 64 kB leak, 66.
+RSS_LIMIT_KB = 16.0
 #: Fewest cycles the command line takes for the memory check: the growth measured over fewer
 #: still carries start-up allocations (the actuator FMU: 2.4 kB per cycle over 20 cycles, 2.0
 #: over 100, 1.8 over 200, 1.6 over 500), and a few cycles would fail an FMU on noise.
@@ -226,6 +230,12 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
                 rep.counts["memory"] += 1
                 rep.violations.append(f"memory: Python heap grows {heap:.2f} kB per cycle over "
                                       f"{cycles} cycles (limit {MEMORY_LIMIT_KB} kB)")
+            if rss - heap > RSS_LIMIT_KB:
+                rep.counts["memory"] += 1
+                rep.violations.append(f"memory: resident memory grows {rss:.2f} kB per cycle over "
+                                      f"{cycles} cycles, {rss - heap:.2f} kB of it outside the "
+                                      f"Python heap (limit {RSS_LIMIT_KB} kB): memory the FMU "
+                                      "never frees")
             rep.exit_codes[str(worker.stop())] += 1
         else:
             rep.counts[outcome] += 1
