@@ -213,3 +213,46 @@ def test_a_reference_that_is_the_surrogate_is_refused(physics_fmu, tmp_path, cap
         assert len(err.splitlines()) == 1
         assert f"--reference {ref}: is the surrogate FMU {physics_fmu} itself" in err
         assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def si_reference(tmp_path_factory):
+    """The physics plant as a third-party FMU (x_cmd m, p_sys Pa, v_disp m3) and its plant file."""
+    from .slaves import SI_PLANT, set_units
+
+    d = tmp_path_factory.mktemp("si_ref")
+    fmu = set_units(build_fmu(SI_PLANT, d, cls="SiRef"),
+                    {"x_cmd": "m", "p_sys": "Pa", "v_disp": "m3"})
+    toml = d / "reference.toml"
+    toml.write_text(f'fmu = "{fmu.name}"\n[map]\nplunger_cmd = "x_cmd"\n'
+                    'actuator_pressure = "p_sys"\nactuator_volume = "v_disp"\n')
+    return toml
+
+
+@pytest.mark.slow
+def test_a_reference_fmu_of_other_names_and_units_through_a_plant_file(
+        physics_fmu, si_reference, tmp_path, capsys):
+    """README: the reference is "any plant FMU", but one of other variable names could not be
+    used at all (no map: `missing input plunger_cmd`; a plant file: `cannot read the FMU: File
+    is not a zip file`).  A plant file maps it as for closed-loop --plant; units are converted,
+    so the SI physics plant gives the in-process physics plant's metrics."""
+    out = tmp_path / "fid"
+    assert main(_fidelity(physics_fmu, out, "--scenario", "step_100bar",
+                          "--reference", str(si_reference))) == 0, capsys.readouterr().err
+    doc = json.loads((out / "fidelity.json").read_text())
+    assert doc["reference"] == str(si_reference)
+    got = doc["scenarios"]["step_100bar"]["reference"]["metrics"]
+    assert main(_fidelity(physics_fmu, tmp_path / "fid2", "--scenario", "step_100bar")) == 0
+    want = json.loads((tmp_path / "fid2" / "fidelity.json").read_text())
+    want = want["scenarios"]["step_100bar"]["reference"]["metrics"]
+    for key in ("t90", "rise_time", "overshoot", "rms_error"):
+        assert got[key] == pytest.approx(want[key], rel=1e-9, abs=1e-9), key
+    capsys.readouterr()
+    # a plant file that names a missing variable: one line naming --reference and the variable
+    bad = si_reference.parent / "bad.toml"
+    bad.write_text(f'fmu = "{si_reference.parent / "SiRef.fmu"}"\n[map]\nplunger_cmd = "nope"\n')
+    assert main(_fidelity(physics_fmu, tmp_path / "fid3", "--reference", str(bad))) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"ebs-surrogate fidelity: error: "
+                                                         f"--reference {bad}: fmu ")
+    assert "missing input `nope` (for plunger_cmd)" in err and not (tmp_path / "fid3").exists()

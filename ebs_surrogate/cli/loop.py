@@ -46,8 +46,9 @@ def register(sub: Any) -> None:
     p = add_command(sub, "fidelity", _cmd_fidelity,
             "surrogate vs reference plant in the loop: scenarios and the envelope grid")
     p.add_argument("--plant", required=True, metavar="SURROGATE.fmu", help="surrogate plant FMU")
-    p.add_argument("--reference", default="physics", metavar="physics|REF.fmu",
-                   help="reference plant (default: the physics plant)")
+    p.add_argument("--reference", default="physics", metavar="physics|REF.fmu|PLANT.toml",
+                   help="reference plant (default: the physics plant); a plant file maps the "
+                        "variables of an FMU of other names")
     p.add_argument("--controller", default="nominal", metavar="nominal|detuned",
                    help="controller under test (default nominal)")
     p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",

@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DataError, FmuError, ScenarioError
+from ..errors import DataError, FmuError, ScenarioError, naming_argument
+from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
 from .controllers import CONTROLLERS, make_controller
 from .envelope import (
@@ -39,6 +40,7 @@ from .envelope import (
 )
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
 from .job import _fidelity_checks, check_seed, evaluate
+from .plant_io import PLANT_ROLES, plant_file
 from .scenario_model import Scenario
 from .surrogate_file import beyond_data, surrogate_data_top, surrogate_limits, surrogate_model
 
@@ -63,12 +65,44 @@ def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, 
     if str(reference) == "physics":
         yield PhysicsPlant(sample_time=dt), "physics"
     else:
-        path = Path(reference)
-        if not path.is_file():
-            raise FmuError(f"reference {path}: FMU not found (give an .fmu file or `physics`)",
-                           argument="reference")
-        with FmuPlant(path, sample_time=dt) as plant:
+        path, names, what = reference_fmu(reference)
+        with naming_argument("reference"):
+            plant = FmuPlant(path, sample_time=dt, names=names, what=what)
+        with plant:
             yield plant, path.name
+
+
+def reference_fmu(reference: str | Path) -> tuple[Path, dict[str, str], str]:
+    """The FMU of a reference plant that is not ``physics``, its variable names and its label.
+
+    Parameters
+    ----------
+    reference : path-like
+        A plant FMU with the harness's variable names, or a plant file (``.toml``: ``fmu`` and
+        a ``[map]`` table, as ``closed-loop --plant``) for one with other names.
+
+    Returns
+    -------
+    tuple of (Path, dict, str)
+        The FMU, role -> variable name, and how it is named in messages.
+
+    Raises
+    ------
+    FmuError
+        Naming ``reference``: a missing file, a bad plant file or map.
+    """
+    text = str(reference)
+    if text.endswith(".toml"):
+        path, table = plant_file(Path(text), argument="reference")
+        with naming_argument("reference"):
+            names = parse_map(table, PLANT_ROLES, option=f"reference {text} [map]")
+        what = f"reference {text}: fmu {path}"
+    else:
+        path, names, what = Path(text), dict(PLANT_ROLES), f"reference {text}"
+    if not path.is_file():
+        raise FmuError(f"{what}: FMU not found (give an .fmu file, a plant .toml or `physics`)",
+                       argument="reference")
+    return path, names, what
 
 
 def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: str
@@ -149,10 +183,7 @@ def check_inputs(
     path = Path(surrogate_fmu)
     if not path.is_file():
         raise FmuError(f"surrogate_fmu {path}: FMU not found", argument="surrogate_fmu")
-    if str(reference) != "physics" and not Path(reference).is_file():
-        raise FmuError(f"reference {reference}: FMU not found (give an .fmu file or `physics`)",
-                       argument="reference")
-    if str(reference) != "physics" and same_content(path, Path(reference)):
+    if str(reference) != "physics" and same_content(path, reference_fmu(reference)[0]):
         raise FmuError(f"reference {reference}: is the surrogate FMU {path} itself; a plant "
                        "compared with itself meets every target (give the reference plant)",
                        argument="reference")

@@ -31,7 +31,7 @@ from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
 from .harness import INPUT, OUTPUTS, FmuPlant
 
-__all__ = ["PlantSource", "open_plant", "build_physics_fmu", "PLANT_ROLES"]
+__all__ = ["PlantSource", "open_plant", "build_physics_fmu", "plant_file", "PLANT_ROLES"]
 
 #: Roles of a plant FMU's variables (each defaults to its own name).
 PLANT_ROLES: dict[str, str] = {name: name for name in (INPUT, *OUTPUTS)}
@@ -121,20 +121,39 @@ class PlantSource:
         self.close()
 
 
-def _plant_file(path: Path) -> tuple[Path, Mapping[str, object] | None]:
+def plant_file(path: Path, argument: str = "plant") -> tuple[Path, Mapping[str, object] | None]:
+    """The FMU and the ``[map]`` table of a plant file (``fmu = "their.fmu"``, ``[map]``).
+
+    Parameters
+    ----------
+    path : Path
+        The ``.toml`` file; a relative ``fmu`` is taken relative to its folder.
+    argument : str
+        The argument the file came from, named at the start of every message.
+
+    Returns
+    -------
+    tuple of (Path, mapping or None)
+
+    Raises
+    ------
+    FmuError
+        A missing or unreadable file, an unknown key, no ``fmu``, a ``map`` that is no table.
+    """
     if not path.is_file():
-        raise FmuError(f"plant {path}: plant file not found", argument="plant")
-    doc = read_toml(path, f"plant {path}", FmuError, argument="plant")
+        raise FmuError(f"{argument} {path}: plant file not found", argument=argument)
+    doc = read_toml(path, f"{argument} {path}", FmuError, argument=argument)
     extra = sorted(set(doc) - {"fmu", "map"})
     if extra:
-        raise FmuError(f"plant {path}: unknown key `{extra[0]}`; allowed: fmu, map",
-                       argument="plant")
+        raise FmuError(f"{argument} {path}: unknown key `{extra[0]}`; allowed: fmu, map",
+                       argument=argument)
     fmu = doc.get("fmu")
     if not isinstance(fmu, str) or not fmu:
-        raise FmuError(f"plant {path}: missing key `fmu` (the plant FMU file)", argument="plant")
+        raise FmuError(f"{argument} {path}: missing key `fmu` (the plant FMU file)",
+                       argument=argument)
     table = doc.get("map")
     if table is not None and not isinstance(table, dict):
-        raise FmuError(f"plant {path}: `map` must be a table", argument="plant")
+        raise FmuError(f"{argument} {path}: `map` must be a table", argument=argument)
     fmu_path = Path(fmu)
     return (fmu_path if fmu_path.is_absolute() else path.parent / fmu_path), table
 
@@ -174,7 +193,7 @@ def open_plant(spec: str | Path, *, plant_map: str | Mapping[str, str] | None = 
             path = stack.enter_context(build_physics_fmu())
             what = "plant physics"
         elif text.endswith(".toml"):
-            path, table = _plant_file(Path(text))
+            path, table = plant_file(Path(text))
             with naming_argument("plant"):
                 names = parse_map(table, names, option=f"plant {text} [map]")
             what = f"plant {text}: fmu {path}"
