@@ -149,3 +149,38 @@ def test_conformance_finds_memory_leaked_outside_the_python_heap(tmp_path: Path)
     assert rep.rss_kb_per_cycle is not None and rep.memory_kb_per_cycle is not None
     assert rep.rss_kb_per_cycle - rep.memory_kb_per_cycle > 16.0  # fc.RSS_LIMIT_KB
     assert any("outside the Python heap" in v for v in rep.violations), rep.violations
+
+
+COUNTER = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Integer
+
+_STEPS = [0]
+
+
+class {cls}(Fmi2Slave):
+    """An Integer output that counts the steps of every instance of the process: a reset or a
+    second instance does not start again from 0."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.n = 0
+        self.register_variable(Integer("n", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        _STEPS[0] += 1
+        self.n = _STEPS[0]
+        return True
+'''
+
+
+def test_conformance_compares_outputs_that_are_not_real(tmp_path: Path) -> None:
+    # Only Real outputs were read: an FMU of Integer/Boolean outputs passed every reset, state,
+    # clock and interleave comparison with empty lists on both sides.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreigncounter.py"
+    script.write_text(textwrap.dedent(COUNTER.format(cls="ForeignCounter")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "counter.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=2, seed=0, steps=20, cycles=0, timeout=120,
+                          kinds=("reset", "pair"))
+    assert rep.counts["reset_mismatch"] > 0 and rep.counts["interleave_mismatch"] > 0

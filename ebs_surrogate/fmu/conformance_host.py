@@ -224,9 +224,22 @@ class Instance:
         return max(worst, self.call("exitInitializationMode")[0])
 
     def outputs(self) -> tuple[int, list[float]]:
+        """The worst status and the values of every output: Real, then Integer (and
+        Enumeration), then Boolean ones, so that the comparisons of the episodes see an FMU
+        whose outputs are not all Real."""
         vrs = [v.vr for v in self.info.of("output", "Real")]
         st, vals = self.call("getReal", vrs)
-        return st, list(vals) if vals is not None else []
+        out = list(vals) if vals is not None else []
+        ints = [v.vr for v in self.info.variables
+                if v.causality == "output" and v.type in ("Integer", "Enumeration")]
+        bools = [v.vr for v in self.info.of("output", "Boolean")]
+        for getter, refs in (("getInteger", ints), ("getBoolean", bools)):
+            if refs:
+                gst, got = self.call(getter, refs)
+                st = max(st, gst)
+                if got is not None:
+                    out.extend(float(x) for x in got)
+        return st, out
 
     def close(self) -> None:
         if self.alive:
