@@ -184,3 +184,40 @@ def test_conformance_compares_outputs_that_are_not_real(tmp_path: Path) -> None:
     (rep,) = fc.run_suite([str(fmu)], episodes=2, seed=0, steps=20, cycles=0, timeout=120,
                           kinds=("reset", "pair"))
     assert rep.counts["reset_mismatch"] > 0 and rep.counts["interleave_mismatch"] > 0
+
+
+CHATTY = '''
+import sys
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        print("chatty stdout")
+        print("chatty stderr", file=sys.stderr)
+        return True
+'''
+
+
+def test_conformance_keeps_what_an_fmu_prints_out_of_the_report(tmp_path: Path) -> None:
+    # An FMU that prints at every step wrote thousands of lines into the standard output,
+    # before and into the report (`conformance X.fmu > report.txt`).
+    import subprocess
+    import sys
+
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignchatty.py"
+    script.write_text(textwrap.dedent(CHATTY.format(cls="ForeignChatty")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "chatty.fmu"))
+    proc = subprocess.run([sys.executable, "-m", "ebs_surrogate.fmu.conformance", str(fmu),
+                           "--episodes", "1", "--steps", "5", "--cycles", "0"],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert "chatty stdout" not in proc.stdout
+    assert proc.stdout.startswith(f"{fmu} (pythonfmu): 1 episodes")
+    assert "chatty stdout" in proc.stderr  # still shown, on stderr

@@ -101,8 +101,14 @@ def _rss_kb() -> int:
 
 
 def _worker(conn: Any, info: FmuInfo, other: FmuInfo | None) -> None:
+    import os
+    import sys
     import warnings
 
+    # What an FMU prints (C printf or Python print) goes to stderr: the standard output is the
+    # report's, and a chatty FMU would bury it (or a `> report.txt`) under its lines.
+    sys.stdout.flush()
+    os.dup2(2, 1)
     # numpy inside a pythonfmu FMU warns on overflow into this (the host's) stderr.
     warnings.simplefilter("ignore", RuntimeWarning)
     while True:
