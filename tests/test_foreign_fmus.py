@@ -221,3 +221,38 @@ def test_conformance_keeps_what_an_fmu_prints_out_of_the_report(tmp_path: Path) 
     assert "chatty stdout" not in proc.stdout
     assert proc.stdout.startswith(f"{fmu} (pythonfmu): 1 episodes")
     assert "chatty stdout" in proc.stderr  # still shown, on stderr
+
+
+NO_INIT = '''
+import os
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        if os.environ.get("FOREIGN_NO_INIT"):  # not while it is built
+            raise RuntimeError("refuses to instantiate")
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_conformance_memory_check_of_an_fmu_that_cannot_instantiate(
+        tmp_path: Path, capfd: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    # fmi2Instantiate answers NULL: the memory worker died with a traceback on stderr, and
+    # that was reported as "memory cycles: crash".
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignnoinit.py"
+    script.write_text(textwrap.dedent(NO_INIT.format(cls="ForeignNoInit")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "noinit.fmu"))
+    monkeypatch.setenv("FOREIGN_NO_INIT", "1")
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=200, timeout=60,
+                          kinds=("random",))
+    assert rep.counts["crash"] == 0
+    assert any(v.startswith("memory cycles: host_exception: ") for v in rep.violations)
+    assert "Traceback" not in capfd.readouterr().err

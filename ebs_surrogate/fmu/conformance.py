@@ -223,7 +223,15 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
     if cycles > 0:
         worker = Worker(info, other)
         outcome, answer = worker.ask(("memory", cycles), timeout + cycles)
-        if outcome == "ok":
+        if outcome == "ok" and isinstance(answer, str):  # "category: what went wrong"
+            category = answer.split(":", 1)[0]
+            rep.counts[category] += 1
+            rep.violations.append(f"memory cycles: {answer}")
+            if category == "fatal":
+                worker.kill()
+            else:
+                rep.exit_codes[str(worker.stop())] += 1
+        elif outcome == "ok":
             heap, rss = answer
             rep.memory_kb_per_cycle, rep.rss_kb_per_cycle = float(heap), float(rss)
             if heap > MEMORY_LIMIT_KB:

@@ -116,7 +116,14 @@ def _worker(conn: Any, info: FmuInfo, other: FmuInfo | None) -> None:
         if task is None:
             break
         if task[0] == "memory":
-            conn.send(("memory", memory_per_cycle(info, int(task[1]))))
+            try:
+                conn.send(("memory", memory_per_cycle(info, int(task[1]))))
+            except FatalStop as exc:  # the FMU's instances must not be called again
+                conn.send(("memory", f"fatal: {exc}"))
+                break
+            except Exception:  # e.g. an instantiation the FMU refuses: a finding, no traceback
+                conn.send(("memory", "host_exception: "
+                           + traceback.format_exc(limit=3).strip().splitlines()[-1]))
             continue
         kind, seed, n_steps = task
         ep = run_episode(info, other, kind, seed, n_steps)
