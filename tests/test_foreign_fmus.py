@@ -256,3 +256,41 @@ def test_conformance_memory_check_of_an_fmu_that_cannot_instantiate(
     assert rep.counts["crash"] == 0
     assert any(v.startswith("memory cycles: host_exception: ") for v in rep.violations)
     assert "Traceback" not in capfd.readouterr().err
+
+
+HANG_INIT = '''
+import os
+import time
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        if os.environ.get("FOREIGN_HANG"):  # not while it is built
+            time.sleep(3600)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_conformance_memory_check_of_an_fmu_that_hangs_ends_after_timeout(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # A hang in fmi2Instantiate: the episode ended after --timeout, the memory check only
+    # after --timeout + --cycles seconds (203 s here, for --timeout 3).
+    import time
+
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignhang.py"
+    script.write_text(textwrap.dedent(HANG_INIT.format(cls="ForeignHang")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "hang.fmu"))
+    monkeypatch.setenv("FOREIGN_HANG", "1")
+    start = time.monotonic()
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=200, timeout=3,
+                          kinds=("random",))
+    assert rep.counts["hang"] == 2 and "memory cycles: hang" in rep.violations
+    assert time.monotonic() - start < 60

@@ -222,7 +222,11 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
         rep.exit_codes[str(worker.stop())] += 1
     if cycles > 0:
         worker = Worker(info, other)
-        outcome, answer = worker.ask(("memory", cycles), timeout + cycles)
+        # One cycle first, within --timeout: an FMU that hangs in instantiate or free shows as a
+        # hang after --timeout seconds, not after the --timeout + cycles the measurement may take.
+        outcome, answer = worker.ask(("memory", 1), timeout)
+        if outcome == "ok" and not isinstance(answer, str):
+            outcome, answer = worker.ask(("memory", cycles), timeout + cycles)
         if outcome == "ok" and isinstance(answer, str):  # "category: what went wrong"
             category = answer.split(":", 1)[0]
             rep.counts[category] += 1
