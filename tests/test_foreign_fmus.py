@@ -294,3 +294,31 @@ def test_conformance_memory_check_of_an_fmu_that_hangs_ends_after_timeout(
                           kinds=("random",))
     assert rep.counts["hang"] == 2 and "memory cycles: hang" in rep.violations
     assert time.monotonic() - start < 60
+
+
+NO_OUTPUTS = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_conformance_says_when_an_fmu_has_no_outputs_to_compare(tmp_path: Path) -> None:
+    # "state_mismatch 0, reset_mismatch 0, ..." of an FMU with no output: nothing was compared.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignnoout.py"
+    script.write_text(textwrap.dedent(NO_OUTPUTS.format(cls="ForeignNoOut")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "noout.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=0, timeout=60,
+                          kinds=("reset",))
+    assert "the FMU has no outputs" in fc.format_report(rep)
+    assert rep.to_dict()["outputs"] == 0

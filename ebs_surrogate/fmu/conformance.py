@@ -95,6 +95,8 @@ class FmuReport:
     exit_codes: Counter[str] = field(default_factory=Counter)
     #: ``doStep`` calls of the FMU under test that returned OK or Warning
     steps_ok: int = 0
+    #: Outputs (of any type) the comparisons read
+    outputs: int | None = None
 
     VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "status_after_discard",
                   "stuck_after_discard",
@@ -126,7 +128,7 @@ class FmuReport:
             "memory_kb_per_cycle": self.memory_kb_per_cycle,
             "rss_kb_per_cycle": self.rss_kb_per_cycle,
             "worker_exit_codes": dict(self.exit_codes),
-            "steps_ok": self.steps_ok, "unchecked": self.unchecked,
+            "steps_ok": self.steps_ok, "unchecked": self.unchecked, "outputs": self.outputs,
         }
 
 
@@ -189,7 +191,8 @@ def _extract(path: str, target: Path) -> str:
 def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, seed: int,
              steps: int, cycles: int, timeout: float, per_process: int,
              kinds: tuple[str, ...], progress: Callable[[str], None] | None) -> FmuReport:
-    rep = FmuReport(info.path, "pythonfmu" if info.pythonfmu else "native")
+    rep = FmuReport(info.path, "pythonfmu" if info.pythonfmu else "native",
+                    outputs=len(info.of("output")))
     worker: Worker | None = None
     used = 0
     for i in range(episodes):
@@ -271,6 +274,9 @@ def format_report(rep: FmuReport) -> str:
         lines.append("  worker exit codes: "
                      + ", ".join(f"{k}: {v}" for k, v in sorted(rep.exit_codes.items())))
     lines.extend(f"  ! {v}" for v in rep.violations[:10])
+    if rep.outputs == 0:
+        lines.append("  note: the FMU has no outputs: the state, clock, reset and interleave "
+                     "comparisons and the NaN check had nothing to compare")
     if rep.unchecked:
         lines.append(f"  ! not checked: {rep.unchecked}")
     return "\n".join(lines)
