@@ -256,3 +256,33 @@ def test_a_reference_fmu_of_other_names_and_units_through_a_plant_file(
     assert len(err.splitlines()) == 1 and err.startswith(f"ebs-surrogate fidelity: error: "
                                                          f"--reference {bad}: fmu ")
     assert "missing input `nope` (for plunger_cmd)" in err and not (tmp_path / "fid3").exists()
+
+
+CONTROLLER = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.pressure_demand = self.actuator_pressure = self.plunger_cmd = 0.0
+        self.register_variable(Real("pressure_demand", causality=Fmi2Causality.input))
+        self.register_variable(Real("actuator_pressure", causality=Fmi2Causality.input))
+        self.register_variable(Real("plunger_cmd", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.plunger_cmd = 0.02 * (self.pressure_demand - self.actuator_pressure)
+        return True
+'''
+
+
+def test_a_controller_fmu_as_the_surrogate_names_the_option(tmp_path, capsys):
+    """Wrong roles: the message named `FMU x.fmu`, not the option it came from."""
+    ctrl = build_fmu(CONTROLLER, tmp_path, cls="RoleCtrl")
+    out = tmp_path / "fid"
+    assert main(_fidelity(ctrl, out, "--scenario", "step_small")) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"ebs-surrogate fidelity: error: --plant {ctrl}: `plunger_cmd` is a Real "
+                   "output, expected a Real input; `actuator_pressure` is a Real input, expected "
+                   "a Real output; missing output `actuator_volume`")
+    assert not out.exists()

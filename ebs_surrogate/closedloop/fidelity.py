@@ -72,6 +72,13 @@ def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, 
             yield plant, path.name
 
 
+def _surrogate_plant(path: Path, dt: float) -> FmuPlant:
+    # its errors name the option: a controller FMU given as --plant is "--plant x.fmu: missing
+    # input `plunger_cmd`; ...", not "FMU x.fmu: ..."
+    with naming_argument("surrogate_fmu"):
+        return FmuPlant(path, sample_time=dt, what=f"surrogate_fmu {path}")
+
+
 def reference_fmu(reference: str | Path) -> tuple[Path, dict[str, str], str]:
     """The FMU of a reference plant that is not ``physics``, its variable names and its label.
 
@@ -308,7 +315,7 @@ def run_fidelity(
     doc["surrogate_data_top_pressure"] = top
     stopped: str | None = None
     with _reference_plant(reference, dt) as (ref_plant, ref_label), \
-            FmuPlant(path, sample_time=dt) as sur_plant:
+            _surrogate_plant(path, dt) as sur_plant:
         plants, labels = (ref_plant, sur_plant), (ref_label, path.name)
         if ready is not None:
             ready()
