@@ -322,3 +322,35 @@ def test_conformance_says_when_an_fmu_has_no_outputs_to_compare(tmp_path: Path) 
                           kinds=("reset",))
     assert "the FMU has no outputs" in fc.format_report(rep)
     assert rep.to_dict()["outputs"] == 0
+
+
+INTEGER_INPUT = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Integer
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.gear = 0
+        self.torque = 0
+        self.register_variable(Integer("gear", causality=Fmi2Causality.input))
+        self.register_variable(Integer("torque", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.torque = 2 * self.gear
+        return True
+'''
+
+
+def test_conformance_says_which_inputs_it_never_varied(tmp_path: Path) -> None:
+    # The episodes set Real inputs only; an Integer input stayed at its start value unsaid.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreigngear.py"
+    script.write_text(textwrap.dedent(INTEGER_INPUT.format(cls="ForeignGear")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "gear.fmu"))
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=0, timeout=60,
+                          kinds=("reset",))
+    assert ("note: 1 input(s) not Real (gear) held at their start values"
+            in fc.format_report(rep))
+    assert rep.to_dict()["inputs_not_varied"] == ["gear"]

@@ -97,6 +97,8 @@ class FmuReport:
     steps_ok: int = 0
     #: Outputs (of any type) the comparisons read
     outputs: int | None = None
+    #: Inputs that are not Real: the episodes hold them at their start values
+    fixed_inputs: list[str] = field(default_factory=list)
 
     VIOLATIONS = ("crash", "hang", "fatal", "nan_after_ok", "status_after_discard",
                   "stuck_after_discard",
@@ -129,6 +131,7 @@ class FmuReport:
             "rss_kb_per_cycle": self.rss_kb_per_cycle,
             "worker_exit_codes": dict(self.exit_codes),
             "steps_ok": self.steps_ok, "unchecked": self.unchecked, "outputs": self.outputs,
+            "inputs_not_varied": self.fixed_inputs,
         }
 
 
@@ -192,7 +195,8 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
              steps: int, cycles: int, timeout: float, per_process: int,
              kinds: tuple[str, ...], progress: Callable[[str], None] | None) -> FmuReport:
     rep = FmuReport(info.path, "pythonfmu" if info.pythonfmu else "native",
-                    outputs=len(info.of("output")))
+                    outputs=len(info.of("output")),
+                    fixed_inputs=[v.name for v in info.of("input") if v.type != "Real"])
     worker: Worker | None = None
     used = 0
     for i in range(episodes):
@@ -277,6 +281,10 @@ def format_report(rep: FmuReport) -> str:
     if rep.outputs == 0:
         lines.append("  note: the FMU has no outputs: the state, clock, reset and interleave "
                      "comparisons and the NaN check had nothing to compare")
+    if rep.fixed_inputs:
+        names = ", ".join(rep.fixed_inputs[:5]) + (", ..." if len(rep.fixed_inputs) > 5 else "")
+        lines.append(f"  note: {len(rep.fixed_inputs)} input(s) not Real ({names}) held at their "
+                     "start values: the episodes vary Real inputs only")
     if rep.unchecked:
         lines.append(f"  ! not checked: {rep.unchecked}")
     return "\n".join(lines)
