@@ -354,3 +354,23 @@ def test_conformance_says_which_inputs_it_never_varied(tmp_path: Path) -> None:
     assert ("note: 1 input(s) not Real (gear) held at their start values"
             in fc.format_report(rep))
     assert rep.to_dict()["inputs_not_varied"] == ["gear"]
+
+
+def test_conformance_refuses_an_fmu_instantiated_only_once_per_process(
+        foreign: dict[str, Path], tmp_path: Path, capsys: Any) -> None:
+    # The suite runs two instances side by side (state, reset, pair, illegal, memory): an FMU
+    # that declares it cannot be was failed for refusing the second one (exit 1, a traceback
+    # of the memory worker).
+    once = tmp_path / "once.fmu"
+    with zipfile.ZipFile(foreign["nan"]) as zin, zipfile.ZipFile(once, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'canBeInstantiatedOnlyOncePerProcess="false"',
+                                    b'canBeInstantiatedOnlyOncePerProcess="true"')
+                assert b'OncePerProcess="true"' in data
+            zout.writestr(item, data)
+    assert main(["conformance", str(once), "--episodes", "2", "--cycles", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"error: {once}: declares canBeInstantiatedOnlyOncePerProcess")

@@ -85,14 +85,20 @@ def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
     Raises
     ------
     FmuError
-        Naming ``path``: not an FMI 2.0 co-simulation FMU, an unreadable model description, or
-        no binary for this platform (the suite could run none of its calls).
+        Naming ``path``: not an FMI 2.0 co-simulation FMU, an unreadable model description, no
+        binary for this platform (the suite could run none of its calls), or an FMU that may
+        be instantiated only once per process (the suite needs two instances).
     """
     from fmpy import extract
 
+    from ..errors import FmuError
     from .host import read_cosim_description
 
     md = read_cosim_description(path, path)
+    if md.coSimulation.canBeInstantiatedOnlyOncePerProcess:
+        raise FmuError(f"{path}: declares canBeInstantiatedOnlyOncePerProcess; the suite "
+                       "compares instances side by side in one process (state, reset, pair, "
+                       "illegal calls, memory) and cannot check it")
     unzip = unzip_dir or extract(path)
     check_binary(path, unzip, md.coSimulation.modelIdentifier)
     variables = []
