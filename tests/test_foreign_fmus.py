@@ -374,3 +374,21 @@ def test_conformance_refuses_an_fmu_instantiated_only_once_per_process(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert err.startswith(f"error: {once}: declares canBeInstantiatedOnlyOncePerProcess")
+
+
+def test_conformance_names_the_fmu_it_cannot_extract(foreign: dict[str, Path], tmp_path: Path,
+                                                     capsys: Any) -> None:
+    # A damaged member (bad CRC-32) of the first of two FMUs: the line named both files.
+    data = bytearray(foreign["nan"].read_bytes())
+    with zipfile.ZipFile(foreign["nan"]) as zf:
+        info = next(i for i in zf.infolist() if i.filename.endswith(".so"))
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra) + 100
+    for k in range(start, start + 200):
+        data[k] ^= 0xFF
+    bad = tmp_path / "damaged.fmu"
+    bad.write_bytes(bytes(data))
+    assert main(["conformance", str(bad), str(foreign["refuses"]), "--episodes", "1",
+                 "--cycles", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {bad}: cannot extract the FMU: ")
+    assert str(foreign["refuses"]) not in err

@@ -188,7 +188,10 @@ def run_suite(
 def _extract(path: str, target: Path) -> str:
     from fmpy import extract
 
-    return str(extract(path, unzipdir=str(target)))
+    try:
+        return str(extract(path, unzipdir=str(target)))
+    except Exception as exc:  # a damaged member (bad CRC), a full disk: name this FMU
+        raise FmuError(f"{path}: cannot extract the FMU: {exc}") from None
 
 
 def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, seed: int,
