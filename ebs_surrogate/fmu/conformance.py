@@ -32,7 +32,8 @@ takes the next one.  Episode kinds, in turn:
     a sequence after ``fmi2Reset`` must equal the same sequence on a fresh instance.
 ``pair``
     two instances of the FMU and (when given) one of the next FMU on the command line stepped
-    interleaved must each equal a solo run; states of the other FMU must be refused.
+    interleaved must each equal a solo run; states of the other FMU must be refused.  The
+    partner's own answers (a NaN, a Fatal) are findings of its own report, not of this FMU's.
 ``illegal``
     illegal calls (wrong state, bad value references and types, bad steps, garbage states).
     Each must be answered with ``fmi2Error`` or ``fmi2Discard``; where the runtime cannot
@@ -40,7 +41,8 @@ takes the next one.  Episode kinds, in turn:
     return a finite defined value and change nothing (checked against a reference instance).
     ``doStep`` must always refuse with Discard or Error.
 
-Independently, ``--cycles`` instantiate/free cycles measure the memory growth per cycle.
+Independently, ``--cycles`` instantiate/free cycles measure the memory growth per cycle (the
+Python heap, :data:`MEMORY_LIMIT_KB`, and resident memory beyond it, :data:`RSS_LIMIT_KB`).
 ``fmi2Fatal`` is a violation everywhere.  Exit code 0 when every FMU passes, 1 on violations,
 2 on bad arguments, an FMU the suite cannot run here, or one of which no ``doStep`` went
 through in any episode (none of its stepping was checked; 1 if another violation was found).
