@@ -97,7 +97,22 @@ def test_conformance_refuses_an_fmu_without_a_binary_for_this_platform(
     assert main(["conformance", str(other), "--episodes", "2", "--cycles", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == (f"error: {other}: no binary for this platform (binaries/linux64/"
-                   "ForeignNan.so; the FMU has win64): the suite cannot run it here")
+                   "ForeignNan.so; the FMU has win64)")
+
+
+def test_closed_loop_names_a_plant_without_a_binary_for_this_platform(
+        physics_fmu: Path, tmp_path: Path, capsys: Any) -> None:
+    # It named fmpy's temporary path: "cannot instantiate the FMU: Cannot find shared library
+    # /tmp/ebs-fmu-.../binaries/linux64/physics.so."
+    other = _rezip(physics_fmu, tmp_path / "win64only.fmu", lambda n: "linux64" not in n)
+    out = tmp_path / "run"
+    assert main(["closed-loop", "--plant", str(other), "--scenario", "step_small",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.endswith(f"error: --plant {other}: no binary for this platform (binaries/linux64/"
+                        "ebs_physics_plant.so; the FMU has win64)"), err
+    assert not out.exists()
 
 
 def test_conformance_names_a_zip_without_model_description(foreign: dict[str, Path],

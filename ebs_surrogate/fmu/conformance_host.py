@@ -92,7 +92,7 @@ def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
     from fmpy import extract
 
     from ..errors import FmuError
-    from .host import read_cosim_description
+    from .host import check_binary, read_cosim_description
 
     md = read_cosim_description(path, path)
     if md.coSimulation.canBeInstantiatedOnlyOncePerProcess:
@@ -100,7 +100,7 @@ def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
                        "compares instances side by side in one process (state, reset, pair, "
                        "illegal calls, memory) and cannot check it")
     unzip = unzip_dir or extract(path)
-    check_binary(path, unzip, md.coSimulation.modelIdentifier)
+    check_binary(unzip, md.coSimulation.modelIdentifier, path)
     variables = []
     for sv in md.modelVariables:
         start: Any = sv.start
@@ -120,24 +120,6 @@ def load_info(path: str, unzip_dir: str | None = None) -> FmuInfo:
         can_state=bool(cs.canGetAndSetFMUstate), can_serialize=bool(cs.canSerializeFMUstate),
         variables=variables,
     )
-
-
-def check_binary(path: str, unzip_dir: str, identifier: str) -> None:
-    """Raise :class:`~ebs_surrogate.errors.FmuError` if the extracted FMU has no shared library
-    for this platform (``binaries/<platform>/<identifier><ext>``), naming those it has."""
-    from pathlib import Path
-
-    from fmpy import platform, sharedLibraryExtension
-
-    from ..errors import FmuError
-
-    binaries = Path(unzip_dir) / "binaries"
-    if (binaries / platform / f"{identifier}{sharedLibraryExtension}").is_file():
-        return
-    have = sorted(d.name for d in binaries.iterdir() if d.is_dir()) if binaries.is_dir() else []
-    raise FmuError(f"{path}: no binary for this platform (binaries/{platform}/{identifier}"
-                   f"{sharedLibraryExtension}; the FMU has {', '.join(have) or 'none'}): the "
-                   "suite cannot run it here")
 
 
 _libc = ctypes.CDLL(None)

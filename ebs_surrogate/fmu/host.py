@@ -42,6 +42,7 @@ __all__ = [
     "FmuCallError",
     "read_cosim_description",
     "instantiate_slave",
+    "check_binary",
     "parse_map",
     "variable_unit",
 ]
@@ -198,8 +199,12 @@ class CoSimFmu:
         self.fatal = False
         try:
             unzip = extract(str(self.path), unzipdir=self._tmp)
+            check_binary(unzip, md.coSimulation.modelIdentifier, what)
             self.fmu = instantiate_slave(unzip, md.guid, md.coSimulation.modelIdentifier,
                                          instance_name=instance_name)
+        except FmuError:
+            self.close()
+            raise
         except Exception as exc:
             self.close()
             raise FmuError(f"{what}: cannot instantiate the FMU: {exc}") from None
@@ -375,6 +380,33 @@ def read_cosim_description(path: str | Path, what: str) -> Any:
     if problems:
         raise FmuError(f"{what}: " + "; ".join(problems))
     return md
+
+
+def check_binary(unzip_dir: str | Path, model_identifier: str, what: str) -> None:
+    """Check that an extracted FMU has a shared library for this platform.
+
+    Parameters
+    ----------
+    unzip_dir : path-like
+        Where the FMU was extracted.
+    model_identifier : str
+        ``coSimulation.modelIdentifier`` (the library is ``binaries/<platform>/<id><ext>``).
+    what : str
+        How the FMU is named in messages.
+
+    Raises
+    ------
+    FmuError
+        Without that library, naming the platforms the FMU has (e.g. an FMU for win64 only).
+    """
+    from fmpy import platform, sharedLibraryExtension
+
+    binaries = Path(unzip_dir) / "binaries"
+    if (binaries / platform / f"{model_identifier}{sharedLibraryExtension}").is_file():
+        return
+    have = sorted(d.name for d in binaries.iterdir() if d.is_dir()) if binaries.is_dir() else []
+    raise FmuError(f"{what}: no binary for this platform (binaries/{platform}/{model_identifier}"
+                   f"{sharedLibraryExtension}; the FMU has {', '.join(have) or 'none'})")
 
 
 def instantiate_slave(unzip_dir: str | Path, guid: str, model_identifier: str, *,
