@@ -407,3 +407,18 @@ def test_conformance_names_the_fmu_it_cannot_extract(foreign: dict[str, Path], t
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: {bad}: cannot extract the FMU: ")
     assert str(foreign["refuses"]) not in err
+
+
+def test_conformance_stops_an_fmu_that_hangs_in_every_episode(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every episode waited --timeout: 300 episodes of the default 120 s were 10 hours.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignhang.py"
+    script.write_text(textwrap.dedent(HANG_INIT.format(cls="ForeignHang")), encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "hang.fmu"))
+    monkeypatch.setenv("FOREIGN_HANG", "1")
+    (rep,) = fc.run_suite([str(fmu)], episodes=8, seed=0, steps=5, cycles=0, timeout=2,
+                          kinds=("random",))
+    assert rep.episodes == 3 and rep.counts["hang"] == 3
+    assert "stopped after 3 hangs in a row: episodes 3 to 7 not run" in rep.violations

@@ -76,6 +76,9 @@ MEMORY_LIMIT_KB = 2.0
 #: the FMU allocates outside the Python heap (``malloc`` in a native FMU) and never frees.  The
 #: project's FMUs grow 1.7-3.3 kB per cycle in all (allocator noise); a 64 kB leak, 66.
 RSS_LIMIT_KB = 16.0
+#: Episodes of one FMU that may hang one after the other before the suite runs no more of its
+#: episodes: each costs --timeout seconds, and 300 of them 10 hours at the defaults.
+MAX_HANGS_IN_A_ROW = 3
 #: Fewest cycles the command line takes for the memory check: the growth measured over fewer
 #: still carries start-up allocations (the actuator FMU: 2.4 kB per cycle over 20 cycles, 2.0
 #: over 100, 1.8 over 200, 1.6 over 500), and a few cycles would fail an FMU on noise.
@@ -203,8 +206,12 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
                     outputs=len(info.of("output")),
                     fixed_inputs=[v.name for v in info.of("input") if v.type != "Real"])
     worker: Worker | None = None
-    used = 0
+    used = hangs = 0
     for i in range(episodes):
+        if hangs >= MAX_HANGS_IN_A_ROW:
+            rep.violations.append(f"stopped after {hangs} hangs in a row: episodes {i} to "
+                                  f"{episodes - 1} not run")
+            break
         if worker is None or used >= per_process:
             if worker is not None:
                 rep.exit_codes[str(worker.stop())] += 1
@@ -228,6 +235,7 @@ def _run_one(info: FmuInfo, other: FmuInfo | None, j: int, *, episodes: int, see
             rep.violations.append(f"episode {i} ({kind}, seed {ep_seed}): {outcome}"
                                   + (f" (exit code {answer})" if outcome == "crash" else ""))
             worker = None
+        hangs = hangs + 1 if outcome == "hang" else 0
         if progress is not None:
             progress(f"{Path(info.path).name}: episode {i + 1}/{episodes} {kind}: {outcome}")
     if worker is not None:
