@@ -422,3 +422,22 @@ def test_conformance_stops_an_fmu_that_hangs_in_every_episode(
                           kinds=("random",))
     assert rep.episodes == 3 and rep.counts["hang"] == 3
     assert "stopped after 3 hangs in a row: episodes 3 to 7 not run" in rep.violations
+
+
+def test_a_model_exchange_fmu_is_named_as_such(foreign: dict[str, Path], tmp_path: Path,
+                                               capsys: Any) -> None:
+    # "x.fmu: x.fmu: not a co-simulation FMU" (the path twice) in conformance, "no
+    # co-simulation interface" in closed-loop.
+    me = tmp_path / "me.fmu"
+    with zipfile.ZipFile(foreign["nan"]) as zin, zipfile.ZipFile(me, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"<CoSimulation", b"<ModelExchange")
+            zout.writestr(item, data)
+    text = "a Model Exchange FMU without a co-simulation interface"
+    assert main(["conformance", str(me), "--episodes", "1", "--cycles", "0"]) == 2
+    assert capsys.readouterr().err.strip().startswith(f"error: {me}: {text}")
+    assert main(["closed-loop", "--plant", str(me), "--scenario", "step_small",
+                 "--out", str(tmp_path / "run")]) == 2
+    assert f"--plant {me}: {text}" in capsys.readouterr().err

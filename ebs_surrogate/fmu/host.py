@@ -376,7 +376,9 @@ def read_cosim_description(path: str | Path, what: str) -> Any:
     if md.fmiVersion != "2.0":
         problems.append(f"FMI version {md.fmiVersion} (need 2.0)")
     if md.coSimulation is None:
-        problems.append("no co-simulation interface")
+        problems.append("a Model Exchange FMU without a co-simulation interface (FMI 2.0 "
+                        "co-simulation FMUs are supported)" if md.modelExchange is not None
+                        else "no co-simulation interface")
     if problems:
         raise FmuError(f"{what}: " + "; ".join(problems))
     return md
