@@ -441,3 +441,13 @@ def test_a_model_exchange_fmu_is_named_as_such(foreign: dict[str, Path], tmp_pat
     assert main(["closed-loop", "--plant", str(me), "--scenario", "step_small",
                  "--out", str(tmp_path / "run")]) == 2
     assert f"--plant {me}: {text}" in capsys.readouterr().err
+
+
+def test_conformance_refuses_more_steps_than_an_episode_can_hold(
+        foreign: dict[str, Path], capsys: Any) -> None:
+    # --steps 1000000000 was taken: planned as lists of tens of GB, or run past --timeout,
+    # which the report counts against the FMU (host_exception, hang).
+    assert main(["conformance", str(foreign["nan"]), "--steps", "1000000000"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: --steps 1000000000: at most 1000000 (an episode holds its planned steps in "
+        "memory and must end within --timeout)")

@@ -76,6 +76,10 @@ MEMORY_LIMIT_KB = 2.0
 #: the FMU allocates outside the Python heap (``malloc`` in a native FMU) and never frees.  The
 #: project's FMUs grow 1.7-3.3 kB per cycle in all (allocator noise); a 64 kB leak, 66.
 RSS_LIMIT_KB = 16.0
+#: Most ``doStep`` calls of an episode: the state, clock, reset and pair episodes plan their
+#: steps as lists (1e9 steps would be tens of GB in the worker), and an episode that runs out of
+#: memory or past ``--timeout`` is counted against the FMU (host_exception, hang).
+MAX_STEPS = 1_000_000
 #: Episodes of one FMU that may hang one after the other before the suite runs no more of its
 #: episodes: each costs --timeout seconds, and 300 of them 10 hours at the defaults.
 MAX_HANGS_IN_A_ROW = 3
@@ -351,6 +355,9 @@ def check_arguments(args: argparse.Namespace) -> str | None:
     for name in ("episodes", "steps", "per_process"):
         if getattr(args, name) < 1:
             return f"--{name.replace('_', '-')} must be at least 1"
+    if args.steps > MAX_STEPS:
+        return (f"--steps {args.steps}: at most {MAX_STEPS} (an episode holds its planned "
+                "steps in memory and must end within --timeout)")
     if args.cycles < 0:
         return "--cycles must be >= 0"
     if not (args.timeout > 0 and math.isfinite(args.timeout)):
