@@ -451,3 +451,19 @@ def test_conformance_refuses_more_steps_than_an_episode_can_hold(
     assert capsys.readouterr().err.strip() == (
         "error: --steps 1000000000: at most 1000000 (an episode holds its planned steps in "
         "memory and must end within --timeout)")
+
+
+def test_conformance_timeout_does_not_count_the_workers_start(
+        foreign: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The start of a worker (spawn, the imports of numpy and fmpy) counted against the first
+    # episode's --timeout: where Python starts slowly, every episode of a fast FMU was a
+    # "hang" (physics.fmu with --timeout 0.3 here). A start made 1 s slow shows it.
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text("import time\ntime.sleep(1.0)\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    (rep,) = fc.run_suite([str(foreign["nan"])], episodes=2, seed=0, steps=5, cycles=0,
+                          timeout=0.6, per_process=1, kinds=("random",))
+    assert rep.counts["hang"] == 0, rep.violations
+    assert rep.counts["nan_after_ok"] > 0  # the episodes ran

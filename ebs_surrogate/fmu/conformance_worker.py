@@ -109,6 +109,7 @@ def _worker(conn: Any, info: FmuInfo, other: FmuInfo | None) -> None:
     # report's, and a chatty FMU would bury it (or a `> report.txt`) under its lines.
     sys.stdout.flush()
     os.dup2(2, 1)
+    conn.send(("ready", None))  # started: from here on --timeout measures the FMU's episodes
     # numpy inside a pythonfmu FMU warns on overflow into this (the host's) stderr.
     warnings.simplefilter("ignore", RuntimeWarning)
     while True:
@@ -131,17 +132,35 @@ def _worker(conn: Any, info: FmuInfo, other: FmuInfo | None) -> None:
     conn.close()
 
 
+#: Seconds a worker process may take to start (spawn, imports) before its first task.
+STARTUP_TIMEOUT = 120.0
+
+
 class Worker:
+    """A worker process that runs the tasks of one FMU (and its partner)."""
+
     def __init__(self, info: FmuInfo, other: FmuInfo | None) -> None:
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker, args=(child, info, other), daemon=True)
         self.proc.start()
         child.close()
+        self.started = False
 
     def ask(self, task: Any, timeout: float) -> tuple[str, Any]:
-        """Send a task; return ('ok', answer), ('hang', None) or ('crash', exitcode)."""
+        """Send a task; return ('ok', answer), ('hang', None) or ('crash', exitcode).
+
+        ``timeout`` counts from the task's start: the process's own start-up (up to
+        :data:`STARTUP_TIMEOUT`) is waited for first, so that a short ``--timeout`` does not
+        count a slow start of Python as a hang of the FMU.
+        """
         try:
+            if not self.started:
+                if not self.conn.poll(STARTUP_TIMEOUT):
+                    self.kill()
+                    return "hang", None
+                self.conn.recv()
+                self.started = True
             self.conn.send(task)
             if not self.conn.poll(timeout):
                 self.kill()
