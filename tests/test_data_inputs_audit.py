@@ -418,3 +418,45 @@ def test_a_time_column_in_ms_against_sample_time_is_asked_about(tmp_path: Path) 
     with pytest.raises(DataError, match=r"sample time 1 s differs from `sample_time` "
                                         r"\(0.001 s\); is its time column in ms\?"):
         read_csv(path, sample_time=0.001)
+
+
+def test_a_gap_that_resampling_bridges_is_said(tmp_path: Path, capsys) -> None:
+    """``--resample`` interpolates linearly, so 100 dropped rows became a straight line that
+    the fit scored as data, without a word (97.8 % on val1 with 0.1 s missing)."""
+    from ebs_surrogate.cli import main
+
+    model, csv = _paper_model(tmp_path)
+    lines = csv.read_text().splitlines(keepends=True)
+    gap = tmp_path / "gap.csv"
+    gap.write_text("".join(lines[:201] + lines[251:]))  # t = 0.199 s, then 0.250 s
+    for path, said in ((csv, False), (gap, True)):
+        assert main(["evaluate", str(model), str(path), "--resample", "1000"]) == 0
+        out = capsys.readouterr().out
+        assert (f"WARNING: {path.name}: resampling to 1000 Hz bridged 1 gap(s) in the time "
+                "stamps by a straight line (the longest 0.051 s from t = 0.199 s, 51 times the "
+                "median step)" in out) == said
+
+
+def test_samples_an_mdf_file_leaves_out_are_said_per_channel(tmp_path: Path) -> None:
+    """asammdf leaves out samples marked invalid: a 2 s dropout became a straight line, and
+    its pressure fit fell from 97.9 to 73.7 % with nothing said. A channel at a lower rate than
+    the grid, up-sampled, has no gap."""
+    asammdf = pytest.importorskip("asammdf")
+    from ebs_surrogate.data import read_mdf
+
+    t = np.arange(4001) / 1000.0
+    keep = (t < 1.0) | (t > 3.0)
+    t_slow = np.arange(41) / 10.0
+    path = tmp_path / "dropout.mf4"
+    mdf = asammdf.MDF(version="4.10")
+    mdf.append([asammdf.Signal(np.sin(t[keep]), t[keep], name="a", unit="V"),
+                asammdf.Signal(np.cos(t[keep]), t[keep], name="b", unit="V")])
+    mdf.append([asammdf.Signal(np.sin(t_slow), t_slow, name="c", unit="V")])
+    mdf.save(path)
+    mdf.close()
+    ds = read_mdf(path, ["a", "b", "c"], rate=1000)
+    assert len(ds.notes) == 1
+    assert ds.notes[0].startswith(f"{path}: channels `a`, `b`: resampling to 1000 Hz bridged "
+                                  "1 gap(s)")
+    assert "the longest 2.002 s from t = 0.999 s, 2002 times the median step" in ds.notes[0]
+    assert read_mdf(path, ["c"], rate=1000).notes == ()

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError
-from .resampling import check_rate, rounded_step, uniform_grid
+from .resampling import bridged_gaps, check_rate, rounded_step, uniform_grid
 
 __all__ = ["Dataset", "resample", "split", "require_signals", "JITTER_TOLERANCE", "MAX_MAGNITUDE",
            "unusable_value"]
@@ -56,6 +56,9 @@ class Dataset:
     nominal_sample_time : float, optional
         The sample time the data were taken with (a manifest's ``sample_time``, the readers'
         ``sample_time``, or ``1 / rate`` after resampling); see :attr:`sample_time`.
+    notes : tuple of str, optional
+        What reading or resampling did to the data that a user should hear of (a gap in the
+        time stamps bridged by a straight line); the command line prints each as a WARNING.
     """
 
     time: np.ndarray
@@ -63,6 +66,7 @@ class Dataset:
     units: Mapping[str, str] = field(default_factory=dict)
     name: str = ""
     nominal_sample_time: float | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         time = np.ascontiguousarray(self.time, dtype=float)
@@ -130,7 +134,7 @@ class Dataset:
         """Return a dataset with only the named signals, in the given order."""
         names = list(names)
         return Dataset(self.time, {n: self[n] for n in names}, self.units, self.name,
-                       self.nominal_sample_time)
+                       self.nominal_sample_time, self.notes)
 
     def matrix(self, names: Iterable[str]) -> np.ndarray:
         """Stack the named signals as columns of an array of shape (n_samples, len(names))."""
@@ -141,7 +145,7 @@ class Dataset:
         sl = np.s_[start:stop]
         return Dataset(
             self.time[sl], {k: v[sl] for k, v in self.signals.items()}, self.units, self.name,
-            self.nominal_sample_time,
+            self.nominal_sample_time, self.notes,
         )
 
     def resample(self, rate: float) -> Dataset:
@@ -170,7 +174,9 @@ def _interpolate(dataset: Dataset, rate: float) -> Dataset:
             "2 samples"
         )
     signals = {k: np.interp(grid, time, v) for k, v in dataset.signals.items()}
-    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate)
+    gaps = bridged_gaps(time, rate)
+    notes = dataset.notes if gaps is None else (*dataset.notes, f"{dataset._where()}: {gaps}")
+    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate, notes)
 
 
 

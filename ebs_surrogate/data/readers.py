@@ -20,7 +20,7 @@ from . import io_csv, io_mdf
 from .container import JITTER_TOLERANCE, Dataset, require_signals
 from .container import resample as resample_dataset
 from .house_units import to_house_units
-from .resampling import check_rate, step_slack, time_unit_hint, uniform_grid
+from .resampling import bridged_gaps, check_rate, step_slack, time_unit_hint, uniform_grid
 
 __all__ = ["read_csv", "read_mdf", "read_dataset", "read_manifest", "time_in_seconds",
            "MANIFEST_NAME", "MDF_SUFFIXES", "TIME_UNITS"]
@@ -194,7 +194,15 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
         )
     signals = {n: np.interp(grid, ts, vals) for n, (ts, vals, _) in raw.items()}
     units = {n: unit or unit_of(n) for n, (_, _, unit) in raw.items()}
-    return to_house_units(Dataset(grid, signals, units, path.name, 1.0 / fs), str(path))
+    # one note per distinct gap text: channels of one group share their time stamps
+    gaps: dict[str, list[str]] = {}
+    for n, (ts, _, _) in raw.items():
+        text = bridged_gaps(ts, fs)
+        if text is not None:
+            gaps.setdefault(text, []).append(f"`{n}`")
+    notes = tuple(f"{path}: channel{'s' if len(ns) > 1 else ''} {', '.join(ns)}: {text}"
+                  for text, ns in gaps.items())
+    return to_house_units(Dataset(grid, signals, units, path.name, 1.0 / fs, notes), str(path))
 
 
 def read_dataset(

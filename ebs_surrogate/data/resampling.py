@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import DataError
 
 __all__ = ["check_rate", "rounded_step", "uniform_grid", "time_unit_hint", "step_slack",
-           "MAX_GRID_SAMPLES"]
+           "bridged_gaps", "MAX_GRID_SAMPLES", "GAP_FACTOR"]
 
 
 def check_rate(rate: object, argument: str) -> float:
@@ -166,6 +166,45 @@ def time_unit_hint(sample_time: float, expected: float) -> str:
             return (f"; is its time column in {unit}? it must be in s (or declare "
                     f'`"time": {{"unit": "{unit}"}}` in its manifest.json)')
     return ""
+
+
+#: A step between two time stamps longer than this many times their median step (and than
+#: this many steps of the new grid) is a gap: resampling bridges it by a straight line.
+GAP_FACTOR = 2.0
+
+
+def bridged_gaps(time: np.ndarray, rate: float) -> str | None:
+    """What linear interpolation onto a ``rate`` Hz grid makes of the gaps in ``time``.
+
+    A gap is a step longer than :data:`GAP_FACTOR` times the median step and than
+    :data:`GAP_FACTOR` steps of the grid (a slower channel up-sampled has none): a dropped
+    stretch of a CSV log, or samples an MDF file marks invalid, which its reader leaves out.
+
+    Parameters
+    ----------
+    time : ndarray of shape (n,)
+        Strictly increasing time stamps (s).
+    rate : float
+        The grid's rate (Hz).
+
+    Returns
+    -------
+    str or None
+        One sentence (how many gaps, the longest, where), or None without a gap.
+    """
+    steps = np.diff(np.asarray(time, dtype=float))
+    if steps.size == 0:
+        return None
+    median = float(np.median(steps))
+    gaps = np.flatnonzero(steps > GAP_FACTOR * max(median, 1.0 / rate))
+    if not gaps.size:
+        return None
+    k = int(gaps[np.argmax(steps[gaps])])
+    ratio = steps[k] / median
+    times = f"{ratio:.0f}" if ratio >= 10 else f"{ratio:.2g}"
+    return (f"resampling to {rate:g} Hz bridged {gaps.size} gap(s) in the time stamps by a "
+            f"straight line (the longest {steps[k]:.6g} s from t = {time[k]:.6g} s, "
+            f"{times} times the median step): there the data were not measured")
 
 
 #: Most samples a resampled record may have (800 MB per signal): a rate far above the data's
