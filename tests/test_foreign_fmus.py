@@ -467,3 +467,52 @@ def test_conformance_timeout_does_not_count_the_workers_start(
                           timeout=0.6, per_process=1, kinds=("random",))
     assert rep.counts["hang"] == 0, rep.violations
     assert rep.counts["nan_after_ok"] > 0  # the episodes ran
+
+
+FATAL_IN_CYCLES = '''
+import os
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    steps = 0
+    fatal = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        cls = type(self)
+        cls.steps += 1
+        at = os.environ.get("FOREIGN_FATAL_AT")  # not while it is built
+        if at and cls.steps >= int(at):
+            cls.fatal = True
+            raise RuntimeError("corrupted")  # pythonfmu answers fmi2Fatal
+        return True
+
+    def terminate(self):
+        if type(self).fatal:
+            with open(os.environ["FOREIGN_CALLED_AFTER_FATAL"], "a") as fh:
+                fh.write("terminate\\n")
+'''
+
+
+def test_conformance_memory_check_calls_no_instance_after_a_fatal(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # fmi2Fatal corrupts every instance of the FMU (FMI 2.0.5, 2.1.3): the memory check still
+    # terminated and freed the instance it keeps alive during the cycles.
+    from pythonfmu import FmuBuilder
+
+    script = tmp_path / "foreignfatalcycles.py"
+    script.write_text(textwrap.dedent(FATAL_IN_CYCLES.format(cls="ForeignFatalCycles")),
+                      encoding="utf-8")
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "fatalcycles.fmu"))
+    called = tmp_path / "called_after_fatal.txt"
+    monkeypatch.setenv("FOREIGN_FATAL_AT", "100")  # in the memory cycles
+    monkeypatch.setenv("FOREIGN_CALLED_AFTER_FATAL", str(called))
+    (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=200, timeout=60,
+                          kinds=("random",))
+    assert any(v.startswith("memory cycles: fatal: ") for v in rep.violations), rep.violations
+    assert not called.exists(), called.read_text()

@@ -84,6 +84,11 @@ def memory_per_cycle(info: FmuInfo, cycles: int) -> tuple[float, float]:
         gc.collect()
         heap = (tracemalloc.get_traced_memory()[0] - heap0) / 1024 / cycles
         tracemalloc.stop()
+    except FatalStop:
+        # fmi2Fatal of a cycle's instance corrupts every instance (FMI 2.0.5, 2.1.3): the
+        # keeper is not terminated or freed either
+        keeper.alive = False
+        raise
     finally:
         keeper.close()
     return heap, rss
