@@ -405,10 +405,11 @@ def read_json(path: Path, what: str, error: type[EbsError], argument: str | None
               ) -> Any:
     """Parse the JSON file ``path``; any read or syntax failure raises ``error`` naming ``what``.
 
-    Refused, besides malformed JSON: a key twice in one object, ``NaN`` and ``Infinity`` (not
-    JSON), a number beyond the doubles (``1e400``, which ``json`` reads as infinity), nesting
-    too deep for the parser, an integer of more digits than Python converts, and what
-    :func:`check_document` refuses.
+    A UTF-8 byte order mark at the start (Windows editors write one) is skipped, as RFC 8259
+    allows. Refused, besides malformed JSON: a key twice in one object, ``NaN`` and
+    ``Infinity`` (not JSON), a number beyond the doubles (``1e400``, which ``json`` reads as
+    infinity), nesting too deep for the parser, an integer of more digits than Python
+    converts, and what :func:`check_document` refuses.
 
     Parameters
     ----------
@@ -423,7 +424,7 @@ def read_json(path: Path, what: str, error: type[EbsError], argument: str | None
 
     check_document(path, what, error, argument)
     try:
-        return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=unique_keys,
+        return json.loads(path.read_text(encoding="utf-8-sig"), object_pairs_hook=unique_keys,
                           parse_constant=_no_constant, parse_float=_finite_float)
     except json.JSONDecodeError as exc:
         raise error(f"{what}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg})",

@@ -291,6 +291,17 @@ def test_a_manifest_with_the_writers_extras_still_reads(tmp_path: Path) -> None:
     assert read_csv(path)["actuator_pressure"][2] == 30.0
 
 
+def test_a_manifest_written_with_a_byte_order_mark_reads(tmp_path: Path) -> None:
+    """Windows editors start UTF-8 with a byte order mark; the manifest was refused
+    ("Unexpected UTF-8 BOM") while a CSV file with one was read."""
+    path = tmp_path / "log.csv"
+    path.write_text("time,actuator_pressure\n0,1\n0.001,2\n0.002,3\n")
+    (tmp_path / "manifest.json").write_text(json.dumps({
+        "sample_time": 0.001, "signals": {"actuator_pressure": {"unit": "MPa"}}}),
+        encoding="utf-8-sig")
+    assert read_csv(path)["actuator_pressure"][2] == 30.0
+
+
 def test_a_zero_filled_file_is_refused_without_reading_it_whole(tmp_path: Path) -> None:
     """A 2 GB file of a header and zeros (a logger's preallocated file) took 17 s and 4 GB to
     refuse: it was read whole before the NULs were looked for."""
