@@ -471,3 +471,27 @@ def test_samples_an_mdf_file_leaves_out_are_said_per_channel(tmp_path: Path) -> 
                                   "1 gap(s)")
     assert "the longest 2.002 s from t = 0.999 s, 2002 times the median step" in ds.notes[0]
     assert read_mdf(path, ["c"], rate=1000).notes == ()
+
+
+def test_a_column_no_command_uses_refuses_nothing(tmp_path: Path, capsys) -> None:
+    """A measurement export carries channels a model does not use: one of text (a status) or
+    with empty cells refused the whole file (``column `status` row 2: not a number ('OK')``).
+    The columns the command uses are still checked cell by cell, and every row's fields."""
+    from ebs_surrogate.cli import main
+
+    model, csv = _paper_model(tmp_path)
+    lines = csv.read_text().splitlines()
+    extra = tmp_path / "export.csv"
+    extra.write_text("\n".join([lines[0] + ",status,spare"]
+                               + [f"{line},OK," for line in lines[1:]]) + "\n")
+    assert main(["evaluate", str(model), str(extra)]) == 0
+    assert capsys.readouterr().out.count(" y1 ") >= 1
+    bad_used = tmp_path / "bad_used.csv"
+    bad_used.write_text(extra.read_text().replace(lines[5] + ",OK,",
+                                                   lines[5].rsplit(",", 1)[0] + ",OK,OK,"))
+    assert main(["evaluate", str(model), str(bad_used)]) == 2
+    assert "column `y2` row 6: not a number ('OK')" in capsys.readouterr().err
+    ragged = tmp_path / "ragged.csv"
+    ragged.write_text(extra.read_text().replace(lines[5] + ",OK,", lines[5] + ",OK,,"))
+    assert main(["evaluate", str(model), str(ragged)]) == 2
+    assert "row 6: 8 fields, expected 7 fields as in the header" in capsys.readouterr().err

@@ -222,14 +222,16 @@ def read_all(paths: Sequence[str], rate: float | None, sample_time: float | None
 
     An MDF file is a store of many channels: of it the ``signals`` the command needs are read
     (a missing one is refused, naming the file and the channel), and those of ``optional`` it
-    has; without ``signals`` every channel of a known signal name.  A CSV file is read whole
-    (the command names a missing column by its option).  What reading did to a file that the
+    has; without ``signals`` every channel of a known signal name.  Of a CSV file the columns
+    of ``signals`` and ``optional`` are parsed (the others, text or empty, refuse nothing), and
+    the command names a missing one by its option.  What reading did to a file that the
     user should hear of (a gap that resampling bridged) is printed as a WARNING line.
     """
     from ..data import read_dataset
 
+    keep = {*signals, *optional} if signals else None  # of a CSV file: the columns parsed
     out = [read_dataset(p, rate=rate, sample_time=sample_time,
-                        channels=_mdf_channels(p, signals, optional)) for p in paths]
+                        channels=_mdf_channels(p, signals, optional), keep=keep) for p in paths]
     for ds in out:
         for note in ds.notes:  # e.g. a gap --resample bridged by a straight line
             print(f"WARNING: {note}")

@@ -6,6 +6,7 @@ Row numbers in messages count lines of the file from 1, the header being row 1.
 from __future__ import annotations
 
 import re
+from collections.abc import Collection
 from pathlib import Path
 from typing import NoReturn
 
@@ -135,10 +136,11 @@ def _listed(names: list[str]) -> str:
     return shown + (f", ... ({rest} more)" if rest > 0 else "")
 
 
-def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
-    """Parse cell by cell and raise on the first bad row or cell (the fast path failed)."""
+def _parse_slow(path: Path, names: list[str], lines: list[str], cols: list[int]) -> np.ndarray:
+    """Parse the columns ``cols`` cell by cell and raise on the first bad row or cell (the fast
+    path failed); every row must have the header's number of fields."""
     ncol = len(names)
-    out = np.empty((len(lines), ncol))
+    out = np.empty((len(lines), len(cols)))
     for i, line in enumerate(lines):
         row = i + 2
         if line.lstrip().startswith("#"):
@@ -147,11 +149,12 @@ def _parse_slow(path: Path, names: list[str], lines: list[str]) -> np.ndarray:
         if len(cells) != ncol:
             what = "empty line" if not line.strip() else f"{len(cells)} fields"
             raise DataError(f"{path}: row {row}: {what}, expected {ncol} fields as in the header")
-        for j, cell in enumerate(cells):
+        for jj, j in enumerate(cols):
+            cell = cells[j]
             try:
                 if "_" in cell:
                     raise ValueError(cell)
-                out[i, j] = float(cell)
+                out[i, jj] = float(cell)
             except ValueError:
                 if row == 2 and _units_row(cells):
                     raise DataError(
@@ -180,7 +183,8 @@ def _units_row(cells: list[str]) -> bool:
     return True
 
 
-def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.ndarray]:
+def parse_csv(path: Path, *, require_time: bool = True, keep: Collection[str] | None = None
+              ) -> tuple[list[str], np.ndarray]:
     """Read a data CSV file into its column names and a finite float matrix.
 
     Parameters
@@ -190,11 +194,15 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
     require_time : bool
         Refuse a header without a ``time`` column (else such a file is read as it is; a
         ``time`` column elsewhere than first is always refused).
+    keep : collection of str, optional
+        Parse only ``time`` and the columns of these names (those the file has); the other
+        cells are not read, so a text or empty column a command does not use refuses nothing.
+        The header and every row's number of fields are checked whole either way.
 
     Returns
     -------
     names : list of str
-        Column names, ``time`` first if the file has one.
+        Column names (the kept ones), ``time`` first if the file has one.
     values : ndarray of shape (n_rows, len(names))
         Every cell as float64; all finite, none larger in magnitude than
         :data:`~.container.MAX_MAGNITUDE`.
@@ -220,23 +228,31 @@ def parse_csv(path: Path, *, require_time: bool = True) -> tuple[list[str], np.n
     body = lines[1:]
     if not body:
         raise DataError(f"{path}: header only, no data rows")
+    cols = list(range(len(names))) if keep is None else [
+        j for j, n in enumerate(names) if n == "time" or n in keep]
     values: np.ndarray | None = None
-    if all(line.strip() for line in body):  # loadtxt skips blank lines, which shifts row numbers
+    # loadtxt skips blank lines, which shifts row numbers; with `usecols` it takes rows of more
+    # fields than the header, which the slow path refuses
+    sep = len(names) - 1
+    if cols and all(line.strip() for line in body) and (
+            keep is None or all(line.count(",") == sep for line in body)):
         try:
-            values = np.loadtxt(body, delimiter=",", comments=None, ndmin=2, dtype=float)
+            values = np.loadtxt(body, delimiter=",", comments=None, ndmin=2, dtype=float,
+                                usecols=None if keep is None else cols)
         except ValueError:
             values = None
-        if values is not None and values.shape != (len(body), len(names)):
+        if values is not None and values.shape != (len(body), len(cols)):
             values = None
     if values is None:
-        values = _parse_slow(path, names, body)
+        values = _parse_slow(path, names, body, cols)
     bad = unusable_value(values)
     if bad is not None:
-        i, j = divmod(bad[0], values.shape[1])
+        i, jj = divmod(bad[0], values.shape[1])
+        j = cols[jj]
         cell = body[i].split(",")[j].strip()
         raise DataError(f"{path}: column `{_shown(names[j])}` row {i + 2}: {bad[1]} "
                         f"({_shown(cell)!r})")
-    return names, values
+    return [names[j] for j in cols], values
 
 
 def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,7 @@ def read_csv(
     manifest: PathLike | None = None,
     resample: float | None = None,
     sample_time: float | None = None,
+    keep: Collection[str] | None = None,
 ) -> Dataset:
     """Read and validate a data CSV file.
 
@@ -59,6 +60,10 @@ def read_csv(
     sample_time : float, optional
         Sample time in seconds.  A file without a ``time`` column gets the
         time stamps ``k * sample_time``; with one, the column must agree with it.
+    keep : collection of str, optional
+        Read only these signals (of those the file has) besides ``time``; the other columns
+        are not parsed, so a text or empty column nobody uses refuses nothing
+        (:func:`~.io_csv.parse_csv`).
 
     Returns
     -------
@@ -80,7 +85,7 @@ def read_csv(
     if sample_time is not None:
         sample_time = _check_sample_time(sample_time)
     path = Path(path)
-    names, values = io_csv.parse_csv(path, require_time=sample_time is None)
+    names, values = io_csv.parse_csv(path, require_time=sample_time is None, keep=keep)
     has_time = names[0] == "time"
     mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
     manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
@@ -211,6 +216,7 @@ def read_dataset(
     channels: Sequence[str] | None = None,
     rate: float | None = None,
     sample_time: float | None = None,
+    keep: Collection[str] | None = None,
 ) -> Dataset:
     """Read a CSV or MDF file, chosen by suffix.
 
@@ -226,6 +232,9 @@ def read_dataset(
     sample_time : float, optional
         CSV only: sample time in seconds, required for a file without a ``time`` column
         (see :func:`read_csv`).
+    keep : collection of str, optional
+        CSV only, without ``channels``: parse only these of the columns the file has (a
+        missing one is the caller's to name; see :func:`read_csv`).
 
     Returns
     -------
@@ -234,7 +243,8 @@ def read_dataset(
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        dataset = read_csv(path, resample=rate, sample_time=sample_time)
+        dataset = read_csv(path, resample=rate, sample_time=sample_time,
+                           keep=channels if channels is not None else keep)
         if channels is None:
             return dataset
         require_signals(dataset, channels, argument="channels")
