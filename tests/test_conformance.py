@@ -24,6 +24,8 @@ from ebs_surrogate.fmu import conformance_host as fch
 from ebs_surrogate.fmu import conformance_worker as fcw
 from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
 
+from .slaves import build_fmu
+
 # Every test here builds or runs FMUs.
 pytestmark = pytest.mark.slow
 
@@ -289,7 +291,7 @@ BROKEN = textwrap.dedent(
     from pythonfmu import Fmi2Causality, Fmi2Slave, Real
 
 
-    class ConfBroken(Fmi2Slave):
+    class {cls}(Fmi2Slave):
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
             self.u = 0.0
@@ -304,17 +306,8 @@ BROKEN = textwrap.dedent(
 )
 
 
-def _build(tmp_path: Path, name: str, source: str) -> Path:
-    """A pythonfmu FMU of the slave ``source`` (module ``conf_<name>``) in ``tmp_path``."""
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / f"conf_{name}.py"
-    script.write_text(source)
-    return Path(FmuBuilder.build_FMU(script, dest=tmp_path / f"{name}.fmu"))
-
-
 def test_suite_finds_the_faults_of_a_naive_slave(tmp_path: Path) -> None:
-    fmu = _build(tmp_path, "broken", BROKEN)
+    fmu = build_fmu(BROKEN, tmp_path, cls="ConfBroken")
     (rep,) = fc.run_suite([str(fmu)], episodes=len(fc.KINDS), seed=0, steps=120, cycles=0,
                           timeout=60, per_process=8)
     assert rep.counts["nan_after_ok"] > 0
@@ -328,7 +321,7 @@ STICKY = textwrap.dedent(
     from pythonfmu import Fmi2Causality, Fmi2Slave, Real
 
 
-    class ConfSticky(Fmi2Slave):
+    class {cls}(Fmi2Slave):
         """Refuses a step with a NaN input, but keeps the NaN: every later step is refused."""
 
         def __init__(self, **kwargs):
@@ -350,7 +343,7 @@ STICKY = textwrap.dedent(
 
 
 def test_suite_finds_an_fmu_that_keeps_a_refused_non_finite_input(tmp_path: Path) -> None:
-    fmu = _build(tmp_path, "sticky", STICKY)
+    fmu = build_fmu(STICKY, tmp_path, cls="ConfSticky")
     (rep,) = fc.run_suite([str(fmu)], episodes=3, seed=0, steps=400, cycles=0, timeout=60,
                           per_process=8, kinds=("random",))
     assert rep.counts["stuck_after_discard"] > 0

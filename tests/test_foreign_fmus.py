@@ -8,7 +8,6 @@ check.
 
 from __future__ import annotations
 
-import textwrap
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,8 @@ import pytest
 
 from ebs_surrogate.cli import main
 from ebs_surrogate.fmu import conformance as fc
+
+from .slaves import build_fmu
 
 pytestmark = pytest.mark.slow
 
@@ -38,11 +39,7 @@ class {cls}(Fmi2Slave):
 
 
 def _build(dest: Path, cls: str, step: str) -> Path:
-    from pythonfmu import FmuBuilder
-
-    script = dest / f"{cls.lower()}.py"
-    script.write_text(textwrap.dedent(SLAVE.format(cls=cls, step=step)), encoding="utf-8")
-    return Path(FmuBuilder.build_FMU(script, dest=dest / f"{cls}.fmu"))
+    return build_fmu(SLAVE, dest, cls=cls, step=step)
 
 
 @pytest.fixture(scope="module")
@@ -154,11 +151,7 @@ class {cls}(Fmi2Slave):
 def test_conformance_finds_memory_leaked_outside_the_python_heap(tmp_path: Path) -> None:
     # tracemalloc sees only the Python heap: a 64 kB malloc per instance (RSS 66 kB per cycle,
     # as a native FMU's leak) passed the memory check.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignleak.py"
-    script.write_text(textwrap.dedent(LEAKY.format(cls="ForeignLeak")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "leak.fmu"))
+    fmu = build_fmu(LEAKY, tmp_path, cls="ForeignLeak")
     (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=20, cycles=200, timeout=120,
                           kinds=("random",))
     assert rep.rss_kb_per_cycle is not None and rep.memory_kb_per_cycle is not None
@@ -191,11 +184,7 @@ class {cls}(Fmi2Slave):
 def test_conformance_compares_outputs_that_are_not_real(tmp_path: Path) -> None:
     # Only Real outputs were read: an FMU of Integer/Boolean outputs passed every reset, state,
     # clock and interleave comparison with empty lists on both sides.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreigncounter.py"
-    script.write_text(textwrap.dedent(COUNTER.format(cls="ForeignCounter")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "counter.fmu"))
+    fmu = build_fmu(COUNTER, tmp_path, cls="ForeignCounter")
     (rep,) = fc.run_suite([str(fmu)], episodes=2, seed=0, steps=20, cycles=0, timeout=120,
                           kinds=("reset", "pair"))
     assert rep.counts["reset_mismatch"] > 0 and rep.counts["interleave_mismatch"] > 0
@@ -225,11 +214,7 @@ def test_conformance_keeps_what_an_fmu_prints_out_of_the_report(tmp_path: Path) 
     import subprocess
     import sys
 
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignchatty.py"
-    script.write_text(textwrap.dedent(CHATTY.format(cls="ForeignChatty")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "chatty.fmu"))
+    fmu = build_fmu(CHATTY, tmp_path, cls="ForeignChatty")
     proc = subprocess.run([sys.executable, "-m", "ebs_surrogate.fmu.conformance", str(fmu),
                            "--episodes", "1", "--steps", "5", "--cycles", "0"],
                           capture_output=True, text=True, timeout=300, check=False)
@@ -260,11 +245,7 @@ def test_conformance_memory_check_of_an_fmu_that_cannot_instantiate(
         tmp_path: Path, capfd: Any, monkeypatch: pytest.MonkeyPatch) -> None:
     # fmi2Instantiate answers NULL: the memory worker died with a traceback on stderr, and
     # that was reported as "memory cycles: crash".
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignnoinit.py"
-    script.write_text(textwrap.dedent(NO_INIT.format(cls="ForeignNoInit")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "noinit.fmu"))
+    fmu = build_fmu(NO_INIT, tmp_path, cls="ForeignNoInit")
     monkeypatch.setenv("FOREIGN_NO_INIT", "1")
     (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=200, timeout=60,
                           kinds=("random",))
@@ -298,11 +279,7 @@ def test_conformance_memory_check_of_an_fmu_that_hangs_ends_after_timeout(
     # after --timeout + --cycles seconds (203 s here, for --timeout 3).
     import time
 
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignhang.py"
-    script.write_text(textwrap.dedent(HANG_INIT.format(cls="ForeignHang")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "hang.fmu"))
+    fmu = build_fmu(HANG_INIT, tmp_path, cls="ForeignHang")
     monkeypatch.setenv("FOREIGN_HANG", "1")
     start = time.monotonic()
     (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=200, timeout=3,
@@ -328,11 +305,7 @@ class {cls}(Fmi2Slave):
 
 def test_conformance_says_when_an_fmu_has_no_outputs_to_compare(tmp_path: Path) -> None:
     # "state_mismatch 0, reset_mismatch 0, ..." of an FMU with no output: nothing was compared.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignnoout.py"
-    script.write_text(textwrap.dedent(NO_OUTPUTS.format(cls="ForeignNoOut")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "noout.fmu"))
+    fmu = build_fmu(NO_OUTPUTS, tmp_path, cls="ForeignNoOut")
     (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=0, timeout=60,
                           kinds=("reset",))
     assert "the FMU has no outputs" in fc.format_report(rep)
@@ -359,11 +332,7 @@ class {cls}(Fmi2Slave):
 
 def test_conformance_says_which_inputs_it_never_varied(tmp_path: Path) -> None:
     # The episodes set Real inputs only; an Integer input stayed at its start value unsaid.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreigngear.py"
-    script.write_text(textwrap.dedent(INTEGER_INPUT.format(cls="ForeignGear")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "gear.fmu"))
+    fmu = build_fmu(INTEGER_INPUT, tmp_path, cls="ForeignGear")
     (rep,) = fc.run_suite([str(fmu)], episodes=1, seed=0, steps=5, cycles=0, timeout=60,
                           kinds=("reset",))
     assert ("note: 1 input(s) not Real (gear) held at their start values"
@@ -412,11 +381,7 @@ def test_conformance_names_the_fmu_it_cannot_extract(foreign: dict[str, Path], t
 def test_conformance_stops_an_fmu_that_hangs_in_every_episode(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # Every episode waited --timeout: 300 episodes of the default 120 s were 10 hours.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignhang.py"
-    script.write_text(textwrap.dedent(HANG_INIT.format(cls="ForeignHang")), encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "hang.fmu"))
+    fmu = build_fmu(HANG_INIT, tmp_path, cls="ForeignHang")
     monkeypatch.setenv("FOREIGN_HANG", "1")
     (rep,) = fc.run_suite([str(fmu)], episodes=8, seed=0, steps=5, cycles=0, timeout=2,
                           kinds=("random",))
@@ -503,12 +468,7 @@ def test_conformance_memory_check_calls_no_instance_after_a_fatal(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # fmi2Fatal corrupts every instance of the FMU (FMI 2.0.5, 2.1.3): the memory check still
     # terminated and freed the instance it keeps alive during the cycles.
-    from pythonfmu import FmuBuilder
-
-    script = tmp_path / "foreignfatalcycles.py"
-    script.write_text(textwrap.dedent(FATAL_IN_CYCLES.format(cls="ForeignFatalCycles")),
-                      encoding="utf-8")
-    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "fatalcycles.fmu"))
+    fmu = build_fmu(FATAL_IN_CYCLES, tmp_path, cls="ForeignFatalCycles")
     called = tmp_path / "called_after_fatal.txt"
     monkeypatch.setenv("FOREIGN_FATAL_AT", "100")  # in the memory cycles
     monkeypatch.setenv("FOREIGN_CALLED_AFTER_FATAL", str(called))
