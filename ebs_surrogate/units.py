@@ -13,7 +13,9 @@ pressure  ``Pa`` (0), ``hPa`` (2), ``kPa`` (3), ``MPa`` (6), ``bar`` (5), ``mbar
 volume    ``m3`` (0), ``l`` / ``dm3`` (-3), ``cm3`` / ``ml`` (-6), ``mm3`` (-9)
 ========  =====================================================
 
-``m^3`` and ``m³`` spellings are accepted for every volume unit.
+``m^3`` and ``m³`` spellings are accepted for every volume unit, and so are the spellings of
+:data:`ALIASES` (``BAR``, ``KPa``, ``ccm``, ...).  Otherwise a unit's case is part of its name:
+``mPa`` (millipascal) is not ``MPa``, and is refused rather than read as it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ if TYPE_CHECKING:
 #: A value or an array of values (the same arithmetic element by element).
 _V = TypeVar("_V", float, "np.ndarray")
 
-__all__ = ["Conversion", "conversion", "UNITS", "SAMPLE_TIME", "distinct"]
+__all__ = ["Conversion", "conversion", "UNITS", "ALIASES", "SAMPLE_TIME", "distinct", "same_unit"]
 
 #: Default sample time (s) of generated data, the controllers, scenarios and exported FMUs:
 #: the one default behind every ``sample_time`` argument of the package.
@@ -57,8 +59,30 @@ UNITS: dict[str, tuple[str, int]] = {
 }
 
 
+#: Other spellings of units of :data:`UNITS` that loggers write.  Only spellings that cannot
+#: mean another unit: ``MBAR`` (mega- or millibar?) and ``mpa`` are not here.
+ALIASES: dict[str, str] = {
+    "Bar": "bar", "BAR": "bar", "mBar": "mbar", "pa": "Pa", "PA": "Pa",
+    "kpa": "kPa", "KPa": "kPa", "KPA": "kPa", "MPA": "MPa",
+    "MM": "mm", "CM3": "cm3", "ccm": "cm3", "cc": "cm3", "MM3": "mm3",
+}
+
+
 def _normalise(unit: str) -> str:
-    return unit.strip().replace("^3", "3").replace("³", "3")
+    name = unit.strip().replace("^3", "3").replace("³", "3")
+    return ALIASES.get(name, name)
+
+
+def same_unit(a: str, b: str) -> bool:
+    """True if unit names ``a`` and ``b`` are one unit: equal up to the spellings of
+    :data:`ALIASES`, ``m^3`` / ``m³`` and surrounding blanks (case counts: ``mV`` is not ``MV``).
+
+    Examples
+    --------
+    >>> same_unit("BAR", "bar"), same_unit("mPa", "MPa")
+    (True, False)
+    """
+    return _normalise(a) == _normalise(b)
 
 
 @dataclass(frozen=True)
@@ -113,7 +137,7 @@ def conversion(source: str, target: str, *, variable: str) -> Conversion:
     FmuError
         If the units are of different quantities, or either is not in :data:`UNITS`.
     """
-    if not source.strip() or _normalise(source) == _normalise(target):
+    if not source.strip() or same_unit(source, target):
         return Conversion(source or target, target, 0)
     s, t = UNITS.get(_normalise(source)), UNITS.get(_normalise(target))
     if s is None or t is None or s[0] != t[0]:

@@ -495,3 +495,45 @@ def test_a_column_no_command_uses_refuses_nothing(tmp_path: Path, capsys) -> Non
     ragged.write_text(extra.read_text().replace(lines[5] + ",OK,", lines[5] + ",OK,,"))
     assert main(["evaluate", str(model), str(ragged)]) == 2
     assert "row 6: 8 fields, expected 7 fields as in the header" in capsys.readouterr().err
+
+
+def _own_log(folder: Path, unit: str, seed: int) -> Path:
+    folder.mkdir()
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(0.0, 1.0, 40), 10)
+    p = np.convolve(u, np.full(5, 0.2))[: u.size]
+    rows = "\n".join(f"{k / 1000:.3f},{a:.6f},{b:.6f}"
+                     for k, (a, b) in enumerate(zip(u, p, strict=True)))
+    (folder / "rec.csv").write_text("time,u,p\n" + rows + "\n")
+    (folder / "manifest.json").write_text(json.dumps({"signals": {"p": {"unit": unit}}}))
+    return folder / "rec.csv"
+
+
+def test_a_unit_differing_only_in_case_is_another_unit(tmp_path: Path, capsys) -> None:
+    """`mPa` (millipascal) in one record and `MPa` in the other were taken as one unit, because
+    units were compared without their case: a factor of 1e9 passed without a word."""
+    from ebs_surrogate.cli.main import main
+
+    mega, milli = _own_log(tmp_path / "a", "MPa", 0), _own_log(tmp_path / "b", "mPa", 1)
+    out = tmp_path / "m.json"
+    args = ["train", "--inputs", "u", "--outputs", "p", "--data", str(mega), "--out", str(out)]
+    assert main([*args, "--data", str(milli)]) == 2
+    err = capsys.readouterr().err
+    assert "column `p` has unit `mPa`, which cannot be converted exactly to `MPa`" in err
+    assert not out.exists()
+    assert main(args) == 0
+    assert main(["predict", str(out), str(milli), "--out", str(tmp_path / "p.csv")]) == 2
+    assert "unit `mPa`" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("unit", ["BAR", "Bar", "KPa", "MPA"])
+def test_a_logger_spelling_of_a_pressure_unit_reads(tmp_path: Path, unit: str) -> None:
+    from ebs_surrogate.units import conversion
+
+    path = tmp_path / "rec.csv"
+    path.write_text("time,actuator_pressure\n0,1\n0.001,2\n")
+    (tmp_path / "manifest.json").write_text(json.dumps(
+        {"signals": {"actuator_pressure": {"unit": unit}}}))
+    want = conversion(unit, "bar", variable="p").forward(np.array([1.0, 2.0]))
+    assert np.array_equal(read_csv(path).signals["actuator_pressure"], want)
+    assert want[0] == {"BAR": 1.0, "Bar": 1.0, "KPa": 0.01, "MPA": 10.0}[unit]

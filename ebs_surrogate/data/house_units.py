@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 from ..errors import DataError, FmuError
 from ..signals import unit_of
-from ..units import conversion
+from ..units import conversion, same_unit
 from .container import Dataset
 
 __all__ = ["to_house_units", "to_units"]
@@ -49,7 +49,7 @@ def to_units(dataset: Dataset, target: Mapping[str, str], where: str, *, whose: 
     changed = False
     for name, declared in dataset.units.items():
         want = target.get(name, "")
-        if not want or not declared.strip() or declared.strip().lower() == want.lower():
+        if not want or not declared.strip() or same_unit(declared, want):
             units[name] = want or declared
             continue
         try:
