@@ -360,3 +360,16 @@ def test_the_bounds_keep_what_training_writes(tmp_path: Path) -> None:
     doc.update(guard_margin=100.0, state_margin=0.0, initial_outputs=[1e100, -1e100])
     model = load_model(_write(tmp_path, doc))
     assert model.guard_margin == 100.0 and model.initial_outputs[0] == 1e100
+
+
+def test_a_model_file_saved_with_a_byte_order_mark_loads(tmp_path: Path) -> None:
+    """A model file opened and saved in a Windows editor starts with a UTF-8 byte order mark;
+    it was refused ('Unexpected UTF-8 BOM') while a manifest with one was read."""
+    from ebs_surrogate.identification.modelfile import load_model
+
+    plain = _write(tmp_path, _doc(), "plain.json")
+    marked = tmp_path / "marked.json"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert dumps_model(load_model(marked)) == dumps_model(load_model(plain))
+    data = _data(tmp_path)
+    assert main(["evaluate", str(marked), str(data)]) == 0

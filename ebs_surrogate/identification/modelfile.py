@@ -118,7 +118,7 @@ def _first_token(doc: Any) -> tuple[str, _Token]:
 
 
 def load_model(path: str | os.PathLike[str]) -> NarxModel:
-    """Read and check a model file.
+    """Read and check a model file (a UTF-8 byte order mark at its start is skipped).
 
     Raises
     ------
@@ -132,7 +132,7 @@ def load_model(path: str | os.PathLike[str]) -> NarxModel:
     source = Path(path)
     check_document(source, f"{source}", ModelFileError)
     try:
-        text = source.read_text(encoding="utf-8")
+        text = source.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise ModelFileError(f"{source}: model file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
