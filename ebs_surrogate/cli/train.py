@@ -103,7 +103,7 @@ def _train_structure(args: argparse.Namespace, train: Sequence[Any]) -> tuple[An
     """Structure, preset MFs (or None), description and name of a ``train`` call."""
     from ..errors import DataError
     from ..identification.regressors import PRESETS, make_structure, parse_term
-    from ..runtime.model import check_model_name
+    from ..runtime.doc_fields import check_model_name
 
     name = args.name or args.preset or Path(args.out or "model").stem
     try:

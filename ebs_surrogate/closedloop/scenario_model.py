@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..plant.params import PlantParams
 from ..plant.pedal import BrakeCharacteristic, mc_pressure_nominal_bar
-from ..runtime.model import SAMPLE_TIME_RANGE
+from ..runtime.document import SAMPLE_TIME_RANGE
 
 __all__ = [
     "Scenario",
@@ -46,7 +46,7 @@ TOLERANCE = 1e-12
 MAX_SAMPLES = 10_000_000
 
 #: Shortest sample time (s) of a scenario or a controller: the shortest a model file may have
-#: (:data:`ebs_surrogate.runtime.model.SAMPLE_TIME_RANGE`).  Far shorter ones (5e-324 s, a
+#: (:data:`ebs_surrogate.runtime.document.SAMPLE_TIME_RANGE`).  Far shorter ones (5e-324 s, a
 #: subnormal) leave nothing to discretise a controller with.
 MIN_SAMPLE_TIME = SAMPLE_TIME_RANGE[0]
 

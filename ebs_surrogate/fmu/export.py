@@ -65,7 +65,8 @@ _PACKAGE = Path(__file__).parent.parent
 #: ships), as paths relative to the ``ebs_surrogate`` package directory.  The one list to change
 #: when the runtime moves.
 RUNTIME_MODULES: tuple[str, ...] = (
-    "runtime/canfis.py", "runtime/structure.py", "runtime/model.py", "runtime/narx.py",
+    "runtime/canfis.py", "runtime/structure.py", "runtime/doc_fields.py", "runtime/params_dict.py",
+    "runtime/document.py", "runtime/model.py", "runtime/narx.py",
 )
 #: The slave base every pythonfmu FMU carries next to its concrete slave (files in ``slaves/``).
 SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py", "exit_release.py")

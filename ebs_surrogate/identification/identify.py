@@ -21,7 +21,7 @@ from ..data.house_units import to_units
 from ..data.resampling import time_unit_hint
 from ..errors import DataError
 from ..runtime.canfis import CanfisParams
-from ..runtime.model import SAMPLE_TIME_RANGE
+from ..runtime.document import SAMPLE_TIME_RANGE
 from ..runtime.narx import NarxModel, NarxStructure
 from ..units import distinct
 from .evaluation import evaluate_model, free_run_score, json_safe

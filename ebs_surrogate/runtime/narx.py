@@ -54,14 +54,8 @@ from typing import Any
 import numpy as np
 
 from . import canfis
-from .model import (
-    GUARD_MARGIN,
-    MODEL_FORMAT,
-    MODEL_VERSION,
-    RUNAWAY_SPANS,
-    STATE_MARGIN,
-    NarxModel,
-)
+from .document import MODEL_FORMAT, MODEL_VERSION
+from .model import GUARD_MARGIN, RUNAWAY_SPANS, STATE_MARGIN, NarxModel
 from .structure import NarxStructure, Term
 
 __all__ = [

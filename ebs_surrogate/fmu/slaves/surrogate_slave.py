@@ -1,9 +1,10 @@
 """FMI slave class running a CANFIS/NARX surrogate model file (shipped in an FMU's runtime).
 
 In an FMU this module is ``resources/ebs_runtime_<hash>/surrogate_slave.py``, next to the
-package's own runtime modules (``canfis.py``, ``structure.py``, ``model.py``, ``narx.py``) and
-the shared ``slave_base.py``; the content-hashed package name keeps FMUs built from different
-code apart in one process.  The entry script (``ebs_surrogate_slave.py``) subclasses
+package's own runtime modules (``fmu.export.RUNTIME_MODULES``: ``canfis.py``, ``structure.py``,
+the model document's ``doc_fields.py``, ``params_dict.py`` and ``document.py``, ``model.py``,
+``narx.py``) and the shared ``slave_base.py``; the content-hashed package name keeps FMUs built
+from different code apart in one process.  The entry script (``ebs_surrogate_slave.py``) subclasses
 :class:`SurrogateSlave`.  Files are read through ``self.resources``: ``ebs_fmu.json``
 (identifier, model file name) and the model file.
 
