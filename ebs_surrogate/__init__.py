@@ -79,10 +79,12 @@ if TYPE_CHECKING:
     from .fmu.export import export_model_fmu, export_physics_fmu
     from .identification.estimator import CanfisRegressor
     from .identification.evaluation import evaluate_model
+    from .identification.freerun import free_run
     from .identification.identify import TrainingSettings, train_model
+    from .identification.mfs_default import resolve_mfs
     from .identification.mfs_search import select_mfs
     from .identification.modelfile import load_model, save_model
-    from .identification.regressors import PRESETS, Preset, free_run, resolve_mfs
+    from .identification.regressors import PRESETS, Preset
     from .identification.training import FitResult
     from .plant import generate_default, generate_ident, generate_steps
     from .reporting.demo import DemoRun, run_demo
@@ -111,9 +113,9 @@ _LAZY: dict[str, str] = {
     "evaluate_model": "ebs_surrogate.identification.evaluation",
     "select_mfs": "ebs_surrogate.identification.mfs_search",
     "PRESETS": "ebs_surrogate.identification.regressors",
-    "resolve_mfs": "ebs_surrogate.identification.regressors",
+    "resolve_mfs": "ebs_surrogate.identification.mfs_default",
     "Preset": "ebs_surrogate.identification.regressors",
-    "free_run": "ebs_surrogate.identification.regressors",
+    "free_run": "ebs_surrogate.identification.freerun",
     "FitResult": "ebs_surrogate.identification.training",
     "NarxModel": "ebs_surrogate.runtime.narx",
     "NarxStructure": "ebs_surrogate.runtime.narx",

@@ -102,8 +102,8 @@ def _require_past_state(args: argparse.Namespace, model: Any, ds: Any) -> None:
 def _cmd_predict(args: argparse.Namespace) -> int:
     from ..data import Dataset, require_signals, write_csv, write_mdf
     from ..data.readers import MDF_SUFFIXES
+    from ..identification.freerun import free_run_guarded
     from ..identification.modelfile import load_model
-    from ..identification.regressors import free_run_guarded
 
     check_out_file(args.out, "--out", (args.model, args.data))
     check_not_manifest(args.out, "--out", [args.data])

@@ -382,17 +382,16 @@ def _train(args: argparse.Namespace) -> int:
     from ..errors import DataError
     from ..identification.evaluation import strict_verdicts
     from ..identification.identify import TrainingSettings, train_model
-    from ..identification.mfs_search import select_mfs
-    from ..identification.modelfile import save_model
-    from ..identification.regressors import (
+    from ..identification.mfs_default import (
         MIN_COVERAGE,
-        PRESETS,
         RULE_BUDGET,
         default_mfs,
         resolve_mfs,
-        stack_matrices,
         term_coverage,
     )
+    from ..identification.mfs_search import select_mfs
+    from ..identification.modelfile import save_model
+    from ..identification.regressors import PRESETS, stack_matrices
 
     if args.list_terms and not args.data and args.preset == "actuator":
         raise DataError("--list-terms with --preset actuator needs --data (fitted term gains)")

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import FmuError
-from ..identification.regressors import free_run
+from ..identification.freerun import free_run
 from ..runtime.narx import NarxModel
 from .host import CoSimFmu, FmuCallError, Port
 

@@ -18,13 +18,8 @@ from ..data import Dataset, require_signals
 from ..metrics import fit_percent, max_abs_error, nrmse, rmse
 from ..runtime.canfis import CanfisParams, forward
 from ..runtime.narx import NarxModel
-from .regressors import (
-    build_matrices,
-    continue_free_run,
-    free_run,
-    free_run_guarded,
-    given_rows,
-)
+from .freerun import continue_free_run, free_run, free_run_guarded, given_rows
+from .regressors import build_matrices
 
 __all__ = [
     "evaluate_model",
@@ -147,10 +142,10 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     """Free-run ``model`` over ``dataset`` and score every output against the measurement.
 
     ``run`` is the model's guarded free run over the record, ``(Y, extrapolating, guarded)`` of
-    :func:`~.regressors.free_run_guarded` with the same ``clamp``, when the caller has it
+    :func:`~.freerun.free_run_guarded` with the same ``clamp``, when the caller has it
     already (training does); it is used as given.  ``start`` is where the free runs (the
     model's and its ARX's) start: ``"record"`` from the record's first ``max_lag`` samples
-    (:func:`~.regressors.free_run`), ``"initial"`` from its first output samples held before
+    (:func:`~.freerun.free_run`), ``"initial"`` from its first output samples held before
     the start, as an FMU starts from its ``<output>_initial`` parameters.  The free-run
     metrics score the samples the run computes, not the given first rows (the record's first
     ``max_lag`` samples, or the first sample), which match the measurement by construction.

@@ -19,7 +19,8 @@ from ..data import Dataset
 from ..metrics import fit_percent
 from ..runtime.model import NarxModel
 from ..runtime.structure import NarxStructure, Term
-from .regressors import free_run, stack_matrices
+from .freerun import free_run
+from .regressors import stack_matrices
 from .varpro import fit_arx
 
 __all__ = ["FeedbackGain", "feedback_gain", "arx_of_terms", "mean_free_run_fit"]

@@ -26,9 +26,11 @@ from ..runtime.narx import NarxModel, NarxStructure
 from ..units import distinct
 from .evaluation import evaluate_model, free_run_score, json_safe
 from .fitchecks import check_size, n_parameters
+from .freerun import free_run_guarded
 from .holdout import MIN_BLOCK_LAGS, N_FOLDS, block_folds
 from .limits import check_floor_outputs, fit_limits
-from .regressors import MIN_COVERAGE, free_run_guarded, stack_matrices, term_coverage
+from .mfs_default import MIN_COVERAGE, term_coverage
+from .regressors import stack_matrices
 from .simfocus import SimulationProblem
 from .training import FitResult, fit_canfis
 
@@ -112,7 +114,7 @@ class TrainingSettings:
 def sparse_term_verdicts(X: np.ndarray, n_mfs: Sequence[int], names: Sequence[str]
                          ) -> list[str]:
     """Verdicts on the terms with more than one MF whose training values leave most of their
-    range empty (:data:`~.regressors.MIN_COVERAGE` of :data:`~.regressors.COVERAGE_BINS` bins).
+    range empty (:data:`~.mfs_default.MIN_COVERAGE` of :data:`~.mfs_default.COVERAGE_BINS` bins).
 
     Between a few levels the partition and the consequents are fitted to no data: a free run
     that visits the gaps (a held input at a level no record holds) can swing from one guard

@@ -47,7 +47,7 @@ import numpy as np
 from ..data import Dataset
 from ..errors import DataError
 from ..runtime.narx import NarxModel, NarxStructure
-from .regressors import free_run_guarded, given_rows
+from .freerun import free_run_guarded, given_rows
 
 __all__ = ["LR_CRITICAL", "lower_limit", "estimate_limits", "fit_limits", "check_floor_outputs"]
 
@@ -137,7 +137,7 @@ def fit_limits(
 ) -> tuple[tuple[np.ndarray, np.ndarray] | None, list[Run]]:
     """:func:`estimate_limits`, and the guarded free runs over ``datasets`` with those limits.
 
-    ``runs`` are :func:`~.regressors.free_run_guarded`'s results without limits, when the
+    ``runs`` are :func:`~.freerun.free_run_guarded`'s results without limits, when the
     caller has them.  ``outputs`` names the outputs that may get a limit (fed back or not);
     by default those that no term feeds back.  Such an output is limited after the fact (the limit
     changes that output alone).  For a fed-back output the limit changes the recursion: its

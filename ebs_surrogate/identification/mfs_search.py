@@ -12,7 +12,8 @@ from ..runtime.narx import NarxModel, NarxStructure
 from .evaluation import free_run_score
 from .fitchecks import check_size
 from .identify import TrainingSettings, placeholder_params, train_model
-from .regressors import RULE_BUDGET, stack_matrices
+from .mfs_default import RULE_BUDGET
+from .regressors import stack_matrices
 from .training import fit_canfis
 
 __all__ = ["select_mfs"]

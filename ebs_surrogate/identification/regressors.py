@@ -1,4 +1,9 @@
-"""Regressor structures: which signals and lags feed a model; training matrices; free-run runs."""
+"""Regressor structures: which signals and lags feed a model (presets, terms a user writes) and
+the training matrices of the structure's regressors.
+
+Free runs of a model over a record are :mod:`.freerun`, the membership functions per term
+:mod:`.mfs_default`; their public names are re-exported here.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +15,16 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..data import Dataset, require_signals
-from ..data.resampling import time_unit_hint
 from ..errors import DataError
-from ..runtime.narx import FreeRun, NarxModel, NarxStructure, Term, simulate_guarded
-from ..units import distinct
+from ..runtime.narx import NarxStructure, Term
+from .freerun import (
+    continue_free_run,
+    free_run,
+    free_run_guarded,
+    given_rows,
+    require_model_rate,
+)
+from .mfs_default import RULE_BUDGET, default_mfs, resolve_mfs
 
 __all__ = [
     "Preset",
@@ -34,9 +45,6 @@ __all__ = [
     "parse_term",
     "add_terms",
 ]
-
-#: Rules the default partition and ``--mfs auto`` may use at most.
-RULE_BUDGET = 32
 
 
 @dataclass(frozen=True)
@@ -237,233 +245,6 @@ def stack_matrices(
     """:func:`build_matrices` for several records, stacked (lags never cross records)."""
     parts = [build_matrices(d, structure) for d in datasets]
     return np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
-
-
-def free_run_guarded(
-    model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`free_run` that also returns where the free-run guard acted (bool per sample).
-
-    Raises
-    ------
-    DataError
-        If ``dataset`` lacks a model input or is sampled at another rate than the model (a
-        NARX model's lags are samples: run at another rate it is another model).
-    """
-    st = model.structure
-    require_signals(dataset, st.inputs, argument="model", what="model inputs")
-    require_model_rate(model, dataset)
-    U = dataset.matrix(st.inputs)
-    if y0 is None and all(s in dataset for s in st.outputs):
-        head = given_rows(model, dataset)
-        if head > 1:
-            # The record's first `max_lag` samples are the state a NARX free run starts from.
-            return _run_from(model, U, dataset.matrix(st.outputs)[:head], clamp)
-        y0 = np.array([dataset[s][0] for s in st.outputs])
-    return simulate_guarded(model, U, y0=y0, clamp=clamp)
-
-
-def given_rows(model: NarxModel, dataset: Dataset) -> int:
-    """How many first rows of :func:`free_run` over ``dataset`` (without ``y0``) are given, not
-    computed: the record's first ``max_lag`` samples when it has the outputs and the model
-    feeds them back, else the initial outputs alone (1)."""
-    st = model.structure
-    if (st.feeds_back and st.max_lag > 1 and dataset.n_samples > st.max_lag
-            and all(s in dataset for s in st.outputs)):
-        return st.max_lag
-    return 1
-
-
-def require_model_rate(model: NarxModel, dataset: Dataset) -> None:
-    """Refuse ``dataset`` if its sample time differs from the model's (by more than 1e-6)."""
-    if dataset.n_samples < 2:
-        return
-    ts, tm = dataset.sample_time, model.sample_time
-    if abs(ts - tm) > 1e-6 * tm:
-        theirs, ours = distinct(ts, tm)
-        hint = time_unit_hint(ts, tm)  # a time column in ms: resampling would stretch it
-        raise DataError(
-            f"{dataset.name or 'data'}: sample time {theirs} s differs from the model's {ours} s"
-            f"{hint or f'; resample the data to {1.0 / tm:g} Hz (`rate`)'}",
-            argument=None if hint else "rate")
-
-
-def free_run(
-    model: NarxModel, dataset: Dataset, *, clamp: bool = False, y0: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Free-run prediction of ``model`` driven by the inputs of ``dataset``.
-
-    Where it starts:
-
-    * from ``y0`` if given, with the inputs before the first sample held at their first value
-      and the outputs at ``y0`` (how an FMU starts: it has no earlier samples);
-    * else, when ``dataset`` has the output columns, from the record itself: its first
-      ``max_lag`` input and output samples are the initial state (the history a NARX model
-      remembers; MATLAB's ``sim`` and ``compare`` can take initial conditions from past data
-      alike), and the run computes the outputs from sample ``max_lag`` on; the first
-      ``max_lag`` rows of the result are the measured ones.  A record that does not start at
-      rest would otherwise begin with a transient of the model's own making;
-    * else from ``model.initial_outputs``, held before the start like ``y0``.
-
-    Returns
-    -------
-    Y : ndarray of shape (n_samples, n_outputs)
-    extrapolating : ndarray of bool, shape (n_samples,)
-    """
-    Y, flags, _ = free_run_guarded(model, dataset, clamp=clamp, y0=y0)
-    return Y, flags
-
-
-def continue_free_run(
-    model: NarxModel, U: np.ndarray, Y_head: np.ndarray, *, clamp: bool = False
-) -> np.ndarray:
-    """The free run of ``model`` over inputs ``U`` whose first outputs are already known.
-
-    Parameters
-    ----------
-    model : NarxModel
-    U : ndarray of shape (n_samples, n_inputs)
-    Y_head : ndarray of shape (k0, n_outputs), k0 >= 1
-        ``Y[:k0]`` of a run of this model over ``U`` (for instance the part of another run
-        before the first sample where the two can differ).
-
-    Returns
-    -------
-    ndarray of shape (n_samples, n_outputs)
-        ``Y_head`` followed by the outputs :func:`~ebs_surrogate.runtime.narx.simulate_guarded`
-        computes from sample ``k0`` on: the state at ``k0`` is rebuilt from the last ``max_lag``
-        inputs and outputs, which is all a NARX free run remembers, so the result equals the run
-        from sample 0 bit for bit.
-    """
-    return _run_from(model, U, Y_head, clamp)[0]
-
-
-def _run_from(model: NarxModel, U: np.ndarray, Y_head: np.ndarray, clamp: bool
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`continue_free_run` with the flags of :func:`free_run_guarded` (False on the head)."""
-    k0, n = Y_head.shape[0], U.shape[0]
-    if k0 < 2:  # no step taken yet: nothing to rebuild
-        return simulate_guarded(model, U, y0=Y_head[0], clamp=clamp)
-    lag = model.structure.max_lag
-    run = FreeRun(model, clamp=clamp, y0=Y_head[0])
-    # Before Y[k0] is computed the histories hold u(k0 - 2), ... and y(k0 - 1), ... newest first;
-    # samples before the start repeat the first input and the initial outputs.
-    run.resume([U[max(k0 - 2 - i, 0)] for i in range(lag)],
-               [Y_head[max(k0 - 1 - i, 0)] for i in range(lag)])
-    Y = np.empty((n, Y_head.shape[1]))
-    Y[:k0] = Y_head
-    flags = np.zeros(n, dtype=bool)
-    guarded = np.zeros(n, dtype=bool)
-    ulist = U.tolist()
-    step = run.step_values  # the unchecked step of simulate_guarded: the same arithmetic
-    for k in range(k0, n):
-        Y[k] = step(ulist[k - 1])
-        flags[k] = run.extrapolating
-        guarded[k] = run.guarded
-    return Y, flags, guarded
-
-
-#: A term's training values are binned into this many equal bins over its range ...
-COVERAGE_BINS = 100
-#: ... and a term whose values fill fewer than this share of them holds data at a few levels
-#: only: most of its range has none, and a partition there is fixed by no data (measured: 9 %
-#: for a heater held at 11 levels; 70-100 % for multisines, PRBS with random amplitudes,
-#: random holds and every record of the reference plant).
-MIN_COVERAGE = 0.2
-
-
-def term_coverage(X: np.ndarray) -> np.ndarray:
-    """Share of :data:`COVERAGE_BINS` equal bins over each column's range that hold a value
-    (1 for a constant column, and for every column of fewer rows than bins: there even values
-    spread over the whole range fill few, and the model's size is the matter, which ``train``
-    reports by the number of samples per parameter)."""
-    out = np.ones(X.shape[1])
-    if X.shape[0] < COVERAGE_BINS:
-        return out
-    for j in range(X.shape[1]):
-        lo, hi = float(np.min(X[:, j])), float(np.max(X[:, j]))
-        if hi > lo:
-            counts, _ = np.histogram(X[:, j], bins=COVERAGE_BINS, range=(lo, hi))
-            out[j] = float(np.mean(counts > 0))
-    return out
-
-
-def default_mfs(structure: NarxStructure, budget: int = RULE_BUDGET,
-                coverage: Sequence[float] | np.ndarray | None = None) -> tuple[int, ...]:
-    """The default partition: 2 MFs on each signal's most recent terms, 1 on the rest, at most
-    ``budget`` rules.
-
-    A signal's most recent terms are those of its smallest lag (lag 1, or the dead time of an
-    input whose lags start later, e.g. ``--input-lags 7,8,9``).  Those of fed-back outputs come
-    first (the state, where most plant nonlinearities live), then those of inputs, each in term
-    order; a term gets 2 MFs while the rule count stays within ``budget``.  Every other term
-    gets 1 MF (it enters the local linear models only).  The partition thus grows with the
-    number of signals, never with the lags.  With ``coverage`` (:func:`term_coverage` of the
-    training regressors), a term whose values fill less than :data:`MIN_COVERAGE` of its range
-    gets 1 MF too: the data, held at a few levels, cannot shape a partition between them.
-    """
-    terms = structure.terms
-    first = {sig: min(t.lag for t in terms if t.signal == sig) for sig in {t.signal for t in terms}}
-    recent = [i for i, t in enumerate(terms) if t.lag == first[t.signal]
-              and (coverage is None or coverage[i] >= MIN_COVERAGE)]
-    order = [i for i in recent if terms[i].signal in structure.outputs]
-    order += [i for i in recent if terms[i].signal in structure.inputs]
-    n = [1] * len(terms)
-    rules = 1
-    for i in order:
-        if rules * 2 <= budget:
-            n[i] = 2
-            rules *= 2
-    return tuple(n)
-
-
-def resolve_mfs(
-    structure: NarxStructure,
-    n_mfs: int | Sequence[int] | None = None,
-    *,
-    base: Sequence[int] | None = None,
-) -> tuple[int, ...]:
-    """Membership functions per term of ``structure`` from what a user gave.
-
-    Parameters
-    ----------
-    structure : NarxStructure
-        Regressor terms.
-    n_mfs : int, sequence of int or None
-        ``None``: ``base``, else :func:`default_mfs`.  One number (an int or a sequence of
-        one): that many MFs on every term ``base`` partitions (has more than 1 MF in), or on
-        every term without ``base``.  Several numbers: one per term, in term order.
-    base : sequence of int, optional
-        MFs per term of a preset (its ``n_mfs``, with 1 for terms added to it).
-
-    Returns
-    -------
-    tuple of int
-        MFs per term, in term order.
-
-    Raises
-    ------
-    DataError
-        Naming ``n_mfs`` if there are several numbers but not one per term, or a number is
-        below 1.
-    """
-    d = len(structure.terms)
-    if n_mfs is None:
-        return tuple(int(n) for n in base) if base is not None else default_mfs(structure)
-    values = [int(n_mfs)] if isinstance(n_mfs, int) else [int(n) for n in n_mfs]
-    if not values or any(n < 1 for n in values):
-        raise DataError(f"n_mfs: membership functions must be >= 1, got {values}",
-                        argument="n_mfs")
-    if len(values) == 1:
-        if base is not None:
-            return tuple(values[0] if n > 1 else 1 for n in base)
-        return (values[0],) * d
-    if len(values) != d:
-        raise DataError(
-            f"n_mfs: {len(values)} values for {d} regressor terms "
-            f"({', '.join(structure.term_names())})", argument="n_mfs"
-        )
-    return tuple(values)
 
 
 _PART = re.compile(

@@ -337,9 +337,10 @@ def _actuator_step(
     """Step 3: train the actuator preset (with its closed-loop check), score and plot it."""
     from ..closedloop.checked_fit import train_checked
     from ..identification.evaluation import evaluate_model
+    from ..identification.freerun import free_run
     from ..identification.identify import TrainingSettings
     from ..identification.modelfile import save_model
-    from ..identification.regressors import PRESETS, free_run
+    from ..identification.regressors import PRESETS
     from .paper_plots import plot_model_vs_data, save_figure
 
     t0 = time.perf_counter()

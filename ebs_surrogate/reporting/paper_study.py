@@ -13,8 +13,9 @@ import numpy as np
 from ..data import Dataset
 from ..errors import ConvergenceWarning
 from ..identification.evaluation import evaluate_model
+from ..identification.freerun import free_run
 from ..identification.identify import TrainingSettings, train_model
-from ..identification.regressors import PRESETS, free_run
+from ..identification.regressors import PRESETS
 from ..runtime.narx import NarxModel
 
 __all__ = ["PaperStudy", "run_paper_study", "fit_table_markdown"]
