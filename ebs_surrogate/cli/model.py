@@ -18,7 +18,7 @@ from .common import (
     positive_float,
     read_all,
 )
-from .train import excursion_lines, fit_table, limits_line
+from .fit_report import excursion_lines, fit_table, limits_line
 
 __all__ = ["register"]
 
