@@ -142,3 +142,19 @@ def test_a_recorded_demand_may_dip_below_zero(tmp_path):
     (tmp_path / "d.csv").write_text("time,pressure_demand\n0,-0.2\n0.1,50\n", encoding="utf-8")
     sc = load_scenario(_write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n'))
     assert sc.reference_signal()[0] == pytest.approx(-0.2)
+
+
+def test_a_logged_demand_beside_text_columns_replays(tmp_path):
+    """A logger's CSV with a text status column and an empty one refused the scenario
+    ("column `status` row 2: not a number"), though only `time` and the demand are replayed;
+    `train` and `evaluate` already read such a file."""
+    rows = "".join(f"{k / 100:.2f},{10.0 * k:g},{'OK' if k % 2 else 'HOLD'},\n" for k in range(11))
+    (tmp_path / "d.csv").write_text("time,pressure_demand,status,note\n" + rows, encoding="utf-8")
+    path = _write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n')
+    ref = load_scenario(path).reference_signal()
+    assert ref[0] == 0.0 and ref[50] == 50.0
+    other = _write(tmp_path, HEAD + '[reference]\nkind = "csv"\nfile = "d.csv"\n'
+                   'column = "demand"\n', name="other.toml")
+    with pytest.raises(ScenarioError, match="no column `demand` .*found: time, "
+                                            "pressure_demand, status, note"):
+        load_scenario(other)

@@ -129,7 +129,7 @@ def _sampled_reference(kind: str, doc: Mapping[str, Any], path: Path) -> Sampled
 
 def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
                      ) -> tuple[np.ndarray, np.ndarray, str]:
-    from ..data.io_csv import check_time_column, parse_csv
+    from ..data.io_csv import check_time_column, header_names, parse_csv
     from ..data.readers import MANIFEST_NAME, read_manifest, time_in_seconds
     from ..errors import DataError, FmuError
     from ..units import conversion
@@ -147,11 +147,13 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
         what = "not found" if not csv_path.exists() else "is not a regular file"
         raise ScenarioError(f"{where}: `reference.file` {csv_path} {what}")
     try:
-        names, values = parse_csv(csv_path, require_time=False)
-        if names[0] != "time":
+        # the time and demand columns only: a logger's text or empty status column refuses
+        # nothing, as with the data commands
+        names, values = parse_csv(csv_path, require_time=False, keep=(column,))
+        if not names or names[0] != "time":
             raise ScenarioError(
                 f"{where}: `reference.file` {csv_path}: row 1: missing `time` column (s, the "
-                f"first column); found: {', '.join(names)}"
+                f"first column); found: {', '.join(header_names(csv_path))}"
             )
         # the units a manifest next to the log declares, as the data commands read them
         mpath = csv_path.parent / MANIFEST_NAME
@@ -167,7 +169,7 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
     if column not in names:
         raise ScenarioError(
             f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
-            f"`reference.column`); found: {', '.join(names)}"
+            f"`reference.column`); found: {', '.join(header_names(csv_path))}"
         )
     try:
         to_bar = conversion(units.get(column, ""), "bar", variable=f"column `{column}`")
