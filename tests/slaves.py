@@ -45,6 +45,59 @@ class {cls}(Fmi2Slave):
         return True
 '''
 
+#: A controller (``{n_out}`` 1: a P law) or plant FMU (2: a first-order lag) that does
+#: ``{init_event}`` when its initialisation ends and ``{init_when}`` holds (``inits`` counts
+#: them, over every instance of the process) and ``{step_event}`` in a step when
+#: ``{step_when}`` holds: raise, sleep, loop.
+ROLE_SLAVE = '''
+import time
+
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    inits = 0
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=0.001)
+        names = ({names})
+        for name in names:
+            setattr(self, name, 0.0)
+        for name in names[:-{n_out}]:
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in names[-{n_out}:]:
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+
+    def exit_initialization_mode(self):
+        type(self).inits += 1
+        if {init_when}:
+            {init_event}
+
+    def do_step(self, current_time, step_size):
+        if {step_when}:
+            {step_event}
+        if {n_out} == 1:  # the controller: a P law
+            self.plunger_cmd = 0.05 * (self.pressure_demand - self.actuator_pressure)
+        else:  # the plant: a first-order lag
+            self.actuator_pressure += step_size / 0.01 * (8.0 * self.plunger_cmd
+                                                          - self.actuator_pressure)
+            self.actuator_volume = 0.38 * self.plunger_cmd
+        return True
+'''
+#: The variables of each role of :data:`ROLE_SLAVE`, inputs first.
+ROLE_NAMES = {"controller": '"pressure_demand", "actuator_pressure", "plunger_cmd"',
+              "plant": '"plunger_cmd", "actuator_pressure", "actuator_volume"'}
+
+
+def role_fmu(role: str, dest: Path, *, init_when: str = "False", init_event: str = "pass",
+             step_when: str = "False", step_event: str = "pass") -> Path:
+    """A :data:`ROLE_SLAVE` FMU of ``role`` (``controller`` or ``plant``) in ``dest``."""
+    cls = f"{role.capitalize()}Slave"
+    return build_fmu(ROLE_SLAVE, dest, cls=cls, names=ROLE_NAMES[role],
+                     n_out=1 if role == "controller" else 2, init_when=init_when,
+                     init_event=init_event, step_when=step_when, step_event=step_event)
+
 
 def build_fmu(source: str | Path, dest: Path, *, cls: str | None = None, **fields: object
               ) -> Path:

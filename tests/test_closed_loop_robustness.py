@@ -28,7 +28,7 @@ from ebs_surrogate.closedloop.suite import run_suite
 from ebs_surrogate.errors import DataError, FmuError, ScenarioError
 from ebs_surrogate.fmu.host import parse_map
 
-from .slaves import build_fmu
+from .slaves import build_fmu, role_fmu
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -80,39 +80,6 @@ class {cls}(Fmi2Slave):
         self.actuator_pressure += step_size / 0.01 * (8.0 * self.plunger_cmd
                                                       - self.actuator_pressure)
         self.actuator_volume = {volume}
-        return True
-'''
-#: A controller (``role = "controller"``) or plant FMU whose second initialisation raises.
-REINIT_FAILS = '''
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
-
-
-class {cls}(Fmi2Slave):
-    inits = 0
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=0.001)
-        names = ({names})
-        for name in names:
-            setattr(self, name, 0.0)
-        for name in names[:-{n_out}]:
-            self.register_variable(Real(name, causality=Fmi2Causality.input))
-        for name in names[-{n_out}:]:
-            self.register_variable(Real(name, causality=Fmi2Causality.output))
-
-    def exit_initialization_mode(self):
-        type(self).inits += 1
-        if type(self).inits >= 2:
-            raise RuntimeError("second initialisation refused")
-
-    def do_step(self, current_time, step_size):
-        if {n_out} == 1:  # the controller: a P law
-            self.plunger_cmd = 0.05 * (self.pressure_demand - self.actuator_pressure)
-        else:  # the plant: a first-order lag
-            self.actuator_pressure += step_size / 0.01 * (8.0 * self.plunger_cmd
-                                                          - self.actuator_pressure)
-            self.actuator_volume = 0.38 * self.plunger_cmd
         return True
 '''
 #: What RAISING_PLANT does from t = 0.1 s on: raise, as a plant with a bug.
@@ -185,14 +152,10 @@ def test_an_fmu_that_refuses_its_re_initialisation_fails_that_scenario(physics_f
     """The second scenario's fmi2Reset + initialisation fails (fmi2Fatal here): that scenario
     fails, the third is reported as not run, every report is written, exit 1 (it was exit 2,
     "bad input", with no summary or JUnit report of the scenario that had run)."""
-    if role == "controller":
-        fmu = build_fmu(REINIT_FAILS, tmp_path, cls="CtrlReinit", n_out=1,
-                        names='"pressure_demand", "actuator_pressure", "plunger_cmd"')
-        args = ["--plant", str(physics_fmu), "--controller", str(fmu)]
-    else:
-        fmu = build_fmu(REINIT_FAILS, tmp_path, cls="PlantReinit", n_out=2,
-                        names='"plunger_cmd", "actuator_pressure", "actuator_volume"')
-        args = ["--plant", str(fmu)]
+    fmu = role_fmu(role, tmp_path, init_when="type(self).inits >= 2",
+                   init_event="raise RuntimeError('second initialisation refused')")
+    args = (["--plant", str(physics_fmu), "--controller", str(fmu)] if role == "controller"
+            else ["--plant", str(fmu)])
     out = tmp_path / "t"
     proc = _cli(tmp_path, "test", *args, "--scenario", "step_small", "--scenario",
                 "hold_50bar", "--scenario", "step_100bar", "--out", str(out), "--junit",
