@@ -33,11 +33,17 @@ __all__ = [
     "parse_failure",
     "current_umask",
     "removing_new_folders",
+    "TEMPORARY_DIRS",
 ]
 
 #: Largest JSON or TOML file read (model, manifest, baseline, scenario, controller, plant map).
 #: A model of the largest structure allowed (4096 rules) is a few megabytes.
 MAX_DOCUMENT_BYTES = 256 * 2**20
+
+#: Temporary folders of this process, removed by their owners' cleanup (unpacked FMUs, the
+#: physics plant FMU); a process that has to end at once, skipping that cleanup (``os._exit``
+#: after a run's ``--timeout``), removes them first.
+TEMPORARY_DIRS: set[str] = set()
 
 
 @contextlib.contextmanager

@@ -26,7 +26,7 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from ..errors import EbsError, FmuError, naming_argument
-from ..fileio import read_toml
+from ..fileio import TEMPORARY_DIRS, read_toml
 from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
 from .harness import INPUT, OUTPUTS, FmuPlant
@@ -43,13 +43,17 @@ def build_physics_fmu() -> Iterator[Path]:
     from ..fmu.export import export_physics_fmu
 
     with tempfile.TemporaryDirectory(prefix="ebs-physics-") as tmp:
+        TEMPORARY_DIRS.add(tmp)
         try:
-            path = export_physics_fmu(Path(tmp) / "ActuatorPhysics.fmu")
-        except EbsError:
-            raise
-        except Exception as exc:  # the exporter may surface pythonfmu/build errors
-            raise FmuError(f"cannot build the physics plant FMU: {exc}") from None
-        yield Path(path)
+            try:
+                path = export_physics_fmu(Path(tmp) / "ActuatorPhysics.fmu")
+            except EbsError:
+                raise
+            except Exception as exc:  # the exporter may surface pythonfmu/build errors
+                raise FmuError(f"cannot build the physics plant FMU: {exc}") from None
+            yield Path(path)
+        finally:
+            TEMPORARY_DIRS.discard(tmp)
 
 
 class PlantSource:

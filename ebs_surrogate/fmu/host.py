@@ -31,6 +31,7 @@ from typing import Any
 
 from .. import interrupts
 from ..errors import FmuError
+from ..fileio import TEMPORARY_DIRS
 from ..units import Conversion, conversion
 from .calls import FATAL, FmuCallError, RealCalls
 
@@ -193,6 +194,7 @@ class CoSimFmu:
         step = md.defaultExperiment.stepSize if md.defaultExperiment else None
         self.step_size: float | None = float(step) if step is not None else None
         self._tmp = tempfile.mkdtemp(prefix="ebs-fmu-")
+        TEMPORARY_DIRS.add(self._tmp)
         self.fmu: Any = None
         self.initialised = False
         #: True once a call of this instance answered fmi2Fatal (see :meth:`note_status`)
@@ -312,6 +314,7 @@ class CoSimFmu:
             except Exception:  # noqa: S110
                 pass
         shutil.rmtree(self._tmp, ignore_errors=True)
+        TEMPORARY_DIRS.discard(self._tmp)
 
 
 def declared_fmi_version(path: str | Path) -> str | None:
