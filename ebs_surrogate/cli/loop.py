@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,8 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--update-baseline", action="store_true",
                    help="write this run's metrics as the baseline of --baseline DIR|FILE")
+    add_timeout(p, "fails (exit 1), with a line naming the FMU and the call it was in; the "
+                "files are written")
 
     p = add_command(sub, "test", _cmd_test,
             "run a scenario suite with one controller against one plant; JUnit report for CI")
@@ -42,6 +45,9 @@ def register(sub: Any) -> None:
     p.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
     p.add_argument("--plots", action="store_true",
                    help="also write response.png per scenario (about 1 s each)")
+    add_timeout(p, "fails, with a line naming the FMU and the call it was in, and the later "
+                "scenarios are not run (the FMU cannot be called again); every report is "
+                "written")
 
     p = add_command(sub, "fidelity", _cmd_fidelity,
             "surrogate vs reference plant in the loop: scenarios and the envelope grid")
@@ -58,6 +64,28 @@ def register(sub: Any) -> None:
                    "(100 + 8: every 20 bar from 0 to 180 to every 20 bar from 10 to 190), none")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+    add_timeout(p, "(of either plant) does not complete, with a line naming the FMU and the "
+                "call it was in, and the later runs are not run; the files are written")
+
+
+def add_timeout(p: argparse.ArgumentParser, after: str) -> None:
+    """``--timeout SECONDS``: the wall-clock limit of each scenario run."""
+    from ..closedloop.watchdog import ALLOWANCE, DEFAULT_LIMIT, PER_SIMULATED_SECOND
+
+    p.add_argument("--timeout", type=_timeout, default=DEFAULT_LIMIT, metavar="SECONDS",
+                   help=f"wall-clock limit of each scenario run, in s (default {ALLOWANCE:g} s "
+                        f"+ {PER_SIMULATED_SECOND:g} s per second of the scenario, e.g. "
+                        f"{DEFAULT_LIMIT.seconds(10.0):g} s for the 10 s hold_50bar; 0: no "
+                        f"limit); a run that exceeds it {after}")
+
+
+def _timeout(text: str) -> Any:
+    from ..closedloop.watchdog import parse_timeout
+
+    try:
+        return parse_timeout(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def closed_loop_options(p: argparse.ArgumentParser) -> None:
@@ -81,7 +109,7 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
 def _cmd_closed_loop(args: argparse.Namespace) -> int:
     from ..closedloop.job import run_closed_loop_job
 
-    run = run_closed_loop_job(
+    return _closed_loop_lines(run_closed_loop_job(
         args.plant,
         args.scenario,
         args.out,
@@ -91,7 +119,13 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         baseline=args.baseline,
         update_baseline=args.update_baseline,
         seed=args.seed,
-    )
+        timeout=args.timeout,
+        done=_closed_loop_lines,
+    ))
+
+
+def _closed_loop_lines(run: Any) -> int:
+    """Print the verdict of a ``closed-loop`` run and its details; return the exit code."""
     doc = run.document
     verdict = "PASS" if run.passed else "FAIL"
     print(f"{run.scenario} with {doc['controller']} on {doc['plant']}: {verdict} "
@@ -151,37 +185,46 @@ def _suite_line(run: Any) -> str:
 
 def _cmd_test(args: argparse.Namespace) -> int:
     from ..closedloop.job import ClosedLoopRun
-    from ..closedloop.suite import run_suite
+    from ..closedloop.suite import SuiteResult, run_suite
 
     def progress(run: ClosedLoopRun) -> None:
         print(_suite_line(run), flush=True)
 
-    res = run_suite(
+    def done(res: SuiteResult) -> int:
+        n = len(res.runs)
+        print(f"{n} scenario(s) with {args.controller} on {args.plant}: {n - res.n_failed} "
+              f"passed, {res.n_failed} failed; summary in {res.out_dir / 'summary.json'}"
+              + (f"; JUnit report {res.junit}" if res.junit is not None else ""))
+        return res.exit_code
+
+    return done(run_suite(
         args.plant, args.controller, args.out,
         scenarios=args.scenario or (), suite_dir=args.suite, baseline=args.baseline,
         junit=args.junit, controller_map=args.controller_map, plant_map=args.plant_map,
-        seed=args.seed, plot=args.plots, progress=progress,
-    )
-    n = len(res.runs)
-    print(f"{n} scenario(s) with {args.controller} on {args.plant}: {n - res.n_failed} passed, "
-          f"{res.n_failed} failed; summary in {res.out_dir / 'summary.json'}"
-          + (f"; JUnit report {res.junit}" if res.junit is not None else ""))
-    return res.exit_code
+        seed=args.seed, plot=args.plots, progress=progress, timeout=args.timeout, done=done,
+    ))
 
 
 def _cmd_fidelity(args: argparse.Namespace) -> int:
-    from ..closedloop.fidelity_job import run_fidelity_job, target_lines
+    from ..closedloop.fidelity_job import run_fidelity_job
 
-    run = run_fidelity_job(
+    return _fidelity_lines(run_fidelity_job(
         args.plant, args.out, reference=args.reference, controller=args.controller,
-        scenarios=args.scenario, grid=args.grid, seed=args.seed,
-    )
+        scenarios=args.scenario, grid=args.grid, seed=args.seed, timeout=args.timeout,
+        done=functools.partial(_fidelity_lines, out=args.out),
+    ), out=args.out)
+
+
+def _fidelity_lines(run: Any, *, out: str) -> int:
+    """Print the targets of a ``fidelity`` run and where its files are; return the exit code."""
+    from ..closedloop.fidelity_job import target_lines
+
     for line in target_lines(run.doc):
         print(line)
     for line in run.doc.get("figure_errors", []):
         print(f"WARNING: {line}")
     code = run.exit_code
     verdict = "all targets met" if code == 0 else "targets missed"
-    print(f"{verdict}; table in {Path(args.out) / 'fidelity.md'}, every cell in "
-          f"{Path(args.out) / 'fidelity.json'}")
+    print(f"{verdict}; table in {Path(out) / 'fidelity.md'}, every cell in "
+          f"{Path(out) / 'fidelity.json'}")
     return code

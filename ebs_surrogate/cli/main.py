@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
 import signal
 import sys
 import threading
+import traceback
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -199,10 +201,27 @@ def _stdout_reader_may_leave() -> Iterator[None]:
         sys.stdout = stream
 
 
+def _report_error(command: str, exc: BaseException) -> int:
+    """Print what ended a run that ran out of time before its reports were written (the
+    watchdog thread of :mod:`..closedloop.watchdog`); return the exit code."""
+    if isinstance(exc, EbsError):
+        print(f"{PROG} {command}: error: {error_message(exc)}", file=sys.stderr)
+        return 2
+    if isinstance(exc, OSError):
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"{PROG} {command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    traceback.print_exception(exc)
+    return 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit code."""
+    from ..closedloop import watchdog
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    watchdog.report_error[0] = functools.partial(_report_error, args.command)
     try:
         with _signals_unwind(), _stdout_reader_may_leave():
             return int(args.func(args))

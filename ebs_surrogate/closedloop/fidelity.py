@@ -17,7 +17,8 @@ no surrogate run below −1 bar.  Each plant is instantiated once and reset betw
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Sequence
+import functools
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ from .job import _fidelity_checks, check_seed, evaluate
 from .plant_io import PLANT_ROLES, plant_file
 from .scenario_model import Scenario
 from .surrogate_file import beyond_data, surrogate_data_top, surrogate_limits, surrogate_model
+from .watchdog import Stuck, TimeLimit, opening, time_limit
 
 # The grid and the cell scores live in .envelope; they are imported from here as before.
 __all__ = [
@@ -122,19 +124,26 @@ def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: st
 
 
 def _run_pair(plants: tuple[Plant, Plant], labels: tuple[str, str], controller: str,
-              scenario: Scenario, seed: int, stopped: str | None
+              scenario: Scenario, seed: int, stopped: str | None, limit: float | None = None,
+              expired: Callable[..., int] | None = None,
               ) -> tuple[ClosedLoopResult, ClosedLoopResult, str | None]:
     """The reference and the surrogate run on ``scenario``, and why later runs are not run.
 
     Once a plant FMU has answered ``fmi2Fatal``, FMI 2.0 allows no further call of it (not even
     a reset): from then on (``stopped`` set) neither plant is run and both results say why.
+    Each run has the wall-clock limit ``limit`` (s); if it runs out, ``expired(done, who,
+    stuck)`` is called with the results of the pair so far (:func:`~.watchdog.time_limit`).
     """
     if stopped is not None:
         ref, sur = (ClosedLoopResult.not_run(stopped, scenario=scenario.name, plant=label,
                                              controller=controller) for label in labels)
         return ref, sur, stopped
-    ref, sur = (_run(plant, controller, scenario, seed, label)
-                for plant, label in zip(plants, labels, strict=True))
+    done: list[ClosedLoopResult] = []
+    for who, plant, label in zip(("reference", "surrogate"), plants, labels, strict=True):
+        with time_limit(limit, None if expired is None
+                        else functools.partial(expired, list(done), who)):
+            done.append(_run(plant, controller, scenario, seed, label))
+    ref, sur = done
     for who, plant in zip(("reference", "surrogate"), plants, strict=True):
         if stopped is None and getattr(plant, "fatal", False):
             stopped = f"not run: the {who} plant FMU returned fmi2Fatal in `{scenario.name}`"
@@ -263,6 +272,8 @@ def run_fidelity(
     seed: int = 0,
     progress: Any = None,
     ready: Any = None,
+    timeout: TimeLimit | None = None,
+    timed_out: Callable[[FidelityRun], int] | None = None,
 ) -> FidelityRun:
     """Run the scenarios and the envelope grid on the surrogate and the reference plant.
 
@@ -286,6 +297,16 @@ def run_fidelity(
     ready : callable, optional
         Called without arguments once both plants are open (the last input check), before the
         first run.
+    timeout : TimeLimit, optional
+        Wall-clock limit of each run (none by default).  A run that exceeds it does not
+        complete (``timed out: ...``, naming the FMU and its call), the later runs are not run
+        (the FMU is stuck in its call and cannot be called again; ``summary.stopped`` says
+        so), and the process ends (:func:`~.watchdog.time_limit`) with the code ``timed_out``
+        returns (it writes the files), else 1; with exit code 2 if the FMU was stuck in its
+        first initialisation.
+    timed_out : callable, optional
+        Called with the :class:`FidelityRun` of a run that ran out of time, from the watchdog
+        thread, before the process ends; returns the exit code.
 
     Returns
     -------
@@ -313,31 +334,67 @@ def run_fidelity(
                                for name, (lo, hi) in limits.items()}
     top = surrogate_data_top(model)
     doc["surrogate_data_top_pressure"] = top
+    # every run in order: (entry of doc, name, scenario, grid cell)
+    jobs: list[tuple[str, str, Scenario, dict[str, Any] | None]] = [
+        *(("scenarios", sc.name, sc, None) for sc in scs),
+        *(("grid", desc["cell"], sc, desc) for desc, sc in cases),
+        *(("held", sc.name, sc, None) for sc in grid.held_scenarios())]
+
+    def record(job: tuple[str, str, Scenario, dict[str, Any] | None],
+               r_ref: ClosedLoopResult, r_sur: ClosedLoopResult) -> None:
+        key, name, sc, desc = job
+        if desc is None:
+            doc[key][name] = _score_scenario(r_ref, r_sur, sc, top, limits)
+            run.scenario_runs[name] = (r_ref, r_sur)
+        else:
+            doc[key][name] = {**desc, **compare_cell(r_ref, r_sur, sc),
+                              "demand_beyond_data": beyond_data(sc, top),
+                              "surrogate_limited": _held(r_sur, limits)}
+        tick(name)
+
+    def finish(stopped: str | None) -> FidelityRun:
+        _summarise(doc)
+        doc["summary"]["stopped"] = stopped
+        return run
+
+    def expired(i: int, done: list[ClosedLoopResult], who: str, stuck: Stuck) -> int:
+        """Run ``i`` ran out of time (``who``'s, after the ``done`` ones of its pair): it did
+        not complete, the later runs are not run."""
+        assert timeout is not None
+        _, name, sc, _ = jobs[i]
+        stuck.refuse_first(timeout, sc.duration)
+        message = stuck.message(timeout, sc.duration,
+                                who=f"the {who} plant FMU {labels[len(done)]}")
+        stopped = (f"not run: the {who} plant FMU stopped answering in `{name}` and cannot "
+                   "be called again")
+        results = [*done, ClosedLoopResult.not_run(f"timed out: {message}", scenario=sc.name,
+                                                    plant=labels[len(done)],
+                                                    controller=controller)]
+        if len(results) < 2:  # the reference hung: the surrogate is not run either
+            results.append(ClosedLoopResult.not_run(stopped, scenario=sc.name, plant=labels[1],
+                                                    controller=controller))
+        record(jobs[i], results[0], results[1])
+        for job in jobs[i + 1:]:
+            r_ref, r_sur, _ = _run_pair(plants, labels, controller, job[2], seed, stopped)
+            record(job, r_ref, r_sur)
+        run = finish(f"timed out in `{name}`: {message}; the later runs were not run")
+        return timed_out(run) if timed_out is not None else run.exit_code
+
     stopped: str | None = None
-    with _reference_plant(reference, dt) as (ref_plant, ref_label), \
-            _surrogate_plant(path, dt) as sur_plant:
+    with contextlib.ExitStack() as stack:
+        with opening(timeout):
+            ref_plant, ref_label = stack.enter_context(_reference_plant(reference, dt))
+            sur_plant = stack.enter_context(_surrogate_plant(path, dt))
         plants, labels = (ref_plant, sur_plant), (ref_label, path.name)
         if ready is not None:
             ready()
-        for sc in scs:
-            r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
-            doc["scenarios"][sc.name] = _score_scenario(r_ref, r_sur, sc, top, limits)
-            run.scenario_runs[sc.name] = (r_ref, r_sur)
-            tick(sc.name)
-        for desc, sc in cases:
-            r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
-            doc["grid"][desc["cell"]] = {**desc, **compare_cell(r_ref, r_sur, sc),
-                                         "demand_beyond_data": beyond_data(sc, top),
-                                         "surrogate_limited": _held(r_sur, limits)}
-            tick(desc["cell"])
-        for sc in grid.held_scenarios():
-            r_ref, r_sur, stopped = _run_pair(plants, labels, controller, sc, seed, stopped)
-            doc["held"][sc.name] = _score_scenario(r_ref, r_sur, sc, top, limits)
-            run.scenario_runs[sc.name] = (r_ref, r_sur)
-            tick(sc.name)
-    _summarise(doc)
-    doc["summary"]["stopped"] = stopped
-    return run
+        for i, job in enumerate(jobs):
+            limit = None if timeout is None else timeout.seconds(job[2].duration)
+            r_ref, r_sur, stopped = _run_pair(
+                plants, labels, controller, job[2], seed, stopped, limit,
+                functools.partial(expired, i))
+            record(job, r_ref, r_sur)
+    return finish(stopped)
 
 
 def _score_scenario(r_ref: ClosedLoopResult, r_sur: ClosedLoopResult, sc: Scenario,

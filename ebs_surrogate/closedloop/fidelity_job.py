@@ -31,6 +31,7 @@ from .fidelity import (
     run_fidelity,
 )
 from .loop_result import ClosedLoopResult
+from .watchdog import TimeLimit
 
 __all__ = ["run_fidelity_job", "write_fidelity", "remove_earlier_run", "scenario_rows",
            "cell_rows", "markdown_table", "SCENARIO_HEAD", "CELL_HEAD"]
@@ -317,6 +318,8 @@ def run_fidelity_job(
     grid: str = "full",
     seed: int = 0,
     progress: Any = None,
+    timeout: TimeLimit | None = None,
+    done: Callable[[FidelityRun], int] | None = None,
 ) -> FidelityRun:
     """Run the fidelity envelope and write its files (see the module docstring).
 
@@ -338,6 +341,13 @@ def run_fidelity_job(
         Measurement-noise seed.
     progress : callable, optional
         Called with each run's name.
+    timeout : TimeLimit, optional
+        Wall-clock limit of each run (none by default).  A run that exceeds it does not
+        complete, the later runs are not run, the files are written and the process ends
+        with the code ``done`` returns, else 1 (see :func:`~.fidelity.run_fidelity`).
+    done : callable, optional
+        Called with the :class:`FidelityRun` of a run that ran out of time, once its files
+        are written, from the watchdog thread; returns the exit code.
 
     Returns
     -------
@@ -353,9 +363,16 @@ def run_fidelity_job(
     # created by write_fidelity: an FMU refused when it is opened (exit 2) leaves no folder
     check_writable_dir(out_dir, argument="out_dir")
     # once the plants are open: an FMU refused then is bad input, which keeps the earlier run
-    run = run_fidelity(plant, reference=reference, controller=controller, scenarios=scenarios,
-                       grid=GRIDS[grid], seed=seed, progress=progress,
-                       ready=lambda: remove_earlier_run(out_dir))
-    write_fidelity(run, out_dir)
-    run.out_dir = Path(out_dir)
-    return run
+    def write(run: FidelityRun) -> FidelityRun:
+        write_fidelity(run, out_dir)
+        run.out_dir = Path(out_dir)
+        return run
+
+    def timed_out(run: FidelityRun) -> int:
+        write(run)
+        return done(run) if done is not None else run.exit_code
+
+    return write(run_fidelity(
+        plant, reference=reference, controller=controller, scenarios=scenarios,
+        grid=GRIDS[grid], seed=seed, progress=progress, ready=lambda: remove_earlier_run(out_dir),
+        timeout=timeout, timed_out=timed_out))

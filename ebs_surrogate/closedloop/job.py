@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import json
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,7 @@ from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_fa
 from .scenario_model import Scenario, check_sample_time, whole_samples
 from .scenarios import load_scenario
 from .surrogate_file import beyond_data
+from .watchdog import Stuck, TimeLimit, opening, time_limit
 
 __all__ = [
     "ClosedLoopRun",
@@ -328,6 +330,8 @@ def run_closed_loop_job(
     baseline: BaselineSpec | None = None,
     update_baseline: bool = False,
     seed: int = 0,
+    timeout: TimeLimit | None = None,
+    done: Callable[[ClosedLoopRun], int] | None = None,
 ) -> ClosedLoopRun:
     """Run one scenario against one plant; write ``result.csv``, ``metrics.json``, ``response.png``.
 
@@ -354,6 +358,14 @@ def run_closed_loop_job(
         baseline (``baseline.updated`` is false and the run fails).
     seed : int
         Seed of the measurement noise (a whole number >= 0).
+    timeout : TimeLimit, optional
+        Wall-clock limit of the run (none by default).  A run that exceeds it fails
+        (``timed out: ...``, naming the FMU and its call), its files are written and the
+        process ends (:func:`~.watchdog.time_limit`) with the code ``done`` returns, else 1;
+        with exit code 2 if the FMU was stuck in its first initialisation.
+    done : callable, optional
+        Called with the :class:`ClosedLoopRun` of a run that ran out of time, from the
+        watchdog thread, before the process ends; returns the exit code.
 
     Returns
     -------
@@ -379,20 +391,47 @@ def run_closed_loop_job(
     elif base_path is not None:
         check_update(base_path, sc.name)
     check_writable_dir(out_dir, argument="out_dir")
-    with contextlib.ExitStack() as stack:
-        # the plant first: see the notes of open_plant
-        source = stack.enter_context(open_plant(plant, plant_map=plant_map, check_sample_time=None))
-        ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-        source.plant(_first_sample_time(ctrl, sc))
-        t0 = time.perf_counter()
-        run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
-                           baseline_file=None if base_path is None else str(base_path))
+    base_file = None if base_path is None else str(base_path)
+
+    def expired(t0: float, stuck: Stuck) -> int:
+        """The run ran out of time: it fails and its files are written."""
+        assert timeout is not None
+        stuck.refuse_first(timeout, sc.duration)
+        message = stuck.message(timeout, sc.duration)
+        run = skipped_run(sc, ctrl, source, seed=seed, reason=f"timed out: {message}",
+                          baseline_file=base_file)
         run.wall_time = time.perf_counter() - t0
+        _write_job(run, sc, out_dir, base_path if update_baseline else None,
+                   controller=controller, plant=plant, seed=seed)
+        return done(run) if done is not None else run.exit_code
+
+    with contextlib.ExitStack() as stack:
+        with opening(timeout):
+            # the plant first: see the notes of open_plant
+            source = stack.enter_context(open_plant(plant, plant_map=plant_map,
+                                                    check_sample_time=None))
+            ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
+            source.plant(_first_sample_time(ctrl, sc))
+        t0 = time.perf_counter()
+        limit = None if timeout is None else timeout.seconds(sc.duration)
+        with time_limit(limit, functools.partial(expired, t0)):
+            run = run_scenario(sc, ctrl, source, seed=seed, baseline=base_doc,
+                               baseline_file=base_file)
+        run.wall_time = time.perf_counter() - t0
+    _write_job(run, sc, out_dir, base_path if update_baseline else None,
+               controller=controller, plant=plant, seed=seed)
+    return run
+
+
+def _write_job(run: ClosedLoopRun, sc: Scenario, out_dir: str | Path, base_path: Path | None,
+               *, controller: str, plant: str, seed: int) -> None:
+    """Write the files of a ``closed-loop`` run, and its metrics as the baseline
+    ``base_path`` (``--update-baseline``) if given."""
     # created only now: a run refused on its input (exit 2) leaves no empty directory, nor
     # does one whose files cannot be written
     with removing_new_folders(out_dir):
         out = ensure_writable_dir(out_dir, argument="out_dir")
-        if base_path is not None and update_baseline:
+        if base_path is not None:
             if run.document["completed"] and run.document["metrics"]:
                 write_baseline(base_path, scenario=sc.name, controller=str(controller),
                                plant=str(plant), seed=seed, metrics=run.document["metrics"])
@@ -403,7 +442,6 @@ def run_closed_loop_job(
                     "message": "not updated: the run did not complete"}
                 run.document["passed"] = False
         write_run(run, out)
-    return run
 
 
 @contextlib.contextmanager

@@ -7,7 +7,8 @@ of an earlier run (a run that fails or breaks off leaves none claiming success) 
 scenarios one after the other with the plant FMU (and a controller FMU) instantiated once and
 re-initialised between scenarios.  If an FMU answers ``fmi2Fatal``, FMI 2.0 allows no further
 call of it: the remaining scenarios are not run and are reported as errors (``not run: ...``).
-It writes
+So after a scenario that ran out of its wall-clock limit (``timeout``, :mod:`.watchdog`): the
+FMU is stuck in its call; the reports are written at once and the process ends.  It writes
 
 * ``OUT/<scenario>/result.csv`` and ``metrics.json`` per scenario (as ``closed-loop`` does;
   ``response.png`` too with ``plot=True``);
@@ -22,6 +23,7 @@ scenarios if neither is given.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import stat
@@ -46,6 +48,7 @@ from .plant_io import open_plant
 from .runresult import ClosedLoopRun, baseline_failures, limit_failures
 from .scenario_model import Scenario
 from .scenarios import known_scenarios, load_scenario
+from .watchdog import Stuck, TimeLimit, opening, time_limit
 
 __all__ = ["SuiteResult", "collect_scenarios", "run_suite"]
 
@@ -254,6 +257,8 @@ def run_suite(
     seed: int = 0,
     plot: bool = False,
     progress: Callable[[ClosedLoopRun], None] | None = None,
+    timeout: TimeLimit | None = None,
+    done: Callable[[SuiteResult], int] | None = None,
 ) -> SuiteResult:
     """Run a scenario suite (see the module docstring).
 
@@ -282,6 +287,15 @@ def run_suite(
         Also write ``response.png`` per scenario (about as costly as the run itself).
     progress : callable, optional
         Called with each :class:`~ebs_surrogate.closedloop.runresult.ClosedLoopRun` as it finishes.
+    timeout : TimeLimit, optional
+        Wall-clock limit of each scenario's run (none by default).  A run that exceeds it
+        fails (``timed out: ...``, naming the FMU and its call), the later scenarios are not
+        run (the FMU is stuck in its call and cannot be called again), every report is
+        written and the process ends (:func:`~.watchdog.time_limit`) with the code ``done``
+        returns, else 1; with exit code 2 if the FMU was stuck in its first initialisation.
+    done : callable, optional
+        Called with the :class:`SuiteResult` of a suite that ran out of time, from the
+        watchdog thread, before the process ends; returns the exit code.
 
     Raises
     ------
@@ -312,48 +326,22 @@ def run_suite(
     _check_outputs(out, scs, report)
     stale = [out / "summary.json", *([report] if report is not None else [])]
     started = False
-    try:
-        runs: list[ClosedLoopRun] = []
-        times: list[float] = []
-        with contextlib.ExitStack() as stack:
-            # the plant first: see the notes of open_plant
-            source = stack.enter_context(open_plant(plant, plant_map=plant_map,
-                                                    check_sample_time=None))
-            ctrl = stack.enter_context(open_controller(controller, controller_map=controller_map))
-            # every scenario at its controller's sample time, and the plant at each: checked
-            # before the first run, so that bad input runs nothing and writes nothing
-            for sc in scs:
-                dt = ctrl.controller(sc.sample_time).sample_time
-                at_sample_time(sc, dt).check_length()
-                source.plant(dt)
-            # Every input is checked and the run starts: from here a run that fails or breaks
-            # off leaves no report (of an earlier run, or half of this one's) claiming success.
-            started = True
-            _remove_stale(stale)
-            stopped: str | None = None
-            for sc, base in zip(scs, bases, strict=True):
-                t0 = time.perf_counter()
-                if stopped is None:
-                    run = run_scenario(sc, ctrl, source, seed=seed,
-                                       baseline=None if base is None else base[0],
-                                       baseline_file=None if base is None else base[1])
-                else:
-                    run = skipped_run(sc, ctrl, source, seed=seed, reason=stopped,
-                                      baseline_file=None if base is None else base[1])
-                times.append(time.perf_counter() - t0)
-                scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
-                write_run(run, scenario_dir, plot=plot)
-                runs.append(run)
-                if progress is not None:
-                    progress(run)
-                if stopped is None and (source.fatal or ctrl.fatal):
-                    what = "plant" if source.fatal else "controller"
-                    stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
-                               f"`{sc.name}`, after which FMI 2.0 allows no call of it")
-        out = ensure_writable_dir(out, argument="out_dir")
+    runs: list[ClosedLoopRun] = []
+    times: list[float] = []
+
+    def add(run: ClosedLoopRun, sc: Scenario, seconds: float) -> None:
+        times.append(seconds)
+        scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
+        write_run(run, scenario_dir, plot=plot)
+        runs.append(run)
+        if progress is not None:
+            progress(run)
+
+    def finish() -> SuiteResult:
+        done = ensure_writable_dir(out, argument="out_dir")
         summary = _summary(runs, plant=plant, controller=controller, seed=seed,
                            baseline=baseline)
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        atomic_write_text(done / "summary.json", json.dumps(summary, indent=2) + "\n")
         if report is not None:
             report.parent.mkdir(parents=True, exist_ok=True)
             write_junit(report, [r.document for r in runs],
@@ -361,11 +349,75 @@ def run_suite(
                         properties={"plant": plant, "controller": controller, "seed": seed,
                                     "baseline": summary["baseline"]},
                         times=times)
+        return SuiteResult(runs, summary, done, report, times)
+
+    def expired(i: int, t0: float, stuck: Stuck) -> int:
+        """The scenario ``i`` ran out of time: it fails, the later ones are not run."""
+        assert timeout is not None
+        sc = scs[i]
+        stuck.refuse_first(timeout, sc.duration)
+        message = stuck.message(timeout, sc.duration)
+        try:
+            add(skipped_run(sc, ctrl, source, seed=seed, reason=f"timed out: {message}",
+                            baseline_file=_file(bases[i])), sc, time.perf_counter() - t0)
+            hung = stuck.who or "the run"
+            why = (f"not run: {hung} stopped answering in scenario `{sc.name}` and cannot be "
+                   "called again (run these scenarios alone with --scenario)")
+            for later, base in zip(scs[i + 1:], bases[i + 1:], strict=True):
+                add(skipped_run(later, ctrl, source, seed=seed, reason=why,
+                                baseline_file=_file(base)), later, 0.0)
+            res = finish()
+        except BaseException:
+            _remove_stale(stale, quiet=True)
+            raise
+        return done(res) if done is not None else res.exit_code
+
+    try:
+        with contextlib.ExitStack() as stack:
+            with opening(timeout):
+                # the plant first: see the notes of open_plant
+                source = stack.enter_context(open_plant(plant, plant_map=plant_map,
+                                                        check_sample_time=None))
+                ctrl = stack.enter_context(open_controller(controller,
+                                                           controller_map=controller_map))
+                # every scenario at its controller's sample time, and the plant at each:
+                # checked before the first run, so that bad input runs nothing, writes nothing
+                for sc in scs:
+                    dt = ctrl.controller(sc.sample_time).sample_time
+                    at_sample_time(sc, dt).check_length()
+                    source.plant(dt)
+            # Every input is checked and the run starts: from here a run that fails or breaks
+            # off leaves no report (of an earlier run, or half of this one's) claiming success.
+            started = True
+            _remove_stale(stale)
+            stopped: str | None = None
+            for i, (sc, base) in enumerate(zip(scs, bases, strict=True)):
+                t0 = time.perf_counter()
+                if stopped is None:
+                    limit = None if timeout is None else timeout.seconds(sc.duration)
+                    with time_limit(limit, functools.partial(expired, i, t0)):
+                        run = run_scenario(sc, ctrl, source, seed=seed,
+                                           baseline=None if base is None else base[0],
+                                           baseline_file=_file(base))
+                else:
+                    run = skipped_run(sc, ctrl, source, seed=seed, reason=stopped,
+                                      baseline_file=_file(base))
+                add(run, sc, time.perf_counter() - t0)
+                if stopped is None and (source.fatal or ctrl.fatal):
+                    what = "plant" if source.fatal else "controller"
+                    stopped = (f"not run: the {what} FMU returned fmi2Fatal in scenario "
+                               f"`{sc.name}`, after which FMI 2.0 allows no call of it")
+        res = finish()
     except BaseException:
         if started:  # e.g. the JUnit report could not be written: no summary alone either
             _remove_stale(stale, quiet=True)
         raise
-    return SuiteResult(runs, summary, out, report, times)
+    return res
+
+
+def _file(base: tuple[dict[str, Any], str] | None) -> str | None:
+    """The baseline file of a scenario, if it has one."""
+    return None if base is None else base[1]
 
 
 def _summary(runs: Sequence[ClosedLoopRun], *, plant: str, controller: str, seed: int,
