@@ -262,6 +262,66 @@ def opening(limit: TimeLimit | None) -> contextlib.AbstractContextManager[None]:
     return time_limit(limit.allowance, refuse)
 
 
+@dataclass
+class _Limit:
+    """The limit the watchdog keeps: until when, on which thread, what to call."""
+
+    deadline: float
+    seconds: float
+    ident: int
+    expired: Callable[[Stuck], int]
+
+
+class _Watchdog:
+    """One thread for the process, armed by :func:`time_limit`: arming and disarming take a
+    lock (a thread started per run cost about 0.5 ms, a sixth of a 1 s grid cell of the native
+    surrogate)."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.limit: _Limit | None = None
+        self.fired = False
+        self.thread: threading.Thread | None = None
+
+    def arm(self, limit: _Limit) -> None:
+        with self.cond:
+            if self.thread is None:
+                self.thread = threading.Thread(target=self._watch, name="ebs-surrogate-timeout",
+                                               daemon=True)
+                self.thread.start()
+            self.limit = limit
+            self.cond.notify()
+
+    def disarm(self) -> bool:
+        """Take the limit off; True if it had run out (the watchdog has the process)."""
+        with self.cond:
+            self.limit = None
+            return self.fired
+
+    def _watch(self) -> None:
+        with self.cond:
+            while True:
+                limit = self.limit
+                left = math.inf if limit is None else limit.deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.cond.wait(None if limit is None else min(left, 3600.0))  # 1e300 s too
+            self.fired = True
+        assert limit is not None
+        code = 2
+        try:
+            stuck = stuck_in(limit.ident)
+            stuck.seconds = limit.seconds
+            code = limit.expired(stuck)
+        except BaseException as exc:  # noqa: BLE001 - reported; the process ends either way
+            code = report_error[0](exc)
+        finally:
+            _end(code)
+
+
+_WATCHDOG = _Watchdog()
+
+
 @contextlib.contextmanager
 def time_limit(seconds: float | None, expired: Callable[[Stuck], int] | None
                ) -> Iterator[None]:
@@ -271,41 +331,16 @@ def time_limit(seconds: float | None, expired: Callable[[Stuck], int] | None
     where the calling thread is stuck; it writes what is to be written and returns the exit
     code, and the process ends with it (an exception from it is reported as an error, exit 2,
     see :data:`report_error`).  The calling thread, should its call return meanwhile, waits
-    at the end of the block for the process to end.
+    at the end of the block for the process to end.  Limits do not nest: one at a time.
     """
     if seconds is None or expired is None:
         yield
         return
-    call = expired
-    ident = threading.get_ident()
-    done = threading.Event()
-    lock = threading.Lock()
-    fired = threading.Event()
-
-    def watch() -> None:
-        if done.wait(seconds):
-            return
-        with lock:
-            if done.is_set():
-                return
-            fired.set()
-        code = 2
-        try:
-            stuck = stuck_in(ident)
-            stuck.seconds = seconds
-            code = call(stuck)
-        except BaseException as exc:  # noqa: BLE001 - reported; the process ends either way
-            code = report_error[0](exc)
-        finally:
-            _end(code)
-
-    threading.Thread(target=watch, name="ebs-surrogate-timeout", daemon=True).start()
+    _WATCHDOG.arm(_Limit(time.monotonic() + seconds, seconds, threading.get_ident(), expired))
     try:
         yield
     finally:
-        with lock:
-            done.set()
-        if fired.is_set():  # the watchdog writes the reports and ends the process
+        if _WATCHDOG.disarm():  # the watchdog writes the reports and ends the process
             while True:
                 with contextlib.suppress(BaseException):
                     time.sleep(60)
