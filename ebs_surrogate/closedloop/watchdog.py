@@ -34,7 +34,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -158,7 +157,9 @@ class Stuck:
 #: the sample closure of :class:`~.fmu_plant.FmuPlant`.
 _CALLS = {"set_inputs": "fmi2SetReal", "do_step": "fmi2DoStep", "get_outputs": "fmi2GetReal",
           "get_flags": "fmi2GetBoolean", "set_real": "fmi2SetReal", "get_real": "fmi2GetReal"}
-_PACKAGE = str(Path(__file__).resolve().parents[1])
+#: The package folder as the code objects of its modules spell it (not resolved: through a
+#: link it is the link's path).
+_PACKAGE = os.path.dirname(os.path.dirname(__file__))
 
 
 def _ours(frame: FrameType, module: str) -> bool:
