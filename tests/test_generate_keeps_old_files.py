@@ -32,6 +32,16 @@ def short_sets(monkeypatch, short_dir: Path) -> None:
     monkeypatch.setattr(plant, "generate_steps", lambda seed: ds)
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler for the test: a suite started in the background (``nohup
+    pytest &``) inherits SIGINT ignored, which the command line respects, so Ctrl-C would
+    not reach it there at all."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def old_folder(path: Path) -> Path:
     path.mkdir()
     for name, text in OLD.items():
@@ -111,7 +121,7 @@ def test_a_failed_run_leaves_no_folder_it_made(tmp_path, capsys, monkeypatch, sh
 
 
 def test_an_interrupt_while_the_files_are_renamed_waits_for_the_whole_set(
-        tmp_path, capsys, monkeypatch, short_sets):
+        tmp_path, capsys, monkeypatch, short_sets, python_sigint):
     # Ctrl-C after the first file is in place: the others follow before it ends the command.
     out = old_folder(tmp_path / "data")
     real = os.replace
