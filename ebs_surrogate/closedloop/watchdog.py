@@ -1,4 +1,5 @@
-"""Wall-clock limits of the closed-loop commands (``--timeout``): a watchdog thread per run.
+"""Wall-clock limits of the closed-loop commands (``--timeout``): one watchdog thread, armed per
+run.
 
 The controller and the plant run in this process, in the main thread, through fmpy (an FMU) or
 as Python objects.  A call that never returns (``fmi2DoStep`` of a deadlocked FMU, an endless
@@ -9,7 +10,7 @@ to say which FMU (or Python controller) it was in, and in which call (:class:`St
 the command's ``expired`` function -- it writes the reports of what completed and of this run
 as failed, and returns the exit code -- and ends the process with that code (``os._exit``),
 the main thread still inside the call.  Nothing is measured or checked per sample: a run that
-ends in time costs one thread start.
+ends in time costs arming and disarming the one watchdog thread of the process (a lock).
 
 The limit of a run (:class:`TimeLimit`) is by default :data:`ALLOWANCE` seconds plus
 :data:`PER_SIMULATED_SECOND` times the scenario's simulated duration: far above any honest run
