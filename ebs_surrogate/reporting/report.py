@@ -9,6 +9,7 @@ from typing import Any
 
 from ..closedloop.fidelity_job import markdown_table
 from ..fileio import atomic_write_text
+from ..identification.stopping import SIM_STOP_MESSAGES
 
 __all__ = ["write_report", "render_report"]
 
@@ -188,6 +189,13 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _sim_stop_text(message: str) -> str:
+    """Why the output-error fit stopped, and whether that was its iteration budget."""
+    if message.startswith(SIM_STOP_MESSAGES["max_iter"].split("{")[0]):
+        return f"{message}: the iteration budget, not convergence"
+    return message
+
+
 def _actuator_section(s: dict[str, Any]) -> list[str]:
     a = s["actuator"]
     rows = []
@@ -216,7 +224,7 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         + f"; MFs per regressor {a['n_mfs']} ({a['n_rules']} rules), trained for the "
         f"{a.get('focus', 'prediction')} (free-run) error: {a['n_iter']} one-step LM iterations "
         f"as the start, then {a.get('sim_n_iter', 0)} output-error iterations "
-        f"({a.get('sim_message', '')}: the iteration budget, not convergence); every rule "
+        f"({_sim_stop_text(a.get('sim_message', ''))}); every rule "
         f"shrunk towards the ARX with weight {_num(a.get('shrinkage'), '.3g')} samples, chosen "
         + ("by the free-run error on data the fit does not see (blocked cross-validation)"
            if a.get("focus") == "simulation" else "by GCV")
