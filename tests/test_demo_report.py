@@ -11,6 +11,48 @@ import pytest
 from ebs_surrogate.reporting import report
 
 
+def _targets(**missed: Any) -> dict[str, Any]:
+    """The fidelity targets of the seed-0 demo, all met, with ``missed`` values failing."""
+    t = {"scenarios": {"pass": True, "target": 8, "value": 8},
+         "cells_within_fraction": {"pass": True, "target": 0.95, "value": 28 / 29},
+         "held": {"pass": True, "target": 2, "value": 2},
+         "min_pressure": {"pass": True, "target": -1.0, "value": -0.42},
+         "completed": {"pass": True, "target": 0, "value": 0}}
+    for key, value in missed.items():
+        t[key] = {**t[key], "pass": False, "value": value}
+    return t
+
+
+def _overall(targets: dict[str, Any]) -> str:
+    passed = all(t["pass"] for t in targets.values())
+    summary = {"fmu_checks_passed": True, "checks_passed": passed,
+               "closed_loop": {"passed": passed, "targets": targets}}
+    return report._overall_lines(summary)[0]
+
+
+@pytest.mark.parametrize(("key", "value", "shown"), [
+    ("min_pressure", -4.15, "lowest surrogate pressure -4.15 bar (target ≥ -1.0 bar)"),
+    ("completed", 2, "runs not completed 2 (target: 0)"),
+    ("cells_within_fraction", 26 / 29, "envelope step cells within 89.7 % (target ≥ 95 %)"),
+])
+def test_the_overall_line_names_the_target_it_missed(key, value, shown):
+    # A surrogate that falls to -4.15 bar (seed 2 of docs/reference_plant.md) said "FAILED"
+    # beside "scenarios 8 of 8; envelope cells within 97 %; held steps 2 of 2": the floor and
+    # the completed runs were not in the line, and no part said which one was missed.
+    line = _overall(_targets(**{key: value}))
+    assert line.startswith("**Overall: FAILED**")
+    assert f"{shown}: **MISSED** (section 5)" in line
+    assert line.count("**MISSED**") == 1 and line.count(": met") == 4
+    assert "section 4" not in line  # the FMU checks passed
+
+
+def test_the_overall_line_of_a_passed_run_names_every_target_met():
+    line = _overall(_targets())
+    assert line.startswith("**Overall: PASSED**")
+    assert "envelope step cells within 96.6 % (target ≥ 95 %): met" in line
+    assert "MISSED" not in line and "section" not in line
+
+
 def _actuator_summary(sim_message: str) -> dict[str, Any]:
     return {"actuator": {"terms": ["actuator_volume(k-1)"], "n_mfs": [2], "n_rules": 2,
                          "n_iter": 15, "focus": "simulation", "sim_n_iter": 5,

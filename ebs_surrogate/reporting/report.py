@@ -368,22 +368,35 @@ def _timing_section(s: dict[str, Any]) -> list[str]:
     ]
 
 
+def _target_text(key: str, t: dict[str, Any]) -> str:
+    """One closed-loop target of the overall line: its value against the target."""
+    value, target = t.get("value"), t.get("target")
+    if key == "scenarios":
+        return f"scenarios meeting every fidelity target {value} of {target} (target: all)"
+    if key == "cells_within_fraction":  # as section 5 prints it, not rounded to a whole 90 %
+        return (f"envelope step cells within {_num(_scaled(value, 100.0), '.1f')} % "
+                f"(target ≥ {_num(_scaled(target, 100.0), '.0f')} %)")
+    if key == "held":
+        return f"held steps {value} of {target} (target: all)"
+    if key == "min_pressure":
+        return (f"lowest surrogate pressure {_num(value)} bar "
+                f"(target ≥ {_num(target, '.1f')} bar)")
+    if key == "completed":
+        return f"runs not completed {value} (target: {target})"
+    return f"{key} {_num(value)} (target {_num(target)})"
+
+
 def _overall_lines(summary: dict[str, Any]) -> list[str]:
-    """The verdict first, with what it is made of; then any note the run raised."""
+    """The verdict first, with what it is made of (every closed-loop target, met or missed);
+    then any note the run raised."""
     cl = summary["closed_loop"]
-    t = cl.get("targets", {})
-    parts = [f"FMU checks {'passed' if summary.get('fmu_checks_passed') else '**failed**'}"]
-    if "scenarios" in t:
-        parts.append(f"scenarios meeting every fidelity target {t['scenarios']['value']} of "
-                     f"{t['scenarios']['target']} (target: all)")
-    frac = t.get("cells_within_fraction", {}).get("value")
-    if frac is not None:
-        parts.append(f"envelope cells within {100 * frac:.0f} % (target ≥ 95 %)")
-    if "held" in t:
-        parts.append(f"held steps {t['held']['value']} of {t['held']['target']} (target: all)")
-    ok = bool(summary.get("checks_passed", summary.get("fmu_checks_passed") and cl["passed"]))
-    lines = [f"**Overall: {'PASSED' if ok else 'FAILED'}** — " + "; ".join(parts)
-             + ("." if ok else " (sections 4 and 5)."), ""]
+    fmu_ok = bool(summary.get("fmu_checks_passed"))
+    parts = [f"FMU checks {'passed' if fmu_ok else '**failed** (section 4)'}"]
+    for key, t in cl.get("targets", {}).items():
+        met = bool(t.get("pass"))
+        parts.append(_target_text(key, t) + (": met" if met else ": **MISSED** (section 5)"))
+    ok = bool(summary.get("checks_passed", fmu_ok and cl["passed"]))
+    lines = [f"**Overall: {'PASSED' if ok else 'FAILED'}** — " + "; ".join(parts) + ".", ""]
     if summary.get("notes"):
         lines += ["**Notes from the run:** " + "; ".join(summary["notes"]), ""]
     return lines
