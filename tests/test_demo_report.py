@@ -4,11 +4,17 @@ actuator model was trained and what it says about a bad model, on small summarie
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
+import numpy as np
 import pytest
 
+from ebs_surrogate.data import Dataset
 from ebs_surrogate.reporting import report
+from tests import models
 
 
 def _targets(**missed: Any) -> dict[str, Any]:
@@ -23,10 +29,11 @@ def _targets(**missed: Any) -> dict[str, Any]:
     return t
 
 
-def _overall(targets: dict[str, Any]) -> str:
+def _overall(targets: dict[str, Any], faults: list[str] | None = None) -> str:
     passed = all(t["pass"] for t in targets.values())
-    summary = {"fmu_checks_passed": True, "checks_passed": passed,
-               "closed_loop": {"passed": passed, "targets": targets}}
+    summary = {"fmu_checks_passed": True, "checks_passed": passed and not faults,
+               "closed_loop": {"passed": passed, "targets": targets},
+               "actuator": {"faults": faults or []}}
     return report._overall_lines(summary)[0]
 
 
@@ -53,6 +60,13 @@ def test_the_overall_line_of_a_passed_run_names_every_target_met():
     assert "MISSED" not in line and "section" not in line
 
 
+def test_an_actuator_model_fault_fails_the_overall_line():
+    fault = "the CANFIS free run on val2 DIVERGES: ...; do not use this model"
+    line = _overall(_targets(), faults=[fault])
+    assert line.startswith("**Overall: FAILED**")
+    assert f"actuator model: **{fault}** (section 3)" in line
+
+
 def _actuator_summary(sim_message: str) -> dict[str, Any]:
     return {"actuator": {"terms": ["actuator_volume(k-1)"], "n_mfs": [2], "n_rules": 2,
                          "n_iter": 15, "focus": "simulation", "sim_n_iter": 5,
@@ -71,3 +85,42 @@ def test_the_output_error_fit_is_said_to_have_used_its_budget_only_when_it_did(m
     text = "\n".join(report._actuator_section(_actuator_summary(message)))
     assert f"({message}" in text
     assert ("the iteration budget, not convergence" in text) == budget
+
+
+def _record(name: str, n: int = 400) -> Dataset:
+    """A plunger command and the pressure and volume of a first-order actuator."""
+    t = np.arange(n) * models.TS
+    cmd = 5.0 + 4.0 * np.sin(2 * np.pi * 3.0 * t)
+    vol = np.zeros(n)
+    for k in range(1, n):
+        vol[k] = vol[k - 1] + models.ALPHA * (cmd[k - 1] / models.GAIN - vol[k - 1])
+    cols = {"plunger_cmd": cmd, "actuator_pressure": models.STIFF * vol,
+            "actuator_volume": vol}
+    return Dataset(t, cols, {k: models.UNITS[k] for k in cols}, name)
+
+
+def test_the_demo_reports_an_actuator_model_that_kept_its_untrained_start(
+        tmp_path: Path, monkeypatch):
+    # The demo gathered the verdicts of each record and of the closed-loop check, not those
+    # training found about the model itself: a model that kept its untrained start (or the
+    # ARX) was printed as an ordinary fit and the run could say PASSED.
+    from ebs_surrogate.closedloop import checked_fit
+    from ebs_surrogate.reporting import demo
+
+    kept = ("training KEPT ITS UNTRAINED START (the grid partition with least-squares "
+            "consequents): no iteration improved the cost it selects on")
+    plant = models.servo_plant_model(0.0)
+    model = dataclasses.replace(plant, arx=models.zero_arx(plant.lower, plant.upper, 2),
+                                metrics={"model_verdicts": [kept], "verdicts": [kept]})
+    result = SimpleNamespace(n_iter=0, best_iter=0, focus="simulation", ridge=0.0,
+                             sim_cost_history=[1.0], sim_message="reached max_iter=0")
+    fitted = checked_fit.CheckedFit(model, result, model.structure, (1, 1), {"runs": 0})
+    monkeypatch.setattr(checked_fit, "train_checked", lambda *args, **kwargs: fitted)
+    (tmp_path / "models").mkdir()
+    (tmp_path / "figures").mkdir()
+    _, _, summary = demo._actuator_step(tmp_path, _record("train"), _record("steps"),
+                                        {"val1": _record("val1")})
+    assert summary["verdicts"][0] == kept
+    assert summary["faults"][0] == kept
+    text = "\n".join(report._actuator_section({"actuator": summary}))
+    assert f"**Warnings:** {kept}" in text

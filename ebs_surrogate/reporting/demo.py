@@ -326,7 +326,9 @@ def _run(root: Path, seed: int, stage: Any, done: Any, worker: bool) -> dict[str
     done(DEMO_STEPS[4], t0)
 
     fmu_ok = all(e["valid"] and e.get("identical", True) for e in fmu_summary.values())
-    summary["checks_passed"] = bool(fmu_ok and fid["passed"])
+    # A model whose free run diverges, is worse than its ARX, kept its untrained start or fails
+    # the closed-loop check fails the run, whatever the closed loop measured.
+    summary["checks_passed"] = bool(fmu_ok and fid["passed"] and not summary["actuator"]["faults"])
     summary["fmu_checks_passed"] = bool(fmu_ok)
     return summary
 
@@ -336,7 +338,7 @@ def _actuator_step(
 ) -> tuple[NarxModel, Path, dict[str, Any]]:
     """Step 3: train the actuator preset (with its closed-loop check), score and plot it."""
     from ..closedloop.checked_fit import train_checked
-    from ..identification.evaluation import evaluate_model
+    from ..identification.evaluation import evaluate_model, model_verdicts, strict_verdicts
     from ..identification.freerun import free_run
     from ..identification.identify import TrainingSettings
     from ..identification.modelfile import save_model
@@ -374,7 +376,9 @@ def _actuator_step(
                    "upper": hi if math.isfinite(hi) else None}
             for name, (lo, hi) in act.limits_by_output().items()},
         "excursions": {},
-        "verdicts": [],
+        # What training found about the model itself (it kept its untrained start or the ARX,
+        # the closed-loop check's findings), then each record's verdicts.
+        "verdicts": model_verdicts(act.metrics or {}),
         "figures": {},
     }
     for name, ds in {"train": train, "steps": steps, **val}.items():
@@ -395,7 +399,7 @@ def _actuator_step(
             key = f"actuator_{name}"
             save_figure(fig, figs / f"{key}.png")
             act_summary["figures"][key] = f"figures/{key}.png"
-    act_summary["verdicts"] += check.get("verdicts", [])
+    act_summary["faults"] = strict_verdicts(act_summary["verdicts"])
     act_summary["closed_loop_lowest_pressure"] = check.get("lowest_pressure")
     act_summary["closed_loop_limited_runs"] = len(check.get("limited_runs", []))
     act_summary["closed_loop_runs"] = check.get("runs")

@@ -387,15 +387,20 @@ def _target_text(key: str, t: dict[str, Any]) -> str:
 
 
 def _overall_lines(summary: dict[str, Any]) -> list[str]:
-    """The verdict first, with what it is made of (every closed-loop target, met or missed);
-    then any note the run raised."""
+    """The verdict first, with what it is made of (every closed-loop target, met or missed,
+    and the actuator model's faults); then any note the run raised."""
     cl = summary["closed_loop"]
     fmu_ok = bool(summary.get("fmu_checks_passed"))
     parts = [f"FMU checks {'passed' if fmu_ok else '**failed** (section 4)'}"]
+    missed_cl = False
     for key, t in cl.get("targets", {}).items():
         met = bool(t.get("pass"))
+        missed_cl |= not met
         parts.append(_target_text(key, t) + (": met" if met else ": **MISSED** (section 5)"))
-    ok = bool(summary.get("checks_passed", fmu_ok and cl["passed"]))
+    faults = (summary.get("actuator") or {}).get("faults") or []
+    if faults:
+        parts.append("actuator model: **" + "; ".join(faults) + "** (section 3)")
+    ok = bool(summary.get("checks_passed", fmu_ok and cl["passed"] and not faults))
     lines = [f"**Overall: {'PASSED' if ok else 'FAILED'}** — " + "; ".join(parts) + ".", ""]
     if summary.get("notes"):
         lines += ["**Notes from the run:** " + "; ".join(summary["notes"]), ""]
