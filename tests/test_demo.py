@@ -123,6 +123,10 @@ def test_demo_out_is_a_file(tmp_path: Path, capsys):
     assert main(["demo", "--out", str(target / "sub")]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--out" in err
+    # it named the file in the way, not mkdir's "cannot write there (File exists)"
+    assert f"{target} is not a directory" in err
+    assert main(["demo", "--out", str(target)]) == 2
+    assert "exists and is not a directory" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("where", ["", ".", "..", "mine"])

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConvergenceWarning, DataError
-from ..fileio import current_umask
+from ..fileio import check_writable_dir, current_umask
 
 if TYPE_CHECKING:
     from ..data import Dataset
@@ -70,6 +70,7 @@ def _staging(out: Path) -> Iterator[Path]:
     """
     if out.exists() and not out.is_dir():  # checked before the work too, not only after it
         raise DataError(f"out_dir {out}: exists and is not a directory", argument="out_dir")
+    check_writable_dir(out, argument="out_dir")  # a file on the way: "(File exists)" said mkdir
     here = Path.cwd().resolve()
     if out.resolve() == here or out.resolve() in here.parents:
         raise DataError(f"out_dir {out}: is the current folder or one above it; the demo "
