@@ -153,3 +153,17 @@ def test_a_finished_run_replaces_the_set_and_keeps_other_files(tmp_path, capsys,
     assert new["notes.txt"] == OLD["notes.txt"] and new["val4.csv"] == "of an ident run\n"
     assert all(new[name] != OLD[name] for name in OLD if name != "notes.txt")
     assert sorted(new) == sorted([*OLD, "val4.csv"])
+
+
+@pytest.mark.parametrize("where", ["data", "data/new"])
+def test_a_read_only_folder_is_refused_before_anything_is_written(tmp_path, capsys, monkeypatch,
+                                                                  short_sets, where):
+    # As a user without write permission sees it (the tests may run as root, who has it).
+    out = old_folder(tmp_path / "data")
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode, **kw: (
+        False if Path(path) == out and mode & os.W_OK else real(path, mode, **kw)))
+    code, _, err = run(capsys, "generate", "--out", str(tmp_path / where))
+    what = "directory not writable" if where == "data" else f"{out} is not writable"
+    assert_one_line_error(code, err, what)
+    assert contents(out) == OLD
