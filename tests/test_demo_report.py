@@ -99,27 +99,62 @@ def _record(name: str, n: int = 400) -> Dataset:
     return Dataset(t, cols, {k: models.UNITS[k] for k in cols}, name)
 
 
+def _fitted(monkeypatch, verdicts: list[str]) -> None:
+    """``train_checked`` gives a one-rule actuator model whose training found ``verdicts``."""
+    from ebs_surrogate.closedloop import checked_fit
+
+    plant = models.servo_plant_model(0.0)
+    model = dataclasses.replace(plant, arx=models.zero_arx(plant.lower, plant.upper, 2),
+                                metrics={"model_verdicts": verdicts, "verdicts": verdicts})
+    result = SimpleNamespace(n_iter=0, best_iter=0, focus="simulation", ridge=0.0,
+                             sim_cost_history=[1.0], sim_message="reached max_iter=0")
+    fitted = checked_fit.CheckedFit(model, result, model.structure, (1, 1), {"runs": 0})
+    monkeypatch.setattr(checked_fit, "train_checked", lambda *args, **kwargs: fitted)
+
+
+def _actuator_step(root: Path) -> dict[str, Any]:
+    from ebs_surrogate.reporting import demo
+
+    (root / "models").mkdir()
+    (root / "figures").mkdir()
+    return demo._actuator_step(root, _record("train"), _record("steps"),
+                               {"val1": _record("val1")})[2]
+
+
+def test_the_demo_prints_the_arx_fit_its_verdicts_compare_with(tmp_path: Path, monkeypatch):
+    # On seed 0 the ARX's guarded free run fits val2's pressure 2.50 %, its plain run 10.48 %;
+    # the verdicts ("WORSE than the linear ARX ... vs ARX 10.48 % (its run without the
+    # guard)") compare with the better, the table printed the other.
+    from ebs_surrogate.identification import evaluation
+
+    real = evaluation.evaluate_model
+
+    def guard_costs_the_arx(model, dataset, **kwargs):
+        rep = real(model, dataset, **kwargs)
+        outs = rep["arx"]["outputs"]
+        rep["arx"]["unguarded_outputs"] = {k: {**m, "fit_percent": 10.48} for k, m in outs.items()}
+        rep["arx"]["outputs"] = {k: {**m, "fit_percent": 2.5} for k, m in outs.items()}
+        return rep
+
+    monkeypatch.setattr(evaluation, "evaluate_model", guard_costs_the_arx)
+    _fitted(monkeypatch, [])
+    summary = _actuator_step(tmp_path)
+    assert summary["arx_fit"]["val1"] == {"actuator_pressure": 10.48, "actuator_volume": 10.48}
+    text = "\n".join(report._actuator_section({"actuator": summary}))
+    row = next(line for line in text.splitlines()
+               if line.startswith("| val1 | actuator_pressure |"))
+    assert row.split(" | ")[3] == "10.48"
+
+
 def test_the_demo_reports_an_actuator_model_that_kept_its_untrained_start(
         tmp_path: Path, monkeypatch):
     # The demo gathered the verdicts of each record and of the closed-loop check, not those
     # training found about the model itself: a model that kept its untrained start (or the
     # ARX) was printed as an ordinary fit and the run could say PASSED.
-    from ebs_surrogate.closedloop import checked_fit
-    from ebs_surrogate.reporting import demo
-
     kept = ("training KEPT ITS UNTRAINED START (the grid partition with least-squares "
             "consequents): no iteration improved the cost it selects on")
-    plant = models.servo_plant_model(0.0)
-    model = dataclasses.replace(plant, arx=models.zero_arx(plant.lower, plant.upper, 2),
-                                metrics={"model_verdicts": [kept], "verdicts": [kept]})
-    result = SimpleNamespace(n_iter=0, best_iter=0, focus="simulation", ridge=0.0,
-                             sim_cost_history=[1.0], sim_message="reached max_iter=0")
-    fitted = checked_fit.CheckedFit(model, result, model.structure, (1, 1), {"runs": 0})
-    monkeypatch.setattr(checked_fit, "train_checked", lambda *args, **kwargs: fitted)
-    (tmp_path / "models").mkdir()
-    (tmp_path / "figures").mkdir()
-    _, _, summary = demo._actuator_step(tmp_path, _record("train"), _record("steps"),
-                                        {"val1": _record("val1")})
+    _fitted(monkeypatch, [kept])
+    summary = _actuator_step(tmp_path)
     assert summary["verdicts"][0] == kept
     assert summary["faults"][0] == kept
     text = "\n".join(report._actuator_section({"actuator": summary}))

@@ -339,7 +339,12 @@ def _actuator_step(
 ) -> tuple[NarxModel, Path, dict[str, Any]]:
     """Step 3: train the actuator preset (with its closed-loop check), score and plot it."""
     from ..closedloop.checked_fit import train_checked
-    from ..identification.evaluation import evaluate_model, model_verdicts, strict_verdicts
+    from ..identification.evaluation import (
+        arx_baseline_fit,
+        evaluate_model,
+        model_verdicts,
+        strict_verdicts,
+    )
     from ..identification.freerun import free_run
     from ..identification.identify import TrainingSettings
     from ..identification.modelfile import save_model
@@ -386,8 +391,9 @@ def _actuator_step(
         rep = evaluate_model(act, ds)
         act_summary["fit"][name] = rep["outputs"]
         act_summary["fit"][name]["extrapolating_fraction"] = rep["extrapolating_fraction"]
-        act_summary["arx_fit"][name] = {k: v["fit_percent"]
-                                        for k, v in (rep["arx"] or {}).get("outputs", {}).items()}
+        # the ARX fit the verdicts compare with: the better of its guarded and plain free run
+        act_summary["arx_fit"][name] = {k: arx_baseline_fit(rep["arx"], k)
+                                        for k in (rep["arx"] or {}).get("outputs", {})}
         act_summary["guarded_samples"][name] = rep["guarded_samples"]
         act_summary["limited_samples"][name] = rep["limited_samples"]
         if rep["excursions"] and name not in ("train", "steps"):

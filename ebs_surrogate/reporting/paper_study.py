@@ -12,7 +12,7 @@ import numpy as np
 
 from ..data import Dataset
 from ..errors import ConvergenceWarning
-from ..identification.evaluation import evaluate_model
+from ..identification.evaluation import arx_baseline_fit, evaluate_model
 from ..identification.freerun import free_run
 from ..identification.identify import TrainingSettings, train_model
 from ..identification.regressors import PRESETS
@@ -40,7 +40,8 @@ class PaperStudy:
         :func:`ebs_surrogate.reporting.paper_plots.write_paper_figures` ran).
     arx_fits : dict of str to dict of str to float
         ``arx_fits[data_name][output]``: free-run fit % of the linear ARX of the same
-        regressors (the same for every ``n``).
+        regressors (the same for every ``n``), the better of its guarded and plain free run:
+        the fit the verdicts compare with.
     verdicts : dict of int to list of str
         Per ``n``: every reason not to trust the model on the validation records (worse than
         the ARX, diverged, ...), as ``evaluate`` prints them.
@@ -55,7 +56,7 @@ class PaperStudy:
     validation: dict[str, Dataset]
     train_seconds: dict[int, float] = field(default_factory=dict)
     figures: dict[str, Path] = field(default_factory=dict)
-    arx_fits: dict[str, dict[str, float]] = field(default_factory=dict)
+    arx_fits: dict[str, dict[str, float | None]] = field(default_factory=dict)
     verdicts: dict[int, list[str]] = field(default_factory=dict)
     fit_messages: dict[int, str] = field(default_factory=dict)
 
@@ -113,7 +114,7 @@ def run_paper_study(
     fits: dict[int, dict[str, dict[str, float]]] = {}
     preds: dict[int, dict[str, np.ndarray]] = {}
     seconds: dict[int, float] = {}
-    arx: dict[str, dict[str, float]] = {}
+    arx: dict[str, dict[str, float | None]] = {}
     verdicts: dict[int, list[str]] = {}
     messages: dict[int, str] = {}
     records = {"train": train, **dict(validation)}
@@ -143,7 +144,8 @@ def run_paper_study(
             rep = evaluate_model(model, ds)
             fits[n][name] = {k: v["fit_percent"] for k, v in rep["outputs"].items()}
             if rep["arx"] is not None:
-                arx[name] = {k: v["fit_percent"] for k, v in rep["arx"]["outputs"].items()}
+                # the fit the verdicts compare with: the better of its guarded and plain run
+                arx[name] = {k: arx_baseline_fit(rep["arx"], k) for k in rep["arx"]["outputs"]}
             if name != "train":
                 verdicts[n] += rep["verdicts"]
             preds[n][name] = free_run(model, ds)[0]

@@ -132,7 +132,8 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
         "R1 = `actuator_volume`, R2 = `actuator_pressure`; Gaussian MFs on a grid, first-order "
         "TSK consequents per rule and output (CANFIS), consequents by least squares, antecedents "
         "by Levenberg–Marquardt (variable projection), one-sample output delay. Fit % = "
-        "100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖), free run, per output.",
+        "100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖), free run, per output; the ARX's is the better of its "
+        "free runs with and without the guard, the fit the warnings compare with.",
         "",
         _table(head, rows),
         "",
@@ -229,7 +230,9 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
         + ("by the free-run error on data the fit does not see (blocked cross-validation)"
            if a.get("focus") == "simulation" else "by GCV")
         + ". " + _dropped_text(a) + "Free-run fit (outputs fed back from the "
-        "model's own predictions) beside the linear ARX of the same regressors, and the samples "
+        "model's own predictions) beside the linear ARX of the same regressors (the better of "
+        "its free runs with and without the guard, the fit the warnings compare with), and the "
+        "samples "
         "where the free-run guard acted and where an output limit held the model (see "
         "docs/identification.md). Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) (negative: worse than "
         "the record's mean); NRMSE = RMSE / range of the measurement:",
