@@ -159,3 +159,34 @@ def test_the_demo_reports_an_actuator_model_that_kept_its_untrained_start(
     assert summary["faults"][0] == kept
     text = "\n".join(report._actuator_section({"actuator": summary}))
     assert f"**Warnings:** {kept}" in text
+
+
+def _cells(line: str) -> list[str]:
+    """The cells of a markdown table row (none for any other line)."""
+    return [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("| ") else []
+
+
+def test_a_fit_below_the_arx_is_marked_in_the_paper_table():
+    # Seed 0: every paper model is WORSE than the ARX on val2's volume (89.02 % against
+    # 89.08 %), which the warnings said under a table that printed 89.02 as an ordinary fit.
+    fits = {"val2": {"actuator_volume": 89.02, "actuator_pressure": 93.16}}
+    paper = {"fit_percent": {"2": fits, "4": {"val2": {"actuator_volume": 89.075,
+                                                       "actuator_pressure": 93.18}}},
+             "arx_fit_percent": {"val2": {"actuator_volume": 89.08, "actuator_pressure": 92.5}},
+             "figures": {}}
+    text = "\n".join(report._paper_section({"paper": paper}))
+    rows = {cells[0]: cells for cells in map(_cells, text.splitlines()) if cells}
+    assert rows["2"][2:4] == ["**89.02 (worse than ARX)**", "93.16"]
+    assert rows["4"][2:4] == ["89.08", "93.18"]  # 0.005 points below: equal as printed
+
+
+def test_a_diverging_free_run_is_marked_in_the_actuator_table():
+    summary = _actuator_summary("reached max_iter=5")
+    metrics = {"fit_percent": 71.3, "rmse": 9.1, "nrmse": 0.05, "max_abs_error": 180.0}
+    summary["actuator"].update(
+        fit={"val2": {"actuator_pressure": metrics, "actuator_volume": metrics}},
+        arx_fit={"val2": {"actuator_pressure": 10.48, "actuator_volume": 93.0}},
+        diverged={"val2": True}, guarded_samples={"val2": 955})
+    text = "\n".join(report._actuator_section(summary))
+    rows = [cells for cells in map(_cells, text.splitlines()) if cells[:1] in (["val2"], [""])]
+    assert [cells[2] for cells in rows] == ["**71.30 (diverges)**", "**71.30 (diverges)**"]

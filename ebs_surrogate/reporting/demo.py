@@ -376,6 +376,7 @@ def _actuator_step(
         "fit": {},
         "arx_fit": {},
         "guarded_samples": {},
+        "diverged": {},
         "limited_samples": {},
         "output_limits": {
             name: {"lower": lo if math.isfinite(lo) else None,
@@ -395,6 +396,7 @@ def _actuator_step(
         act_summary["arx_fit"][name] = {k: arx_baseline_fit(rep["arx"], k)
                                         for k in (rep["arx"] or {}).get("outputs", {})}
         act_summary["guarded_samples"][name] = rep["guarded_samples"]
+        act_summary["diverged"][name] = bool(rep["diverged"])
         act_summary["limited_samples"][name] = rep["limited_samples"]
         if rep["excursions"] and name not in ("train", "steps"):
             act_summary["excursions"][name] = rep["excursions"]

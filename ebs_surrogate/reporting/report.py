@@ -9,6 +9,7 @@ from typing import Any
 
 from ..closedloop.fidelity_job import markdown_table
 from ..fileio import atomic_write_text
+from ..identification.evaluation import WORSE_MARGIN_POINTS
 from ..identification.stopping import SIM_STOP_MESSAGES
 
 __all__ = ["write_report", "render_report"]
@@ -49,6 +50,18 @@ def _num(value: Any, fmt: str = ".2f") -> str:
 
 
 _table = markdown_table
+
+
+def _fit_cell(fit: Any, arx: Any = None, diverged: bool = False) -> str:
+    """A model's free-run fit %, in words where its verdicts say not to trust it: the free run
+    diverges, or it is below the ARX's (by the 0.01 points fits print with, as the verdicts)."""
+    text = _num(fit)
+    if diverged:
+        return f"**{text} (diverges)**"
+    if isinstance(arx, int | float) and not (isinstance(fit, int | float)
+                                             and fit > arx - WORSE_MARGIN_POINTS):
+        return f"**{text} (worse than ARX)**"
+    return text
 
 
 def _fig(path: str, alt: str) -> str:
@@ -118,9 +131,10 @@ def _paper_section(s: dict[str, Any]) -> list[str]:
     outputs = list(next(iter(next(iter(fits.values())).values())).keys())
     head = ["n (MFs per input)", "rules"] + [f"{r} {o.replace('actuator_', '')}"
                                             for r in records for o in outputs]
-    rows = [[n, str(int(n) ** 2)] + [_num(f[r][o]) for r in records for o in outputs]
-            for n, f in fits.items()]
     arx = p.get("arx_fit_percent") or {}
+    rows = [[n, str(int(n) ** 2)] + [_fit_cell(f[r][o], arx.get(r, {}).get(o))
+                                     for r in records for o in outputs]
+            for n, f in fits.items()]
     if arx:
         rows.append(["ARX (linear, same regressors)", "1"]
                     + [_num(arx.get(r, {}).get(o)) for r in records for o in outputs])
@@ -208,7 +222,8 @@ def _actuator_section(s: dict[str, Any]) -> list[str]:
                 continue
             arx = a.get("arx_fit", {}).get(name, {}).get(out)
             unit = units.get(out, "")
-            rows.append([name if first else "", out, _num(m["fit_percent"]), _num(arx),
+            fit = _fit_cell(m["fit_percent"], arx, bool(a.get("diverged", {}).get(name)))
+            rows.append([name if first else "", out, fit, _num(arx),
                          f"{_num(m['rmse'], '.3g')} {unit}", _num(m["nrmse"], ".4f"),
                          f"{_num(m['max_abs_error'], '.3g')} {unit}",
                          # per record: the guard bounds a sample, not an output
