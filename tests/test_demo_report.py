@@ -190,3 +190,10 @@ def test_a_diverging_free_run_is_marked_in_the_actuator_table():
     text = "\n".join(report._actuator_section(summary))
     rows = [cells for cells in map(_cells, text.splitlines()) if cells[:1] in (["val2"], [""])]
     assert [cells[2] for cells in rows] == ["**71.30 (diverges)**", "**71.30 (diverges)**"]
+
+
+def test_the_overall_line_keeps_section_5s_order_for_a_summary_read_back():
+    # summary.json sorts its keys: a report rendered from it listed the targets alphabetically
+    line = _overall(dict(sorted(_targets().items())))
+    order = [line.index(word) for word in ("scenarios", "envelope", "held", "lowest", "runs")]
+    assert order == sorted(order)

@@ -386,6 +386,10 @@ def _timing_section(s: dict[str, Any]) -> list[str]:
     ]
 
 
+#: The closed-loop targets in the order of section 5 (a summary read back from JSON sorts them).
+_TARGET_ORDER = ("scenarios", "cells_within_fraction", "held", "min_pressure", "completed")
+
+
 def _target_text(key: str, t: dict[str, Any]) -> str:
     """One closed-loop target of the overall line: its value against the target."""
     value, target = t.get("value"), t.get("target")
@@ -411,7 +415,9 @@ def _overall_lines(summary: dict[str, Any]) -> list[str]:
     fmu_ok = bool(summary.get("fmu_checks_passed"))
     parts = [f"FMU checks {'passed' if fmu_ok else '**failed** (section 4)'}"]
     missed_cl = False
-    for key, t in cl.get("targets", {}).items():
+    targets = cl.get("targets", {})
+    for key in sorted(targets, key=lambda k: (_TARGET_ORDER + (k,)).index(k)):
+        t = targets[key]
         met = bool(t.get("pass"))
         missed_cl |= not met
         parts.append(_target_text(key, t) + (": met" if met else ": **MISSED** (section 5)"))
