@@ -216,10 +216,20 @@ def test_predict_guard_bounds_a_free_run_built_from_predict_calls():
     ({"n_mfs": [2, 0]}, r"`n_mfs\[1\]` must be an integer >= 1"),
     ({"ridge": "holdout"}, r"`ridge` must be 'gcv' or a finite number >= 0, got 'holdout'"),
     ({"ridge": -1.0}, r"`ridge` must be 'gcv' or a finite number >= 0"),
+    ({"max_iter": -1}, r"`max_iter` must be an integer >= 0, got -1"),
+    ({"max_iter": "10"}, r"`max_iter` must be an integer >= 0, got '10'"),
+    ({"tol": "a"}, r"`tol` must be a finite number >= 0, got 'a'"),
+    ({"tol": None}, r"`tol` must be a finite number >= 0, got None"),
+    ({"gtol": -1e-9}, r"`gtol` must be a finite number >= 0, got -1e-09"),
+    ({"gtol": "a"}, r"`gtol` must be a finite number >= 0, got 'a'"),
+    ({"min_width_fraction": 0.0}, r"`min_width_fraction` must be in \(0, 1\), got 0\.0"),
+    ({"min_width_fraction": None}, r"`min_width_fraction` must be in \(0, 1\), got None"),
 ])
-def test_fit_checks_every_parameter_by_name(params, match):
+@pytest.mark.parametrize("n", [60, 5], ids=["lm-fit", "minimum-norm-fit"])
+def test_fit_checks_every_parameter_by_name(params, match, n):
+    """Whichever path the sample count takes: a parameter's validity does not depend on it."""
     rng = np.random.default_rng(0)
-    X = rng.uniform(size=(60, 2))
+    X = rng.uniform(size=(n, 2))
     y = X[:, 0] - X[:, 1]
     with pytest.raises(DataError, match=match) as info:
         CanfisRegressor(**{"n_mfs": 2, "max_iter": 2, **params}).fit(X, y)

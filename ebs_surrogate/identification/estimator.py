@@ -27,7 +27,7 @@ from ..runtime.canfis import (
     forward,
 )
 from ..runtime.narx import GUARD_MARGIN
-from .fitchecks import check_n_mfs, check_size
+from .fitchecks import check_n_mfs, check_options, check_size, is_number_at_least_0
 from .jacobians import (
     design_matrix,
     premise_vector,
@@ -63,11 +63,12 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         sequence of one integer >= 1 per input column.  The number of rules grows as the
         product, so keep it small with many inputs.
     max_iter : int
-        Maximum number of Levenberg-Marquardt iterations.
+        Maximum number of Levenberg-Marquardt iterations (>= 0).
     tol : float
-        Stop when an accepted step reduces the cost by less than ``tol`` (relative).
+        Stop when an accepted step reduces the cost by less than ``tol`` (relative; finite,
+        >= 0).
     gtol : float
-        Stop when the cosine gradient test falls below ``gtol``.
+        Stop when the cosine gradient test falls below ``gtol`` (finite, >= 0).
     ridge : float or "gcv"
         Shrinkage of every rule's consequents towards the linear model of the same inputs
         (:func:`~ebs_surrogate.identification.training.fit_canfis`): ``"gcv"`` (default)
@@ -75,15 +76,20 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         plain least squares).  (``fit_canfis``'s ``"holdout"`` needs records, which an
         estimator does not have.)
     min_width_fraction : float
-        Lower bound of each membership-function width, as a fraction of the input's range.
+        Lower bound of each membership-function width, as a fraction of the input's range
+        (in (0, 1)).
     guard_margin : float or None
         A finite number >= 0: :meth:`predict` bounds every input to its training range widened
         by this many spans and every output likewise (the free-run guard of
         :mod:`ebs_surrogate.runtime.narx`, so that a free run a user builds from ``predict``
         calls cannot run away); ``None`` turns it off.
 
-    All parameters are checked by :meth:`fit` (the scikit-learn convention), which raises a
-    :class:`~ebs_surrogate.errors.DataError` naming the parameter and what it allows.
+    Numbers may be numpy scalars (``np.float32(0.1)``, ``np.int64(50)``), not booleans.  All
+    parameters are checked by :meth:`fit` (the scikit-learn convention; ``__init__`` and
+    ``set_params`` only store them), also those the minimum-norm fit (Notes) does not use, so
+    that a value's validity does not depend on the number of samples: a value of the wrong
+    type or outside its range raises a :class:`~ebs_surrogate.errors.DataError` (a
+    ``ValueError``) naming the parameter (its ``argument``), what it allows and the value.
 
     Attributes
     ----------
@@ -162,15 +168,11 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             raise DataError(f"`n_mfs` must be an integer >= 1 or a sequence of one integer >= 1 "
                             f"per input column, got {n_mfs!r}", argument="n_mfs")
         check_n_mfs(n_mfs, d)
-        ridge = self.ridge
-        if ridge != "gcv" and (isinstance(ridge, bool) or not isinstance(ridge, int | float)
-                               or not (math.isfinite(ridge) and ridge >= 0)):
-            raise DataError(f"`ridge` must be 'gcv' or a finite number >= 0, got {ridge!r}",
-                            argument="ridge")
+        # Every option, also where the minimum-norm fit does not use it: whether a value is
+        # allowed must not depend on the number of samples (one fold of a search may have few).
+        check_options(**self._fit_canfis_kwargs(), ridge_words=("gcv",))
         margin = self.guard_margin
-        if margin is not None and (isinstance(margin, bool)
-                                   or not isinstance(margin, int | float)
-                                   or not (math.isfinite(margin) and margin >= 0)):
+        if margin is not None and not is_number_at_least_0(margin):
             raise DataError(f"`guard_margin` must be a finite number >= 0 or None, got "
                             f"{margin!r}", argument="guard_margin")
 
@@ -313,11 +315,7 @@ def _fit_min_norm(
     consequents), with the inputs scaled to [0, 1] as in :func:`fit_canfis`.
     """
     n, d = X.shape
-    nm = check_n_mfs(n_mfs, d)
-    if not (math.isfinite(ridge) and ridge >= 0):
-        raise DataError(f"`ridge` must be a finite number >= 0, got {ridge!r}")
-    if not (0 < min_width_fraction < 1):
-        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
+    nm = check_n_mfs(n_mfs, d)  # the options are checked by CanfisRegressor._check_params
     lo = X.min(axis=0)
     span = X.max(axis=0) - lo
     const = np.flatnonzero(~(span > 0))

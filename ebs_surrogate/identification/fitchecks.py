@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -13,8 +14,9 @@ from ..errors import DataError
 from ..runtime.canfis import FloatArray
 from .blockqr import CHUNK
 
-__all__ = ["MAX_RULES", "MEMORY_BUDGET", "check_array", "check_n_mfs", "check_size", "n_parameters",
-           "physical_memory", "sample_memory", "validate_fit_args"]
+__all__ = ["MAX_RULES", "MEMORY_BUDGET", "check_array", "check_n_mfs", "check_options",
+           "check_size", "is_number_at_least_0", "n_parameters", "physical_memory",
+           "sample_memory", "validate_fit_args"]
 
 
 def check_array(name: str, a: Any) -> FloatArray:
@@ -46,22 +48,46 @@ def check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
     return tuple(int(n) for n in seq)
 
 
+def is_number_at_least_0(value: Any) -> bool:
+    """True for a finite real number >= 0 (a numpy scalar too; not a bool)."""
+    return (isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+            and math.isfinite(value) and float(value) >= 0)
+
+
+def check_options(
+    max_iter: Any, tol: Any, gtol: Any, ridge: Any, min_width_fraction: Any, *,
+    ridge_words: tuple[str, ...] = ("gcv", "holdout"),
+) -> None:
+    """Refuse a training option of the wrong type or value (before any data is looked at).
+
+    ``ridge_words``: the words ``ridge`` may be besides a number (the estimator has no
+    ``"holdout"``).
+
+    Raises
+    ------
+    DataError
+        Naming the option (``argument``), what it allows and the value given.
+    """
+    if isinstance(max_iter, bool) or not isinstance(max_iter, numbers.Integral) or max_iter < 0:
+        raise DataError(f"`max_iter` must be an integer >= 0, got {max_iter!r}",
+                        argument="max_iter")
+    for name, val in (("tol", tol), ("gtol", gtol)):
+        if not is_number_at_least_0(val):
+            raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}", argument=name)
+    if not (isinstance(ridge, str) and ridge in ridge_words) and not is_number_at_least_0(ridge):
+        words = ", ".join(f"'{w}'" for w in ridge_words)
+        raise DataError(f"`ridge` must be {words} or a finite number >= 0, got {ridge!r}",
+                        argument="ridge")
+    if not (is_number_at_least_0(min_width_fraction) and 0 < min_width_fraction < 1):
+        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}",
+                        argument="min_width_fraction")
+
+
 def validate_fit_args(
     X: Any, Y: Any, n_mfs: int | Sequence[int], X_val: Any, Y_val: Any,
     max_iter: int, tol: float, gtol: float, ridge: float | str, min_width_fraction: float,
 ) -> tuple[FloatArray, FloatArray, tuple[int, ...], FloatArray | None, FloatArray | None]:
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
-        raise DataError(f"`max_iter` must be an integer >= 0, got {max_iter!r}")
-    for name, val in (("tol", tol), ("gtol", gtol)):
-        if not (math.isfinite(val) and val >= 0):
-            raise DataError(f"`{name}` must be a finite number >= 0, got {val!r}")
-    if ridge not in ("gcv", "holdout") and (
-        isinstance(ridge, bool) or not isinstance(ridge, int | float)
-        or not (math.isfinite(ridge) and ridge >= 0)
-    ):
-        raise DataError(f"`ridge` must be 'gcv', 'holdout' or a finite number >= 0, got {ridge!r}")
-    if not (0 < min_width_fraction < 1):
-        raise DataError(f"`min_width_fraction` must be in (0, 1), got {min_width_fraction!r}")
+    check_options(max_iter, tol, gtol, ridge, min_width_fraction)
     Xa = check_array("X", X)
     Ya = check_array("Y", Y)
     n, d = Xa.shape

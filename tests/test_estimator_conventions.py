@@ -1,0 +1,34 @@
+"""CanfisRegressor used as a data scientist uses a scikit-learn estimator: numpy scalars as
+parameters, any numeric ``y``, data frames, long inputs to ``predict``, and ``score``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ebs_surrogate.identification.estimator import CanfisRegressor
+
+pytestmark = pytest.mark.filterwarnings("ignore::ebs_surrogate.errors.ConvergenceWarning")
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (200, 2))
+    return X, X[:, 0] * X[:, 1]
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("guard_margin", np.float32(0.25)),
+    ("ridge", np.float32(0.125)),
+    ("tol", np.float32(1e-5)),
+    ("max_iter", np.int64(5)),
+])
+def test_numpy_scalar_parameters_fit_as_the_python_numbers(data, name, value):
+    """``np.float32`` / ``np.int64`` values (from ``np.linspace`` grids, a config array) are
+    numbers >= 0: they fit the model the equal Python number fits."""
+    X, y = data
+    base = {"n_mfs": 2, "max_iter": 5}
+    a = CanfisRegressor(**{**base, name: value}).fit(X, y)
+    b = CanfisRegressor(**{**base, name: value.item()}).fit(X, y)
+    assert np.array_equal(a.predict(X * 3), b.predict(X * 3))
