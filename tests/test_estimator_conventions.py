@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ebs_surrogate.errors import DataError
 from ebs_surrogate.identification.estimator import CanfisRegressor
 
 pytestmark = pytest.mark.filterwarnings("ignore::ebs_surrogate.errors.ConvergenceWarning")
@@ -32,3 +33,20 @@ def test_numpy_scalar_parameters_fit_as_the_python_numbers(data, name, value):
     a = CanfisRegressor(**{**base, name: value}).fit(X, y)
     b = CanfisRegressor(**{**base, name: value.item()}).fit(X, y)
     assert np.array_equal(a.predict(X * 3), b.predict(X * 3))
+
+
+def test_boolean_and_integer_targets_are_regressed_as_floats(data):
+    X, y = data
+    est = CanfisRegressor(2, max_iter=5).fit(X, y > 0)
+    pred = est.predict(X * 3)  # beyond the training range: the guard bounds the output
+    assert pred.dtype == np.float64 and np.all((pred >= -0.5) & (pred <= 1.5))
+    assert est.y_range_[0].dtype == np.float64
+    est_i = CanfisRegressor(2, max_iter=5).fit(X, (y > 0).astype(np.int8))
+    np.testing.assert_array_equal(est_i.predict(X), est.predict(X))
+
+
+def test_a_text_target_is_refused_naming_y(data):
+    X, _ = data
+    with pytest.raises(DataError, match=r"`y` must be numeric") as info:
+        CanfisRegressor(2).fit(X, np.array(["a", "b"] * 100))
+    assert info.value.argument == "y"

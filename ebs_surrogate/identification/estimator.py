@@ -195,7 +195,8 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         ----------
         X : array_like, shape (n_samples, n_features)
         y : array_like, shape (n_samples,) or (n_samples, n_outputs)
-            With 1-D ``y``, :meth:`predict` returns 1-D predictions.
+            Numeric (booleans and integers are regressed as floats).  With 1-D ``y``,
+            :meth:`predict` returns 1-D predictions.
         X_val, Y_val : array_like, optional
             Checking data; the iteration with the best validation RMSE is kept.
         callback : callable, optional
@@ -216,6 +217,10 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             self, X, y, multi_output=True, y_numeric=True, dtype=np.float64,
             ensure_min_samples=2,
         )
+        if ya.dtype.kind not in "biuf":  # y_numeric converts object arrays only
+            raise DataError(f"`y` must be numeric, got an array of dtype {ya.dtype}",
+                            argument="y")
+        ya = ya.astype(np.float64, copy=False)  # booleans and integers are regressed as floats
         self._check_params(Xa.shape[1])
         single = ya.ndim == 1
         y2 = ya[:, None] if single else ya
