@@ -50,3 +50,15 @@ def test_a_text_target_is_refused_naming_y(data):
     with pytest.raises(DataError, match=r"`y` must be numeric") as info:
         CanfisRegressor(2).fit(X, np.array(["a", "b"] * 100))
     assert info.value.argument == "y"
+
+
+def test_validation_frame_with_other_columns_than_fit_is_refused(data):
+    pd = pytest.importorskip("pandas")
+    X, y = data
+    df = pd.DataFrame(X, columns=["u", "p_lag1"])
+    est = CanfisRegressor(2, max_iter=3).fit(df, y, X_val=df[:50], Y_val=y[:50])
+    assert list(est.feature_names_in_) == ["u", "p_lag1"]
+    with pytest.raises(DataError, match=r"`X_val` has the columns \['p_lag1', 'u'\], "
+                                        r"`X` had \['u', 'p_lag1'\]") as info:
+        CanfisRegressor(2, max_iter=3).fit(df, y, X_val=df[["p_lag1", "u"]][:50], Y_val=y[:50])
+    assert info.value.argument == "X_val"

@@ -198,7 +198,8 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             Numeric (booleans and integers are regressed as floats).  With 1-D ``y``,
             :meth:`predict` returns 1-D predictions.
         X_val, Y_val : array_like, optional
-            Checking data; the iteration with the best validation RMSE is kept.
+            Checking data; the iteration with the best validation RMSE is kept.  A data frame
+            ``X_val`` must have the columns of a data frame ``X``, in the same order.
         callback : callable, optional
             ``callback(iteration, cost, val_rmse_or_None)`` after each iteration.
 
@@ -228,6 +229,7 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
         if X_val is not None or Y_val is not None:
             if X_val is None or Y_val is None:
                 raise DataError("`X_val` and `Y_val` must be given together")
+            _check_val_columns(X_val, getattr(self, "feature_names_in_", None))
             xv = check_array(X_val, dtype=np.float64, input_name="X_val")
             yv = check_array(Y_val, dtype=np.float64, ensure_2d=False, input_name="Y_val")
             yv = yv[:, None] if yv.ndim == 1 else yv
@@ -294,6 +296,16 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             out = forward(self.params_, Xa)
         self.n_guarded_ = int(hit.sum())
         return out[:, 0] if self._y_1d else out
+
+
+def _check_val_columns(X_val: Any, names: Any) -> None:
+    """Refuse a data frame ``X_val`` whose columns are not those ``X`` had (``names``, the
+    ``feature_names_in_`` of this fit): its rows would be read in another column order."""
+    cols = getattr(X_val, "columns", None)
+    if names is None or cols is None or list(cols) == list(names):
+        return
+    raise DataError(f"`X_val` has the columns {list(cols)!r}, `X` had {list(names)!r}",
+                    argument="X_val")
 
 
 def _underdetermined(n_mfs: int | Sequence[int], d: int, y_shape: tuple[int, ...]) -> bool:
