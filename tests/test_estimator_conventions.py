@@ -3,11 +3,14 @@ parameters, any numeric ``y``, data frames, long inputs to ``predict``, and ``sc
 
 from __future__ import annotations
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
 from ebs_surrogate.errors import DataError
-from ebs_surrogate.identification.estimator import CanfisRegressor
+from ebs_surrogate.identification.estimator import PREDICT_BLOCK_BYTES, CanfisRegressor
+from ebs_surrogate.runtime.canfis import forward
 
 pytestmark = pytest.mark.filterwarnings("ignore::ebs_surrogate.errors.ConvergenceWarning")
 
@@ -62,3 +65,24 @@ def test_validation_frame_with_other_columns_than_fit_is_refused(data):
                                         r"`X` had \['u', 'p_lag1'\]") as info:
         CanfisRegressor(2, max_iter=3).fit(df, y, X_val=df[["p_lag1", "u"]][:50], Y_val=y[:50])
     assert info.value.argument == "X_val"
+
+
+def test_predict_of_a_long_input_works_in_blocks_of_rows():
+    """The rule outputs of all rows at once would be N x rules x outputs doubles (410 MB for
+    this model and 100 000 rows); ``predict`` holds a bounded block, with identical results."""
+    rng = np.random.default_rng(4)
+    X = rng.uniform(size=(300, 3))
+    Y = np.column_stack([np.sin(3 * X[:, 0]) * X[:, 1], X[:, 2] ** 2])
+    est = CanfisRegressor((8, 8, 4), guard_margin=None).fit(X, Y)  # 256 rules, minimum norm
+    Xl = rng.uniform(size=(100_000, 3))
+    rows = PREDICT_BLOCK_BYTES // (8 * 256 * 4)
+    assert rows < 5000  # the comparison below spans a block boundary
+    np.testing.assert_array_equal(est.predict(Xl[:5000]), forward(est.params_, Xl[:5000]))
+    tracemalloc.start()
+    try:
+        out = est.predict(Xl)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert out.shape == (100_000, 2)
+    assert peak < 4 * PREDICT_BLOCK_BYTES  # the output is 1.6 MB; all rows at once take 600 MB

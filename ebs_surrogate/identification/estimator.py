@@ -36,7 +36,7 @@ from .jacobians import (
 from .training import Callback, FitResult, fit_canfis, initial_premises
 from .varpro import to_original
 
-__all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS"]
+__all__ = ["CanfisRegressor", "EXPECTED_FAILED_CHECKS", "FIT_CANFIS_PARAMS", "PREDICT_BLOCK_BYTES"]
 
 #: Constructor parameters passed unchanged, under the same name, to
 #: :func:`ebs_surrogate.identification.training.fit_canfis` (``n_mfs`` is passed positionally).
@@ -47,6 +47,9 @@ FIT_CANFIS_PARAMS: tuple[str, ...] = ("max_iter", "tol", "gtol", "ridge", "min_w
 #: Checks of :func:`sklearn.utils.estimator_checks.check_estimator` that are expected to fail,
 #: with the reason (pass as ``expected_failed_checks``). See the class docstring.
 EXPECTED_FAILED_CHECKS: dict[str, str] = {}
+
+#: Working memory of one block of rows in :meth:`CanfisRegressor.predict`, in bytes.
+PREDICT_BLOCK_BYTES = 16 * 1024**2
 
 
 class CanfisRegressor(RegressorMixin, BaseEstimator):
@@ -288,14 +291,25 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
             (xlo, xhi), (ylo, yhi) = self.x_range_, self.y_range_
             xg = np.clip(Xa, xlo - margin * (xhi - xlo), xhi + margin * (xhi - xlo))
             hit = np.any(xg != Xa, axis=1)
-            out = forward(self.params_, xg)
+            out = _forward_in_blocks(self.params_, xg)
             og = np.clip(out, ylo - margin * (yhi - ylo), yhi + margin * (yhi - ylo))
             hit |= np.any(og != out, axis=1)
             out = og
         else:
-            out = forward(self.params_, Xa)
+            out = _forward_in_blocks(self.params_, Xa)
         self.n_guarded_ = int(hit.sum())
         return out[:, 0] if self._y_1d else out
+
+
+def _forward_in_blocks(params: CanfisParams, X: FloatArray) -> FloatArray:
+    """:func:`forward` of blocks of rows: its firing strengths and rule outputs are
+    ``N x rules x (outputs + 2)`` doubles, which for a long record would not fit in memory;
+    a block's are about :data:`PREDICT_BLOCK_BYTES`. Every row's arithmetic is unchanged."""
+    rows = max(1, PREDICT_BLOCK_BYTES // (8 * params.n_rules * (params.n_outputs + 2)))
+    out = np.empty((X.shape[0], params.n_outputs))
+    for start in range(0, X.shape[0], rows):
+        out[start:start + rows] = forward(params, X[start:start + rows])
+    return out
 
 
 def _check_val_columns(X_val: Any, names: Any) -> None:
