@@ -3,10 +3,14 @@ parameters, any numeric ``y``, data frames, long inputs to ``predict``, and ``sc
 
 from __future__ import annotations
 
+import pickle
 import tracemalloc
 
 import numpy as np
 import pytest
+from sklearn.base import clone
+from sklearn.metrics import r2_score
+from sklearn.model_selection import TimeSeriesSplit, cross_val_score
 
 from ebs_surrogate.errors import DataError
 from ebs_surrogate.identification.estimator import PREDICT_BLOCK_BYTES, CanfisRegressor
@@ -86,3 +90,26 @@ def test_predict_of_a_long_input_works_in_blocks_of_rows():
         tracemalloc.stop()
     assert out.shape == (100_000, 2)
     assert peak < 4 * PREDICT_BLOCK_BYTES  # the output is 1.6 MB; all rows at once take 600 MB
+
+
+def test_score_is_the_one_step_r2_averaged_over_outputs(data):
+    """``score`` is R^2 of ``predict`` on the rows given: with NARX regressors holding measured
+    past outputs, the one-step-ahead R^2, each output weighted alike."""
+    X, y = data
+    Y = np.column_stack([y, 10 * X[:, 0] - X[:, 1]])
+    est = CanfisRegressor(1, max_iter=5).fit(X, Y)  # one rule, an affine map: x0 x1 is missed
+    pred = est.predict(X)
+    assert est.score(X, Y) == pytest.approx(r2_score(Y, pred, multioutput="uniform_average"))
+    assert est.score(X, Y) < 0.6 < r2_score(Y, pred, multioutput="variance_weighted")
+
+
+
+def test_time_series_split_pickle_and_clone_as_the_readme_shows(data):
+    X, y = data
+    scores = cross_val_score(CanfisRegressor(2, max_iter=20), X, y, cv=TimeSeriesSplit(4))
+    assert scores.shape == (4,) and np.all(scores > 0.99)
+    est = CanfisRegressor(2, max_iter=20).fit(X, y)
+    again = pickle.loads(pickle.dumps(est))
+    np.testing.assert_array_equal(again.predict(X * 2), est.predict(X * 2))
+    assert again.n_guarded_ == est.n_guarded_ > 0
+    np.testing.assert_array_equal(clone(est).fit(X, y).predict(X), est.predict(X))

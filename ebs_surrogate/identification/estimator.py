@@ -123,10 +123,36 @@ class CanfisRegressor(RegressorMixin, BaseEstimator):
     ``ridge > 0`` the ridge solution, both in the [0, 1]-scaled inputs. ``result_.status``
     is then 5 and ``n_iter_`` is 0.
 
-    Every check of :func:`sklearn.utils.estimator_checks.check_estimator` passes (tested
-    with ``n_mfs=2``: scikit-learn's check data sets have up to 10 columns, and the grid
-    partition of 10 inputs with 4 MFs each would have a million rules); no check is listed as
-    an expected failure (:data:`EXPECTED_FAILED_CHECKS` is empty).
+    The estimator is a static map of regressor rows: for a NARX model each row of ``X``
+    already holds its lagged inputs and measured past outputs (series-parallel), so the
+    order of the rows matters to neither :meth:`fit` nor :meth:`predict`, and the free run
+    is the caller's loop of :meth:`predict` calls (bounded by the guard).  Hence:
+
+    * :meth:`score` is scikit-learn's R^2 of :meth:`predict` on the rows given, i.e. for
+      NARX regressors the *one-step-ahead* R^2, not the free-run fit that ``train`` and
+      ``evaluate`` report (which is usually lower); with several outputs it is the plain
+      mean of the outputs' R^2 (``multioutput="uniform_average"``).
+    * To score a NARX model, split with :class:`~sklearn.model_selection.TimeSeriesSplit`
+      (or by record): neighbouring rows share lagged values, so shuffled folds score on rows
+      almost seen in training.
+    * The fit has no randomness (the initial grid is fixed), hence no ``random_state``: the
+      same data and parameters give the identical model.  There is no ``warm_start`` or
+      ``partial_fit``.
+    * A fitted estimator pickles (``pickle``, ``joblib``, ``GridSearchCV(n_jobs=...)``) for
+      use in memory; unpickle only what you pickled yourself.  The package's model files are
+      versioned JSON (:mod:`ebs_surrogate.identification.modelfile`), never pickle.
+    * :meth:`predict` works through ``X`` in blocks of rows (:data:`PREDICT_BLOCK_BYTES`),
+      so a long record needs no more memory than its inputs and outputs.
+
+    Every check of :func:`sklearn.utils.estimator_checks.check_estimator` passes with
+    ``n_mfs=2`` (``check_array_api_input`` is skipped by scikit-learn unless
+    ``SCIPY_ARRAY_API=1``; the estimator computes in numpy only), none is skipped by a tag and
+    :data:`EXPECTED_FAILED_CHECKS` is empty (the row-order checks pass because of the static
+    map above).  With the default ``n_mfs=4``
+    eight fail, as the parameters say they must: seven give 4 MFs to each of 10 columns
+    (4^10 rules, refused) and on the 150 samples of 4 columns of
+    ``check_non_transformer_estimators_n_iter`` (256 rules) the fit is the minimum-norm one,
+    with ``n_iter_ = 0``.
     """
 
     def __init__(
