@@ -537,3 +537,26 @@ def test_a_logger_spelling_of_a_pressure_unit_reads(tmp_path: Path, unit: str) -
     want = conversion(unit, "bar", variable="p").forward(np.array([1.0, 2.0]))
     assert np.array_equal(read_csv(path).signals["actuator_pressure"], want)
     assert want[0] == {"BAR": 1.0, "Bar": 1.0, "KPa": 0.01, "MPA": 10.0}[unit]
+
+
+def test_a_missing_signal_lists_every_column_of_the_file(tmp_path: Path, capsys) -> None:
+    """Since only the columns a command uses are parsed, a missing signal was refused with
+    those alone as what the file has (``--inputs: unknown signal `u3`; rec.csv has: u2, y1,
+    y2``; a file without the paper's pedal columns 'had' only the two outputs): the message
+    lists the file's whole header again, as it did before."""
+    from ebs_surrogate.cli import main
+
+    model, csv = _paper_model(tmp_path)
+    assert main(["train", "--data", str(csv), "--inputs", "u3,u2", "--outputs", "y1,y2",
+                 "--mfs", "1", "--out", str(tmp_path / "x.json")]) == 2
+    assert "unknown signal `u3`; rec.csv has: u1, u2, y1, y2" in capsys.readouterr().err
+    lines = csv.read_text().splitlines()
+    other = tmp_path / "other.csv"
+    other.write_text("\n".join([lines[0].replace("u1", "v1")] + lines[1:]) + "\n")
+    assert main(["evaluate", str(model), str(other)]) == 2
+    assert ("model inputs: unknown signal `u1`; other.csv has: v1, u2, y1, y2"
+            in capsys.readouterr().err)
+    ds = read_csv(other, keep={"u2"})
+    assert ds.columns == ("u2",)
+    with pytest.raises(DataError, match=r"unknown signal `u1`; found: v1, u2, y1, y2"):
+        ds["u1"]

@@ -59,6 +59,10 @@ class Dataset:
     notes : tuple of str, optional
         What reading or resampling did to the data that a user should hear of (a gap in the
         time stamps bridged by a straight line); the command line prints each as a WARNING.
+    header : tuple of str, optional
+        Every signal column of the file the data were read from, where only some were parsed
+        (``read_csv(keep=...)``); a message about a missing signal lists these.  Empty: the
+        signals are all the file had.
     """
 
     time: np.ndarray
@@ -67,6 +71,7 @@ class Dataset:
     name: str = ""
     nominal_sample_time: float | None = None
     notes: tuple[str, ...] = ()
+    header: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         time = np.ascontiguousarray(self.time, dtype=float)
@@ -85,9 +90,15 @@ class Dataset:
         object.__setattr__(self, "time", time)
         object.__setattr__(self, "signals", sig)
         object.__setattr__(self, "units", {k: str(self.units.get(k, "")) for k in sig})
+        object.__setattr__(self, "header", tuple(self.header))
 
     def _where(self) -> str:
         return self.name or "dataset"
+
+    def _listed(self) -> str:
+        """What the data have, for a message about a missing signal: every column of the file
+        where only some were read."""
+        return ", ".join(self.header or self.columns)
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -124,7 +135,7 @@ class Dataset:
             return self.signals[name]
         except KeyError:
             raise DataError(
-                f"{self._where()}: unknown signal `{name}`; found: {', '.join(self.columns)}"
+                f"{self._where()}: unknown signal `{name}`; found: {self._listed()}"
             ) from None
 
     def __contains__(self, name: object) -> bool:
@@ -134,7 +145,7 @@ class Dataset:
         """Return a dataset with only the named signals, in the given order."""
         names = list(names)
         return Dataset(self.time, {n: self[n] for n in names}, self.units, self.name,
-                       self.nominal_sample_time, self.notes)
+                       self.nominal_sample_time, self.notes, self.header)
 
     def matrix(self, names: Iterable[str]) -> np.ndarray:
         """Stack the named signals as columns of an array of shape (n_samples, len(names))."""
@@ -145,7 +156,7 @@ class Dataset:
         sl = np.s_[start:stop]
         return Dataset(
             self.time[sl], {k: v[sl] for k, v in self.signals.items()}, self.units, self.name,
-            self.nominal_sample_time, self.notes,
+            self.nominal_sample_time, self.notes, self.header,
         )
 
     def resample(self, rate: float) -> Dataset:
@@ -176,7 +187,7 @@ def _interpolate(dataset: Dataset, rate: float) -> Dataset:
     signals = {k: np.interp(grid, time, v) for k, v in dataset.signals.items()}
     gaps = bridged_gaps(time, rate)
     notes = dataset.notes if gaps is None else (*dataset.notes, f"{dataset._where()}: {gaps}")
-    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate, notes)
+    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate, notes, dataset.header)
 
 
 
@@ -260,5 +271,5 @@ def require_signals(dataset: Dataset, names: Iterable[str], *, argument: str,
         listed = ", ".join(f"`{m}`" for m in missing)
         raise DataError(
             f"{what or argument}: unknown {label} {listed}; {dataset._where()} has: "
-            f"{', '.join(dataset.columns)}", argument=argument
+            f"{dataset._listed()}", argument=argument
         )

@@ -62,4 +62,4 @@ def to_units(dataset: Dataset, target: Mapping[str, str], where: str, *, whose: 
     if not (changed or always or units != dict(dataset.units)):
         return dataset
     return Dataset(dataset.time, signals if changed else dataset.signals, units, dataset.name,
-                   dataset.nominal_sample_time, dataset.notes)
+                   dataset.nominal_sample_time, dataset.notes, dataset.header)

@@ -16,7 +16,7 @@ from ..errors import DataError
 from .container import unusable_value
 from .resampling import step_slack
 
-__all__ = ["parse_csv", "header_names", "format_csv", "check_time_column"]
+__all__ = ["parse_csv", "parse_csv_header", "header_names", "format_csv", "check_time_column"]
 
 _CHUNK = 20_000  # rows formatted per string operation
 _SHOW_NAMES = 8  # header names listed in a message
@@ -212,6 +212,15 @@ def parse_csv(path: Path, *, require_time: bool = True, keep: Collection[str] | 
     DataError
         One line naming the file and the row and/or column at fault.
     """
+    _, kept, values = parse_csv_header(path, require_time=require_time, keep=keep)
+    return kept, values
+
+
+def parse_csv_header(path: Path, *, require_time: bool = True,
+                     keep: Collection[str] | None = None
+                     ) -> tuple[list[str], list[str], np.ndarray]:
+    """:func:`parse_csv`, and the whole header before the names of the kept columns (for a
+    message that lists what the file has when it lacks a column)."""
     text = _read_text(path)
     if "\r" in text:  # CRLF (Windows) or CR alone (classic Mac exports) end a line too
         text = text.replace("\r\n", "\n").replace("\r", "\n")
@@ -252,7 +261,7 @@ def parse_csv(path: Path, *, require_time: bool = True, keep: Collection[str] | 
         cell = body[i].split(",")[j].strip()
         raise DataError(f"{path}: column `{_shown(names[j])}` row {i + 2}: {bad[1]} "
                         f"({_shown(cell)!r})")
-    return [names[j] for j in cols], values
+    return names, [names[j] for j in cols], values
 
 
 def header_names(path: Path) -> list[str]:

@@ -85,7 +85,8 @@ def read_csv(
     if sample_time is not None:
         sample_time = _check_sample_time(sample_time)
     path = Path(path)
-    names, values = io_csv.parse_csv(path, require_time=sample_time is None, keep=keep)
+    header, names, values = io_csv.parse_csv_header(path, require_time=sample_time is None,
+                                                    keep=keep)
     has_time = names[0] == "time"
     mpath = Path(manifest) if manifest is not None else path.parent / MANIFEST_NAME
     manifest_units, manifest_ts = read_manifest(mpath, required=manifest is not None)
@@ -116,7 +117,10 @@ def read_csv(
     units = {n: manifest_units.get(n, unit_of(n)) for n in names[first:]}
     signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
     nominal = sample_time if sample_time is not None else manifest_ts
-    dataset = to_house_units(Dataset(time, signals, units, path.name, nominal), str(path))
+    unread = len(header) > len(names)  # keep= left columns unparsed: messages list them too
+    dataset = to_house_units(Dataset(time, signals, units, path.name, nominal,
+                                     header=tuple(n for n in header if n != "time") if unread
+                                     else ()), str(path))
     return dataset if rate is None else resample_dataset(dataset, rate)
 
 
