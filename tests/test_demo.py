@@ -175,3 +175,18 @@ def test_the_paper_study_states_a_fit_that_used_its_budget_instead_of_warning(sh
         warnings.simplefilter("error")
         study = run_paper_study(train, {}, n_values=(2,), max_iter=2)
     assert study.fit_messages[2].startswith("reached max_iter=2")
+
+
+def test_the_fmu_check_allows_the_native_runtimes_rounding() -> None:
+    """`demo --seed 2` reported 'FMU checks failed' although every FMU validated: the native
+    FMU's free run over val2 came within 1.14e-12 of the Python one's peak (2.1e-10 bar), past
+    the 1e-12 that the pythonfmu FMUs, which run the package's own code, meet.  The C runtime
+    does the same arithmetic in another order, and its rounding grows over a free run; a wrong
+    model constant differs by 1e-6 or more."""
+    from ebs_surrogate.reporting.demo import fmu_matches
+
+    seed2_val2 = {"val1": {"max_rel_diff": 6.0e-13}, "val2": {"max_rel_diff": 1.14e-12}}
+    assert fmu_matches("actuator_native", seed2_val2)
+    assert not fmu_matches("actuator", seed2_val2)  # the pythonfmu FMU: its own code, 1e-12
+    assert fmu_matches("actuator", {"val1": {"max_rel_diff": 0.0}})
+    assert not fmu_matches("actuator_native", {"val2": {"max_rel_diff": 1e-7}})

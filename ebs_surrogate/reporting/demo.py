@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from ..data import Dataset
     from ..runtime.narx import NarxModel
 
-__all__ = ["run_demo", "DemoRun", "DEMO_STEPS"]
+__all__ = ["run_demo", "DemoRun", "DEMO_STEPS", "FMU_TOLERANCE", "fmu_matches"]
 
 #: The demo's steps, in order (the progress bar counts them).
 DEMO_STEPS = (
@@ -39,6 +39,22 @@ DEMO_STEPS = (
 DEMO_ENTRIES = frozenset({"closed_loop", "data", "figures", "fmus", "models", "report.md",
                           "summary.json"})
 _SUMMARY_KEYS = ("actuator", "checks_passed", "closed_loop", "paper", "fmus")
+
+
+#: The largest difference between an FMU and the Python free run over a validation record,
+#: relative to the output's peak, that the demo's FMU check passes.  The pythonfmu FMUs run the
+#: package's own runtime (bit for bit with fed-back outputs, about 1e-13 for the static paper
+#: map); the native FMU does the same arithmetic in C, in another order, and its rounding grows
+#: over a free run (1.1e-12 on val2 of seed 2).  A wrong model constant differs by 1e-6 or more.
+FMU_TOLERANCE = {"pythonfmu": 1e-12, "native": 1e-10}
+
+
+def fmu_matches(key: str, identity: dict[str, dict[str, Any]]) -> bool:
+    """Whether the FMU ``key`` of the demo (``actuator_native``: the native runtime) matched the
+    Python free run on every record of ``identity`` (:func:`~..fmu.check.compare_with_model`'s
+    results) within :data:`FMU_TOLERANCE`."""
+    tol = FMU_TOLERANCE["native" if key.endswith("_native") else "pythonfmu"]
+    return all(v["max_rel_diff"] <= tol for v in identity.values())
 
 
 def _is_demo_dir(folder: Path) -> bool:
@@ -306,8 +322,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any, worker: bool) -> dict[str
         if found is not None:
             entry["identity"] = {name: compare_with_model(path, found, ds)
                                  for name, ds in val.items()}
-            entry["identical"] = all(v["max_rel_diff"] <= 1e-12
-                                     for v in entry["identity"].values())
+            entry["identical"] = fmu_matches(key, entry["identity"])
         fmu_summary[key] = entry
     summary["fmus"] = fmu_summary
     done(DEMO_STEPS[3], t0)
