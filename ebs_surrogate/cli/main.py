@@ -112,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the built-in data, as `generate --seed` (default 0)")
+                   help="seed of the built-in data, as `generate --seed`, and of the closed loop's "
+                        "measurement noise, as `fidelity --seed` (default 0)")
     return parser
 
 
