@@ -129,7 +129,7 @@ def _sampled_reference(kind: str, doc: Mapping[str, Any], path: Path) -> Sampled
 
 def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
                      ) -> tuple[np.ndarray, np.ndarray, str]:
-    from ..data.io_csv import check_time_column, header_names, parse_csv
+    from ..data.io_csv import check_time_column, parse_csv_header
     from ..data.readers import MANIFEST_NAME, read_manifest, time_in_seconds
     from ..errors import DataError, FmuError
     from ..units import conversion
@@ -149,11 +149,12 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
     try:
         # the time and demand columns only: a logger's text or empty status column refuses
         # nothing, as with the data commands
-        names, values = parse_csv(csv_path, require_time=False, keep=(column,))
+        header, names, values = parse_csv_header(csv_path, require_time=False,
+                                                 keep=(column,))
         if not names or names[0] != "time":
             raise ScenarioError(
                 f"{where}: `reference.file` {csv_path}: row 1: missing `time` column (s, the "
-                f"first column); found: {', '.join(header_names(csv_path))}"
+                f"first column); found: {', '.join(header)}"
             )
         # the units a manifest next to the log declares, as the data commands read them
         mpath = csv_path.parent / MANIFEST_NAME
@@ -169,7 +170,7 @@ def _read_demand_csv(doc: Mapping[str, Any], column: str, path: Path
     if column not in names:
         raise ScenarioError(
             f"{where}: `reference.file` {csv_path}: no column `{column}` (set "
-            f"`reference.column`); found: {', '.join(header_names(csv_path))}"
+            f"`reference.column`); found: {', '.join(header)}"
         )
     try:
         to_bar = conversion(units.get(column, ""), "bar", variable=f"column `{column}`")

@@ -16,7 +16,7 @@ from ..errors import DataError
 from .container import unusable_value
 from .resampling import step_slack
 
-__all__ = ["parse_csv", "parse_csv_header", "header_names", "format_csv", "check_time_column"]
+__all__ = ["parse_csv", "parse_csv_header", "format_csv", "check_time_column"]
 
 _CHUNK = 20_000  # rows formatted per string operation
 _SHOW_NAMES = 8  # header names listed in a message
@@ -262,19 +262,6 @@ def parse_csv_header(path: Path, *, require_time: bool = True,
         raise DataError(f"{path}: column `{_shown(names[j])}` row {i + 2}: {bad[1]} "
                         f"({_shown(cell)!r})")
     return names, [names[j] for j in cols], values
-
-
-def header_names(path: Path) -> list[str]:
-    """The column names of CSV file ``path`` (its header row, checked as :func:`parse_csv`
-    checks it), for a message that lists what a file has when it lacks a column.
-
-    Raises
-    ------
-    DataError
-        One line naming the file, as :func:`parse_csv`.
-    """
-    first = _read_text(path).replace("\r\n", "\n").replace("\r", "\n").split("\n", 1)[0]
-    return _parse_header(path, first, require_time=False)
 
 
 def format_csv(names: list[str], values: np.ndarray, *, time_decimals: int = 6,
