@@ -26,6 +26,9 @@ from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
 
 from .slaves import build_fmu
 
+#: How the conformance command's errors start.
+CONF_ERROR = "ebs-surrogate conformance: error:"
+
 # Every test here builds or runs FMUs.
 pytestmark = pytest.mark.slow
 
@@ -368,7 +371,7 @@ def test_cli_conformance_arguments(tmp_path: Path, capsys: Any) -> None:
     for where in (tmp_path, tmp_path / "no" / "r.json"):
         assert main(["conformance", str(good), "--json", str(where)]) == 2
         err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and err.startswith(f"error: --json {where}")
+        assert len(err.splitlines()) == 1 and err.startswith(f"{CONF_ERROR} --json {where}")
     # The FMU under test is never replaced by the report; a negative seed is bad input.
     before = good.read_bytes()
     assert main(["conformance", str(good), "--json", str(good)]) == 2

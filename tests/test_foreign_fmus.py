@@ -21,6 +21,9 @@ from .slaves import build_fmu
 
 pytestmark = pytest.mark.slow
 
+#: How the conformance command's errors start.
+CONF_ERROR = "ebs-surrogate conformance: error:"
+
 SLAVE = '''
 import math
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Real
@@ -71,7 +74,8 @@ def test_conformance_never_passes_an_fmu_it_never_stepped(foreign: dict[str, Pat
     assert code == 2
     line = err.strip()
     assert len(line.splitlines()) == 1
-    assert line.startswith(f"error: {foreign['refuses']}: no doStep went through in 3 episodes")
+    assert line.startswith(f"{CONF_ERROR} {foreign['refuses']}: no doStep went through in 3 "
+                           "episodes")
     assert "not checked" in out
 
 
@@ -93,7 +97,7 @@ def test_conformance_refuses_an_fmu_without_a_binary_for_this_platform(
     other = _rezip(foreign["nan"], tmp_path / "win64only.fmu", lambda n: "linux64" not in n)
     assert main(["conformance", str(other), "--episodes", "2", "--cycles", "0"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == (f"error: {other}: no binary for this platform (binaries/linux64/"
+    assert err == (f"{CONF_ERROR} {other}: no binary for this platform (binaries/linux64/"
                    "ForeignNan.so; the FMU has win64)")
 
 
@@ -117,11 +121,11 @@ def test_conformance_names_a_zip_without_model_description(foreign: dict[str, Pa
     bare = _rezip(foreign["nan"], tmp_path / "bare.fmu", lambda n: n != "modelDescription.xml")
     assert main(["conformance", str(bare), "--episodes", "1", "--cycles", "0"]) == 2
     assert capsys.readouterr().err.strip() == (
-        f"error: {bare}: not an FMU (a zip file without modelDescription.xml)")
+        f"{CONF_ERROR} {bare}: not an FMU (a zip file without modelDescription.xml)")
     # an infinite --timeout was taken, and the poll's OverflowError blamed on the FMU
     assert main(["conformance", str(foreign["nan"]), "--timeout", "inf"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "error: --timeout inf: must be a finite number of seconds > 0")
+        f"{CONF_ERROR} --timeout inf: must be a finite number of seconds > 0")
 
 
 LEAKY = '''
@@ -357,7 +361,7 @@ def test_conformance_refuses_an_fmu_instantiated_only_once_per_process(
     assert main(["conformance", str(once), "--episodes", "2", "--cycles", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert err.startswith(f"error: {once}: declares canBeInstantiatedOnlyOncePerProcess")
+    assert err.startswith(f"{CONF_ERROR} {once}: declares canBeInstantiatedOnlyOncePerProcess")
 
 
 def test_conformance_names_the_fmu_it_cannot_extract(foreign: dict[str, Path], tmp_path: Path,
@@ -374,7 +378,7 @@ def test_conformance_names_the_fmu_it_cannot_extract(foreign: dict[str, Path], t
     assert main(["conformance", str(bad), str(foreign["refuses"]), "--episodes", "1",
                  "--cycles", "0"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"error: {bad}: cannot extract the FMU: ")
+    assert err.startswith(f"{CONF_ERROR} {bad}: cannot extract the FMU: ")
     assert str(foreign["refuses"]) not in err
 
 
@@ -402,7 +406,7 @@ def test_a_model_exchange_fmu_is_named_as_such(foreign: dict[str, Path], tmp_pat
             zout.writestr(item, data)
     text = "a Model Exchange FMU without a co-simulation interface"
     assert main(["conformance", str(me), "--episodes", "1", "--cycles", "0"]) == 2
-    assert capsys.readouterr().err.strip().startswith(f"error: {me}: {text}")
+    assert capsys.readouterr().err.strip().startswith(f"{CONF_ERROR} {me}: {text}")
     assert main(["closed-loop", "--plant", str(me), "--scenario", "step_small",
                  "--out", str(tmp_path / "run")]) == 2
     assert f"--plant {me}: {text}" in capsys.readouterr().err
@@ -414,7 +418,7 @@ def test_conformance_refuses_more_steps_than_an_episode_can_hold(
     # which the report counts against the FMU (host_exception, hang).
     assert main(["conformance", str(foreign["nan"]), "--steps", "1000000000"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "error: --steps 1000000000: at most 1000000 (an episode holds its planned steps in "
+        f"{CONF_ERROR} --steps 1000000000: at most 1000000 (an episode holds its planned steps in "
         "memory and must end within --timeout)")
 
 

@@ -368,21 +368,25 @@ def check_arguments(args: argparse.Namespace) -> str | None:
     return None
 
 
+#: How the command's errors start, as every other command's do (``ebs-surrogate train: error:``).
+_ERROR = "ebs-surrogate conformance: error:"
+
+
 def run_cli(args: argparse.Namespace) -> int:
     """Run the suite from parsed arguments; print the summary; return the exit code."""
     error = check_arguments(args)
     if error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"{_ERROR} {error}", file=sys.stderr)
         return 2
     try:
         reports = run_suite([str(p) for p in args.fmus], episodes=args.episodes,
                             seed=args.seed, steps=args.steps, cycles=args.cycles,
                             timeout=args.timeout, per_process=args.per_process)
     except FmuError as exc:  # an FMU the suite cannot run (it names the file)
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"{_ERROR} {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # an unreadable FMU
-        print(f"error: {' '.join(args.fmus)}: {exc}", file=sys.stderr)
+        print(f"{_ERROR} {' '.join(args.fmus)}: {exc}", file=sys.stderr)
         return 2
     for rep in reports:
         print(format_report(rep))
@@ -393,7 +397,7 @@ def run_cli(args: argparse.Namespace) -> int:
                           json.dumps([r.to_dict() for r in reports], indent=1) + "\n")
     unchecked = [r.unchecked for r in reports if r.unchecked]
     for line in unchecked:
-        print(f"error: {line}", file=sys.stderr)
+        print(f"{_ERROR} {line}", file=sys.stderr)
     if any(r.n_violations for r in reports):
         return 1
     return 2 if unchecked else 0
