@@ -346,8 +346,22 @@ def test_cli_terms_listing_and_combined_term(tmp_path: Path, capsys):
     assert doc["structure"]["terms"][-1] == {
         "signal": "y", "lag": 1, "plus": [{"signal": "y", "lag": 2, "gain": -1.0}]}
     assert main([*base, "--term", "z(k-1)", "--out", str(tmp_path / "x.json")]) == 2
-    assert "--term" in capsys.readouterr().err or True
+    assert "--term: term `z` is neither an input nor an output" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_cli_terms_listing_keeps_its_columns_for_a_long_term(tmp_path: Path, capsys):
+    """A combined term of 40 characters or more ran into the "default MFs" column (the
+    actuator preset's first term, 45 characters, among them)."""
+    write_csv(_narx_data(6, 500, 0.01), tmp_path / "t.csv")
+    long = "u(k-1) - 0.1234*y(k-1) + 0.6543*y(k-2) - 0.5*u(k-2)"
+    assert main(["train", "--data", str(tmp_path / "t.csv"), "--inputs", "u", "--outputs", "y",
+                 "--output-lags", "1,2", "--term", long, "--list-terms"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if "default MFs" in line]
+    assert len(rows) == 4 and long in rows[-1]
+    assert len({line.index("default MFs") for line in rows}) == 1
+    assert all(line[line.index("default MFs") - 1] == " "
+               and line[line.index("default MFs") - 2] == " " for line in rows)
 
 
 def test_cli_refuses_an_oversized_structure_up_front(tmp_path: Path, capsys):

@@ -166,10 +166,12 @@ def _train(args: argparse.Namespace) -> int:
             coverage = None
         defaults = n_mfs or list(default_mfs(structure, coverage=coverage))
         marked = {t.name for t in PRESETS[args.preset].checked_terms} if args.preset else set()
-        for i, (term, n) in enumerate(zip(structure.term_names(), defaults, strict=True)):
+        names = structure.term_names()
+        width = max(40, *(len(t) + 1 for t in names))  # a long combined term keeps its column
+        for i, (term, n) in enumerate(zip(names, defaults, strict=True)):
             note = " (dropped if the model with it fails the closed-loop check)" \
                 if term in marked else ""
-            print(f"  {i + 1:>3}  {term:<40} default MFs {n}{note}")
+            print(f"  {i + 1:>3}  {term:<{width}} default MFs {n}{note}")
         return 0
     val = read_all(args.validation or [], args.resample, args.sample_time, signals)
     check_signals(args, structure, train + val)
