@@ -98,6 +98,17 @@ def test_demo_writes_report_and_summary(demo_dir: Path):
 
 
 @pytest.mark.slow
+def test_train_on_the_demos_data_reproduces_its_model_file(demo_dir: Path, tmp_path: Path):
+    """The demo trained on the data in memory, before they were written with 9 digits: the
+    model `train` gave from the demo's own `data/` differed from `models/actuator.json`."""
+    data = demo_dir / "data"
+    out = tmp_path / "actuator.json"
+    assert main(["train", "--preset", "actuator", "--data", str(data / "train.csv"),
+                 "--data", str(data / "steps.csv"), "--out", str(out)]) == 0
+    assert out.read_bytes() == (demo_dir / "models" / "actuator.json").read_bytes()
+
+
+@pytest.mark.slow
 def test_demo_replaced_the_old_folder(demo_dir: Path):
     assert not (demo_dir / "figures" / "stale.png").exists()
     assert {p.name for p in demo_dir.iterdir()} <= DEMO_ENTRIES

@@ -230,7 +230,7 @@ def _run(root: Path, seed: int, stage: Any, done: Any, worker: bool) -> dict[str
     from ..closedloop.fidelity import FULL_GRID, run_fidelity
     from ..closedloop.fidelity_job import write_fidelity
     from ..closedloop.scenarios import known_scenarios
-    from ..data import write_csv, write_manifest
+    from ..data import read_csv, write_csv, write_manifest
     from ..fmu.check import compare_with_model, validate
     from ..fmu.export import export_model_fmu, export_physics_fmu
     from ..identification.modelfile import load_model
@@ -249,11 +249,14 @@ def _run(root: Path, seed: int, stage: Any, done: Any, worker: bool) -> dict[str
     # 1. data
     t0 = time.perf_counter()
     stage(DEMO_STEPS[0])
-    sets = generate_default(seed=seed)
-    steps = generate_steps(seed=seed)
-    written = {**sets, "steps": steps}
-    for key, ds in written.items():
+    generated = {**generate_default(seed=seed), "steps": generate_steps(seed=seed)}
+    for key, ds in generated.items():
         write_csv(ds, root / "data" / f"{key}.csv")
+    # Everything below works on the files as written (read back as `train` reads them), so
+    # that `ebs-surrogate train` on `data/` reproduces the demo's model files byte for byte.
+    written = {key: read_csv(root / "data" / f"{key}.csv") for key in generated}
+    sets = {key: ds for key, ds in written.items() if key != "steps"}
+    steps = written["steps"]
     summary["data"] = {
         key: {
             "file": f"data/{key}.csv",
