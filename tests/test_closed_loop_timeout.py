@@ -73,6 +73,9 @@ def test_a_hang_in_a_suite_fails_that_scenario_and_writes_every_report(physics_f
                     "of 10 s within 2 s (--timeout 2)")
     later = json.loads((out / "step_100bar" / "metrics.json").read_text())["message"]
     assert later.startswith(f"not run: {role} {fmu} stopped answering in scenario `hold_50bar`")
+    # what the hung run recorded is kept: every sample up to the one at t = 0.050 s
+    rows = (out / "hold_50bar" / "result.csv").read_text().splitlines()
+    assert len(rows) == 1 + 51 and rows[-1].startswith("0.05")
     assert (out / "step_small" / "result.csv").read_text().count("\n") > 100
     cases = list(ET.parse(report).getroot().iter("testcase"))
     assert [c.get("name") for c in cases] == ["step_small", "hold_50bar", "step_100bar"]
@@ -117,7 +120,9 @@ def test_a_python_controller_in_an_endless_loop_fails_the_run(physics_fmu, tmp_p
     assert doc["completed"] is False
     assert doc["message"] == ("timed out: controller stuck_ctrl:make did not return from "
                               "update() at t = 0.020 s of 0.8 s within 2 s (--timeout 2)")
-    assert (out / "result.csv").is_file()
+    rows = (out / "result.csv").read_text().splitlines()  # up to the sample at t = 0.020 s
+    assert len(rows) == 1 + 21 and rows[-1].startswith("0.02")
+    assert "nan" in rows[-1].split(",")[2] and "nan" not in rows[-2]  # no command returned
     assert "FAIL (timed out: controller stuck_ctrl:make" in proc.stdout
 
 

@@ -47,6 +47,7 @@ from .baselines import (
 from .controller_io import ControllerSource, open_controller
 from .controllers import make_controller
 from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
+from .loop_result import assemble_result
 from .metrics import step_metrics, tracking_metrics
 from .plant_io import PlantSource, build_physics_fmu, open_plant
 from .runresult import ClosedLoopRun, baseline_failures, failure_lines, limit_failures
@@ -241,8 +242,10 @@ def run_scenario(
 
 
 def skipped_run(scenario: Scenario, controller: ControllerSource, plant: PlantSource, *,
-                seed: int, reason: str, baseline_file: str | None = None) -> ClosedLoopRun:
-    """The document of a scenario that was not run (``completed`` false, every limit failed).
+                seed: int, reason: str, baseline_file: str | None = None,
+                samples: Any = None) -> ClosedLoopRun:
+    """The document of a scenario that was not run, or not to its end (``completed`` false,
+    every limit failed).
 
     Parameters
     ----------
@@ -256,9 +259,18 @@ def skipped_run(scenario: Scenario, controller: ControllerSource, plant: PlantSo
         Why it was not run; the document's ``message``.
     baseline_file : str, optional
         The baseline it would have been compared with (recorded, not compared).
+    samples : tuple, optional
+        What a run that stopped answering had recorded (:attr:`~.watchdog.Stuck.samples`):
+        kept in the result (``result.csv``, the figure), the last sample marked as the failure.
     """
-    result = ClosedLoopResult.not_run(reason, scenario=scenario.name, plant=plant.label,
-                                      controller=controller.spec)
+    if samples is None:
+        result = ClosedLoopResult.not_run(reason, scenario=scenario.name, plant=plant.label,
+                                          controller=controller.spec)
+    else:
+        time_, ref, recorded = samples
+        result = assemble_result(time_, ref, recorded, (len(recorded[1]) - 1, 3, reason),
+                                 scenario=scenario.name, plant=plant.label,
+                                 controller=controller.spec)
     report = evaluate(result, scenario)
     doc: dict[str, Any] = {
         "scenario": scenario.name, "description": scenario.description, "plant": plant.spec,
@@ -399,7 +411,7 @@ def run_closed_loop_job(
         stuck.refuse_first(timeout, sc.duration)
         message = stuck.message(timeout, sc.duration)
         run = skipped_run(sc, ctrl, source, seed=seed, reason=f"timed out: {message}",
-                          baseline_file=base_file)
+                          baseline_file=base_file, samples=stuck.samples)
         run.wall_time = time.perf_counter() - t0
         _write_job(run, sc, out_dir, base_path if update_baseline else None,
                    controller=controller, plant=plant, seed=seed)

@@ -359,7 +359,8 @@ def run_suite(
         message = stuck.message(timeout, sc.duration)
         try:
             add(skipped_run(sc, ctrl, source, seed=seed, reason=f"timed out: {message}",
-                            baseline_file=_file(bases[i])), sc, time.perf_counter() - t0)
+                            baseline_file=_file(bases[i]), samples=stuck.samples), sc,
+                time.perf_counter() - t0)
             hung = stuck.who or "the run"
             why = (f"not run: {hung} stopped answering in scenario `{sc.name}` and cannot be "
                    "called again (run these scenarios alone with --scenario)")

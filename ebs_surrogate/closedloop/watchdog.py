@@ -117,6 +117,11 @@ class Stuck:
         In the FMU's instantiation or first initialisation: it cannot run at all (bad input).
     seconds : float
         The limit that ran out.
+    samples : tuple or None
+        What the run had recorded up to the stuck call, once its loop had started: ``(time,
+        reference, (command, pressure, volume, measured))`` as
+        :func:`~.loop_result.assemble_result` takes them, copied (the command of the stuck
+        sample is nan when the controller did not return it).
     """
 
     who: str | None = None
@@ -124,6 +129,8 @@ class Stuck:
     at: float | None = None
     first: bool = False
     seconds: float = 0.0
+    samples: tuple[Any, Any, tuple[list[float], list[float], list[float], list[float]]] | None \
+        = None
 
     def message(self, limit: TimeLimit, duration: float | None = None,
                 who: str | None = None) -> str:
@@ -224,8 +231,25 @@ def stuck_in(ident: int) -> Stuck:
             k, t = local.get("k"), local.get("time")
             if isinstance(k, int) and t is not None and 0 <= k < len(t):
                 out.at = float(t[k])
+                out.samples = _recorded(local)
             break
     return out
+
+
+def _recorded(local: dict[str, Any]) -> Any:
+    """Copies of the samples :func:`~.harness.run_closed_loop` had recorded (its locals), or
+    None if they are not all there.  The main thread is inside a call that does not return,
+    so the lists do not change while they are copied."""
+    try:
+        hist, delay = local["hist"], int(local["delay"])
+        cmd, vol, meas = list(local["cmd"]), list(local["v_out"]), list(local["meas"])
+        pressure = list(hist[delay:])
+        cmd += [math.nan] * (len(pressure) - len(cmd))  # stuck in the controller's update
+        if not len(pressure) == len(vol) == len(meas) == len(cmd):
+            return None
+        return local["time"], local["ref"], (cmd, pressure, vol, meas)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def _print_error(exc: BaseException) -> int:
