@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ..errors import EbsError
+from ..numtext import parse_float, parse_int
 
 __all__ = [
     "PROG", "ARGUMENT_FLAGS", "error_message", "Parser", "add_command", "csv_list", "int_list",
-    "lag_list", "positive_float", "int_at_least",
+    "lag_list", "positive_float", "int_at_least", "integer",
     "mfs_arg", "ridge_arg", "progress_bar", "check_out_file", "read_all", "add_sample_time",
     "same_file",
 ]
@@ -100,9 +101,9 @@ def int_at_least(low: int) -> Callable[[str], int]:
     """An argparse type: an integer ``>= low``."""
     def parse(text: str) -> int:
         try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+            value = parse_int(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
         if value < low:
             raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}")
         return value
@@ -111,7 +112,7 @@ def int_at_least(low: int) -> Callable[[str], int]:
 
 def int_list(text: str) -> list[int]:
     try:
-        values = [int(t) for t in csv_list(text)]
+        values = [parse_int(t) for t in csv_list(text)]
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated integers, got {text!r}"
@@ -128,11 +129,19 @@ def lag_list(text: str) -> list[int]:
     return lags
 
 
+def integer(text: str) -> int:
+    """An argparse type: an integer written in ASCII digits (``int`` also takes ``1_0``)."""
+    try:
+        return parse_int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def positive_float(text: str) -> float:
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        value = parse_float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
@@ -152,7 +161,7 @@ def ridge_arg(text: str) -> float | str:
         return text.strip()
     expected = f"expected 'auto', 'gcv' or a number >= 0, got {text!r}"
     try:
-        value = float(text)
+        value = parse_float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(expected) from None
     if not value >= 0 or value == float("inf"):

@@ -7,7 +7,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from .common import add_command
+from .common import add_command, integer
 
 __all__ = ["register"]
 
@@ -63,7 +63,7 @@ def register(sub: Any) -> None:
                    help="envelope grid: full (29 step + 8 ramp cells), coarse (12 + 4), dense "
                    "(100 + 8: every 20 bar from 0 to 180 to every 20 bar from 10 to 190), none")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+    p.add_argument("--seed", type=integer, default=0, help="measurement-noise seed")
     add_timeout(p, "(of either plant) does not complete, with a line naming the FMU and the "
                 "call it was in, and the later runs are not run; the files are written")
 
@@ -103,7 +103,7 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baseline", nargs="?", const=True, default=None, metavar="DIR|FILE",
                    help="compare with a baseline: alone, the shipped ones (nominal controller, "
                         "physics plant); DIR/<scenario>.json overrides them")
-    p.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+    p.add_argument("--seed", type=integer, default=0, help="measurement-noise seed")
 
 
 def _cmd_closed_loop(args: argparse.Namespace) -> int:

@@ -24,7 +24,7 @@ from typing import Any
 from .. import __version__, interrupts
 from ..errors import EbsError
 from . import loop, model, train
-from .common import PROG, Parser, add_command, error_message
+from .common import PROG, Parser, add_command, error_message, integer
 
 __all__ = ["main", "build_parser"]
 
@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
             "write train.csv, steps.csv, val1-3.csv and manifest.json from the reference brake "
             "module")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=integer, default=0, help="random seed (default 0)")
     p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="default",
                    help="; ".join(f"{k}: {v}" for k, v in EXPERIMENTS.items()))
 
@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add_command(sub, "demo", _cmd_demo,
                     "run the whole pipeline on the reference plant; report in DIR")
     p.add_argument("--out", default="ebs-demo", metavar="DIR", help="default ./ebs-demo")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=integer, default=0,
                    help="seed of the built-in data, as `generate --seed`, and of the closed loop's "
                         "measurement noise, as `fidelity --seed` (default 0)")
     return parser

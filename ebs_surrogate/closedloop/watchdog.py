@@ -39,6 +39,7 @@ from types import FrameType
 from typing import Any
 
 from ..errors import FmuError
+from ..numtext import parse_float
 
 __all__ = ["ALLOWANCE", "PER_SIMULATED_SECOND", "TimeLimit", "DEFAULT_LIMIT", "Stuck",
            "time_limit", "opening", "parse_timeout", "report_error"]
@@ -91,10 +92,7 @@ def parse_timeout(text: str) -> TimeLimit | None:
     ValueError
         For text, a negative number, nan or infinity (the message says what is expected).
     """
-    try:
-        value = float(text)
-    except ValueError:
-        raise ValueError(f"expected a number of seconds (0: no limit), got {text!r}") from None
+    value = parse_float(text, "a number of seconds (0: no limit)")
     if not (math.isfinite(value) and value >= 0):
         raise ValueError(f"expected a number of seconds >= 0 (0: no limit), got {text!r}")
     return None if value == 0 else TimeLimit(value, 0.0)
