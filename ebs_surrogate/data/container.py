@@ -7,7 +7,7 @@ Reading and writing files is in :mod:`.readers` and :mod:`.writers`; time-base a
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,6 +63,11 @@ class Dataset:
         Every signal column of the file the data were read from, where only some were parsed
         (``read_csv(keep=...)``); a message about a missing signal lists these.  Empty: the
         signals are all the file had.
+
+    Notes
+    -----
+    A dataset derived from another is ``dataclasses.replace(dataset, field=...)``: the fields
+    not named are carried over, and the copy is checked like a new dataset.
     """
 
     time: np.ndarray
@@ -144,8 +149,7 @@ class Dataset:
     def select(self, names: Iterable[str]) -> Dataset:
         """Return a dataset with only the named signals, in the given order."""
         names = list(names)
-        return Dataset(self.time, {n: self[n] for n in names}, self.units, self.name,
-                       self.nominal_sample_time, self.notes, self.header)
+        return replace(self, signals={n: self[n] for n in names})
 
     def matrix(self, names: Iterable[str]) -> np.ndarray:
         """Stack the named signals as columns of an array of shape (n_samples, len(names))."""
@@ -154,10 +158,8 @@ class Dataset:
     def slice(self, start: int, stop: int | None = None) -> Dataset:
         """Return samples ``start:stop`` as a new dataset."""
         sl = np.s_[start:stop]
-        return Dataset(
-            self.time[sl], {k: v[sl] for k, v in self.signals.items()}, self.units, self.name,
-            self.nominal_sample_time, self.notes, self.header,
-        )
+        return replace(self, time=self.time[sl],
+                       signals={k: v[sl] for k, v in self.signals.items()})
 
     def resample(self, rate: float) -> Dataset:
         """Return the signals linearly interpolated onto a uniform grid of ``rate`` Hz.
@@ -187,7 +189,8 @@ def _interpolate(dataset: Dataset, rate: float) -> Dataset:
     signals = {k: np.interp(grid, time, v) for k, v in dataset.signals.items()}
     gaps = bridged_gaps(time, rate)
     notes = dataset.notes if gaps is None else (*dataset.notes, f"{dataset._where()}: {gaps}")
-    return Dataset(grid, signals, dataset.units, dataset.name, 1.0 / rate, notes, dataset.header)
+    return replace(dataset, time=grid, signals=signals, nominal_sample_time=1.0 / rate,
+                   notes=notes)
 
 
 

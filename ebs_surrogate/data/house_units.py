@@ -10,6 +10,7 @@ the column.  Signals of other names keep their values and their declared units.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 
 from ..errors import DataError, FmuError
 from ..signals import unit_of
@@ -61,5 +62,4 @@ def to_units(dataset: Dataset, target: Mapping[str, str], where: str, *, whose: 
         changed = True
     if not (changed or always or units != dict(dataset.units)):
         return dataset
-    return Dataset(dataset.time, signals if changed else dataset.signals, units, dataset.name,
-                   dataset.nominal_sample_time, dataset.notes, dataset.header)
+    return replace(dataset, signals=signals if changed else dataset.signals, units=units)

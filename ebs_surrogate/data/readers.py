@@ -118,9 +118,9 @@ def read_csv(
     signals = {n: values[:, j] for j, n in enumerate(names) if j >= first}
     nominal = sample_time if sample_time is not None else manifest_ts
     unread = len(header) > len(names)  # keep= left columns unparsed: messages list them too
-    dataset = to_house_units(Dataset(time, signals, units, path.name, nominal,
-                                     header=tuple(n for n in header if n != "time") if unread
-                                     else ()), str(path))
+    listed = tuple(n for n in header if n != "time") if unread else ()
+    dataset = to_house_units(Dataset(time, signals, units, name=path.name,
+                                     nominal_sample_time=nominal, header=listed), str(path))
     return dataset if rate is None else resample_dataset(dataset, rate)
 
 
@@ -211,7 +211,8 @@ def read_mdf(path: PathLike, channels: Sequence[str], *, rate: float) -> Dataset
             gaps.setdefault(text, []).append(f"`{n}`")
     notes = tuple(f"{path}: channel{'s' if len(ns) > 1 else ''} {', '.join(ns)}: {text}"
                   for text, ns in gaps.items())
-    return to_house_units(Dataset(grid, signals, units, path.name, 1.0 / fs, notes), str(path))
+    return to_house_units(Dataset(grid, signals, units, name=path.name,
+                                  nominal_sample_time=1.0 / fs, notes=notes), str(path))
 
 
 def read_dataset(

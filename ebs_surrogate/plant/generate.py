@@ -97,7 +97,7 @@ def _noise(params: PlantParams, n: int, seed: int | None, noise: bool) -> np.nda
 
 
 def _dataset(time: np.ndarray, cols: dict[str, np.ndarray], name: str) -> Dataset:
-    return Dataset(time, cols, {k: unit_of(k) for k in cols}, name)
+    return Dataset(time, cols, {k: unit_of(k) for k in cols}, name=name)
 
 
 def _actuator_columns(
