@@ -1,4 +1,5 @@
-"""Small pythonfmu FMUs for the closed-loop tests: built from source text, units patched in."""
+"""Small pythonfmu FMUs for the closed-loop and conformance tests: built from source text, units
+patched in; and how the conformance command's errors start."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "examples"
+
+#: How the conformance command's errors start.
+CONF_ERROR = "ebs-surrogate conformance: error:"
 
 #: The physics plant behind SI-unit variables with other names (x_cmd m, p_sys Pa, v_disp m3).
 SI_PLANT = '''

@@ -24,10 +24,7 @@ from ebs_surrogate.fmu import conformance_host as fch
 from ebs_surrogate.fmu import conformance_worker as fcw
 from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
 
-from .slaves import build_fmu
-
-#: How the conformance command's errors start.
-CONF_ERROR = "ebs-surrogate conformance: error:"
+from .slaves import CONF_ERROR, build_fmu
 
 # Every test here builds or runs FMUs.
 pytestmark = pytest.mark.slow

@@ -17,12 +17,9 @@ import pytest
 from ebs_surrogate.cli import main
 from ebs_surrogate.fmu import conformance as fc
 
-from .slaves import build_fmu
+from .slaves import CONF_ERROR, build_fmu
 
 pytestmark = pytest.mark.slow
-
-#: How the conformance command's errors start.
-CONF_ERROR = "ebs-surrogate conformance: error:"
 
 SLAVE = '''
 import math
