@@ -354,11 +354,7 @@ def episode_pair(run: Run, n_steps: int) -> None:
         return
     # A state of another FMU must be refused and change nothing.
     try:
-        st, state = other.call("getFMUstate")
-        if st > WARNING:
-            return
-        st, blob = other.call("serializeFMUstate", state)
-        other.call("freeFMUstate", state)
+        st, blob = other.serialized_state()
     except FatalStop:
         run.ep.counts[PARTNER_FATAL] += 1
         return
@@ -368,16 +364,8 @@ def episode_pair(run: Run, n_steps: int) -> None:
     run.check(ref, ref.start(), "initialization")
     target = run.new(name="target")
     run.check(target, target.start(), "initialization")
-
-    def foreign(inst: Instance) -> int:
-        st, s = inst.call("deSerializeFMUstate", blob)
-        if st > WARNING:
-            return st
-        st = inst.call("setFMUstate", s)[0]
-        inst.call("freeFMUstate", s)
-        return st
-
-    expect_refusal(run, target, ref, "setFMUstate(state of another FMU)", foreign)
+    expect_refusal(run, target, ref, "setFMUstate(state of another FMU)",
+                   lambda inst: inst.set_serialized_state(blob))
 
 
 #: Count (not a violation of the FMU under test) of a partner FMU that answered fmi2Fatal.

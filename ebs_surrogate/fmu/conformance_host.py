@@ -197,6 +197,29 @@ class Instance:
                 raise FatalStop(f"{fname}{short(args)} returned Fatal") from None
             return int(exc.status), None
 
+    def serialized_state(self) -> tuple[int, Any]:
+        """getFMUstate, serializeFMUstate of that state, freeFMUstate: (status, the bytes).
+
+        A getFMUstate refused (above Warning) gives its status and None, with no further call.
+        """
+        st, state = self.call("getFMUstate")
+        if st > WARNING:
+            return st, None
+        st, blob = self.call("serializeFMUstate", state)
+        self.call("freeFMUstate", state)
+        return st, blob
+
+    def set_serialized_state(self, blob: bytes) -> int:
+        """deSerializeFMUstate ``blob``, setFMUstate with the result, freeFMUstate: the status
+        of the deSerializeFMUstate refused (above Warning, with no further call), else of
+        setFMUstate."""
+        st, state = self.call("deSerializeFMUstate", blob)
+        if st > WARNING:
+            return st
+        st = self.call("setFMUstate", state)[0]
+        self.call("freeFMUstate", state)
+        return st
+
     def errors_since(self, mark: int) -> int:
         return sum(1 for st, _ in self.messages[mark:] if st >= ERROR)
 

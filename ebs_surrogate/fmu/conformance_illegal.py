@@ -71,29 +71,16 @@ def illegal_probes(run: Run) -> list[tuple[str, Callable[[Instance], int], dict[
         probes.append((f"setBoolean on parameter `{v.name}` after initialization",
                        setter("setBoolean", v.vr, not v.start), {}))
     if info.can_state and info.can_serialize:
-        def deserialize(blob: bytes) -> Callable[[Instance], int]:
-            def probe(i: Instance) -> int:
-                st, s = i.call("deSerializeFMUstate", blob)
-                if st > WARNING:
-                    return st
-                st = i.call("setFMUstate", s)[0]
-                i.call("freeFMUstate", s)
-                return st
-            return probe
-
         def truncated(i: Instance) -> int:
-            st, s = i.call("getFMUstate")
+            st, blob = i.serialized_state()
             if st > WARNING:
                 return st
-            st, blob = i.call("serializeFMUstate", s)
-            i.call("freeFMUstate", s)
-            if st > WARNING:
-                return st
-            return deserialize(blob[: len(blob) // 2])(i)
+            return i.set_serialized_state(blob[: len(blob) // 2])
 
+        garbage = bytes(range(256)) * 3
         probes.append(("deSerializeFMUstate(truncated bytes) + setFMUstate", truncated, {}))
         probes.append(("deSerializeFMUstate(garbage) + setFMUstate",
-                       deserialize(bytes(range(256)) * 3), {}))
+                       lambda i: i.set_serialized_state(garbage), {}))
     return probes
 
 
