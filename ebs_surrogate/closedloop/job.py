@@ -21,13 +21,13 @@ import io
 import json
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import DataError, FmuError, ScenarioError
+from ..errors import DataError, ScenarioError
 from ..fileio import (
     atomic_write_text,
     check_writable_dir,
@@ -45,8 +45,7 @@ from .baselines import (
     write_baseline,
 )
 from .controller_io import ControllerSource, open_controller
-from .controllers import make_controller
-from .harness import ClosedLoopResult, FmuPlant, run_closed_loop
+from .harness import ClosedLoopResult, run_closed_loop
 from .loop_result import assemble_result
 from .metrics import step_metrics, tracking_metrics
 from .plant_io import PlantSource, build_physics_fmu, open_plant
@@ -454,29 +453,6 @@ def _write_job(run: ClosedLoopRun, sc: Scenario, out_dir: str | Path, base_path:
                     "message": "not updated: the run did not complete"}
                 run.document["passed"] = False
         write_run(run, out)
-
-
-@contextlib.contextmanager
-def _plant_fmu(plant: str | Path) -> Iterator[Path]:
-    if str(plant) == "physics":
-        with build_physics_fmu() as path:
-            yield path
-    else:
-        path = Path(plant)
-        if not path.is_file():
-            raise FmuError(f"plant {path}: FMU not found (give an .fmu file or `physics`)",
-                           argument="plant")
-        yield path
-
-
-def _run(fmu_path: Path, scenario: Scenario, controller: str, seed: int, label: str
-         ) -> ClosedLoopResult:
-    ctrl = make_controller(controller, sample_time=scenario.sample_time)
-    with FmuPlant(fmu_path, sample_time=scenario.sample_time) as plant:
-        result = run_closed_loop(ctrl, plant, scenario, seed=seed, plant_name=label)
-        if plant.extrapolated:
-            result.info["extrapolated"] = True
-    return result
 
 
 def _fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:
