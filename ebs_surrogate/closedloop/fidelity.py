@@ -40,7 +40,7 @@ from .envelope import (
     compare_cell,
 )
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
-from .job import _fidelity_checks, check_seed, evaluate
+from .job import check_seed, evaluate, fidelity_checks
 from .plant_io import PLANT_ROLES, plant_file
 from .scenario_model import Scenario
 from .surrogate_file import beyond_data, surrogate_data_top, surrogate_limits, surrogate_model
@@ -404,7 +404,7 @@ def _score_scenario(r_ref: ClosedLoopResult, r_sur: ClosedLoopResult, sc: Scenar
     limits, the fidelity checks, the limits only one plant passes, and ``passed``."""
     e_ref, e_sur = evaluate(r_ref, sc), evaluate(r_sur, sc)
     checks = {name: {"reference": c.pop("physics"), **c} for name, c in
-              _fidelity_checks(e_ref["metrics"], e_sur["metrics"]).items()}
+              fidelity_checks(e_ref["metrics"], e_sur["metrics"]).items()}
     lost = _limits_passed_only_by("reference", e_ref, e_sur)
     gained = _limits_passed_only_by("surrogate", e_ref, e_sur)  # it hides a failure
     return {

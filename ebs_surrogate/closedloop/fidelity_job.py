@@ -223,7 +223,7 @@ def remove_earlier_run(out_dir: str | Path) -> None:
     DataError
         If one of them cannot be removed.
     """
-    from .suite import _remove_stale
+    from .suite import remove_stale
 
     out = Path(out_dir)
     try:
@@ -232,7 +232,7 @@ def remove_earlier_run(out_dir: str | Path) -> None:
                  and n.startswith(("fidelity_", "envelope_")) and n.endswith(".png")]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         names = []
-    _remove_stale([out / n for n in names] + [out / "fidelity.md", out / "fidelity.json"])
+    remove_stale([out / n for n in names] + [out / "fidelity.md", out / "fidelity.json"])
 
 
 def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
@@ -241,14 +241,14 @@ def write_fidelity(run: FidelityRun, out_dir: str | Path) -> dict[str, str]:
     ``fidelity.json`` comes last; if writing stops before it (an error, Ctrl-C, SIGTERM), the
     figures and ``fidelity.md`` written so far are removed again: no half of a report is left.
     """
-    from .suite import _remove_stale
+    from .suite import remove_stale
 
     out = ensure_writable_dir(out_dir, argument="out_dir")
     written: list[Path] = []
     try:
         return _write_files(run, out, written)
     except BaseException:
-        _remove_stale(written, quiet=True)
+        remove_stale(written, quiet=True)
         raise
 
 

@@ -4,7 +4,7 @@
 ``result.csv``, ``metrics.json`` and ``response.png``; it returns a :class:`ClosedLoopRun` (the
 CLI prints it and picks the exit code).  :func:`run_scenario` is the step shared with the suite
 runner (:mod:`.suite`).  Scoring (:func:`evaluate`) and the surrogate-vs-reference
-checks (:data:`FIDELITY_TARGETS`) are shared with :mod:`.fidelity`.
+checks (:data:`FIDELITY_TARGETS`, :func:`fidelity_checks`) are shared with :mod:`.fidelity`.
 
 Controllers come from :func:`~.controller_io.open_controller`, plants from
 :func:`~.plant_io.open_plant`, baselines from :mod:`.baselines`.  The loop runs at the
@@ -72,6 +72,7 @@ __all__ = [
     "build_physics_fmu",
     "DEFAULT_TOLERANCES",
     "FIDELITY_TARGETS",
+    "fidelity_checks",
 ]
 
 #: Surrogate-vs-physics targets: ``(kind, bound)`` with kind ``rel`` (fraction), ``pp`` (points
@@ -455,7 +456,22 @@ def _write_job(run: ClosedLoopRun, sc: Scenario, out_dir: str | Path, base_path:
         write_run(run, out)
 
 
-def _fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:
+def fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`FIDELITY_TARGETS` checks of a surrogate's metrics against the physics'.
+
+    Parameters
+    ----------
+    phys, surr : dict
+        The ``metrics`` of :func:`evaluate` for the physics (reference) and the surrogate run.
+
+    Returns
+    -------
+    dict
+        For each target metric either run has: ``physics``, ``surrogate``, ``difference``
+        (surrogate minus physics), ``bound`` and ``pass`` (the difference within the bound;
+        where either value is None, difference and bound are None and ``pass`` is whether
+        both are).
+    """
     checks: dict[str, Any] = {}
     for name, target in FIDELITY_TARGETS.items():
         a, b = phys.get(name), surr.get(name)

@@ -50,7 +50,7 @@ from .scenario_model import Scenario
 from .scenarios import known_scenarios, load_scenario
 from .watchdog import Stuck, TimeLimit, opening, time_limit
 
-__all__ = ["SuiteResult", "collect_scenarios", "run_suite"]
+__all__ = ["SuiteResult", "collect_scenarios", "run_suite", "remove_stale"]
 
 
 @dataclass
@@ -230,8 +230,12 @@ def _check_outputs(out: Path, scs: Sequence[Scenario], report: Path | None) -> N
                             "the report", argument="junit")
 
 
-def _remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
-    """Remove the reports of an earlier run, so that a failed run leaves none claiming success."""
+def remove_stale(paths: Sequence[Path], *, quiet: bool = False) -> None:
+    """Remove the reports of an earlier run, so that a failed run leaves none claiming success.
+
+    Missing files and folders among ``paths`` are passed over.  A file that cannot be removed
+    raises a :class:`~ebs_surrogate.errors.DataError` naming it, or with ``quiet`` is left.
+    """
     for p in paths:
         try:
             p.unlink(missing_ok=True)
@@ -369,7 +373,7 @@ def run_suite(
                                 baseline_file=_file(base)), later, 0.0)
             res = finish()
         except BaseException:
-            _remove_stale(stale, quiet=True)
+            remove_stale(stale, quiet=True)
             raise
         return done(res) if done is not None else res.exit_code
 
@@ -390,7 +394,7 @@ def run_suite(
             # Every input is checked and the run starts: from here a run that fails or breaks
             # off leaves no report (of an earlier run, or half of this one's) claiming success.
             started = True
-            _remove_stale(stale)
+            remove_stale(stale)
             stopped: str | None = None
             for i, (sc, base) in enumerate(zip(scs, bases, strict=True)):
                 t0 = time.perf_counter()
@@ -411,7 +415,7 @@ def run_suite(
         res = finish()
     except BaseException:
         if started:  # e.g. the JUnit report could not be written: no summary alone either
-            _remove_stale(stale, quiet=True)
+            remove_stale(stale, quiet=True)
         raise
     return res
 
