@@ -89,6 +89,7 @@ def add_command(sub: Any, name: str, func: Callable[[argparse.Namespace], int],
 
 
 def csv_list(text: str) -> list[str]:
+    """An argparse type: a comma-separated list, each item stripped; none may be empty."""
     items = [t.strip() for t in text.split(",")]
     if not any(items):
         raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
@@ -111,6 +112,7 @@ def int_at_least(low: int) -> Callable[[str], int]:
 
 
 def int_list(text: str) -> list[int]:
+    """An argparse type: comma-separated integers (see :func:`csv_list`)."""
     try:
         values = [parse_int(t) for t in csv_list(text)]
     except ValueError:
@@ -121,6 +123,7 @@ def int_list(text: str) -> list[int]:
 
 
 def lag_list(text: str) -> list[int]:
+    """An argparse type: comma-separated lags, each ``>= 1``; ``none`` or nothing gives ``[]``."""
     if text.strip() in ("", "none"):
         return []
     lags = int_list(text)
@@ -138,6 +141,7 @@ def integer(text: str) -> int:
 
 
 def positive_float(text: str) -> float:
+    """An argparse type: a number ``> 0``."""
     try:
         value = parse_float(text)
     except ValueError as exc:
@@ -148,6 +152,7 @@ def positive_float(text: str) -> float:
 
 
 def mfs_arg(text: str) -> list[int] | str:
+    """The argparse type of ``--mfs``: ``auto``, or comma-separated integers ``>= 1``."""
     if text.strip() == "auto":
         return "auto"
     values = int_list(text)
@@ -157,6 +162,7 @@ def mfs_arg(text: str) -> list[int] | str:
 
 
 def ridge_arg(text: str) -> float | str:
+    """The argparse type of ``--ridge``: ``auto``, ``gcv`` or a finite number ``>= 0``."""
     if text.strip() in ("auto", "gcv"):
         return text.strip()
     expected = f"expected 'auto', 'gcv' or a number >= 0, got {text!r}"
@@ -170,6 +176,7 @@ def ridge_arg(text: str) -> float | str:
 
 
 def progress_bar(total: int, desc: str) -> Any:
+    """A tqdm progress bar of ``total`` iterations on stderr, shown only on a terminal."""
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="it", leave=False, file=sys.stderr,
@@ -262,6 +269,7 @@ def _mdf_channels(path: str, signals: Sequence[str], optional: Sequence[str]
 
 
 def add_sample_time(p: argparse.ArgumentParser) -> None:
+    """Add ``--sample-time`` (of CSV files without a ``time`` column) to the parser ``p``."""
     p.add_argument("--sample-time", type=positive_float, metavar="SECONDS",
                    help="sample time of CSV files without a `time` column (their rows are "
                         "k * SECONDS); files with one must agree with it")

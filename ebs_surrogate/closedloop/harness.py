@@ -79,11 +79,17 @@ class Controller(Protocol):
     """
 
     @property
-    def sample_time(self) -> float: ...
+    def sample_time(self) -> float:
+        """The controller's sample time in s: the loop runs at it."""
+        ...
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Return to the initial state, before a run."""
+        ...
 
-    def update(self, reference_bar: float, measured_bar: float) -> float: ...
+    def update(self, reference_bar: float, measured_bar: float) -> float:
+        """One sample: the plunger command (mm) for the reference and measured pressure (bar)."""
+        ...
 
 
 def run_closed_loop(

@@ -118,6 +118,7 @@ class FmuReport:
 
     @property
     def n_violations(self) -> int:
+        """The counts of the :attr:`VIOLATIONS` categories, summed."""
         return sum(self.counts[c] for c in self.VIOLATIONS)
 
     @property
@@ -133,6 +134,7 @@ class FmuReport:
                 + ": the suite checked none of its stepping")
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as JSON values (``--json``)."""
         return {
             "fmu": self.path, "runtime": self.runtime, "episodes": self.episodes,
             "calls": self.calls, "violations": self.n_violations,

@@ -50,6 +50,7 @@ class Episode:
     steps_ok: int = 0
 
     def fail(self, category: str, detail: str) -> None:
+        """Count a violation of ``category``; the first five are kept as examples."""
         self.counts[category] += 1
         if len(self.violations) < 5:
             self.violations.append(f"{category}: {detail}")
@@ -66,22 +67,27 @@ class Run:
         self.instances: list[Instance] = []
 
     def new(self, info: FmuInfo | None = None, name: str = "conf") -> Instance:
+        """A new instance of the FMU under test (or of ``info``), closed by :meth:`close`."""
         inst = Instance(info or self.info, name)
         self.instances.append(inst)
         return inst
 
     def close(self) -> None:
+        """Close every instance of the episode, whatever each answers."""
         for inst in self.instances:
             with contextlib.suppress(Exception):
                 inst.close()
 
     def check(self, inst: Instance, status: int, what: str) -> int:
+        """Count a checked call ``what`` and return its ``status``; fmi2Fatal is a violation."""
         self.ep.calls += 1
         if status == FATAL:
             self.ep.fail("fatal", what)
         return status
 
     def random_params(self) -> dict[str, Any]:
+        """Random values for about half the parameters: Booleans at random, Reals their start
+        value times a normal factor of mean 1 and deviation 0.1."""
         out: dict[str, Any] = {}
         for p in self.params:
             if self.rng.random() < 0.5:
@@ -93,11 +99,15 @@ class Run:
         return out
 
     def legal_input(self, var: Var) -> float:
+        """A random finite value of input ``var``: its start value moved by up to 0.1, 1 or 10
+        times its scale (the start value's magnitude, at least 1)."""
         scale = max(abs(var.start), 1.0)
         return float(var.start + scale * self.rng.choice([0.1, 1.0, 10.0])
                      * self.rng.uniform(-1.0, 1.0))
 
     def step_size(self) -> float:
+        """A random communication step: mostly the sample time or a whole multiple of it,
+        else a tiny fraction, an odd multiple (0.1 to 3.7) or a large one (50 to 500) of it."""
         ts, r = self.info.ts, self.rng.random()
         if r < 0.4:
             return ts
@@ -146,12 +156,16 @@ class Run:
                              f"fmi2LastSuccessfulTime is {value!r}, not the step's start")
 
     def set_inputs(self, inst: Instance, values: list[float]) -> None:
+        """setReal of every Real input of ``inst`` (checked); nothing without inputs."""
         if self.inputs:
             st = inst.call("setReal", [v.vr for v in self.inputs], values)[0]
             self.check(inst, st, "setReal(inputs)")
 
 
 def episode_random(run: Run, n_steps: int) -> None:
+    """Random parameters, inputs and step sizes, now and then a hostile (non-finite) input; a
+    step refused with Error is followed by a reset, one discarded by a reset or by legal inputs
+    (after a non-finite input, a step must then go through within two samples)."""
     inst = run.new()
     t0 = float(run.rng.choice([0.0, 0.0, 1.5, 100.0 * run.info.ts]))
     params = run.random_params()
@@ -228,11 +242,15 @@ def drive(run: Run, inst: Instance, t: float, plan: list[tuple[list[float], floa
 
 
 def make_plan(run: Run, n: int, grid: bool = False) -> list[tuple[list[float], float]]:
+    """``n`` steps for :func:`drive`: legal inputs and a step size, the sample time with
+    ``grid``, else random (:meth:`Run.step_size`)."""
     return [([run.legal_input(v) for v in run.inputs], run.info.ts if grid else run.step_size())
             for _ in range(n)]
 
 
 def episode_state(run: Run, n_steps: int) -> None:
+    """getFMUstate, then setFMUstate: the steps after it must repeat exactly, also in a second
+    instance given the state serialized and deserialized (skipped without FMU state)."""
     if not run.info.can_state:
         run.ep.counts["skipped (no FMU state)"] += 1
         return
@@ -267,6 +285,8 @@ def episode_state(run: Run, n_steps: int) -> None:
 
 
 def episode_clock(run: Run, n_steps: int) -> None:
+    """Accumulated and integer-indexed step times must give the same answers, and a step
+    past the stop time must be refused."""
     ts = run.info.ts
     h = ts * float(run.rng.choice([1.0, 1.0, 0.5, 0.25, 0.1, 2.0, 10.0, 0.3, 1.7]))
     t0 = float(run.rng.choice([0.0, 1.5, 11.0, 1000.0, 2e5, -2e5]))
@@ -301,6 +321,7 @@ def episode_clock(run: Run, n_steps: int) -> None:
 
 
 def episode_reset(run: Run, n_steps: int) -> None:
+    """An instance reset and initialized again must answer as a fresh one does."""
     a = run.new(name="a")
     run.check(a, a.start(), "initialization")
     drive(run, a, 0.0, make_plan(run, n_steps // 3))
@@ -318,6 +339,8 @@ def episode_reset(run: Run, n_steps: int) -> None:
 
 
 def episode_pair(run: Run, n_steps: int) -> None:
+    """Two instances stepped in turn (and the partner FMU between them) must answer as one
+    alone does; a state of the partner FMU must be refused."""
     plan = make_plan(run, n_steps // 2)
     solo = run.new(name="solo")
     run.check(solo, solo.start(), "initialization")

@@ -64,6 +64,7 @@ class FmuInfo:
     variables: list[Var]
 
     def of(self, causality: str, type_: str | None = None) -> list[Var]:
+        """The variables of ``causality`` (and of type ``type_``, if given), in order."""
         return [v for v in self.variables
                 if v.causality == causality and (type_ is None or v.type == type_)]
 
@@ -221,6 +222,7 @@ class Instance:
         return st
 
     def errors_since(self, mark: int) -> int:
+        """How many messages of status Error or worse the FMU logged from ``messages[mark]`` on."""
         return sum(1 for st, _ in self.messages[mark:] if st >= ERROR)
 
     def start(self, t0: float = 0.0, params: dict[str, Any] | None = None,
@@ -253,6 +255,7 @@ class Instance:
         return st, out
 
     def close(self) -> None:
+        """terminate and freeInstance, once; nothing after a fatal answer."""
         if self.alive:
             self.call("terminate")
             self.fmu.freeInstance()
@@ -265,6 +268,8 @@ class FatalStop(Exception):
 
 
 def short(args: tuple[Any, ...]) -> str:
+    """Call arguments for a message, in parentheses and cut at 80 characters: numbers and lists
+    as they are, others by type name."""
     text = ", ".join(repr(a) if isinstance(a, int | float | list) else type(a).__name__
                      for a in args)
     return f"({text[:80]})"

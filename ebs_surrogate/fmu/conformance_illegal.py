@@ -19,6 +19,8 @@ __all__ = ["episode_illegal"]
 
 
 def illegal_probes(run: Run) -> list[tuple[str, Callable[[Instance], int], dict[str, Any]]]:
+    """The illegal calls tried in the stepping state: (what, probe returning its status,
+    options; ``step`` marks a doStep)."""
     info = run.info
     ts = info.ts
     reals = info.of("output", "Real")
@@ -93,6 +95,9 @@ def get_finite(run: Run, inst: Instance, vrs: list[int]) -> int:
 
 
 def episode_illegal(run: Run, n_steps: int) -> None:
+    """doStep before initialization, in initialization mode and after terminate, and the
+    :func:`illegal_probes` in the stepping state: each must be refused
+    (:func:`~.conformance_episodes.expect_refusal`)."""
     ts = run.info.ts
     # Calls before/after the stepping state.
     inst = run.new(name="early")

@@ -176,11 +176,13 @@ class Worker:
             return "crash", self.proc.exitcode
 
     def kill(self) -> None:
+        """Kill the process (if it still runs) and wait up to 5 s for it."""
         if self.proc.is_alive():
             self.proc.kill()
         self.proc.join(5)
 
     def stop(self) -> int | None:
+        """Ask the process to finish, kill it if it has not within 30 s; its exit code."""
         with contextlib.suppress(Exception):
             self.conn.send(None)
         self.proc.join(30)

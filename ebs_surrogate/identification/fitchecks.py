@@ -20,6 +20,8 @@ __all__ = ["MAX_RULES", "MEMORY_BUDGET", "check_array", "check_n_mfs", "check_op
 
 
 def check_array(name: str, a: Any) -> FloatArray:
+    """``a`` as a 2-D float array; refused, naming ``name``, if not numeric, not 2-D or not
+    finite everywhere."""
     try:
         arr = np.asarray(a, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -38,6 +40,7 @@ def check_array(name: str, a: Any) -> FloatArray:
 
 
 def check_n_mfs(n_mfs: int | Sequence[int], d: int) -> tuple[int, ...]:
+    """MFs per input column: one integer for all ``d`` columns, or ``d`` of them; each >= 1."""
     seq = [n_mfs] * d if isinstance(n_mfs, int | np.integer) else list(n_mfs)
     if len(seq) != d:
         raise DataError(f"`n_mfs` has length {len(seq)}, expected {d} (one per input column)",
@@ -87,6 +90,16 @@ def validate_fit_args(
     X: Any, Y: Any, n_mfs: int | Sequence[int], X_val: Any, Y_val: Any,
     max_iter: int, tol: float, gtol: float, ridge: float | str, min_width_fraction: float,
 ) -> tuple[FloatArray, FloatArray, tuple[int, ...], FloatArray | None, FloatArray | None]:
+    """Check the arguments of a fit before any work: the options, the arrays' shapes and
+    values, no constant column of ``X``, the size (:func:`check_size`), enough samples for
+    ``ridge=0``, and ``X_val`` with ``Y_val``.  Returns ``X``, ``Y``, the MFs per column,
+    ``X_val`` and ``Y_val`` as float arrays (the last two None when not given).
+
+    Raises
+    ------
+    DataError
+        Naming the argument at fault.
+    """
     check_options(max_iter, tol, gtol, ridge, min_width_fraction)
     Xa = check_array("X", X)
     Ya = check_array("Y", Y)

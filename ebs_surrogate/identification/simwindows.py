@@ -96,6 +96,7 @@ class SimulationProblem:
 
     @property
     def max_lag(self) -> int:
+        """The largest lag of any regressor of the terms."""
         return max(lag for t in self.terms for _, _, lag, _ in t)
 
 

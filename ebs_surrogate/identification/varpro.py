@@ -131,6 +131,7 @@ class Problem:
 
     @property
     def n_cons(self) -> int:
+        """Consequent parameters per output: ``R (d + 1)``."""
         return math.prod(self.n_mfs) * (len(self.n_mfs) + 1)
 
     def chunks(self) -> list[slice]:
@@ -179,6 +180,8 @@ def solve_point(v: FloatArray, prob: Problem) -> tuple[Point, Factor]:
 
 
 def params_of(n_mfs: tuple[int, ...], v: FloatArray, theta: FloatArray) -> CanfisParams:
+    """The CANFIS parameters of the premise vector ``v`` and the consequents ``theta``
+    (shape ``(R (d + 1), m)``)."""
     prem = premises_from_vector(n_mfs, v)
     d = len(n_mfs)
     cons = theta.reshape(prem.n_rules, d + 1, -1)

@@ -35,6 +35,8 @@ class WindowModel:
         self.mf_term_ind = (self.mf_term[:, None] == np.arange(self.d)[None, :]).astype(float)
 
     def params(self, phi: FloatArray) -> CanfisParams:
+        """The CANFIS parameters of ``phi``: the premise vector, then the consequents of
+        each output in turn."""
         prem = premises_from_vector(self.n_mfs, phi[: self.n_prem])
         theta = phi[self.n_prem :].reshape(self.m, self.K).T  # (K, m)
         cons = theta.reshape(self.R, self.d + 1, self.m)
