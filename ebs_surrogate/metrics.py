@@ -20,6 +20,7 @@ __all__ = [
     "max_abs_error",
 ]
 
+
 def _pair(y: Any, yhat: Any) -> tuple[np.ndarray, np.ndarray]:
     a = np.asarray(y, dtype=float)
     b = np.asarray(yhat, dtype=float)

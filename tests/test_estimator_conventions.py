@@ -103,7 +103,6 @@ def test_score_is_the_one_step_r2_averaged_over_outputs(data):
     assert est.score(X, Y) < 0.6 < r2_score(Y, pred, multioutput="variance_weighted")
 
 
-
 def test_time_series_split_pickle_and_clone_as_the_readme_shows(data):
     X, y = data
     scores = cross_val_score(CanfisRegressor(2, max_iter=20), X, y, cv=TimeSeriesSplit(4))

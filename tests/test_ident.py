@@ -93,6 +93,7 @@ def test_steps_record_of_the_default_experiment(reference_dir: Path):
     assert cov["fast_applies_20_80"] >= 5
     # Steps from rest drive the servo error beyond what the pedal maneuvers of train.csv reach.
     train = read_csv(reference_dir / "train.csv")
+
     def servo_error(ds):
         return ds["plunger_cmd"] - ds["plunger_position"]
     assert servo_error(steps).max() > servo_error(train).max()

@@ -28,6 +28,7 @@ from .common import PROG, Parser, add_command, error_message, integer
 
 __all__ = ["main", "build_parser"]
 
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from ..data import write_csv_set
     from ..fileio import check_writable_dir, ensure_writable_dir, removing_new_folders

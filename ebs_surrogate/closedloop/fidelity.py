@@ -62,6 +62,7 @@ __all__ = [
     "surrogate_data_top",
 ]
 
+
 @contextlib.contextmanager
 def _reference_plant(reference: str | Path, dt: float) -> Iterator[tuple[Plant, str]]:
     if str(reference) == "physics":

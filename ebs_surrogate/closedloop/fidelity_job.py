@@ -363,6 +363,7 @@ def run_fidelity_job(
     # created by write_fidelity: an FMU refused when it is opened (exit 2) leaves no folder
     check_writable_dir(out_dir, argument="out_dir")
     # once the plants are open: an FMU refused then is bad input, which keeps the earlier run
+
     def write(run: FidelityRun) -> FidelityRun:
         write_fidelity(run, out_dir)
         run.out_dir = Path(out_dir)

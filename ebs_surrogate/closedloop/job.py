@@ -86,6 +86,7 @@ FIDELITY_TARGETS: dict[str, tuple[str, float] | tuple[str, float, float]] = {
 
 _CSV_COLUMNS = ("time", "reference", "plunger_cmd", "actuator_pressure", "actuator_volume")
 
+
 def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
@@ -141,7 +142,6 @@ def write_result_csv(result: ClosedLoopResult, path: str | Path) -> None:
     buf.write(",".join(_CSV_COLUMNS) + "\n")
     np.savetxt(buf, data, delimiter=",", fmt="%.9g")
     atomic_write_text(path, buf.getvalue())
-
 
 
 def at_sample_time(scenario: Scenario, dt: float) -> Scenario:

@@ -77,6 +77,7 @@ REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
     "csv": ("file",),
 }
 
+
 @dataclass(frozen=True)
 class Limit:
     """Pass/fail band of one metric: ``min <= value <= max`` (either side may be absent)."""

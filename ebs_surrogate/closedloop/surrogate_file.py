@@ -67,8 +67,6 @@ def surrogate_data_top(fmu: str | Path | NarxModel | None,
     return top if np.isfinite(top) else None
 
 
-
-
 def beyond_data(scenario: Scenario, top: float | None) -> bool:
     """Whether the scenario's demand goes above ``top`` (the surrogate's highest trained
     pressure): there the surrogate answers from no data, even where its regressors do not

@@ -259,6 +259,7 @@ def _print_error(exc: BaseException) -> int:
 #: (the command line sets its own: ``ebs-surrogate test: error: ...``, exit 2).
 report_error: list[Callable[[BaseException], int]] = [_print_error]
 
+
 def _end(code: int) -> None:
     """Flush the output, remove the temporary folders and end the process with ``code``."""
     for stream in (sys.stdout, sys.stderr):

@@ -169,7 +169,6 @@ class Dataset:
         return resample(self, rate)
 
 
-
 def _interpolate(dataset: Dataset, rate: float) -> Dataset:
     time = dataset.time
     if dataset.n_samples < 2:
@@ -191,7 +190,6 @@ def _interpolate(dataset: Dataset, rate: float) -> Dataset:
     notes = dataset.notes if gaps is None else (*dataset.notes, f"{dataset._where()}: {gaps}")
     return replace(dataset, time=grid, signals=signals, nominal_sample_time=1.0 / rate,
                    notes=notes)
-
 
 
 def resample(dataset: Dataset, rate: float) -> Dataset:

@@ -270,7 +270,6 @@ def read_dataset(
     raise DataError(f"{path}: unsupported file type `{path.suffix}`; expected .csv, .mf4 or .mdf")
 
 
-
 #: Top-level manifest keys by their spelling without case, ``_``, ``-`` and spaces: a key
 #: spelt so but otherwise (``Signals``, ``sampletime``, ``units``) is refused, not ignored.
 _MANIFEST_SPELLINGS = {"sampletime": "sample_time", "signals": "signals", "signal": "signals",

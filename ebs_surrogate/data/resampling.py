@@ -28,7 +28,6 @@ def check_rate(rate: object, argument: str) -> float:
     return value
 
 
-
 def step_slack(time: np.ndarray) -> float:
     """How far a step between two time stamps, and their median step, may be off by the
     stamps' representation alone: two spacings of a double at the largest stamp.

@@ -61,7 +61,6 @@ def _clean(x: float) -> float:
     return float(f"{x:.12g}")
 
 
-
 def write_csv(dataset: Dataset, path: PathLike, *, exact: bool = False) -> Path:
     """Write a dataset as CSV, atomically and deterministically.
 

@@ -39,7 +39,6 @@ BASE_UNITS: dict[str, dict[str, str]] = {
 }
 
 
-
 # A variable name of FMI 2.0's "structured" convention (section 2.2.9) without quoted parts:
 # identifiers of letters, digits and "_", optional array indices, joined by ".".
 _PART = r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+(,[0-9]+)*\])?"
@@ -127,7 +126,6 @@ def model_identifier(name: str) -> str:
 IDENTIFIER_CHARS = 64
 
 
-
 def check_out_path(out_path: str | os.PathLike[str]) -> Path:
     """Check that ``out_path`` is a writable ``.fmu`` path (``DataError`` naming ``out_path``)."""
     out = Path(out_path)
@@ -137,7 +135,6 @@ def check_out_path(out_path: str | os.PathLike[str]) -> Path:
         raise DataError(f"out_path {out}: is a directory", argument="out_path")
     ensure_writable_dir(out.parent if str(out.parent) else Path("."), argument="out_path")
     return out
-
 
 
 def xml_fixer(

@@ -312,6 +312,7 @@ def episode_clock(run: Run, n_steps: int) -> None:
         if sa > WARNING:
             return
     # FMI 2.0.5, 2.1.6: computing past the stop time is an error (pythonfmu: a refused step).
+
     def past(t: float) -> Callable[[Instance], int]:
         return lambda i: i.call("doStep", t, max(h, ts))[0]
 

@@ -33,8 +33,6 @@ STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal"}
 HOSTILE = (math.nan, math.inf, -math.inf, 1e308, -1e308, 1e200, -1e200)
 
 
-
-
 # -- the host -------------------------------------------------------------------------------------
 
 

@@ -59,6 +59,7 @@ def illegal_probes(run: Run) -> list[tuple[str, Callable[[Instance], int], dict[
         ("enterInitializationMode after initialization",
          lambda i: i.call("enterInitializationMode")[0], {}),
     ]
+
     def setter(fname: str, vr: int, value: Any) -> Callable[[Instance], int]:
         return lambda i: i.call(fname, [vr], [value])[0]
 

@@ -35,7 +35,6 @@ _EPISODES: dict[str, Callable[[Run, int], None]] = {
 }
 
 
-
 def run_episode(info: FmuInfo, other: FmuInfo | None, kind: str, seed: int,
                 n_steps: int = 400) -> Episode:
     """Run one episode in this process (the worker calls this)."""

@@ -76,7 +76,6 @@ SLAVE_BASE: tuple[str, ...] = ("slave_base.py", "slave_variables.py", "exit_rele
 PLANT_MODULES: tuple[str, ...] = ("errors.py", "units.py", "plant/params.py", "plant/actuator.py")
 
 
-
 def export_model_fmu(
     model_path: str | os.PathLike[str],
     out_path: str | os.PathLike[str],
