@@ -208,7 +208,8 @@ def resample(dataset: Dataset, rate: float) -> Dataset:
     Returns
     -------
     Dataset
-        Same signals, units and name on the new time base.
+        Same signals, units and name on the new time base, of sample time ``1 / rate``; a gap
+        in the time stamps that the interpolation bridged is added to its ``notes``.
     """
     return _interpolate(dataset, check_rate(rate, "rate"))
 

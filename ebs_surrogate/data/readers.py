@@ -68,8 +68,9 @@ def read_csv(
     Returns
     -------
     Dataset
-        Named ``path.name``; its :attr:`Dataset.sample_time` is ``sample_time``, else the
-        manifest's ``sample_time``, else the median step rounded to the time resolution.
+        Named ``path.name``; its :attr:`Dataset.sample_time` is ``1 / resample`` when
+        resampled, else ``sample_time``, else the manifest's ``sample_time``, else the median
+        step rounded to the time resolution.
 
     Raises
     ------
