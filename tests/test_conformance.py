@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from ebs_surrogate.fmu import conformance as fc
+from ebs_surrogate.fmu import conformance_episodes as fce
 from ebs_surrogate.fmu import conformance_host as fch
 from ebs_surrogate.fmu import conformance_worker as fcw
 from ebs_surrogate.fmu.slaves.slave_base import MAX_STEP_SAMPLES, sample_target
@@ -278,6 +279,22 @@ def test_suite_subset_passes_on_the_project_fmus(built: dict[str, Path]) -> None
         assert rep.n_violations == 0, fc.format_report(rep)
         assert rep.counts["illegal calls"] >= 25
         assert rep.calls > 1000
+
+
+def test_a_copy_of_the_same_fmu_is_not_a_foreign_partner(built: dict[str, Path],
+                                                         tmp_path: Path) -> None:
+    """Two copies of one FMU (same GUID) are one model: the pair episode's partner state is
+    this FMU's own, so restoring it is no violation (it was counted as illegal_accepted)."""
+    import shutil
+
+    copy = tmp_path / "copy.fmu"
+    shutil.copyfile(built["actuator"], copy)
+    pair = fc.KINDS.index("pair") + 1  # the episodes up to the first pair episode
+    reports = fc.run_suite([str(built["actuator"]), str(copy)], episodes=pair, seed=1,
+                           steps=120, cycles=0, timeout=120, per_process=8)
+    for rep in reports:
+        assert rep.n_violations == 0, fc.format_report(rep)
+        assert rep.counts[fce.PARTNER_SAME_MODEL] == 1
 
 
 def test_memory_per_instantiate_free_cycle(infos: dict[str, fch.FmuInfo]) -> None:

@@ -376,6 +376,10 @@ def episode_pair(run: Run, n_steps: int) -> None:
             run.ep.fail("interleave_mismatch", f"instance {key} interleaved differs from solo")
     if other is None or not (run.info.can_state and run.info.can_serialize):
         return
+    if run.other is not None and run.other.guid == run.info.guid:
+        # A copy of the same model: its state is this FMU's to restore, not a foreign one.
+        run.ep.counts[PARTNER_SAME_MODEL] += 1
+        return
     # A state of another FMU must be refused and change nothing.
     try:
         st, blob = other.serialized_state()
@@ -394,6 +398,10 @@ def episode_pair(run: Run, n_steps: int) -> None:
 
 #: Count (not a violation of the FMU under test) of a partner FMU that answered fmi2Fatal.
 PARTNER_FATAL = "pair: partner FMU returned Fatal (in its own report)"
+
+#: Count of pair episodes whose partner has this FMU's GUID (a copy of the same model), so the
+#: refusal of a foreign state is not checked.
+PARTNER_SAME_MODEL = "pair: partner FMU is the same model (same GUID), foreign state not checked"
 
 
 def partner(run: Run) -> Instance | None:
