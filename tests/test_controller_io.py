@@ -231,3 +231,19 @@ def test_scenario_runs_at_the_controller_sample_time(tmp_path):
     assert run.document["sample_time"] == 0.002
     assert run.result.n_samples == round(sc.duration / 0.002)
     assert math.isclose(run.result.time[1], 0.002)
+
+
+@pytest.mark.parametrize("spec, hint", [
+    ("my_pid.py:make", "give the module without `.py`: my_pid:make"),
+    ("ctrl/my_pid.py:make", "without `.py`, run from ctrl or with it on PYTHONPATH: my_pid:make"),
+    ("/abs/ctrl/my_pid.py:make", "run from /abs/ctrl or with it on PYTHONPATH: my_pid:make"),
+    ("./my_pid.py:make", "give the module without `.py`: my_pid:make"),
+    ("my_pid.py", "name the factory function, without `.py`: my_pid:FUNCTION"),
+])
+def test_a_python_file_as_controller_is_told_how_to_name_the_factory(spec, hint):
+    # an engineer's first try is the file; "unknown controller" alone did not say what to write
+    with pytest.raises(ScenarioError) as info:
+        open_controller(spec)
+    msg = error_message(info.value)
+    assert msg.startswith(f"--controller {spec}: ") and msg.endswith(hint), msg
+    assert "\n" not in msg

@@ -295,8 +295,9 @@ def _open_factory(spec: str, label: str) -> ControllerSource:
     except ScenarioError:
         raise
     except _USER_ERRORS as exc:  # ImportError, or whatever the module raises on import
+        hint = _py_hint(spec) if isinstance(exc, ModuleNotFoundError) else ""
         raise ScenarioError(
-            f"{label} {spec}: cannot import module `{module_name}`: {exc!r}"
+            f"{label} {spec}: cannot import module `{module_name}`: {exc!r}{hint}"
         ) from None
     finally:
         if added:
@@ -434,5 +435,29 @@ def open_controller(spec: str, *, controller_map: str | Mapping[str, str] | None
         return ControllerSource(text, "name", lambda ts: make_controller(text, sample_time=ts))
     raise ScenarioError(
         f"{argument} {text}: unknown controller; give one of {', '.join(CONTROLLERS)}, a "
-        f"CONTROLLER.fmu, a CONTROLLER.toml or module:function", argument=argument
+        f"CONTROLLER.fmu, a CONTROLLER.toml or module:function{_py_hint(text)}",
+        argument=argument
     )
+
+
+def _py_hint(text: str) -> str:
+    """How to name a factory given as its Python file (``my_pid.py:make``, ``my_pid.py``)."""
+    path, sep, func = text.rpartition(":") if ":" in text else (text, "", "")
+    if not path.endswith(".py"):
+        return ""
+    file = Path(path)
+    module = file.stem
+    where = ("" if file.parent == Path(".") else
+             f", run from {file.parent} or with it on PYTHONPATH")
+    if sep and _FACTORY.match(f"{module}:{func}"):
+        return f"; give the module without `.py`{where}: {module}:{func}"
+    if not sep and _FACTORY.match(f"{module}:f"):
+        return f"; name the factory function, without `.py`{where}: {module}:FUNCTION"
+    return ""
+    parts = [p for p in Path(path[:-3]).parts if p not in (".", "/")]
+    module = ".".join(parts)
+    if sep and _FACTORY.match(f"{module}:{func}"):
+        return f"; give the module without `.py`: {module}:{func}"
+    if not sep and _FACTORY.match(f"{module}:f"):
+        return f"; name the factory function, without `.py`: {module}:FUNCTION"
+    return ""
