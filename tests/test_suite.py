@@ -388,3 +388,28 @@ def test_outputs_that_would_be_one_another_are_refused_before_the_run(suite_fmus
     assert code == 0, err
     _validate(out / "step_small" / "r.xml")
     json.loads((out / "summary.json").read_text())
+
+
+def test_suite_file_and_a_scenario_given_twice_are_named_plainly(tmp_path):
+    # `--suite mine.toml` said "directory not found" of a file that exists
+    mine = tmp_path / "mine.toml"
+    mine.write_text((scenario_dir() / "step_small.toml").read_text())
+    with pytest.raises(Exception, match=r"^suite_dir .*mine.toml: is a file, not a directory; "
+                       r"give a scenario file with --scenario"):
+        collect_scenarios(suite_dir=mine)
+    with pytest.raises(Exception, match=r"^suite_dir .*nothere: directory not found$"):
+        collect_scenarios(suite_dir=tmp_path / "nothere")
+    # one file given twice (--scenario and in --suite) named the same path as "two scenarios"
+    with pytest.raises(Exception, match=r"^two scenarios are named `mine`: .*mine.toml is "
+                       r"given twice; give each scenario once$"):
+        collect_scenarios([str(mine)], suite_dir=tmp_path)
+    with pytest.raises(Exception, match=r"^two scenarios are named `step_small`: .*step_small"
+                       r".toml is given twice; give each scenario once$"):
+        collect_scenarios(["step_small", "step_small"])
+    # two different files of one name keep naming both
+    other = tmp_path / "b"
+    other.mkdir()
+    (other / "mine.toml").write_text(mine.read_text())
+    with pytest.raises(Exception, match=r"^two scenarios are named `mine` \(.*mine.toml and "
+                       r".*b/mine.toml\)$"):
+        collect_scenarios([str(mine)], suite_dir=other)

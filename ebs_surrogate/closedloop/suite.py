@@ -106,6 +106,9 @@ def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | Non
     loaded = [load_scenario(s) for s in scenarios]
     if suite_dir is not None:
         d = Path(suite_dir)
+        if d.is_file():
+            raise ScenarioError(f"suite_dir {d}: is a file, not a directory; give a scenario "
+                                "file with --scenario", argument="suite_dir")
         if not d.is_dir():
             raise ScenarioError(f"suite_dir {d}: directory not found", argument="suite_dir")
         files = sorted(d.glob("*.toml"))
@@ -116,11 +119,19 @@ def collect_scenarios(scenarios: Sequence[str] = (), suite_dir: str | Path | Non
         loaded = [load_scenario(s) for s in known_scenarios()]
     seen: dict[str, Scenario] = {}
     for sc in loaded:
-        if sc.name in seen:
+        first = seen.get(sc.name)
+        if first is not None and _same_file(first.source, sc.source):
+            raise ScenarioError(f"two scenarios are named `{sc.name}`: {sc.source} is given "
+                                "twice; give each scenario once")
+        if first is not None:
             raise ScenarioError(f"two scenarios are named `{sc.name}` "
-                                f"({seen[sc.name].source} and {sc.source})")
+                                f"({first.source} and {sc.source})")
         seen[sc.name] = sc
     return loaded
+
+
+def _same_file(a: Path | None, b: Path | None) -> bool:
+    return a is not None and b is not None and a.resolve() == b.resolve()
 
 
 def _check_report_path(path: Path, out_dir: Path) -> None:
