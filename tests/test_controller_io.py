@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import textwrap
@@ -247,3 +248,61 @@ def test_a_python_file_as_controller_is_told_how_to_name_the_factory(spec, hint)
     msg = error_message(info.value)
     assert msg.startswith(f"--controller {spec}: ") and msg.endswith(hint), msg
     assert "\n" not in msg
+
+
+CTRL_2MS = """
+import control
+import numpy as np
+
+
+class TwoMs:
+    sample_time = 0.002
+
+    def __init__(self):
+        self.pi = control.ss(control.c2d(control.tf([0.02, 1.0], [1, 0]), 0.002, "tustin"))
+        self.reset()
+
+    def reset(self):
+        self.x = np.zeros((self.pi.nstates, 1))
+
+    def update(self, reference, measured):
+        e = reference - measured
+        u = (self.pi.C @ self.x + self.pi.D * e).item()
+        self.x = self.pi.A @ self.x + self.pi.B * e
+        return 0.146 * reference + u
+
+
+def make():
+    return TwoMs()
+"""
+
+
+def test_a_run_at_the_controllers_own_sample_time_says_so(tmp_path, monkeypatch, capsys):
+    # a 2 ms controller on a 1 ms scenario ran at 2 ms and said nothing: the rows, the metrics'
+    # resolution and `delay_samples` are the controller's, not what the scenario file reads
+    from ebs_surrogate.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ctrl_2ms.py").write_text(CTRL_2MS)
+    try:
+        code = main(["closed-loop", "--plant", "physics", "--controller", "ctrl_2ms:make",
+                     "--scenario", "step_small", "--out", "a"])
+        out = capsys.readouterr().out
+        assert code in (0, 1), out
+        note = ("  run at the controller's sample time 0.002 s, not the scenario's 0.001 s "
+                "(rows of result.csv, metrics and delay_samples at 0.002 s)")
+        assert note in out.splitlines(), out
+        doc = json.loads((tmp_path / "a" / "metrics.json").read_text())
+        assert doc["sample_time"] == 0.002 and doc["info"]["scenario_sample_time"] == 0.001
+        code = main(["test", "--plant", "physics", "--controller", "ctrl_2ms:make",
+                     "--scenario", "step_small", "--out", "b"])
+        line = capsys.readouterr().out.splitlines()[0]
+        assert "at the controller's 0.002 s (the scenario's: 0.001 s)" in line, line
+        # at the scenario's own sample time nothing is added
+        code = main(["closed-loop", "--plant", "physics", "--controller", "nominal",
+                     "--scenario", "step_small", "--out", "c"])
+        out = capsys.readouterr().out
+        assert "sample time" not in out, out
+        assert "info" not in json.loads((tmp_path / "c" / "metrics.json").read_text())
+    finally:
+        sys.modules.pop("ctrl_2ms", None)

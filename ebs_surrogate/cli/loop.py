@@ -137,6 +137,11 @@ def _closed_loop_lines(run: Any) -> int:
     if run.wall_time and simulated > 0:
         print(f"  {simulated:.3g} s simulated in {run.wall_time:.3g} s "
               f"({_two_digits(simulated / run.wall_time)}x real time)")
+    own = doc.get("info", {}).get("scenario_sample_time")
+    if own is not None:
+        ts = f"{doc['sample_time']:g} s"
+        print(f"  run at the controller's sample time {ts}, not the scenario's {own:g} s "
+              f"(rows of result.csv, metrics and delay_samples at {ts})")
     base = doc.get("baseline")
     if isinstance(base, dict):
         if "updated" in base:
@@ -173,6 +178,9 @@ def _suite_line(run: Any) -> str:
         off = [k for k, c in base["checks"].items() if not c["pass"]]
         parts.append(f"baseline: {len(off)} metric(s) off ({', '.join(off)})" if off
                      else "baseline matches")
+    own = doc.get("info", {}).get("scenario_sample_time")
+    if own is not None:
+        parts.append(f"at the controller's {doc['sample_time']:g} s (the scenario's: {own:g} s)")
     if doc.get("info", {}).get("extrapolated"):
         parts.append("the plant extrapolated")
     if doc.get("info", {}).get("demand_beyond_data") is not None:

@@ -56,23 +56,10 @@ from .surrogate_file import beyond_data
 from .watchdog import Stuck, TimeLimit, opening, time_limit
 
 __all__ = [
-    "ClosedLoopRun",
-    "run_closed_loop_job",
-    "run_scenario",
-    "skipped_run",
-    "at_sample_time",
-    "check_seed",
-    "write_run",
-    "failure_lines",
-    "limit_failures",
-    "baseline_failures",
-    "evaluate",
-    "compare_baseline",
-    "write_result_csv",
-    "build_physics_fmu",
-    "DEFAULT_TOLERANCES",
-    "FIDELITY_TARGETS",
-    "fidelity_checks",
+    "ClosedLoopRun", "run_closed_loop_job", "run_scenario", "skipped_run", "at_sample_time",
+    "check_seed", "write_run", "failure_lines", "limit_failures", "baseline_failures",
+    "evaluate", "compare_baseline", "write_result_csv", "build_physics_fmu",
+    "DEFAULT_TOLERANCES", "FIDELITY_TARGETS", "fidelity_checks",
 ]
 
 #: Surrogate-vs-physics targets: ``(kind, bound)`` with kind ``rel`` (fraction), ``pp`` (points
@@ -213,6 +200,8 @@ def run_scenario(
     sc.check_length()
     fmu = plant.plant(ctrl.sample_time)
     result = run_closed_loop(ctrl, fmu, sc, seed=seed, plant_name=plant.label)
+    if sc is not scenario:  # run at the controller's sample time, not the file's
+        result.info["scenario_sample_time"] = scenario.sample_time
     if fmu.extrapolated:
         result.info["extrapolated"] = True
     if beyond_data(sc, plant.data_top):
