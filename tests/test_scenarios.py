@@ -208,3 +208,26 @@ def test_a_directory_names_the_suite_option(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ScenarioError, match=r"`suite` is a directory; .*--suite suite"):
         load_scenario("suite")
+
+
+def test_unknown_keys_list_the_allowed_ones_as_words(tmp_path):
+    # the top-level and [options] lists were Python reprs (['description', 'duration', ...]),
+    # the other tables' plain words (kp, ki, kd, ...)
+    text = (scenario_dir() / "step_small.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text("durations = 1\n" + text)
+    with pytest.raises(ScenarioError, match=r"unknown key `durations`; allowed: description, "
+                       r"duration, limits, options, reference, sample_time$"):
+        load_scenario(path)
+    path.write_text(text + "\n[options]\nnoise = 0.3\n" if "[options]" not in text
+                    else text.replace("[options]", "[options]\nnoise = 0.3"))
+    with pytest.raises(ScenarioError, match=r"unknown key `options.noise`; allowed: noise_rms, "
+                       r"delay_samples, eval_start$"):
+        load_scenario(path)
+    ctrl = tmp_path / "c.toml"
+    ctrl.write_text("sampletime = 0.001\n[pid]\nkp = 0.02\nki = 1.0\n")
+    from ebs_surrogate.closedloop.controller_io import open_controller
+    with pytest.raises(ScenarioError, match=r"unknown key `sampletime`; allowed: anti_windup, "
+                       r"feedforward, fmu, map, name, pid, prefilter, rate_limit, sample_time, "
+                       r"saturation$"):
+        open_controller(str(ctrl))

@@ -164,7 +164,8 @@ def read_controller_file(path: str | Path) -> dict[str, Any]:
     doc = read_toml(p, where, ScenarioError)
     unknown = sorted(set(doc) - _TOP)
     if unknown:
-        raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: {sorted(_TOP)}")
+        raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: "
+                            f"{', '.join(sorted(_TOP))}")
     if "fmu" in doc:
         other = sorted(set(doc) - {"fmu", "map", "name"})
         if other:

@@ -138,7 +138,8 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
     allowed = set(_TOP) | {"reference", "options", "limits"}
     unknown = sorted(set(doc) - allowed)
     if unknown:
-        raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: {sorted(allowed)}")
+        raise ScenarioError(f"{where}: unknown key `{unknown[0]}`; allowed: "
+                            f"{', '.join(sorted(allowed))}")
     top: dict[str, Any] = {}
     for key, typ in _TOP.items():
         if key in doc:
@@ -163,7 +164,8 @@ def _parse(doc: dict[str, Any], path: Path) -> Scenario:
     opt_doc = toml_table(doc, "options", where, required=False)
     extra = sorted(set(opt_doc) - set(_OPTIONS))
     if extra:
-        raise ScenarioError(f"{where}: unknown key `options.{extra[0]}`; allowed: {list(_OPTIONS)}")
+        raise ScenarioError(f"{where}: unknown key `options.{extra[0]}`; allowed: "
+                            f"{', '.join(_OPTIONS)}")
     opts = {k: typed_value(opt_doc, k, t, f"{where} [options]") for k, t in _OPTIONS.items()
             if k in opt_doc}
     if opts.get("noise_rms", 0.0) < 0 or opts.get("delay_samples", 0) < 0:
