@@ -206,9 +206,12 @@ def test_a_limit_only_the_surrogate_passes_is_a_miss(slow_fmu, physics_fmu, tmp_
     [
         (["--plant", "missing.fmu"], "--plant missing.fmu: FMU not found"),
         (["--reference", "nope.fmu"], "--reference nope.fmu: FMU not found"),
-        (["--controller", "bogus"], "--controller bogus: unknown; fidelity runs one of nominal, "
-                                    "detuned"),
-        (["--controller", "ctrl.fmu"], "--controller ctrl.fmu: unknown"),
+        (["--controller", "bogus"], "--controller bogus: unknown controller; give one of "
+                                    "nominal, detuned, a CONTROLLER.fmu, a CONTROLLER.toml or "
+                                    "module:function"),
+        (["--controller", "ctrl.fmu"], "--controller ctrl.fmu: FMU not found"),
+        (["--controller", "nominal", "--controller-map", "ref=a"],
+         "--controller-map: only applies to a controller FMU"),
         (["--scenario", "no_such"], "unknown scenario `no_such`"),
     ],
 )

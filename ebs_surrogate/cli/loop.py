@@ -55,8 +55,13 @@ def register(sub: Any) -> None:
     p.add_argument("--reference", default="physics", metavar="physics|REF.fmu|PLANT.toml",
                    help="reference plant (default: the physics plant); a plant file maps the "
                         "variables of an FMU of other names")
-    p.add_argument("--controller", default="nominal", metavar="nominal|detuned",
-                   help="controller under test (default nominal)")
+    p.add_argument("--controller", default="nominal",
+                   metavar="nominal|detuned|CTRL.fmu|CTRL.toml|module:function",
+                   help="controller under test, in both loops (default nominal); one with a "
+                        "sample time of its own runs every case at it")
+    p.add_argument("--controller-map", metavar="ROLE=VAR,...",
+                   help="controller FMU variables: ref=...,measured=...,command=... (defaults "
+                        "pressure_demand, actuator_pressure, plunger_cmd)")
     p.add_argument("--scenario", action="append", metavar="NAME|FILE.toml",
                    help="scenario (repeatable; default: every shipped scenario)")
     p.add_argument("--grid", choices=["full", "coarse", "dense", "none"], default="full",
@@ -218,7 +223,8 @@ def _cmd_fidelity(args: argparse.Namespace) -> int:
 
     return _fidelity_lines(run_fidelity_job(
         args.plant, args.out, reference=args.reference, controller=args.controller,
-        scenarios=args.scenario, grid=args.grid, seed=args.seed, timeout=args.timeout,
+        controller_map=args.controller_map, scenarios=args.scenario, grid=args.grid,
+        seed=args.seed, timeout=args.timeout,
         done=functools.partial(_fidelity_lines, out=args.out),
     ), out=args.out)
 
@@ -227,6 +233,10 @@ def _fidelity_lines(run: Any, *, out: str) -> int:
     """Print the targets of a ``fidelity`` run and where its files are; return the exit code."""
     from ..closedloop.fidelity_job import target_lines
 
+    own = run.doc.get("scenario_sample_time")
+    if own is not None:
+        print(f"every run at the controller's sample time {run.doc['sample_time']:g} s, not "
+              f"the scenarios' {own:g} s")
     for line in target_lines(run.doc):
         print(line)
     for line in run.doc.get("figure_errors", []):

@@ -18,17 +18,17 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import DataError, FmuError, ScenarioError, naming_argument
+from ..errors import DataError, FmuError, naming_argument
 from ..fmu.host import parse_map
 from ..units import SAMPLE_TIME
-from .controllers import CONTROLLERS, make_controller
+from .controller_io import ControllerSource, open_controller
 from .envelope import (
     COARSE_GRID,
     ENVELOPE_TARGETS,
@@ -41,7 +41,7 @@ from .envelope import (
 )
 from .fidelity_summary import summarise
 from .harness import ClosedLoopResult, FmuPlant, PhysicsPlant, Plant, run_closed_loop
-from .job import check_seed, evaluate, fidelity_checks
+from .job import at_sample_time, check_seed, evaluate, fidelity_checks
 from .plant_io import PLANT_ROLES, plant_file
 from .scenario_model import Scenario
 from .surrogate_file import beyond_data, surrogate_data_top, surrogate_limits, surrogate_model
@@ -116,35 +116,39 @@ def reference_fmu(reference: str | Path) -> tuple[Path, dict[str, str], str]:
     return path, names, what
 
 
-def _run(plant: Plant, controller: str, scenario: Scenario, seed: int, label: str
+def _run(plant: Plant, controller: ControllerSource, scenario: Scenario, seed: int, label: str
          ) -> ClosedLoopResult:
-    result = run_closed_loop(make_controller(controller, sample_time=scenario.sample_time), plant,
-                             scenario, seed=seed, plant_name=label)
+    # a controller FMU is the same instance in every run: run_closed_loop resets it
+    result = run_closed_loop(controller.controller(scenario.sample_time), plant, scenario,
+                             seed=seed, plant_name=label)
     if getattr(plant, "extrapolated", False):
         result.info["extrapolated"] = True
     return result
 
 
-def _run_pair(plants: tuple[Plant, Plant], labels: tuple[str, str], controller: str,
+def _run_pair(plants: tuple[Plant, Plant], labels: tuple[str, str], controller: ControllerSource,
               scenario: Scenario, seed: int, stopped: str | None, limit: float | None = None,
               expired: Callable[..., int] | None = None,
               ) -> tuple[ClosedLoopResult, ClosedLoopResult, str | None]:
     """The reference and the surrogate run on ``scenario``, and why later runs are not run.
 
-    Once a plant FMU has answered ``fmi2Fatal``, FMI 2.0 allows no further call of it (not even
-    a reset): from then on (``stopped`` set) neither plant is run and both results say why.
+    Once a plant or controller FMU has answered ``fmi2Fatal``, FMI 2.0 allows no further call
+    of it (not even a reset): from then on (``stopped`` set) neither plant is run and both
+    results say why.
     Each run has the wall-clock limit ``limit`` (s); if it runs out, ``expired(done, who,
     stuck)`` is called with the results of the pair so far (:func:`~.watchdog.time_limit`).
     """
-    if stopped is not None:
-        ref, sur = (ClosedLoopResult.not_run(stopped, scenario=scenario.name, plant=label,
-                                             controller=controller) for label in labels)
-        return ref, sur, stopped
     done: list[ClosedLoopResult] = []
     for who, plant, label in zip(("reference", "surrogate"), plants, labels, strict=True):
+        if stopped is not None:
+            done.append(ClosedLoopResult.not_run(stopped, scenario=scenario.name, plant=label,
+                                                 controller=controller.spec))
+            continue
         with time_limit(limit, None if expired is None
                         else functools.partial(expired, list(done), who)):
             done.append(_run(plant, controller, scenario, seed, label))
+        if controller.fatal:  # the other plant's run would need the controller too
+            stopped = f"not run: the controller FMU returned fmi2Fatal in `{scenario.name}`"
     ref, sur = done
     for who, plant in zip(("reference", "surrogate"), plants, strict=True):
         if stopped is None and getattr(plant, "fatal", False):
@@ -175,7 +179,6 @@ def _limits_passed_only_by(who: str, ref: dict[str, Any], sur: dict[str, Any]
 def check_inputs(
     surrogate_fmu: str | Path,
     reference: str | Path,
-    controller: str,
     scenarios: Sequence[str] | None,
     grid: EnvelopeGrid,
     *,
@@ -191,9 +194,10 @@ def check_inputs(
     Raises
     ------
     FmuError, ScenarioError, DataError
-        Missing FMU, a reference that is the surrogate (or a copy of it), unknown scenario or
-        controller, two scenarios of the same name, mixed
-        sample times, a ``seed`` that is not a whole number >= 0.
+        Missing FMU, a reference that is the surrogate (or a copy of it), unknown scenario,
+        two scenarios of the same name, mixed sample times, a ``seed`` that is not a whole
+        number >= 0.  (The controller is checked when :func:`run_fidelity` opens it, before
+        the plants.)
     """
     from .suite import collect_scenarios
 
@@ -218,11 +222,6 @@ def check_inputs(
             f"the {base:g} s of {first}; one fidelity run has one sample time: run it apart"
             + (" (with --grid none)" if cases else ""))
     dt = dts.pop() if dts else SAMPLE_TIME
-    if controller not in CONTROLLERS:  # a bad name fails before anything runs
-        raise ScenarioError(
-            f"controller {controller}: unknown; fidelity runs one of {', '.join(CONTROLLERS)} (a "
-            "controller FMU, file or module:function is for closed-loop and test)",
-            argument="controller")
     return path, scs, cases, dt
 
 
@@ -269,6 +268,7 @@ def run_fidelity(
     *,
     reference: str | Path = "physics",
     controller: str = "nominal",
+    controller_map: str | Mapping[str, str] | None = None,
     scenarios: Sequence[str] | None = None,
     grid: EnvelopeGrid = FULL_GRID,
     seed: int = 0,
@@ -287,7 +287,13 @@ def run_fidelity(
     reference : path-like or ``"physics"``
         Reference plant: the in-process physics plant, or an FMU with the same interface.
     controller : str
-        Controller name (see :func:`~ebs_surrogate.closedloop.controllers.make_controller`).
+        The controller under test, in every form ``closed-loop --controller`` takes:
+        ``nominal``, ``detuned``, ``CTRL.fmu``, ``CTRL.toml`` or ``module:function``
+        (:func:`~.controller_io.open_controller`).  One with a sample time of its own (an
+        FMU's step, a factory's ``sample_time``) runs every scenario and cell at it, and the
+        plants with it (``sample_time`` and ``scenario_sample_time`` in the document).
+    controller_map : str or mapping, optional
+        ``ref=...,measured=...,command=...`` for a controller FMU.
     scenarios : sequence of str, optional
         Scenario names or files (default: every shipped scenario).
     grid : EnvelopeGrid
@@ -297,8 +303,8 @@ def run_fidelity(
     progress : callable, optional
         Called with the run's name after each closed-loop case.
     ready : callable, optional
-        Called without arguments once both plants are open (the last input check), before the
-        first run.
+        Called without arguments once the controller and both plants are open (the last input
+        check), before the first run.
     timeout : TimeLimit, optional
         Wall-clock limit of each run (none by default).  A run that exceeds it does not
         complete (``timed out: ...``, naming the FMU and its call), the later runs are not run
@@ -321,13 +327,13 @@ def run_fidelity(
     Raises
     ------
     FmuError, ScenarioError
-        Missing or unusable FMU, unknown scenario or controller (one-line messages).
+        Missing or unusable FMU, unknown scenario or controller, a controller whose sample
+        time the plants' step or a scenario's length does not fit (one-line messages).
     """
-    path, scs, cases, dt = check_inputs(surrogate_fmu, reference, controller, scenarios, grid,
-                                        seed=seed)
+    path, scs, cases, dt = check_inputs(surrogate_fmu, reference, scenarios, grid, seed=seed)
     doc: dict[str, Any] = {"surrogate": str(surrogate_fmu), "reference": str(reference),
-                           "controller": controller, "seed": seed, "scenarios": {}, "grid": {},
-                           "held": {}}
+                           "controller": controller, "seed": seed, "sample_time": dt,
+                           "scenarios": {}, "grid": {}, "held": {}}
     run = FidelityRun(doc)
     tick = progress if progress is not None else (lambda name: None)
     model = surrogate_model(path)  # the FMU's model file, read once
@@ -341,6 +347,7 @@ def run_fidelity(
         *(("scenarios", sc.name, sc, None) for sc in scs),
         *(("grid", desc["cell"], sc, desc) for desc, sc in cases),
         *(("held", sc.name, sc, None) for sc in grid.held_scenarios())]
+    ctrl: ControllerSource | None = None  # opened with the plants
 
     def record(job: tuple[str, str, Scenario, dict[str, Any] | None],
                r_ref: ClosedLoopResult, r_sur: ClosedLoopResult) -> None:
@@ -365,10 +372,10 @@ def run_fidelity(
         assert timeout is not None
         _, name, sc, _ = jobs[i]
         stuck.refuse_first(timeout, sc.duration)
-        message = stuck.message(timeout, sc.duration,
-                                who=f"the {who} plant FMU {labels[len(done)]}")
-        stopped = (f"not run: the {who} plant FMU stopped answering in `{name}` and cannot "
-                   "be called again")
+        hung = (stuck.who if (stuck.who or "").startswith("controller")
+                else f"the {who} plant FMU {labels[len(done)]}")
+        message = stuck.message(timeout, sc.duration, who=hung)
+        stopped = f"not run: {hung} stopped answering in `{name}` and cannot be called again"
         results = [*done, ClosedLoopResult.not_run(f"timed out: {message}", scenario=sc.name,
                                                     plant=labels[len(done)],
                                                     controller=controller)]
@@ -376,8 +383,9 @@ def run_fidelity(
             results.append(ClosedLoopResult.not_run(stopped, scenario=sc.name, plant=labels[1],
                                                     controller=controller))
         record(jobs[i], results[0], results[1])
+        assert ctrl is not None
         for job in jobs[i + 1:]:
-            r_ref, r_sur, _ = _run_pair(plants, labels, controller, job[2], seed, stopped)
+            r_ref, r_sur, _ = _run_pair(plants, labels, ctrl, job[2], seed, stopped)
             record(job, r_ref, r_sur)
         run = finish(f"timed out in `{name}`: {message}; the later runs were not run")
         return timed_out(run) if timed_out is not None else run.exit_code
@@ -385,15 +393,24 @@ def run_fidelity(
     stopped: str | None = None
     with contextlib.ExitStack() as stack:
         with opening(timeout):
-            ref_plant, ref_label = stack.enter_context(_reference_plant(reference, dt))
-            sur_plant = stack.enter_context(_surrogate_plant(path, dt))
+            ctrl = stack.enter_context(open_controller(controller,
+                                                       controller_map=controller_map))
+            run_dt = ctrl.controller(dt).sample_time
+            if run_dt != dt:  # every run at the controller's sample time, as closed-loop does
+                jobs = [(key, name, at_sample_time(sc, run_dt), desc)
+                        for key, name, sc, desc in jobs]
+                for job in jobs:
+                    job[2].check_length()
+                doc["sample_time"], doc["scenario_sample_time"] = run_dt, dt
+            ref_plant, ref_label = stack.enter_context(_reference_plant(reference, run_dt))
+            sur_plant = stack.enter_context(_surrogate_plant(path, run_dt))
         plants, labels = (ref_plant, sur_plant), (ref_label, path.name)
         if ready is not None:
             ready()
         for i, job in enumerate(jobs):
             limit = None if timeout is None else timeout.seconds(job[2].duration)
             r_ref, r_sur, stopped = _run_pair(
-                plants, labels, controller, job[2], seed, stopped, limit,
+                plants, labels, ctrl, job[2], seed, stopped, limit,
                 functools.partial(expired, i))
             record(job, r_ref, r_sur)
     return finish(stopped)

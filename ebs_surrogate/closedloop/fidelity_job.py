@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -287,7 +287,10 @@ def _write_files(run: FidelityRun, out: Path, written: list[Path]) -> dict[str, 
     md = [
         f"# Fidelity envelope: `{doc['surrogate']}` vs `{doc['reference']}`",
         "",
-        f"Controller `{doc['controller']}`, measurement-noise seed {doc['seed']}.",
+        f"Controller `{doc['controller']}`, measurement-noise seed {doc['seed']}"
+        + (f"; every run at the controller's sample time {doc['sample_time']:g} s, not the "
+           f"scenarios' {doc['scenario_sample_time']:g} s." if "scenario_sample_time" in doc
+           else "."),
         "",
         *[f"* {line}" for line in target_lines(doc)],
         "",
@@ -314,6 +317,7 @@ def run_fidelity_job(
     *,
     reference: str | Path = "physics",
     controller: str = "nominal",
+    controller_map: str | Mapping[str, str] | None = None,
     scenarios: list[str] | None = None,
     grid: str = "full",
     seed: int = 0,
@@ -332,7 +336,10 @@ def run_fidelity_job(
     reference : path-like or ``"physics"``
         Reference plant.
     controller : str
-        Controller name.
+        The controller under test: a name, ``CTRL.fmu``, ``CTRL.toml`` or ``module:function``
+        (see :func:`~.fidelity.run_fidelity`).
+    controller_map : str or mapping, optional
+        ``ref=...,measured=...,command=...`` for a controller FMU.
     scenarios : list of str, optional
         Scenarios (default: every shipped one).
     grid : {"full", "coarse", "none"}
@@ -359,7 +366,7 @@ def run_fidelity_job(
 
     if grid not in GRIDS:
         raise DataError(f"grid: must be one of {', '.join(GRIDS)}, got {grid!r}", argument="grid")
-    check_inputs(plant, reference, controller, scenarios, GRIDS[grid], seed=seed)
+    check_inputs(plant, reference, scenarios, GRIDS[grid], seed=seed)
     # created by write_fidelity: an FMU refused when it is opened (exit 2) leaves no folder
     check_writable_dir(out_dir, argument="out_dir")
     # once the plants are open: an FMU refused then is bad input, which keeps the earlier run
@@ -374,6 +381,7 @@ def run_fidelity_job(
         return done(run) if done is not None else run.exit_code
 
     return write(run_fidelity(
-        plant, reference=reference, controller=controller, scenarios=scenarios,
+        plant, reference=reference, controller=controller, controller_map=controller_map,
+        scenarios=scenarios,
         grid=GRIDS[grid], seed=seed, progress=progress, ready=lambda: remove_earlier_run(out_dir),
         timeout=timeout, timed_out=timed_out))
