@@ -286,3 +286,44 @@ def test_a_controller_fmu_as_the_surrogate_names_the_option(tmp_path, capsys):
                    "output, expected a Real input; `actuator_pressure` is a Real input, expected "
                    "a Real output; missing output `actuator_volume`")
     assert not out.exists()
+
+
+INTEGER_COMMAND = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Integer, Real
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.pressure_demand = 0.0
+        self.actuator_pressure = 0.0
+        self.plunger_cmd = 0
+        self.register_variable(Real("pressure_demand", causality=Fmi2Causality.input))
+        self.register_variable(Real("actuator_pressure", causality=Fmi2Causality.input))
+        self.register_variable(Integer("plunger_cmd", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def test_a_controller_with_an_integer_command_is_named_in_plain_words(physics_fmu, tmp_path,
+                                                                     capsys):
+    ctrl = build_fmu(INTEGER_COMMAND, tmp_path, cls="IntCtrl")
+    out = tmp_path / "fid"
+    argv = _fidelity(physics_fmu, out, "--scenario", "step_small", "--controller", str(ctrl))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"ebs-surrogate fidelity: error: --controller {ctrl}: `plunger_cmd` (for "
+                   "command) is an "
+                   "Integer output, expected a Real output")  # it said "a Integer"
+    assert not out.exists()
+
+
+def test_physics_as_the_surrogate_says_where_physics_goes(tmp_path, capsys):
+    out = tmp_path / "fid"
+    assert main(_fidelity(Path("physics"), out)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("ebs-surrogate fidelity: error: --plant physics: FMU not found; the physics "
+                   "plant is the reference (the default), this takes the surrogate's FMU")
+    assert not out.exists()

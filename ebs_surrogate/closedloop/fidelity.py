@@ -204,7 +204,9 @@ def check_inputs(
     check_seed(seed)
     path = Path(surrogate_fmu)
     if not path.is_file():
-        raise FmuError(f"surrogate_fmu {path}: FMU not found", argument="surrogate_fmu")
+        hint = ("; the physics plant is the reference (the default), this takes the surrogate's "
+                "FMU" if str(surrogate_fmu) == "physics" else "")
+        raise FmuError(f"surrogate_fmu {path}: FMU not found{hint}", argument="surrogate_fmu")
     if str(reference) != "physics" and same_content(path, reference_fmu(reference)[0]):
         raise FmuError(f"reference {reference}: is the surrogate FMU {path} itself; a plant "
                        "compared with itself meets every target (give the reference plant)",

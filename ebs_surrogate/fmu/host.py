@@ -174,9 +174,9 @@ class CoSimFmu:
                 problems.append(f"missing {port.causality} {label}")
                 continue
             if var.causality != port.causality or var.type != "Real":
-                problems.append(
-                    f"{label} is a {var.type} {var.causality}, expected a Real {port.causality}"
-                )
+                article = "an" if var.type[:1] in ("E", "I") else "a"  # an Integer, Enumeration
+                problems.append(f"{label} is {article} {var.type} {var.causality}, expected a "
+                                f"Real {port.causality}")
                 continue
             unit = variable_unit(var)
             try:
