@@ -43,6 +43,10 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR",
                    help="summary.json and one results folder per scenario")
     p.add_argument("--junit", metavar="REPORT.xml", help="write a JUnit XML report")
+    p.add_argument("--update-baseline", action="store_true",
+                   help="write each completed scenario's metrics as its baseline in "
+                        "--baseline DIR (DIR/<scenario>.json; tolerances of a file replaced "
+                        "are kept) instead of comparing")
     p.add_argument("--plots", action="store_true",
                    help="also write response.png per scenario (about 1 s each)")
     add_timeout(p, "fails, with a line naming the FMU and the call it was in, and the later "
@@ -183,6 +187,9 @@ def _suite_line(run: Any) -> str:
         off = [k for k, c in base["checks"].items() if not c["pass"]]
         parts.append(f"baseline: {len(off)} metric(s) off ({', '.join(off)})" if off
                      else "baseline matches")
+    elif isinstance(base, dict) and "updated" in base:
+        parts.append(f"baseline {base['file']} written" if base["updated"]
+                     else f"baseline {base['file']} {base['message']}")
     own = doc.get("info", {}).get("scenario_sample_time")
     if own is not None:
         parts.append(f"at the controller's {doc['sample_time']:g} s (the scenario's: {own:g} s)")
@@ -214,7 +221,8 @@ def _cmd_test(args: argparse.Namespace) -> int:
         args.plant, args.controller, args.out,
         scenarios=args.scenario or (), suite_dir=args.suite, baseline=args.baseline,
         junit=args.junit, controller_map=args.controller_map, plant_map=args.plant_map,
-        seed=args.seed, plot=args.plots, progress=progress, timeout=args.timeout, done=done,
+        update_baseline=args.update_baseline, seed=args.seed, plot=args.plots,
+        progress=progress, timeout=args.timeout, done=done,
     ))
 
 

@@ -59,7 +59,7 @@ __all__ = [
     "ClosedLoopRun", "run_closed_loop_job", "run_scenario", "skipped_run", "at_sample_time",
     "check_seed", "write_run", "failure_lines", "limit_failures", "baseline_failures",
     "evaluate", "compare_baseline", "write_result_csv", "build_physics_fmu",
-    "DEFAULT_TOLERANCES", "FIDELITY_TARGETS", "fidelity_checks",
+    "DEFAULT_TOLERANCES", "FIDELITY_TARGETS", "fidelity_checks", "update_baseline_file",
 ]
 
 #: Surrogate-vs-physics targets: ``(kind, bound)`` with kind ``rel`` (fraction), ``pp`` (points
@@ -433,16 +433,27 @@ def _write_job(run: ClosedLoopRun, sc: Scenario, out_dir: str | Path, base_path:
     with removing_new_folders(out_dir):
         out = ensure_writable_dir(out_dir, argument="out_dir")
         if base_path is not None:
-            if run.document["completed"] and run.document["metrics"]:
-                write_baseline(base_path, scenario=sc.name, controller=str(controller),
-                               plant=str(plant), seed=seed, metrics=run.document["metrics"])
-                run.document["baseline"] = {"file": str(base_path), "updated": True}
-            else:  # a run that stopped early has no metrics worth keeping
-                run.document["baseline"] = {
-                    "file": str(base_path), "updated": False,
-                    "message": "not updated: the run did not complete"}
-                run.document["passed"] = False
+            update_baseline_file(run, sc, base_path, controller=controller, plant=plant,
+                                 seed=seed)
         write_run(run, out)
+
+
+def update_baseline_file(run: ClosedLoopRun, sc: Scenario, base_path: Path, *,
+                         controller: str, plant: str, seed: int) -> None:
+    """Write ``run``'s metrics as the baseline ``base_path`` of ``sc`` (``--update-baseline``).
+
+    A run that did not complete has no metrics worth keeping: the file is left as it is and
+    the run fails (``baseline.updated`` is false, with a message).  Tolerances of the file
+    replaced are kept (:func:`~.baselines.write_baseline`).
+    """
+    if run.document["completed"] and run.document["metrics"]:
+        write_baseline(base_path, scenario=sc.name, controller=str(controller),
+                       plant=str(plant), seed=seed, metrics=run.document["metrics"])
+        run.document["baseline"] = {"file": str(base_path), "updated": True}
+    else:
+        run.document["baseline"] = {"file": str(base_path), "updated": False,
+                                    "message": "not updated: the run did not complete"}
+        run.document["passed"] = False
 
 
 def fidelity_checks(phys: dict[str, Any], surr: dict[str, Any]) -> dict[str, Any]:

@@ -14,7 +14,10 @@ FMU is stuck in its call; the reports are written at once and the process ends. 
   ``response.png`` too with ``plot=True``);
 * ``OUT/summary.json`` -- the verdict of every scenario with its failed limits and baseline
   metrics, and the totals;
-* a JUnit XML report (:mod:`ebs_surrogate.closedloop.junit`) if asked for.
+* a JUnit XML report (:mod:`ebs_surrogate.closedloop.junit`) if asked for;
+* with ``update_baseline``, each completed scenario's metrics as its baseline
+  ``DIR/<scenario>.json`` (tolerances of a file replaced are kept), as ``closed-loop
+  --update-baseline`` does for one.
 
 Scenarios: the names or files given, plus every ``*.toml`` of a suite directory; all shipped
 scenarios if neither is given.
@@ -40,9 +43,17 @@ from ..fileio import (
     check_writable_dir,
     ensure_writable_dir,
 )
-from .baselines import BaselineSpec, load_baseline, resolve_baseline
+from .baselines import BaselineSpec, check_update, load_baseline, resolve_baseline
 from .controller_io import open_controller
-from .job import RUN_FILES, at_sample_time, check_seed, run_scenario, skipped_run, write_run
+from .job import (
+    RUN_FILES,
+    at_sample_time,
+    check_seed,
+    run_scenario,
+    skipped_run,
+    update_baseline_file,
+    write_run,
+)
 from .junit import write_junit
 from .plant_io import open_plant
 from .runresult import ClosedLoopRun, baseline_failures, limit_failures
@@ -266,6 +277,7 @@ def run_suite(
     scenarios: Sequence[str] = (),
     suite_dir: str | Path | None = None,
     baseline: BaselineSpec | None = None,
+    update_baseline: bool = False,
     junit: str | Path | None = None,
     controller_map: str | Mapping[str, str] | None = None,
     plant_map: str | Mapping[str, str] | None = None,
@@ -292,6 +304,10 @@ def run_suite(
     baseline : True or path-like, optional
         ``True`` for the shipped baselines or a directory (``DIR/<scenario>.json``, else the
         shipped one); a single ``.json`` file only for a one-scenario suite.
+    update_baseline : bool
+        Write each completed scenario's metrics as its baseline in ``baseline`` (a directory,
+        or a ``.json`` file for one scenario; not the shipped ones) instead of comparing; a
+        scenario that does not complete leaves its file as it was and fails.
     junit : path-like, optional
         JUnit XML report to write; its directory must exist or lie in ``out_dir``.
     controller_map, plant_map : str or mapping, optional
@@ -323,12 +339,21 @@ def run_suite(
     seed = check_seed(seed)
     scs = collect_scenarios(scenarios, suite_dir)
     bases: list[tuple[dict[str, Any], str] | None] = []
+    writes: dict[str, Path] = {}  # scenario -> the baseline its metrics replace
+    if update_baseline and baseline is None:
+        raise DataError("update_baseline needs a baseline directory or file",
+                        argument="update_baseline")
     if isinstance(baseline, str | Path) and Path(baseline).suffix == ".json" and len(scs) > 1:
         raise DataError(f"baseline {baseline}: a suite of {len(scs)} scenarios needs a "
                         "baseline directory", argument="baseline")
     for sc in scs:
-        if baseline is None:
+        if baseline is None or update_baseline:
             bases.append(None)
+        if baseline is None:
+            continue
+        if update_baseline:
+            writes[sc.name] = resolve_baseline(baseline, sc.name, for_writing=True)
+            check_update(writes[sc.name], sc.name)
             continue
         path = resolve_baseline(baseline, sc.name)
         bases.append((load_baseline(path, sc.name), str(path)))
@@ -346,6 +371,9 @@ def run_suite(
 
     def add(run: ClosedLoopRun, sc: Scenario, seconds: float) -> None:
         times.append(seconds)
+        if sc.name in writes:
+            update_baseline_file(run, sc, writes[sc.name], controller=controller, plant=plant,
+                                 seed=seed)
         scenario_dir = ensure_writable_dir(out / sc.name, argument="out_dir")
         write_run(run, scenario_dir, plot=plot)
         runs.append(run)
@@ -449,6 +477,7 @@ def _summary(runs: Sequence[ClosedLoopRun], *, plant: str, controller: str, seed
             "limits_passed": all(v["pass"] for v in doc["limits"].values()) and doc["completed"],
             "baseline_passed": base.get("passed") if isinstance(base, dict) else None,
             "baseline_file": base.get("file") if isinstance(base, dict) else None,
+            "baseline_updated": base.get("updated") if isinstance(base, dict) else None,
             "failed_limits": limit_failures(doc),
             "failed_baseline": baseline_failures(doc),
             "results": r.scenario,
