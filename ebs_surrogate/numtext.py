@@ -7,7 +7,9 @@ command-line parsers read numbers through :func:`parse_int` and :func:`parse_flo
 
 from __future__ import annotations
 
-__all__ = ["parse_int", "parse_float"]
+import argparse
+
+__all__ = ["parse_int", "parse_float", "integer", "number"]
 
 
 def _plain(text: str, expected: str) -> str:
@@ -44,3 +46,19 @@ def parse_float(text: str, expected: str = "a number") -> float:
         return float(_plain(text, expected))
     except ValueError:
         raise ValueError(f"expected {expected}, got {text!r}") from None
+
+
+def integer(text: str) -> int:
+    """An argparse type: :func:`parse_int`, its message as argparse's error."""
+    try:
+        return parse_int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def number(text: str) -> float:
+    """An argparse type: :func:`parse_float`, its message as argparse's error."""
+    try:
+        return parse_float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from ..errors import EbsError
-from ..numtext import parse_float, parse_int
+from ..numtext import integer, parse_float, parse_int
 
 __all__ = [
     "PROG", "ARGUMENT_FLAGS", "error_message", "Parser", "add_command", "csv_list", "int_list",
@@ -130,14 +130,6 @@ def lag_list(text: str) -> list[int]:
     if min(lags) < 1:
         raise argparse.ArgumentTypeError(f"lags must be >= 1, got {text!r}")
     return lags
-
-
-def integer(text: str) -> int:
-    """An argparse type: an integer written in ASCII digits (``int`` also takes ``1_0``)."""
-    try:
-        return parse_int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def positive_float(text: str) -> float:

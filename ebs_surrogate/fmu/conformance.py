@@ -63,7 +63,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import FmuError
-from ..numtext import parse_float, parse_int
+from ..numtext import integer, number
 from .conformance_host import FmuInfo, load_info
 from .conformance_worker import Worker
 
@@ -310,32 +310,18 @@ def format_report(rep: FmuReport) -> str:
     return "\n".join(lines)
 
 
-def _integer(text: str) -> int:
-    try:
-        return parse_int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _number(text: str) -> float:
-    try:
-        return parse_float(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """Options of the suite (shared by ``python -m`` and the ``conformance`` subcommand)."""
     ap.add_argument("fmus", nargs="+", metavar="FMU", help="FMU files to check")
-    ap.add_argument("--episodes", type=_integer, default=300, help="episodes per FMU (default 300)")
-    ap.add_argument("--seed", type=_integer, default=0, help="base seed (default 0)")
-    ap.add_argument("--steps", type=_integer, default=400, help="doStep calls per episode (400)")
-    ap.add_argument("--cycles", type=_integer, default=500,
+    ap.add_argument("--episodes", type=integer, default=300, help="episodes per FMU (default 300)")
+    ap.add_argument("--seed", type=integer, default=0, help="base seed (default 0)")
+    ap.add_argument("--steps", type=integer, default=400, help="doStep calls per episode (400)")
+    ap.add_argument("--cycles", type=integer, default=500,
                     help="instantiate/free cycles of the memory check (default 500, at least "
                          f"{MIN_MEMORY_CYCLES}; 0 skips)")
-    ap.add_argument("--timeout", type=_number, default=120.0,
+    ap.add_argument("--timeout", type=number, default=120.0,
                     help="seconds before an episode counts as a hang (default 120)")
-    ap.add_argument("--per-process", type=_integer, default=10,
+    ap.add_argument("--per-process", type=integer, default=10,
                     help="episodes per worker process (default 10; 1 isolates every episode)")
     ap.add_argument("--json", metavar="FILE", help="also write the reports as JSON")
 
