@@ -4,9 +4,13 @@ Run with ``python benchmarks/bench_nonlinear.py`` (options: ``--quick`` for 1/4-
 ``--seed N``, ``--systems a,b``, ``--partition default|out1|in1``, ``--validation`` to pass the
 validation record to training).  The systems are the simulated benchmarks of
 ``benchmarks/systems.py`` (cascaded tanks with overflow, Silverbox-like Duffing oscillator,
-Wiener-Hammerstein, friction drive, two coupled tanks).
+Wiener-Hammerstein, friction drive, two coupled tanks) and of ``benchmarks/systems_more.py``
+(two masses with backlash and a hardening spring, and the same two masses linear; a Bouc-Wen
+hysteretic oscillator; pH neutralisation with 6 samples of dead time; a furnace with its
+temperature in K and a gas pressure in Pa).
 
-Every system gets the same structure -- lags 1 and 2 on every input and output -- and a
+Every system gets the same structure -- lags 1 and 2 on every output, and on every input
+after the system's dead time (``input_delay``: lags 7 and 8 for ``ph_deadtime``) -- and a
 small partition from :func:`partition` (by default the package's own default partition).
 Printed per system and focus: the free-run fit on the test record of CANFIS and of the ARX
 (the baseline measured in the same run, from the same model file), the difference, the
@@ -15,7 +19,9 @@ time (CANFIS), whether the free run diverged, the samples where the guard
 acted, and the verdicts of
 :func:`ebs_surrogate.identification.evaluation.evaluate_model`.  The targets of
 issue 9: no diverged free run; CANFIS >= ARX - 2 points everywhere, above it on the clearly
-nonlinear systems.
+nonlinear systems (every system but ``two_mass_linear``).  ``two_mass_linear`` is linear and
+exactly of this structure: its linear OE column shows how far the output noise leaves the
+windowed output-error fit from the true model's free run (about 93 %).
 """
 
 from __future__ import annotations
@@ -42,9 +48,9 @@ LAGS = (1, 2)
 
 
 def structure_of(name: str) -> NarxStructure:
-    """Lags 1 and 2 on every input and output of system ``name``."""
+    """Lags 1 and 2 on every output and, after the system's dead time, on every input."""
     s = SYSTEMS[name]
-    return make_structure(s.inputs, s.outputs, LAGS, LAGS)
+    return make_structure(s.inputs, s.outputs, tuple(lag + s.input_delay for lag in LAGS), LAGS)
 
 
 def partition(structure: NarxStructure, kind: str = "default") -> tuple[int, ...]:

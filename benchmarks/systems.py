@@ -20,6 +20,10 @@ system-identification benchmark (https://www.nonlinearbenchmark.org) without its
     Two side-by-side tanks with a connecting pipe: two pump voltages -> two levels, square-root
     outflows and a signed square-root cross flow (two inputs, two outputs, cross-coupled).  T = 2 s.
 
+and those of ``benchmarks/systems_more.py``: ``two_mass_backlash`` (two inputs, two outputs),
+``bouc_wen`` (hysteresis), ``ph_deadtime`` (titration curve, 6 samples of dead time) and
+``furnace`` (temperature in K and pressure in Pa: large offsets).
+
 Every record gets white measurement noise of ``noise`` (default 1 %) of the clean output's
 range on the outputs only (output-error noise, as in the benchmarks).  The same ``seed`` gives
 identical records; the three records of one system use independent input realisations.
@@ -34,6 +38,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from systems_more import MORE_SYSTEMS
 
 from ebs_surrogate.data import Dataset
 
@@ -64,6 +69,8 @@ class BenchmarkSystem:
         fresh input realisation and the noise-free output.
     nonlinear : bool
         ``True`` if the nonlinearity is strong enough that CANFIS should beat the ARX.
+    input_delay : int
+        Samples of dead time: the inputs first show in the outputs at lag ``input_delay + 1``.
     """
 
     name: str
@@ -74,6 +81,7 @@ class BenchmarkSystem:
     lengths: tuple[int, int, int]
     simulate: Callable[[np.random.Generator, int], tuple[np.ndarray, np.ndarray]]
     nonlinear: bool = True
+    input_delay: int = 0
 
 
 def multisine(
@@ -259,6 +267,8 @@ SYSTEMS: dict[str, BenchmarkSystem] = {
                         2.0, (3000, 1500, 3000), _coupled_tanks),
     )
 }
+SYSTEMS.update((str(spec["name"]), BenchmarkSystem(**spec))  # type: ignore[arg-type]
+               for spec in MORE_SYSTEMS)
 
 
 def make_records(
