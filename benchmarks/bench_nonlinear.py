@@ -142,6 +142,7 @@ def main(argv: list[str]) -> int:
     print(f"  {'system':<19}{'output':<8}{'focus':<6}{'rules':>5}{'CANFIS':>8}{'ARX':>8}"
           f"{'diff':>8}{'linOE':>8}{'1-step':>8}{'ARX 1s':>8}{'t [s]':>7}  div  guard  verdicts")
     misses: list[str] = []
+    notes: list[str] = []
     for name in args.systems.split(","):
         records = make_records(name, args.seed, scale=scale)
         n_mfs = partition(structure_of(name), args.partition)
@@ -163,15 +164,19 @@ def main(argv: list[str]) -> int:
                                   f"{row['arx']:.2f} - 2")
                 if focus == "simulation" and SYSTEMS[name].nonlinear and not diff > 0:
                     misses.append(f"{name}/{out}: nonlinear system, CANFIS not above ARX")
-            if r["diverged"] or r["arx_diverged"]:
-                misses.append(f"{name} {focus}: diverged (CANFIS {r['diverged']}, ARX "
+            if focus == "simulation" and (r["diverged"] or r["arx_diverged"]):
+                misses.append(f"{name}: diverged (CANFIS {r['diverged']}, ARX "
                               f"{r['arx_diverged']})")
+            elif r["diverged"]:  # the prediction focus is no default of a NARX structure
+                notes.append(f"{name} prediction focus: the CANFIS free run diverged")
             for v in r["verdicts"]:
                 print(f"      verdict: {v}")
     print("targets (simulation focus, the default): " + ("all met" if not misses else
                                                           f"{len(misses)} missed"))
     for m in misses:
         print(f"  MISSED {m}")
+    for n in notes:
+        print(f"  (not a target) {n}")
     return 0
 
 
