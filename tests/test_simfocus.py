@@ -410,3 +410,24 @@ def test_simulation_focus_does_not_depend_on_the_units_of_an_output():
         rep = evaluate_model(model, _two_output_data(2, 1500, scale))
         fits.append([rep["outputs"][y]["fit_percent"] for y in ("a", "b")])
     np.testing.assert_allclose(fits[0], fits[1], rtol=0, atol=1e-9)
+
+
+def test_a_static_map_that_extrapolates_wildly_is_not_said_to_diverge():
+    """A map with no fed-back output cannot run away; where it leaves its outputs' range
+    because its inputs left theirs, the verdict says that it extrapolates (it said DIVERGES,
+    which reads as a recursion that blew up)."""
+    st = NarxStructure(("u",), ("y",), (Term("u", 1),))
+    cons = np.array([[[50.0], [0.0]]])  # one linear rule: y = 50 u
+    params = canfis.CanfisParams((1,), (np.array([0.0]),), (np.array([0.0]),), cons)
+    model = NarxModel("steep", st, params, 0.01, np.array([-1.0]), np.array([1.0]),
+                      np.array([0.0]), output_lower=np.array([-50.0]),
+                      output_upper=np.array([50.0]), arx=params)
+    u = np.concatenate([np.linspace(-1.0, 1.0, 100), np.full(20, 4.0)])  # 4x the range
+    ds = Dataset(np.arange(u.size) * 0.01, {"u": u, "y": 50.0 * np.clip(u, -1, 1)},
+                 {"u": "V", "y": "m"}, name="beyond.csv")
+    rep = evaluate_model(model, ds)
+    assert rep["static"] and rep["diverged"]
+    line = next(v for v in rep["verdicts"] if "do not use this model" in v)
+    assert line.startswith("the CANFIS map on beyond.csv EXTRAPOLATES WILDLY: where its inputs "
+                           "leave the training range"), line
+    assert "DIVERGES" not in " ".join(rep["verdicts"])

@@ -153,7 +153,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     Returns
     -------
     dict
-        ``{"data", "n_samples", "start", "extrapolating_fraction", "guarded_samples",
+        ``{"data", "n_samples", "start", "static", "extrapolating_fraction", "guarded_samples",
         "limited_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
         "arx": {the same for the model's ARX baseline, with "unguarded_outputs"} or None,
@@ -163,7 +163,8 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
         ``limited_samples`` counts the samples an output limit held (the model's saturation,
         see :mod:`.limits`; not a guard action).  ``diverged`` means the model's free run
         without the guard becomes non-finite or runs out of the guard's output bounds (the
-        guarded run in ``outputs`` stays finite);
+        guarded run in ``outputs`` stays finite); ``static``: no output is fed back (a
+        static map, whose "diverged" is an extrapolation, worded so);
         ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
         the ARX -- the better of the ARX's guarded and plain free run --, negative fit).
     """
@@ -172,7 +173,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     if start not in START_CHOICES:
         raise ValueError(f"`start` is {start!r}; expected one of {', '.join(START_CHOICES)}")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples,
-                           "start": start}
+                           "start": start, "static": not st.feeds_back}
     rep.update(_score(model, dataset, clamp, run, start=start))
     rep["arx"] = (None if model.arx is None
                   else _score(model.arx_model(), dataset, clamp, plain=True, start=start))
@@ -267,7 +268,14 @@ def _verdicts(rep: dict[str, Any]) -> list[str]:
     """Plain-language reasons not to trust a fit (empty when there are none)."""
     lines = []
     where = rep["data"] or "the data"
-    if rep["diverged"]:
+    if rep["diverged"] and rep.get("static"):  # no feedback: nothing runs away, it extrapolates
+        lines.append(
+            f"the CANFIS map on {where} EXTRAPOLATES WILDLY: where its inputs leave the "
+            "training range, its outputs without the guard leave theirs by more than half "
+            f"their span (the guard bounded {rep['guarded_samples']} samples); do not use "
+            "this model"
+        )
+    elif rep["diverged"]:
         lines.append(
             f"the CANFIS free run on {where} DIVERGES: without the guard it runs away from the "
             f"training range (the guarded run was bounded on {rep['guarded_samples']} samples); "
