@@ -2,9 +2,8 @@
 
 GCV (:func:`.varpro.gcv_ridge`) judges the weight by one-step errors on the training data; a
 model used in free run can need more shrinkage than that (the rules in sparse corners of the
-regressor box keep local dynamics fitted to a handful of samples), or less (on noisy records
-GCV can pull every rule to the ARX, whose free run is poor).  With ``ridge="holdout"``,
-:func:`.training.fit_canfis` therefore scores GCV's weight and every other weight of
+regressor box keep local dynamics fitted to a handful of samples).  With ``ridge="holdout"``,
+:func:`.training.fit_canfis` therefore scores GCV's weight and the larger ones of
 :data:`HOLDOUT_RIDGES` (:func:`candidates`) by the guarded, windowed free run of each
 candidate's least-squares consequents (at the premises of the one-step fit) on unseen data:
 the validation records (:func:`ridge_on_validation`), or else the folds of a blocked
@@ -35,15 +34,12 @@ HOLDOUT_RIDGES = (1e-8, 1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4)
 
 
 def candidates(lam_gcv: float) -> list[float]:
-    """GCV's weight, then every other weight of :data:`HOLDOUT_RIDGES`, ascending.
+    """GCV's weight and every weight of :data:`HOLDOUT_RIDGES` above it, ascending.
 
-    Both sides of GCV's weight are tried.  More shrinkage pulls sparsely seen rules towards the
-    ARX (which never runs away); less lets the rules leave an ARX that noise has biased: on a
-    simulated Bouc-Wen oscillator (``benchmarks/systems_more.py``, seed 0, lags 1 and 2) GCV
-    chose 9.4e3 (48 % free-run fit on the test record; the larger candidates only, 1e4: 48 %),
-    where the weight of 1 this rule picks gives 79 %.
+    Only more shrinkage than GCV's is tried: what the free run can need beyond GCV is the pull
+    of sparsely seen rules towards the ARX (which never runs away), not less of it.
     """
-    return [lam_gcv, *(lam for lam in HOLDOUT_RIDGES if lam != lam_gcv)]
+    return [lam_gcv, *(lam for lam in HOLDOUT_RIDGES if lam > lam_gcv)]
 
 
 def pick_ridge(

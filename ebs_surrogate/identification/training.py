@@ -198,7 +198,7 @@ def fit_canfis(
         ``"gcv"`` (default) chooses it by generalised cross-validation, ``"holdout"`` (the
         simulation focus only) by the free-run cost on ``sim_validation`` (else by blocked
         cross-validation over ``folds``) of the least-squares consequents of each of GCV's
-        choice and the other :data:`.ridgechoice.HOLDOUT_RIDGES` at the premises of the one-step fit
+        choice and :data:`.ridgechoice.HOLDOUT_RIDGES` at the premises of the one-step fit
         (GCV's is kept unless the free run says otherwise by more than one standard error,
         :mod:`.ridgechoice`); ``0`` is plain least squares (module docstring).
     X_val, Y_val : array_like, shapes (N_val, d), (N_val, m), optional
