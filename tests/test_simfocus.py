@@ -426,7 +426,7 @@ def test_a_static_map_that_extrapolates_wildly_is_not_said_to_diverge():
     ds = Dataset(np.arange(u.size) * 0.01, {"u": u, "y": 50.0 * np.clip(u, -1, 1)},
                  {"u": "V", "y": "m"}, name="beyond.csv")
     rep = evaluate_model(model, ds)
-    assert rep["static"] and rep["diverged"]
+    assert rep["diverged"]
     line = next(v for v in rep["verdicts"] if "do not use this model" in v)
     assert line.startswith("the CANFIS map on beyond.csv EXTRAPOLATES WILDLY: where its inputs "
                            "leave the training range"), line

@@ -153,7 +153,7 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
     Returns
     -------
     dict
-        ``{"data", "n_samples", "start", "static", "extrapolating_fraction", "guarded_samples",
+        ``{"data", "n_samples", "start", "extrapolating_fraction", "guarded_samples",
         "limited_samples", "diverged",
         "outputs": {name: free-run metrics}, "one_step": {name: one-step metrics},
         "arx": {the same for the model's ARX baseline, with "unguarded_outputs"} or None,
@@ -163,22 +163,22 @@ def evaluate_model(model: NarxModel, dataset: Dataset, *, clamp: bool = False,
         ``limited_samples`` counts the samples an output limit held (the model's saturation,
         see :mod:`.limits`; not a guard action).  ``diverged`` means the model's free run
         without the guard becomes non-finite or runs out of the guard's output bounds (the
-        guarded run in ``outputs`` stays finite); ``static``: no output is fed back (a
-        static map, whose "diverged" is an extrapolation, worded so);
-        ``verdicts`` lists every reason not to trust the fit (diverged, guard acted, worse than
-        the ARX -- the better of the ARX's guarded and plain free run --, negative fit).
+        guarded run in ``outputs`` stays finite; for a static map the verdict says that it
+        extrapolates); ``verdicts`` lists every reason not to trust the fit (diverged, guard
+        acted, worse than the ARX -- the better of the ARX's guarded and plain free run --,
+        negative fit).
     """
     st = model.structure
     require_signals(dataset, st.outputs, argument="model", what="model outputs")
     if start not in START_CHOICES:
         raise ValueError(f"`start` is {start!r}; expected one of {', '.join(START_CHOICES)}")
     rep: dict[str, Any] = {"data": dataset.name, "n_samples": dataset.n_samples,
-                           "start": start, "static": not st.feeds_back}
+                           "start": start}
     rep.update(_score(model, dataset, clamp, run, start=start))
     rep["arx"] = (None if model.arx is None
                   else _score(model.arx_model(), dataset, clamp, plain=True, start=start))
     rep["excursions"] = range_excursions(model, dataset)
-    rep["verdicts"] = _verdicts(rep)
+    rep["verdicts"] = _verdicts(rep, static=not st.feeds_back)
     return rep
 
 
@@ -264,11 +264,12 @@ def strict_verdicts(verdicts: Sequence[str]) -> list[str]:
     return [v for v in verdicts if GUARD_ACTED not in v and POOR_FIT not in v]
 
 
-def _verdicts(rep: dict[str, Any]) -> list[str]:
-    """Plain-language reasons not to trust a fit (empty when there are none)."""
+def _verdicts(rep: dict[str, Any], *, static: bool = False) -> list[str]:
+    """Plain-language reasons not to trust a fit (empty when there are none); ``static``: no
+    output is fed back (a static map, whose "diverged" is an extrapolation, worded so)."""
     lines = []
     where = rep["data"] or "the data"
-    if rep["diverged"] and rep.get("static"):  # no feedback: nothing runs away, it extrapolates
+    if rep["diverged"] and static:  # no feedback: nothing runs away, it extrapolates
         lines.append(
             f"the CANFIS map on {where} EXTRAPOLATES WILDLY: where its inputs leave the "
             "training range, its outputs without the guard leave theirs by more than half "
