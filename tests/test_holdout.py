@@ -232,9 +232,12 @@ def test_validation_records_the_arx_runs_best_on_keep_the_arx_and_say_so():
     assert not first.provenance["fit"]["kept_arx"]
 
 
-def test_gcv_is_kept_unless_a_larger_weight_wins_by_one_standard_error():
+def test_gcv_is_kept_unless_another_weight_wins_by_one_standard_error():
     cands = candidates(1e-9)
-    assert cands == [1e-9, *HOLDOUT_RIDGES] and candidates(1e3) == [1e3, 1e4]
+    assert cands == [1e-9, *HOLDOUT_RIDGES]
+    # both sides of GCV's weight (GCV can pull every rule to an ARX that noise has biased)
+    assert candidates(1e3) == [1e3, *HOLDOUT_RIDGES]
+    assert candidates(1.0) == [1.0, *(lam for lam in HOLDOUT_RIDGES if lam != 1.0)]
     rng = np.random.default_rng(0)
     base = rng.uniform(1.0, 2.0, 40)
     noise = rng.normal(0.0, 0.1, 40)
@@ -252,6 +255,12 @@ def test_gcv_is_kept_unless_a_larger_weight_wins_by_one_standard_error():
     costs[0] = np.full(40, np.inf)
     costs[cands.index(1e-2)] = base + noise
     assert pick_ridge(cands, 1e-9, costs)[0] == 1e-2
+    # a smaller weight than GCV's wins the same way
+    high = candidates(1e3)
+    costs = [base + 0.1 for _ in high]
+    costs[0] = base
+    costs[high.index(1.0)] = base - 0.5 + 0.01 * noise
+    assert pick_ridge(high, 1e3, costs)[0] == 1.0
 
 
 def test_mfs_auto_puts_the_mfs_where_the_system_bends():

@@ -291,6 +291,11 @@ def _train(args: argparse.Namespace) -> int:
     print(f"{name}: {len(structure.terms)} terms, MFs {','.join(map(str, settings.n_mfs))} "
           f"({model.params.n_rules} rule{'' if model.params.n_rules == 1 else 's'}), "
           f"{focus} focus, shrinkage {fit['ridge']:.3g}{how}")
+    less = fit.get("less_shrinkage_ran_away")
+    if less:
+        print(f"  the weight chosen, {less['chosen']:.3g} (below GCV's {less['gcv']:.3g}), made a "
+              f"model that runs away on {', '.join(less['runs_away_on'])}; trained again with "
+              f"GCV's weight and the larger ones: {less['kept']:.3g}")
     print(fit_stages(result, fit, focus, "validation records" if val else "training records"))
     if "skipped" not in check:
         print(f"closed loop ({check['controller']} controller, {check['runs']} runs around the "

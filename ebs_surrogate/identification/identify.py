@@ -176,6 +176,26 @@ def _unless_it_runs_away(
     return last, last_training, result, rejected
 
 
+def _less_shrinkage_ran_away(ridge: float | str, result: FitResult,
+                             training: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """What to report when the weight chosen on unseen data is below GCV's and the model
+    trained with it runs away on a training record: then the fit is made again with GCV's
+    weight and the larger ones as the only candidates (``kept``: the weight of that fit).
+
+    Less shrinkage than GCV's lets the rules leave an ARX that noise has biased (a far better
+    free run on some noisy records), but the rules seen least are then least constrained; the
+    choice scores the least-squares consequents before the output-error fit and cannot see a
+    runaway that fit makes.  None when the chosen weight is kept.
+    """
+    if ridge != "holdout" or not result.ridge_scores:
+        return None
+    lam_gcv = float(result.ridge_scores[0][0])  # the candidates start with GCV's weight
+    ran_away = [rec["data"] for rec in training if rec["diverged"]]
+    if not (result.ridge < lam_gcv and ran_away):
+        return None
+    return {"chosen": float(result.ridge), "gcv": lam_gcv, "runs_away_on": ran_away}
+
+
 def _data_hash(datasets: Sequence[Dataset], names: Sequence[str]) -> str:
     digest = hashlib.sha256()
     for ds in datasets:
@@ -370,29 +390,37 @@ def train_model(
         select = free_run_score(shell, list(validation) or list(datasets))
     elif validation:
         X_val, Y_val = stack_matrices(validation, structure)
-    result = fit_canfis(
-        X,
-        Y,
-        settings.n_mfs,
-        max_iter=settings.resolved_max_iter(structure),
-        ridge=ridge,
-        X_val=X_val,
-        Y_val=Y_val,
-        callback=callback,
-        select=select,
-        focus=focus,
-        simulation=sim,
-        sim_max_iter=settings.sim_max_iter,
-        sim_validation=sim_val,
-        sim_callback=sim_callback,
-        folds=fold,
-    )
-    model, training = _limits_and_scores(
-        dataclasses.replace(shell, params=result.params, arx=result.arx), datasets, settings)
-    rejected = None
-    if validation:
-        model, training, result, rejected = _unless_it_runs_away(
-            model, training, result, shell, datasets, settings)
+    def fit(below: bool) -> tuple[NarxModel, list[dict[str, Any]], FitResult,
+                                  dict[str, Any] | None]:
+        res = fit_canfis(
+            X,
+            Y,
+            settings.n_mfs,
+            max_iter=settings.resolved_max_iter(structure),
+            ridge=ridge,
+            X_val=X_val,
+            Y_val=Y_val,
+            callback=callback,
+            select=select,
+            focus=focus,
+            simulation=sim,
+            sim_max_iter=settings.sim_max_iter,
+            sim_validation=sim_val,
+            sim_callback=sim_callback,
+            folds=fold,
+            ridge_below_gcv=below,
+        )
+        mdl, scores = _limits_and_scores(
+            dataclasses.replace(shell, params=res.params, arx=res.arx), datasets, settings)
+        if not validation:
+            return mdl, scores, res, None
+        return _unless_it_runs_away(mdl, scores, res, shell, datasets, settings)
+
+    model, training, result, rejected = fit(True)
+    less_shrinkage = _less_shrinkage_ran_away(ridge, result, training)
+    if less_shrinkage is not None:  # again with GCV's weight and the larger ones only
+        model, training, result, rejected = fit(False)
+        less_shrinkage["kept"] = float(result.ridge)
     # No iteration allowed in any stage: a model of more than one rule is its untrained start.
     untrained = (settings.max_iter == 0 and (focus == "prediction" or settings.sim_max_iter == 0)
                  and math.prod(settings.n_mfs) > 1)
@@ -428,6 +456,8 @@ def train_model(
                                    if result.sim_cost_history else None),
                 "kept_start": bool(kept_start),
                 "rejected_pick": rejected,
+                # only where it happened: the files of every other fit stay as they were
+                **({"less_shrinkage_ran_away": less_shrinkage} if less_shrinkage else {}),
             },
         },
     )

@@ -2,8 +2,9 @@
 
 GCV (:func:`.varpro.gcv_ridge`) judges the weight by one-step errors on the training data; a
 model used in free run can need more shrinkage than that (the rules in sparse corners of the
-regressor box keep local dynamics fitted to a handful of samples).  With ``ridge="holdout"``,
-:func:`.training.fit_canfis` therefore scores GCV's weight and the larger ones of
+regressor box keep local dynamics fitted to a handful of samples), or less (on noisy records
+GCV can pull every rule to the ARX, whose free run is poor).  With ``ridge="holdout"``,
+:func:`.training.fit_canfis` therefore scores GCV's weight and every other weight of
 :data:`HOLDOUT_RIDGES` (:func:`candidates`) by the guarded, windowed free run of each
 candidate's least-squares consequents (at the premises of the one-step fit) on unseen data:
 the validation records (:func:`ridge_on_validation`), or else the folds of a blocked
@@ -33,13 +34,19 @@ __all__ = ["HOLDOUT_RIDGES", "candidates", "pick_ridge", "ridge_on_validation", 
 HOLDOUT_RIDGES = (1e-8, 1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4)
 
 
-def candidates(lam_gcv: float) -> list[float]:
-    """GCV's weight and every weight of :data:`HOLDOUT_RIDGES` above it, ascending.
+def candidates(lam_gcv: float, below: bool = True) -> list[float]:
+    """GCV's weight, then every other weight of :data:`HOLDOUT_RIDGES`, ascending.
 
-    Only more shrinkage than GCV's is tried: what the free run can need beyond GCV is the pull
-    of sparsely seen rules towards the ARX (which never runs away), not less of it.
+    Both sides of GCV's weight are tried.  More shrinkage pulls sparsely seen rules towards the
+    ARX (which never runs away); less lets the rules leave an ARX that noise has biased: on a
+    simulated Bouc-Wen oscillator (``benchmarks/systems_more.py``, seed 0, lags 1 and 2) GCV
+    chose 9.4e3 (48 % free-run fit on the test record; the larger candidates only, 1e4: 48 %),
+    where the weight of 1 this rule picks gives 79 %.  With ``below=False`` only the larger
+    weights (what :func:`.identify.train_model` falls back to when the model trained with a
+    smaller weight runs away on a training record).
     """
-    return [lam_gcv, *(lam for lam in HOLDOUT_RIDGES if lam > lam_gcv)]
+    return [lam_gcv, *(lam for lam in HOLDOUT_RIDGES
+                       if lam != lam_gcv and (below or lam > lam_gcv))]
 
 
 def pick_ridge(
@@ -70,11 +77,12 @@ def pick_ridge(
 def ridge_on_validation(
     v: FloatArray, lam_gcv: float, theta_gcv: FloatArray, prob: Problem,
     sim: SimulationProblem, records: Sequence[tuple[FloatArray, FloatArray]],
+    below: bool = True,
 ) -> tuple[float, list[tuple[float, float]]]:
     """The weight chosen (:func:`pick_ridge`) by the windowed free-run cost on the validation
     ``records`` of each candidate's least-squares consequents at ``v`` (all training rows;
-    ``theta_gcv`` is GCV's, already solved)."""
-    cands = candidates(lam_gcv)
+    ``theta_gcv`` is GCV's, already solved); ``below``: see :func:`candidates`."""
+    cands = candidates(lam_gcv, below)
     thetas = [theta_gcv] + [solve_point(v, dataclasses.replace(prob, ridge=lam))[0].theta
                             for lam in cands[1:]]
     return pick_ridge(cands, lam_gcv, list(windowed_costs(sim, prob.n_mfs, v, thetas, records)))
@@ -82,7 +90,7 @@ def ridge_on_validation(
 
 def ridge_by_folds(
     v: FloatArray, lam_gcv: float, prob: Problem, Ya: FloatArray, sim: SimulationProblem,
-    fold: np.ndarray,
+    fold: np.ndarray, below: bool = True,
 ) -> tuple[float, list[tuple[float, float]]]:
     """Blocked cross-validation of the candidate weights at premises ``v`` (:mod:`.holdout`).
 
@@ -91,8 +99,9 @@ def ridge_by_folds(
     other folds' rows; the score is the sum over the folds of the windowed free-run cost of the
     fold's blocks.  The design matrix is factorised once per fold (``R`` of its rows of
     ``[M | Y]``); a candidate then costs one small QR of the other folds' factors stacked.
+    ``below``: see :func:`candidates`.
     """
-    cands = candidates(lam_gcv)
+    cands = candidates(lam_gcv, below)
     if len(cands) == 1:
         return lam_gcv, []
     k, m = prob.n_cons, prob.Yt.shape[0]

@@ -175,6 +175,7 @@ def fit_canfis(
     sim_validation: Sequence[tuple[FloatArray, FloatArray]] = (),
     sim_callback: Callback | None = None,
     folds: Any = None,
+    ridge_below_gcv: bool = True,
 ) -> FitResult:
     """Fit a CANFIS model by variable-projection Levenberg-Marquardt (see module docstring).
 
@@ -198,7 +199,7 @@ def fit_canfis(
         ``"gcv"`` (default) chooses it by generalised cross-validation, ``"holdout"`` (the
         simulation focus only) by the free-run cost on ``sim_validation`` (else by blocked
         cross-validation over ``folds``) of the least-squares consequents of each of GCV's
-        choice and :data:`.ridgechoice.HOLDOUT_RIDGES` at the premises of the one-step fit
+        choice and the other :data:`.ridgechoice.HOLDOUT_RIDGES` at the premises of the one-step fit
         (GCV's is kept unless the free run says otherwise by more than one standard error,
         :mod:`.ridgechoice`); ``0`` is plain least squares (module docstring).
     X_val, Y_val : array_like, shapes (N_val, d), (N_val, m), optional
@@ -230,6 +231,9 @@ def fit_canfis(
         (``0 .. F - 1``) of every row; each candidate weight is fitted without each fold and
         scored by the free run over that fold's rows (of ``simulation.records``, from their
         measured history).  Every fit after the choice uses every row (:mod:`.holdout`).
+    ridge_below_gcv : bool
+        With ``ridge="holdout"``: also try the weights below GCV's (default); False tries
+        GCV's and the larger ones only (:func:`.ridgechoice.candidates`).
 
     Returns
     -------
@@ -249,7 +253,7 @@ def fit_canfis(
             Y_val=Y_val, min_width_fraction=min_width_fraction, callback=callback,
             select=select, focus=focus, simulation=simulation, sim_max_iter=sim_max_iter,
             sim_validation=sim_validation, sim_callback=sim_callback,
-            folds=folds,
+            folds=folds, ridge_below_gcv=ridge_below_gcv,
         )
 
 
@@ -282,6 +286,7 @@ def _fit_canfis(
     sim_validation: Sequence[tuple[FloatArray, FloatArray]],
     sim_callback: Callback | None,
     folds: Any,
+    ridge_below_gcv: bool,
 ) -> FitResult:
     """:func:`fit_canfis` without the BLAS thread limit."""
     if select is not None and X_val is not None:
@@ -449,10 +454,11 @@ def _fit_canfis(
             assert sim is not None
             if sim_validation:
                 lam, scores = ridge_on_validation(best_pt.v, lam, best_pt.theta, prob, sim,
-                                                  sim_validation)
+                                                  sim_validation, below=ridge_below_gcv)
             else:
                 assert fold is not None
-                lam, scores = ridge_by_folds(best_pt.v, lam, prob, Ya, sim, fold)
+                lam, scores = ridge_by_folds(best_pt.v, lam, prob, Ya, sim, fold,
+                                             below=ridge_below_gcv)
             if lam != prob.ridge:
                 prob = dataclasses.replace(prob, ridge=lam)
                 best_pt = solve_point(best_pt.v, prob)[0]
