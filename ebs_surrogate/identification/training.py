@@ -195,9 +195,7 @@ def fit_canfis(
         Stop when the cosine gradient test falls below ``gtol``.
     ridge : float, "gcv" or "holdout"
         Weight ``lam`` of the shrinkage ``0.5 lam sum_r ||theta_r - theta_ARX||^2`` of every
-        rule's consequents towards the linear ARX (in the internally [0, 1]-scaled inputs;
-        in the free-run stage of the simulation focus towards the linear model fitted for
-        the free run from the ARX, one rule by output error, instead);
+        rule's consequents towards the linear ARX (in the internally [0, 1]-scaled inputs);
         ``"gcv"`` (default) chooses it by generalised cross-validation, ``"holdout"`` (the
         simulation focus only) by the free-run cost on ``sim_validation`` (else by blocked
         cross-validation over ``folds``) of the least-squares consequents of each of GCV's
@@ -474,15 +472,6 @@ def _fit_canfis(
             kept_start=it > 0 and best_iter == 0,
         )
     assert sim is not None
-    if sim_max_iter > 0:
-        # The free-run stage pulls the rules towards the linear model fitted for the free run
-        # (one rule, output error, from the ARX), not towards the ARX: on noisy records the
-        # equation-error ARX is biased, and the pull held the free run near it (the linear
-        # two masses of benchmarks/systems_more.py: 28 % against 87 % with this target).
-        v_lin = premise_vector(initial_premises((1,) * d, np.zeros(d), np.ones(d)))
-        lin = fit_simulation(sim, (1,) * d, v_lin, arx, shrink_target=arx, lam=0.0,
-                             lw_min=lw_min, max_iter=sim_max_iter)
-        target = np.tile(lin.theta, (math.prod(nm), 1))
     res = fit_simulation(
         sim, nm, best_pt.v, best_pt.theta, shrink_target=target, lam=lam, lw_min=lw_min,
         max_iter=sim_max_iter, validation=sim_validation, callback=sim_callback,
